@@ -1,0 +1,28 @@
+# The direct-drive 2-DOF vertical arm (shoulder DM1200-A, elbow DM1015-B), parameters as
+# published by Reyes and Kelly, Mechatronics 11 (2001). SI units. q = 0 hangs straight down.
+# ROS parameter-file form: read by plant_sim (and by nbc in-process); nested keys become
+# dotted parameter names (shoulder.mass, ...).
+plant_sim:
+  ros__parameters:
+    robot_name: itl_2dof
+    urdf_file: itl_2dof.urdf          # in urdf/ (generated from this table: see sim_plant.urdf)
+    joints: [shoulder, elbow]
+    gravity: 9.81
+    shoulder:
+      mass: 23.902                    # kg
+      length: 0.45                    # m
+      com: 0.091                      # m, centre of mass from the joint axis
+      inertia: 1.266                  # kg m^2, about the centre of mass
+      viscous_friction: 2.288         # N m s/rad
+      coulomb_friction: 7.17          # N m
+      effort_limit: 150.0             # N m
+      encoder_counts: 1024000         # counts/rev
+    elbow:
+      mass: 3.880
+      length: 0.45
+      com: 0.048
+      inertia: 0.093
+      viscous_friction: 0.175
+      coulomb_friction: 1.734
+      effort_limit: 15.0
+      encoder_counts: 655360

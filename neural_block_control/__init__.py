@@ -1,0 +1,1 @@
+"""Decentralized neural block control: RHONN identifier, EKF training, block control."""
