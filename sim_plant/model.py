@@ -1,0 +1,72 @@
+"""Pinocchio model of the arm, built from the generated URDF (design.md section 3).
+
+The simulator integrates this model; tests check it against sim_plant.closed_form (M, C, g to
+1e-9). Friction is not in the URDF dynamics Pinocchio uses: the plant adds it as a joint torque.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from sim_plant.params import ArmParams
+from sim_plant.urdf import make_urdf
+
+
+def _symmetric(upper: np.ndarray) -> np.ndarray:
+    """Pinocchio fills only the upper triangle of M and M^-1; return the full symmetric copy."""
+    return np.triu(upper) + np.triu(upper, 1).T
+
+
+class ArmModel:
+    """Rigid-body dynamics of the arm: tau = M(q) ddq + C(q, dq) dq + g(q) (no friction)."""
+
+    def __init__(self, urdf_xml: str, *, gravity: float, joints: Sequence[str] = ("shoulder", "elbow")):
+        """Parse `urdf_xml` (fixed base) and set gravity to (0, 0, -gravity) m/s^2.
+
+        Raises ValueError when the model's joints are not exactly `joints`, in this order,
+        each with one configuration and one velocity coordinate (revolute).
+        """
+        self.model: pin.Model = pin.buildModelFromXML(urdf_xml)
+        names = tuple(self.model.names)[1:]  # names[0] is "universe"
+        if names != tuple(joints) or self.model.nq != len(joints) or self.model.nv != len(joints):
+            raise ValueError(
+                f"URDF joints {names} (nq={self.model.nq}, nv={self.model.nv}): "
+                f"must be the revolute joints {tuple(joints)}"
+            )
+        self.model.gravity.linear = np.array([0.0, 0.0, -float(gravity)])
+        self.data: pin.Data = self.model.createData()
+        self.joints = tuple(joints)
+
+    @classmethod
+    def from_params(cls, arm: ArmParams, payload_mass: float = 0.0) -> ArmModel:
+        """The model of make_urdf(arm, payload_mass) with arm.gravity."""
+        return cls(make_urdf(arm, payload_mass), gravity=arm.gravity, joints=arm.joints)
+
+    def mass_matrix(self, q: Sequence[float]) -> np.ndarray:
+        """M(q), 2x2 symmetric (CRBA)."""
+        return _symmetric(pin.crba(self.model, self.data, np.asarray(q, dtype=float)))
+
+    def coriolis_matrix(self, q: Sequence[float], dq: Sequence[float]) -> np.ndarray:
+        """C(q, dq) as Pinocchio computes it (Christoffel form, Mdot - 2C skew-symmetric)."""
+        qa, va = np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
+        return pin.computeCoriolisMatrix(self.model, self.data, qa, va).copy()
+
+    def gravity(self, q: Sequence[float]) -> np.ndarray:
+        """Generalised gravity g(q)."""
+        return pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, dtype=float)).copy()
+
+    def rnea(self, q: Sequence[float], dq: Sequence[float], ddq: Sequence[float]) -> np.ndarray:
+        """Inverse dynamics: tau = M ddq + C dq + g (no friction)."""
+        return pin.rnea(
+            self.model, self.data, np.asarray(q, dtype=float), np.asarray(dq, dtype=float),
+            np.asarray(ddq, dtype=float),
+        ).copy()
+
+    def aba(self, q: Sequence[float], dq: Sequence[float], tau: Sequence[float]) -> np.ndarray:
+        """Forward dynamics: ddq = M^-1 (tau - C dq - g) (no friction)."""
+        return pin.aba(
+            self.model, self.data, np.asarray(q, dtype=float), np.asarray(dq, dtype=float),
+            np.asarray(tau, dtype=float),
+        ).copy()

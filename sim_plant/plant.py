@@ -1,0 +1,390 @@
+"""The sampled plant: the 2-DOF arm with friction, actuator saturation, zero-order hold and an
+optional encoder model (design.md section 3). The simulator node and the in-process runner
+both step this class, so it is written for speed: the inner loop works on Python floats (a
+numpy call costs about 1 us, a float operation about 30 ns) and calls the dynamics once per
+sub-step.
+
+Model: M(q) ddq + C(q, dq) dq + g(q) + tau_f(dq) = sat(tau), tau held over each sample T,
+tau_f,i = friction_scale (fv_i dq_i + fc_i coulomb(dq_i)).
+
+Integrator (default "semi_implicit", `substeps` sub-steps of h = T / substeps): semi-implicit
+(symplectic) Euler, v+ = v + h a(q, v), q+ = q + h v+, with the friction taken implicitly,
+i.e. linearised about v: v+ = v + h (M + h D)^-1 M a, D = d tau_f / d dq (diagonal), M frozen
+at the start of the sample (a W-method; M changes little over T). Why:
+  * cheap: one dynamics evaluation (Pinocchio ABA, about 1.5 us) per sub-step, against four
+    for RK4, which is what the >= 50x real-time budget needs;
+  * stable for any Coulomb smoothing: near dq = 0 the tanh friction is a damper of slope
+    fc / coulomb_velocity (717 N m s/rad at the shoulder, 173 at the elbow, eigenvalues up to
+    ~2000 1/s), which an explicit scheme with h = 0.25 ms only just tolerates and a narrower
+    smoothing would make unstable; the implicit friction removes that limit;
+  * symplectic: without friction and torque the energy error stays bounded (no drift);
+  * accurate enough: first order, but h = 0.25 ms is 1/10 of the sample. Against RK4 with
+    100 sub-steps on the paper's 20 s tracking task (computed-torque loop at T = 2.5 ms) the
+    joint positions differ by at most 5.8e-5 rad (shoulder) and 1.7e-4 rad (elbow), 5e-5 rad
+    at the end; doubling `substeps` halves that. Cost with Pinocchio: ~20 us per sample
+    (RK4 x 10 would be ~70 us); with dynamics="closed_form" ~10 us.
+integrator="rk4" (classical Runge-Kutta, explicit tanh friction) is kept as the reference.
+
+Coulomb friction (section 3 asks for a treatment that does not chatter at dq = 0):
+  * "tanh" (default): fc tanh(dq / coulomb_velocity), smooth; taken implicitly as above, so
+    dq settles without oscillating. It cannot hold a load exactly: under a net torque |u| < fc at
+    rest the joint creeps at dq = coulomb_velocity atanh(|u| / fc) (5.5 mrad/s at u = fc / 2).
+  * "karnopp": stick-slip. For a joint with |dq| < coulomb_velocity (or whose velocity would
+    reverse within the sub-step) the Coulomb torque is the one that brings dq to zero at the
+    end of the sub-step, limited to +-fc (stick if that suffices, else slip at fc) (a velocity-level, time-stepping form of
+    Karnopp's model; both joints stuck at once is a 2-variable box QP solved exactly). It
+    holds |u| <= fc with dq = 0 exactly and never chatters; outside the band, fc sign(dq).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from sim_plant.model import ArmModel
+from sim_plant.params import ArmParams
+
+Accel = Callable[[float, float, float, float, float, float], Sequence[float]]
+Mass = Callable[[float, float], tuple[float, float, float]]
+
+DYNAMICS = ("pinocchio", "closed_form")
+COULOMB_MODELS = ("tanh", "karnopp")
+INTEGRATORS = ("semi_implicit", "rk4")
+
+
+def _pinocchio_dynamics(model: ArmModel) -> tuple[Accel, Mass]:
+    """Float-in, float-out wrappers around ABA and CRBA with preallocated arrays."""
+    m, d, aba, crba = model.model, model.data, pin.aba, pin.crba
+    qa, va, ta = np.zeros(2), np.zeros(2), np.zeros(2)
+
+    def accel(q1: float, q2: float, v1: float, v2: float, t1: float, t2: float) -> list[float]:
+        qa[0] = q1
+        qa[1] = q2
+        va[0] = v1
+        va[1] = v2
+        ta[0] = t1
+        ta[1] = t2
+        return aba(m, d, qa, va, ta).tolist()
+
+    def mass(q1: float, q2: float) -> tuple[float, float, float]:
+        qa[0] = q1
+        qa[1] = q2
+        (m11, m12), (_, m22) = crba(m, d, qa).tolist()  # upper triangle is filled
+        return m11, m12, m22
+
+    return accel, mass
+
+
+def _closed_form_dynamics(th: Sequence[float]) -> tuple[Accel, Mass]:
+    """design.md section 3 in floats: ddq = M^-1 (tau - C dq - g), explicit 2x2 inverse."""
+    th1, th2, th3, th4, th5 = (float(x) for x in th)
+    sin, cos = math.sin, math.cos
+
+    def accel(q1: float, q2: float, v1: float, v2: float, t1: float, t2: float) -> tuple[float, float]:
+        c2 = cos(q2)
+        h = th2 * sin(q2)
+        g12 = th5 * sin(q1 + q2)
+        m11 = th1 + 2.0 * th2 * c2
+        m12 = th3 + th2 * c2
+        b1 = t1 + h * v2 * (2.0 * v1 + v2) - th4 * sin(q1) - g12  # tau - (C dq)_1 - g1
+        b2 = t2 - h * v1 * v1 - g12
+        det = m11 * th3 - m12 * m12
+        return (th3 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det
+
+    def mass(q1: float, q2: float) -> tuple[float, float, float]:
+        c2 = cos(q2)
+        return th1 + 2.0 * th2 * c2, th3 + th2 * c2, th3
+
+    return accel, mass
+
+
+def _box_qp(
+    w11: float, w12: float, w22: float, b1: float, b2: float, c1: float, c2: float,
+    free1: bool, free2: bool,
+) -> tuple[float, float]:
+    """Stick-slip Coulomb torques (lam1, lam2) for the joints flagged free (the others keep 0).
+
+    Minimises 0.5 lam' W lam - b' lam over |lam_i| <= c_i, W = h (M + h D)^-1 symmetric positive
+    definite, b = the velocity without these torques: its KKT conditions are exactly "the
+    joint stops (v+ = b - W lam = 0) with |lam| <= c, or it slips with lam = c sign(v+)".
+    """
+    if free1 and not free2:
+        return min(c1, max(-c1, b1 / w11)), 0.0
+    if free2 and not free1:
+        return 0.0, min(c2, max(-c2, b2 / w22))
+    det = w11 * w22 - w12 * w12
+    lam1 = (w22 * b1 - w12 * b2) / det
+    lam2 = (w11 * b2 - w12 * b1) / det
+    if abs(lam1) <= c1 and abs(lam2) <= c2:
+        return lam1, lam2  # both stick
+    # The optimum has at least one torque on its bound; the other then solves a 1-D clamped
+    # problem. All four candidates are feasible, so the best objective is the optimum.
+    best, best_cost = (0.0, 0.0), math.inf
+    for fixed1 in (c1, -c1):
+        l2 = min(c2, max(-c2, (b2 - w12 * fixed1) / w22))
+        cost = 0.5 * (w11 * fixed1 * fixed1 + 2.0 * w12 * fixed1 * l2 + w22 * l2 * l2) - b1 * fixed1 - b2 * l2
+        if cost < best_cost:
+            best, best_cost = (fixed1, l2), cost
+    for fixed2 in (c2, -c2):
+        l1 = min(c1, max(-c1, (b1 - w12 * fixed2) / w11))
+        cost = 0.5 * (w11 * l1 * l1 + 2.0 * w12 * l1 * fixed2 + w22 * fixed2 * fixed2) - b1 * l1 - b2 * fixed2
+        if cost < best_cost:
+            best, best_cost = (l1, fixed2), cost
+    return best
+
+
+def _check_number(name: str, value: object, *, positive: bool) -> float:
+    """`value` as a float if finite and > 0 (positive) or >= 0, else ValueError naming `name`."""
+    allowed = "a finite number > 0" if positive else "a finite number >= 0"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} = {value!r}: must be {allowed}")
+    x = float(value)
+    if not math.isfinite(x) or x < 0.0 or (positive and x == 0.0):
+        raise ValueError(f"{name} = {value!r}: must be {allowed}")
+    return x
+
+
+def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} = {value!r}: must be one of {', '.join(map(repr, choices))}")
+    return str(value)
+
+
+class ArmPlant:
+    """The arm sampled with period `sample_time`: step(tau) holds tau for one sample.
+
+    The state (q, dq) is the true state; measured_position() is what an encoder reports.
+    payload_mass adds a point mass at the tip of link 2 (ArmParams.with_payload);
+    friction_scale multiplies both friction coefficients of both joints.
+    """
+
+    def __init__(
+        self,
+        arm: ArmParams,
+        *,
+        sample_time: float,
+        substeps: int = 10,
+        payload_mass: float = 0.0,
+        friction_scale: float = 1.0,
+        coulomb_model: str = "tanh",
+        coulomb_velocity: float = 0.01,
+        quantize: bool = False,
+        dynamics: str = "pinocchio",
+        integrator: str = "semi_implicit",
+    ) -> None:
+        if not isinstance(arm, ArmParams):
+            raise ValueError(f"arm = {arm!r}: must be an ArmParams")
+        self.sample_time = _check_number("sample_time", sample_time, positive=True)
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps = {substeps!r}: must be an integer >= 1")
+        self.substeps = substeps
+        self.payload_mass = _check_number("payload_mass", payload_mass, positive=False)
+        self.friction_scale = _check_number("friction_scale", friction_scale, positive=False)
+        self.coulomb_model = _check_choice("coulomb_model", coulomb_model, COULOMB_MODELS)
+        self.coulomb_velocity = _check_number("coulomb_velocity", coulomb_velocity, positive=True)
+        if not isinstance(quantize, bool):
+            raise ValueError(f"quantize = {quantize!r}: must be True or False")
+        self.quantize = quantize
+        self.dynamics = _check_choice("dynamics", dynamics, DYNAMICS)
+        self.integrator = _check_choice("integrator", integrator, INTEGRATORS)
+        if self.integrator == "rk4" and self.coulomb_model != "tanh":
+            raise ValueError(
+                f"integrator = 'rk4' with coulomb_model = {coulomb_model!r}: rk4 supports 'tanh' "
+                "only (stick-slip needs the time-stepping 'semi_implicit' integrator)"
+            )
+
+        self.arm = arm
+        self.params = arm.with_payload(self.payload_mass)  # what is simulated
+        self.theta = self.params.theta()
+        if self.dynamics == "pinocchio":
+            self.model: ArmModel | None = ArmModel.from_params(arm, self.payload_mass)
+            self._accel, self._mass = _pinocchio_dynamics(self.model)
+        else:
+            self.model = None
+            self._accel, self._mass = _closed_form_dynamics(self.theta)
+        s = self.friction_scale
+        l1, l2 = self.params.links
+        self._fv = (s * l1.viscous_friction, s * l2.viscous_friction)
+        self._fc = (s * l1.coulomb_friction, s * l2.coulomb_friction)
+        self._limit = (l1.effort_limit, l2.effort_limit)
+        self._resolution = (2.0 * math.pi / l1.encoder_counts, 2.0 * math.pi / l2.encoder_counts)
+        self._h = self.sample_time / self.substeps
+        if self.integrator == "rk4":
+            self._advance = self._advance_rk4
+        elif self.coulomb_model == "tanh":
+            self._advance = self._advance_tanh
+        else:
+            self._advance = self._advance_karnopp
+        self.reset()
+
+    # ---------------------------------------------------------------- state and measurement
+    def reset(self, q0: Sequence[float] = (0.0, 0.0), dq0: Sequence[float] = (0.0, 0.0)) -> None:
+        """Set the true state (rad, rad/s) and the sample counter to zero."""
+        values = [float(x) for x in (*q0, *dq0)]
+        if len(q0) != 2 or len(dq0) != 2 or not all(math.isfinite(x) for x in values):
+            raise ValueError(f"reset(q0={q0!r}, dq0={dq0!r}): must be two finite numbers each")
+        self._q1, self._q2, self._v1, self._v2 = values
+        self.steps = 0
+
+    @property
+    def q(self) -> np.ndarray:
+        """True joint positions, rad (a copy)."""
+        return np.array([self._q1, self._q2])
+
+    @property
+    def dq(self) -> np.ndarray:
+        """True joint velocities, rad/s (a copy)."""
+        return np.array([self._v1, self._v2])
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s: steps * sample_time."""
+        return self.steps * self.sample_time
+
+    def measured_position(self) -> np.ndarray:
+        """Joint positions as the encoders report them (rad).
+
+        quantize=False: the true q. quantize=True: floor(q / r) * r with r = 2 pi / counts of
+        the joint, i.e. an incremental encoder zeroed at q = 0 reporting the last line it
+        passed; always floor (also for q < 0), so the error q - measured is in [0, r).
+        """
+        if not self.quantize:
+            return self.q
+        r1, r2 = self._resolution
+        return np.array([math.floor(self._q1 / r1) * r1, math.floor(self._q2 / r2) * r2])
+
+    def friction_torque(self, dq: Sequence[float]) -> np.ndarray:
+        """tau_f(dq) of the model in use (friction_scale included). For "karnopp" this is the
+        slipping value; inside the stick band the Coulomb part depends on the applied torque
+        (it is whatever holds the joint, up to fc) and is reported here as 0."""
+        out = []
+        for fv, fc, v in zip(self._fv, self._fc, (float(dq[0]), float(dq[1]))):
+            if self.coulomb_model == "tanh":
+                coulomb = math.tanh(v / self.coulomb_velocity)
+            else:
+                coulomb = 0.0 if abs(v) < self.coulomb_velocity else math.copysign(1.0, v)
+            out.append(fv * v + fc * coulomb)
+        return np.array(out)
+
+    # ---------------------------------------------------------------- stepping
+    def step(self, tau: Sequence[float]) -> np.ndarray:
+        """Apply tau (N m, 2 values) for one sample and return the torque actually applied,
+        tau clipped to each joint's effort_limit (actuator saturation).
+
+        Raises ValueError for a non-finite or wrongly sized tau: callers must never send one.
+        """
+        if len(tau) != 2:
+            raise ValueError(f"tau = {tau!r}: must have 2 values (one per joint)")
+        t1, t2 = float(tau[0]), float(tau[1])
+        if not (math.isfinite(t1) and math.isfinite(t2)):
+            raise ValueError(f"tau = {tau!r}: must be finite")
+        lim1, lim2 = self._limit
+        t1 = lim1 if t1 > lim1 else (-lim1 if t1 < -lim1 else t1)
+        t2 = lim2 if t2 > lim2 else (-lim2 if t2 < -lim2 else t2)
+        self._advance(t1, t2)
+        self.steps += 1
+        return np.array([t1, t2])
+
+    def _advance_tanh(self, t1: float, t2: float) -> None:
+        """One sample of semi-implicit Euler with implicit tanh friction (module docstring)."""
+        h, accel, tanh = self._h, self._accel, math.tanh
+        q1, q2, v1, v2 = self._q1, self._q2, self._v1, self._v2
+        m11, m12, m22 = self._mass(q1, q2)
+        fv1, fv2 = self._fv
+        fc1, fc2 = self._fc
+        inv_eps = 1.0 / self.coulomb_velocity
+        a11 = m11 + h * fv1  # M + h D without the Coulomb slope
+        a22 = m22 + h * fv2
+        s1 = h * fc1 * inv_eps  # h * Coulomb slope at dq = 0
+        s2 = h * fc2 * inv_eps
+        for _ in range(self.substeps):
+            y1 = tanh(v1 * inv_eps)
+            y2 = tanh(v2 * inv_eps)
+            d1, d2 = accel(q1, q2, v1, v2, t1 - fv1 * v1 - fc1 * y1, t2 - fv2 * v2 - fc2 * y2)
+            r1 = m11 * d1 + m12 * d2  # M a
+            r2 = m12 * d1 + m22 * d2
+            b11 = a11 + s1 * (1.0 - y1 * y1)  # M + h D
+            b22 = a22 + s2 * (1.0 - y2 * y2)
+            k = h / (b11 * b22 - m12 * m12)
+            v1 += k * (b22 * r1 - m12 * r2)
+            v2 += k * (b11 * r2 - m12 * r1)
+            q1 += h * v1
+            q2 += h * v2
+        self._q1, self._q2, self._v1, self._v2 = q1, q2, v1, v2
+
+    def _advance_karnopp(self, t1: float, t2: float) -> None:
+        """One sample of semi-implicit Euler with implicit viscous friction and stick-slip
+        Coulomb friction solved at the velocity level in every sub-step (module docstring)."""
+        h, accel, eps = self._h, self._accel, self.coulomb_velocity
+        q1, q2, v1, v2 = self._q1, self._q2, self._v1, self._v2
+        m11, m12, m22 = self._mass(q1, q2)
+        fv1, fv2 = self._fv
+        c1, c2 = self._fc
+        a11 = m11 + h * fv1  # M + h D, D = viscous slope
+        a22 = m22 + h * fv2
+        k = h / (a11 * a22 - m12 * m12)
+        w11, w12, w22 = k * a22, -k * m12, k * a11  # W = h (M + h D)^-1: torque -> velocity change
+        for _ in range(self.substeps):
+            d1, d2 = accel(q1, q2, v1, v2, t1 - fv1 * v1, t2 - fv2 * v2)
+            r1 = m11 * d1 + m12 * d2
+            r2 = m12 * d1 + m22 * d2
+            u1 = v1 + w11 * r1 + w12 * r2  # velocity at the end of the sub-step without Coulomb
+            u2 = v2 + w12 * r1 + w22 * r2
+            stick1, stick2 = abs(v1) < eps, abs(v2) < eps
+            for _ in range(3):  # at most two joints can join the stick set
+                l1 = 0.0 if stick1 else math.copysign(c1, v1)
+                l2 = 0.0 if stick2 else math.copysign(c2, v2)
+                if stick1 or stick2:
+                    s1, s2 = _box_qp(
+                        w11, w12, w22, u1 - w11 * l1 - w12 * l2, u2 - w12 * l1 - w22 * l2,
+                        c1, c2, stick1, stick2,
+                    )
+                    l1, l2 = (s1 if stick1 else l1), (s2 if stick2 else l2)
+                n1 = u1 - w11 * l1 - w12 * l2
+                n2 = u2 - w12 * l1 - w22 * l2
+                # A slipping joint whose velocity would reverse within h sticks instead.
+                reverse1 = not stick1 and n1 * v1 < 0.0
+                reverse2 = not stick2 and n2 * v2 < 0.0
+                if not (reverse1 or reverse2):
+                    break
+                stick1, stick2 = stick1 or reverse1, stick2 or reverse2
+            if stick1 and abs(l1) < c1:
+                n1 = 0.0  # stuck: exactly at rest (removes rounding residue)
+            if stick2 and abs(l2) < c2:
+                n2 = 0.0
+            v1, v2 = n1, n2
+            q1 += h * v1
+            q2 += h * v2
+        self._q1, self._q2, self._v1, self._v2 = q1, q2, v1, v2
+
+    def _advance_rk4(self, t1: float, t2: float) -> None:
+        """One sample of classical RK4 with explicit tanh friction (the reference integrator:
+        4 dynamics evaluations per sub-step; needs h small against coulomb_velocity's slope)."""
+        h, accel, tanh = self._h, self._accel, math.tanh
+        fv1, fv2 = self._fv
+        fc1, fc2 = self._fc
+        inv_eps = 1.0 / self.coulomb_velocity
+
+        def f(q1: float, q2: float, v1: float, v2: float) -> Sequence[float]:
+            return accel(
+                q1, q2, v1, v2,
+                t1 - fv1 * v1 - fc1 * tanh(v1 * inv_eps), t2 - fv2 * v2 - fc2 * tanh(v2 * inv_eps),
+            )
+
+        q1, q2, v1, v2 = self._q1, self._q2, self._v1, self._v2
+        hh = 0.5 * h
+        for _ in range(self.substeps):
+            a1, a2 = f(q1, q2, v1, v2)
+            p1, p2, u1, u2 = v1, v2, v1 + hh * a1, v2 + hh * a2
+            b1, b2 = f(q1 + hh * p1, q2 + hh * p2, u1, u2)
+            w1, w2 = v1 + hh * b1, v2 + hh * b2
+            c1, c2 = f(q1 + hh * u1, q2 + hh * u2, w1, w2)
+            z1, z2 = v1 + h * c1, v2 + h * c2
+            e1, e2 = f(q1 + h * w1, q2 + h * w2, z1, z2)
+            q1 += h / 6.0 * (p1 + 2.0 * u1 + 2.0 * w1 + z1)
+            q2 += h / 6.0 * (p2 + 2.0 * u2 + 2.0 * w2 + z2)
+            v1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
+            v2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
+        self._q1, self._q2, self._v1, self._v2 = q1, q2, v1, v2
