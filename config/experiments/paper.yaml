@@ -1,0 +1,39 @@
+# The paper's experiment (section V.C): T = 2.5 ms, 20 s, from rest at q = 0, the
+# identifier's initial state equal to the plant's. References with the (kT)^3 reading.
+nbc:
+  ros__parameters:
+    name: paper
+    robot: itl_2dof
+    metrics_from: 0.5           # s: errors are counted from here on
+/**:
+  ros__parameters:
+    sample_time: 0.0025
+plant_sim:
+  ros__parameters:
+    duration: 20.0
+    substeps: 10
+    initial_positions: [0.0, 0.0]
+    initial_velocities: [0.0, 0.0]
+    quantize_encoders: false
+shoulder_reference:
+  ros__parameters:
+    joint: shoulder
+    type: paper
+    b: 0.7853981633974483       # pi/4
+    c: 0.17453292519943295      # pi/18
+    d: -2.0
+    omega: 5.0
+elbow_reference:
+  ros__parameters:
+    joint: elbow
+    type: paper
+    b: 1.0471975511965976       # pi/3
+    c: 2.181661564992912        # 25 pi/36
+    d: -1.8
+    omega: 1.0
+shoulder_controller:
+  ros__parameters:
+    velocity_source: measured
+elbow_controller:
+  ros__parameters:
+    velocity_source: measured

@@ -1,0 +1,133 @@
+"""`nbc`: run, compare, record and report the paper's experiment.
+
+    nbc simulate --experiment paper --controller neural --out results/paper
+    nbc compare  --experiment paper --out results/compare
+
+A bad configuration is reported (node, key, value, what is allowed) with exit status 2
+before anything runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from neural_block_control import config as cfg
+from neural_block_control.core.metrics import to_json_safe
+from neural_block_control.experiment import CONTROLLERS, compose, run_in_process, write_trajectory_csv
+
+SCENARIOS = ("nominal", "payload_2kg", "friction_x2", "quantized")
+
+
+class Progress:
+    """A one-line progress bar on stderr (only when it is a terminal, else a few lines)."""
+
+    def __init__(self, label: str, stream: Any = None) -> None:
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._last = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        percent = int(100 * done / max(total, 1))
+        if self.tty:
+            bar = "#" * (percent // 4)
+            self.stream.write(f"\r{self.label} [{bar:<25}] {percent:3d}% ({done}/{total})")
+            if done >= total:
+                self.stream.write("\n")
+            self.stream.flush()
+        elif percent // 25 != self._last // 25 or done >= total:
+            self.stream.write(f"{self.label}: {percent}% ({done}/{total} steps)\n")
+            self.stream.flush()
+        self._last = percent
+
+
+def write_json(path: Path, document: Any) -> None:
+    path.write_text(json.dumps(to_json_safe(document), indent=2, allow_nan=False) + "\n")
+
+
+def metrics_table(metrics: dict[str, Any]) -> str:
+    """A short fixed-width table of the per-joint figures (mrad, N m, %)."""
+    rows = [f"{'joint':<10} {'RMS track':>10} {'max track':>10} {'RMS ident':>10} "
+            f"{'peak |tau|':>10} {'limit':>7} {'saturated':>9}",
+            f"{'':<10} {'(mrad)':>10} {'(mrad)':>10} {'(mrad)':>10} {'(N m)':>10} {'(N m)':>7} {'(%)':>9}"]
+    for joint, m in metrics["joints"].items():
+        ident = m["rms_identification_error_rad"]
+        ident_text = "-" if ident != ident else f"{1e3 * ident:.4f}"
+        rows.append(f"{joint:<10} {1e3 * m['rms_tracking_error_rad']:>10.4f} "
+                    f"{1e3 * m['max_abs_tracking_error_rad']:>10.4f} {ident_text:>10} "
+                    f"{m['peak_abs_effort_nm']:>10.2f} {m['effort_limit_nm']:>7.1f} "
+                    f"{100 * m['saturated_fraction']:>9.2f}")
+    speed = metrics["sim_time_s"] / max(metrics["wall_time_s"], 1e-9)
+    rows.append(f"{metrics['steps']} steps, {metrics['sim_time_s']:.2f} s simulated in "
+                f"{metrics['wall_time_s']:.2f} s wall ({speed:.0f}x real time), mode {metrics['mode']}")
+    return "\n".join(rows)
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--experiment", default="paper", help="name in config/experiments or a .yaml path")
+    parser.add_argument("--plant", default=None, help="robot name in config/robots or a .yaml path")
+    parser.add_argument("--duration", type=float, default=None, help="override the experiment length (s)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                        help="override one parameter, e.g. shoulder_controller.k1=0.4 (repeatable)")
+    parser.add_argument("--scenario", dest="scenarios", action="append", default=[],
+                        help=f"scenario overlay from config/scenarios ({', '.join(SCENARIOS)}) or a path")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    extra = [] if args.duration is None else [f"plant_sim.duration={args.duration!r}"]
+    return [*args.overrides, *extra]
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    exp = compose(args.experiment, args.controller, plant=args.plant,
+                  scenarios=args.scenarios, overrides=_overrides(args))
+    args.out.mkdir(parents=True, exist_ok=True)
+    log, metrics = run_in_process(exp, Progress(f"{exp.name}/{exp.controller}") if not args.quiet else None)
+    write_json(args.out / "metrics.json", metrics)
+    write_trajectory_csv(log, args.out / "trajectory.csv")
+    (args.out / "parameters.yaml").write_text(cfg.dump(exp.params))
+    print(metrics_table(metrics))
+    print(f"wrote {args.out / 'metrics.json'}, {args.out / 'trajectory.csv'}, {args.out / 'parameters.yaml'}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from neural_block_control.compare import compare
+
+    compare(args.experiment, args.out, controllers=args.controllers, scenarios=args.scenarios or list(SCENARIOS),
+            plant=args.plant, overrides=_overrides(args))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="nbc", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("simulate", help="closed loop in one process (no DDS)")
+    _common(sim)
+    sim.add_argument("--controller", default="neural", choices=CONTROLLERS)
+    sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    sim.set_defaults(func=cmd_simulate)
+
+    comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")
+    _common(comp)
+    comp.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    comp.set_defaults(func=cmd_compare)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ValueError as error:
+        print(f"nbc: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nbc: interrupted", file=sys.stderr)
+        return 130

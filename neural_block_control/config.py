@@ -1,0 +1,120 @@
+"""Parameter files in ROS 2 form (`node: ros__parameters: {...}`), merged in order.
+
+The same files feed `--ros-args --params-file` of the nodes and the in-process runner, so a
+run in one process and a run over DDS see the same values. Nested mappings become dotted
+names (`ekf1: {q: ..}` is `ekf1.q`), as rcl's YAML parser does; `/**` applies to every node.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+WILDCARD = "/**"
+Params = dict[str, dict[str, Any]]
+
+
+def package_share() -> Path:
+    """The folder holding config/, launch/ and urdf/: the source tree when run from it, else
+    the installed share/neural_block_control (a colcon or pip install)."""
+    override = os.environ.get("NBC_SHARE_DIR")
+    if override:
+        return Path(override)
+    source = Path(__file__).resolve().parents[1]
+    if (source / "config").is_dir() and (source / "package.xml").is_file():
+        return source
+    import sys
+
+    for prefix in [sys.prefix, *os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)]:
+        candidate = Path(prefix) / "share" / "neural_block_control"
+        if (candidate / "config").is_dir():
+            return candidate
+    raise FileNotFoundError("cannot find share/neural_block_control (config/, urdf/); set NBC_SHARE_DIR")
+
+
+def config_dir() -> Path:
+    return package_share() / "config"
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _node_key(name: str) -> str:
+    return name if name == WILDCARD else name.lstrip("/")
+
+
+def read_parameter_file(path: Path | str) -> Params:
+    """{node: {dotted_name: value}} from one file; the error names the file and what is wrong."""
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"parameter file {path}: does not exist") from None
+    except yaml.YAMLError as error:
+        raise ValueError(f"parameter file {path}: not valid YAML ({error})") from None
+    if document is None:
+        return {}
+    if not isinstance(document, Mapping):
+        raise ValueError(f"parameter file {path}: must map node names to 'ros__parameters'")
+    result: Params = {}
+    for node, body in document.items():
+        if not isinstance(body, Mapping) or "ros__parameters" not in body:
+            raise ValueError(f"parameter file {path}: node {node!r} has no 'ros__parameters' mapping")
+        params = body["ros__parameters"] or {}
+        if not isinstance(params, Mapping):
+            raise ValueError(f"parameter file {path}: {node}.ros__parameters must be a mapping")
+        result.setdefault(_node_key(str(node)), {}).update(flatten(params))
+    return result
+
+
+def merge(*layers: Params) -> Params:
+    merged: Params = {}
+    for layer in layers:
+        for node, params in layer.items():
+            merged.setdefault(node, {}).update(params)
+    return merged
+
+
+def load(paths: Iterable[Path | str]) -> Params:
+    return merge(*(read_parameter_file(p) for p in paths))
+
+
+def parse_overrides(items: Iterable[str]) -> Params:
+    """`node.param=value` strings (value parsed as YAML) into a parameter layer."""
+    layer: Params = {}
+    for item in items:
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            raise ValueError(f"--set {item!r}: expected node.parameter=value, e.g. shoulder_controller.k1=0.4")
+        key, text = item.split("=", 1)
+        node, name = key.split(".", 1)
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ValueError(f"--set {item!r}: the value is not valid YAML") from None
+        layer.setdefault(_node_key(node), {})[name] = value
+    return layer
+
+
+def for_node(params: Params, node: str, declared: Iterable[str] | None = None) -> dict[str, Any]:
+    """One node's values: the `/**` entries it declares, then its own (which win)."""
+    names = None if declared is None else set(declared)
+    values = {k: v for k, v in params.get(WILDCARD, {}).items() if names is None or k in names}
+    values.update(params.get(_node_key(node), {}))
+    return values
+
+
+def dump(params: Params) -> str:
+    """The merged parameters as one ROS parameter file (what a run actually used)."""
+    document = {node: {"ros__parameters": dict(sorted(values.items()))}
+                for node, values in sorted(params.items())}
+    return yaml.safe_dump(document, sort_keys=False)

@@ -1,0 +1,79 @@
+"""Discrete-time block control with a torque-bounded sliding-mode law, eqs. (19)-(25).
+
+With the identifier's blocks f1 = w1 . z1(S(chi1)) and f2 = w2 . z2(S(chi1), S(chi2)):
+
+    z1(k)   = x1(k) - x1d(k)                                       (19)
+    x2d(k)  = [ -f1(chi1(k)) + x1d(k+1) + k1 z1(k) ] / w1'          (21), 1/w1' (not 1/w11)
+    z2(k)   = x2(k) - x2d(k)                                       (22)
+    ueq(k)  = [ -f2(chi(k)) + x2d(k+1) + k2 z2(k) ] / w2'           (23); k2 = 0 is (25)
+    u(k)    = ueq if |ueq| <= tau_max else tau_max ueq/|ueq|        (24)
+
+x2d(k+1) is made causal (design §2) from the identifier's own prediction x1(k+1) and the
+reference two samples ahead:
+
+    x2d(k+1) = [ -f1(x1(k+1)) + x1d(k+2) + k1 (x1(k+1) - x1d(k+1)) ] / w1'
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from neural_block_control.core.identifier import RHONNIdentifier
+
+
+@dataclass(frozen=True)
+class BlockGains:
+    """k1, k2 place the poles of the sliding-mode dynamics (|k| < 1); tau_max bounds u, (24)."""
+
+    k1: float
+    k2: float
+    tau_max: float
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and abs(value) < 1.0):
+                raise ValueError(f"{name}: {value!r} must satisfy |{name}| < 1 (stable block dynamics)")
+        if not (math.isfinite(self.tau_max) and self.tau_max > 0.0):
+            raise ValueError(f"tau_max: {self.tau_max!r} must be a finite number > 0")
+
+
+@dataclass(frozen=True)
+class BlockControlOutput:
+    u: float          # applied (bounded) torque, (24)
+    u_eq: float       # equivalent control, (23)/(25)
+    z1: float         # (19)
+    z2: float         # (22)
+    x2d: float        # desired velocity, (21)
+    x1_next: float    # identifier's x1(k+1) used for the causal x2d(k+1)
+    saturated: bool
+
+
+def block_control(
+    ident: RHONNIdentifier,
+    gains: BlockGains,
+    chi1: float,
+    chi2: float,
+    xd0: float,
+    xd1: float,
+    xd2: float,
+    regressors: tuple[tuple[float, float], list[float], list[float]] | None = None,
+) -> BlockControlOutput:
+    """u(k) from the trained identifier, the plant state chi(k) and the reference at k, k+1, k+2.
+    `regressors` = ident.regressors(chi1, chi2) when the caller already has them."""
+    w1p, w2p, k1 = ident.w1_prime, ident.w2_prime, gains.k1
+    s, H1, H2 = regressors if regressors is not None else ident.regressors(chi1, chi2)
+    f1, f2 = ident.weighted(H1, H2)
+    z1 = ident.x1 - xd0                                        # (19)
+    x2d = (-f1 + xd1 + k1 * z1) / w1p                          # (21)
+    x1_next = f1 + w1p * chi2                                  # (18), block 1 one step ahead
+    f1_next = ident.block1((ident.S(x1_next), s[1]))
+    x2d_next = (-f1_next + xd2 + k1 * (x1_next - xd1)) / w1p   # causal x2d(k+1), design §2
+    z2 = ident.x2 - x2d                                        # (22)
+    u_eq = (-f2 + x2d_next + gains.k2 * z2) / w2p              # (23); (25) when k2 = 0
+    tau_max = gains.tau_max
+    if abs(u_eq) <= tau_max:                                   # (24)
+        u, saturated = u_eq, False
+    else:
+        u, saturated = math.copysign(tau_max, u_eq), True
+    return BlockControlOutput(u, u_eq, z1, z2, x2d, x1_next, saturated)

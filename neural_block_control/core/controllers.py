@@ -1,0 +1,173 @@
+"""Per-joint controllers behind one interface, so the in-process runner, the ROS node and the
+comparisons treat the neural block controller and the PID baseline alike.
+
+A controller sees only its own joint: position q (rad), measured velocity (rad/s, may be
+ignored) and the reference preview x_d(k), x_d(k+1), x_d(k+2). Bad input (a non-finite
+sample) is refused: the controller keeps its state, returns zero effort flagged `refused`, and
+counts it, so no wrong torque is produced silently.
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Sequence
+
+from neural_block_control.core.block_control import BlockGains, block_control
+from neural_block_control.core.identifier import IdentifierSettings, RHONNIdentifier
+from neural_block_control.core.velocity import VelocityEstimator
+
+
+@dataclass
+class JointCommand:
+    """One sample's output: the effort and the internal signals the paper plots, as a tuple
+    in the order of the controller's `signal_names` (empty when refused)."""
+
+    effort: float
+    saturated: bool = False
+    refused: bool = False
+    signals: tuple[float, ...] = ()
+
+    def signal_dict(self, names: Sequence[str]) -> dict[str, float]:
+        return dict(zip(names, self.signals))
+
+
+class JointController(ABC):
+    """A decentralized controller of one joint."""
+
+    kind: str = ""
+    #: names of the scalar signals in JointCommand.signals, in a fixed order (for topics, CSV)
+    signal_names: tuple[str, ...] = ()
+
+    def __init__(self, joint: str, tau_max: float) -> None:
+        if not (math.isfinite(tau_max) and tau_max > 0.0):
+            raise ValueError(f"tau_max: {tau_max!r} must be a finite number > 0")
+        self.joint = joint
+        self.tau_max = tau_max
+        self.refused = 0
+
+    @abstractmethod
+    def reset(self, q0: float, dq0: float) -> None:
+        """Start at the plant's initial state."""
+
+    @abstractmethod
+    def _step(self, q: float, dq_measured: float, preview: Sequence[float]) -> JointCommand:
+        """The control law proper, on validated input."""
+
+    @property
+    def uses_measured_velocity(self) -> bool:
+        """Whether dq_measured enters the law (else it may be NaN: not measured)."""
+        return False
+
+    def step(self, q: float, dq_measured: float, preview: Sequence[float]) -> JointCommand:
+        """u(k) for this joint; refuses (zero effort, counted) a non-finite or short sample."""
+        # one finiteness test for the sample: NaN and inf propagate through the sum
+        if (len(preview) < 3 or not math.isfinite(q + preview[0] + preview[1] + preview[2])
+                or (self.uses_measured_velocity and not math.isfinite(dq_measured))):
+            self.refused += 1
+            return JointCommand(effort=0.0, refused=True)
+        command = self._step(q, dq_measured, preview)
+        if not math.isfinite(command.effort):
+            self.refused += 1
+            return JointCommand(effort=0.0, refused=True)
+        return command
+
+
+class NeuralBlockController(JointController):
+    """RHONN identifier (18) trained by EKF (4)-(6), block control (19)-(25)."""
+
+    kind = "neural"
+
+    def __init__(self, joint: str, identifier: IdentifierSettings, gains: BlockGains,
+                 velocity: VelocityEstimator) -> None:
+        super().__init__(joint, gains.tau_max)
+        self.identifier = RHONNIdentifier(identifier)
+        self.gains = gains
+        self.velocity = velocity
+        self.signal_names = (
+            "x1", "x2", "identification_error", "velocity_identification_error",
+            "z1", "z2", "x2d", "u_eq", "chi2",
+            *(f"w1_{i}" for i in range(len(self.identifier.z1))),
+            *(f"w2_{i}" for i in range(len(self.identifier.z2))),
+        )
+
+    @property
+    def uses_measured_velocity(self) -> bool:
+        return self.velocity.source == "measured"
+
+    def reset(self, q0: float, dq0: float) -> None:
+        self.velocity.reset(q0)
+        chi2 = dq0 if self.uses_measured_velocity and math.isfinite(dq0) else 0.0
+        self.identifier.reset(q0, chi2)
+
+    def _step(self, q: float, dq_measured: float, preview: Sequence[float]) -> JointCommand:
+        ident = self.identifier
+        chi2 = self.velocity(q, dq_measured)
+        x1, x2 = ident.x1, ident.x2                         # predictions made at k-1
+        e1, e2 = ident.train(q, chi2)                       # (4)-(6)
+        regressors = ident.regressors(q, chi2)
+        out = block_control(ident, self.gains, q, chi2, preview[0], preview[1], preview[2], regressors)
+        if not math.isfinite(out.u_eq):
+            return JointCommand(effort=math.nan)
+        ident.predict(q, chi2, out.u, regressors[1:])       # (18) for k+1
+        signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.w1, *ident.w2)
+        return JointCommand(effort=out.u, saturated=out.saturated, signals=signals)
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Parallel PID on the position error; derivative through a first-order filter of time
+    constant `derivative_filter` (s); anti-windup by back-calculation with time constant
+    `antiwindup_time` (s), so the integrator unwinds while the output is saturated."""
+
+    kp: float
+    ki: float
+    kd: float
+    derivative_filter: float
+    antiwindup_time: float
+    tau_max: float
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd", "derivative_filter"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name}: {value!r} must be a finite number >= 0")
+        for name in ("antiwindup_time", "tau_max"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name}: {value!r} must be a finite number > 0")
+
+
+class PIDController(JointController):
+    """The decentralized baseline a ros2_control pid_controller user would run."""
+
+    kind = "pid"
+    signal_names = ("error", "error_derivative", "integral", "u_unsaturated")
+
+    def __init__(self, joint: str, gains: PIDGains, sample_time: float) -> None:
+        super().__init__(joint, gains.tau_max)
+        if not (math.isfinite(sample_time) and sample_time > 0.0):
+            raise ValueError(f"sample_time: {sample_time!r} must be a finite number > 0")
+        self.gains = gains
+        self.T = sample_time
+        self._alpha = sample_time / (gains.derivative_filter + sample_time)
+        self.reset(0.0, 0.0)
+
+    def reset(self, q0: float, dq0: float) -> None:
+        self._integral = 0.0
+        self._derivative = 0.0
+        self._previous_error: float | None = None
+
+    def _step(self, q: float, dq_measured: float, preview: Sequence[float]) -> JointCommand:
+        g, T = self.gains, self.T
+        error = preview[0] - q
+        previous = error if self._previous_error is None else self._previous_error
+        self._previous_error = error
+        self._derivative += self._alpha * ((error - previous) / T - self._derivative)
+        u_unsat = g.kp * error + g.ki * self._integral + g.kd * self._derivative
+        u = min(max(u_unsat, -g.tau_max), g.tau_max)
+        # back-calculation: the integrator tracks what the actuator can deliver
+        if g.ki > 0.0:
+            self._integral += T * (error + (u - u_unsat) / (g.ki * g.antiwindup_time))
+        signals = (error, self._derivative, self._integral, u_unsat)
+        return JointCommand(effort=u, saturated=u != u_unsat, signals=signals)

@@ -1,0 +1,212 @@
+"""Desired joint trajectories x_d(t). Each gives position, velocity and acceleration at any
+time, so a controller can preview x_d(k+1), x_d(k+2) (design §2) and the computed-torque
+baseline gets its feedforward.
+
+The paper's trajectory, section V.C, with the cube on kT (design §2: read literally, e^{d k T^3}
+keeps the arm still for 20 s):
+
+    x_d(t) = (1 - e^{d t^3}) (b + c sin(w t)),   t = kT
+"""
+from __future__ import annotations
+
+import csv
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+
+class Reference(ABC):
+    """x_d(t) and its first two derivatives."""
+
+    @abstractmethod
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        """(position rad, velocity rad/s, acceleration rad/s^2) at time t >= 0."""
+
+    def position(self, t: float) -> float:
+        return self.evaluate(t)[0]
+
+    def preview(self, t: float, sample_time: float, n: int = 3) -> list[float]:
+        """Positions at t, t+T, ..., t+(n-1)T: what the block controller needs (n = 3)."""
+        return [self.position(t + i * sample_time) for i in range(n)]
+
+
+@dataclass(frozen=True)
+class PaperReference(Reference):
+    """Section V.C: x_d = (1 - e^{d t^3})(b + c sin(omega t)); d < 0 for a smooth rise."""
+
+    b: float
+    c: float
+    d: float
+    omega: float
+
+    def __post_init__(self) -> None:
+        if not self.d < 0.0:
+            raise ValueError(f"d: {self.d!r} must be < 0 (the envelope 1 - e^(d t^3) must rise)")
+
+    def position(self, t: float) -> float:
+        g = 1.0 - math.exp(self.d * t * t * t)
+        return g * (self.b + self.c * math.sin(self.omega * t))
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        d, w = self.d, self.omega
+        e = math.exp(d * t ** 3)
+        g, g1, g2 = 1.0 - e, -3.0 * d * t * t * e, -(6.0 * d * t + 9.0 * d * d * t ** 4) * e
+        s, c = math.sin(w * t), math.cos(w * t)
+        h, h1, h2 = self.b + self.c * s, self.c * w * c, -self.c * w * w * s
+        return g * h, g1 * h + g * h1, g2 * h + 2.0 * g1 * h1 + g * h2
+
+
+@dataclass(frozen=True)
+class ConstantReference(Reference):
+    value: float
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        return self.value, 0.0, 0.0
+
+
+@dataclass(frozen=True)
+class SmoothStepReference(Reference):
+    """From `initial` to `final` between `start` and `start + duration` with a quintic
+    (zero velocity and acceleration at both ends)."""
+
+    initial: float
+    final: float
+    start: float
+    duration: float
+
+    def __post_init__(self) -> None:
+        if not self.duration > 0.0:
+            raise ValueError(f"duration: {self.duration!r} must be > 0")
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        s = min(max((t - self.start) / self.duration, 0.0), 1.0)
+        span = self.final - self.initial
+        p = 10 * s**3 - 15 * s**4 + 6 * s**5
+        if s <= 0.0 or s >= 1.0:
+            return self.initial + span * p, 0.0, 0.0
+        dp = (30 * s**2 - 60 * s**3 + 30 * s**4) / self.duration
+        ddp = (60 * s - 180 * s**2 + 120 * s**3) / self.duration**2
+        return self.initial + span * p, span * dp, span * ddp
+
+
+@dataclass(frozen=True)
+class SinusoidReference(Reference):
+    """offset + amplitude sin(omega t + phase)."""
+
+    offset: float
+    amplitude: float
+    omega: float
+    phase: float = 0.0
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        a, w = self.amplitude, self.omega
+        arg = w * t + self.phase
+        return (self.offset + a * math.sin(arg), a * w * math.cos(arg), -a * w * w * math.sin(arg))
+
+
+@dataclass(frozen=True)
+class ChirpReference(Reference):
+    """offset + amplitude sin(phi(t)), frequency sweeping linearly from omega0 to omega1
+    (rad/s) over `duration` seconds, then held: for identification and bandwidth tests."""
+
+    offset: float
+    amplitude: float
+    omega0: float
+    omega1: float
+    duration: float
+
+    def __post_init__(self) -> None:
+        if not self.duration > 0.0:
+            raise ValueError(f"duration: {self.duration!r} must be > 0")
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        rate = (self.omega1 - self.omega0) / self.duration
+        if t <= self.duration:
+            phi, w, dw = self.omega0 * t + 0.5 * rate * t * t, self.omega0 + rate * t, rate
+        else:
+            T = self.duration
+            phi = self.omega0 * T + 0.5 * rate * T * T + self.omega1 * (t - T)
+            w, dw = self.omega1, 0.0
+        a = self.amplitude
+        return (self.offset + a * math.sin(phi), a * w * math.cos(phi),
+                a * (dw * math.cos(phi) - w * w * math.sin(phi)))
+
+
+class TableReference(Reference):
+    """A sampled trajectory (time, position) from a CSV file, interpolated linearly; velocity
+    and acceleration by finite differences of the interpolant. Held at the ends."""
+
+    def __init__(self, times: np.ndarray, positions: np.ndarray) -> None:
+        times = np.asarray(times, dtype=float)
+        positions = np.asarray(positions, dtype=float)
+        if times.ndim != 1 or times.shape != positions.shape or times.size < 2:
+            raise ValueError("table reference: needs at least two (time, position) rows")
+        if not np.all(np.isfinite(times)) or not np.all(np.isfinite(positions)):
+            raise ValueError("table reference: every time and position must be finite")
+        if not np.all(np.diff(times) > 0.0):
+            raise ValueError("table reference: times must increase strictly")
+        self.times, self.positions = times, positions
+        self._h = float(np.min(np.diff(times))) / 2.0
+
+    @classmethod
+    def from_csv(cls, path: str | Path, column: str | None = None) -> "TableReference":
+        """CSV with a header; first column time (s), then `column` (or the second) in rad."""
+        with open(path, newline="") as handle:
+            rows = list(csv.reader(handle))
+        if len(rows) < 3:
+            raise ValueError(f"table reference {path}: needs a header and two rows at least")
+        header = [h.strip() for h in rows[0]]
+        index = 1 if column is None else header.index(column) if column in header else -1
+        if index < 1:
+            raise ValueError(f"table reference {path}: no column {column!r} in {header}")
+        data = np.array([[float(r[0]), float(r[index])] for r in rows[1:] if r], dtype=float)
+        return cls(data[:, 0], data[:, 1])
+
+    def position(self, t: float) -> float:
+        return float(np.interp(t, self.times, self.positions))
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        h = self._h
+        p0, pm, pp = self.position(t), self.position(t - h), self.position(t + h)
+        return p0, (pp - pm) / (2 * h), (pp - 2 * p0 + pm) / (h * h)
+
+
+REFERENCE_TYPES = ("paper", "constant", "smooth_step", "sinusoid", "chirp", "table")
+
+
+def make_reference(params: Mapping[str, Any], base_dir: Path | None = None) -> Reference:
+    """Build a reference from a node's parameters (`type` plus that type's keys)."""
+    kind = params.get("type", "paper")
+
+    def need(key: str) -> float:
+        if key not in params:
+            raise ValueError(f"reference type {kind!r} needs parameter {key!r}")
+        value = params[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"reference parameter {key}: {value!r} must be a finite number")
+        return float(value)
+
+    if kind == "paper":
+        return PaperReference(need("b"), need("c"), need("d"), need("omega"))
+    if kind == "constant":
+        return ConstantReference(need("value"))
+    if kind == "smooth_step":
+        return SmoothStepReference(need("initial"), need("final"), need("start"), need("duration"))
+    if kind == "sinusoid":
+        return SinusoidReference(need("offset"), need("amplitude"), need("omega"),
+                                 float(params.get("phase", 0.0)))
+    if kind == "chirp":
+        return ChirpReference(need("offset"), need("amplitude"), need("omega0"),
+                              need("omega1"), need("duration"))
+    if kind == "table":
+        path = Path(str(params.get("file", "")))
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        if not path.is_file():
+            raise ValueError(f"reference parameter file: {str(path)!r} is not a readable file")
+        return TableReference.from_csv(path, params.get("column") or None)
+    raise ValueError(f"reference parameter type: {kind!r} is not one of {', '.join(REFERENCE_TYPES)}")

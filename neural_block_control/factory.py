@@ -1,0 +1,119 @@
+"""From validated parameters (parameters.py) to the core objects. Shared by the ROS nodes and
+the in-process runner so both build exactly the same controller from the same YAML."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+from neural_block_control.config import package_share
+from neural_block_control.core.block_control import BlockGains
+from neural_block_control.core.computed_torque import ComputedTorqueController
+from neural_block_control.core.controllers import (JointController, NeuralBlockController,
+                                                   PIDController, PIDGains)
+from neural_block_control.core.ekf import EKFSettings
+from neural_block_control.core.identifier import IdentifierSettings
+from neural_block_control.core.references import Reference, make_reference
+from neural_block_control.core.regressor import Regressor
+from neural_block_control.core.velocity import VelocityEstimator
+from neural_block_control.parameters import robot_keys, validate
+from sim_plant.params import ArmParams
+from sim_plant.plant import ArmPlant
+
+
+def _weights(values: list[float], n: int, name: str) -> tuple[float, ...]:
+    if len(values) == 1:
+        return tuple(values * n)
+    if len(values) != n:
+        raise ValueError(f"parameter {name}: {values} has {len(values)} entries; the regressor has {n} "
+                         "(give one value for all, or one per term)")
+    return tuple(values)
+
+
+def _settings(p: Mapping[str, Any], node: str) -> tuple[IdentifierSettings, BlockGains]:
+    try:
+        n1 = len(Regressor.parse(p["block1_terms"], block=1))
+        n2 = len(Regressor.parse(p["block2_terms"], block=2))
+        ekf = [EKFSettings(p[f"ekf{b}.p0"], p[f"ekf{b}.q"], p[f"ekf{b}.r"], p[f"ekf{b}.eta"]) for b in (1, 2)]
+        ident = IdentifierSettings(
+            w1_prime=p["w1_prime"], w2_prime=p["w2_prime"], ekf1=ekf[0], ekf2=ekf[1],
+            activation=p["activation"], beta=p["beta"],
+            block1_terms=tuple(p["block1_terms"]), block2_terms=tuple(p["block2_terms"]),
+            w1_initial=_weights(p["w1_initial"], n1, "w1_initial"),
+            w2_initial=_weights(p["w2_initial"], n2, "w2_initial"),
+        )
+        gains = BlockGains(k1=p["k1"], k2=p["k2"], tau_max=p["tau_max"])
+    except ValueError as error:
+        raise ValueError(f"{node}: {error}") from None
+    return ident, gains
+
+
+def joint_controller(p: Mapping[str, Any], node: str = "joint_controller") -> JointController:
+    """A validated joint_controller parameter set to its controller."""
+    if not p["joint"]:
+        raise ValueError(f"{node}: parameter joint is empty; it must name the joint to control")
+    if p["controller_type"] == "pid":
+        gains = PIDGains(kp=p["pid.kp"], ki=p["pid.ki"], kd=p["pid.kd"],
+                         derivative_filter=p["pid.derivative_filter"],
+                         antiwindup_time=p["pid.antiwindup_time"], tau_max=p["tau_max"])
+        return PIDController(p["joint"], gains, p["sample_time"])
+    ident, gains = _settings(p, node)
+    velocity = VelocityEstimator(p["velocity_source"], p["sample_time"])
+    return NeuralBlockController(p["joint"], ident, gains, velocity)
+
+
+def reference(p: Mapping[str, Any], node: str = "reference_generator") -> Reference:
+    try:
+        return make_reference(p, base_dir=package_share())
+    except ValueError as error:
+        raise ValueError(f"{node}: {error}") from None
+
+
+def arm(p: Mapping[str, Any], node: str = "plant_sim") -> ArmParams:
+    try:
+        return ArmParams.from_parameters(p)
+    except ValueError as error:
+        raise ValueError(f"{node}: {error}") from None
+
+
+def plant(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[ArmParams, ArmPlant]:
+    """The simulated arm from validated plant_sim parameters (robot table included)."""
+    params = arm(p, node)
+    try:
+        sim = ArmPlant(params, sample_time=p["sample_time"], substeps=p["substeps"],
+                       payload_mass=p["payload_mass"], friction_scale=p["friction_scale"],
+                       coulomb_model=p["coulomb_model"], coulomb_velocity=p["coulomb_velocity"],
+                       quantize=p["quantize_encoders"], dynamics=p["dynamics"])
+        sim.reset(p["initial_positions"], p["initial_velocities"])
+    except ValueError as error:
+        raise ValueError(f"{node}: {error}") from None
+    return params, sim
+
+
+def computed_torque(p: Mapping[str, Any], nominal: ArmParams) -> ComputedTorqueController:
+    """The centralized baseline on the nominal model (no payload, nominal friction)."""
+    from sim_plant.model import ArmModel
+
+    n = len(nominal.joints)
+    for key in ("kp", "kd", "tau_max"):
+        if len(p[key]) != n:
+            raise ValueError(f"computed_torque_controller: parameter {key}: {p[key]} needs {n} entries")
+    model = ArmModel.from_params(nominal)
+    fv = [link.viscous_friction for link in nominal.links] if p["friction_compensation"] else [0.0] * n
+    fc = [link.coulomb_friction for link in nominal.links] if p["friction_compensation"] else [0.0] * n
+    return ComputedTorqueController(model, kp=p["kp"], kd=p["kd"], tau_max=p["tau_max"],
+                                    viscous=fv, coulomb=fc, coulomb_velocity=p["coulomb_velocity"],
+                                    velocity_source=p["velocity_source"], sample_time=p["sample_time"])
+
+
+def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[str, Any]:
+    joints = values.get("joints", ["shoulder", "elbow"])
+    if not isinstance(joints, (list, tuple)):
+        joints = []
+    return validate("plant_sim", values, node=node, extra_keys=robot_keys(joints))
+
+
+def urdf_path(name: str) -> Path:
+    path = package_share() / "urdf" / name
+    if not path.is_file():
+        raise ValueError(f"urdf_file: {name!r} is not in {path.parent}")
+    return path

@@ -1,0 +1,228 @@
+"""Declared parameters of every node, in one place.
+
+The ROS nodes declare these (with descriptions and ranges as ParameterDescriptors) and the
+in-process runner validates the same YAML files against them, so a value that a node would
+reject is rejected by `nbc simulate` too, with the same message. Values come only from the
+parameter files in config/ (ROS parameter-file form) and explicit overrides.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
+
+from neural_block_control.core.activation import ACTIVATIONS
+from neural_block_control.core.references import REFERENCE_TYPES
+from neural_block_control.core.velocity import VELOCITY_SOURCES
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter: type is one of float, int, bool, str, 'float[]', 'str[]'."""
+
+    name: str
+    default: Any
+    type: Any
+    description: str
+    low: float = -INF          # inclusive bounds for numbers (and for every array entry)
+    high: float = INF
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+    open_low: bool = False     # the lower bound excluded (e.g. > 0)
+
+    def check(self, value: Any) -> Any:
+        """Return the value converted to the declared type, or raise ValueError naming it."""
+        kind = self.type
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise self._error(value, "true or false")
+            return value
+        if kind is str:
+            if not isinstance(value, str):
+                raise self._error(value, "a string")
+            if self.choices and value not in self.choices:
+                raise self._error(value, "one of " + ", ".join(self.choices))
+            return value
+        if kind == "str[]":
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                raise self._error(value, "a list of strings")
+            return list(value)
+        if kind == "float[]":
+            if not isinstance(value, (list, tuple)) or len(value) == 0:
+                raise self._error(value, "a non-empty list of numbers")
+            return [self._number(v, float) for v in value]
+        return self._number(value, kind)
+
+    def _number(self, value: Any, kind: Any) -> Any:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self._error(value, "a number" if kind is float else "an integer")
+        if kind is int and not float(value).is_integer():
+            raise self._error(value, "an integer")
+        number = kind(value)
+        if not math.isfinite(number):
+            raise self._error(value, "a finite number")
+        low_ok = number > self.low if self.open_low else number >= self.low
+        if not low_ok or number > self.high:
+            raise self._error(value, self.range_text())
+        return number
+
+    def range_text(self) -> str:
+        low = "" if self.low == -INF else f"{'>' if self.open_low else '>='} {self.low:g}"
+        high = "" if self.high == INF else f"<= {self.high:g}"
+        return " and ".join(p for p in (low, high) if p) or "any finite number"
+
+    def _error(self, value: Any, allowed: str) -> ValueError:
+        return ValueError(f"parameter {self.name}: {value!r} is not allowed; it must be {allowed}")
+
+
+def _ekf(block: int, p0: float, q: float, r: float) -> list[Param]:
+    what = "position (x1)" if block == 1 else "velocity (x2)"
+    return [
+        Param(f"ekf{block}.p0", p0, float, f"EKF of block {block}, {what}: P(0) = p0 I", 0.0, open_low=True),
+        Param(f"ekf{block}.q", q, float, f"EKF of block {block}: weight random-walk covariance Q = q I, added to P (4)", 0.0, open_low=True),
+        Param(f"ekf{block}.r", r, float, f"EKF of block {block}: innovation covariance R, in M (5)", 0.0, open_low=True),
+        Param(f"ekf{block}.eta", 1.0, float, f"EKF of block {block}: learning rate eta in (0, 1], (4)", 0.0, 1.0, open_low=True),
+    ]
+
+
+QOS = [
+    Param("qos.reliability", "reliable", str, "QoS of the state and command topics", choices=("reliable", "best_effort")),
+    Param("qos.depth", 10, int, "QoS history depth of the state and command topics", 1, 1000),
+]
+
+JOINT_CONTROLLER: tuple[Param, ...] = (
+    Param("joint", "", str, "the joint this controller drives (a name from the URDF)", read_only=True),
+    Param("controller_type", "neural", str, "control law", choices=("neural", "pid"), read_only=True),
+    Param("sample_time", 0.0025, float, "control period T (s)", 0.0, 1.0, open_low=True, read_only=True),
+    Param("tau_max", 1.0, float, "torque bound tau_max (N m), eq. (24)", 0.0, open_low=True),
+    Param("velocity_source", "measured", str, "chi2: the measured velocity or the backward difference of the position", choices=VELOCITY_SOURCES),
+    Param("activation", "logistic", str, "activation S(.) of the RHONN", choices=ACTIVATIONS),
+    Param("beta", 1.0, float, "slope of S(.)", 0.0, open_low=True),
+    Param("block1_terms", ["S(chi1)"], "str[]", "regressor of x1, eq. (18) by default (high-order terms of (3) allowed)"),
+    Param("block2_terms", ["S(chi1)", "S(chi2)"], "str[]", "regressor of x2, eq. (18) by default"),
+    Param("w1_prime", 0.0025, float, "fixed controllability weight w1' of block 1 (non-zero)"),
+    Param("w2_prime", 0.001, float, "fixed controllability weight w2' of block 2 (non-zero)"),
+    Param("w1_initial", [0.0], "float[]", "initial adjustable weights of block 1 (one value: all)"),
+    Param("w2_initial", [0.0], "float[]", "initial adjustable weights of block 2 (one value: all)"),
+    *_ekf(1, 1.0e3, 1.0e-2, 1.0e-6),
+    *_ekf(2, 1.0e3, 1.0e-3, 1.0e-2),
+    Param("k1", 0.5, float, "block 1 pole, |k1| < 1, eq. (20)", -1.0, 1.0, open_low=True),
+    Param("k2", 0.5, float, "block 2 pole, |k2| < 1, eq. (23); 0 gives (25)", -1.0, 1.0, open_low=True),
+    Param("pid.kp", 0.0, float, "PID proportional gain (N m/rad)", 0.0),
+    Param("pid.ki", 0.0, float, "PID integral gain (N m/(rad s))", 0.0),
+    Param("pid.kd", 0.0, float, "PID derivative gain (N m s/rad)", 0.0),
+    Param("pid.derivative_filter", 0.002, float, "PID derivative filter time constant (s)", 0.0),
+    Param("pid.antiwindup_time", 0.05, float, "PID back-calculation anti-windup time constant (s)", 0.0, open_low=True),
+    Param("state_topic", "", str, "JointState input; empty: /<joint>/state"),
+    Param("reference_topic", "", str, "JointTrajectory preview input; empty: /<joint>/reference"),
+    Param("command_topic", "", str, "JointState effort output; empty: /<joint>/effort_command"),
+    Param("signals_topic", "", str, "internal signals output; empty: /<joint>/controller_signals"),
+    *QOS,
+)
+
+COMPUTED_TORQUE: tuple[Param, ...] = (
+    Param("joints", ["shoulder", "elbow"], "str[]", "joints, in the URDF order", read_only=True),
+    Param("sample_time", 0.0025, float, "control period T (s)", 0.0, 1.0, open_low=True, read_only=True),
+    Param("kp", [400.0, 400.0], "float[]", "outer-loop stiffness per joint (1/s^2)", 0.0),
+    Param("kd", [40.0, 40.0], "float[]", "outer-loop damping per joint (1/s)", 0.0),
+    Param("velocity_source", "measured", str, "joint velocities: measured or backward difference of the positions", choices=VELOCITY_SOURCES),
+    Param("friction_compensation", True, bool, "add the nominal viscous and Coulomb friction"),
+    Param("coulomb_velocity", 0.01, float, "smoothing width of the Coulomb compensation (rad/s)", 0.0, open_low=True),
+    Param("tau_max", [150.0, 15.0], "float[]", "torque bound per joint (N m)", 0.0, open_low=True),
+    Param("urdf_file", "itl_2dof.urdf", str, "the nominal model, in urdf/"),
+    *QOS,
+)
+
+REFERENCE_GENERATOR: tuple[Param, ...] = (
+    Param("joint", "", str, "the joint this reference is for", read_only=True),
+    Param("sample_time", 0.0025, float, "sample time T of the preview points (s)", 0.0, 1.0, open_low=True, read_only=True),
+    Param("preview_points", 3, int, "points per message: x_d at k, k+1, ... (>= 3 for the block controller)", 3, 1000),
+    Param("type", "paper", str, "trajectory kind", choices=REFERENCE_TYPES),
+    Param("b", 0.0, float, "paper: offset amplitude b (rad)"),
+    Param("c", 0.0, float, "paper: sinusoid amplitude c (rad)"),
+    Param("d", -1.0, float, "paper: envelope rate d (< 0, 1/s^3)", high=0.0),
+    Param("omega", 1.0, float, "paper/sinusoid: frequency (rad/s)"),
+    Param("value", 0.0, float, "constant: position (rad)"),
+    Param("initial", 0.0, float, "smooth_step: start position (rad)"),
+    Param("final", 0.0, float, "smooth_step: end position (rad)"),
+    Param("start", 0.0, float, "smooth_step: start time (s)", 0.0),
+    Param("duration", 1.0, float, "smooth_step/chirp: duration (s)", 0.0, open_low=True),
+    Param("offset", 0.0, float, "sinusoid/chirp: offset (rad)"),
+    Param("amplitude", 0.0, float, "sinusoid/chirp: amplitude (rad)"),
+    Param("phase", 0.0, float, "sinusoid: phase (rad)"),
+    Param("omega0", 1.0, float, "chirp: start frequency (rad/s)"),
+    Param("omega1", 10.0, float, "chirp: end frequency (rad/s)"),
+    Param("file", "", str, "table: CSV file (time, position...)"),
+    Param("column", "", str, "table: column name (empty: the second)"),
+    Param("topic", "", str, "output topic; empty: /<joint>/reference"),
+)
+
+PLANT_SIM: tuple[Param, ...] = (
+    Param("robot_name", "itl_2dof", str, "robot name"),
+    Param("urdf_file", "itl_2dof.urdf", str, "URDF in urdf/, generated from the parameter table"),
+    Param("joints", ["shoulder", "elbow"], "str[]", "joint names, from the URDF", read_only=True),
+    Param("gravity", 9.81, float, "gravity (m/s^2)", 0.0),
+    Param("sample_time", 0.0025, float, "sample time T (s): torque held over T (zero-order hold)", 0.0, 1.0, open_low=True, read_only=True),
+    Param("substeps", 10, int, "integration sub-steps per sample", 1, 1000),
+    Param("duration", 20.0, float, "experiment length (s); 0 runs until stopped", 0.0),
+    Param("initial_positions", [0.0, 0.0], "float[]", "q(0) (rad)"),
+    Param("initial_velocities", [0.0, 0.0], "float[]", "dq(0) (rad/s)"),
+    Param("payload_mass", 0.0, float, "extra point mass at the tip of the last link (kg)", 0.0),
+    Param("friction_scale", 1.0, float, "scale of viscous and Coulomb friction", 0.0),
+    Param("coulomb_model", "tanh", str, "Coulomb friction treatment", choices=("tanh", "karnopp")),
+    Param("coulomb_velocity", 0.01, float, "Coulomb smoothing / stiction band (rad/s)", 0.0, open_low=True),
+    Param("quantize_encoders", False, bool, "quantize measured positions to the encoder counts"),
+    Param("dynamics", "pinocchio", str, "forward dynamics", choices=("pinocchio", "closed_form")),
+    Param("mode", "lockstep", str, "loop: lockstep (wait for every command) or realtime (wall clock)", choices=("lockstep", "realtime"), read_only=True),
+    Param("watchdog_periods", 4, int, "realtime: zero torque after this many periods without a command", 1, 100000),
+    Param("command_timeout", 2.0, float, "lockstep: seconds to wait for the commands of a step before giving up", 0.0, open_low=True),
+    Param("publish_velocity", True, bool, "include the measured velocity in each joint's state"),
+    *QOS,
+)
+
+RUNNER: tuple[Param, ...] = (
+    Param("name", "paper", str, "experiment name written to metrics.json"),
+    Param("robot", "itl_2dof", str, "robot parameter file in config/robots/"),
+    Param("metrics_from", 0.5, float, "errors count from this time on (s)", 0.0),
+)
+
+SCHEMAS: dict[str, tuple[Param, ...]] = {
+    "joint_controller": JOINT_CONTROLLER,
+    "computed_torque_controller": COMPUTED_TORQUE,
+    "reference_generator": REFERENCE_GENERATOR,
+    "plant_sim": PLANT_SIM,
+    "nbc": RUNNER,
+}
+
+#: robot-table keys, validated by sim_plant.params.ArmParams (one group per joint)
+LINK_KEYS = ("mass", "length", "com", "inertia", "viscous_friction", "coulomb_friction",
+             "effort_limit", "encoder_counts")
+
+
+def validate(kind: str, values: Mapping[str, Any], *, node: str = "",
+             extra_keys: Iterable[str] = ()) -> dict[str, Any]:
+    """Defaults filled in, every value checked; an unknown key is an error naming the node."""
+    schema = {p.name: p for p in SCHEMAS[kind]}
+    allowed_extra = set(extra_keys)
+    where = f"{node or kind}: "
+    result = {name: p.default for name, p in schema.items()}
+    for key, value in values.items():
+        if key in schema:
+            try:
+                result[key] = schema[key].check(value)
+            except ValueError as error:
+                raise ValueError(where + str(error)) from None
+        elif key in allowed_extra or key == "use_sim_time":
+            result[key] = value
+        else:
+            raise ValueError(
+                f"{where}unknown parameter {key!r}; declared parameters are: "
+                + ", ".join(sorted(schema))
+            )
+    return result
+
+
+def robot_keys(joints: Iterable[str]) -> list[str]:
+    return [f"{joint}.{key}" for joint in joints for key in LINK_KEYS]
