@@ -208,7 +208,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     if exp.controller == "computed_torque":
         ct = factory.computed_torque(exp.computed_torque, arm)  # type: ignore[arg-type]
         ct.reset(q0)
-        step = _centralized_step(ct, refs, rows)
+        step = _centralized_step(ct, refs, T, rows)
     else:
         controllers = [factory.joint_controller(exp.controllers[j], controller_node(j)) for j in joints]
         for i, c in enumerate(controllers):
@@ -220,7 +220,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     for k in range(N):
         q = plant.measured_position()
         dq = plant.dq if publish_velocity else unmeasured
-        tau = step(k * T, q, dq)
+        tau = step(k, q, dq)
         rows["position"].append(q)
         rows["velocity"].append(dq)
         rows["effort"].append(tau)
@@ -236,8 +236,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
         names = signal_names[i]
         table = np.full((N, len(names)), np.nan)
         for k, values in enumerate(signal_rows[i]):
-            if values:
-                table[k] = values
+            table[k] = values
         signals[joint] = {name: table[:, c] for c, name in enumerate(names)}
     log = RunLog(joints, T, np.arange(N) * T, signals=signals, **arrays)
     limits = {j: link.effort_limit for j, link in zip(joints, arm.links)}
@@ -253,10 +252,10 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
     pairs = list(zip(controllers, refs, signal_rows))
     reference, saturated, refused = rows["reference"], rows["saturated"], rows["refused"]
 
-    def step(t: float, q: np.ndarray, dq: np.ndarray) -> list[float]:
+    def step(k: int, q: np.ndarray, dq: np.ndarray) -> list[float]:
         tau, xd, sat, ref = [], [], [], []
         for i, (c, r, sig) in enumerate(pairs):
-            preview = r.preview(t, T)
+            preview = r.preview(k, T)
             command = c.step(float(q[i]), float(dq[i]), preview)
             xd.append(preview[0])
             sat.append(command.saturated)
@@ -271,9 +270,9 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
     return step
 
 
-def _centralized_step(ct: Any, refs: list[Any], rows: dict[str, list[Any]]):
-    def step(t: float, q: np.ndarray, dq: np.ndarray) -> list[float]:
-        samples = [r.evaluate(t) for r in refs]
+def _centralized_step(ct: Any, refs: list[Any], T: float, rows: dict[str, list[Any]]):
+    def step(k: int, q: np.ndarray, dq: np.ndarray) -> list[float]:
+        samples = [r.evaluate(k * T) for r in refs]
         tau, saturated = ct.step(q, dq, samples)
         rows["reference"].append([s[0] for s in samples])
         rows["saturated"].append(saturated)

@@ -32,12 +32,16 @@ class JointCommand:
         return dict(zip(names, self.signals))
 
 
+#: signals every joint controller reports first, whatever its law (docs/ros_interface.md)
+COMMON_SIGNALS = ("reference", "position", "tracking_error", "effort", "saturated", "refused")
+
+
 class JointController(ABC):
     """A decentralized controller of one joint."""
 
     kind: str = ""
-    #: names of the scalar signals in JointCommand.signals, in a fixed order (for topics, CSV)
-    signal_names: tuple[str, ...] = ()
+    #: names of the law's own signals, in the order `_step` returns them
+    law_signals: tuple[str, ...] = ()
 
     def __init__(self, joint: str, tau_max: float) -> None:
         if not (math.isfinite(tau_max) and tau_max > 0.0):
@@ -45,6 +49,11 @@ class JointController(ABC):
         self.joint = joint
         self.tau_max = tau_max
         self.refused = 0
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """Names of JointCommand.signals: the common ones, then the law's."""
+        return COMMON_SIGNALS + self.law_signals
 
     @abstractmethod
     def reset(self, q0: float, dq0: float) -> None:
@@ -64,13 +73,21 @@ class JointController(ABC):
         # one finiteness test for the sample: NaN and inf propagate through the sum
         if (len(preview) < 3 or not math.isfinite(q + preview[0] + preview[1] + preview[2])
                 or (self.uses_measured_velocity and not math.isfinite(dq_measured))):
-            self.refused += 1
-            return JointCommand(effort=0.0, refused=True)
+            return self._refuse(q, preview)
         command = self._step(q, dq_measured, preview)
         if not math.isfinite(command.effort):
-            self.refused += 1
-            return JointCommand(effort=0.0, refused=True)
+            return self._refuse(q, preview)
+        xd = preview[0]
+        command.signals = (xd, q, xd - q, command.effort, float(command.saturated), 0.0,
+                           *command.signals)
         return command
+
+    def _refuse(self, q: float, preview: Sequence[float]) -> JointCommand:
+        """Zero effort, counted; the law's state is left as it was."""
+        self.refused += 1
+        xd = preview[0] if len(preview) else math.nan
+        signals = (xd, q, xd - q, 0.0, 0.0, 1.0) + (math.nan,) * len(self.law_signals)
+        return JointCommand(effort=0.0, refused=True, signals=signals)
 
 
 class NeuralBlockController(JointController):
@@ -84,7 +101,7 @@ class NeuralBlockController(JointController):
         self.identifier = RHONNIdentifier(identifier)
         self.gains = gains
         self.velocity = velocity
-        self.signal_names = (
+        self.law_signals = (
             "x1", "x2", "identification_error", "velocity_identification_error",
             "z1", "z2", "x2d", "u_eq", "chi2",
             *(f"w1_{i}" for i in range(len(self.identifier.z1))),
@@ -142,7 +159,7 @@ class PIDController(JointController):
     """The decentralized baseline a ros2_control pid_controller user would run."""
 
     kind = "pid"
-    signal_names = ("error", "error_derivative", "integral", "u_unsaturated")
+    law_signals = ("error", "error_derivative", "integral", "u_unsaturated")
 
     def __init__(self, joint: str, gains: PIDGains, sample_time: float) -> None:
         super().__init__(joint, gains.tau_max)

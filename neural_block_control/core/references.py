@@ -29,9 +29,11 @@ class Reference(ABC):
     def position(self, t: float) -> float:
         return self.evaluate(t)[0]
 
-    def preview(self, t: float, sample_time: float, n: int = 3) -> list[float]:
-        """Positions at t, t+T, ..., t+(n-1)T: what the block controller needs (n = 3)."""
-        return [self.position(t + i * sample_time) for i in range(n)]
+    def preview(self, k: int, sample_time: float, n: int = 3) -> list[float]:
+        """Positions at samples k, k+1, ..., k+n-1, i.e. at times (k+i) T: what the block
+        controller needs (n = 3). Times are formed from the sample index, so any window that
+        covers sample k gives bit-identical values (in-process and over ROS alike)."""
+        return [self.position((k + i) * sample_time) for i in range(n)]
 
 
 @dataclass(frozen=True)
