@@ -31,6 +31,7 @@ class Param:
     choices: tuple[str, ...] = ()
     read_only: bool = False
     open_low: bool = False     # the lower bound excluded (e.g. > 0)
+    open_high: bool = False    # the upper bound excluded (e.g. |k1| < 1)
 
     def check(self, value: Any) -> Any:
         """Return the value converted to the declared type, or raise ValueError naming it."""
@@ -64,13 +65,14 @@ class Param:
         if not math.isfinite(number):
             raise self._error(value, "a finite number")
         low_ok = number > self.low if self.open_low else number >= self.low
-        if not low_ok or number > self.high:
+        high_ok = number < self.high if self.open_high else number <= self.high
+        if not (low_ok and high_ok):
             raise self._error(value, self.range_text())
         return number
 
     def range_text(self) -> str:
         low = "" if self.low == -INF else f"{'>' if self.open_low else '>='} {self.low:g}"
-        high = "" if self.high == INF else f"<= {self.high:g}"
+        high = "" if self.high == INF else f"{'<' if self.open_high else '<='} {self.high:g}"
         return " and ".join(p for p in (low, high) if p) or "any finite number"
 
     def _error(self, value: Any, allowed: str) -> ValueError:
@@ -108,8 +110,8 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("w2_initial", [0.0], "float[]", "initial adjustable weights of block 2 (one value: all)"),
     *_ekf(1, 1.0e3, 1.0e-2, 1.0e-6),
     *_ekf(2, 1.0e3, 1.0e-3, 1.0e-2),
-    Param("k1", 0.5, float, "block 1 pole, |k1| < 1, eq. (20)", -1.0, 1.0, open_low=True),
-    Param("k2", 0.5, float, "block 2 pole, |k2| < 1, eq. (23); 0 gives (25)", -1.0, 1.0, open_low=True),
+    Param("k1", 0.5, float, "block 1 pole, |k1| < 1, eq. (20)", -1.0, 1.0, open_low=True, open_high=True),
+    Param("k2", 0.5, float, "block 2 pole, |k2| < 1, eq. (23); 0 gives (25)", -1.0, 1.0, open_low=True, open_high=True),
     Param("pid.kp", 0.0, float, "PID proportional gain (N m/rad)", 0.0),
     Param("pid.ki", 0.0, float, "PID integral gain (N m/(rad s))", 0.0),
     Param("pid.kd", 0.0, float, "PID derivative gain (N m s/rad)", 0.0),

@@ -1,0 +1,122 @@
+"""Parameter files, validation errors that name the key, and the nbc command line."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from neural_block_control import config as cfg
+from neural_block_control.experiment import compose
+from neural_block_control.parameters import validate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def nbc(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "neural_block_control", *args], capture_output=True,
+                          text=True, cwd=cwd or ROOT, timeout=300)
+
+
+def test_parameter_files_are_in_ros_form_and_flatten_like_rcl(tmp_path):
+    for path in (ROOT / "config").rglob("*.yaml"):
+        for node, values in cfg.read_parameter_file(path).items():
+            assert all(isinstance(k, str) for k in values), path
+    layer = cfg.read_parameter_file(ROOT / "config/controllers/neural.yaml")
+    assert layer["shoulder_controller"]["ekf1.q"] == pytest.approx(0.01)
+    merged = cfg.merge(layer, cfg.parse_overrides(["shoulder_controller.k1=0.25"]))
+    assert merged["shoulder_controller"]["k1"] == 0.25
+    assert cfg.for_node({"/**": {"sample_time": 0.001, "other": 1}, "x": {"k1": 0.1}}, "x",
+                        ["sample_time", "k1"]) == {"sample_time": 0.001, "k1": 0.1}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("node:\n  parameters: {a: 1}\n")
+    with pytest.raises(ValueError, match="no 'ros__parameters'"):
+        cfg.read_parameter_file(bad)
+
+
+def test_dumped_parameters_read_back_the_same():
+    exp = compose("paper", "neural")
+    text = cfg.dump(exp.params)
+    path = Path(ROOT / "results" / "_dump_test.yaml")
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(text)
+    try:
+        assert cfg.read_parameter_file(path) == exp.params
+    finally:
+        path.unlink()
+
+
+@pytest.mark.parametrize("key,value,message", [
+    ("k1", 1.0, "parameter k1: 1.0 is not allowed; it must be > -1 and < 1"),
+    ("beta", -2.0, "parameter beta: -2.0 is not allowed; it must be > 0"),
+    ("activation", "relu", "one of logistic, tanh"),
+    ("ekf1.q", "small", "must be a number"),
+    ("block1_terms", "S(chi1)", "a list of strings"),
+    ("velocity_source", "encoder", "one of measured, difference"),
+])
+def test_validation_names_the_node_key_value_and_what_is_allowed(key, value, message):
+    with pytest.raises(ValueError) as error:
+        validate("joint_controller", {key: value}, node="shoulder_controller")
+    assert str(error.value).startswith("shoulder_controller: ")
+    assert message in str(error.value)
+
+
+def test_k1_of_exactly_one_is_rejected_in_composition_and_by_the_law():
+    with pytest.raises(ValueError, match="shoulder_controller: parameter k1: 1.0"):
+        compose("paper", "neural", overrides=["shoulder_controller.k1=1.0"])
+    from neural_block_control.core.block_control import BlockGains
+    with pytest.raises(ValueError, match=r"\|k1\| < 1"):
+        BlockGains(k1=-1.0, k2=0.0, tau_max=1.0)
+
+
+@pytest.mark.parametrize("overrides,message", [
+    (["shoulder_controller.tau_max=200.0"], "exceeds the actuator limit 150.0"),
+    (["elbow_reference.sample_time=0.001"], "sample_time 0.001 differs from plant_sim's 0.0025"),
+    (["shoulder_controller.gain=3"], "unknown parameter 'gain'"),
+    (["wrist_controller.k1=0.1"], "unknown node(s) wrist_controller"),
+    (["plant_sim.shoulder.mass=-1"], "shoulder.mass"),
+    (["shoulder_controller.block1_terms=[S(chi2)]"], "block 1 may only use chi1"),
+    (["shoulder_controller.w1_initial=[0.1, 0.2]"], "w1_initial"),
+    (["shoulder_reference.type=square"], "square"),
+])
+def test_composition_errors_are_clear(overrides, message):
+    with pytest.raises(ValueError) as error:
+        compose("paper", "neural", overrides=overrides)
+    assert message in str(error.value)
+
+
+def test_cli_rejects_a_bad_option_before_anything_runs(tmp_path):
+    out = tmp_path / "never"
+    result = nbc("simulate", "--experiment", "paper", "--controller", "neural", "--out", str(out),
+                 "--set", "elbow_controller.k2=-3")
+    assert result.returncode == 2
+    assert "elbow_controller: parameter k2: -3 is not allowed" in result.stderr
+    assert not out.exists()
+    result = nbc("simulate", "--experiment", "nonesuch", "--out", str(out))
+    assert result.returncode == 2 and "--experiment 'nonesuch': no such file; known: paper" in result.stderr
+    result = nbc("simulate", "--set", "k1", "--out", str(out))
+    assert result.returncode == 2 and "expected node.parameter=value" in result.stderr
+
+
+def test_nbc_simulate_runs_the_paper_experiment_to_its_targets(tmp_path):
+    """The whole 20 s experiment, in process: design section 5 figures and the issue's targets."""
+    result = nbc("simulate", "--experiment", "paper", "--controller", "neural", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["mode"] == "in_process" and metrics["steps"] == 8000
+    assert metrics["sample_time_s"] == 0.0025 and metrics["sim_time_s"] == pytest.approx(20.0)
+    assert metrics["metrics_from_s"] == 0.5
+    sh, el = metrics["joints"]["shoulder"], metrics["joints"]["elbow"]
+    assert sh["rms_tracking_error_rad"] <= 2e-3 and el["rms_tracking_error_rad"] <= 5e-3
+    assert sh["peak_abs_effort_nm"] <= 150.0 and el["peak_abs_effort_nm"] <= 15.0
+    assert sh["saturated_fraction"] <= 0.01 and el["saturated_fraction"] <= 0.01
+    # identification errors bounded (Fig. 5): well below the tracking band
+    assert sh["max_abs_identification_error_rad"] < 1e-3 and el["max_abs_identification_error_rad"] < 5e-3
+    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "time" and "elbow_identification_error" in header and "shoulder_x1" in header
+    assert len((tmp_path / "trajectory.csv").read_text().splitlines()) == 8001
+    assert "shoulder" in result.stdout and "RMS track" in result.stdout
+    used = cfg.read_parameter_file(tmp_path / "parameters.yaml")
+    assert used["shoulder_controller"]["k1"] == compose("paper", "neural").controllers["shoulder"]["k1"]

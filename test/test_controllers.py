@@ -1,0 +1,79 @@
+"""Per-joint controllers: refusal of bad samples, the PID baseline, computed torque."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from neural_block_control import factory
+from neural_block_control.core.controllers import COMMON_SIGNALS, PIDController, PIDGains
+from neural_block_control.experiment import compose, controller_node
+
+T = 0.0025
+
+
+def _neural(joint: str = "shoulder"):
+    exp = compose("paper", "neural")
+    c = factory.joint_controller(exp.controllers[joint], controller_node(joint))
+    c.reset(0.0, 0.0)
+    return c
+
+
+@pytest.mark.parametrize("q,dq,preview", [
+    (math.nan, 0.0, [0.0, 0.0, 0.0]), (0.0, math.inf, [0.0, 0.0, 0.0]),
+    (0.0, 0.0, [0.0, math.nan, 0.0]), (0.0, 0.0, [0.0, 0.0]),
+])
+def test_a_bad_sample_is_refused_with_zero_effort_and_counted(q, dq, preview):
+    c = _neural()
+    good = c.step(0.001, 0.1, [0.001, 0.0012, 0.0014])
+    weights = list(c.identifier.w1) + list(c.identifier.w2)
+    bad = c.step(q, dq, preview)
+    assert bad.refused and bad.effort == 0.0 and c.refused == 1
+    assert list(c.identifier.w1) + list(c.identifier.w2) == weights  # nothing learned from it
+    assert len(bad.signals) == len(c.signal_names) and bad.signals[5] == 1.0
+    assert not good.refused and math.isfinite(good.effort)
+
+
+def test_signals_are_named_and_start_with_the_common_ones():
+    c = _neural()
+    cmd = c.step(0.0, 0.0, [0.0, 1e-6, 4e-6])
+    names = c.signal_names
+    assert names[:len(COMMON_SIGNALS)] == COMMON_SIGNALS
+    values = cmd.signal_dict(names)
+    assert values["effort"] == cmd.effort
+    assert values["tracking_error"] == values["reference"] - values["position"]
+    assert {"x1", "identification_error", "z1", "z2", "w1_0", "w2_1"} <= set(names)
+
+
+def test_pid_by_hand_and_antiwindup():
+    gains = PIDGains(kp=100.0, ki=50.0, kd=2.0, derivative_filter=0.0, antiwindup_time=0.1, tau_max=10.0)
+    pid = PIDController("j", gains, T)
+    first = pid.step(0.0, 0.0, [0.05, 0.0, 0.0])
+    assert first.effort == pytest.approx(100 * 0.05)  # no derivative kick on the first sample
+    second = pid.step(0.01, 0.0, [0.05, 0.0, 0.0])
+    # e = 0.04, de/dt = -0.01/T, integral = T*0.05 after the first sample
+    assert second.effort == pytest.approx(100 * 0.04 + 50 * T * 0.05 + 2 * (-0.01 / T))
+
+
+@pytest.mark.parametrize("antiwindup_time,recovers", [(0.05, True), (1e9, False)])
+def test_pid_back_calculation_unwinds_the_integrator(antiwindup_time, recovers):
+    gains = PIDGains(kp=20.0, ki=50.0, kd=0.0, derivative_filter=0.0,
+                     antiwindup_time=antiwindup_time, tau_max=10.0)
+    pid = PIDController("j", gains, T)
+    for _ in range(4000):  # 10 s held 0.2 rad below the reference: the integrator drives u to the bound
+        out = pid.step(0.8, 0.0, [1.0, 1.0, 1.0])
+    assert out.effort == 10.0 and out.saturated
+    for _ in range(20):  # a small overshoot: the output must leave the bound at once
+        out = pid.step(1.01, 0.0, [1.0, 1.0, 1.0])
+    assert (not out.saturated) is recovers
+
+
+def test_computed_torque_on_the_exact_model_tracks_to_micro_radians():
+    from neural_block_control.experiment import run_in_process
+
+    exp = compose("paper", "computed_torque", overrides=["plant_sim.duration=2.0"])
+    log, metrics = run_in_process(exp)
+    for joint in ("shoulder", "elbow"):
+        assert metrics["joints"][joint]["rms_tracking_error_rad"] < 1e-4
+    assert np.all(np.abs(log.effort[:, 0]) <= 150.0) and np.all(np.abs(log.effort[:, 1]) <= 15.0)
