@@ -18,7 +18,7 @@ from neural_block_control import config as cfg
 from neural_block_control.core.metrics import to_json_safe
 from neural_block_control.experiment import CONTROLLERS, compose, run_in_process, write_trajectory_csv
 
-SCENARIOS = ("nominal", "payload_2kg", "friction_x2", "quantized")
+SCENARIOS = ("nominal", "payload_1kg", "payload_2kg", "friction_x2", "quantized")
 
 
 class Progress:
@@ -117,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     _common(comp)
     comp.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
     comp.set_defaults(func=cmd_compare)
+
+    from neural_block_control import bag_cli
+
+    bag_cli.add_commands(sub)  # record, bag repair/info, play, identify, report
     return parser
 
 
