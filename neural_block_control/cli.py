@@ -109,13 +109,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("simulate", help="closed loop in one process (no DDS)")
     _common(sim)
-    sim.add_argument("--controller", default="neural", choices=CONTROLLERS)
+    sim.add_argument("--controller", default="neural",
+                     help=f"a file of config/controllers ({', '.join(CONTROLLERS)}, ...) or a .yaml path")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=cmd_simulate)
 
     comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")
     _common(comp)
-    comp.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    comp.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
+                      help="controller files to compare (default: %(default)s)")
     comp.set_defaults(func=cmd_compare)
 
     from neural_block_control import bag_cli

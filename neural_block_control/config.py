@@ -7,6 +7,7 @@ names (`ekf1: {q: ..}` is `ekf1.q`), as rcl's YAML parser does; `/**` applies to
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -14,6 +15,23 @@ import yaml
 
 WILDCARD = "/**"
 Params = dict[str, dict[str, Any]]
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 (PyYAML) reads 1e-6 or 9.0e5 as strings; rcl's parameter parser reads them
+    as doubles. This loader does as rcl does, so a file means the same to both."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)(?:[eE][-+]?[0-9]+)?$"
+               r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"),
+    list("-+0123456789."),
+)
+
+
+def _yaml(text: str) -> Any:
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
 
 
 def package_share() -> Path:
@@ -57,7 +75,7 @@ def read_parameter_file(path: Path | str) -> Params:
     """{node: {dotted_name: value}} from one file; the error names the file and what is wrong."""
     path = Path(path)
     try:
-        document = yaml.safe_load(path.read_text())
+        document = _yaml(path.read_text())
     except FileNotFoundError:
         raise ValueError(f"parameter file {path}: does not exist") from None
     except yaml.YAMLError as error:
@@ -98,7 +116,7 @@ def parse_overrides(items: Iterable[str]) -> Params:
         key, text = item.split("=", 1)
         node, name = key.split(".", 1)
         try:
-            value = yaml.safe_load(text)
+            value = _yaml(text)
         except yaml.YAMLError:
             raise ValueError(f"--set {item!r}: the value is not valid YAML") from None
         layer.setdefault(_node_key(node), {})[name] = value

@@ -27,6 +27,7 @@ from neural_block_control.core.controllers import JointController
 from neural_block_control.core.metrics import JointSeries, run_metrics
 from neural_block_control.parameters import SCHEMAS, validate
 
+#: the controller files shipped in config/controllers (any other file there, or a path, works)
 CONTROLLERS = ("neural", "pid", "computed_torque")
 PLANT_NODE = "plant_sim"
 RUNNER_NODE = "nbc"
@@ -70,6 +71,11 @@ class Experiment:
     computed_torque: dict[str, Any] | None = None
 
     @property
+    def centralized(self) -> bool:
+        """True for the computed-torque baseline (one node for all joints)."""
+        return self.computed_torque is not None
+
+    @property
     def sample_time(self) -> float:
         return float(self.plant["sample_time"])
 
@@ -79,7 +85,7 @@ class Experiment:
 
     def node_names(self) -> list[str]:
         names = [PLANT_NODE, *(reference_node(j) for j in self.joints)]
-        if self.controller == "computed_torque":
+        if self.centralized:
             names.append(CT_NODE)
         else:
             names.extend(controller_node(j) for j in self.joints)
@@ -88,16 +94,18 @@ class Experiment:
 
 def compose(experiment: str, controller: str, *, plant: str | None = None,
             scenarios: Iterable[str] = (), overrides: Iterable[str] = ()) -> Experiment:
-    """Layer the files, validate every node's parameters, check they agree with each other."""
-    if controller not in CONTROLLERS:
-        raise ValueError(f"--controller {controller!r}: must be one of {', '.join(CONTROLLERS)}")
+    """Layer the files, validate every node's parameters, check they agree with each other.
+    `controller` names a file of config/controllers (or is a path): per-joint controllers, or
+    the centralized baseline when the file configures computed_torque_controller."""
+    controller_file = _resolve("controllers", controller, "--controller")
+    centralized = CT_NODE in cfg.read_parameter_file(controller_file)
     experiment_file = _resolve("experiments", experiment, "--experiment")
     experiment_layer = cfg.read_parameter_file(experiment_file)
     override_layer = cfg.parse_overrides(overrides)
     scenario_files = [_resolve("scenarios", s, "scenario") for s in scenarios]
     robot = plant or cfg.for_node(cfg.merge(experiment_layer, override_layer), RUNNER_NODE).get("robot", "itl_2dof")
     files = [_resolve("robots", str(robot), "--plant"),
-             _resolve("controllers", controller, "--controller"), experiment_file, *scenario_files]
+             controller_file, experiment_file, *scenario_files]
     params = cfg.merge(*(cfg.read_parameter_file(f) for f in files), override_layer)
     # every node an experiment can have: scenario files may address all of them
     known = {RUNNER_NODE, PLANT_NODE, CT_NODE, cfg.WILDCARD}
@@ -115,7 +123,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     plant_values = node_values(PLANT_NODE, "plant_sim")
     joints = list(plant_values["joints"])
     arm = factory.arm(plant_values)
-    exp = Experiment(name=runner["name"], controller=controller, files=files, params=params,
+    exp = Experiment(name=runner["name"], controller=controller_file.stem, files=files, params=params,
                      joints=joints, runner=runner, plant=plant_values, references={})
     known.update(controller_node(j) for j in joints)
     for joint in joints:
@@ -123,7 +131,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
         known.add(node)
         exp.references[joint] = node_values(node, "reference_generator")
         factory.reference(exp.references[joint], node)  # fail now, not mid-run
-    if controller == "computed_torque":
+    if centralized:
         exp.computed_torque = node_values(CT_NODE, "computed_torque_controller")
         factory.computed_torque(exp.computed_torque, arm)
     else:
@@ -205,7 +213,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
                                   "saturated": [], "refused": []}
     signal_rows: list[list[tuple[float, ...]]] = [[] for _ in joints]
     signal_names: list[tuple[str, ...]] = [() for _ in joints]
-    if exp.controller == "computed_torque":
+    if exp.centralized:
         ct = factory.computed_torque(exp.computed_torque, arm)  # type: ignore[arg-type]
         ct.reset(q0)
         step = _centralized_step(ct, refs, T, rows)

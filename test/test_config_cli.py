@@ -120,3 +120,10 @@ def test_nbc_simulate_runs_the_paper_experiment_to_its_targets(tmp_path):
     assert "shoulder" in result.stdout and "RMS track" in result.stdout
     used = cfg.read_parameter_file(tmp_path / "parameters.yaml")
     assert used["shoulder_controller"]["k1"] == compose("paper", "neural").controllers["shoulder"]["k1"]
+
+
+def test_exponent_floats_read_as_numbers_as_rcl_reads_them(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("n:\n  ros__parameters:\n    a: 1e-6\n    b: 9.0e5\n    c: 3\n    d: [1e-3, 2.5]\n")
+    assert cfg.read_parameter_file(path)["n"] == {"a": 1e-6, "b": 9.0e5, "c": 3, "d": [1e-3, 2.5]}
+    assert cfg.parse_overrides(["n.q=1e-8"])["n"]["q"] == 1e-8
