@@ -30,23 +30,33 @@ def compare(experiment: str, out: Path, *, controllers: Sequence[str], scenarios
 
 
 def markdown(document: dict[str, Any]) -> str:
+    """One table per joint (scenarios x controllers: RMS / max tracking error, saturation),
+    then the neural / PID ratio the targets are stated in."""
+    results, controllers = document["results"], document["controllers"]
     lines = [f"# Comparison: experiment `{document['experiment']}`, gains unchanged across scenarios", "",
-             "| scenario | controller | joint | RMS track (mrad) | max track (mrad) | peak tau (N m) | saturated (%) |",
-             "|---|---|---|---:|---:|---:|---:|"]
-    for scenario in document["scenarios"]:
-        for controller in document["controllers"]:
-            m = document["results"][scenario][controller]
-            for joint, j in m["joints"].items():
-                lines.append(f"| {scenario} | {controller} | {joint} | {1e3 * j['rms_tracking_error_rad']:.4f} | "
-                             f"{1e3 * j['max_abs_tracking_error_rad']:.4f} | {j['peak_abs_effort_nm']:.2f} | "
-                             f"{100 * j['saturated_fraction']:.2f} |")
-    lines += ["", "Ratio neural / PID of the RMS tracking error (below 1: neural better):", "",
-              "| scenario | " + " | ".join(_joints(document)) + " |",
-              "|---|" + "---:|" * len(_joints(document))]
-    if {"neural", "pid"} <= set(document["controllers"]):
+             "Tracking error from metrics_from on, RMS / max in mrad; `sat` = saturated fraction "
+             "of the samples (shown when not zero); peak |tau| in N m.", ""]
+    for joint in _joints(document):
+        lines += [f"## {joint}", "", "| scenario | " + " | ".join(controllers) + " |",
+                  "|---|" + "---:|" * len(controllers)]
         for scenario in document["scenarios"]:
-            n = document["results"][scenario]["neural"]["joints"]
-            p = document["results"][scenario]["pid"]["joints"]
+            cells = []
+            for controller in controllers:
+                j = results[scenario][controller]["joints"][joint]
+                cell = (f"{1e3 * j['rms_tracking_error_rad']:.4f} / {1e3 * j['max_abs_tracking_error_rad']:.3f}"
+                        f" ({j['peak_abs_effort_nm']:.1f} N m)")
+                if j["saturated_fraction"] > 0:
+                    cell += f" sat {100 * j['saturated_fraction']:.2f} %"
+                cells.append(cell)
+            lines.append(f"| {scenario} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if {"neural", "pid"} <= set(controllers):
+        lines += ["Ratio of RMS tracking errors, neural / PID (below 1: neural better):", "",
+                  "| scenario | " + " | ".join(_joints(document)) + " |",
+                  "|---|" + "---:|" * len(_joints(document))]
+        for scenario in document["scenarios"]:
+            n = results[scenario]["neural"]["joints"]
+            p = results[scenario]["pid"]["joints"]
             ratios = [n[j]["rms_tracking_error_rad"] / p[j]["rms_tracking_error_rad"] for j in _joints(document)]
             lines.append(f"| {scenario} | " + " | ".join(f"{r:.3f}" for r in ratios) + " |")
     return "\n".join(lines) + "\n"

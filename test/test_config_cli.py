@@ -127,3 +127,17 @@ def test_exponent_floats_read_as_numbers_as_rcl_reads_them(tmp_path):
     path.write_text("n:\n  ros__parameters:\n    a: 1e-6\n    b: 9.0e5\n    c: 3\n    d: [1e-3, 2.5]\n")
     assert cfg.read_parameter_file(path)["n"] == {"a": 1e-6, "b": 9.0e5, "c": 3, "d": [1e-3, 2.5]}
     assert cfg.parse_overrides(["n.q=1e-8"])["n"]["q"] == 1e-8
+
+
+def test_nbc_compare_writes_both_tables_without_retuning(tmp_path):
+    result = nbc("compare", "--experiment", "paper", "--duration", "1.0", "--scenario", "nominal",
+                 "--scenario", "friction_x2", "--controllers", "neural", "pid", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    document = json.loads((tmp_path / "compare.json").read_text())
+    assert document["scenarios"] == ["nominal", "friction_x2"]
+    nominal, friction = (document["results"][s]["neural"] for s in ("nominal", "friction_x2"))
+    assert nominal["steps"] == 400 and friction["steps"] == 400
+    # same gains, different plant: the figures differ, the recorded gains do not
+    assert nominal["joints"]["elbow"] != friction["joints"]["elbow"]
+    text = (tmp_path / "compare.md").read_text()
+    assert "## shoulder" in text and "## elbow" in text and "neural / PID" in text
