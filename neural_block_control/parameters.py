@@ -90,9 +90,15 @@ def _ekf(block: int, p0: float, q: float, r: float) -> list[Param]:
 
 
 QOS = [
-    Param("qos.reliability", "reliable", str, "QoS of the state and command topics", choices=("reliable", "best_effort")),
-    Param("qos.depth", 10, int, "QoS history depth of the state and command topics", 1, 1000),
+    Param("qos.reliability", "auto", str, "QoS reliability of the state and command topics; auto: reliable in lockstep, best_effort in realtime (docs/ros_interface.md)", choices=("auto", "reliable", "best_effort")),
+    Param("qos.depth", 0, int, "QoS history depth (keep last) of the state and command topics; 0: auto, 10 in lockstep, 1 in realtime", 0, 1000),
 ]
+
+MODES = ("lockstep", "realtime")
+
+
+def _mode(what: str) -> Param:
+    return Param("mode", "lockstep", str, what, choices=MODES, read_only=True)
 
 JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("joint", "", str, "the joint this controller drives (a name from the URDF)", read_only=True),
@@ -121,6 +127,7 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("reference_topic", "", str, "JointTrajectory preview input; empty: /<joint>/reference"),
     Param("command_topic", "", str, "JointState effort output; empty: /<joint>/effort_command"),
     Param("signals_topic", "", str, "internal signals output; empty: /<joint>/controller_signals"),
+    _mode("loop of the run: lockstep buffers a state until its reference window arrives; realtime refuses the sample (zero effort) when none arrives before the next state"),
     *QOS,
 )
 
@@ -134,6 +141,8 @@ COMPUTED_TORQUE: tuple[Param, ...] = (
     Param("coulomb_velocity", 0.01, float, "smoothing width of the Coulomb compensation (rad/s)", 0.0, open_low=True),
     Param("tau_max", [150.0, 15.0], "float[]", "torque bound per joint (N m)", 0.0, open_low=True),
     Param("urdf_file", "itl_2dof.urdf", str, "the nominal model, in urdf/"),
+    Param("gravity", 9.81, float, "gravity of the nominal model (m/s^2; the URDF does not hold it)", 0.0),
+    _mode("loop of the run: lockstep buffers /joint_states until every reference window arrives; realtime refuses the sample when none arrives before the next one"),
     *QOS,
 )
 
@@ -181,6 +190,7 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("watchdog_periods", 4, int, "realtime: zero torque after this many periods without a command", 1, 100000),
     Param("command_timeout", 2.0, float, "lockstep: seconds to wait for the commands of a step before giving up", 0.0, open_low=True),
     Param("publish_velocity", True, bool, "include the measured velocity in each joint's state"),
+    Param("wait_for_subscribers", [], "str[]", "more topics that need a subscriber before sample 0 is published (e.g. nbc's monitor, a recorder)"),
     *QOS,
 )
 
@@ -190,12 +200,46 @@ RUNNER: tuple[Param, ...] = (
     Param("metrics_from", 0.5, float, "errors count from this time on (s)", 0.0),
 )
 
+RECORDER: tuple[Param, ...] = (
+    Param("output", "", str, "bag directory to create (must not exist); empty: rosbag2_<date>-<time> in the working directory"),
+    Param("joints", ["shoulder", "elbow"], "str[]", "joints whose topics belong to the run"),
+    Param("run_topics", True, bool, "record every topic of a run: /clock, /joint_states, /plant_sim/step_timing and, per joint, state, effort_command, reference, controller_signals"),
+    Param("topics", [], "str[]", "more topics, as name or name:type (e.g. /imu:sensor_msgs/msg/Imu); the type is otherwise taken from discovery"),
+    Param("discover", False, bool, "also record every other topic that appears (except those matching exclude)"),
+    Param("exclude", ["/rosout", "/parameter_events", ".*/_action/.*"], "str[]", "regular expressions (full match) of topics discovery skips"),
+    Param("discovery_period", 0.5, float, "seconds between graph queries once every expected topic is subscribed", 0.01, 60.0),
+    Param("depth", 10000, int, "history depth of the recorder's subscriptions (reliable ones lose nothing while the recorder lags by less)", 1, 1000000),
+    Param("compression", "zstd", str, "MCAP chunk compression", choices=("zstd", "lz4", "none")),
+    Param("chunk_size", 1048576, int, "MCAP chunk size (bytes) at which a chunk is closed", 1024, 1 << 30),
+    Param("chunk_time", 0.25, float, "seconds after which an open chunk is closed and flushed: at most this much (plus the queue) is lost when the recorder is killed", 0.01, 1.0),
+    Param("fsync", False, bool, "fsync after every chunk (survives a power loss, costs disk latency)"),
+    Param("max_duration", 0.0, float, "stop after this many seconds (0: until SIGINT/SIGTERM)", 0.0),
+    Param("custom_data", [], "str[]", "key=value pairs stored in metadata.yaml custom_data (run description: experiment, controller, mode, sample_time, metrics_from, effort_limit.<joint>)"),
+    Param("ready_file", "", str, "file written (JSON of the subscribed topics) once every expected topic is subscribed"),
+)
+
+PLAYER: tuple[Param, ...] = (
+    Param("bag", "", str, "bag directory (or .mcap file) to play", read_only=True),
+    Param("rate", 1.0, float, "playback rate: recorded time intervals are divided by it", 0.0, 1000.0, open_low=True),
+    Param("topics", [], "str[]", "topics to play (empty: all)"),
+    Param("exclude", [], "str[]", "topics not to play"),
+    Param("clock", False, bool, "publish /clock from the bag's time (the recorded /clock is then not played)"),
+    Param("clock_frequency", 0.0, float, "Hz of the published /clock (0: before every message with a newer time)", 0.0),
+    Param("fast", False, bool, "ignore the recorded timing: publish as fast as reliable delivery allows (keep-all publishers)"),
+    Param("start_offset", 0.0, float, "skip this many seconds at the start of the bag", 0.0),
+    Param("wait_for_subscribers", 0, int, "before playing, wait until every topic has this many subscribers", 0, 1000),
+    Param("wait_timeout", 10.0, float, "seconds to wait for those subscribers", 0.0),
+    Param("depth", 1000, int, "history depth of the publishers", 1, 1000000),
+)
+
 SCHEMAS: dict[str, tuple[Param, ...]] = {
     "joint_controller": JOINT_CONTROLLER,
     "computed_torque_controller": COMPUTED_TORQUE,
     "reference_generator": REFERENCE_GENERATOR,
     "plant_sim": PLANT_SIM,
     "nbc": RUNNER,
+    "recorder": RECORDER,
+    "player": PLAYER,
 }
 
 #: robot-table keys, validated by sim_plant.params.ArmParams (one group per joint)

@@ -1,0 +1,158 @@
+"""A run's bag, loaded: its series, what run it was, its metrics (ROS-free).
+
+What the run was comes from metadata.yaml custom_data when the recorder was given it
+(`nbc run` passes experiment, controller, mode, sample_time, metrics_from, joints and
+effort_limit.<joint>); a bag made by `ros2 bag record` has none, and then: joints from the
+topic names, sample time from the stamps (their most common difference), controller from the
+signal names (x1: neural, integral: pid), effort limits from config/robots/<robot>.yaml,
+metrics_from 0.5 s.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from neural_block_control.bag import cdr, reader
+from neural_block_control.bag import metadata as meta
+from neural_block_control.bag.series import Collector, RunSeries, metrics
+from neural_block_control.bag.topics import STEP_TIMING, TRAJECTORY_TYPE, joint_topic, joints_in
+
+DEFAULT_JOINT_ORDER = ("shoulder", "elbow")
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class BagRun:
+    path: Path
+    name: str
+    custom: dict[str, str]
+    joints: list[str]
+    series: RunSeries
+    experiment: str
+    controller: str
+    source_mode: str            # the run's own mode (lockstep, realtime), when known
+    metrics_from: float
+    effort_limits: dict[str, float]
+    wall_time_s: float
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return self.custom.get("label") or f"{self.controller} ({self.name})"
+
+
+def _joint_order(found: list[str], custom: dict[str, str]) -> list[str]:
+    if custom.get("joints"):
+        return [j.strip() for j in custom["joints"].split(",") if j.strip()]
+    known = [j for j in DEFAULT_JOINT_ORDER if j in found]
+    return known + [j for j in found if j not in known]
+
+
+def _limits_from_config(joints: list[str], robot: str) -> dict[str, float]:
+    from neural_block_control import config as cfg
+
+    try:
+        params = cfg.for_node(cfg.read_parameter_file(cfg.config_dir() / "robots" / f"{robot}.yaml"), "plant_sim")
+    except (ValueError, FileNotFoundError):
+        params = {}
+    return {j: float(params.get(f"{j}.effort_limit", math.nan)) for j in joints}
+
+
+def infer_sample_time(stamps: list[int]) -> float:
+    """The most common difference of consecutive distinct stamps (s)."""
+    values = np.unique(np.asarray(stamps, dtype=np.int64))
+    if values.size < 2:
+        raise ValueError("cannot infer the sample time: fewer than two samples")
+    diffs = np.diff(values)
+    common, _ = Counter(diffs.tolist()).most_common(1)[0]
+    return common / 1e9
+
+
+def _controller_from(names: tuple[str, ...]) -> str:
+    if "x1" in names:
+        return "neural"
+    if "integral" in names:
+        return "pid"
+    return "unknown"
+
+
+def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
+    bag = Path(bag)
+    custom = reader.custom_data(bag)
+    channel_types = {t: v[0] for t, v in reader.channels(bag).items()}
+    joints = _joint_order(joints_in(channel_types), custom)
+    if not joints:
+        raise ValueError(f"bag {bag}: no /<joint>/controller_signals or /<joint>/state topic in it "
+                         f"(topics: {', '.join(sorted(channel_types))})")
+    wanted = [STEP_TIMING] if STEP_TIMING in channel_types else []
+    for j in joints:
+        if joint_topic(j, "controller_signals") in channel_types:
+            wanted.append(joint_topic(j, "controller_signals"))
+        else:  # rebuilt from the loop's own topics
+            wanted += [t for t in (joint_topic(j, "state"), joint_topic(j, "effort_command"),
+                                   joint_topic(j, "reference")) if t in channel_types]
+    try:
+        counts = {t.name: t.message_count for t in meta.topics_of(meta.read(bag))}
+        total = sum(counts.get(t, 0) for t in wanted)
+    except (FileNotFoundError, ValueError, NotADirectoryError):
+        total = 0
+    decoded: list[tuple[str, int, tuple[str, ...], np.ndarray]] = []
+    decoders: dict[str, cdr.JointStateDecoder] = {}
+    every = max(1, total // 50)
+    for n, msg in enumerate(reader.iter_messages(bag, topics=wanted, log_time_order=False), 1):
+        if progress is not None and total and n % every == 0:
+            progress(min(n, total), total)
+        if channel_types.get(msg.topic) == TRAJECTORY_TYPE:
+            traj = cdr.deserialize(msg.data, TRAJECTORY_TYPE)
+            stamp = traj.header.stamp.sec * 1_000_000_000 + traj.header.stamp.nanosec
+            first = float(traj.points[0].positions[0]) if traj.points and len(traj.points[0].positions) else math.nan
+            decoded.append((msg.topic, stamp, ("reference",), np.array([first])))
+            continue
+        decoder = decoders.get(msg.topic)
+        if decoder is None:
+            decoder = decoders[msg.topic] = cdr.JointStateDecoder()
+        js = decoder(msg.data)
+        if msg.topic.endswith("/state"):
+            values = np.array([js.position[0] if js.position.size else math.nan,
+                               js.velocity[0] if js.velocity.size else math.nan,
+                               js.effort[0] if js.effort.size else math.nan])
+        elif msg.topic.endswith("/effort_command"):
+            values = js.effort[:1] if js.effort.size else np.array([math.nan])
+        else:
+            values = js.position
+        decoded.append((msg.topic, js.stamp_ns, js.name, values))
+    if progress is not None and total:
+        progress(total, total)
+    if "sample_time" in custom:
+        T = float(custom["sample_time"])
+    else:
+        first_topic = wanted[-1] if wanted else ""
+        T = infer_sample_time([d[1] for d in decoded if d[0] == first_topic])
+    collector = Collector(joints, T)
+    for item in decoded:
+        collector.add(*item)
+    series = collector.build()
+    names = next((collector.streams[j].signals.names for j in joints if collector.streams[j].signals.names), ())
+    controller = custom.get("controller") or _controller_from(names)
+    limits = _limits_from_config(joints, custom.get("robot", "itl_2dof"))
+    for j in joints:
+        if f"effort_limit.{j}" in custom:
+            limits[j] = float(custom[f"effort_limit.{j}"])
+    try:
+        duration = meta.read(bag)["duration"]["nanoseconds"] / 1e9
+    except (FileNotFoundError, ValueError, KeyError, NotADirectoryError):
+        duration = math.nan
+    run = BagRun(path=bag, name=reader.bag_name(bag), custom=custom, joints=joints, series=series,
+                 experiment=custom.get("experiment", "unknown"), controller=controller,
+                 source_mode=custom.get("mode", ""), metrics_from=float(custom.get("metrics_from", 0.5)),
+                 effort_limits=limits, wall_time_s=float(custom.get("wall_time_s", duration)))
+    extra = {"bag": str(bag), "source_mode": run.source_mode} if run.source_mode else {"bag": str(bag)}
+    run.metrics = metrics(series, experiment=run.experiment, controller=run.controller,
+                          effort_limits=limits, metrics_from=run.metrics_from,
+                          wall_time_s=run.wall_time_s, extra=extra)
+    return run

@@ -1,0 +1,48 @@
+"""The topics of a run (docs/ros_interface.md), by name and type (ROS-free)."""
+from __future__ import annotations
+
+from typing import Iterable
+
+CLOCK = "/clock"
+JOINT_STATES = "/joint_states"
+STEP_TIMING = "/plant_sim/step_timing"
+JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
+TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+PER_JOINT = {"state": JOINT_STATE_TYPE, "effort_command": JOINT_STATE_TYPE,
+             "reference": TRAJECTORY_TYPE, "controller_signals": JOINT_STATE_TYPE}
+
+
+def joint_topic(joint: str, what: str) -> str:
+    return f"/{joint}/{what}"
+
+
+def run_topics(joints: Iterable[str]) -> dict[str, str]:
+    """Every topic a run publishes: name -> type, in a stable order."""
+    topics = {CLOCK: CLOCK_TYPE, JOINT_STATES: JOINT_STATE_TYPE, STEP_TIMING: JOINT_STATE_TYPE}
+    for joint in joints:
+        for what, msgtype in PER_JOINT.items():
+            topics[joint_topic(joint, what)] = msgtype
+    return topics
+
+
+def report_topics(joints: Iterable[str]) -> dict[str, str]:
+    """What `nbc report` needs: the controller signals (Figs. 3-7), step timing (latency),
+    and, for controllers without signals, state, command and reference."""
+    topics = {STEP_TIMING: JOINT_STATE_TYPE}
+    for joint in joints:
+        for what in ("controller_signals", "state", "effort_command", "reference"):
+            topics[joint_topic(joint, what)] = PER_JOINT[what]
+    return topics
+
+
+def joints_in(topic_names: Iterable[str]) -> list[str]:
+    """Joints that have a /<joint>/state, /<joint>/controller_signals or /<joint>/effort_command,
+    in first-seen order."""
+    found: list[str] = []
+    for name in topic_names:
+        parts = name.strip("/").split("/")
+        if len(parts) == 2 and parts[1] in ("state", "controller_signals", "effort_command") \
+                and parts[0] not in found and parts[0] != "plant_sim":
+            found.append(parts[0])
+    return found

@@ -1,0 +1,248 @@
+"""Bags without ROS processes: the writer's layout, repair of a killed writer's file at any
+cut, the JointState decoder, metrics from a bag equal to the in-process run's, the report
+and the offline identifier."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from bag_helpers import nbc
+from neural_block_control import factory
+from neural_block_control.bag import cdr, loader, qos, repair, synthetic
+from neural_block_control.bag.writer import BagWriter
+from neural_block_control.experiment import compose, run_in_process
+
+JS = "sensor_msgs/msg/JointState"
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    """The paper experiment, 2 s in process, and its bag as a lockstep run would record it."""
+    exp = compose("paper", "neural", overrides=["plant_sim.duration=2.0"])
+    log, metrics = run_in_process(exp)
+    refs = {j: factory.reference(exp.references[j]) for j in exp.joints}
+    return exp, log, metrics, refs
+
+
+@pytest.fixture(scope="module")
+def paper_bag(paper_run, tmp_path_factory):
+    exp, log, metrics, refs = paper_run
+    bag = tmp_path_factory.mktemp("paper") / "paper_neural"
+    custom = {"experiment": "paper", "controller": "neural", "mode": "lockstep", "sample_time": "0.0025",
+              "metrics_from": "0.5", "joints": "shoulder,elbow"}
+    synthetic.write_bag(bag, synthetic.run_messages(log, refs), custom_data=custom, start_ns=1_700_000_000 * 10**9)
+    return bag
+
+
+def _written(tmp_path, n=600, flush_every=50):
+    """A bag written without close (as a killed writer leaves it); returns what was written
+    and, after each flush, (file size, messages written so far)."""
+    bag = tmp_path / "killed"
+    w = BagWriter(bag, chunk_time=1.0, custom_data={"experiment": "paper"})
+    a = w.add_topic("/a", JS, qos_profiles=[qos.profile(reliability="best_effort")])
+    b = w.add_topic("/b", "rosgraph_msgs/msg/Clock", qos_profiles=[qos.profile()])
+    sent, flushes = [], []
+    rng = random.Random(1)
+    for i in range(n):
+        channel, topic = (a, "/a") if i % 3 else (b, "/b")
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(8, 80)))
+        w.write(channel, 10_000 + i, data, 5_000 + i)
+        sent.append((topic, 10_000 + i, data))
+        if i % flush_every == flush_every - 1:
+            w.flush()
+            flushes.append((os.path.getsize(w.data_path), i + 1))
+    w.flush()
+    flushes.append((os.path.getsize(w.data_path), n))
+    return bag, w.data_path, sent, flushes
+
+
+def test_writer_layout_is_what_ros2_bag_expects(tmp_path):
+    bag = tmp_path / "b1"
+    with BagWriter(bag, custom_data={"controller": "neural"}) as w:
+        c = w.add_topic("/x/state", JS, qos_profiles=[qos.profile(reliability=2, durability=2)])
+        w.write(c, 5, b"\x00\x01\x00\x00" + bytes(28), 3)
+    assert sorted(p.name for p in bag.iterdir()) == ["b1_0.mcap", "metadata.yaml"]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
+    assert info["relative_file_paths"] == ["b1_0.mcap"]
+    assert info["custom_data"] == {"controller": "neural"}
+    topic = info["topics_with_message_count"][0]
+    assert topic["message_count"] == 1
+    assert topic["topic_metadata"]["offered_qos_profiles"][0]["reliability"] == "best_effort"
+    assert topic["topic_metadata"]["type_description_hash"] == \
+        "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
+    with Reader(bag) as r:
+        (conn,) = r.connections
+        assert conn.ext.offered_qos_profiles[0].reliability.name == "BEST_EFFORT"
+        assert [(t, bytes(d)) for _, t, d in r.messages()] == [(5, b"\x00\x01\x00\x00" + bytes(28))]
+    with open(bag / "b1_0.mcap", "rb") as stream:
+        (_, _, msg), = list(make_reader(stream).iter_messages())
+        assert (msg.log_time, msg.publish_time) == (5, 3)
+
+
+@pytest.mark.parametrize("cut", [0.97, 0.8, 0.55, 0.31, 0.12])
+def test_repair_recovers_every_complete_chunk_after_any_cut(tmp_path, cut):
+    bag, data_path, sent, flushes = _written(tmp_path)
+    size = os.path.getsize(data_path)
+    cut_at = int(size * cut)
+    os.truncate(data_path, cut_at)
+    assert repair.needs_repair(bag)
+    report = repair.repair(bag)
+    assert report.rebuilt == [data_path] and (bag / "killed_0.mcap.bak").stat().st_size == cut_at
+    with Reader(bag) as r:
+        got = [(c.topic, t, bytes(d)) for c, t, d in r.messages()]
+    assert got == sent[:len(got)]  # nothing reordered or invented
+    complete = max((n for end, n in flushes if end <= cut_at), default=0)
+    assert len(got) >= complete
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["message_count"] == len(got)
+    assert info["custom_data"] == {"experiment": "paper"}  # from the MCAP record written at start
+    if got:
+        by_name = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+        assert by_name["/a"]["topic_metadata"]["offered_qos_profiles"][0]["reliability"] == "best_effort"
+        assert info["starting_time"]["nanoseconds_since_epoch"] == got[0][1]
+        assert info["duration"]["nanoseconds"] == got[-1][1] - got[0][1]
+    assert repair.verify(bag)["consistent"]
+    assert not repair.needs_repair(bag)
+
+
+def test_repair_of_a_complete_file_only_rewrites_metadata(tmp_path):
+    bag, data_path, sent, _ = _written(tmp_path)
+    w_size = os.path.getsize(data_path)
+    # a complete file whose metadata.yaml was lost
+    shutil.rmtree(bag)
+    with BagWriter(bag) as w:
+        c = w.add_topic("/a", JS)
+        for topic, t, data in sent:
+            w.write(c, t, data)
+    (bag / "metadata.yaml").unlink()
+    before = (bag / "killed_0.mcap").read_bytes()
+    report = repair.repair(bag)
+    assert report.rebuilt == [] and (bag / "killed_0.mcap").read_bytes() == before
+    with Reader(bag) as r:
+        assert r.message_count == len(sent)
+    assert w_size > 0
+
+
+def test_joint_state_decoder_matches_rclpy_and_rosbags():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rng = random.Random(3)
+    decode = cdr.JointStateDecoder()
+    for i in range(400):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = rng.randrange(2**31), rng.randrange(10**9)
+        m.header.frame_id = "f" * rng.randrange(6)
+        m.name = ["n" * rng.randrange(5) for _ in range(rng.randrange(4))] if i % 4 else ["a", "bc", "def"]
+        m.position = [rng.uniform(-9, 9) for _ in range(rng.randrange(5))]
+        m.velocity = [rng.uniform(-9, 9) for _ in range(rng.randrange(3))]
+        m.effort = [rng.uniform(-9, 9) for _ in range(rng.randrange(3))]
+        data = bytes(serialize_message(m))  # rclpy's buffer, 8 stray bytes at the end included
+        got = decode(data)
+        ref = deserialize_message(data, JointState)
+        assert got.stamp_ns == ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec
+        assert (got.frame_id, list(got.name)) == (ref.header.frame_id, list(ref.name))
+        for field in ("position", "velocity", "effort"):
+            assert list(getattr(got, field)) == list(getattr(ref, field))
+        clean = bytes(store.serialize_cdr(_to_rosbags(store, ref), JS))  # what DDS carries
+        again, strict = decode(clean), store.deserialize_cdr(clean, JS)
+        assert list(again.name) == list(strict.name) == list(ref.name)
+        assert list(again.position) == list(strict.position) and list(again.effort) == list(strict.effort)
+
+
+def _to_rosbags(store, ref):
+    t = store.types
+    return t[JS](header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
+        sec=ref.header.stamp.sec, nanosec=ref.header.stamp.nanosec), frame_id=ref.header.frame_id),
+        name=list(ref.name), position=np.array(ref.position, float), velocity=np.array(ref.velocity, float),
+        effort=np.array(ref.effort, float))
+
+
+def test_metrics_from_the_bag_equal_the_in_process_run(paper_run, paper_bag):
+    _, _, live, _ = paper_run
+    run = loader.load(paper_bag)
+    got = run.metrics
+    assert got["mode"] == "bag" and got["steps"] == live["steps"] and got["controller"] == "neural"
+    assert got["sample_time_s"] == live["sample_time_s"] and got["metrics_from_s"] == live["metrics_from_s"]
+    for joint, figures in live["joints"].items():
+        for key, value in figures.items():
+            assert got["joints"][joint][key] == pytest.approx(value, abs=1e-12, rel=1e-12), (joint, key)
+
+
+def test_a_bag_without_run_description_gives_the_same_metrics(paper_run, paper_bag, tmp_path):
+    """As `ros2 bag record` would leave it: no custom_data; T, joints, controller inferred."""
+    _, log, live, refs = paper_run
+    bag = tmp_path / "plain"
+    topics = ["/shoulder/controller_signals", "/elbow/controller_signals", "/clock"]
+    synthetic.write_bag(bag, synthetic.run_messages(log, refs, topics=topics))
+    run = loader.load(bag)
+    assert run.joints == ["shoulder", "elbow"] and run.controller == "neural"
+    assert run.series.sample_time == pytest.approx(0.0025, abs=1e-12)
+    for joint, figures in live["joints"].items():
+        for key, value in figures.items():
+            assert run.metrics["joints"][joint][key] == pytest.approx(value, abs=1e-12, rel=1e-12)
+
+
+def test_report_writes_metrics_figures_and_one_html(paper_bag, tmp_path):
+    out = tmp_path / "report"
+    result = nbc("report", str(paper_bag), "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["mode"] == "bag" and set(metrics["joints"]) == {"shoulder", "elbow"}
+    for stem in ("fig3_shoulder_position", "fig4_elbow_position", "fig5_identification_error",
+                 "fig6_tracking_error", "fig7_torque"):
+        assert (out / f"{stem}.png").stat().st_size > 10_000
+        assert (out / f"{stem}.svg").read_text().lstrip().startswith("<?xml")
+    assert not (out / "latency_histogram.png").exists()  # no latencies in this bag
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == 5 and "RMS tracking error" in page
+
+
+def test_report_overlays_several_bags_with_a_comparison(paper_run, paper_bag, tmp_path):
+    exp = compose("paper", "pid", overrides=["plant_sim.duration=2.0"])
+    log, _ = run_in_process(exp)
+    pid_bag = tmp_path / "paper_pid"
+    synthetic.write_bag(pid_bag, synthetic.run_messages(log, latency_s=0.0004),
+                        custom_data={"controller": "pid", "experiment": "paper", "sample_time": "0.0025"})
+    out = tmp_path / "cmp"
+    result = nbc("report", str(paper_bag), str(pid_bag), "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert [r["controller"] for r in doc["runs"]] == ["neural", "pid"]
+    assert (out / "metrics_paper_pid.json").is_file() and (out / "latency_histogram.png").is_file()
+    page = (out / "report.html").read_text()
+    assert "Comparison" in page and "pid (paper_pid)" in page and "neural (paper_neural)" in page
+    assert doc["runs"][1]["timing"]["latency_p50_s"] == pytest.approx(0.0004)
+
+
+def test_offline_identification_reproduces_the_online_one(paper_bag, paper_run, tmp_path):
+    _, _, live, _ = paper_run
+    result = nbc("identify", str(paper_bag), "--joint", "elbow", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    doc = json.loads((tmp_path / "identification_elbow.json").read_text())
+    assert doc["effort_source"] == "state" and doc["gaps"] == 0 and doc["samples"] == 800
+    assert doc["rms_identification_error_rad"] == pytest.approx(
+        live["joints"]["elbow"]["rms_identification_error_rad"], rel=1e-9)
+    assert doc["max_abs_difference_to_online_identification_error_rad"] < 1e-12
+    assert len(doc["weights_over_time"]["w2_1"]) == 800
+    assert (tmp_path / "identification_elbow.png").stat().st_size > 10_000
+    # other settings, other errors: --set reaches the identifier
+    other = nbc("identify", str(paper_bag), "--joint", "elbow", "--out", str(tmp_path / "q"),
+                "--set", "ekf1.q=0.5", "--effort-source", "command")
+    assert other.returncode == 0, other.stderr
+    doc2 = json.loads((tmp_path / "q" / "identification_elbow.json").read_text())
+    assert doc2["effort_source"] == "command"
+    assert doc2["max_abs_difference_to_online_identification_error_rad"] > 0
+    assert math.isfinite(doc2["rms_identification_error_rad"])
