@@ -16,7 +16,8 @@ from typing import Any, Callable, Sequence
 
 from neural_block_control import config as cfg
 from neural_block_control.core.metrics import to_json_safe
-from neural_block_control.experiment import CONTROLLERS, compose, run_in_process, write_trajectory_csv
+from neural_block_control.experiment import (CONTROLLERS, compose, run_in_process, write_figures,
+                                             write_trajectory_csv)
 
 SCENARIOS = ("nominal", "payload_1kg", "payload_2kg", "friction_x2", "quantized")
 
@@ -91,7 +92,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     write_trajectory_csv(log, args.out / "trajectory.csv")
     (args.out / "parameters.yaml").write_text(cfg.dump(exp.params))
     print(metrics_table(metrics))
-    print(f"wrote {args.out / 'metrics.json'}, {args.out / 'trajectory.csv'}, {args.out / 'parameters.yaml'}")
+    written = [args.out / "metrics.json", args.out / "trajectory.csv", args.out / "parameters.yaml"]
+    if not args.no_figures:
+        figures = write_figures(exp, log, metrics, args.out)
+        written.append(args.out / "report.html")
+        print(f"figures: {', '.join(f'{f}.png' for f in figures)}")
+    print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
 
@@ -112,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--controller", default="neural",
                      help=f"a file of config/controllers ({', '.join(CONTROLLERS)}, ...) or a .yaml path")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    sim.add_argument("--no-figures", action="store_true", help="skip the figures and report.html")
     sim.set_defaults(func=cmd_simulate)
 
     comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")

@@ -310,3 +310,21 @@ def write_trajectory_csv(log: RunLog, path: Path) -> None:
         writer.writerow([name for name, _ in columns])
         for row in data:
             writer.writerow(["" if math.isnan(v) else repr(float(v)) for v in row])
+
+
+def write_figures(exp: Experiment, log: RunLog, metrics: dict[str, Any], out: Path) -> list[str]:
+    """The paper's Figs. 3-7 and report.html of an in-process run: the same drawing code as
+    `nbc report` of a bag, fed from the run's log instead of a bag."""
+    from neural_block_control.bag.loader import BagRun
+    from neural_block_control.bag.report import write_runs_report
+    from neural_block_control.bag.series import RunSeries
+
+    k = np.arange(log.time.size)
+    series = RunSeries(joints=list(log.joints), sample_time=log.sample_time, k=k, time=log.time,
+                       signals=log.signals, timing={}, latencies=np.array([]), late_or_missing=0)
+    limits = {j: m["effort_limit_nm"] for j, m in metrics["joints"].items()}
+    run = BagRun(path=out, name=exp.name, custom={}, joints=list(log.joints), series=series,
+                 experiment=exp.name, controller=exp.controller, source_mode="in_process",
+                 metrics_from=float(exp.runner["metrics_from"]), effort_limits=limits,
+                 wall_time_s=float(metrics["wall_time_s"]), metrics=metrics)
+    return write_runs_report([run], out, formats=("png",), write_metrics=False)["figures"]

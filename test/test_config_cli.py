@@ -118,6 +118,10 @@ def test_nbc_simulate_runs_the_paper_experiment_to_its_targets(tmp_path):
     assert header[0] == "time" and "elbow_identification_error" in header and "shoulder_x1" in header
     assert len((tmp_path / "trajectory.csv").read_text().splitlines()) == 8001
     assert "shoulder" in result.stdout and "RMS track" in result.stdout
+    for figure in ("fig3_shoulder_position", "fig4_elbow_position", "fig5_identification_error",
+                   "fig6_tracking_error", "fig7_torque"):
+        assert (tmp_path / f"{figure}.png").stat().st_size > 10_000
+    assert "fig7_torque" in (tmp_path / "report.html").read_text()
     used = cfg.read_parameter_file(tmp_path / "parameters.yaml")
     assert used["shoulder_controller"]["k1"] == compose("paper", "neural").controllers["shoulder"]["k1"]
 

@@ -228,17 +228,27 @@ def write_report(bags: Sequence[Path | str], out: Path | str, *,
     """Load the bags, write metrics, figures and report.html into out; returns a summary
     {metrics, figures, seconds}."""
     start = time.perf_counter()
+    runs = [load(bag, progress=progress(f"reading {Path(bag).name}") if progress else None) for bag in bags]
+    summary = write_runs_report(runs, out, progress=progress, formats=formats, jobs=jobs)
+    summary["seconds"] = time.perf_counter() - start
+    return summary
+
+
+def write_runs_report(runs: Sequence[BagRun], out: Path | str, *,
+                      progress: Callable[[str], Callable[[int, int], None] | None] | None = None,
+                      formats: Sequence[str] = ("png", "svg"), jobs: int | None = None,
+                      write_metrics: bool = True) -> dict[str, Any]:
+    """Metrics, figures and report.html of runs already loaded (from bags, or made in process)."""
+    start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    runs = [load(bag, progress=progress(f"reading {Path(bag).name}") if progress else None) for bag in bags]
     _unique_names(runs)
-    metrics_files = []
-    for run in runs:
-        path = out / f"metrics_{run.name}.json"
-        path.write_text(json.dumps(to_json_safe(run.metrics), indent=2, allow_nan=False) + "\n")
-        metrics_files.append(path)
     document = runs[0].metrics if len(runs) == 1 else {"mode": "bag", "runs": [r.metrics for r in runs]}
-    (out / "metrics.json").write_text(json.dumps(to_json_safe(document), indent=2, allow_nan=False) + "\n")
+    if write_metrics:
+        for run in runs:
+            path = out / f"metrics_{run.name}.json"
+            path.write_text(json.dumps(to_json_safe(run.metrics), indent=2, allow_nan=False) + "\n")
+        (out / "metrics.json").write_text(json.dumps(to_json_safe(document), indent=2, allow_nan=False) + "\n")
 
     figures = _figure_list(runs)
     tick = progress("figures") if progress else None
