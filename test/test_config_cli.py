@@ -121,7 +121,7 @@ def test_nbc_simulate_runs_the_paper_experiment_to_its_targets(tmp_path):
     for figure in ("fig3_shoulder_position", "fig4_elbow_position", "fig5_identification_error",
                    "fig6_tracking_error", "fig7_torque"):
         assert (tmp_path / f"{figure}.png").stat().st_size > 10_000
-    assert "fig7_torque" in (tmp_path / "report.html").read_text()
+    assert "Fig. 7: torques and their limits" in (tmp_path / "report.html").read_text()
     used = cfg.read_parameter_file(tmp_path / "parameters.yaml")
     assert used["shoulder_controller"]["k1"] == compose("paper", "neural").controllers["shoulder"]["k1"]
 
