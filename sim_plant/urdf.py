@@ -106,27 +106,13 @@ def make_urdf(arm: ArmParams, payload_mass: float = 0.0) -> str:
 
 
 def read_parameter_file(path: str | Path, node: str = "plant_sim") -> dict[str, Any]:
-    """Flattened `ros__parameters` of `node` (or of "/**") in a ROS parameter file; nested
-    dicts become dotted names. Kept local so this generator has no dependency on the nodes."""
-    import yaml  # only the command line needs it
+    """Flattened parameters of `node` (with the "/**" entries) in a ROS parameter file."""
+    from neural_block_control import config as cfg  # the one parameter-file reader
 
-    with open(path, encoding="utf-8") as stream:
-        document = yaml.safe_load(stream) or {}
-    section = document.get(node) or document.get("/**") or {}
-    params = section.get("ros__parameters")
-    if not isinstance(params, dict):
+    params = cfg.for_node(cfg.read_parameter_file(path), node)
+    if not params:
         raise ValueError(f"{path}: no '{node}: ros__parameters:' (or '/**') section")
-
-    def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-        flat: dict[str, Any] = {}
-        for key, value in tree.items():
-            if isinstance(value, dict):
-                flat.update(flatten(value, f"{prefix}{key}."))
-            else:
-                flat[f"{prefix}{key}"] = value
-        return flat
-
-    return flatten(params)
+    return params
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
-import yaml
 
 from sim_plant import closed_form as cf
 from sim_plant.model import ArmModel
+from sim_plant.urdf import read_parameter_file
 from sim_plant.params import ArmParams, LinkParams
 from sim_plant.plant import ArmPlant, _box_qp
 from sim_plant.urdf import main as urdf_main
@@ -23,20 +23,11 @@ TABLE = ROOT / "config" / "robots" / "itl_2dof.yaml"
 T = 0.0025  # design.md section 2: the paper's sample time
 
 
-def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 @pytest.fixture(scope="module")
 def table() -> dict[str, Any]:
-    with open(TABLE, encoding="utf-8") as stream:
-        return flatten(yaml.safe_load(stream)["plant_sim"]["ros__parameters"])
+    return read_parameter_file(TABLE)
 
 
 @pytest.fixture(scope="module")
