@@ -17,11 +17,14 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosidl_runtime_py</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags and mcap come from PyPI (requirements.txt); no rosdep key. -->
+  <!-- rosbags, mcap and mcap-ros2-support come from PyPI (requirements.txt): they have no
+       rosdep keys. -->
 
   <test_depend>python3-pytest</test_depend>
 
