@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= results/paper
 
-.PHONY: setup demo test bench compare clean
+.PHONY: setup demo simulate test bench compare clean
 
 setup: $(STAMP)
 
@@ -16,11 +16,18 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
+# The paper's experiment over ROS 2: plant, reference generators and controllers as processes.
+# (pip's editable install puts console scripts in .venv/lib/neural_block_control/, the ament
+# layout, not in .venv/bin: nbc is invoked as a module.)
 demo: setup
-	$(VENV)/bin/nbc simulate --experiment paper --controller neural --out $(OUT)
+	$(PY) -m neural_block_control run --experiment paper --controller neural --mode lockstep --out $(OUT)
+
+# The same experiment in one process (no DDS).
+simulate: setup
+	$(PY) -m neural_block_control simulate --experiment paper --controller neural --out $(OUT)
 
 compare: setup
-	$(VENV)/bin/nbc compare --experiment paper --out results/compare
+	$(PY) -m neural_block_control compare --experiment paper --out results/compare
 
 test: setup
 	bash tools/run_tests.sh

@@ -1,6 +1,7 @@
 """`nbc`: run, compare, record and report the paper's experiment.
 
     nbc simulate --experiment paper --controller neural --out results/paper
+    nbc run      --experiment paper --controller neural --mode lockstep --out results/ros
     nbc compare  --experiment paper --out results/compare
 
 A bad configuration is reported (node, key, value, what is allowed) with exit status 2
@@ -63,7 +64,7 @@ def metrics_table(metrics: dict[str, Any]) -> str:
                     f"{100 * m['saturated_fraction']:>9.2f}")
     speed = metrics["sim_time_s"] / max(metrics["wall_time_s"], 1e-9)
     rows.append(f"{metrics['steps']} steps, {metrics['sim_time_s']:.2f} s simulated in "
-                f"{metrics['wall_time_s']:.2f} s wall ({speed:.0f}x real time), mode {metrics['mode']}")
+                f"{metrics['wall_time_s']:.2f} s wall ({speed:.3g}x real time), mode {metrics['mode']}")
     return "\n".join(rows)
 
 
@@ -109,6 +110,41 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _launch_arg(text: str) -> tuple[str, str]:
+    if "=" not in text:
+        raise ValueError(f"--launch-arg {text!r}: expected NAME=VALUE")
+    name, value = text.split("=", 1)
+    return name, value
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Over ROS 2: every node its own process (neural_block_control/runner.py)."""
+    from neural_block_control.runner import RunError, RunOptions, run
+
+    options = RunOptions(experiment=args.experiment, controller=args.controller, mode=args.mode,
+                         out=args.out, duration=args.duration, scenarios=args.scenarios,
+                         overrides=args.overrides, plant=args.plant, domain_id=args.domain_id,
+                         timeout=args.timeout, launch_file=args.launch_file,
+                         launch_arguments=dict(_launch_arg(a) for a in args.launch_args),
+                         rt_priority=args.rt_priority)
+    label = f"{args.experiment}/{args.controller}/{args.mode}"
+    try:
+        metrics = run(options, None if args.quiet else Progress(label))
+    except RunError as error:
+        print(f"nbc run: error: {error}", file=sys.stderr)
+        print(f"logs in {args.out / 'logs'}; partial results in {args.out}", file=sys.stderr)
+        return 130 if str(error).startswith("interrupted") else 1
+    print(metrics_table(metrics))
+    timing = metrics["timing"]
+    p50, p99 = timing["latency_p50_s"], timing["latency_p99_s"]
+    print(f"commands late or missing: {timing['late_or_missing_commands']}, fresh samples "
+          f"{100 * timing['fresh_command_fraction']:.3f} %, latency p50 {1e3 * p50:.3f} ms, "
+          f"p99 {1e3 * p99:.3f} ms (state published -> command received)")
+    print(f"wrote {args.out / 'metrics.json'}, {args.out / 'trajectory.csv'}, "
+          f"{args.out / 'parameters.yaml'}, logs in {args.out / 'logs'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nbc", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -120,6 +156,25 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.add_argument("--no-figures", action="store_true", help="skip the figures and report.html")
     sim.set_defaults(func=cmd_simulate)
+
+    ros = sub.add_parser("run", help="over ROS 2: plant, reference generators and controllers as processes")
+    _common(ros)
+    ros.add_argument("--controller", default="neural",
+                     help=f"a file of config/controllers ({', '.join(CONTROLLERS)}, ...) or a .yaml path")
+    ros.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
+                     help="lockstep: the plant waits for every command; realtime: wall-clock steps")
+    ros.add_argument("--domain-id", type=int, default=None,
+                     help="ROS_DOMAIN_ID of the run (default: a free one, derived from the pid)")
+    ros.add_argument("--timeout", type=float, default=None,
+                     help="wall-clock limit in s (default 60 + 10 x the simulated duration)")
+    ros.add_argument("--launch-file", type=Path, default=None,
+                     help="launch file to interpret (default: launch/paper_experiment.launch.yaml)")
+    ros.add_argument("--launch-arg", dest="launch_args", action="append", default=[], metavar="NAME=VALUE",
+                     help="an argument of the launch file, e.g. controllers_use_sim_time=false (repeatable)")
+    ros.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                     help="run the nodes with SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
+    ros.add_argument("--quiet", action="store_true", help="no progress bar")
+    ros.set_defaults(func=cmd_run)
 
     comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")
     _common(comp)

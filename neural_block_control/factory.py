@@ -117,3 +117,46 @@ def urdf_path(name: str) -> Path:
     if not path.is_file():
         raise ValueError(f"urdf_file: {name!r} is not in {path.parent}")
     return path
+
+
+def nominal_arm_from_urdf(name: str, gravity: float, joints: list[str] | tuple[str, ...]) -> ArmParams:
+    """The nominal arm a model-based controller knows, read back from the URDF in urdf/
+    (sim_plant.urdf.make_urdf's layout: link masses, centres of mass, inertias about the
+    rotation axis, lengths from the joint and tip origins, friction and effort limits from
+    the joints). The computed-torque node has no access to the plant's parameter table, only
+    to the robot description, as on a real robot. Encoder counts are not in a URDF (and
+    unused by the controller): 1."""
+    import xml.etree.ElementTree as ET
+
+    from sim_plant.params import LinkParams
+
+    path = urdf_path(name)
+    try:
+        root = ET.parse(path).getroot()
+        links = {link.get("name"): link for link in root.findall("link")}
+        by_joint = {joint.get("name"): joint for joint in root.findall("joint")}
+        tip = next(j for j in root.findall("joint") if j.get("type") == "fixed")
+        params = []
+        for index, joint_name in enumerate(joints):
+            joint = by_joint[joint_name]
+            link = links[joint.find("child").get("link")]
+            inertial = link.find("inertial")
+            if index + 1 < len(joints):
+                end = by_joint[joints[index + 1]]
+            else:
+                end = tip
+            length = -float(end.find("origin").get("xyz").split()[2])
+            dynamics, limit = joint.find("dynamics"), joint.find("limit")
+            params.append(LinkParams(
+                mass=float(inertial.find("mass").get("value")),
+                length=length,
+                com=-float(inertial.find("origin").get("xyz").split()[2]),
+                inertia=float(inertial.find("inertia").get("iyy")),
+                viscous_friction=float(dynamics.get("damping")),
+                coulomb_friction=float(dynamics.get("friction")),
+                effort_limit=float(limit.get("effort")),
+                encoder_counts=1))
+    except (ET.ParseError, KeyError, AttributeError, StopIteration, TypeError) as error:
+        raise ValueError(f"urdf_file: {path} does not describe joints {list(joints)} in "
+                         f"sim_plant.urdf's layout ({type(error).__name__}: {error})") from None
+    return ArmParams(joints=tuple(joints), links=tuple(params), gravity=gravity, urdf_file=name)

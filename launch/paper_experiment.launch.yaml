@@ -1,0 +1,82 @@
+# The paper's experiment on the ROS graph (docs/ros_interface.md): the plant simulator, one
+# reference generator per joint and either one decentralized controller per joint (neural or
+# pid) or the centralized computed-torque baseline.
+#
+#   ros2 launch neural_block_control paper_experiment.launch.yaml controller:=pid mode:=realtime
+#
+# Parameter files are layered as experiment.compose does (later wins): robot, controller,
+# experiment, scenario. `nbc run` interprets this same file (neural_block_control/launch_file.py)
+# and appends its merged parameters.yaml to every node.
+launch:
+- arg: {name: controller, default: neural, description: "neural | pid | computed_torque"}
+- arg: {name: mode, default: lockstep, description: "lockstep | realtime"}
+- arg: {name: robot, default: itl_2dof, description: "config/robots/<robot>.yaml"}
+- arg: {name: experiment, default: paper, description: "config/experiments/<experiment>.yaml"}
+- arg: {name: scenario, default: nominal, description: "config/scenarios/<scenario>.yaml"}
+- arg: {name: controllers_use_sim_time, default: "true", description: "false: the joint controllers (which read no clock: they stamp with the state's stamp) do not subscribe to /clock, about 90 us less CPU per sample each"}
+- arg: {name: robot_file, default: "$(find-pkg-share neural_block_control)/config/robots/$(var robot).yaml"}
+- arg: {name: controller_file, default: "$(find-pkg-share neural_block_control)/config/controllers/$(var controller).yaml"}
+- arg: {name: experiment_file, default: "$(find-pkg-share neural_block_control)/config/experiments/$(var experiment).yaml"}
+- arg: {name: scenario_file, default: "$(find-pkg-share neural_block_control)/config/scenarios/$(var scenario).yaml"}
+
+- node:
+    pkg: neural_block_control
+    exec: plant_sim
+    name: plant_sim
+    param:
+    - &robot {from: "$(var robot_file)"}
+    - &controller {from: "$(var controller_file)"}
+    - &experiment {from: "$(var experiment_file)"}
+    - &scenario {from: "$(var scenario_file)"}
+    - {name: mode, value: "$(var mode)"}
+
+- node:
+    pkg: neural_block_control
+    exec: reference_generator
+    name: shoulder_reference
+    param: [*robot, *controller, *experiment, *scenario, {name: use_sim_time, value: true}]
+
+- node:
+    pkg: neural_block_control
+    exec: reference_generator
+    name: elbow_reference
+    param: [*robot, *controller, *experiment, *scenario, {name: use_sim_time, value: true}]
+
+- node:
+    pkg: neural_block_control
+    exec: joint_controller
+    name: shoulder_controller
+    unless: "$(eval '\"$(var controller)\" == \"computed_torque\"')"
+    param:
+    - *robot
+    - *controller
+    - *experiment
+    - *scenario
+    - {name: mode, value: "$(var mode)"}
+    - {name: use_sim_time, value: "$(var controllers_use_sim_time)"}
+
+- node:
+    pkg: neural_block_control
+    exec: joint_controller
+    name: elbow_controller
+    unless: "$(eval '\"$(var controller)\" == \"computed_torque\"')"
+    param:
+    - *robot
+    - *controller
+    - *experiment
+    - *scenario
+    - {name: mode, value: "$(var mode)"}
+    - {name: use_sim_time, value: "$(var controllers_use_sim_time)"}
+
+- node:
+    pkg: neural_block_control
+    exec: computed_torque_controller
+    name: computed_torque_controller
+    if: "$(eval '\"$(var controller)\" == \"computed_torque\"')"
+    param:
+    - *robot
+    - *controller
+    - *experiment
+    - *scenario
+    - {name: mode, value: "$(var mode)"}
+    - {name: use_sim_time, value: true}

@@ -1,0 +1,274 @@
+"""What every node of the control loop shares: parameters declared from parameters.SCHEMAS,
+the QoS of docs/ros_interface.md, sample stamps, and a main() with clean shutdown.
+
+Parameters: each is declared with its description, range (FloatingPointRange /
+IntegerRange) and read_only flag, then checked by parameters.validate, the same function
+`nbc simulate` and `nbc run` use, so a value a node rejects is rejected everywhere with the
+same message (node, key, value, what is allowed). Values are declared with dynamic typing so
+that `duration: 20` is accepted for a float; the schema converts and checks the type.
+
+Shutdown: rclpy's own signal handlers are not installed (SignalHandlerOptions.NO); SIGINT
+and SIGTERM set a flag the executor checks after each wake-up (it wakes at least every
+50 ms), so a node exits within a fraction of a second of either signal. A second signal
+ends the process at once.
+"""
+from __future__ import annotations
+
+import gc
+import math
+import signal
+import sys
+import time
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import rclpy
+import rclpy.logging
+from builtin_interfaces.msg import Time as TimeMsg
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from neural_block_control.nodes.executor import LeanExecutor
+from neural_block_control.parameters import SCHEMAS, Param, validate
+
+#: exit status of a node started with a parameter it rejects (same as `nbc` on a bad config)
+EXIT_BAD_PARAMETER = 2
+NAN = math.nan
+_FLOAT_MAX = sys.float_info.max
+
+
+class ParameterError(ValueError):
+    """A parameter value a node cannot start with; the message names node, key and value."""
+
+
+# ------------------------------------------------------------------------------ parameters
+def descriptor(param: Param) -> ParameterDescriptor:
+    """The ROS descriptor of a schema entry: description, range, choices, read_only."""
+    text = param.description
+    if param.choices:
+        text += f" (one of: {', '.join(param.choices)})"
+    d = ParameterDescriptor(description=text, read_only=param.read_only, dynamic_typing=True)
+    if param.choices:
+        d.additional_constraints = "one of: " + ", ".join(param.choices)
+    bounded = param.low != -math.inf or param.high != math.inf
+    if bounded and param.type is float:
+        d.floating_point_range = [FloatingPointRange(
+            from_value=max(param.low, -_FLOAT_MAX), to_value=min(param.high, _FLOAT_MAX), step=0.0)]
+        if param.open_low:
+            d.additional_constraints = f"> {param.low:g}"
+    elif bounded and param.type is int:
+        d.integer_range = [IntegerRange(
+            from_value=int(max(param.low, -2**63)), to_value=int(min(param.high, 2**63 - 1)), step=1)]
+    return d
+
+
+def _plain(value: Any) -> Any:
+    """ROS arrays (array.array, numpy) as lists."""
+    if isinstance(value, (list, tuple)) or type(value).__name__ in ("array", "ndarray"):
+        return list(value)
+    return value
+
+
+def declare_from_schema(node: Node, kind: str, *,
+                        extra: Iterable[str] | Callable[[dict[str, Any]], Iterable[str]] = (),
+                        validator: Callable[[Mapping[str, Any], str], dict[str, Any]] | None = None
+                        ) -> dict[str, Any]:
+    """Declare the parameters of SCHEMAS[kind] (plus `extra` names, typed by their value; a
+    callable gets the schema's raw values first, e.g. to name the robot-table keys of the
+    joints) and return them validated; ParameterError (naming node, key, value, allowed) if
+    one is bad.
+
+    Each parameter is first declared without range so that a bad value does not raise inside
+    rclpy with a message of its own; once the whole set is valid the full descriptors
+    (ranges, read_only) are applied."""
+    name = node.get_name()
+    schema = SCHEMAS[kind]
+    values: dict[str, Any] = {}
+    loose = ParameterDescriptor(dynamic_typing=True)
+    for param in schema:
+        default = None if (isinstance(param.default, list) and not param.default) else param.default
+        value = node.declare_parameter(param.name, default, ParameterDescriptor(
+            description=param.description, dynamic_typing=True)).value
+        if value is not None:
+            values[param.name] = _plain(value)
+    extra_names = list(extra(dict(values)) if callable(extra) else extra)
+    for key in extra_names:
+        value = node.declare_parameter(key, None, loose).value
+        if value is not None:
+            values[key] = _plain(value)
+    try:
+        result = validator(values, name) if validator else validate(kind, values, node=name)
+    except ValueError as error:
+        raise ParameterError(str(error)) from None
+    for param in schema:
+        node.set_descriptor(param.name, descriptor(param))
+    _warn_unknown(node, {p.name for p in schema} | set(extra_names))
+    node.add_on_set_parameters_callback(lambda params: _reject_changes(node, params))
+    return result
+
+
+def _warn_unknown(node: Node, declared: set[str]) -> None:
+    """Overrides this node does not declare are ignored by rclpy; name the likely typos (keys
+    no node of this package declares: a `/**` key meant for another node is not a typo)."""
+    known = {p.name for schema in SCHEMAS.values() for p in schema} | {"use_sim_time"}
+    overrides = getattr(node, "_parameter_overrides", {})
+    unknown = sorted(k for k in overrides if k not in declared and k not in known)
+    if unknown:
+        node.get_logger().warn(f"ignoring parameter(s) {', '.join(unknown)}: not declared by "
+                               f"{node.get_name()} (typo?)")
+
+
+def _reject_changes(node: Node, params: Sequence[Any]) -> SetParametersResult:
+    """Parameters are applied at start-up: a change at run time would silently not act."""
+    names = [p.name for p in params if p.name != "use_sim_time"]
+    if not names:
+        return SetParametersResult(successful=True)
+    return SetParametersResult(successful=False, reason=(
+        f"{node.get_name()}: {', '.join(names)} take effect at start-up only; restart the node"))
+
+
+# ------------------------------------------------------------------------------ QoS
+def loop_qos(mode: str, reliability: str = "auto", depth: int = 0) -> QoSProfile:
+    """State and effort-command topics: lockstep reliable keep-last 10, realtime best effort
+    keep-last 1 (a stale sample is worth nothing); `qos.reliability`/`qos.depth` override."""
+    if reliability == "auto":
+        reliability = "best_effort" if mode == "realtime" else "reliable"
+    if depth == 0:
+        depth = 1 if mode == "realtime" else 10
+    policy = ReliabilityPolicy.BEST_EFFORT if reliability == "best_effort" else ReliabilityPolicy.RELIABLE
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=policy,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+#: /<joint>/reference and /clock: reliable, keep last 10
+REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                           reliability=ReliabilityPolicy.RELIABLE)
+CLOCK_QOS = REFERENCE_QOS
+#: controller_signals and step_timing: reliable keep-last 1000, transient local, so a
+#: recorder or monitor that matches a little late still gets the first samples
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: /joint_states: reliable keep-last 1000, volatile (RViz-style consumers expect no replay)
+JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                              reliability=ReliabilityPolicy.RELIABLE)
+
+
+# ------------------------------------------------------------------------------ stamps
+def period_ns(sample_time: float) -> int:
+    """T in integer nanoseconds: sample k is stamped k * T_ns exactly."""
+    return int(round(sample_time * 1e9))
+
+
+def stamp_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def to_stamp(ns: int) -> TimeMsg:
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+def sample_index(ns: int, t_ns: int) -> int:
+    """k = round(stamp / T) (docs/ros_interface.md)."""
+    return (ns + t_ns // 2) // t_ns
+
+
+def first(values: Sequence[float]) -> float:
+    """The single entry of a one-joint JointState field, NaN when the field is empty."""
+    return float(values[0]) if len(values) else NAN
+
+
+# ------------------------------------------------------------------------------ main
+class LoopNode(Node):
+    """Base of the nodes: an exit code, a hook to stop the executor from a callback."""
+
+    exit_code = 0
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        self.executor_: LeanExecutor | None = None
+        self.samples = 0
+        self._cpu0: float | None = None
+
+    def count_sample(self) -> None:
+        """One sample handled; CPU time is accounted from the first one (start-up excluded)."""
+        if self._cpu0 is None:
+            self._cpu0 = time.process_time()
+            self._thread0 = time.thread_time()
+        self.samples += 1
+
+    def cpu_summary(self) -> str:
+        if self._cpu0 is None or self.samples < 2:
+            return "no samples"
+        cpu = time.process_time() - self._cpu0
+        main = time.thread_time() - self._thread0
+        return (f"{self.samples} samples, CPU {cpu:.3f} s ({1e6 * cpu / self.samples:.0f} us per sample, "
+                f"{1e6 * main / self.samples:.0f} us in the executor thread)")
+
+    def stop(self, exit_code: int = 0) -> None:
+        """End spin() after this callback (e.g. the plant when its run is over)."""
+        self.exit_code = exit_code
+        if self.executor_ is not None:
+            self.executor_.request_stop()
+
+    def run(self, executor: LeanExecutor) -> None:
+        """Spin until stopped; nodes with their own loop override this."""
+        executor.spin()
+
+    def on_shutdown(self) -> None:
+        """Called once after spin() returns, before the node is destroyed (summaries)."""
+
+
+def main_for(node_class: type[LoopNode], argv: Sequence[str] | None = None) -> int:
+    """Run one node: init, signals, the executor, clean teardown; the process exit code.
+
+    2 for a parameter the node rejects (logged with node, key, value and what is allowed),
+    0 after SIGINT/SIGTERM or when the node ends its run by itself."""
+    args = list(sys.argv if argv is None else argv)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:  # malformed --ros-args or parameter file
+        print(f"[ERROR] {node_class.__name__}: cannot start: {error}", file=sys.stderr)
+        return EXIT_BAD_PARAMETER
+    executor = LeanExecutor()
+    signals = {"count": 0}
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        signals["count"] += 1
+        if signals["count"] > 1:  # second signal: do not wait for a clean stop
+            signal.signal(signum, signal.SIG_DFL)
+            signal.raise_signal(signum)
+        executor.request_stop()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node: LoopNode | None = None
+    code = 0
+    try:
+        try:
+            node = node_class()
+        except ParameterError as error:  # the message starts with the node's name
+            rclpy.logging.get_logger(str(error).split(":", 1)[0]).error(str(error))
+            return EXIT_BAD_PARAMETER
+        node.executor_ = executor
+        executor.add_node(node)
+        gc.collect()
+        gc.freeze()  # start-up objects are never collected: shorter GC pauses in the loop
+        if not executor.stop_requested:
+            node.run(executor)
+        node.on_shutdown()
+        node.get_logger().info(node.cpu_summary())
+        code = node.exit_code
+    except KeyboardInterrupt:
+        code = 0
+    finally:
+        executor.shutdown(timeout_sec=0.5)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return code

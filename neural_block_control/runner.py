@@ -1,0 +1,427 @@
+"""`nbc run`: the experiment over ROS 2, every node a separate OS process.
+
+    nbc run --experiment paper --controller neural --mode lockstep --out results/ros
+
+1. compose and validate the experiment (experiment.compose): a bad configuration exits with
+   status 2 before any process starts; write the merged parameters to OUT/parameters.yaml;
+2. interpret launch/paper_experiment.launch.yaml (launch_file.py) for the node list and
+   its parameter files, append OUT/parameters.yaml to each node's --params-file list;
+3. start a monitor node in this process (raw subscriptions of controller_signals,
+   step_timing, /joint_states), then every node as its own process and process group, with
+   its own ROS_DOMAIN_ID (a free one unless --domain-id) and localhost-only discovery, its
+   output in OUT/logs/<name>.log;
+4. show progress, wait for the plant to end its run (or the wall-clock limit, or a node to
+   die), stop every process by its pid (SIGINT, then SIGTERM, then SIGKILL), and write
+   OUT/metrics.json and OUT/trajectory.csv from the recorded topics (monitor.RunData).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from neural_block_control import config as cfg
+from neural_block_control import factory
+from neural_block_control.experiment import (CT_NODE, PLANT_NODE, Experiment, compose, controller_node,
+                                             write_trajectory_csv)
+from neural_block_control.launch_file import ProcessSpec, load
+from neural_block_control.monitor import RunData
+
+LAUNCH_FILE = "paper_experiment.launch.yaml"
+STEP_TIMING = "/plant_sim/step_timing"
+#: the monitor subscribes to this topic once its other subscriptions are matched; the plant
+#: waits for a subscriber here (plant_sim.wait_for_subscribers) before publishing sample 0
+READY_TOPIC = "/nbc_monitor/ready"
+#: after the monitor's readers see their publishers: time for the writers to see the readers
+#: (DDS matches each side separately; transient-local back-fill proved unreliable here)
+MATCH_SETTLE_S = 0.3
+MODES = ("lockstep", "realtime")
+
+
+class RunError(RuntimeError):
+    """The run did not complete (a node died, the wall-clock limit passed, ...)."""
+
+
+# ------------------------------------------------------------------------------ isolation
+def domain_in_use(domain: int) -> bool:
+    """Whether a DDS participant is bound in this domain on this host: Fast DDS' first
+    participant takes the unicast metatraffic port 7410 + 250 d (RTPS port mapping)."""
+    for port in (7410 + 250 * domain, 7411 + 250 * domain):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("0.0.0.0", port))
+            except OSError:
+                return True
+    return False
+
+
+def free_domain_id(seed: int | None = None) -> int:
+    """A ROS_DOMAIN_ID in 1..101 with no participant on this host, derived from the pid."""
+    start = (os.getpid() if seed is None else seed) % 101
+    for offset in range(101):
+        domain = 1 + (start + offset) % 101
+        if not domain_in_use(domain):
+            return domain
+    raise RunError("no free ROS_DOMAIN_ID in 1..101 on this host")
+
+
+def isolated_env(domain: int, base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of every process of a run: its domain, localhost-only discovery,
+    unbuffered output, no colours in the logs."""
+    env = dict(os.environ if base is None else base)
+    env.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"})
+    env.pop("ROS_STATIC_PEERS", None)
+    return env
+
+
+# ------------------------------------------------------------------------------ processes
+@dataclass
+class Process:
+    spec: ProcessSpec
+    popen: subprocess.Popen
+    log_path: Path
+    stop_signal: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join("    " + line for line in text[-lines:])
+
+
+def start(spec: ProcessSpec, env: dict[str, str], logs: Path, cwd: Path) -> Process:
+    """One node as its own process group, stdout and stderr to logs/<name>.log."""
+    log_path = logs / f"{spec.name}.log"
+    with open(log_path, "wb") as log:
+        popen = subprocess.Popen(spec.argv, env={**env, **spec.env}, stdout=log, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, cwd=cwd, start_new_session=True)
+    return Process(spec, popen, log_path)
+
+
+def stop_all(processes: Sequence[Process], *, interrupt_timeout: float = 3.0,
+             terminate_timeout: float = 2.0) -> None:
+    """SIGINT every running process (by pid), then SIGTERM those still running, then SIGKILL
+    their process group; records which signal ended each one."""
+    for sig, timeout, label in ((signal.SIGINT, interrupt_timeout, "SIGINT"),
+                                (signal.SIGTERM, terminate_timeout, "SIGTERM"),
+                                (signal.SIGKILL, 2.0, "SIGKILL")):
+        running = [p for p in processes if p.popen.poll() is None]
+        if not running:
+            return
+        for p in running:
+            try:
+                if sig == signal.SIGKILL:
+                    os.killpg(p.popen.pid, sig)  # the group is the process's own (its pid)
+                else:
+                    os.kill(p.popen.pid, sig)
+                p.stop_signal = label
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + timeout
+        for p in running:
+            try:
+                p.popen.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a running process (Linux /proc), None when unknown."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def set_realtime_priority(pids: Sequence[int], priority: int) -> None:
+    """SCHED_FIFO at `priority` for every thread of these processes (Linux; needs root or
+    CAP_SYS_NICE): the loop then preempts everything else on the machine, this monitor too."""
+    for pid in pids:
+        try:
+            threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            threads = [pid]
+        for tid in threads:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except PermissionError:
+                raise ValueError(f"--rt-priority {priority}: not permitted (needs root or CAP_SYS_NICE)") from None
+            except OSError:
+                pass
+
+
+# ------------------------------------------------------------------------------ monitor
+class Monitor:
+    """The live monitor: a node in this process that keeps the serialized messages of the
+    recorded topics and decodes them after the run (taking raw bytes costs a fraction of
+    deserializing them while the loop runs on the same two cores)."""
+
+    def __init__(self, joints: Sequence[str], domain: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import JointState
+
+        from neural_block_control.nodes.common import JOINT_STATES_QOS, RECORD_QOS
+        from neural_block_control.nodes.executor import LeanExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("nbc_monitor", context=self.context,
+                                      start_parameter_services=False)
+        self.executor = LeanExecutor(context=self.context, take_limit=200)
+        self.executor.add_node(self.node)
+        self.raw: dict[str, list[bytes]] = {}
+        self.topics = [*(f"/{j}/controller_signals" for j in joints), STEP_TIMING, "/joint_states"]
+        self.joints = list(joints)
+        for topic in self.topics:
+            buffer = self.raw.setdefault(topic, [])
+            qos = JOINT_STATES_QOS if topic == "/joint_states" else RECORD_QOS
+            self.node.create_subscription(JointState, topic, buffer.append, qos, raw=True)
+        self._matched_at: float | None = None
+        self.ready = False
+
+    def check_ready(self) -> bool:
+        """Subscribe to READY_TOPIC once every recording subscription has had a matched
+        publisher for MATCH_SETTLE_S (so no sample of the run is missed)."""
+        if self.ready:
+            return True
+        subs = [s for s in self.node.subscriptions if s.topic_name in self.topics and s.topic_name != "/joint_states"]
+        if not all(s.get_publisher_count() >= 1 for s in subs):
+            self._matched_at = None
+            return False
+        now = time.monotonic()
+        if self._matched_at is None:
+            self._matched_at = now
+        if now - self._matched_at >= MATCH_SETTLE_S:
+            from std_msgs.msg import Empty
+
+            self.node.create_subscription(Empty, READY_TOPIC, lambda _msg: None, 10)
+            self.ready = True
+        return self.ready
+
+    @property
+    def samples(self) -> int:
+        return len(self.raw[STEP_TIMING])
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self.executor.spin_once(min(left, 0.05))
+
+    def received(self) -> int:
+        return sum(len(v) for v in self.raw.values())
+
+    def complete(self, steps: int) -> bool:
+        return all(len(self.raw[t]) >= steps for t in self.topics if t != "/joint_states")
+
+    def decode(self, sample_time: float) -> RunData:
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import JointState
+
+        data = RunData(self.joints, sample_time)
+
+        def ns(msg: Any) -> int:
+            return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+        for joint in self.joints:
+            for raw in self.raw[f"/{joint}/controller_signals"]:
+                msg = deserialize_message(raw, JointState)
+                data.add_signals(joint, ns(msg), msg.name, msg.position)
+        for raw in self.raw[STEP_TIMING]:
+            msg = deserialize_message(raw, JointState)
+            data.add_step_timing(ns(msg), msg.name, msg.position)
+        for raw in self.raw["/joint_states"]:
+            msg = deserialize_message(raw, JointState)
+            data.add_joint_states(ns(msg), msg.name, msg.position, msg.velocity, msg.effort)
+        return data
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=0.5)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+# ------------------------------------------------------------------------------ the run
+@dataclass
+class RunOptions:
+    experiment: str = "paper"
+    controller: str = "neural"
+    mode: str = "lockstep"
+    out: Path = Path("results/ros")
+    duration: float | None = None
+    scenarios: list[str] = field(default_factory=list)
+    overrides: list[str] = field(default_factory=list)
+    plant: str | None = None
+    domain_id: int | None = None
+    timeout: float | None = None
+    launch_file: Path | None = None
+    launch_arguments: dict[str, str] = field(default_factory=dict)
+    rt_priority: int = 0
+
+
+def compose_run(options: RunOptions) -> Experiment:
+    """compose() with the run's mode and what the monitor needs; checks every node agrees
+    on the mode."""
+    if options.mode not in MODES:
+        raise ValueError(f"--mode {options.mode!r}: must be one of {', '.join(MODES)}")
+    extra = [f"/**.mode={options.mode}"]
+    if options.duration is not None:
+        extra.append(f"{PLANT_NODE}.duration={options.duration!r}")
+    exp = compose(options.experiment, options.controller, plant=options.plant,
+                  scenarios=options.scenarios, overrides=[*extra, *options.overrides])
+    modes = {PLANT_NODE: exp.plant["mode"], **{controller_node(j): v["mode"] for j, v in exp.controllers.items()}}
+    if exp.computed_torque is not None:
+        modes[CT_NODE] = exp.computed_torque["mode"]
+    wrong = {node: mode for node, mode in modes.items() if mode != options.mode}
+    if wrong:
+        raise ValueError(f"--mode {options.mode}: but " + ", ".join(f"{n}.mode is {m!r}" for n, m in wrong.items()))
+    if exp.steps == 0:
+        raise ValueError("plant_sim.duration is 0 (run until stopped): nbc run needs a finite --duration")
+    # the plant starts once the monitor is matched with every publisher it records
+    exp.params.setdefault(PLANT_NODE, {})["wait_for_subscribers"] = [READY_TOPIC]
+    exp.plant["wait_for_subscribers"] = [READY_TOPIC]
+    return exp
+
+
+def launch_arguments(exp: Experiment, mode: str) -> dict[str, str]:
+    """The launch file's arguments that give compose()'s file list: robot, controller,
+    experiment and first scenario file (further scenarios come with parameters.yaml)."""
+    robot, controller, experiment, *scenarios = exp.files
+    nominal = cfg.config_dir() / "scenarios" / "nominal.yaml"
+    return {"controller": exp.controller, "mode": mode, "robot_file": str(robot),
+            "controller_file": str(controller), "experiment_file": str(experiment),
+            "scenario_file": str(scenarios[0] if scenarios else nominal)}
+
+
+def run(options: RunOptions, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """The whole run; returns metrics.json's document. ValueError: bad configuration (nothing
+    started); RunError: the run failed (processes stopped, partial results written)."""
+    exp = compose_run(options)
+    out = options.out
+    launch_path = options.launch_file or (cfg.package_share() / "launch" / LAUNCH_FILE)
+    generated = out / "launch_params"
+    arguments = {**launch_arguments(exp, options.mode), **options.launch_arguments}
+    fixed = {"controller", "mode"} & set(options.launch_arguments)
+    if fixed:
+        raise ValueError(f"--launch-arg {', '.join(sorted(fixed))}: given by --controller/--mode")
+    specs = load(launch_path, arguments, params_dir=generated)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    parameters = out / "parameters.yaml"
+    parameters.write_text(cfg.dump(exp.params))
+    for spec in specs:
+        spec.argv += ["--params-file", str(parameters.resolve())]
+    domain = options.domain_id if options.domain_id is not None else free_domain_id()
+    env = isolated_env(domain)
+    # this process hosts the monitor: the same discovery settings as the nodes
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    (out / "processes.json").write_text(json.dumps(
+        {"domain_id": domain, "processes": [{"name": s.name, "argv": s.argv} for s in specs]}, indent=2) + "\n")
+
+    steps, T = exp.steps, exp.sample_time
+    limit = options.timeout if options.timeout is not None else 60.0 + 10.0 * steps * T
+    monitor = Monitor(exp.joints, domain)
+    processes: list[Process] = []
+    interrupted = {"signal": 0}
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        interrupted["signal"] = signum
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    failure = ""
+    t0 = time.monotonic()
+    cpu0 = time.process_time()
+    try:
+        for spec in specs:
+            processes.append(start(spec, env, out / "logs", out))
+        if options.rt_priority:
+            set_realtime_priority([p.popen.pid for p in processes], options.rt_priority)
+        plant = next(p for p in processes if p.name == PLANT_NODE)
+        shown = -1
+        while True:
+            monitor.spin_for(0.1)
+            monitor.check_ready()
+            done = monitor.samples
+            if progress is not None and done != shown:
+                progress(min(done, steps), steps)
+                shown = done
+            if interrupted["signal"]:
+                failure = f"interrupted by signal {interrupted['signal']}"
+                break
+            code = plant.popen.poll()
+            if code is not None:
+                if code != 0:
+                    failure = f"{plant.name} exited with status {code}:\n{plant.tail()}"
+                break
+            dead = [p for p in processes if p.popen.poll() is not None]
+            if dead:
+                p = dead[0]
+                failure = f"{p.name} exited early with status {p.popen.returncode}:\n{p.tail()}"
+                break
+            if time.monotonic() - t0 > limit:
+                failure = f"the run did not finish within the wall-clock limit of {limit:.0f} s"
+                break
+        if not failure:  # the plant flushed; let the last messages in (realtime can lose states)
+            deadline = time.monotonic() + 3.0
+            quiet_since, seen = time.monotonic(), monitor.received()
+            while not monitor.complete(steps) and time.monotonic() < deadline:
+                monitor.spin_for(0.05)
+                if monitor.received() != seen:
+                    quiet_since, seen = time.monotonic(), monitor.received()
+                elif options.mode == "realtime" and monitor.samples >= steps and time.monotonic() - quiet_since > 0.3:
+                    break
+            monitor.spin_for(0.05)
+            if progress is not None:
+                progress(min(monitor.samples, steps), steps)
+    finally:
+        cpu = {p.name: cpu_seconds(p.popen.pid) for p in processes}
+        stop_all(processes)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    wall_total = time.monotonic() - t0
+    monitor_cpu = time.process_time() - cpu0
+    data = monitor.decode(T)
+    monitor.close()
+    arm = factory.arm(exp.plant)
+    limits = {j: link.effort_limit for j, link in zip(exp.joints, arm.links)}
+    recorded = data.steps()
+    n = steps if not failure else recorded
+    stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",
+                      "cpu_s": cpu.get(p.name)} for p in processes}
+    metrics = data.metrics(experiment=exp.name, controller=exp.controller, mode=options.mode,
+                           metrics_from=exp.runner["metrics_from"], effort_limits=limits, steps=n,
+                           extra={"domain_id": domain, "wall_time_total_s": wall_total,
+                                  "monitor_cpu_s": monitor_cpu,
+                                  "processes": stops, **({"failure": failure} if failure else {})})
+    from neural_block_control.cli import write_json
+
+    write_json(out / "metrics.json", metrics)
+    write_trajectory_csv(data.run_log(n), out / "trajectory.csv")
+    if failure:
+        raise RunError(failure)
+    missing = {k: v for k, v in metrics["missing_messages"].items() if v}
+    if missing and (options.mode == "lockstep" or "step_timing" in missing):
+        # lockstep is reliable end to end: nothing may be missing. In realtime a state can be
+        # dropped on the way (best effort, keep last 1): its sample has no controller signals
+        raise RunError(f"the run finished but messages are missing: {missing}")
+    return metrics

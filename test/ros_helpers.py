@@ -1,0 +1,143 @@
+"""Helpers of the tests that start ROS nodes: an isolated environment per test (a free
+ROS_DOMAIN_ID, localhost-only discovery, UDPv4-only transport so that a killed process
+leaves no Fast DDS shared-memory files in /dev/shm), processes started in their own process
+group and always stopped by their own pid, and a probe node for graph introspection."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+from neural_block_control.launch_file import find_executable
+from neural_block_control.runner import free_domain_id
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+PAPER_FILES = [CONFIG / "robots" / "itl_2dof.yaml", CONFIG / "controllers" / "neural.yaml",
+               CONFIG / "experiments" / "paper.yaml"]
+_seed = [os.getpid() * 31]
+
+
+def ros_env() -> dict[str, str]:
+    """A fresh environment: its own free domain (1..101), localhost only, UDPv4 only."""
+    _seed[0] += 17
+    env = dict(os.environ)
+    env.update({"ROS_DOMAIN_ID": str(free_domain_id(_seed[0])), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "PYTHONUNBUFFERED": "1",
+                "RCUTILS_COLORIZED_OUTPUT": "0"})
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    return env
+
+
+def node_argv(executable: str, name: str, *params: str, files: Sequence[Path] = PAPER_FILES) -> list[str]:
+    """argv of one of the package's executables with the paper's parameter files."""
+    argv = [str(find_executable("neural_block_control", executable)), "--ros-args", "-r", f"__node:={name}"]
+    for f in files:
+        argv += ["--params-file", str(f)]
+    for p in params:
+        argv += ["-p", p]
+    return argv
+
+
+class Processes:
+    """Processes of one test; stop_all() ends those still running, by pid (SIGINT, then
+    SIGKILL of their own process group)."""
+
+    def __init__(self, logs: Path) -> None:
+        self.logs = logs
+        self.procs: list[tuple[subprocess.Popen, Path]] = []
+
+    def start(self, argv: Sequence[str], env: dict[str, str], name: str) -> subprocess.Popen:
+        log = self.logs / f"{name}.log"
+        with open(log, "wb") as handle:
+            proc = subprocess.Popen(list(argv), env=env, stdout=handle, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, start_new_session=True, cwd=ROOT)
+        self.procs.append((proc, log))
+        return proc
+
+    def output(self, proc: subprocess.Popen) -> str:
+        return next(log for p, log in self.procs if p is proc).read_text(errors="replace")
+
+    def stop_all(self) -> None:
+        for proc, _ in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 3.0
+        for proc, _ in self.procs:
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+
+
+class Probe:
+    """An rclpy node in the test process, in the test's domain, for graph queries."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+        os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = env["FASTDDS_BUILTIN_TRANSPORTS"]
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]),
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("test_probe", context=self.context, start_parameter_services=False)
+
+    def wait_for_nodes(self, names: Sequence[str], timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if set(names) <= set(self.node.get_node_names()):
+                return
+            time.sleep(0.05)
+        raise TimeoutError(f"nodes {sorted(set(names) - set(self.node.get_node_names()))} did not appear")
+
+    def subscriptions(self, node: str) -> set[str]:
+        return {name for name, _ in self.node.get_subscriber_names_and_types_by_node(node, "/")}
+
+    def publications(self, node: str) -> set[str]:
+        return {name for name, _ in self.node.get_publisher_names_and_types_by_node(node, "/")}
+
+    def close(self) -> None:
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def nbc(*args: str, env: dict[str, str], timeout: float = 120.0) -> subprocess.CompletedProcess:
+    """`python -m neural_block_control ARGS` in its own process group, stopped by pid if it
+    overruns."""
+    proc = subprocess.Popen([sys.executable, "-m", "neural_block_control", *args], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)  # nbc stops its nodes on SIGINT
+        try:
+            out, err = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, err = proc.communicate()
+        raise AssertionError(f"nbc {' '.join(args)} did not finish in {timeout} s:\n{out}\n{err}")
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def read_csv(path: Path) -> dict[str, Any]:
+    import csv
+
+    import numpy as np
+
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    return {key: np.array([float(r[key]) if r[key] != "" else np.nan for r in rows]) for key in rows[0]}
+
+
+def iter_lines(text: str) -> Iterator[str]:
+    yield from text.splitlines()

@@ -1,0 +1,81 @@
+"""The YAML launch interpreter on launch/paper_experiment.launch.yaml (no processes)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from neural_block_control import launch_file as lf
+from neural_block_control.runner import RunOptions, compose_run, launch_arguments
+
+ROOT = Path(__file__).resolve().parents[1]
+LAUNCH = ROOT / "launch" / "paper_experiment.launch.yaml"
+
+
+def names(specs):
+    return [s.name for s in specs]
+
+
+@pytest.mark.parametrize("controller, nodes", [
+    ("neural", ["plant_sim", "shoulder_reference", "elbow_reference", "shoulder_controller", "elbow_controller"]),
+    ("pid", ["plant_sim", "shoulder_reference", "elbow_reference", "shoulder_controller", "elbow_controller"]),
+    ("computed_torque", ["plant_sim", "shoulder_reference", "elbow_reference", "computed_torque_controller"]),
+])
+def test_the_node_list_follows_the_controller_argument(controller, nodes, tmp_path):
+    specs = lf.load(LAUNCH, {"controller": controller, "mode": "realtime"}, params_dir=tmp_path)
+    assert names(specs) == nodes
+    for spec in specs:
+        assert Path(spec.argv[0]).name == spec.executable and spec.argv[1:4] == ["--ros-args", "-r", f"__node:={spec.name}"]
+        files = [Path(f) for f in spec.param_files]
+        assert [f.parent.name for f in files[:4]] == ["robots", "controllers", "experiments", "scenarios"]
+        assert files[1].stem == controller
+        generated = {k: v for f in files[4:] for k, v in yaml.safe_load(f.read_text())["/**"]["ros__parameters"].items()}
+        if spec.name != "plant_sim":
+            assert generated["use_sim_time"] is True
+        if "controller" in spec.name or spec.name == "plant_sim":
+            assert generated["mode"] == "realtime"
+
+
+def test_the_files_are_layered_as_compose_does(tmp_path):
+    exp = compose_run(RunOptions(experiment="paper", controller="neural", scenarios=["payload_2kg", "quantized"]))
+    specs = lf.load(LAUNCH, launch_arguments(exp, "lockstep"), params_dir=tmp_path)
+    assert [Path(f) for f in specs[0].param_files[:4]] == exp.files[:4]
+
+
+def test_substitutions_and_conditions():
+    context = {"controller": "pid", "mode": "lockstep"}
+    assert lf.substitute("$(eval '\"$(var controller)\" == \"computed_torque\"')", context) == "False"
+    assert lf.substitute("$(eval \"'$(var mode)' in ('lockstep', 'realtime')\")", context) == "True"
+    assert lf.substitute("a/$(var controller)/b", context) == "a/pid/b"
+    assert lf.substitute("$(find-pkg-share neural_block_control)", context) == str(ROOT)
+    assert lf.condition("$(eval '1 == 1 and not 2 == 3')", context) is True
+    with pytest.raises(lf.LaunchError, match="no launch argument"):
+        lf.substitute("$(var robot)", context)
+    with pytest.raises(lf.LaunchError, match="only literals"):
+        lf.substitute("$(eval '__import__(\"os\")')", context)
+    with pytest.raises(lf.LaunchError, match="not supported"):
+        lf.substitute("$(env HOME)", context)
+
+
+def test_unknown_arguments_and_actions_are_errors(tmp_path):
+    with pytest.raises(lf.LaunchError, match="unknown launch argument"):
+        lf.load(LAUNCH, {"controler": "pid"}, params_dir=tmp_path)
+    bad = tmp_path / "bad.launch.yaml"
+    bad.write_text("launch:\n- include: {file: x}\n")
+    with pytest.raises(lf.LaunchError, match="not supported"):
+        lf.load(bad, {}, params_dir=tmp_path)
+
+
+def test_executables_resolve_through_the_ament_layout(tmp_path, monkeypatch):
+    prefix = tmp_path / "prefix"
+    exe = prefix / "lib" / "neural_block_control" / "plant_sim"
+    exe.parent.mkdir(parents=True)
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(0o755)
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    assert lf.find_executable("neural_block_control", "plant_sim") == exe
+    monkeypatch.delenv("AMENT_PREFIX_PATH")
+    assert lf.find_executable("neural_block_control", "plant_sim").parent.parent.parent == Path(lf.sys.prefix)
+    with pytest.raises(lf.LaunchError, match="not found"):
+        lf.find_executable("neural_block_control", "no_such_node")

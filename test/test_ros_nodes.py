@@ -1,0 +1,103 @@
+"""The nodes as processes: graph introspection, parameter validation, clean shutdown."""
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import pytest
+
+from ros_helpers import CONFIG, PAPER_FILES, Probe, Processes, node_argv, ros_env
+
+CT_FILES = [CONFIG / "robots" / "itl_2dof.yaml", CONFIG / "controllers" / "computed_torque.yaml",
+            CONFIG / "experiments" / "paper.yaml"]
+
+
+@pytest.fixture
+def procs(tmp_path):
+    processes = Processes(tmp_path)
+    try:
+        yield processes
+    finally:
+        processes.stop_all()
+
+
+def test_a_joint_controller_subscribes_only_to_its_own_joint(procs):
+    env = ros_env()
+    for joint in ("shoulder", "elbow"):
+        procs.start(node_argv("joint_controller", f"{joint}_controller", "use_sim_time:=true"), env,
+                    f"{joint}_controller")
+    probe = Probe(env)
+    try:
+        probe.wait_for_nodes(["shoulder_controller", "elbow_controller"])
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # the node's endpoints arrive after the node
+            subs = {j: probe.subscriptions(f"{j}_controller") for j in ("shoulder", "elbow")}
+            if all({f"/{j}/state", f"/{j}/reference"} <= s for j, s in subs.items()):
+                break
+            time.sleep(0.05)
+        for joint, other in (("shoulder", "elbow"), ("elbow", "shoulder")):
+            node = f"{joint}_controller"
+            assert subs[joint] <= {f"/{joint}/state", f"/{joint}/reference", "/clock", "/parameter_events"}
+            assert {f"/{joint}/state", f"/{joint}/reference", "/clock"} <= subs[joint]
+            publications = probe.publications(node)
+            assert {f"/{joint}/effort_command", f"/{joint}/controller_signals"} <= publications
+            assert not any(other in topic for topic in subs[joint] | publications)
+    finally:
+        probe.close()
+
+
+BAD_PARAMETERS = [
+    ("joint_controller", "shoulder_controller", ["tau_max:=-1.0"], PAPER_FILES, "tau_max"),
+    ("joint_controller", "shoulder_controller", ["controller_type:=lqr"], PAPER_FILES, "controller_type"),
+    ("joint_controller", "shoulder_controller", ["k2:=1"], PAPER_FILES, "k2"),
+    ("joint_controller", "joint_controller", [], PAPER_FILES, "joint"),  # no section: joint empty
+    ("reference_generator", "shoulder_reference", ["preview_points:=2"], PAPER_FILES, "preview_points"),
+    ("plant_sim", "plant_sim", ["substeps:=0"], PAPER_FILES, "substeps"),
+    ("plant_sim", "plant_sim", ["shoulder.mass:=-3.0"], PAPER_FILES, "shoulder.mass"),
+    ("computed_torque_controller", "computed_torque_controller", ["kp:=[1.0]"], CT_FILES, "kp"),
+]
+
+
+def test_a_bad_parameter_exits_2_and_names_the_key(procs):
+    env = ros_env()
+    started = [(procs.start(node_argv(exe, name, *params, files=files), env, f"bad{i}"), key, params)
+               for i, (exe, name, params, files, key) in enumerate(BAD_PARAMETERS)]
+    for proc, key, params in started:
+        code = proc.wait(timeout=60)
+        text = procs.output(proc)
+        assert code == 2, (params, text)
+        assert f"parameter {key}" in text or f"{key} " in text or f"{key} =" in text, (key, text)
+        assert any(word in text for word in ("not allowed", "must", "needs")), text
+
+
+NODES = [
+    ("plant_sim", "plant_sim", [], PAPER_FILES),
+    ("joint_controller", "shoulder_controller", ["use_sim_time:=true"], PAPER_FILES),
+    ("reference_generator", "shoulder_reference", ["use_sim_time:=true"], PAPER_FILES),
+    ("computed_torque_controller", "computed_torque_controller", ["use_sim_time:=true"], CT_FILES),
+]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_every_node_exits_within_2_s_of_the_signal(procs, signum, tmp_path):
+    """Each node idles (the plant waits for its controllers), then gets the signal."""
+    env = ros_env()
+    started = [(exe, procs.start(node_argv(exe, name, *params, files=files), env, exe))
+               for exe, name, params, files in NODES]
+    probe = Probe(env)
+    try:
+        probe.wait_for_nodes([name for _, name, _, _ in NODES])
+    finally:
+        probe.close()
+    time.sleep(0.3)
+    times = {}
+    for exe, proc in started:
+        t0 = time.monotonic()
+        proc.send_signal(signum)
+        code = proc.wait(timeout=10)
+        times[exe] = time.monotonic() - t0
+        assert code == 0, (exe, procs.output(proc))
+    print(f"\nexit after {signal.Signals(signum).name}: " + ", ".join(f"{k} {v:.3f} s" for k, v in times.items()))
+    (tmp_path / "exit_times.json").write_text(json.dumps(times))
+    assert all(t < 2.0 for t in times.values()), times
