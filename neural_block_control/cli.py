@@ -124,7 +124,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     options = RunOptions(experiment=args.experiment, controller=args.controller, mode=args.mode,
                          out=args.out, duration=args.duration, scenarios=args.scenarios,
                          overrides=args.overrides, plant=args.plant, domain_id=args.domain_id,
-                         timeout=args.timeout, launch_file=args.launch_file,
+                         timeout=args.timeout, launch_file=args.launch_file, record=not args.no_bag,
                          launch_arguments=dict(_launch_arg(a) for a in args.launch_args),
                          rt_priority=args.rt_priority)
     label = f"{args.experiment}/{args.controller}/{args.mode}"
@@ -174,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--rt-priority", type=int, default=0, metavar="N",
                      help="run the nodes with SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
     ros.add_argument("--quiet", action="store_true", help="no progress bar")
+    ros.add_argument("--no-bag", action="store_true", help="do not record the run into OUT/bag")
     ros.set_defaults(func=cmd_run)
 
     comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")

@@ -30,7 +30,7 @@ from neural_block_control import config as cfg
 from neural_block_control import factory
 from neural_block_control.experiment import (CT_NODE, PLANT_NODE, Experiment, compose, controller_node,
                                              write_trajectory_csv)
-from neural_block_control.launch_file import ProcessSpec, load
+from neural_block_control.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.monitor import RunData
 
 LAUNCH_FILE = "paper_experiment.launch.yaml"
@@ -193,12 +193,16 @@ class Monitor:
             self.node.create_subscription(JointState, topic, buffer.append, qos, raw=True)
         self._matched_at: float | None = None
         self.ready = False
+        #: a further condition before the run may start (the recorder's readiness)
+        self.also_ready: Callable[[], bool] = lambda: True
 
     def check_ready(self) -> bool:
         """Subscribe to READY_TOPIC once every recording subscription has had a matched
         publisher for MATCH_SETTLE_S (so no sample of the run is missed)."""
         if self.ready:
             return True
+        if not self.also_ready():
+            return False
         subs = [s for s in self.node.subscriptions if s.topic_name in self.topics and s.topic_name != "/joint_states"]
         if not all(s.get_publisher_count() >= 1 for s in subs):
             self._matched_at = None
@@ -276,6 +280,7 @@ class RunOptions:
     launch_file: Path | None = None
     launch_arguments: dict[str, str] = field(default_factory=dict)
     rt_priority: int = 0
+    record: bool = True          # record every topic of the run into OUT/bag
 
 
 def compose_run(options: RunOptions) -> Experiment:
@@ -300,6 +305,32 @@ def compose_run(options: RunOptions) -> Experiment:
     exp.params.setdefault(PLANT_NODE, {})["wait_for_subscribers"] = [READY_TOPIC]
     exp.plant["wait_for_subscribers"] = [READY_TOPIC]
     return exp
+
+
+def recorder_spec(exp: Experiment, mode: str, out: Path, params_dir: Path) -> tuple[ProcessSpec, Path]:
+    """The recorder of the run: every topic into OUT/bag, with the run's description in
+    metadata.yaml's custom_data (what `nbc report` needs beyond the topics). A bag left by an
+    earlier run into the same folder is kept, renamed, never overwritten."""
+    bag = out / "bag"
+    if bag.exists():
+        kept = out / f"bag.{time.strftime('%Y%m%d-%H%M%S', time.localtime(bag.stat().st_mtime))}"
+        bag.rename(kept)
+        print(f"nbc run: the previous bag of {out} is kept as {kept}", file=sys.stderr)
+    arm = factory.arm(exp.plant)
+    custom = [f"experiment={exp.name}", f"controller={exp.controller}", f"mode={mode}",
+              f"sample_time={exp.sample_time!r}", f"metrics_from={exp.runner['metrics_from']!r}",
+              f"robot={exp.runner['robot']}", "joints=" + ",".join(exp.joints),
+              *(f"effort_limit.{j}={link.effort_limit!r}" for j, link in zip(exp.joints, arm.links))]
+    ready = out / "logs" / "recorder.ready"
+    ready.unlink(missing_ok=True)
+    params_dir.mkdir(parents=True, exist_ok=True)
+    params = params_dir / "recorder.yaml"
+    params.write_text(cfg.dump({"recorder": {"output": str(bag.resolve()), "joints": list(exp.joints),
+                                             "custom_data": custom, "ready_file": str(ready.resolve())}}))
+    argv = [str(find_executable("neural_block_control", "recorder")), "--ros-args",
+            "-r", "__node:=recorder", "--params-file", str(params.resolve())]
+    return ProcessSpec(name="recorder", argv=argv, package="neural_block_control", executable="recorder",
+                       param_files=[str(params)]), ready
 
 
 def launch_arguments(exp: Experiment, mode: str) -> dict[str, str]:
@@ -341,6 +372,12 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     steps, T = exp.steps, exp.sample_time
     limit = options.timeout if options.timeout is not None else 60.0 + 10.0 * steps * T
     monitor = Monitor(exp.joints, domain)
+    if options.record:
+        spec, ready_file = recorder_spec(exp, options.mode, out, generated)
+        specs.insert(0, spec)
+        # the plant's first sample waits for the recorder too: it writes this file once it has
+        # subscribed to every topic of the run
+        monitor.also_ready = ready_file.exists
     processes: list[Process] = []
     interrupted = {"signal": 0}
 

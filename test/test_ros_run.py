@@ -59,8 +59,8 @@ def test_metrics_json_has_the_design_keys_and_timing(lockstep_runs):
                for name, p in processes.items() if name != "plant_sim"), processes
     assert (lockstep_runs[0] / "parameters.yaml").is_file()
     assert {p.name for p in (lockstep_runs[0] / "logs").iterdir()} == {
-        f"{n}.log" for n in ("plant_sim", "shoulder_reference", "elbow_reference", "shoulder_controller",
-                             "elbow_controller")}
+        *(f"{n}.log" for n in ("plant_sim", "shoulder_reference", "elbow_reference", "shoulder_controller",
+                               "elbow_controller", "recorder")), "recorder.ready"}
 
 
 def test_two_lockstep_runs_are_identical(lockstep_runs):
@@ -88,3 +88,22 @@ def test_a_short_realtime_run_reports_its_timing(tmp_path):
     assert metrics["mode"] == "realtime" and metrics["steps"] == 200
     assert metrics["timing"]["late_or_missing_commands"] >= 0
     assert metrics["processes"]["plant_sim"]["exit_code"] == 0
+
+
+def test_every_run_is_recorded_and_its_bag_report_equals_the_live_metrics(lockstep_runs, tmp_path):
+    """nbc run records into OUT/bag; `nbc report` of that bag, with no ROS running, gives the
+    live run's figures to 1e-9 (the same decoding and the same metrics function)."""
+    out = lockstep_runs[0]
+    bag = out / "bag"
+    assert (bag / "metadata.yaml").is_file() and (bag / "bag_0.mcap").is_file()
+    result = nbc("report", str(bag), "--out", str(tmp_path), "--quiet", env=ros_env())
+    assert result.returncode == 0, result.stdout + result.stderr
+    live = json.loads((out / "metrics.json").read_text())
+    offline = json.loads((tmp_path / "metrics.json").read_text())
+    assert offline["mode"] == "bag" and offline["steps"] == live["steps"]
+    assert offline["experiment"] == live["experiment"] and offline["controller"] == live["controller"]
+    for joint, figures in live["joints"].items():
+        for key, value in figures.items():
+            assert offline["joints"][joint][key] == pytest.approx(value, abs=1e-9), (joint, key)
+    for key in ("late_or_missing_commands", "latency_p50_s", "latency_p99_s"):
+        assert offline["timing"][key] == pytest.approx(live["timing"][key], abs=1e-9)
