@@ -18,6 +18,7 @@ plant_sim:
 shoulder_reference:
   ros__parameters:
     joint: shoulder
+    preview_points: 4           # k-1's window still covers k..k+2: references off the critical path
     type: paper
     b: 0.7853981633974483       # pi/4
     c: 0.17453292519943295      # pi/18
@@ -26,6 +27,7 @@ shoulder_reference:
 elbow_reference:
   ros__parameters:
     joint: elbow
+    preview_points: 4
     type: paper
     b: 1.0471975511965976       # pi/3
     c: 2.181661564992912        # 25 pi/36
