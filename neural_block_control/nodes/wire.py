@@ -96,6 +96,17 @@ def _read_string(data: bytes, pos: int) -> tuple[str, int]:
     return data[pos:pos + length - 1].decode(), pos + length
 
 
+def _read_strings(data: bytes, pos: int) -> tuple[list[str], int]:
+    """A sequence<string> at pos (already aligned to 4)."""
+    (count,) = _U32.unpack_from(data, pos)
+    pos += 4
+    names = []
+    for _ in range(count):
+        name, pos = _read_string(data, pos)
+        names.append(name)
+    return names, pos
+
+
 def _read_doubles(data: bytes, pos: int) -> tuple[tuple[float, ...], int]:
     pos += _pad(pos - 4, 4)
     (count,) = _U32.unpack_from(data, pos)
@@ -120,12 +131,7 @@ def decode_joint_state(data: bytes) -> tuple[int, list[str], tuple[float, ...], 
     """(stamp_ns, names, position, velocity, effort)."""
     stamp, pos = _read_header(data)
     pos += _pad(pos - 4, 4)
-    (count,) = _U32.unpack_from(data, pos)
-    pos += 4
-    names = []
-    for _ in range(count):
-        name, pos = _read_string(data, pos)
-        names.append(name)
+    names, pos = _read_strings(data, pos)
     position, pos = _read_doubles(data, pos)
     velocity, pos = _read_doubles(data, pos)
     effort, pos = _read_doubles(data, pos)
@@ -159,12 +165,7 @@ def decode_trajectory_positions(data: bytes) -> tuple[int, list[str], list[tuple
     point]); NaN-free zeros for an empty velocity or acceleration field."""
     stamp, pos = _read_header(data)
     pos += _pad(pos - 4, 4)
-    (count,) = _U32.unpack_from(data, pos)
-    pos += 4
-    names = []
-    for _ in range(count):
-        name, pos = _read_string(data, pos)
-        names.append(name)
+    names, pos = _read_strings(data, pos)
     pos += _pad(pos - 4, 4)
     (points,) = _U32.unpack_from(data, pos)
     pos += 4
