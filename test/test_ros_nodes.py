@@ -52,7 +52,7 @@ BAD_PARAMETERS = [
     ("joint_controller", "shoulder_controller", ["controller_type:=lqr"], PAPER_FILES, "controller_type"),
     ("joint_controller", "shoulder_controller", ["k2:=1"], PAPER_FILES, "k2"),
     ("joint_controller", "joint_controller", [], PAPER_FILES, "joint"),  # no section: joint empty
-    ("reference_generator", "shoulder_reference", ["preview_points:=2"], PAPER_FILES, "preview_points"),
+    ("reference_generator", "shoulder_reference", ["duration:=0.0"], PAPER_FILES, "duration"),
     ("plant_sim", "plant_sim", ["substeps:=0"], PAPER_FILES, "substeps"),
     ("plant_sim", "plant_sim", ["shoulder.mass:=-3.0"], PAPER_FILES, "shoulder.mass"),
     ("computed_torque_controller", "computed_torque_controller", ["kp:=[1.0]"], CT_FILES, "kp"),
