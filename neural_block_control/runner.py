@@ -347,7 +347,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     """The whole run; returns metrics.json's document. ValueError: bad configuration (nothing
     started); RunError: the run failed (processes stopped, partial results written)."""
     exp = compose_run(options)
-    out = options.out
+    out = options.out.resolve()  # the nodes run with OUT as their working directory
     launch_path = options.launch_file or (cfg.package_share() / "launch" / LAUNCH_FILE)
     generated = out / "launch_params"
     arguments = {**launch_arguments(exp, options.mode), **options.launch_arguments}

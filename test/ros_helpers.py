@@ -111,10 +111,11 @@ class Probe:
         rclpy.try_shutdown(context=self.context)
 
 
-def nbc(*args: str, env: dict[str, str], timeout: float = 120.0) -> subprocess.CompletedProcess:
+def nbc(*args: str, env: dict[str, str], timeout: float = 120.0, cwd: Path | None = None
+        ) -> subprocess.CompletedProcess:
     """`python -m neural_block_control ARGS` in its own process group, stopped by pid if it
     overruns."""
-    proc = subprocess.Popen([sys.executable, "-m", "neural_block_control", *args], env=env, cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "neural_block_control", *args], env=env, cwd=cwd or ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         out, err = proc.communicate(timeout=timeout)

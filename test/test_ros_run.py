@@ -107,3 +107,11 @@ def test_every_run_is_recorded_and_its_bag_report_equals_the_live_metrics(lockst
             assert offline["joints"][joint][key] == pytest.approx(value, abs=1e-9), (joint, key)
     for key in ("late_or_missing_commands", "latency_p50_s", "latency_p99_s"):
         assert offline["timing"][key] == pytest.approx(live["timing"][key], abs=1e-9)
+
+
+def test_a_relative_out_folder_works(tmp_path):
+    """The nodes run inside OUT: every path handed to them must not depend on the caller's cwd."""
+    result = nbc("run", "--controller", "pid", "--duration", "0.25", "--no-bag", "--out", "rel/out",
+                 "--quiet", env=ros_env(), cwd=tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert json.loads((tmp_path / "rel/out/metrics.json").read_text())["steps"] == 100
