@@ -140,8 +140,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"commands late or missing: {timing['late_or_missing_commands']}, fresh samples "
           f"{100 * timing['fresh_command_fraction']:.3f} %, latency p50 {1e3 * p50:.3f} ms, "
           f"p99 {1e3 * p99:.3f} ms (state published -> command received)")
+    bag = "" if args.no_bag else f", the bag {args.out / 'bag'} (nbc report {args.out / 'bag'} --out DIR draws it)"
     print(f"wrote {args.out / 'metrics.json'}, {args.out / 'trajectory.csv'}, "
-          f"{args.out / 'parameters.yaml'}, logs in {args.out / 'logs'}")
+          f"{args.out / 'parameters.yaml'}{bag}, logs in {args.out / 'logs'}")
     return 0
 
 
