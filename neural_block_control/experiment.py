@@ -225,14 +225,15 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
         step = _decentralized_step(controllers, refs, T, rows, signal_rows)
     every = max(1, N // 100)
     start = _time.perf_counter()
+    applied = [0.0] * n  # what a state message carries: the torque of the previous sample
     for k in range(N):
         q = plant.measured_position()
         dq = plant.dq if publish_velocity else unmeasured
-        tau = step(k, q, dq)
+        tau = step(k, q, dq, applied)
         rows["position"].append(q)
         rows["velocity"].append(dq)
         rows["effort"].append(tau)
-        plant.step(tau)
+        applied = plant.step(tau).tolist()
         if progress is not None and (k % every == 0 or k == N - 1):
             progress(k + 1, N)
     wall = _time.perf_counter() - start
@@ -260,11 +261,11 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
     pairs = list(zip(controllers, refs, signal_rows))
     reference, saturated, refused = rows["reference"], rows["saturated"], rows["refused"]
 
-    def step(k: int, q: np.ndarray, dq: np.ndarray) -> list[float]:
+    def step(k: int, q: np.ndarray, dq: np.ndarray, applied: list[float]) -> list[float]:
         tau, xd, sat, ref = [], [], [], []
         for i, (c, r, sig) in enumerate(pairs):
             preview = r.preview(k, T)
-            command = c.step(float(q[i]), float(dq[i]), preview)
+            command = c.step(float(q[i]), float(dq[i]), preview, applied[i])
             xd.append(preview[0])
             sat.append(command.saturated)
             ref.append(command.refused)
@@ -279,7 +280,7 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
 
 
 def _centralized_step(ct: Any, refs: list[Any], T: float, rows: dict[str, list[Any]]):
-    def step(k: int, q: np.ndarray, dq: np.ndarray) -> list[float]:
+    def step(k: int, q: np.ndarray, dq: np.ndarray, applied: list[float]) -> list[float]:
         samples = [r.evaluate(k * T) for r in refs]
         tau, saturated = ct.step(q, dq, samples)
         rows["reference"].append([s[0] for s in samples])

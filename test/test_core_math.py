@@ -172,3 +172,20 @@ def test_with_an_identifier_that_equals_the_plant_the_block_dynamics_are_imposed
     if k2 == 0.0:
         for (z1, _), (z1n, _) in zip(zs[1:], zs[2:]):
             assert z1n == pytest.approx(k1 * z1, abs=1e-10)
+
+
+def test_the_identifier_is_fed_the_torque_really_applied():
+    """Series-parallel: when the drive applied another torque than u(k-1) (a late command
+    held, a watchdog stop), x2(k) is re-based on it; NaN (unknown) or the same torque change
+    nothing, so a lockstep run is unaffected."""
+    ident = _identifier(w2_initial=(0.2, -0.3))
+    ident.reset(0.0, 0.0)
+    ident.predict(0.1, 0.2, u=4.0)
+    x2 = ident.x2
+    ident.correct_input(math.nan)
+    ident.correct_input(4.0)
+    assert ident.x2 == x2
+    ident.correct_input(1.5)  # the drive held the previous command, 1.5 N m
+    assert ident.x2 == pytest.approx(x2 + 0.001 * (1.5 - 4.0), abs=1e-15)
+    ident.correct_input(1.5)
+    assert ident.x2 == pytest.approx(x2 + 0.001 * (1.5 - 4.0), abs=1e-15)

@@ -60,7 +60,8 @@ class JointController(ABC):
         """Start at the plant's initial state."""
 
     @abstractmethod
-    def _step(self, q: float, dq_measured: float, preview: Sequence[float]) -> JointCommand:
+    def _step(self, q: float, dq_measured: float, preview: Sequence[float],
+              applied_effort: float) -> JointCommand:
         """The control law proper, on validated input."""
 
     @property
@@ -68,13 +69,16 @@ class JointController(ABC):
         """Whether dq_measured enters the law (else it may be NaN: not measured)."""
         return False
 
-    def step(self, q: float, dq_measured: float, preview: Sequence[float]) -> JointCommand:
-        """u(k) for this joint; refuses (zero effort, counted) a non-finite or short sample."""
+    def step(self, q: float, dq_measured: float, preview: Sequence[float],
+             applied_effort: float = math.nan) -> JointCommand:
+        """u(k) for this joint; refuses (zero effort, counted) a non-finite or short sample.
+        `applied_effort`: the torque the actuator applied over the last sample, when the
+        state reports it (NaN: unknown, taken to be the last command)."""
         # one finiteness test for the sample: NaN and inf propagate through the sum
         if (len(preview) < 3 or not math.isfinite(q + preview[0] + preview[1] + preview[2])
                 or (self.uses_measured_velocity and not math.isfinite(dq_measured))):
             return self._refuse(q, preview)
-        command = self._step(q, dq_measured, preview)
+        command = self._step(q, dq_measured, preview, applied_effort)
         if not math.isfinite(command.effort):
             return self._refuse(q, preview)
         xd = preview[0]
@@ -117,9 +121,11 @@ class NeuralBlockController(JointController):
         chi2 = dq0 if self.uses_measured_velocity and math.isfinite(dq0) else 0.0
         self.identifier.reset(q0, chi2)
 
-    def _step(self, q: float, dq_measured: float, preview: Sequence[float]) -> JointCommand:
+    def _step(self, q: float, dq_measured: float, preview: Sequence[float],
+              applied_effort: float) -> JointCommand:
         ident = self.identifier
         chi2 = self.velocity(q, dq_measured)
+        ident.correct_input(applied_effort)
         x1, x2 = ident.x1, ident.x2                         # predictions made at k-1
         e1, e2 = ident.train(q, chi2)                       # (4)-(6)
         regressors = ident.regressors(q, chi2)
@@ -175,7 +181,8 @@ class PIDController(JointController):
         self._derivative = 0.0
         self._previous_error: float | None = None
 
-    def _step(self, q: float, dq_measured: float, preview: Sequence[float]) -> JointCommand:
+    def _step(self, q: float, dq_measured: float, preview: Sequence[float],
+              applied_effort: float) -> JointCommand:
         g, T = self.gains, self.T
         error = preview[0] - q
         previous = error if self._previous_error is None else self._previous_error

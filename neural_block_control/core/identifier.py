@@ -60,6 +60,7 @@ class RHONNIdentifier:
         self.x2 = 0.0
         self._H1: list[float] | None = None
         self._H2: list[float] | None = None
+        self._u = 0.0  # the input x2 was predicted with
 
     # -- state ------------------------------------------------------------------------------
     def reset(self, chi1: float, chi2: float) -> None:
@@ -69,6 +70,7 @@ class RHONNIdentifier:
         self.ekf2 = EKFTrainer(s.ekf2, _initial(s.w2_initial, len(self.z2), "w2"))
         self.x1, self.x2 = float(chi1), float(chi2)
         self._H1 = self._H2 = None
+        self._u = 0.0
 
     @property
     def w1(self) -> list[float]:
@@ -99,6 +101,15 @@ class RHONNIdentifier:
         return _dot(self.ekf1.weights, H1), _dot(self.ekf2.weights, H2)
 
     # -- per sample -------------------------------------------------------------------------
+    def correct_input(self, u_applied: float) -> None:
+        """Re-base the prediction x2(k) on the torque the actuator really applied over the
+        last sample, when it differs from the u(k-1) it was predicted with (a late command
+        held by the drive, a watchdog stop, a clipped torque): series-parallel means fed with
+        the plant's signals, its input included. Unknown (NaN) leaves x2 as predicted."""
+        if self._H2 is not None and math.isfinite(u_applied) and u_applied != self._u:
+            self.x2 += self.w2_prime * (u_applied - self._u)
+            self._u = u_applied
+
     def train(self, chi1: float, chi2: float) -> tuple[float, float]:
         """EKF step with e(k) = chi(k) - x(k), eq. (5); returns (e1, e2)."""
         e1 = chi1 - self.x1
@@ -122,6 +133,7 @@ class RHONNIdentifier:
         self._H1, self._H2 = H1, H2
         self.x1 = _dot(self.ekf1.weights, H1) + self.w1_prime * chi2
         self.x2 = _dot(self.ekf2.weights, H2) + self.w2_prime * u
+        self._u = u
         return self.x1, self.x2
 
 

@@ -73,7 +73,7 @@ class JointControllerNode(LoopNode):
         qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
 
         self._windows: deque[tuple[int, tuple[float, ...]]] = deque(maxlen=WINDOWS)
-        self._pending: tuple[int, int, float, float] | None = None  # k, stamp_ns, q, dq
+        self._pending: tuple[int, int, float, float, float] | None = None  # k, stamp_ns, q, dq, applied
         self._answered_ns: int | None = None
         self._answered_k = -1
         self._started = False
@@ -106,7 +106,7 @@ class JointControllerNode(LoopNode):
             self._try_answer(newest_k0=k0)
 
     def _on_state(self, data: bytes) -> None:
-        ns, names, position, velocity, _ = wire.decode_joint_state(data)
+        ns, names, position, velocity, effort = wire.decode_joint_state(data)
         if names and names[0] != self.joint:
             self.counts["other_joint"] += 1
             self.get_logger().warn(f"ignoring a state of joint {names[0]!r} on {self.joint!r}'s topic "
@@ -125,41 +125,42 @@ class JointControllerNode(LoopNode):
             return
         if pending is not None:  # a newer state came before the window of the pending one
             self._refuse_pending("no reference window arrived before the next state")
-        self._pending = (k, ns, first(position), first(velocity))
+        # effort: the torque applied over the previous sample (fed to the identifier)
+        self._pending = (k, ns, first(position), first(velocity), first(effort))
         self._try_answer()
 
     # ---------------------------------------------------------------------------- pairing
     def _try_answer(self, newest_k0: int | None = None) -> None:
-        k, ns, q, dq = self._pending  # type: ignore[misc]
+        k, ns, q, dq, applied = self._pending  # type: ignore[misc]
         preview = covering(self._windows, k)
         if preview is None:
             if newest_k0 is not None and newest_k0 > k:  # windows moved past this sample
                 self._refuse_pending(f"the reference windows start after it (k0 = {newest_k0})")
             return
         self._pending = None
-        self._answer(k, ns, q, dq, preview)
+        self._answer(k, ns, q, dq, preview, applied)
 
     def _refuse_pending(self, why: str) -> None:
         """Refuse the buffered sample: zero effort, counted, in controller_signals. Its
         command is not sent: a newer sample exists, so its deadline has passed, and the plant
         holds the newest command it has (its policy for a late command)."""
-        k, ns, q, dq = self._pending  # type: ignore[misc]
+        k, ns, q, dq, applied = self._pending  # type: ignore[misc]
         self._pending = None
         self.counts["no_reference"] += 1
         self.get_logger().warn(f"refused sample {k} (zero effort): {why}; "
                                f"{self.counts['no_reference']} refused so far",
                                throttle_duration_sec=THROTTLE_S)
-        self._answer(k, ns, q, dq, (), send=False)
+        self._answer(k, ns, q, dq, (), applied, send=False)
 
     def _answer(self, k: int, ns: int, q: float, dq: float, preview: Sequence[float],
-                send: bool = True) -> None:
+                applied: float, send: bool = True) -> None:
         self.count_sample()
         controller = self.controller
         if not self._started:
             controller.reset(q, dq)
             self._started = True
         refused_before = controller.refused
-        command = controller.step(q, dq, preview)
+        command = controller.step(q, dq, preview, applied)
         self._command = wire.encode_joint_state(ns, (self.joint,), (), (), (command.effort,))
         if send:
             self._command_pub.publish(self._command)  # the latency-critical message first
