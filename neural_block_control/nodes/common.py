@@ -177,6 +177,16 @@ def sample_index(ns: int, t_ns: int) -> int:
     return (ns + t_ns // 2) // t_ns
 
 
+def stop_on_signals(target: Any) -> None:
+    """SIGINT and SIGTERM set `target.stop`: a node that runs its own loop (recorder, player)
+    ends it, closes what it writes and exits 0."""
+    def stop(_signum: int, _frame: Any) -> None:
+        target.stop = True
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+
+
 def first(values: Sequence[float]) -> float:
     """The single entry of a one-joint JointState field, NaN when the field is empty."""
     return float(values[0]) if len(values) else NAN

@@ -22,7 +22,6 @@
 """
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from pathlib import Path
@@ -39,7 +38,7 @@ from neural_block_control.bag import metadata as meta
 from neural_block_control.bag import qos as qos_
 from neural_block_control.bag import reader
 from neural_block_control.bag.topics import CLOCK
-from neural_block_control.nodes._bag_params import declare
+from neural_block_control.nodes.common import declare_from_schema as declare, stop_on_signals
 from neural_block_control.nodes.recorder_node import message_class
 
 SLEEP_SLICE = 0.05  # s: the longest sleep between two checks of the stop flag
@@ -196,11 +195,7 @@ def run(params: dict[str, Any], args: Sequence[str] | None = None) -> int:
             node.get_logger().error(str(error))
             return 2
 
-        def stop(signum: int, _frame: Any) -> None:
-            player.stop = True
-
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        stop_on_signals(player)
         player.play()
         return 0
     finally:

@@ -27,7 +27,6 @@ import datetime
 import importlib
 import json
 import re
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -43,7 +42,7 @@ from rclpy.signals import SignalHandlerOptions
 from neural_block_control.bag import qos as qos_
 from neural_block_control.bag.topics import CLOCK, run_topics
 from neural_block_control.bag.writer import BagWriter, ThreadedBagWriter
-from neural_block_control.nodes._bag_params import declare
+from neural_block_control.nodes.common import declare_from_schema as declare, stop_on_signals
 
 TAKE_LIMIT = 2000  # messages taken from one subscription per wake-up (no topic starves)
 # after a wake-up, let a sample's burst of messages arrive and take them in one pass: at
@@ -299,11 +298,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             node.get_logger().error(str(error))
             return 2
 
-        def stop(signum: int, _frame: Any) -> None:
-            recorder.stop = True
-
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        stop_on_signals(recorder)
         recorder.spin()
         return 0
     finally:
