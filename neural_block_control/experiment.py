@@ -17,7 +17,7 @@ import math
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -205,8 +205,8 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     n = len(joints)
     q0 = plant.measured_position()
     publish_velocity = bool(exp.plant["publish_velocity"])
-    unmeasured = np.full(n, np.nan)
-    dq0 = plant.dq if publish_velocity else unmeasured
+    unmeasured = [math.nan] * n
+    dq0 = plant.dq if publish_velocity else np.full(n, np.nan)
     # rows are appended as Python tuples and turned into arrays once at the end: per-sample
     # numpy item assignment would cost more than the controllers themselves
     rows: dict[str, list[Any]] = {"reference": [], "position": [], "velocity": [], "effort": [],
@@ -227,8 +227,9 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     start = _time.perf_counter()
     applied = [0.0] * n  # what a state message carries: the torque of the previous sample
     for k in range(N):
-        q = plant.measured_position()
-        dq = plant.dq if publish_velocity else unmeasured
+        q, dq = plant.measured()
+        if not publish_velocity:
+            dq = unmeasured
         tau = step(k, q, dq, applied)
         rows["position"].append(q)
         rows["velocity"].append(dq)
@@ -261,11 +262,11 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
     pairs = list(zip(controllers, refs, signal_rows))
     reference, saturated, refused = rows["reference"], rows["saturated"], rows["refused"]
 
-    def step(k: int, q: np.ndarray, dq: np.ndarray, applied: list[float]) -> list[float]:
+    def step(k: int, q: Sequence[float], dq: Sequence[float], applied: list[float]) -> list[float]:
         tau, xd, sat, ref = [], [], [], []
         for i, (c, r, sig) in enumerate(pairs):
             preview = r.preview(k, T)
-            command = c.step(float(q[i]), float(dq[i]), preview, applied[i])
+            command = c.step(q[i], dq[i], preview, applied[i])
             xd.append(preview[0])
             sat.append(command.saturated)
             ref.append(command.refused)
@@ -280,7 +281,7 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
 
 
 def _centralized_step(ct: Any, refs: list[Any], T: float, rows: dict[str, list[Any]]):
-    def step(k: int, q: np.ndarray, dq: np.ndarray, applied: list[float]) -> list[float]:
+    def step(k: int, q: Sequence[float], dq: Sequence[float], applied: list[float]) -> list[float]:
         samples = [r.evaluate(k * T) for r in refs]
         tau, saturated = ct.step(q, dq, samples)
         rows["reference"].append([s[0] for s in samples])

@@ -255,6 +255,16 @@ class ArmPlant:
         r1, r2 = self._resolution
         return np.array([math.floor(self._q1 / r1) * r1, math.floor(self._q2 / r2) * r2])
 
+    def measured(self) -> tuple[list[float], list[float]]:
+        """(measured_position(), dq) as Python floats: the sample a loop hands to controllers,
+        without the cost of two small arrays per sample."""
+        if self.quantize:
+            r1, r2 = self._resolution
+            q = [math.floor(self._q1 / r1) * r1, math.floor(self._q2 / r2) * r2]
+        else:
+            q = [self._q1, self._q2]
+        return q, [self._v1, self._v2]
+
     def friction_torque(self, dq: Sequence[float]) -> np.ndarray:
         """tau_f(dq) of the model in use (friction_scale included). For "karnopp" this is the
         slipping value; inside the stick band the Coulomb part depends on the applied torque

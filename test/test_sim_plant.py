@@ -418,3 +418,13 @@ def test_plant_argument_errors(arm: ArmParams, name: str, value: Any) -> None:
     with pytest.raises(ValueError, match=name) as info:
         ArmPlant(arm, **kwargs)
     assert repr(value) in str(info.value)
+
+
+@pytest.mark.parametrize("quantize", [False, True])
+def test_measured_floats_equal_the_array_accessors(arm: ArmParams, quantize: bool):
+    plant = ArmPlant(arm, sample_time=T, quantize=quantize)
+    plant.reset((0.3, -1.2), (0.5, -0.25))
+    for _ in range(5):
+        plant.step([10.0, -2.0])
+    q, dq = plant.measured()
+    assert q == plant.measured_position().tolist() and dq == plant.dq.tolist()
