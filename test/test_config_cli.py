@@ -101,7 +101,7 @@ def test_cli_rejects_a_bad_option_before_anything_runs(tmp_path):
 
 
 def test_nbc_simulate_runs_the_paper_experiment_to_its_targets(tmp_path):
-    """The whole 20 s experiment, in process: design section 5 figures and the issue's targets."""
+    """The whole 20 s experiment, in process: the figures of metrics.json and the experiment's targets."""
     result = nbc("simulate", "--experiment", "paper", "--controller", "neural", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     metrics = json.loads((tmp_path / "metrics.json").read_text())
