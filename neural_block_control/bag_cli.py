@@ -14,32 +14,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
-
-class _Bar:
-    """A progress bar on stderr: one line redrawn on a terminal, a few lines otherwise."""
-
-    def __init__(self, label: str, unit: str) -> None:
-        self.label, self.unit = label, unit
-        self.tty = sys.stderr.isatty()
-        self._last = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        percent = int(100 * done / max(total, 1))
-        if self.tty:
-            sys.stderr.write(f"\r{self.label} [{'#' * (percent // 4):<25}] {percent:3d}% "
-                             f"({done}/{total} {self.unit})" + ("\n" if done >= total else ""))
-        elif percent // 25 != self._last // 25 or (done >= total and self._last < 100):
-            sys.stderr.write(f"{self.label}: {percent}% ({done}/{total} {self.unit})\n")
-        sys.stderr.flush()
-        self._last = percent
+from neural_block_control.progress import Progress
 
 
 def _progress(label: str) -> Any:
-    return _Bar(label, "figures" if label == "figures" else "messages")
+    return Progress(label, "figures" if label == "figures" else "messages")
 
 
 def cmd_record(args: argparse.Namespace) -> int:

@@ -17,33 +17,11 @@ from typing import Any, Callable, Sequence
 
 from neural_block_control import config as cfg
 from neural_block_control.core.metrics import to_json_safe
+from neural_block_control.progress import Progress
 from neural_block_control.experiment import (CONTROLLERS, compose, run_in_process, write_figures,
                                              write_trajectory_csv)
 
 SCENARIOS = ("nominal", "payload_1kg", "payload_2kg", "friction_x2", "quantized")
-
-
-class Progress:
-    """A one-line progress bar on stderr (only when it is a terminal, else a few lines)."""
-
-    def __init__(self, label: str, stream: Any = None) -> None:
-        self.label = label
-        self.stream = stream or sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._last = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        percent = int(100 * done / max(total, 1))
-        if self.tty:
-            bar = "#" * (percent // 4)
-            self.stream.write(f"\r{self.label} [{bar:<25}] {percent:3d}% ({done}/{total})")
-            if done >= total:
-                self.stream.write("\n")
-            self.stream.flush()
-        elif percent // 25 != self._last // 25 or done >= total:
-            self.stream.write(f"{self.label}: {percent}% ({done}/{total} steps)\n")
-            self.stream.flush()
-        self._last = percent
 
 
 def write_json(path: Path, document: Any) -> None:

@@ -6,7 +6,8 @@ import json
 from pathlib import Path
 from typing import Any, Sequence
 
-from neural_block_control.cli import Progress, write_json
+from neural_block_control.cli import write_json
+from neural_block_control.progress import Progress
 from neural_block_control.experiment import compose, run_in_process
 
 
