@@ -83,14 +83,6 @@ class Experiment:
     def steps(self) -> int:
         return int(round(self.plant["duration"] / self.sample_time))
 
-    def node_names(self) -> list[str]:
-        names = [PLANT_NODE, *(reference_node(j) for j in self.joints)]
-        if self.centralized:
-            names.append(CT_NODE)
-        else:
-            names.extend(controller_node(j) for j in self.joints)
-        return names
-
 
 def compose(experiment: str, controller: str, *, plant: str | None = None,
             scenarios: Iterable[str] = (), overrides: Iterable[str] = ()) -> Experiment:
@@ -111,13 +103,10 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     known = {RUNNER_NODE, PLANT_NODE, CT_NODE, cfg.WILDCARD}
 
     def node_values(node: str, kind: str) -> dict[str, Any]:
-        declared = [p.name for p in SCHEMAS[kind]]
+        values = cfg.for_node(params, node, [p.name for p in SCHEMAS[kind]])
         if kind == "plant_sim":
-            values = cfg.for_node(params, node)
-            values = {k: v for k, v in values.items()
-                      if k in declared or "." in k or k not in params.get(cfg.WILDCARD, {})}
             return factory.validate_plant(values, node)
-        return validate(kind, cfg.for_node(params, node, declared), node=node)
+        return validate(kind, values, node=node)
 
     runner = node_values(RUNNER_NODE, "nbc")
     plant_values = node_values(PLANT_NODE, "plant_sim")

@@ -85,16 +85,9 @@ class RHONNIdentifier:
         return self.ekf1.rejected + self.ekf2.rejected
 
     # -- the network ------------------------------------------------------------------------
-    def activations(self, chi1: float, chi2: float) -> tuple[float, float]:
-        return (self.S(chi1), self.S(chi2))
-
     def block1(self, s: Sequence[float]) -> float:
         """w1 . z1(s): block 1 without its fixed-weight term."""
         return _dot(self.ekf1.weights, self.z1(s))
-
-    def block2(self, s: Sequence[float]) -> float:
-        """w2 . z2(s): block 2 without its input term."""
-        return _dot(self.ekf2.weights, self.z2(s))
 
     def weighted(self, H1: Sequence[float], H2: Sequence[float]) -> tuple[float, float]:
         """(w1 . H1, w2 . H2) for regressors already evaluated."""
