@@ -311,8 +311,15 @@ def write_figures(exp: Experiment, log: RunLog, metrics: dict[str, Any], out: Pa
     from neural_block_control.bag.series import RunSeries
 
     k = np.arange(log.time.size)
+    # the common signals from the log's arrays: the centralized baseline reports no signals
+    signals = {}
+    for i, joint in enumerate(log.joints):
+        signals[joint] = {"reference": log.reference[:, i], "position": log.position[:, i],
+                          "tracking_error": log.reference[:, i] - log.position[:, i],
+                          "effort": log.effort[:, i], "saturated": log.saturated[:, i].astype(float),
+                          "refused": log.refused[:, i].astype(float), **log.signals.get(joint, {})}
     series = RunSeries(joints=list(log.joints), sample_time=log.sample_time, k=k, time=log.time,
-                       signals=log.signals, timing={}, latencies=np.array([]), late_or_missing=0)
+                       signals=signals, timing={}, latencies=np.array([]), late_or_missing=0)
     limits = {j: m["effort_limit_nm"] for j, m in metrics["joints"].items()}
     run = BagRun(path=out, name=exp.name, custom={}, joints=list(log.joints), series=series,
                  experiment=exp.name, controller=exp.controller, source_mode="in_process",

@@ -145,3 +145,14 @@ def test_nbc_compare_writes_both_tables_without_retuning(tmp_path):
     assert nominal["joints"]["elbow"] != friction["joints"]["elbow"]
     text = (tmp_path / "compare.md").read_text()
     assert "## shoulder" in text and "## elbow" in text and "neural / PID" in text
+
+
+def test_the_centralized_baseline_gets_the_same_figures(tmp_path):
+    """computed torque reports no per-joint signals: its figures come from the run's log."""
+    from neural_block_control.experiment import run_in_process, write_figures
+
+    exp = compose("paper", "computed_torque", overrides=["plant_sim.duration=1.0"])
+    log, metrics = run_in_process(exp)
+    figures = write_figures(exp, log, metrics, tmp_path)
+    assert "fig7_torque" in figures and "fig6_tracking_error" in figures
+    assert (tmp_path / "fig7_torque.png").stat().st_size > 10_000
