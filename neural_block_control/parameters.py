@@ -149,7 +149,8 @@ COMPUTED_TORQUE: tuple[Param, ...] = (
 REFERENCE_GENERATOR: tuple[Param, ...] = (
     Param("joint", "", str, "the joint this reference is for", read_only=True),
     Param("sample_time", 0.0025, float, "sample time T of the preview points (s)", 0.0, 1.0, open_low=True, read_only=True),
-    Param("preview_points", 3, int, "points per message: x_d at k, k+1, ... (>= 3 for the block controller)", 3, 1000),
+    Param("preview_points", 3, int, "points per message: x_d at k, k+1, ... (>= 3 for the block controller; >= publish_period + 3)", 3, 100000),
+    Param("publish_period", 1, int, "a window every this many samples (1: on every /clock tick); > 1 publishes ahead: the window of k covers k .. k + preview_points - 1, so the controllers never wait for it", 1, 100000),
     Param("type", "paper", str, "trajectory kind", choices=REFERENCE_TYPES),
     Param("b", 0.0, float, "paper: offset amplitude b (rad)"),
     Param("c", 0.0, float, "paper: sinusoid amplitude c (rad)"),
@@ -190,6 +191,7 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("watchdog_periods", 4, int, "realtime: zero torque after this many periods without a command", 1, 100000),
     Param("command_timeout", 2.0, float, "lockstep: seconds to wait for the commands of a step before giving up", 0.0, open_low=True),
     Param("publish_velocity", True, bool, "include the measured velocity in each joint's state"),
+    Param("clock_decimation", 1, int, "publish /clock on every N-th sample (and on every re-published one); 1: every sample, which reference generators with publish_period 1 need", 1, 100000),
     Param("wait_for_subscribers", [], "str[]", "more topics that need a subscriber before sample 0 is published (e.g. nbc's monitor, a recorder)"),
     *QOS,
 )
@@ -209,6 +211,7 @@ RECORDER: tuple[Param, ...] = (
     Param("exclude", ["/rosout", "/parameter_events", ".*/_action/.*"], "str[]", "regular expressions (full match) of topics discovery skips"),
     Param("discovery_period", 0.5, float, "seconds between graph queries once every expected topic is subscribed", 0.01, 60.0),
     Param("depth", 10000, int, "history depth of the recorder's subscriptions (reliable ones lose nothing while the recorder lags by less)", 1, 1000000),
+    Param("batch_period", 0.01, float, "after a wake-up the recorder waits this long and takes the batch: fewer wake-ups on a CPU it shares with the loop (depth must hold batch_period of messages per topic)", 0.0, 0.1),
     Param("compression", "zstd", str, "MCAP chunk compression", choices=("zstd", "lz4", "none")),
     Param("chunk_size", 1048576, int, "MCAP chunk size (bytes) at which a chunk is closed", 1024, 1 << 30),
     Param("chunk_time", 0.25, float, "seconds after which an open chunk is closed and flushed: at most this much (plus the queue) is lost when the recorder is killed", 0.01, 1.0),

@@ -6,10 +6,13 @@
    status 2 before any process starts; write the merged parameters to OUT/parameters.yaml;
 2. interpret launch/paper_experiment.launch.yaml (launch_file.py) for the node list and
    its parameter files, append OUT/parameters.yaml to each node's --params-file list;
-3. start a monitor node in this process (raw subscriptions of controller_signals,
-   step_timing, /joint_states), then every node as its own process and process group, with
-   its own ROS_DOMAIN_ID (a free one unless --domain-id) and localhost-only discovery, its
-   output in OUT/logs/<name>.log;
+3. start a monitor node in this process, then every node as its own process and process
+   group, with its own ROS_DOMAIN_ID (a free one unless --domain-id) and localhost-only
+   discovery, its output in OUT/logs/<name>.log. The monitor subscribes (raw) to
+   step_timing for the progress and, without a bag (--no-bag), to controller_signals and
+   /joint_states too: while the recorder records them, every further reader of a topic costs
+   its publisher and the two cores CPU on every sample, so the run's figures are read from
+   the bag afterwards;
 4. show progress, wait for the plant to end its run (or the wall-clock limit, or a node to
    die), stop every process by its pid (SIGINT, then SIGTERM, then SIGKILL), and write
    OUT/metrics.json and OUT/trajectory.csv from the recorded topics (monitor.RunData).
@@ -21,6 +24,7 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +45,8 @@ READY_TOPIC = "/nbc_monitor/ready"
 #: after the monitor's readers see their publishers: time for the writers to see the readers
 #: (DDS matches each side separately; transient-local back-fill proved unreliable here)
 MATCH_SETTLE_S = 0.3
+#: the monitor takes its topics at most this often (s): it only sums up after the run
+MONITOR_POLL_S = 0.02
 MODES = ("lockstep", "realtime")
 
 
@@ -169,7 +175,9 @@ class Monitor:
     recorded topics and decodes them after the run (taking raw bytes costs a fraction of
     deserializing them while the loop runs on the same two cores)."""
 
-    def __init__(self, joints: Sequence[str], domain: int) -> None:
+    def __init__(self, joints: Sequence[str], domain: int, live: bool = True) -> None:
+        """live=False: subscribe to /clock only (progress); the run's topics come from the
+        bag after the run (load_bag)."""
         import rclpy
         from rclpy.context import Context
         from rclpy.signals import SignalHandlerOptions
@@ -186,11 +194,28 @@ class Monitor:
         self.executor.add_node(self.node)
         self.raw: dict[str, list[bytes]] = {}
         self.topics = [*(f"/{j}/controller_signals" for j in joints), STEP_TIMING, "/joint_states"]
+        self.live = live
+        self.live_topics = self.topics if live else []
         self.joints = list(joints)
+        self._clock_ns = -1
         for topic in self.topics:
-            buffer = self.raw.setdefault(topic, [])
+            self.raw.setdefault(topic, [])
+        for topic in self.live_topics:
+            buffer = self.raw[topic]
             qos = JOINT_STATES_QOS if topic == "/joint_states" else RECORD_QOS
-            self.node.create_subscription(JointState, topic, buffer.append, qos, raw=True)
+            sub = self.node.create_subscription(JointState, topic, buffer.append, qos, raw=True)
+            # a sink: drained in batches (depth 1000 holds MONITOR_POLL_S of samples)
+            self.executor.throttle(sub, MONITOR_POLL_S)
+        if not live:
+            from rosgraph_msgs.msg import Clock
+
+            from neural_block_control.nodes import wire
+            from neural_block_control.nodes.common import CLOCK_QOS
+
+            def on_clock(data: bytes) -> None:
+                self._clock_ns = max(self._clock_ns, wire.decode_clock(data))
+
+            self.node.create_subscription(Clock, "/clock", on_clock, CLOCK_QOS, raw=True)
         self._matched_at: float | None = None
         self.ready = False
         #: a further condition before the run may start (the recorder's readiness)
@@ -203,7 +228,8 @@ class Monitor:
             return True
         if not self.also_ready():
             return False
-        subs = [s for s in self.node.subscriptions if s.topic_name in self.topics and s.topic_name != "/joint_states"]
+        subs = [s for s in self.node.subscriptions if s.topic_name in self.live_topics + ["/clock"]
+                and s.topic_name != "/joint_states"]
         if not all(s.get_publisher_count() >= 1 for s in subs):
             self._matched_at = None
             return False
@@ -217,9 +243,12 @@ class Monitor:
             self.ready = True
         return self.ready
 
-    @property
-    def samples(self) -> int:
-        return len(self.raw[STEP_TIMING])
+    def samples(self, sample_time: float) -> int:
+        """Samples done so far: step_timing messages, or (recording) the newest /clock."""
+        if self.live:
+            return len(self.raw[STEP_TIMING])
+        t_ns = int(round(sample_time * 1e9))
+        return (self._clock_ns + t_ns // 2) // t_ns + 1 if self._clock_ns >= 0 else 0
 
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -233,7 +262,16 @@ class Monitor:
         return sum(len(v) for v in self.raw.values())
 
     def complete(self, steps: int) -> bool:
-        return all(len(self.raw[t]) >= steps for t in self.topics if t != "/joint_states")
+        return all(len(self.raw[t]) >= steps for t in self.live_topics if t != "/joint_states")
+
+    def load_bag(self, bag: Path) -> None:
+        """Take every topic of the run from the (closed) bag instead of the live messages."""
+        from neural_block_control.bag import reader
+
+        raw: dict[str, list[bytes]] = {topic: [] for topic in self.topics}
+        for msg in reader.iter_messages(bag, topics=self.topics, log_time_order=False):
+            raw[msg.topic].append(msg.data)
+        self.raw = raw
 
     def decode(self, sample_time: float) -> RunData:
         from rclpy.serialization import deserialize_message
@@ -371,9 +409,11 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
 
     steps, T = exp.steps, exp.sample_time
     limit = options.timeout if options.timeout is not None else 60.0 + 10.0 * steps * T
-    monitor = Monitor(exp.joints, domain)
+    monitor = Monitor(exp.joints, domain, live=not options.record)
+    bag = None
     if options.record:
         spec, ready_file = recorder_spec(exp, options.mode, out, generated)
+        bag = out / "bag"
         specs.insert(0, spec)
         # the plant's first sample waits for the recorder too: it writes this file once it has
         # subscribed to every topic of the run
@@ -398,7 +438,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
         while True:
             monitor.spin_for(0.1)
             monitor.check_ready()
-            done = monitor.samples
+            done = monitor.samples(T)
             if progress is not None and done != shown:
                 progress(min(done, steps), steps)
                 shown = done
@@ -425,11 +465,11 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
                 monitor.spin_for(0.05)
                 if monitor.received() != seen:
                     quiet_since, seen = time.monotonic(), monitor.received()
-                elif options.mode == "realtime" and monitor.samples >= steps and time.monotonic() - quiet_since > 0.3:
+                elif options.mode == "realtime" and monitor.samples(T) >= steps and time.monotonic() - quiet_since > 0.3:
                     break
             monitor.spin_for(0.05)
-            if progress is not None:
-                progress(min(monitor.samples, steps), steps)
+            if progress is not None:  # recording: the plant ended its run of `steps` with 0
+                progress(min(monitor.samples(T), steps) if monitor.live else steps, steps)
     finally:
         cpu = {p.name: cpu_seconds(p.popen.pid) for p in processes}
         stop_all(processes)
@@ -437,6 +477,11 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
             signal.signal(s, handler)
     wall_total = time.monotonic() - t0
     monitor_cpu = time.process_time() - cpu0
+    if bag is not None:
+        try:
+            monitor.load_bag(bag)
+        except (OSError, ValueError) as error:  # the recorder failed: the live step timing only
+            failure = failure or f"cannot read the run's bag {bag}: {error}"
     data = monitor.decode(T)
     monitor.close()
     arm = factory.arm(exp.plant)

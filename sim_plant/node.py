@@ -11,8 +11,12 @@ node), a publisher of the reference (its reference generator), a subscriber of i
 of /joint_states, every subscriber the graph shows on /clock, the states and /joint_states
 matched by this node's publishers, and a subscriber on each of `wait_for_subscribers`.
 
-lockstep (event-driven, deterministic): publish /clock t_k, the states of sample k and
-/joint_states; when every joint's command stamped t_k has arrived, integrate one sample
+/clock is published on every `clock_decimation`-th sample (as gazebo_ros_init's
+publish_rate: the loop's nodes take their sample time from the stamps, /clock only drives ROS
+time and the reference generators, which publish ahead).
+
+lockstep (event-driven, deterministic): publish /clock t_k (when due), the states of sample
+k and /joint_states; when every joint's command stamped t_k has arrived, integrate one sample
 (zero-order hold) and go on with k+1. This is the order of experiment.run_in_process, so the
 trajectory equals the in-process one. A command with another stamp is counted and ignored;
 after `command_timeout` s without all commands the sample is re-published (a controller
@@ -87,6 +91,7 @@ class PlantNode(LoopNode):
         self.t_ns = period_ns(self.sample_time)
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None
         self.publish_velocity: bool = p["publish_velocity"]
+        self.clock_decimation: int = p["clock_decimation"]
         n = len(self.joints)
         qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
 
@@ -190,10 +195,13 @@ class PlantNode(LoopNode):
         self._publish_sample()
 
     # ---------------------------------------------------------------------------- sample k
-    def _publish_sample(self) -> None:
-        """/clock t_k, then each joint's state, then /joint_states (tools come last)."""
+    def _publish_sample(self, republish: bool = False) -> None:
+        """/clock t_k (every clock_decimation-th sample, and whenever a sample is re-published:
+        a generator that missed its tick learns of it), then each joint's state, then
+        /joint_states (tools come last)."""
         ns = self.k * self.t_ns
-        self._clock_pub.publish(wire.encode_clock(ns))
+        if republish or self.k % self.clock_decimation == 0:
+            self._clock_pub.publish(wire.encode_clock(ns))
         plant = self.plant
         q = plant.measured_position().tolist()
         dq = plant.dq.tolist()
@@ -282,7 +290,7 @@ class PlantNode(LoopNode):
         if self.k == 0:
             self.get_logger().info(f"no command from {', '.join(waiting)} for sample 0 yet: re-publishing it")
             t_publish = self._t_publish
-            self._publish_sample()
+            self._publish_sample(republish=True)
             self._t_publish = t_publish
             return
         self.get_logger().warn(
@@ -290,7 +298,7 @@ class PlantNode(LoopNode):
             f"{self.p['command_timeout']} s: re-publishing it ({self.counts['republished']} times so far)",
             throttle_duration_sec=THROTTLE_S)
         t_publish = self._t_publish
-        self._publish_sample()
+        self._publish_sample(republish=True)
         self._t_publish = t_publish  # latency counts from the first publication
 
     # ---------------------------------------------------------------------------- realtime

@@ -246,3 +246,18 @@ def test_offline_identification_reproduces_the_online_one(paper_bag, paper_run, 
     assert doc2["effort_source"] == "command"
     assert doc2["max_abs_difference_to_online_identification_error_rad"] > 0
     assert math.isfinite(doc2["rms_identification_error_rad"])
+
+
+def test_reference_points_come_from_the_window_a_controller_pairs_with():
+    """Windows every M samples, published ahead and overlapping: sample k takes its x_d from
+    the newest window starting at or before k (the last window gives all its points)."""
+    from neural_block_control.bag.loader import _reference_points
+
+    T = 2_500_000
+
+    def window(k0, n, offset):
+        return (k0 * T, [((k0 + i) * T, offset + k0 + i) for i in range(n)])
+
+    points = _reference_points("/j/reference", [window(3, 6, 100.0), window(0, 6, 0.0)])
+    assert [(stamp // T, float(v[0])) for _, stamp, _, v in points] == [
+        (0, 0.0), (1, 1.0), (2, 2.0), (3, 103.0), (4, 104.0), (5, 105.0), (6, 106.0), (7, 107.0), (8, 108.0)]

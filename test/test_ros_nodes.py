@@ -71,6 +71,20 @@ def test_a_bad_parameter_exits_2_and_names_the_key(procs):
         assert any(word in text for word in ("not allowed", "must", "needs")), text
 
 
+def test_a_window_too_short_for_its_publish_period_exits_2(procs, tmp_path):
+    """A window published every M samples must cover M + 2 more samples. (A node-specific
+    value from a parameter file beats `-p`, which applies to every node as /** does: so the
+    override is a file of its own, appended last.)"""
+    override = tmp_path / "short_window.yaml"
+    override.write_text("shoulder_reference:\n  ros__parameters:\n    publish_period: 50\n"
+                        "    preview_points: 52\n")
+    proc = procs.start(node_argv("reference_generator", "shoulder_reference",
+                                 files=[*PAPER_FILES, override]), ros_env(), "short_window")
+    assert proc.wait(timeout=60) == 2
+    text = procs.output(proc)
+    assert "preview_points = 52" in text and "publish_period = 50" in text and "at least" in text, text
+
+
 NODES = [
     ("plant_sim", "plant_sim", [], PAPER_FILES),
     ("joint_controller", "shoulder_controller", ["use_sim_time:=true"], PAPER_FILES),

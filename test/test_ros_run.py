@@ -109,6 +109,28 @@ def test_every_run_is_recorded_and_its_bag_report_equals_the_live_metrics(lockst
         assert offline["timing"][key] == pytest.approx(live["timing"][key], abs=1e-9)
 
 
+def test_a_run_into_the_same_folder_keeps_the_previous_bag(tmp_path):
+    for _ in range(2):
+        result = nbc("run", "--controller", "pid", "--duration", "0.25", "--out", str(tmp_path), "--quiet",
+                     env=ros_env())
+        assert result.returncode == 0, result.stdout + result.stderr
+    kept = [p for p in tmp_path.iterdir() if p.name.startswith("bag.")]
+    assert len(kept) == 1 and (kept[0] / "metadata.yaml").is_file() and (tmp_path / "bag" / "metadata.yaml").is_file()
+    assert "is kept as" in result.stderr
+
+
+def test_a_lockstep_run_without_a_bag_gives_the_same_trajectory(lockstep_runs, tmp_path):
+    """--no-bag: the monitor takes every topic live instead of reading the bag afterwards."""
+    result = nbc("run", "--experiment", "paper", "--controller", "neural", "--mode", "lockstep",
+                 "--duration", str(DURATION), "--no-bag", "--out", str(tmp_path), "--quiet", env=ros_env())
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert not (tmp_path / "bag").exists()
+    assert (tmp_path / "trajectory.csv").read_bytes() == (lockstep_runs[0] / "trajectory.csv").read_bytes()
+    live = json.loads((tmp_path / "metrics.json").read_text())
+    recorded = json.loads((lockstep_runs[0] / "metrics.json").read_text())
+    assert live["joints"] == recorded["joints"]
+
+
 def test_a_relative_out_folder_works(tmp_path):
     """The nodes run inside OUT: every path handed to them must not depend on the caller's cwd."""
     result = nbc("run", "--controller", "pid", "--duration", "0.25", "--no-bag", "--out", "rel/out",

@@ -15,10 +15,15 @@ plant_sim:
     initial_positions: [0.0, 0.0]
     initial_velocities: [0.0, 0.0]
     quantize_encoders: false
+    clock_decimation: 10        # /clock every 25 ms of simulated time (the windows allow 50 samples)
 shoulder_reference:
   ros__parameters:
     joint: shoulder
-    preview_points: 4           # k-1's window still covers k..k+2: references off the critical path
+    # a window every 50 samples, published ahead, 103 points: it covers the previews
+    # (k, k+1, k+2) of the next 50 samples with a slack of 50; the controllers wake once per
+    # sample (docs/ros_interface.md, "reference windows")
+    publish_period: 50
+    preview_points: 103
     type: paper
     b: 0.7853981633974483       # pi/4
     c: 0.17453292519943295      # pi/18
@@ -27,7 +32,8 @@ shoulder_reference:
 elbow_reference:
   ros__parameters:
     joint: elbow
-    preview_points: 4
+    publish_period: 50
+    preview_points: 103
     type: paper
     b: 1.0471975511965976       # pi/3
     c: 2.181661564992912        # 25 pi/36

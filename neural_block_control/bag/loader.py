@@ -81,6 +81,22 @@ def _controller_from(names: tuple[str, ...]) -> str:
     return "unknown"
 
 
+def _reference_points(topic: str, windows: list[tuple[int, list[tuple[int, float]]]]
+                      ) -> list[tuple[str, int, tuple[str, ...], np.ndarray]]:
+    """x_d at each sample from the preview windows: a window's points up to the start of
+    the next window (the one a controller pairs with them), the last window's all (a
+    generator may publish a window per sample or one every M samples, ahead)."""
+    windows = sorted(windows, key=lambda w: w[0])
+    out = []
+    for n, (start, points) in enumerate(windows):
+        end = windows[n + 1][0] if n + 1 < len(windows) else None
+        for stamp, position in points:
+            if end is not None and stamp >= end:
+                break
+            out.append((topic, stamp, ("reference",), np.array([position])))
+    return out
+
+
 def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
     bag = Path(bag)
     custom = reader.custom_data(bag)
@@ -103,6 +119,7 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
         total = 0
     decoded: list[tuple[str, int, tuple[str, ...], np.ndarray]] = []
     decoders: dict[str, cdr.JointStateDecoder] = {}
+    windows: dict[str, list[tuple[int, list[tuple[int, float]]]]] = {}
     every = max(1, total // 50)
     for n, msg in enumerate(reader.iter_messages(bag, topics=wanted, log_time_order=False), 1):
         if progress is not None and total and n % every == 0:
@@ -110,8 +127,9 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
         if channel_types.get(msg.topic) == TRAJECTORY_TYPE:
             traj = cdr.deserialize(msg.data, TRAJECTORY_TYPE)
             stamp = traj.header.stamp.sec * 1_000_000_000 + traj.header.stamp.nanosec
-            first = float(traj.points[0].positions[0]) if traj.points and len(traj.points[0].positions) else math.nan
-            decoded.append((msg.topic, stamp, ("reference",), np.array([first])))
+            points = [(stamp + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec,
+                       float(p.positions[0]) if len(p.positions) else math.nan) for p in traj.points]
+            windows.setdefault(msg.topic, []).append((stamp, points))
             continue
         decoder = decoders.get(msg.topic)
         if decoder is None:
@@ -128,6 +146,8 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
         decoded.append((msg.topic, js.stamp_ns, js.name, values))
     if progress is not None and total:
         progress(total, total)
+    for topic, published in windows.items():
+        decoded += _reference_points(topic, published)
     if "sample_time" in custom:
         T = float(custom["sample_time"])
     else:

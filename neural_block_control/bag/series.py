@@ -5,7 +5,7 @@ T has the stamp k*T, so k = round(stamp / T_ns) (docs/ros_interface.md). Per joi
 controller's `controller_signals` carry everything Figs. 3-7 and the metrics need
 (reference, position, effort, saturated, refused, x1, identification_error, ...); a joint
 without them (a controller that publishes none) is rebuilt from its state (position),
-effort_command (effort) and reference (the first point of each window).
+effort_command (effort) and reference (x_d at each sample, from the preview windows).
 `/plant_sim/step_timing` gives the latencies and the late-or-missing count.
 
 The metrics are core.metrics.run_metrics on these series: the same function as every other
@@ -66,7 +66,7 @@ class JointStreams:
     signals: Stream = field(default_factory=Stream)
     state: Stream = field(default_factory=Stream)         # position, velocity, effort (applied)
     command: Stream = field(default_factory=Stream)       # effort
-    reference: Stream = field(default_factory=Stream)     # x_d(k0)
+    reference: Stream = field(default_factory=Stream)     # x_d(k)
 
 
 @dataclass
@@ -104,7 +104,7 @@ class Collector:
 
     def add(self, topic: str, stamp_ns: int, names: tuple[str, ...], values: np.ndarray) -> bool:
         """Route one decoded message (values: JointState position, or the effort for
-        effort_command, or [x_d(k0)] for a reference); False if the topic is not a run's."""
+        effort_command, or [x_d(k)] for a reference point stamped k T); False if the topic is not a run's."""
         if topic == "/plant_sim/step_timing":
             self.timing.add(stamp_ns, names, values, self.T_ns)
             return True

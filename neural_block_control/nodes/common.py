@@ -193,16 +193,29 @@ def first(values: Sequence[float]) -> float:
 
 
 # ------------------------------------------------------------------------------ main
+#: with use_sim_time, rclpy's time source reads /clock at most this often (s): the nodes of the
+#: loop take their sample time from message stamps, ROS time only stamps logs, so it may lag
+#: by this much; waking on every tick would cost ~90 us of CPU per sample and node
+SIM_TIME_POLL_S = 0.02
+
+
 class LoopNode(Node):
-    """Base of the nodes: an exit code, a hook to stop the executor from a callback."""
+    """Base of the nodes: an exit code, a hook to stop the executor from a callback, and the
+    subscriptions the executor waits on at most once per period (`throttled`)."""
 
     exit_code = 0
+    #: what count_sample() counts, for the CPU summary
+    unit = "sample"
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self.executor_: LeanExecutor | None = None
         self.samples = 0
         self._cpu0: float | None = None
+        self.throttled: dict[Any, float] = {}
+        clock_sub = getattr(self._time_source, "_clock_sub", None)  # rclpy 7.1 (Jazzy)
+        if clock_sub is not None:
+            self.throttled[clock_sub] = SIM_TIME_POLL_S
 
     def count_sample(self) -> None:
         """One sample handled; CPU time is accounted from the first one (start-up excluded)."""
@@ -216,7 +229,8 @@ class LoopNode(Node):
             return "no samples"
         cpu = time.process_time() - self._cpu0
         main = time.thread_time() - self._thread0
-        return (f"{self.samples} samples, CPU {cpu:.3f} s ({1e6 * cpu / self.samples:.0f} us per sample, "
+        unit = self.unit
+        return (f"{self.samples} {unit}s, CPU {cpu:.3f} s ({1e6 * cpu / self.samples:.0f} us per {unit}, "
                 f"{1e6 * main / self.samples:.0f} us in the executor thread)")
 
     def stop(self, exit_code: int = 0) -> None:
@@ -265,6 +279,8 @@ def main_for(node_class: type[LoopNode], argv: Sequence[str] | None = None) -> i
             return EXIT_BAD_PARAMETER
         node.executor_ = executor
         executor.add_node(node)
+        for subscription, period in node.throttled.items():
+            executor.throttle(subscription, period)
         gc.collect()
         gc.freeze()  # start-up objects are never collected: shorter GC pauses in the loop
         if not executor.stop_requested:

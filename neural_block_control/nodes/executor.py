@@ -15,6 +15,11 @@ timers, services, guard conditions, QoS event handlers; no clients, no coroutine
   woken (rclpy wakes it whenever an entity is created or destroyed, or a node added);
 - a ready subscription's message is taken and its callback called directly (plain functions
   only), `take_limit` messages per wake-up (1 for the loop's nodes: no empty take);
+- subscriptions can be throttled (`throttle`): they are waited on, together, at most once
+  per period and then drained. For consumers that need not wake on every sample (a
+  recorder-like sink, the time source's /clock): the messages wait in each subscription's
+  DDS history meanwhile, so its depth must cover one period (with keep-last 1 the newest
+  wins, which is what a clock reader wants);
 - services (parameter services) and QoS event handlers (incompatible QoS / type warnings)
   are waited on every `poll_period`-th wake-up and whenever a wait timed out, not on every
   wake-up: a request or event stays pending until taken, so `ros2 param` and the warnings are
@@ -26,6 +31,7 @@ for, and tested with, rclpy 7.1 (Jazzy). Everything runs in the thread calling s
 from __future__ import annotations
 
 import inspect
+import time
 from typing import Any, Callable, Optional
 
 from rclpy.exceptions import InvalidHandle
@@ -44,6 +50,10 @@ def _run_coroutine(result: Any) -> None:
             pass
 
 
+#: messages taken from a throttled subscription per wake-up (its whole history, in practice)
+THROTTLED_TAKE_LIMIT = 10_000
+
+
 class LeanExecutor(Executor):
     """Executes callbacks of the added nodes in the thread that calls spin()/spin_once()."""
 
@@ -60,6 +70,10 @@ class LeanExecutor(Executor):
         self._full: Any = None
         self._subs: dict[int, tuple[Any, Subscription, bool]] = {}
         self._sub_handles: list[Any] = []
+        self._throttle: dict[int, float] = {}      # handle pointer -> period (s)
+        self._throttled: list[Any] = []            # their handles
+        self._throttle_period = 0.0
+        self._due = 0.0                            # monotonic time they are waited on again
         self._timers: list[Any] = []
         self._services: list[Any] = []
         self._guards: list[Any] = []
@@ -74,6 +88,15 @@ class LeanExecutor(Executor):
         """Rebuild the wait set on the next wake-up (rclpy calls this on every entity change)."""
         self._stale = True
         super().wake()
+
+    def throttle(self, subscription: Subscription, period_s: float) -> None:
+        """Wait on `subscription` at most once every `period_s` seconds (> 0), taking all it
+        holds each time (see the module docstring for when that is right); the throttled
+        subscriptions are waited on together, at the smallest period given."""
+        if not period_s > 0.0:
+            raise ValueError(f"throttle period {period_s!r} s: must be > 0")
+        self._throttle[subscription.handle.pointer] = float(period_s)
+        self.wake()
 
     def request_stop(self) -> None:
         """Make spin() return after the current wake-up (safe from a signal handler)."""
@@ -100,7 +123,9 @@ class LeanExecutor(Executor):
         subs = [s for n in nodes for s in n.subscriptions]
         self._subs = {s.handle.pointer: (s.handle, s, s._callback_type is Subscription.CallbackType.MessageOnly)
                       for s in subs}
-        self._sub_handles = [s.handle for s in subs]
+        self._sub_handles = [s.handle for s in subs if s.handle.pointer not in self._throttle]
+        self._throttled = [s.handle for s in subs if s.handle.pointer in self._throttle]
+        self._throttle_period = min((self._throttle[h.pointer] for h in self._throttled), default=0.0)
         self._timers = [t for n in nodes for t in n.timers]
         self._services = [s for n in nodes for s in n.services]
         self._guards = [g for n in nodes for g in n.guards] + [self._guard, self._sigint_gc]
@@ -119,11 +144,21 @@ class LeanExecutor(Executor):
             self._rebuild()
         self._spins += 1
         full = self._idle or timeout_sec is None or self._spins % self.poll_period == 0
+        wait_ns = -1 if timeout_sec is None else int(timeout_sec * 1e9)
+        due = False
+        if self._throttled:
+            left = self._due - time.monotonic()
+            due = left <= 0.0
+            if not due:  # wake up when they are due
+                wait_ns = int(left * 1e9) if wait_ns < 0 else min(wait_ns, int(left * 1e9))
         ws = self._full if full else self._hot
         try:
             ws.clear_entities()
             for handle in self._sub_handles:
                 ws.add_subscription(handle)
+            if due:
+                for handle in self._throttled:
+                    ws.add_subscription(handle)
             for gc in self._guards:
                 ws.add_guard_condition(gc.handle)
             for timer in self._timers:
@@ -136,12 +171,18 @@ class LeanExecutor(Executor):
         except InvalidHandle:
             self._stale = True  # an entity was destroyed under us: rebuild next time
             return
-        ws.wait(-1 if timeout_sec is None else int(timeout_sec * 1e9))
+        started = time.monotonic()
+        ws.wait(wait_ns)
         if self._is_shutdown:
             return
         if not self._ok():
             raise ExternalShutdownException()
-        self._idle = not self._dispatch(ws, full)
+        worked = self._dispatch(ws, full)
+        # idle: the wait ran its course with nothing to do. A full wait can also return at
+        # once with nothing ready (a QoS event condition that stays triggered in
+        # rmw_fastrtps_cpp): that is no reason for another full wait, which would spin
+        timed_out = wait_ns >= 0 and time.monotonic() - started >= 0.5 * wait_ns / 1e9
+        self._idle = not worked and timed_out
 
     def _dispatch(self, ws: Any, full: bool) -> bool:
         """Execute what is ready; False when nothing was (the wait timed out)."""
@@ -172,8 +213,11 @@ class LeanExecutor(Executor):
                 if entry is None:
                     continue
                 handle, sub, message_only = entry
+                throttled = pointer in self._throttle
+                if throttled:  # drained now, waited on again one period later
+                    self._due = time.monotonic() + self._throttle_period
                 try:
-                    for _ in range(limit):
+                    for _ in range(THROTTLED_TAKE_LIMIT if throttled else limit):
                         info = handle.take_message(sub.msg_type, sub.raw)
                         if info is None:
                             break

@@ -45,9 +45,6 @@ from neural_block_control.bag.writer import BagWriter, ThreadedBagWriter
 from neural_block_control.nodes.common import declare_from_schema as declare, stop_on_signals
 
 TAKE_LIMIT = 2000  # messages taken from one subscription per wake-up (no topic starves)
-# after a wake-up, let a sample's burst of messages arrive and take them in one pass: at
-# 11 000 messages/s this cuts the recorder's CPU by a quarter; it delays nothing that matters
-BATCH_DELAY = 0.001
 
 
 def message_class(msgtype: str) -> Any:
@@ -265,8 +262,9 @@ class Recorder:
             for handle, _, _ in self._handles:
                 ws.add_subscription(handle)
             ws.wait(min(100_000_000, max(1, int((next_discovery - time.monotonic()) * 1e9))))
-            if BATCH_DELAY:
-                time.sleep(BATCH_DELAY)
+            # let the batch of several samples arrive and take it in one pass (batch_period)
+            if p["batch_period"]:
+                time.sleep(p["batch_period"])
             self.take_all()
         if self.topics or self._clock_sub is not None:
             self._build_waitset()  # the subscriptions as they are now

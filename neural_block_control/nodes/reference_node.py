@@ -1,14 +1,23 @@
-"""`reference_generator`: one joint's desired trajectory as a preview window per sample.
+"""`reference_generator`: one joint's desired trajectory as preview windows.
 
     reference_generator --ros-args -r __node:=shoulder_reference --params-file ...
 
-On every /clock tick t it publishes on `/<joint>/reference` (trajectory_msgs/JointTrajectory)
-the window starting at sample k = round(t / T): `preview_points` points, point i at
+It publishes on `/<joint>/reference` (trajectory_msgs/JointTrajectory) the window starting
+at sample k = round(t / T) of the /clock time t: `preview_points` points, point i at
 time_from_start i T with positions [x_d((k+i) T)], velocities and accelerations. Positions
 come from Reference.preview, which forms each time from the sample index, so a controller
 over ROS sees bit-identical values to the in-process run; velocities and accelerations come
-from Reference.evaluate (the computed-torque feedforward). A repeated tick (the lockstep
-plant re-publishing a sample) re-publishes the same window.
+from Reference.evaluate (the computed-torque feedforward).
+
+publish_period = 1: a window on every /clock tick (the tick of sample k answers sample k).
+publish_period = M > 1: a window every M samples, published ahead. The window of k covers
+k .. k + preview_points - 1, so with preview_points >= M + 3 it still covers the previews
+(k', k'+1, k'+2) of every sample k' before the next window: the reference is off the critical
+path of the loop and the controllers wake once per sample, on their state. The slack
+preview_points - M - 3 is how many samples the generator may see the clock late (the plant's
+clock_decimation included) before a controller has to wait (lockstep) or refuse a sample
+(realtime); a tick past the slack is warned about. A repeated tick of the window's own
+sample (the lockstep plant re-publishing sample 0) re-publishes it.
 """
 from __future__ import annotations
 
@@ -24,7 +33,9 @@ from neural_block_control.nodes.common import (CLOCK_QOS, REFERENCE_QOS, LoopNod
 
 
 class ReferenceNode(LoopNode):
-    """Publishes the preview window of one joint's reference on each /clock tick."""
+    """Publishes the preview windows of one joint's reference, driven by /clock."""
+
+    unit = "window"
 
     def __init__(self) -> None:
         super().__init__("reference_generator")
@@ -39,17 +50,30 @@ class ReferenceNode(LoopNode):
         self.sample_time: float = p["sample_time"]
         self.t_ns = period_ns(self.sample_time)
         self.points: int = p["preview_points"]
+        self.publish_period: int = p["publish_period"]
+        if self.points < self.publish_period + 3:
+            raise ParameterError(
+                f"{self.get_name()}: preview_points = {self.points} with publish_period = "
+                f"{self.publish_period}: a window must cover the previews k..k+2 of every sample "
+                f"until the next one, so preview_points must be at least publish_period + 3 = "
+                f"{self.publish_period + 3}")
         self._derivatives: dict[int, tuple[float, float]] = {}
         self._last: tuple[int, bytes] | None = None
         self.published = 0
+        self.late_ticks = 0
         topic = p["topic"] or f"/{self.joint}/reference"
         # the tick subscription first: once the plant sees this node's publisher, it is
         # announced too (the plant also checks that every /clock subscriber is matched)
         # messages travel as CDR bytes (nodes/wire.py): a third of the CPU per message
         self.create_subscription(Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
+        if self.publish_period == 1:
+            every = f"every T = {self.sample_time} s"
+        else:
+            every = (f"every {self.publish_period} samples, ahead (slack "
+                     f"{self.points - self.publish_period - 3} samples)")
         self._pub = self.create_publisher(JointTrajectory, topic, REFERENCE_QOS)
         self.get_logger().info(f"{p['type']} reference of joint {self.joint!r}: {self.points} points "
-                               f"every T = {self.sample_time} s on {topic}")
+                               f"{every} on {topic}")
 
     def _derivative(self, sample: int) -> tuple[float, float]:
         """(velocity, acceleration) at sample `sample`, each computed once."""
@@ -70,9 +94,20 @@ class ReferenceNode(LoopNode):
 
     def _on_clock(self, data: bytes) -> None:
         k = sample_index(wire.decode_clock(data), self.t_ns)
-        if self._last is not None and self._last[0] == k:
-            self._pub.publish(self._last[1])
-            return
+        last = self._last
+        if last is not None:
+            if last[0] == k:
+                self._pub.publish(last[1])
+                return
+            if last[0] < k < last[0] + self.publish_period:
+                return  # the last window still covers this sample's successors
+            if self.publish_period > 1 and k + 2 > last[0] + self.points - 1:
+                self.late_ticks += 1
+                self.get_logger().warn(
+                    f"/clock at sample {k} is past the cover of the last window ({last[0]} .. "
+                    f"{last[0] + self.points - 1}): the controllers waited for this one; raise "
+                    f"preview_points above publish_period + 3 + the plant's clock_decimation "
+                    f"({self.late_ticks} so far)", throttle_duration_sec=1.0)
         self.count_sample()
         window = self.window(k)
         self._pub.publish(window)

@@ -1,0 +1,110 @@
+"""The LeanExecutor's throttled subscriptions, over real DDS: a publisher in another process,
+the executor in this one.
+
+A throttled subscription must get every message (nothing lost while it is not waited on),
+in batches (not a wake-up per message), while the hot subscriptions of the same executor are
+still served per message and the executor does not spin (rmw_fastrtps_cpp can return a
+full wait at once with nothing ready: an executor that answered that with another full wait
+spun at ~6000 wake-ups/s)."""
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import pytest
+
+from ros_helpers import Processes, ros_env
+
+MESSAGES = 300
+RATE_HZ = 500.0
+PERIOD_S = 0.05
+
+PUBLISHER = f"""
+import time, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import UInt32
+rclpy.init()
+node = rclpy.create_node("throttle_publisher")
+qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+hot, batched = (node.create_publisher(UInt32, topic, qos) for topic in ("/hot", "/batched"))
+deadline = time.monotonic() + 30
+while (hot.get_subscription_count() < 1 or batched.get_subscription_count() < 1) and time.monotonic() < deadline:
+    time.sleep(0.05)
+time.sleep(0.5)
+for i in range({MESSAGES}):
+    hot.publish(UInt32(data=i))
+    batched.publish(UInt32(data=i))
+    time.sleep({1.0 / RATE_HZ})
+hot.wait_for_all_acked()
+batched.wait_for_all_acked()
+time.sleep(0.5)
+"""
+
+
+@pytest.fixture
+def executor_env():
+    """An rclpy context in this process, in the test's own domain."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    env = ros_env()
+    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS")}
+    os.environ.update({k: env[k] for k in saved})
+    context = Context()
+    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]), signal_handler_options=SignalHandlerOptions.NO)
+    yield env, context
+    rclpy.try_shutdown(context=context)
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+def test_a_throttled_subscription_gets_every_message_in_batches(executor_env, tmp_path):
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import UInt32
+
+    from neural_block_control.nodes.executor import LeanExecutor
+
+    env, context = executor_env
+    node = rclpy.create_node("throttle_test", context=context, start_parameter_services=False)
+    executor = LeanExecutor(context=context)
+    executor.add_node(node)
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    hot: list[int] = []
+    batched: list[int] = []
+    batches: list[int] = []  # spin number of each batched message
+    spins = [0]
+    node.create_subscription(UInt32, "/hot", lambda m: hot.append(m.data), qos)
+    throttled = node.create_subscription(UInt32, "/batched", lambda m: (batched.append(m.data),
+                                                                        batches.append(spins[0])), qos)
+    executor.throttle(throttled, PERIOD_S)
+    procs = Processes(tmp_path)
+    proc = procs.start([sys.executable, "-c", PUBLISHER], env, "throttle_publisher")
+    try:
+        deadline = time.monotonic() + 60
+        while len(batched) < MESSAGES and time.monotonic() < deadline:
+            executor.spin_once(0.05)
+            spins[0] += 1
+        started = spins[0]
+        idle_start = time.monotonic()
+        for _ in range(20):  # idle: no busy loop (each spin waits up to 50 ms)
+            executor.spin_once(0.05)
+        idle_s = time.monotonic() - idle_start
+        assert proc.wait(timeout=30) == 0, procs.output(proc)
+    finally:
+        procs.stop_all()
+        executor.shutdown(timeout_sec=0.5)
+        node.destroy_node()
+    assert batched == list(range(MESSAGES))  # nothing lost, in order
+    assert hot == list(range(MESSAGES))
+    publishing_s = MESSAGES / RATE_HZ
+    assert len(set(batches)) <= publishing_s / PERIOD_S * 2 + 5, len(set(batches))
+    # the hot subscription still woke the executor about once per message, not per batch;
+    # and nothing else did: no spinning on waits that return with nothing ready
+    assert MESSAGES * 0.5 <= started <= MESSAGES * 3, started
+    assert idle_s >= 0.5, idle_s
