@@ -150,8 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="launch file to interpret (default: launch/paper_experiment.launch.yaml)")
     ros.add_argument("--launch-arg", dest="launch_args", action="append", default=[], metavar="NAME=VALUE",
                      help="an argument of the launch file, e.g. controllers_use_sim_time=false (repeatable)")
-    ros.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                     help="run the nodes with SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
+    ros.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                     help="realtime: SCHED_FIFO priority of the plant and the controllers (their "
+                          "thread_priority parameter, 50 by default; 0: the default scheduler)")
     ros.add_argument("--quiet", action="store_true", help="no progress bar")
     ros.add_argument("--no-bag", action="store_true", help="do not record the run into OUT/bag")
     ros.set_defaults(func=cmd_run)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ast
 import os
+import shlex
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +39,8 @@ class LaunchError(ValueError):
 
 @dataclass
 class ProcessSpec:
-    """One process to start: argv[0] is the resolved executable."""
+    """One process to start: argv[0] is the resolved executable; `prefix` (the node's
+    launch-prefix, e.g. `nice -n 10`) execs it, so the process is still the node's."""
 
     name: str
     argv: list[str]
@@ -46,6 +48,12 @@ class ProcessSpec:
     package: str = ""
     executable: str = ""
     param_files: list[str] = field(default_factory=list)
+    prefix: list[str] = field(default_factory=list)
+
+    @property
+    def command(self) -> list[str]:
+        """What to execute: the prefix, then argv."""
+        return [*self.prefix, *self.argv]
 
 
 # ------------------------------------------------------------------------------ lookup
@@ -227,7 +235,8 @@ def condition(text: str, context: Mapping[str, str]) -> bool:
 
 
 # ------------------------------------------------------------------------------ the file
-_NODE_KEYS = {"pkg", "exec", "name", "namespace", "param", "ros_args", "if", "unless", "output"}
+_NODE_KEYS = {"pkg", "exec", "name", "namespace", "param", "ros_args", "if", "unless", "output",
+              "launch-prefix"}
 
 
 def _yaml_value(value: Any, context: Mapping[str, str]) -> Any:
@@ -302,6 +311,7 @@ def _node(body: Mapping[str, Any], context: Mapping[str, str], path: Path,
     executable = substitute(str(body["exec"]), context)
     name = substitute(str(body.get("name", executable)), context)
     argv = [str(find_executable(package, executable)), "--ros-args", "-r", f"__node:={name}"]
+    prefix = shlex.split(substitute(str(body.get("launch-prefix") or ""), context))
     if body.get("namespace"):
         namespace = substitute(str(body["namespace"]), context)
         argv += ["-r", f"__ns:=/{namespace.strip('/')}"]
@@ -324,7 +334,6 @@ def _node(body: Mapping[str, Any], context: Mapping[str, str], path: Path,
     for file in files:
         argv += ["--params-file", file]
     if body.get("ros_args"):
-        import shlex
-
         argv += shlex.split(substitute(str(body["ros_args"]), context))
-    return ProcessSpec(name=name, argv=argv, package=package, executable=executable, param_files=files)
+    return ProcessSpec(name=name, argv=argv, package=package, executable=executable,
+                       param_files=files, prefix=prefix)

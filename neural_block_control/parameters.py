@@ -89,9 +89,11 @@ def _ekf(block: int, p0: float, q: float, r: float) -> list[Param]:
     ]
 
 
+#: shared by the nodes of the loop (plant, joint and computed-torque controllers): QoS and scheduling
 QOS = [
     Param("qos.reliability", "auto", str, "QoS reliability of the state and command topics; auto: reliable in lockstep, best_effort in realtime (docs/ros_interface.md)", choices=("auto", "reliable", "best_effort")),
     Param("qos.depth", 0, int, "QoS history depth (keep last) of the state and command topics; 0: auto, 10 in lockstep, 1 in realtime", 0, 1000),
+    Param("thread_priority", 50, int, "realtime: SCHED_FIFO priority of this process's threads, as ros2_control's controller_manager (0: the default scheduler); where it is not permitted (needs CAP_SYS_NICE or an rtprio limit) a warning, and the default scheduler", 0, 99),
 ]
 
 MODES = ("lockstep", "realtime")

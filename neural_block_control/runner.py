@@ -48,6 +48,8 @@ MATCH_SETTLE_S = 0.3
 #: the monitor takes its topics at most this often (s): it only sums up after the run
 MONITOR_POLL_S = 0.02
 MODES = ("lockstep", "realtime")
+#: niceness of the recorder process
+RECORDER_NICE = 10
 
 
 class RunError(RuntimeError):
@@ -111,7 +113,7 @@ def start(spec: ProcessSpec, env: dict[str, str], logs: Path, cwd: Path) -> Proc
     """One node as its own process group, stdout and stderr to logs/<name>.log."""
     log_path = logs / f"{spec.name}.log"
     with open(log_path, "wb") as log:
-        popen = subprocess.Popen(spec.argv, env={**env, **spec.env}, stdout=log, stderr=subprocess.STDOUT,
+        popen = subprocess.Popen(spec.command, env={**env, **spec.env}, stdout=log, stderr=subprocess.STDOUT,
                                  stdin=subprocess.DEVNULL, cwd=cwd, start_new_session=True)
     return Process(spec, popen, log_path)
 
@@ -150,23 +152,6 @@ def cpu_seconds(pid: int) -> float | None:
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return None
-
-
-def set_realtime_priority(pids: Sequence[int], priority: int) -> None:
-    """SCHED_FIFO at `priority` for every thread of these processes (Linux; needs root or
-    CAP_SYS_NICE): the loop then preempts everything else on the machine, this monitor too."""
-    for pid in pids:
-        try:
-            threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-        except OSError:
-            threads = [pid]
-        for tid in threads:
-            try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            except PermissionError:
-                raise ValueError(f"--rt-priority {priority}: not permitted (needs root or CAP_SYS_NICE)") from None
-            except OSError:
-                pass
 
 
 # ------------------------------------------------------------------------------ monitor
@@ -317,7 +302,7 @@ class RunOptions:
     timeout: float | None = None
     launch_file: Path | None = None
     launch_arguments: dict[str, str] = field(default_factory=dict)
-    rt_priority: int = 0
+    rt_priority: int | None = None  # thread_priority of the loop's nodes (None: the config's)
     record: bool = True          # record every topic of the run into OUT/bag
 
 
@@ -327,6 +312,10 @@ def compose_run(options: RunOptions) -> Experiment:
     if options.mode not in MODES:
         raise ValueError(f"--mode {options.mode!r}: must be one of {', '.join(MODES)}")
     extra = [f"/**.mode={options.mode}"]
+    if options.rt_priority is not None:
+        if not 0 <= options.rt_priority <= 99:
+            raise ValueError(f"--rt-priority {options.rt_priority}: must be 0 (off) .. 99")
+        extra.append(f"/**.thread_priority={options.rt_priority}")
     if options.duration is not None:
         extra.append(f"{PLANT_NODE}.duration={options.duration!r}")
     exp = compose(options.experiment, options.controller, plant=options.plant,
@@ -365,10 +354,11 @@ def recorder_spec(exp: Experiment, mode: str, out: Path, params_dir: Path) -> tu
     params = params_dir / "recorder.yaml"
     params.write_text(cfg.dump({"recorder": {"output": str(bag.resolve()), "joints": list(exp.joints),
                                              "custom_data": custom, "ready_file": str(ready.resolve())}}))
-    argv = [str(find_executable("neural_block_control", "recorder")), "--ros-args",
-            "-r", "__node:=recorder", "--params-file", str(params.resolve())]
+    # niced: it reads through a deep history (depth 10000), so it can yield the CPU to the loop
+    argv = [str(find_executable("neural_block_control", "recorder")),
+            "--ros-args", "-r", "__node:=recorder", "--params-file", str(params.resolve())]
     return ProcessSpec(name="recorder", argv=argv, package="neural_block_control", executable="recorder",
-                       param_files=[str(params)]), ready
+                       param_files=[str(params)], prefix=["nice", "-n", str(RECORDER_NICE)]), ready
 
 
 def launch_arguments(exp: Experiment, mode: str) -> dict[str, str]:
@@ -405,7 +395,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     (out / "processes.json").write_text(json.dumps(
-        {"domain_id": domain, "processes": [{"name": s.name, "argv": s.argv} for s in specs]}, indent=2) + "\n")
+        {"domain_id": domain, "processes": [{"name": s.name, "prefix": s.prefix, "argv": s.argv} for s in specs]}, indent=2) + "\n")
 
     steps, T = exp.steps, exp.sample_time
     limit = options.timeout if options.timeout is not None else 60.0 + 10.0 * steps * T
@@ -431,8 +421,6 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     try:
         for spec in specs:
             processes.append(start(spec, env, out / "logs", out))
-        if options.rt_priority:
-            set_realtime_priority([p.popen.pid for p in processes], options.rt_priority)
         plant = next(p for p in processes if p.name == PLANT_NODE)
         shown = -1
         while True:

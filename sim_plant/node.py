@@ -87,6 +87,7 @@ class PlantNode(LoopNode):
         self.p = p
         self.joints: list[str] = list(p["joints"])
         self.mode: str = p["mode"]
+        self.thread_priority: int = p["thread_priority"]
         self.sample_time: float = p["sample_time"]
         self.t_ns = period_ns(self.sample_time)
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None
@@ -196,11 +197,16 @@ class PlantNode(LoopNode):
 
     # ---------------------------------------------------------------------------- sample k
     def _publish_sample(self, republish: bool = False) -> None:
-        """/clock t_k (every clock_decimation-th sample, and whenever a sample is re-published:
-        a generator that missed its tick learns of it), then each joint's state, then
-        /joint_states (tools come last)."""
+        """Each joint's state, /clock t_k and /joint_states (tools come last).
+
+        /clock on every clock_decimation-th sample and whenever a sample is re-published (a
+        generator that missed its tick learns of it). With clock_decimation 1 it goes first,
+        as reference generators with publish_period 1 answer it in parallel with the
+        controllers; otherwise after the states: nothing waits for it, and a publication to
+        its ~6 readers would delay them."""
         ns = self.k * self.t_ns
-        if republish or self.k % self.clock_decimation == 0:
+        clock = republish or self.k % self.clock_decimation == 0
+        if clock and self.clock_decimation == 1:
             self._clock_pub.publish(wire.encode_clock(ns))
         plant = self.plant
         q = plant.measured_position().tolist()
@@ -210,6 +216,8 @@ class PlantNode(LoopNode):
             velocity = (dq[i],) if self.publish_velocity else ()
             self._state_pubs[i].publish(wire.encode_joint_state(ns, (joint,), (q[i],), velocity, (applied[i],)))
         self._t_publish = self._t_republish = time.perf_counter()
+        if clock and self.clock_decimation > 1:
+            self._clock_pub.publish(wire.encode_clock(ns))
         self._joint_states_pub.publish(wire.encode_joint_state(ns, self.joints, q, dq, applied))
 
     def _integrate(self, tau: Sequence[float]) -> None:

@@ -35,6 +35,9 @@ def test_the_node_list_follows_the_controller_argument(controller, nodes, tmp_pa
             assert generated["use_sim_time"] is True
         if "controller" in spec.name or spec.name == "plant_sim":
             assert generated["mode"] == "realtime"
+        # the reference generators publish ahead: niced (launch-prefix), the loop is not
+        assert spec.prefix == (["nice", "-n", "10"] if spec.executable == "reference_generator" else [])
+        assert spec.command == [*spec.prefix, *spec.argv]
 
 
 def test_the_files_are_layered_as_compose_does(tmp_path):

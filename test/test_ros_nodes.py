@@ -115,3 +115,35 @@ def test_every_node_exits_within_2_s_of_the_signal(procs, signum, tmp_path):
     print(f"\nexit after {signal.Signals(signum).name}: " + ", ".join(f"{k} {v:.3f} s" for k, v in times.items()))
     (tmp_path / "exit_times.json").write_text(json.dumps(times))
     assert all(t < 2.0 for t in times.values()), times
+
+
+def _policies(pid: int) -> set[int]:
+    import os
+
+    return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
+
+
+@pytest.mark.parametrize("mode, priority", [("realtime", 10), ("realtime", 0), ("lockstep", 10)])
+def test_a_realtime_controller_runs_every_thread_at_its_thread_priority(procs, mode, priority):
+    """SCHED_FIFO for every thread (rclpy's and Fast DDS's) in realtime only; where the
+    machine does not permit it the node says so and keeps the default scheduler."""
+    import os
+
+    proc = procs.start(node_argv("joint_controller", "shoulder_controller", f"mode:={mode}",
+                                 f"thread_priority:={priority}"), ros_env(), f"prio_{mode}_{priority}")
+    deadline = time.monotonic() + 30
+    text = ""
+    while time.monotonic() < deadline and "controller of joint" not in text:
+        time.sleep(0.1)
+        text = procs.output(proc)
+    time.sleep(0.5)
+    text = procs.output(proc)
+    policies = _policies(proc.pid)
+    if mode == "realtime" and priority > 0:
+        if "not permitted" in text:
+            pytest.skip("SCHED_FIFO is not permitted on this machine (the warning was given)")
+        assert "SCHED_FIFO priority 10" in text, text
+        assert policies == {os.SCHED_FIFO}, policies
+        assert os.sched_getparam(proc.pid).sched_priority == 10
+    else:
+        assert policies == {os.SCHED_OTHER}, policies

@@ -15,15 +15,15 @@ plant_sim:
     initial_positions: [0.0, 0.0]
     initial_velocities: [0.0, 0.0]
     quantize_encoders: false
-    clock_decimation: 10        # /clock every 25 ms of simulated time (the windows allow 50 samples)
+    clock_decimation: 10        # /clock every 25 ms of simulated time
 shoulder_reference:
   ros__parameters:
     joint: shoulder
-    # a window every 50 samples, published ahead, 103 points: it covers the previews
-    # (k, k+1, k+2) of the next 50 samples with a slack of 50; the controllers wake once per
+    # a window on every /clock tick (10 samples), published ahead, 23 points: it covers the
+    # previews (k, k+1, k+2) of the next 10 samples with a slack of 10; the controllers wake once per
     # sample (docs/ros_interface.md, "reference windows")
-    publish_period: 50
-    preview_points: 103
+    publish_period: 10
+    preview_points: 23
     type: paper
     b: 0.7853981633974483       # pi/4
     c: 0.17453292519943295      # pi/18
@@ -32,8 +32,8 @@ shoulder_reference:
 elbow_reference:
   ros__parameters:
     joint: elbow
-    publish_period: 50
-    preview_points: 103
+    publish_period: 10
+    preview_points: 23
     type: paper
     b: 1.0471975511965976       # pi/3
     c: 2.181661564992912        # 25 pi/36

@@ -57,6 +57,7 @@ class ComputedTorqueNode(LoopNode):
             text = str(error)
             raise ParameterError(text if text.startswith(self.get_name()) else f"{self.get_name()}: {text}") from None
         self.mode: str = p["mode"]
+        self.thread_priority: int = p["thread_priority"]
         self.t_ns = period_ns(p["sample_time"])
         qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
         n = len(self.joints)

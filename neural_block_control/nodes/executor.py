@@ -17,7 +17,8 @@ timers, services, guard conditions, QoS event handlers; no clients, no coroutine
   only), `take_limit` messages per wake-up (1 for the loop's nodes: no empty take);
 - subscriptions can be throttled (`throttle`): they are waited on, together, at most once
   per period and then drained. For consumers that need not wake on every sample (a
-  recorder-like sink, the time source's /clock): the messages wait in each subscription's
+  recorder-like sink, the time source's /clock), waited on in the first wait after their
+  period is over (a node without traffic waits at most its timeout): the messages wait in each subscription's
   DDS history meanwhile, so its depth must cover one period (with keep-last 1 the newest
   wins, which is what a clock reader wants);
 - services (parameter services) and QoS event handlers (incompatible QoS / type warnings)
@@ -145,12 +146,10 @@ class LeanExecutor(Executor):
         self._spins += 1
         full = self._idle or timeout_sec is None or self._spins % self.poll_period == 0
         wait_ns = -1 if timeout_sec is None else int(timeout_sec * 1e9)
-        due = False
-        if self._throttled:
-            left = self._due - time.monotonic()
-            due = left <= 0.0
-            if not due:  # wake up when they are due
-                wait_ns = int(left * 1e9) if wait_ns < 0 else min(wait_ns, int(left * 1e9))
+        # the throttled subscriptions join the first wait after they are due (no wake-up of
+        # its own for that: on a loop node the next sample comes first, an idle node waits
+        # at most timeout_sec)
+        due = bool(self._throttled) and time.monotonic() >= self._due
         ws = self._full if full else self._hot
         try:
             ws.clear_entities()

@@ -63,6 +63,7 @@ class JointControllerNode(LoopNode):
             raise ParameterError(str(error)) from None
         self.joint: str = p["joint"]
         self.mode: str = p["mode"]
+        self.thread_priority: int = p["thread_priority"]
         self.t_ns = period_ns(p["sample_time"])
         self.names = list(self.controller.signal_names)
         joint = self.joint
