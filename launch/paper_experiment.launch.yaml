@@ -13,7 +13,7 @@ launch:
 - arg: {name: robot, default: itl_2dof, description: "config/robots/<robot>.yaml"}
 - arg: {name: experiment, default: paper, description: "config/experiments/<experiment>.yaml"}
 - arg: {name: scenario, default: nominal, description: "config/scenarios/<scenario>.yaml"}
-- arg: {name: controllers_use_sim_time, default: "true", description: "false: the joint controllers (which read no clock: they stamp with the state's stamp) do not subscribe to /clock, about 90 us less CPU per sample each"}
+- arg: {name: controllers_use_sim_time, default: "true", description: "false: the joint controllers (which read no clock: they stamp with the state's stamp) do not subscribe to /clock; their logs are then stamped in system time"}
 - arg: {name: background_nice, default: "10", description: "niceness of the reference generators (they publish ahead, so they can yield the CPU to the loop)"}
 - arg: {name: robot_file, default: "$(find-pkg-share neural_block_control)/config/robots/$(var robot).yaml"}
 - arg: {name: controller_file, default: "$(find-pkg-share neural_block_control)/config/controllers/$(var controller).yaml"}

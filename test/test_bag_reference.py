@@ -22,7 +22,10 @@ def test_the_reference_bag_is_small_and_complete():
     assert size <= 10 * 2**20
     with Reader(BAG) as r:
         assert {c.topic for c in r.connections} == TOPICS
-        assert all(c.msgcount == 8000 for c in r.connections)  # 20 s at T = 2.5 ms
+        # 20 s at T = 2.5 ms; /clock on every 10th sample, a reference window every 10 samples
+        every_tenth = {"/clock", "/shoulder/reference", "/elbow/reference"}
+        assert {c.topic: c.msgcount for c in r.connections} == {
+            t: 800 if t in every_tenth else 8000 for t in TOPICS}
 
 
 def test_rosbags_and_mcap_read_the_reference_bag_alike():
