@@ -27,7 +27,9 @@ realtime: a steady-clock timer at 1/T. Each tick integrates the sample that just
 the newest command of each joint (zero-order hold): the one answering that sample if it came
 in time (fresh), else the previous one (late or missing, counted); after `watchdog_periods`
 periods without any command from a joint its torque is zero. Then it publishes the next
-sample. Latency = wall time from publishing a state to receiving its command.
+sample. "In time" is one period from when the state went out: after a delayed tick, while a
+command is missing, the sample is integrated when the last command arrives or at that
+deadline. Latency = wall time from publishing a state to receiving its command.
 
 /plant_sim/step_timing (one message per integrated sample k, stamped t_k): names
 `<joint>_latency_s`... (NaN when the command was late or missing), `late_or_missing` (the
@@ -121,13 +123,14 @@ class PlantNode(LoopNode):
         self._finished = False
         self.counts = {"steps": 0, "other_stamp_commands": 0, "other_joint_commands": 0,
                        "invalid_commands": 0, "republished": 0, "late_or_missing": 0,
-                       "watchdog": 0, "overruns": 0}
+                       "watchdog": 0, "overruns": 0, "deferred": 0}
         self._timing = wire.JointStateTemplate([f"{j}_latency_s" for j in self.joints]
                                                + ["late_or_missing", "wall_time_s"])
         self._last_wait_log = 0.0
         self._start_timer = self.create_timer(0.05, self._check_graph)
         self._timeout_timer = None
         self._tick_timer = None
+        self._deadline_timer = None
         self.get_logger().info(
             f"{self.arm.joints} arm, T = {self.sample_time} s, {p['substeps']} substeps, "
             f"{p['dynamics']} dynamics, {self.mode}, "
@@ -257,6 +260,9 @@ class PlantNode(LoopNode):
                 self._newest[i] = (k, effort)
                 if k == self.k and ns == k * self.t_ns:
                     self._latency[i] = now - self._t_publish
+                    if self._deadline_timer is not None and all(
+                            nw is not None and nw[0] == self.k for nw in self._newest):
+                        self._step_realtime()
             return
         if ns != self.k * self.t_ns:
             self.counts["other_stamp_commands"] += 1
@@ -312,11 +318,32 @@ class PlantNode(LoopNode):
     # ---------------------------------------------------------------------------- realtime
     def _tick(self) -> None:
         """Integrate the sample that just ended with each joint's newest command, publish
-        the next one."""
+        the next one. A state that went out late (a delayed tick) still gets its full
+        period: while a command of it is missing, the sample is integrated when the last
+        command arrives or one period after the state was published, whichever is first."""
         now = time.perf_counter()
         if now - self._t_tick > 1.5 * self.sample_time:
             self.counts["overruns"] += 1
         self._t_tick = now
+        left = self._t_publish + self.sample_time - now
+        if self._deadline_timer is None and left > 0.0 and any(nw is None or nw[0] != self.k for nw in self._newest):
+            self.counts["deferred"] += 1
+            steady = RosClock(clock_type=ClockType.STEADY_TIME)
+            self._deadline_timer = self.create_timer(left, self._deadline, clock=steady)
+            return
+        self._step_realtime()
+
+    def _deadline(self) -> None:
+        """The deferred sample's period is over: integrate it with what has come."""
+        if self._deadline_timer is not None:
+            self.destroy_timer(self._deadline_timer)
+            self._deadline_timer = None
+            self._step_realtime()
+
+    def _step_realtime(self) -> None:
+        if self._deadline_timer is not None:  # every command came before the deadline
+            self.destroy_timer(self._deadline_timer)
+            self._deadline_timer = None
         k, latency, n = self.k, self._latency, len(self.joints)
         watchdog = self.p["watchdog_periods"]
         tau, late = [], 0
@@ -350,7 +377,7 @@ class PlantNode(LoopNode):
         """The run is over: let reliable readers acknowledge, then end spin() with status 0."""
         self._finished = True
         self._running = False
-        for timer in (self._timeout_timer, self._tick_timer):
+        for timer in (self._timeout_timer, self._tick_timer, self._deadline_timer):
             if timer is not None:
                 timer.cancel()
         wall = time.perf_counter() - self._t_start
