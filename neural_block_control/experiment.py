@@ -255,7 +255,7 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
         tau, xd, sat, ref = [], [], [], []
         for i, (c, r, sig) in enumerate(pairs):
             preview = r.preview(k, T)
-            command = c.step(q[i], dq[i], preview, applied[i])
+            command = c.step(q[i], dq[i], preview, applied[i], k)
             xd.append(preview[0])
             sat.append(command.saturated)
             ref.append(command.refused)

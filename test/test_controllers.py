@@ -77,3 +77,55 @@ def test_computed_torque_on_the_exact_model_tracks_to_micro_radians():
     for joint in ("shoulder", "elbow"):
         assert metrics["joints"][joint]["rms_tracking_error_rad"] < 1e-4
     assert np.all(np.abs(log.effort[:, 0]) <= 150.0) and np.all(np.abs(log.effort[:, 1]) <= 15.0)
+
+
+def _run_with_a_lost_state(lost: int, pass_k: bool, controller: str = "neural"):
+    """The paper experiment in process, with state `lost` of both joints never reaching the
+    controllers (the plant holds the previous torque over it, as a realtime plant does).
+    Returns the efforts and the tracking errors per sample."""
+    import numpy as np
+
+    from neural_block_control import factory
+    from neural_block_control.experiment import compose, controller_node
+
+    exp = compose("paper", controller, overrides=["plant_sim.duration=1.5"])
+    T, joints = exp.sample_time, exp.joints
+    _, plant = factory.plant(exp.plant)
+    refs = [factory.reference(exp.references[j]) for j in joints]
+    ctrls = [factory.joint_controller(exp.controllers[j], controller_node(j)) for j in joints]
+    q0 = plant.measured_position()
+    for i, c in enumerate(ctrls):
+        c.reset(float(q0[i]), float(plant.dq[i]))
+    applied, tau = [0.0, 0.0], [0.0, 0.0]
+    efforts, errors = [], []
+    for k in range(exp.steps):
+        q, dq = plant.measured()
+        if k != lost:
+            tau = []
+            for i, c in enumerate(ctrls):
+                preview = refs[i].preview(k, T)
+                tau.append(c.step(q[i], dq[i], preview, applied[i], k if pass_k else None).effort)
+        efforts.append(list(tau))
+        errors.append([refs[i].preview(k, T)[0] - q[i] for i in range(len(joints))])
+        applied = plant.step(tau).tolist()
+    return np.array(efforts), np.array(errors)
+
+
+@pytest.mark.parametrize("controller", ["neural", "pid"])
+def test_a_lost_state_is_stepped_across_not_taken_for_the_next_one(controller):
+    """A state that never arrives (best-effort DDS) must not turn into a wrong torque: with
+    the sample index the controller knows a sample is missing. Taking the next state for the
+    one it expected gave the neural elbow 13 N m of wrong torque (observed in a realtime run)."""
+    import numpy as np
+
+    lost = 337
+    clean_u, clean_e = _run_with_a_lost_state(-1, True, controller)
+    u, e = _run_with_a_lost_state(lost, True, controller)
+    # the torque after the gap is about the undisturbed one, and the error stays small
+    # (the held torque over the lost sample is the only disturbance)
+    np.testing.assert_allclose(u[lost + 1], clean_u[lost + 1], atol=1.0)
+    assert np.abs(e[lost:lost + 200] - clean_e[lost:lost + 200]).max() < 1e-4  # 0.1 mrad
+    if controller == "neural":  # what the gap did before it was known to the controller
+        u_blind, e_blind = _run_with_a_lost_state(lost, False, controller)
+        assert np.abs(u_blind[lost + 1] - clean_u[lost + 1]).max() > 5.0
+        assert np.abs(e_blind[lost:lost + 200] - clean_e[lost:lost + 200]).max() > 1e-3

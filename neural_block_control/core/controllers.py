@@ -5,6 +5,11 @@ A controller sees only its own joint: position q (rad), measured velocity (rad/s
 ignored) and the reference preview x_d(k), x_d(k+1), x_d(k+2). Bad input (a non-finite
 sample) is refused: the controller keeps its state, returns zero effort flagged `refused`, and
 counts it, so no wrong torque is produced silently.
+
+Given the sample index k, a controller knows when samples were lost since its last step (a
+state that never arrived over best-effort DDS, a refused one) and steps across the gap
+instead of taking the sample for the next one: one sample's error for another's was what
+turned a single dropped state into a 13 N m wrong torque.
 """
 from __future__ import annotations
 
@@ -49,6 +54,8 @@ class JointController(ABC):
         self.joint = joint
         self.tau_max = tau_max
         self.refused = 0
+        self.gaps = 0                 # steps that followed lost samples
+        self._last_k: int | None = None
 
     @property
     def signal_names(self) -> tuple[str, ...]:
@@ -61,8 +68,9 @@ class JointController(ABC):
 
     @abstractmethod
     def _step(self, q: float, dq_measured: float, preview: Sequence[float],
-              applied_effort: float) -> JointCommand:
-        """The control law proper, on validated input."""
+              applied_effort: float, skipped: int) -> JointCommand:
+        """The control law proper, on validated input; `skipped`: samples lost since the
+        previous step (0 almost always)."""
 
     @property
     def uses_measured_velocity(self) -> bool:
@@ -70,15 +78,22 @@ class JointController(ABC):
         return False
 
     def step(self, q: float, dq_measured: float, preview: Sequence[float],
-             applied_effort: float = math.nan) -> JointCommand:
+             applied_effort: float = math.nan, k: int | None = None) -> JointCommand:
         """u(k) for this joint; refuses (zero effort, counted) a non-finite or short sample.
         `applied_effort`: the torque the actuator applied over the last sample, when the
-        state reports it (NaN: unknown, taken to be the last command)."""
+        state reports it (NaN: unknown, taken to be the last command). `k`: the sample
+        index (None: the sample after the previous one)."""
         # one finiteness test for the sample: NaN and inf propagate through the sum
         if (len(preview) < 3 or not math.isfinite(q + preview[0] + preview[1] + preview[2])
                 or (self.uses_measured_velocity and not math.isfinite(dq_measured))):
             return self._refuse(q, preview)
-        command = self._step(q, dq_measured, preview, applied_effort)
+        skipped = 0
+        if k is not None:
+            if self._last_k is not None and k > self._last_k + 1:
+                skipped = k - self._last_k - 1
+                self.gaps += 1
+            self._last_k = k
+        command = self._step(q, dq_measured, preview, applied_effort, skipped)
         if not math.isfinite(command.effort):
             return self._refuse(q, preview)
         xd = preview[0]
@@ -120,14 +135,19 @@ class NeuralBlockController(JointController):
         self.velocity.reset(q0)
         chi2 = dq0 if self.uses_measured_velocity and math.isfinite(dq0) else 0.0
         self.identifier.reset(q0, chi2)
+        self._last_k = None
 
     def _step(self, q: float, dq_measured: float, preview: Sequence[float],
-              applied_effort: float) -> JointCommand:
+              applied_effort: float, skipped: int) -> JointCommand:
         ident = self.identifier
-        chi2 = self.velocity(q, dq_measured)
-        ident.correct_input(applied_effort)
-        x1, x2 = ident.x1, ident.x2                         # predictions made at k-1
-        e1, e2 = ident.train(q, chi2)                       # (4)-(6)
+        chi2 = self.velocity(q, dq_measured, skipped + 1)
+        if skipped:  # no prediction was made for this sample: nothing to train on
+            ident.resync(q, chi2)
+            x1 = x2 = e1 = e2 = math.nan
+        else:
+            ident.correct_input(applied_effort)
+            x1, x2 = ident.x1, ident.x2                     # predictions made at k-1
+            e1, e2 = ident.train(q, chi2)                   # (4)-(6)
         regressors = ident.regressors(q, chi2)
         out = block_control(ident, self.gains, q, chi2, preview[0], preview[1], preview[2], regressors)
         if not math.isfinite(out.u_eq):
@@ -180,10 +200,12 @@ class PIDController(JointController):
         self._integral = 0.0
         self._derivative = 0.0
         self._previous_error: float | None = None
+        self._last_k = None
 
     def _step(self, q: float, dq_measured: float, preview: Sequence[float],
-              applied_effort: float) -> JointCommand:
-        g, T = self.gains, self.T
+              applied_effort: float, skipped: int) -> JointCommand:
+        g = self.gains
+        T = self.T * (skipped + 1)  # the time since the previous step
         error = preview[0] - q
         previous = error if self._previous_error is None else self._previous_error
         self._previous_error = error

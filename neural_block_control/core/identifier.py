@@ -94,6 +94,14 @@ class RHONNIdentifier:
         return _dot(self.ekf1.weights, H1), _dot(self.ekf2.weights, H2)
 
     # -- per sample -------------------------------------------------------------------------
+    def resync(self, chi1: float, chi2: float) -> None:
+        """Samples were lost since the last one (a state that never came, a refused one): the
+        prediction x(k) was made for another sample, so it is neither trained on nor used.
+        The neural state restarts from the plant's, as at the start; the weights and the EKF
+        covariances carry on."""
+        self.x1, self.x2 = float(chi1), float(chi2)
+        self._H1 = self._H2 = None
+
     def correct_input(self, u_applied: float) -> None:
         """Re-base the prediction x2(k) on the torque the actuator really applied over the
         last sample, when it differs from the u(k-1) it was predicted with (a late command

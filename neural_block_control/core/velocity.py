@@ -21,9 +21,11 @@ class VelocityEstimator:
         """Start from rest at q0 (the first difference is then taken against q0)."""
         self._previous = float(q0)
 
-    def __call__(self, q: float, dq_measured: float) -> float:
+    def __call__(self, q: float, dq_measured: float, samples: int = 1) -> float:
+        """The velocity at this sample; `samples`: how many periods since the previous call
+        (more than 1 when samples were lost: the difference spans all of them)."""
         if self.source == "measured":
             return dq_measured
         previous = q if self._previous is None else self._previous
         self._previous = q
-        return (q - previous) / self.sample_time
+        return (q - previous) / (samples * self.sample_time)

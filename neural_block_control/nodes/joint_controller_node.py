@@ -161,7 +161,11 @@ class JointControllerNode(LoopNode):
             controller.reset(q, dq)
             self._started = True
         refused_before = controller.refused
-        command = controller.step(q, dq, preview, applied)
+        gaps = controller.gaps
+        command = controller.step(q, dq, preview, applied, k)
+        if controller.gaps > gaps:
+            self.get_logger().warn(f"sample {k}: samples since the last one were lost; stepping across "
+                                   f"the gap ({controller.gaps} gaps so far)", throttle_duration_sec=THROTTLE_S)
         self._command = wire.encode_joint_state(ns, (self.joint,), (), (), (command.effort,))
         if send:
             self._command_pub.publish(self._command)  # the latency-critical message first
@@ -176,7 +180,8 @@ class JointControllerNode(LoopNode):
 
     def on_shutdown(self) -> None:
         counts = ", ".join(f"{k} {v}" for k, v in self.counts.items())
-        self.get_logger().info(f"{self.joint}: {counts}; refused by the law {self.controller.refused}")
+        self.get_logger().info(f"{self.joint}: {counts}; refused by the law {self.controller.refused}; "
+                               f"gaps stepped across {self.controller.gaps}")
 
 
 def main(args: Any = None) -> int:
