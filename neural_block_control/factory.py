@@ -109,7 +109,11 @@ def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[s
     joints = values.get("joints", ["shoulder", "elbow"])
     if not isinstance(joints, (list, tuple)):
         joints = []
-    return validate("plant_sim", values, node=node, extra_keys=robot_keys(joints))
+    result = validate("plant_sim", values, node=node, extra_keys=robot_keys(joints))
+    if result["fault.drop_state_every"] and result["mode"] != "realtime":
+        raise ValueError(f"{node}: parameter fault.drop_state_every = {result['fault.drop_state_every']}: "
+                         "states are dropped in realtime only (lockstep would wait for their commands)")
+    return result
 
 
 def urdf_path(name: str) -> Path:

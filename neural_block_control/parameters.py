@@ -195,6 +195,7 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("publish_velocity", True, bool, "include the measured velocity in each joint's state"),
     Param("clock_decimation", 1, int, "publish /clock on every N-th sample (and on every re-published one); 1: every sample, which reference generators with publish_period 1 need", 1, 100000),
     Param("wait_for_subscribers", [], "str[]", "more topics that need a subscriber before sample 0 is published (e.g. nbc's monitor, a recorder)"),
+    Param("fault.drop_state_every", 0, int, "realtime fault injection (0: off): every N-th sample's per-joint states are not published, as lost best-effort messages (there is no netem here; the tests use it)", 0, 1000000),
     *QOS,
 )
 

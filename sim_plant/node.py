@@ -95,6 +95,7 @@ class PlantNode(LoopNode):
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None
         self.publish_velocity: bool = p["publish_velocity"]
         self.clock_decimation: int = p["clock_decimation"]
+        self.drop_state_every: int = p["fault.drop_state_every"]
         n = len(self.joints)
         qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
 
@@ -123,7 +124,7 @@ class PlantNode(LoopNode):
         self._finished = False
         self.counts = {"steps": 0, "other_stamp_commands": 0, "other_joint_commands": 0,
                        "invalid_commands": 0, "republished": 0, "late_or_missing": 0,
-                       "watchdog": 0, "overruns": 0, "deferred": 0}
+                       "watchdog": 0, "overruns": 0, "deferred": 0, "dropped_states": 0}
         self._timing = wire.JointStateTemplate([f"{j}_latency_s" for j in self.joints]
                                                + ["late_or_missing", "wall_time_s"])
         self._last_wait_log = 0.0
@@ -215,9 +216,13 @@ class PlantNode(LoopNode):
         q = plant.measured_position().tolist()
         dq = plant.dq.tolist()
         applied = self._applied
-        for i, joint in enumerate(self.joints):
-            velocity = (dq[i],) if self.publish_velocity else ()
-            self._state_pubs[i].publish(wire.encode_joint_state(ns, (joint,), (q[i],), velocity, (applied[i],)))
+        if self.drop_state_every and self.k > 0 and self.k % self.drop_state_every == 0:
+            self.counts["dropped_states"] += 1  # fault injection: lost on the way
+        else:
+            for i, joint in enumerate(self.joints):
+                velocity = (dq[i],) if self.publish_velocity else ()
+                self._state_pubs[i].publish(wire.encode_joint_state(ns, (joint,), (q[i],), velocity,
+                                                                    (applied[i],)))
         self._t_publish = self._t_republish = time.perf_counter()
         if clock and self.clock_decimation > 1:
             self._clock_pub.publish(wire.encode_clock(ns))

@@ -137,3 +137,29 @@ def test_a_relative_out_folder_works(tmp_path):
                  "--quiet", env=ros_env(), cwd=tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
     assert json.loads((tmp_path / "rel/out/metrics.json").read_text())["steps"] == 100
+
+
+def test_lost_states_are_stepped_across_over_dds(tmp_path):
+    """Realtime with every 40th state dropped by the plant (fault injection: a lost
+    best-effort message): each controller steps across every gap, and tracking stays near
+    lockstep (taking the next state for the lost one gave 13-17 N m of wrong torque)."""
+    duration = 3.0
+    result = nbc("run", "--controller", "neural", "--mode", "realtime", "--duration", str(duration),
+                 "--set", "plant_sim.fault.drop_state_every=40", "--out", str(tmp_path), "--quiet",
+                 env=ros_env())
+    assert result.returncode == 0, result.stdout + result.stderr
+    exp = compose("paper", "neural", overrides=[f"plant_sim.duration={duration}"])
+    _, lockstep = run_in_process(exp)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for joint in exp.joints:
+        log = (tmp_path / "logs" / f"{joint}_controller.log").read_text()
+        gaps = int(log.split("gaps stepped across ")[1].split()[0])
+        assert gaps >= 20, log[-500:]
+        rms, reference = (m["joints"][joint]["rms_tracking_error_rad"] for m in (metrics, lockstep))
+        assert rms <= 1.5 * reference, (joint, rms, reference)
+
+
+def test_dropping_states_in_lockstep_is_refused(tmp_path):
+    result = nbc("run", "--controller", "pid", "--mode", "lockstep", "--set", "plant_sim.fault.drop_state_every=40",
+                 "--out", str(tmp_path / "never"), env=ros_env(), timeout=60)
+    assert result.returncode == 2 and "fault.drop_state_every" in result.stderr, result.stderr
