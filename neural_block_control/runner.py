@@ -156,9 +156,10 @@ def cpu_seconds(pid: int) -> float | None:
 
 # ------------------------------------------------------------------------------ monitor
 class Monitor:
-    """The live monitor: a node in this process that keeps the serialized messages of the
-    recorded topics and decodes them after the run (taking raw bytes costs a fraction of
-    deserializing them while the loop runs on the same two cores)."""
+    """The run's monitor: a node in this process for the progress (/clock) and, without a
+    bag, the run's topics as serialized messages, decoded after the run (taking raw bytes
+    costs a fraction of deserializing them while the loop runs on the same two cores). With
+    a bag it reads those topics from the bag once it is closed (load_bag)."""
 
     def __init__(self, joints: Sequence[str], domain: int, live: bool = True) -> None:
         """live=False: subscribe to /clock only (progress); the run's topics come from the
