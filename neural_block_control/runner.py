@@ -156,8 +156,9 @@ def cpu_seconds(pid: int) -> float | None:
 
 # ------------------------------------------------------------------------------ monitor
 class Monitor:
-    """The run's monitor: a node in this process for the progress (/clock) and, without a
-    bag, the run's topics as serialized messages, decoded after the run (taking raw bytes
+    """The run's monitor: a node in this process for the progress (from /clock when a bag is
+    recorded, else from step_timing) and, without a bag, the run's topics as serialized
+    messages, decoded after the run (taking raw bytes
     costs a fraction of deserializing them while the loop runs on the same two cores). With
     a bag it reads those topics from the bag once it is closed (load_bag)."""
 
