@@ -62,9 +62,14 @@ class JointController(ABC):
         """Names of JointCommand.signals: the common ones, then the law's."""
         return COMMON_SIGNALS + self.law_signals
 
-    @abstractmethod
     def reset(self, q0: float, dq0: float) -> None:
-        """Start at the plant's initial state."""
+        """Start at the plant's initial state (no sample seen yet)."""
+        self._last_k = None
+        self._reset(q0, dq0)
+
+    @abstractmethod
+    def _reset(self, q0: float, dq0: float) -> None:
+        """The law's own state at the start."""
 
     @abstractmethod
     def _step(self, q: float, dq_measured: float, preview: Sequence[float],
@@ -131,11 +136,10 @@ class NeuralBlockController(JointController):
     def uses_measured_velocity(self) -> bool:
         return self.velocity.source == "measured"
 
-    def reset(self, q0: float, dq0: float) -> None:
+    def _reset(self, q0: float, dq0: float) -> None:
         self.velocity.reset(q0)
         chi2 = dq0 if self.uses_measured_velocity and math.isfinite(dq0) else 0.0
         self.identifier.reset(q0, chi2)
-        self._last_k = None
 
     def _step(self, q: float, dq_measured: float, preview: Sequence[float],
               applied_effort: float, skipped: int) -> JointCommand:
@@ -196,11 +200,10 @@ class PIDController(JointController):
         self._alpha = sample_time / (gains.derivative_filter + sample_time)
         self.reset(0.0, 0.0)
 
-    def reset(self, q0: float, dq0: float) -> None:
+    def _reset(self, q0: float, dq0: float) -> None:
         self._integral = 0.0
         self._derivative = 0.0
         self._previous_error: float | None = None
-        self._last_k = None
 
     def _step(self, q: float, dq_measured: float, preview: Sequence[float],
               applied_effort: float, skipped: int) -> JointCommand:
