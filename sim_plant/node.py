@@ -265,8 +265,7 @@ class PlantNode(LoopNode):
                 self._newest[i] = (k, effort)
                 if k == self.k and ns == k * self.t_ns:
                     self._latency[i] = now - self._t_publish
-                    if self._deadline_timer is not None and all(
-                            nw is not None and nw[0] == self.k for nw in self._newest):
+                    if self._deadline_timer is not None and self._all_fresh():
                         self._step_realtime()
             return
         if ns != self.k * self.t_ns:
@@ -331,18 +330,20 @@ class PlantNode(LoopNode):
             self.counts["overruns"] += 1
         self._t_tick = now
         left = self._t_publish + self.sample_time - now
-        if self._deadline_timer is None and left > 0.0 and any(nw is None or nw[0] != self.k for nw in self._newest):
+        if self._deadline_timer is None and left > 0.0 and not self._all_fresh():
             self.counts["deferred"] += 1
             steady = RosClock(clock_type=ClockType.STEADY_TIME)
             self._deadline_timer = self.create_timer(left, self._deadline, clock=steady)
             return
         self._step_realtime()
 
+    def _all_fresh(self) -> bool:
+        """Every joint's newest command answers the current sample."""
+        return all(newest is not None and newest[0] == self.k for newest in self._newest)
+
     def _deadline(self) -> None:
         """The deferred sample's period is over: integrate it with what has come."""
-        if self._deadline_timer is not None:
-            self.destroy_timer(self._deadline_timer)
-            self._deadline_timer = None
+        if self._deadline_timer is not None:  # not already integrated on its last command
             self._step_realtime()
 
     def _step_realtime(self) -> None:
