@@ -106,6 +106,8 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
         values = cfg.for_node(params, node, [p.name for p in SCHEMAS[kind]])
         if kind == "plant_sim":
             return factory.validate_plant(values, node)
+        if kind == "reference_generator":
+            return factory.validate_reference_generator(values, node)
         return validate(kind, values, node=node)
 
     runner = node_values(RUNNER_NODE, "nbc")

@@ -116,6 +116,19 @@ def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[s
     return result
 
 
+def validate_reference_generator(values: Mapping[str, Any], node: str = "reference_generator") -> dict[str, Any]:
+    """The schema, and a window long enough for its period: published every M samples, it
+    must cover the previews k..k+2 of every sample until the next one."""
+    result = validate("reference_generator", values, node=node)
+    points, period = result["preview_points"], result["publish_period"]
+    if points < period + 3:
+        raise ValueError(
+            f"{node}: preview_points = {points} with publish_period = {period}: a window must "
+            f"cover the previews k..k+2 of every sample until the next one, so preview_points "
+            f"must be at least publish_period + 3 = {period + 3}")
+    return result
+
+
 def urdf_path(name: str) -> Path:
     path = package_share() / "urdf" / name
     if not path.is_file():

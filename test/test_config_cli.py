@@ -71,6 +71,13 @@ def test_k1_of_exactly_one_is_rejected_in_composition_and_by_the_law():
         BlockGains(k1=-1.0, k2=0.0, tau_max=1.0)
 
 
+def test_a_window_too_short_for_its_publish_period_is_rejected_in_composition():
+    """The same check as the reference_generator node's, so `nbc run` refuses it before
+    any process starts."""
+    with pytest.raises(ValueError, match=r"shoulder_reference: preview_points = 12 with publish_period = 10"):
+        compose("paper", "neural", overrides=["shoulder_reference.preview_points=12"])
+
+
 @pytest.mark.parametrize("overrides,message", [
     (["shoulder_controller.tau_max=200.0"], "exceeds the actuator limit 150.0"),
     (["elbow_reference.sample_time=0.001"], "sample_time 0.001 differs from plant_sim's 0.0025"),

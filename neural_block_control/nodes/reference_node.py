@@ -39,7 +39,7 @@ class ReferenceNode(LoopNode):
 
     def __init__(self) -> None:
         super().__init__("reference_generator")
-        p = declare_from_schema(self, "reference_generator")
+        p = declare_from_schema(self, "reference_generator", validator=factory.validate_reference_generator)
         if not p["joint"]:
             raise ParameterError(f"{self.get_name()}: parameter joint is empty; it must name the joint")
         try:
@@ -51,12 +51,6 @@ class ReferenceNode(LoopNode):
         self.t_ns = period_ns(self.sample_time)
         self.points: int = p["preview_points"]
         self.publish_period: int = p["publish_period"]
-        if self.points < self.publish_period + 3:
-            raise ParameterError(
-                f"{self.get_name()}: preview_points = {self.points} with publish_period = "
-                f"{self.publish_period}: a window must cover the previews k..k+2 of every sample "
-                f"until the next one, so preview_points must be at least publish_period + 3 = "
-                f"{self.publish_period + 3}")
         self._derivatives: dict[int, tuple[float, float]] = {}
         self._last: tuple[int, bytes] | None = None
         self.published = 0
