@@ -158,9 +158,9 @@ def cpu_seconds(pid: int) -> float | None:
 class Monitor:
     """The run's monitor: a node in this process for the progress (from /clock when a bag is
     recorded, else from step_timing) and, without a bag, the run's topics as serialized
-    messages, decoded after the run (taking raw bytes
-    costs a fraction of deserializing them while the loop runs on the same two cores). With
-    a bag it reads those topics from the bag once it is closed (load_bag)."""
+    messages, decoded after the run (taking raw bytes costs a fraction of deserializing them
+    while the loop runs on the same two cores). With a bag it reads those topics from the
+    bag once it is closed (load_bag)."""
 
     def __init__(self, joints: Sequence[str], domain: int, live: bool = True) -> None:
         """live=False: subscribe to /clock only (progress); the run's topics come from the
@@ -356,11 +356,12 @@ def recorder_spec(exp: Experiment, mode: str, out: Path, params_dir: Path) -> tu
     params = params_dir / "recorder.yaml"
     params.write_text(cfg.dump({"recorder": {"output": str(bag.resolve()), "joints": list(exp.joints),
                                              "custom_data": custom, "ready_file": str(ready.resolve())}}))
-    # niced: it reads through a deep history (depth 10000), so it can yield the CPU to the loop
     argv = [str(find_executable("neural_block_control", "recorder")),
             "--ros-args", "-r", "__node:=recorder", "--params-file", str(params.resolve())]
+    # niced: it reads through a deep history (depth 10000), so it can yield the CPU to the loop
+    nice = ["nice", "-n", str(RECORDER_NICE)]
     return ProcessSpec(name="recorder", argv=argv, package="neural_block_control", executable="recorder",
-                       param_files=[str(params)], prefix=["nice", "-n", str(RECORDER_NICE)]), ready
+                       param_files=[str(params)], prefix=nice), ready
 
 
 def launch_arguments(exp: Experiment, mode: str) -> dict[str, str]:

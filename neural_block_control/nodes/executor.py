@@ -15,12 +15,12 @@ timers, services, guard conditions, QoS event handlers; no clients, no coroutine
   woken (rclpy wakes it whenever an entity is created or destroyed, or a node added);
 - a ready subscription's message is taken and its callback called directly (plain functions
   only), `take_limit` messages per wake-up (1 for the loop's nodes: no empty take);
-- subscriptions can be throttled (`throttle`): they are waited on, together, at most once
-  per period and then drained. For consumers that need not wake on every sample (a
-  recorder-like sink, the time source's /clock), waited on in the first wait after their
-  period is over (a node without traffic waits at most its timeout): the messages wait in each subscription's
-  DDS history meanwhile, so its depth must cover one period (with keep-last 1 the newest
-  wins, which is what a clock reader wants);
+- subscriptions can be throttled (`throttle`): for consumers that need not wake on every
+  sample (a recorder-like sink, the time source's /clock). They are waited on together, in
+  the first wait after their period is over (a node without traffic waits at most its
+  timeout), and then drained. Their messages wait in each subscription's DDS history
+  meanwhile, so its depth must cover one period (with keep-last 1 the newest wins, which is
+  what a clock reader wants);
 - services (parameter services) and QoS event handlers (incompatible QoS / type warnings)
   are waited on every `poll_period`-th wake-up and whenever a wait timed out, not on every
   wake-up: a request or event stays pending until taken, so `ros2 param` and the warnings are
