@@ -4,6 +4,7 @@ leaves no Fast DDS shared-memory files in /dev/shm), processes started in their 
 group and always stopped by their own pid, and a probe node for graph introspection."""
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -20,6 +21,23 @@ CONFIG = ROOT / "config"
 PAPER_FILES = [CONFIG / "robots" / "itl_2dof.yaml", CONFIG / "controllers" / "neural.yaml",
                CONFIG / "experiments" / "paper.yaml"]
 _seed = [os.getpid() * 31]
+
+
+@contextlib.contextmanager
+def in_this_process(env: dict[str, str]) -> Iterator[None]:
+    """Run rclpy in the test process with env's discovery, transport and domain (what a
+    Fast DDS participant reads from the environment), restored afterwards."""
+    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS", "ROS_DOMAIN_ID")
+    saved = {k: os.environ.get(k) for k in keys}
+    os.environ.update({k: env[k] for k in keys})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def ros_env() -> dict[str, str]:

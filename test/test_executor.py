@@ -8,13 +8,12 @@ full wait at once with nothing ready: an executor that answered that with anothe
 spun at ~6000 wake-ups/s)."""
 from __future__ import annotations
 
-import os
 import sys
 import time
 
 import pytest
 
-from ros_helpers import Processes, ros_env
+from ros_helpers import Processes, in_this_process, ros_env
 
 MESSAGES = 300
 RATE_HZ = 500.0
@@ -50,17 +49,12 @@ def executor_env():
     from rclpy.signals import SignalHandlerOptions
 
     env = ros_env()
-    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS")}
-    os.environ.update({k: env[k] for k in saved})
-    context = Context()
-    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]), signal_handler_options=SignalHandlerOptions.NO)
-    yield env, context
-    rclpy.try_shutdown(context=context)
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    with in_this_process(env):
+        context = Context()
+        rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]),
+                   signal_handler_options=SignalHandlerOptions.NO)
+        yield env, context
+        rclpy.try_shutdown(context=context)
 
 
 def test_a_throttled_subscription_gets_every_message_in_batches(executor_env, tmp_path):

@@ -3,13 +3,12 @@ decides per joint whether the command of the sample that ended is fresh, and a s
 went out late (a delayed tick) still gets its full period."""
 from __future__ import annotations
 
-import os
 import time
 
 import pytest
 
 from neural_block_control.nodes import wire
-from ros_helpers import PAPER_FILES, ros_env
+from ros_helpers import PAPER_FILES, in_this_process, ros_env
 
 
 @pytest.fixture
@@ -21,26 +20,18 @@ def plant():
 
     from sim_plant.node import PlantNode
 
-    env = ros_env()
-    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS",
-                                            "ROS_DOMAIN_ID")}
-    os.environ.update({k: env[k] for k in saved})
     args = ["plant_sim", "--ros-args", *(a for f in PAPER_FILES for a in ("--params-file", str(f))),
             "-p", "mode:=realtime", "-p", "thread_priority:=0"]
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = PlantNode()
-    node.destroy_timer(node._start_timer)
-    node._running = True
-    node._t_start = node._t_tick = time.perf_counter()
-    node._publish_sample()
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    with in_this_process(ros_env()):
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        node = PlantNode()
+        node.destroy_timer(node._start_timer)
+        node._running = True
+        node._t_start = node._t_tick = time.perf_counter()
+        node._publish_sample()
+        yield node
+        node.destroy_node()
+        rclpy.try_shutdown()
 
 
 def command(node, joint_index: int, k: int, effort: float) -> None:
