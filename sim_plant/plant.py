@@ -135,6 +135,28 @@ def _box_qp(
     return best
 
 
+def _substeps(a: float, b: float, h: float) -> list[tuple[int, float]]:
+    """The interval [a, b) of a sample on its grid of n sub-steps of length h, as runs of
+    (count, length): a partial sub-step up to the first grid point, whole ones, a partial one
+    after the last. Times within 1e-9 h of a grid point are on it."""
+    def grid(t: float) -> float:
+        x = t / h
+        return round(x) if abs(x - round(x)) < 1e-9 else x
+
+    ga, gb = grid(a), grid(b)
+    first, last = math.ceil(ga), math.floor(gb)
+    if last < first:  # a and b inside one sub-step
+        return [(1, b - a)]
+    runs = []
+    if first > ga:
+        runs.append((1, (first - ga) * h))
+    if last > first:
+        runs.append((last - first, h))
+    if gb > last:
+        runs.append((1, (gb - last) * h))
+    return runs
+
+
 def _check_number(name: str, value: object, *, positive: bool) -> float:
     """`value` as a float if finite and > 0 (positive) or >= 0, else ValueError naming `name`."""
     allowed = "a finite number > 0" if positive else "a finite number >= 0"
@@ -285,6 +307,44 @@ class ArmPlant:
 
         Raises ValueError for a non-finite or wrongly sized tau: callers must never send one.
         """
+        t1, t2 = self._clip(tau)
+        self._advance(t1, t2, self.substeps, self._h)
+        self.steps += 1
+        return np.array([t1, t2])
+
+    def step_piecewise(self, segments: Sequence[tuple[float, Sequence[float]]]) -> np.ndarray:
+        """One sample with a torque that changes within it: `segments` = [(t_0, tau_0), (t_1,
+        tau_1), ...], each tau_i applied from t_i (s after the sample instant) until the next
+        t or the end of the sample; t_0 = 0 < t_1 < ... < T. This is how a command acts on a
+        real arm: the previous torque holds until the new one arrives (computation, transport,
+        the drive's cycle). Returns the mean torque applied over the sample (impulse / T,
+        after clipping), which is what the next state reports as `effort`.
+
+        A switch between two sub-step boundaries splits that sub-step, so the switch time is
+        exact. One segment equals step(tau) bit for bit.
+        """
+        if len(segments) == 0 or segments[0][0] != 0.0:
+            raise ValueError(f"segments = {segments!r}: the first must start at t = 0")
+        if len(segments) == 1:
+            return self.step(segments[0][1])
+        T, h = self.sample_time, self._h
+        starts = [float(t) for t, _ in segments]
+        if not all(b > a for a, b in zip(starts, starts[1:])) or not starts[-1] < T:
+            raise ValueError(f"segment starts {starts!r}: must increase strictly from 0 and stay below T = {T}")
+        torques = [self._clip(tau) for _, tau in segments]
+        ends = starts[1:] + [T]
+        mass = self._mass(self._q1, self._q2)  # frozen at the sample's start, as in step()
+        mean1 = mean2 = 0.0
+        for (t1, t2), a, b in zip(torques, starts, ends):
+            mean1 += t1 * (b - a)
+            mean2 += t2 * (b - a)
+            for n, length in _substeps(a, b, h):
+                self._advance(t1, t2, n, length, mass)
+        self.steps += 1
+        return np.array([mean1 / T, mean2 / T])
+
+    def _clip(self, tau: Sequence[float]) -> tuple[float, float]:
+        """tau as two floats clipped to the effort limits; ValueError if not two finite values."""
         if len(tau) != 2:
             raise ValueError(f"tau = {tau!r}: must have 2 values (one per joint)")
         t1, t2 = float(tau[0]), float(tau[1])
@@ -293,15 +353,15 @@ class ArmPlant:
         lim1, lim2 = self._limit
         t1 = lim1 if t1 > lim1 else (-lim1 if t1 < -lim1 else t1)
         t2 = lim2 if t2 > lim2 else (-lim2 if t2 < -lim2 else t2)
-        self._advance(t1, t2)
-        self.steps += 1
-        return np.array([t1, t2])
+        return t1, t2
 
-    def _advance_tanh(self, t1: float, t2: float) -> None:
-        """One sample of semi-implicit Euler with implicit tanh friction (module docstring)."""
-        h, accel, tanh = self._h, self._accel, math.tanh
+    def _advance_tanh(self, t1: float, t2: float, substeps: int, h: float,
+                      mass: tuple[float, float, float] | None = None) -> None:
+        """`substeps` sub-steps of length h of semi-implicit Euler with implicit tanh friction
+        (module docstring)."""
+        accel, tanh = self._accel, math.tanh
         q1, q2, v1, v2 = self._q1, self._q2, self._v1, self._v2
-        m11, m12, m22 = self._mass(q1, q2)
+        m11, m12, m22 = self._mass(q1, q2) if mass is None else mass
         fv1, fv2 = self._fv
         fc1, fc2 = self._fc
         inv_eps = 1.0 / self.coulomb_velocity
@@ -309,7 +369,7 @@ class ArmPlant:
         a22 = m22 + h * fv2
         s1 = h * fc1 * inv_eps  # h * Coulomb slope at dq = 0
         s2 = h * fc2 * inv_eps
-        for _ in range(self.substeps):
+        for _ in range(substeps):
             y1 = tanh(v1 * inv_eps)
             y2 = tanh(v2 * inv_eps)
             d1, d2 = accel(q1, q2, v1, v2, t1 - fv1 * v1 - fc1 * y1, t2 - fv2 * v2 - fc2 * y2)
@@ -324,19 +384,21 @@ class ArmPlant:
             q2 += h * v2
         self._q1, self._q2, self._v1, self._v2 = q1, q2, v1, v2
 
-    def _advance_karnopp(self, t1: float, t2: float) -> None:
-        """One sample of semi-implicit Euler with implicit viscous friction and stick-slip
-        Coulomb friction solved at the velocity level in every sub-step (module docstring)."""
-        h, accel, eps = self._h, self._accel, self.coulomb_velocity
+    def _advance_karnopp(self, t1: float, t2: float, substeps: int, h: float,
+                         mass: tuple[float, float, float] | None = None) -> None:
+        """`substeps` sub-steps of length h of semi-implicit Euler with implicit viscous
+        friction and stick-slip Coulomb friction solved at the velocity level in every
+        sub-step (module docstring)."""
+        accel, eps = self._accel, self.coulomb_velocity
         q1, q2, v1, v2 = self._q1, self._q2, self._v1, self._v2
-        m11, m12, m22 = self._mass(q1, q2)
+        m11, m12, m22 = self._mass(q1, q2) if mass is None else mass
         fv1, fv2 = self._fv
         c1, c2 = self._fc
         a11 = m11 + h * fv1  # M + h D, D = viscous slope
         a22 = m22 + h * fv2
         k = h / (a11 * a22 - m12 * m12)
         w11, w12, w22 = k * a22, -k * m12, k * a11  # W = h (M + h D)^-1: torque -> velocity change
-        for _ in range(self.substeps):
+        for _ in range(substeps):
             d1, d2 = accel(q1, q2, v1, v2, t1 - fv1 * v1, t2 - fv2 * v2)
             r1 = m11 * d1 + m12 * d2
             r2 = m12 * d1 + m22 * d2
@@ -369,10 +431,11 @@ class ArmPlant:
             q2 += h * v2
         self._q1, self._q2, self._v1, self._v2 = q1, q2, v1, v2
 
-    def _advance_rk4(self, t1: float, t2: float) -> None:
+    def _advance_rk4(self, t1: float, t2: float, substeps: int, h: float,
+                     mass: tuple[float, float, float] | None = None) -> None:
         """One sample of classical RK4 with explicit tanh friction (the reference integrator:
         4 dynamics evaluations per sub-step; needs h small against coulomb_velocity's slope)."""
-        h, accel, tanh = self._h, self._accel, math.tanh
+        accel, tanh = self._accel, math.tanh
         fv1, fv2 = self._fv
         fc1, fc2 = self._fc
         inv_eps = 1.0 / self.coulomb_velocity
@@ -385,7 +448,7 @@ class ArmPlant:
 
         q1, q2, v1, v2 = self._q1, self._q2, self._v1, self._v2
         hh = 0.5 * h
-        for _ in range(self.substeps):
+        for _ in range(substeps):
             a1, a2 = f(q1, q2, v1, v2)
             p1, p2, u1, u2 = v1, v2, v1 + hh * a1, v2 + hh * a2
             b1, b2 = f(q1 + hh * p1, q2 + hh * p2, u1, u2)

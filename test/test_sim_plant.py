@@ -428,3 +428,43 @@ def test_measured_floats_equal_the_array_accessors(arm: ArmParams, quantize: boo
         plant.step([10.0, -2.0])
     q, dq = plant.measured()
     assert q == plant.measured_position().tolist() and dq == plant.dq.tolist()
+
+
+@pytest.mark.parametrize("coulomb_model", ["tanh", "karnopp"])
+def test_piecewise_on_the_grid_with_one_torque_equals_step(arm: ArmParams, coulomb_model: str) -> None:
+    """Splitting a sample at sub-step boundaries without changing the torque changes nothing:
+    zero actuation delay is today's zero-order hold, bit for bit."""
+    a = ArmPlant(arm, sample_time=T, coulomb_model=coulomb_model)
+    b = ArmPlant(arm, sample_time=T, coulomb_model=coulomb_model)
+    for k in range(200):
+        tau = [40.0 * math.sin(0.01 * k), 3.0 * math.cos(0.02 * k)]
+        applied = a.step(tau)
+        mean = b.step_piecewise([(0.0, tau), (0.5e-3, tau), (1.25e-3, tau)])
+        np.testing.assert_allclose(mean, applied, rtol=1e-14)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.dq, b.dq)
+
+
+@pytest.mark.parametrize("switch", [0.25e-3, 0.7e-3, 1.0e-3, 2.4e-3])
+def test_a_torque_step_acts_from_its_switch_time(arm: ArmParams, switch: float) -> None:
+    """Holding the arm against gravity, then adding dtau at t_s within the sample: the
+    velocity gained over the sample is M^-1 dtau (T - t_s), also between sub-step boundaries;
+    the reported effort is the mean torque over the sample."""
+    q0 = (0.6, 0.4)
+    hold = ArmModel.from_params(arm).gravity(q0)
+    dtau = np.array([30.0, 3.0])
+    plant = ArmPlant(arm, sample_time=T, friction_scale=0.0, substeps=10)
+    plant.reset(q0, (0.0, 0.0))
+    mean = plant.step_piecewise([(0.0, hold), (switch, hold + dtau)])
+    expected = np.linalg.solve(ArmModel.from_params(arm).mass_matrix(q0), dtau) * (T - switch)
+    np.testing.assert_allclose(plant.dq, expected, rtol=2e-3)
+    np.testing.assert_allclose(mean, hold + dtau * (T - switch) / T, rtol=1e-12)
+
+
+def test_piecewise_rejects_bad_segments(arm: ArmParams) -> None:
+    plant = ArmPlant(arm, sample_time=T)
+    for segments in ([], [(0.1e-3, (0.0, 0.0))], [(0.0, (0.0, 0.0)), (T, (1.0, 1.0))],
+                     [(0.0, (0.0, 0.0)), (1e-3, (1.0, 1.0)), (1e-3, (2.0, 2.0))]):
+        with pytest.raises(ValueError, match="segment"):
+            plant.step_piecewise(segments)
+    assert plant.steps == 0
