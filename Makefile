@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= results/paper
 
-.PHONY: setup demo simulate test bench compare clean
+.PHONY: setup demo simulate test test-fast bench compare clean
 
 setup: $(STAMP)
 
@@ -14,11 +14,12 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@# the console scripts live in lib/neural_block_control/ (where `ros2 run` looks); nbc is
+	@# also put on the PATH of the activated venv
+	@ln -sf ../lib/neural_block_control/nbc $(VENV)/bin/nbc
 	@touch $(STAMP)
 
 # The paper's experiment over ROS 2: plant, reference generators and controllers as processes.
-# (pip's editable install puts console scripts in .venv/lib/neural_block_control/, the ament
-# layout, not in .venv/bin: nbc is invoked as a module.)
 demo: setup
 	$(PY) -m neural_block_control run --experiment paper --controller neural --mode lockstep --out $(OUT)
 
@@ -29,8 +30,13 @@ simulate: setup
 compare: setup
 	$(PY) -m neural_block_control compare --experiment paper --out results/compare
 
+# Everything: the unit layer, the slow in-process runs and the ROS layer (real nodes over DDS).
 test: setup
 	bash tools/run_tests.sh
+
+# The unit layer only: no rclpy, no processes, seconds.
+test-fast: setup
+	bash tools/run_tests.sh -m "not ros and not slow"
 
 bench: setup
 	$(PY) tools/bench.py

@@ -36,13 +36,13 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "nbc = neural_block_control.cli:main",
+            "nbc = neural_block_control.app.cli:main",
             "joint_controller = neural_block_control.nodes.joint_controller_node:main",
             "reference_generator = neural_block_control.nodes.reference_node:main",
             "computed_torque_controller = neural_block_control.nodes.computed_torque_node:main",
             "recorder = neural_block_control.nodes.recorder_node:main",
             "player = neural_block_control.nodes.player_node:main",
-            "plant_sim = sim_plant.node:main",
+            "plant_sim = neural_block_control.nodes.plant_node:main",
         ],
     },
 )

@@ -5,7 +5,7 @@
 #   ros2 launch neural_block_control paper_experiment.launch.yaml controller:=pid mode:=realtime
 #
 # Parameter files are layered as experiment.compose does (later wins): robot, controller,
-# experiment, scenario. `nbc run` interprets this same file (neural_block_control/launch_file.py)
+# experiment, scenario. `nbc run` interprets this same file (neural_block_control/app/launch_file.py)
 # and appends its merged parameters.yaml to every node.
 launch:
 - arg: {name: controller, default: neural, description: "neural | pid | computed_torque"}

@@ -89,8 +89,3 @@ def stop(proc: subprocess.Popen[str], sig: int = signal.SIGINT, timeout: float =
 
 def published(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
-
-
-def nbc(*args: str, env: dict[str, str] | None = None, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([PYTHON, "-m", "neural_block_control", *args], env=env, cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout)

@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-from neural_block_control.launch_file import find_executable
-from neural_block_control.runner import free_domain_id
+from neural_block_control.app.launch_file import find_executable
+from neural_block_control.app.runner import free_domain_id
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -129,10 +129,10 @@ class Probe:
         rclpy.try_shutdown(context=self.context)
 
 
-def nbc(*args: str, env: dict[str, str], timeout: float = 120.0, cwd: Path | None = None
+def nbc(*args: str, env: dict[str, str] | None = None, timeout: float = 300.0, cwd: Path | None = None
         ) -> subprocess.CompletedProcess:
-    """`python -m neural_block_control ARGS` in its own process group, stopped by pid if it
-    overruns."""
+    """`python -m neural_block_control ARGS` (the tests' one way to run the command line) in its
+    own process group, stopped by pid if it overruns; `env` None: this process's."""
     proc = subprocess.Popen([sys.executable, "-m", "neural_block_control", *args], env=env, cwd=cwd or ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:

@@ -16,11 +16,13 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from bag_helpers import nbc
-from neural_block_control import factory
+from neural_block_control.app.simulate import run_in_process
 from neural_block_control.bag import cdr, loader, qos, repair, synthetic
 from neural_block_control.bag.writer import BagWriter
-from neural_block_control.experiment import compose, run_in_process
+from neural_block_control.params import factory
+from neural_block_control.params.experiment import compose
+
+from ros_helpers import nbc
 
 JS = "sensor_msgs/msg/JointState"
 
@@ -134,6 +136,7 @@ def test_repair_of_a_complete_file_only_rewrites_metadata(tmp_path):
     assert w_size > 0
 
 
+@pytest.mark.ros
 def test_joint_state_decoder_matches_rclpy_and_rosbags():
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
@@ -195,6 +198,7 @@ def test_a_bag_without_run_description_gives_the_same_metrics(paper_run, paper_b
             assert run.metrics["joints"][joint][key] == pytest.approx(value, abs=1e-12, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_report_writes_metrics_figures_and_one_html(paper_bag, tmp_path):
     out = tmp_path / "report"
     result = nbc("report", str(paper_bag), "--out", str(out), "--quiet")
@@ -210,6 +214,7 @@ def test_report_writes_metrics_figures_and_one_html(paper_bag, tmp_path):
     assert page.count("data:image/png;base64,") == 5 and "RMS tracking error" in page
 
 
+@pytest.mark.slow
 def test_report_overlays_several_bags_with_a_comparison(paper_run, paper_bag, tmp_path):
     exp = compose("paper", "pid", overrides=["plant_sim.duration=2.0"])
     log, _ = run_in_process(exp)
@@ -227,6 +232,7 @@ def test_report_overlays_several_bags_with_a_comparison(paper_run, paper_bag, tm
     assert doc["runs"][1]["timing"]["latency_p50_s"] == pytest.approx(0.0004)
 
 
+@pytest.mark.slow
 def test_offline_identification_reproduces_the_online_one(paper_bag, paper_run, tmp_path):
     _, _, live, _ = paper_run
     result = nbc("identify", str(paper_bag), "--joint", "elbow", "--out", str(tmp_path))

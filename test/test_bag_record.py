@@ -13,8 +13,12 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from bag_helpers import Processes, nbc, published, publisher, recorder, ros_env, stop
 from neural_block_control.bag import cdr, qos
+
+from bag_helpers import Processes, published, publisher, recorder, ros_env, stop
+from ros_helpers import nbc
+
+pytestmark = pytest.mark.ros
 
 RATE = 400.0
 DURATION = 2.0

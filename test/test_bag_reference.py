@@ -9,7 +9,10 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from bag_helpers import ROOT, nbc
+from bag_helpers import ROOT
+from ros_helpers import nbc
+
+pytestmark = pytest.mark.slow
 
 BAG = ROOT / "bags" / "paper_neural_lockstep"
 LIVE = ROOT / "bags" / "paper_neural_lockstep.metrics.json"

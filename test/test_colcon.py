@@ -13,6 +13,8 @@ import pytest
 
 from ros_helpers import ROOT, ros_env
 
+pytestmark = pytest.mark.ros
+
 PACKAGE = "neural_block_control"
 EXECUTABLES = ["nbc", "joint_controller", "reference_generator", "computed_torque_controller", "plant_sim",
                "recorder", "player"]

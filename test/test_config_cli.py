@@ -2,22 +2,17 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from neural_block_control import config as cfg
-from neural_block_control.experiment import compose
-from neural_block_control.parameters import validate
+from neural_block_control.params import files as cfg
+from neural_block_control.params.experiment import compose
+from neural_block_control.params.schema import validate
+
+from ros_helpers import nbc
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def nbc(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "neural_block_control", *args], capture_output=True,
-                          text=True, cwd=cwd or ROOT, timeout=300)
 
 
 def test_parameter_files_are_in_ros_form_and_flatten_like_rcl(tmp_path):
@@ -36,16 +31,11 @@ def test_parameter_files_are_in_ros_form_and_flatten_like_rcl(tmp_path):
         cfg.read_parameter_file(bad)
 
 
-def test_dumped_parameters_read_back_the_same():
+def test_dumped_parameters_read_back_the_same(tmp_path):
     exp = compose("paper", "neural")
-    text = cfg.dump(exp.params)
-    path = Path(ROOT / "results" / "_dump_test.yaml")
-    path.parent.mkdir(exist_ok=True)
-    path.write_text(text)
-    try:
-        assert cfg.read_parameter_file(path) == exp.params
-    finally:
-        path.unlink()
+    path = tmp_path / "parameters.yaml"
+    path.write_text(cfg.dump(exp.params))
+    assert cfg.read_parameter_file(path) == exp.params
 
 
 @pytest.mark.parametrize("key,value,message", [
@@ -94,6 +84,7 @@ def test_composition_errors_are_clear(overrides, message):
     assert message in str(error.value)
 
 
+@pytest.mark.slow
 def test_cli_rejects_a_bad_option_before_anything_runs(tmp_path):
     out = tmp_path / "never"
     result = nbc("simulate", "--experiment", "paper", "--controller", "neural", "--out", str(out),
@@ -107,6 +98,7 @@ def test_cli_rejects_a_bad_option_before_anything_runs(tmp_path):
     assert result.returncode == 2 and "expected node.parameter=value" in result.stderr
 
 
+@pytest.mark.slow
 def test_nbc_simulate_runs_the_paper_experiment_to_its_targets(tmp_path):
     """The whole 20 s experiment, in process: the figures of metrics.json and the experiment's targets."""
     result = nbc("simulate", "--experiment", "paper", "--controller", "neural", "--out", str(tmp_path))
@@ -140,6 +132,7 @@ def test_exponent_floats_read_as_numbers_as_rcl_reads_them(tmp_path):
     assert cfg.parse_overrides(["n.q=1e-8"])["n"]["q"] == 1e-8
 
 
+@pytest.mark.slow
 def test_nbc_compare_writes_both_tables_without_retuning(tmp_path):
     result = nbc("compare", "--experiment", "paper", "--duration", "1.0", "--scenario", "nominal",
                  "--scenario", "friction_x2", "--controllers", "neural", "pid", "--out", str(tmp_path))
@@ -154,9 +147,10 @@ def test_nbc_compare_writes_both_tables_without_retuning(tmp_path):
     assert "## shoulder" in text and "## elbow" in text and "neural / PID" in text
 
 
+@pytest.mark.slow
 def test_the_centralized_baseline_gets_the_same_figures(tmp_path):
     """computed torque reports no per-joint signals: its figures come from the run's log."""
-    from neural_block_control.experiment import run_in_process, write_figures
+    from neural_block_control.app.simulate import run_in_process, write_figures
 
     exp = compose("paper", "computed_torque", overrides=["plant_sim.duration=1.0"])
     log, metrics = run_in_process(exp)

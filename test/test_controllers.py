@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from neural_block_control import factory
 from neural_block_control.core.controllers import COMMON_SIGNALS, PIDController, PIDGains
-from neural_block_control.experiment import compose, controller_node
+from neural_block_control.params import factory
+from neural_block_control.params.experiment import compose, controller_node
 
 T = 0.0025
 
@@ -70,7 +70,7 @@ def test_pid_back_calculation_unwinds_the_integrator(antiwindup_time, recovers):
 
 
 def test_computed_torque_on_the_exact_model_tracks_to_micro_radians():
-    from neural_block_control.experiment import run_in_process
+    from neural_block_control.app.simulate import run_in_process
 
     exp = compose("paper", "computed_torque", overrides=["plant_sim.duration=2.0"])
     log, metrics = run_in_process(exp)
@@ -85,8 +85,8 @@ def _run_with_a_lost_state(lost: int, pass_k: bool, controller: str = "neural"):
     Returns the efforts and the tracking errors per sample."""
     import numpy as np
 
-    from neural_block_control import factory
-    from neural_block_control.experiment import compose, controller_node
+    from neural_block_control.params import factory
+    from neural_block_control.params.experiment import compose, controller_node
 
     exp = compose("paper", controller, overrides=["plant_sim.duration=1.5"])
     T, joints = exp.sample_time, exp.joints

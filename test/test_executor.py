@@ -15,6 +15,8 @@ import pytest
 
 from ros_helpers import Processes, in_this_process, ros_env
 
+pytestmark = pytest.mark.ros
+
 MESSAGES = 300
 RATE_HZ = 500.0
 PERIOD_S = 0.05

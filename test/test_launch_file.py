@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from neural_block_control import launch_file as lf
-from neural_block_control.runner import RunOptions, compose_run, launch_arguments
+from neural_block_control.app import launch_file as lf
+from neural_block_control.app.runner import RunOptions, compose_run, launch_arguments
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / "launch" / "paper_experiment.launch.yaml"

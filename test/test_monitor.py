@@ -7,9 +7,10 @@ import random
 import numpy as np
 import pytest
 
-from neural_block_control import factory
-from neural_block_control.experiment import compose, run_in_process
-from neural_block_control.monitor import RunData
+from neural_block_control.app.monitor import RunData
+from neural_block_control.app.simulate import run_in_process
+from neural_block_control.params import factory
+from neural_block_control.params.experiment import compose
 
 
 @pytest.fixture(scope="module")

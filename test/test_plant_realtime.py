@@ -7,8 +7,11 @@ import time
 
 import pytest
 
-from neural_block_control.nodes import wire
+from neural_block_control.loop import codec as wire
+
 from ros_helpers import PAPER_FILES, in_this_process, ros_env
+
+pytestmark = pytest.mark.ros
 
 
 @pytest.fixture
@@ -18,7 +21,7 @@ def plant():
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from sim_plant.node import PlantNode
+    from neural_block_control.nodes.plant_node import PlantNode
 
     args = ["plant_sim", "--ros-args", *(a for f in PAPER_FILES for a in ("--params-file", str(f))),
             "-p", "mode:=realtime", "-p", "thread_priority:=0"]

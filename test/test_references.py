@@ -5,9 +5,15 @@ import math
 
 import pytest
 
-from neural_block_control.core.references import (ChirpReference, ConstantReference, PaperReference,
-                                                  SinusoidReference, SmoothStepReference,
-                                                  TableReference, make_reference)
+from neural_block_control.core.references import (
+    ChirpReference,
+    ConstantReference,
+    PaperReference,
+    SinusoidReference,
+    SmoothStepReference,
+    TableReference,
+    make_reference,
+)
 from neural_block_control.core.velocity import VelocityEstimator
 
 T = 0.0025

@@ -9,6 +9,8 @@ import pytest
 
 from ros_helpers import CONFIG, PAPER_FILES, Probe, Processes, node_argv, ros_env
 
+pytestmark = pytest.mark.ros
+
 CT_FILES = [CONFIG / "robots" / "itl_2dof.yaml", CONFIG / "controllers" / "computed_torque.yaml",
             CONFIG / "experiments" / "paper.yaml"]
 

@@ -9,8 +9,12 @@ import json
 import numpy as np
 import pytest
 
-from neural_block_control.experiment import compose, run_in_process
+from neural_block_control.app.simulate import run_in_process
+from neural_block_control.params.experiment import compose
+
 from ros_helpers import nbc, read_csv, ros_env
+
+pytestmark = pytest.mark.ros
 
 DURATION = 1.0
 

@@ -10,12 +10,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from neural_block_control.app.cli import main as nbc_main
+from neural_block_control.params import files as cfg
 from sim_plant import closed_form as cf
+from sim_plant.actuator import DelayLine
 from sim_plant.model import ArmModel
-from sim_plant.urdf import read_parameter_file
 from sim_plant.params import ArmParams, LinkParams
 from sim_plant.plant import ArmPlant, _box_qp
-from sim_plant.urdf import main as urdf_main
 from sim_plant.urdf import make_urdf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,7 +28,7 @@ T = 0.0025  # design.md section 2: the paper's sample time
 
 @pytest.fixture(scope="module")
 def table() -> dict[str, Any]:
-    return read_parameter_file(TABLE)
+    return cfg.for_node(cfg.read_parameter_file(TABLE), "plant_sim")
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +152,7 @@ def test_committed_urdf_is_generated(arm: ArmParams, tmp_path: Path) -> None:
     committed = (ROOT / "urdf" / "itl_2dof.urdf").read_text(encoding="utf-8")
     assert committed == make_urdf(arm)
     out = tmp_path / "arm.urdf"
-    assert urdf_main(["--out", str(out), "--params", str(TABLE)]) == 0
+    assert nbc_main(["urdf", "--out", str(out), "--plant", str(TABLE)]) == 0
     assert out.read_text(encoding="utf-8") == committed
 
 
@@ -468,3 +469,50 @@ def test_piecewise_rejects_bad_segments(arm: ArmParams) -> None:
         with pytest.raises(ValueError, match="segment"):
             plant.step_piecewise(segments)
     assert plant.steps == 0
+
+
+# ------------------------------------------------------------------------------ actuator timing
+def test_delay_line_without_delay_is_one_segment_per_sample() -> None:
+    line = DelayLine(2, T)
+    for k in range(5):
+        line.push(0, k * T, 1.0 + k)
+        line.push(1, k * T, -1.0 - k)
+        assert line.segments(k * T) == [(0.0, [1.0 + k, -1.0 - k])]
+
+
+def test_delay_line_holds_the_previous_torque_until_the_command_acts() -> None:
+    """Delay 0.7 ms: command k acts 0.7 ms into sample k; 2.5 ms (one sample): it acts over the
+    whole next sample; a joint without a new command keeps its torque."""
+    line = DelayLine(2, T)
+    line.push(0, 0.7e-3, 5.0)
+    line.push(1, 0.0, 2.0)
+    assert line.segments(0.0) == [(0.0, [0.0, 2.0]), (pytest.approx(0.7e-3), [5.0, 2.0])]
+    line.push(0, T + T, 6.0)                       # one sample late: acts from sample 2
+    assert line.segments(T) == [(0.0, [5.0, 2.0])]
+    assert line.pending(0) == 1
+    assert line.segments(2 * T) == [(0.0, [6.0, 2.0])]
+    assert line.pending(0) == 0
+
+
+def test_delay_line_takes_the_newest_command() -> None:
+    line = DelayLine(1, T)
+    line.push(0, 1.0e-3, 1.0)
+    line.push(0, 0.5e-3, 2.0)                      # newer, acts earlier: replaces the first
+    assert line.segments(0.0) == [(0.0, [0.0]), (pytest.approx(0.5e-3), [2.0])]
+
+
+def test_a_delayed_command_moves_the_plant_later(arm: ArmParams) -> None:
+    """The plant driven through the delay line: the effect of a torque step appears exactly
+    the delay later (here 1 ms: at 1 ms the velocity is still that of the held torque)."""
+    q0 = (0.6, 0.4)
+    hold = list(ArmModel.from_params(arm).gravity(q0))
+    plant = ArmPlant(arm, sample_time=T, friction_scale=0.0)
+    plant.reset(q0, (0.0, 0.0))
+    line = DelayLine(2, T, hold)
+    line.push(0, 1.0e-3, hold[0] + 30.0)
+    line.push(1, 1.0e-3, hold[1] + 3.0)
+    segments = line.segments(0.0)
+    assert [s for s, _ in segments] == [0.0, pytest.approx(1.0e-3)]
+    plant.step_piecewise(segments)
+    expected = np.linalg.solve(ArmModel.from_params(arm).mass_matrix(q0), [30.0, 3.0]) * (T - 1.0e-3)
+    np.testing.assert_allclose(plant.dq, expected, rtol=2e-3)

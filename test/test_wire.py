@@ -1,17 +1,19 @@
-"""nodes/wire.py against rclpy.serialization (no DDS involved): what wire encodes,
+"""loop/codec.py against rclpy.serialization (no DDS involved): what wire encodes,
 rclpy decodes to the same message, and what rclpy encodes, wire decodes. (Bytes differ only
 in padding, which rclpy leaves uninitialised, and in trailing bytes of its buffer.)"""
 import math
 import random
 
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
 from builtin_interfaces.msg import Duration, Time
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from neural_block_control.nodes import wire
+from neural_block_control.loop import codec as wire
+
+pytestmark = pytest.mark.ros
 
 NAMES = [["shoulder"], ["elbow"], ["a"], ["ab", "abc", "abcd", "abcde"], [], ["x1", "w1_0", "identification_error"] * 7]
 

@@ -6,8 +6,9 @@ import os
 import platform
 import time
 
-from neural_block_control import factory
-from neural_block_control.experiment import compose, controller_node, run_in_process
+from neural_block_control.app.simulate import run_in_process
+from neural_block_control.params import factory
+from neural_block_control.params.experiment import compose, controller_node
 
 
 def per_call(fn, n: int) -> float:

@@ -30,8 +30,8 @@ import numpy as np
 from neural_block_control.bag import cdr, reader
 from neural_block_control.bag.loader import infer_sample_time
 from neural_block_control.bag.series import sample_index
-from neural_block_control.bag.topics import joint_topic
 from neural_block_control.core.metrics import to_json_safe
+from neural_block_control.loop.topics import joint_topic
 
 MAX_JSON_POINTS = 2000
 EFFORT_SOURCES = ("auto", "state", "command")
@@ -44,8 +44,8 @@ def controller_parameters(joint: str, params_file: Path | str | None = None,
     name such as ekf1.q, optionally prefixed by the node name)."""
     import yaml
 
-    from neural_block_control import config as cfg
-    from neural_block_control.parameters import JOINT_CONTROLLER, validate
+    from neural_block_control.params import files as cfg
+    from neural_block_control.params.schema import JOINT_CONTROLLER, validate
 
     node = f"{joint}_controller"
     path = Path(params_file) if params_file else cfg.config_dir() / "controllers" / "neural.yaml"
@@ -134,7 +134,7 @@ def read_samples(bag: Path | str, joint: str, sample_time: float | None = None,
 def identify(samples: Samples, params: Mapping[str, Any], sample_time: float,
              metrics_from: float = 0.5) -> dict[str, Any]:
     """Run the identifier over the samples; returns the result document with the series."""
-    from neural_block_control import factory
+    from neural_block_control.params import factory
 
     controller = factory.joint_controller(dict(params, sample_time=sample_time), f"{params['joint']}_controller")
     ident = controller.identifier

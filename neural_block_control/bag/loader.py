@@ -20,7 +20,7 @@ import numpy as np
 from neural_block_control.bag import cdr, reader
 from neural_block_control.bag import metadata as meta
 from neural_block_control.bag.series import Collector, RunSeries, metrics
-from neural_block_control.bag.topics import STEP_TIMING, TRAJECTORY_TYPE, joint_topic, joints_in
+from neural_block_control.loop.topics import STEP_TIMING, TRAJECTORY_TYPE, joint_topic, joints_in
 
 DEFAULT_JOINT_ORDER = ("shoulder", "elbow")
 Progress = Callable[[int, int], None]
@@ -54,7 +54,7 @@ def _joint_order(found: list[str], custom: dict[str, str]) -> list[str]:
 
 
 def _limits_from_config(joints: list[str], robot: str) -> dict[str, float]:
-    from neural_block_control import config as cfg
+    from neural_block_control.params import files as cfg
 
     try:
         params = cfg.for_node(cfg.read_parameter_file(cfg.config_dir() / "robots" / f"{robot}.yaml"), "plant_sim")

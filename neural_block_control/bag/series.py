@@ -9,7 +9,7 @@ effort_command (effort) and reference (x_d at each sample, from the preview wind
 `/plant_sim/step_timing` gives the latencies and the late-or-missing count.
 
 The metrics are core.metrics.run_metrics on these series: the same function as every other
-run. NOTE for the merge with neural_block_control/monitor.py (the live runs' decoder): the
+run. NOTE for the merge with neural_block_control/app/monitor.py (the live runs' decoder): the
 sample alignment (the union of the joints' sample indices, first message of a sample
 wins), the treatment of a sample missing for one joint (NaN; not saturated) and the
 late-or-missing total (sum over samples of step_timing's `late_or_missing`) must be one

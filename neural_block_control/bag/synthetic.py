@@ -14,10 +14,17 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 
 from neural_block_control.bag import msgdefs
-from neural_block_control.bag.topics import (CLOCK, CLOCK_TYPE, JOINT_STATE_TYPE, JOINT_STATES,
-                                             STEP_TIMING, TRAJECTORY_TYPE, joint_topic)
-from neural_block_control.bag.writer import BagWriter
 from neural_block_control.bag import qos as qos_
+from neural_block_control.bag.writer import BagWriter
+from neural_block_control.loop.topics import (
+    CLOCK,
+    CLOCK_TYPE,
+    JOINT_STATE_TYPE,
+    JOINT_STATES,
+    STEP_TIMING,
+    TRAJECTORY_TYPE,
+    joint_topic,
+)
 
 Message = tuple[str, str, int, bytes]
 

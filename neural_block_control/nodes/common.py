@@ -25,14 +25,13 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import rclpy
 import rclpy.logging
 from builtin_interfaces.msg import Time as TimeMsg
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from neural_block_control.nodes.executor import LeanExecutor
-from neural_block_control.parameters import SCHEMAS, Param, validate
+from neural_block_control.params.schema import SCHEMAS, Param, validate
 
 #: exit status of a node started with a parameter it rejects (same as `nbc` on a bad config)
 EXIT_BAD_PARAMETER = 2
@@ -158,11 +157,6 @@ JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 
 
 # ------------------------------------------------------------------------------ stamps
-def period_ns(sample_time: float) -> int:
-    """T in integer nanoseconds: sample k is stamped k * T_ns exactly."""
-    return int(round(sample_time * 1e9))
-
-
 def stamp_ns(stamp: Any) -> int:
     """builtin_interfaces/Time as integer nanoseconds."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
@@ -171,11 +165,6 @@ def stamp_ns(stamp: Any) -> int:
 def to_stamp(ns: int) -> TimeMsg:
     sec, nanosec = divmod(int(ns), 1_000_000_000)
     return TimeMsg(sec=sec, nanosec=nanosec)
-
-
-def sample_index(ns: int, t_ns: int) -> int:
-    """k = round(stamp / T) (docs/ros_interface.md)."""
-    return (ns + t_ns // 2) // t_ns
 
 
 def stop_on_signals(target: Any) -> None:

@@ -22,11 +22,20 @@ from typing import Any, Sequence
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from neural_block_control import factory
 from neural_block_control.core.controllers import COMMON_SIGNALS
-from neural_block_control.nodes.common import (RECORD_QOS, REFERENCE_QOS, LoopNode, ParameterError,
-                                               declare_from_schema, loop_qos, main_for, period_ns,
-                                               sample_index, stamp_ns, to_stamp)
+from neural_block_control.loop.stamps import period_ns, sample_index
+from neural_block_control.nodes.common import (
+    RECORD_QOS,
+    REFERENCE_QOS,
+    LoopNode,
+    ParameterError,
+    declare_from_schema,
+    loop_qos,
+    main_for,
+    stamp_ns,
+    to_stamp,
+)
+from neural_block_control.params import factory
 
 THROTTLE_S = 1.0
 NAN = math.nan

@@ -31,11 +31,19 @@ from typing import Any, Sequence
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from neural_block_control import factory
-from neural_block_control.nodes import wire
-from neural_block_control.nodes.common import (RECORD_QOS, REFERENCE_QOS, LoopNode, ParameterError,
-                                               declare_from_schema, first, loop_qos, main_for,
-                                               period_ns, sample_index)
+from neural_block_control.loop import codec as wire
+from neural_block_control.loop.stamps import period_ns, sample_index
+from neural_block_control.nodes.common import (
+    RECORD_QOS,
+    REFERENCE_QOS,
+    LoopNode,
+    ParameterError,
+    declare_from_schema,
+    first,
+    loop_qos,
+    main_for,
+)
+from neural_block_control.params import factory
 
 THROTTLE_S = 1.0
 #: reference windows kept for pairing (newest last)
@@ -82,7 +90,7 @@ class JointControllerNode(LoopNode):
                        "no_reference": 0, "refused_input": 0, "other_joint_references": 0}
         # subscriptions first: the plant starts when it sees the command publisher, by then
         # the state subscription is announced too
-        # messages travel as CDR bytes (nodes/wire.py): a third of the CPU per message
+        # messages travel as CDR bytes (loop/codec.py): a third of the CPU per message
         self.create_subscription(JointState, state_topic, self._on_state, qos, raw=True)
         self.create_subscription(JointTrajectory, reference_topic, self._on_reference, REFERENCE_QOS, raw=True)
         self._command_pub = self.create_publisher(JointState, command_topic, qos)

@@ -37,8 +37,9 @@ from rclpy.signals import SignalHandlerOptions
 from neural_block_control.bag import metadata as meta
 from neural_block_control.bag import qos as qos_
 from neural_block_control.bag import reader
-from neural_block_control.bag.topics import CLOCK
-from neural_block_control.nodes.common import declare_from_schema as declare, stop_on_signals
+from neural_block_control.loop.topics import CLOCK
+from neural_block_control.nodes.common import declare_from_schema as declare
+from neural_block_control.nodes.common import stop_on_signals
 from neural_block_control.nodes.recorder_node import message_class
 
 SLEEP_SLICE = 0.05  # s: the longest sleep between two checks of the stop flag

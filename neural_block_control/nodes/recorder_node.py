@@ -3,7 +3,7 @@
     recorder --ros-args -p output:=bags/run1 [-p joints:="[shoulder, elbow]"]
              [-p topics:="[/imu:sensor_msgs/msg/Imu]"] [-p discover:=true]
 
-What it does (parameters: parameters.py RECORDER):
+What it does (parameters: params/schema.py RECORDER):
 - subscribes to a topic once a publisher of it is discovered, with the QoS that matches its
   publishers: reliable with a deep history (`depth`) when every publisher is reliable, best
   effort when one is best effort (a reliable subscription would not match it);
@@ -40,9 +40,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from neural_block_control.bag import qos as qos_
-from neural_block_control.bag.topics import CLOCK, run_topics
 from neural_block_control.bag.writer import BagWriter, ThreadedBagWriter
-from neural_block_control.nodes.common import declare_from_schema as declare, stop_on_signals
+from neural_block_control.loop.topics import CLOCK, run_topics
+from neural_block_control.nodes.common import declare_from_schema as declare
+from neural_block_control.nodes.common import stop_on_signals
 
 TAKE_LIMIT = 2000  # messages taken from one subscription per wake-up (no topic starves)
 

@@ -26,10 +26,17 @@ from typing import Any
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
-from neural_block_control import factory
-from neural_block_control.nodes import wire
-from neural_block_control.nodes.common import (CLOCK_QOS, REFERENCE_QOS, LoopNode, ParameterError,
-                                               declare_from_schema, main_for, period_ns, sample_index)
+from neural_block_control.loop import codec as wire
+from neural_block_control.loop.stamps import period_ns, sample_index
+from neural_block_control.nodes.common import (
+    CLOCK_QOS,
+    REFERENCE_QOS,
+    LoopNode,
+    ParameterError,
+    declare_from_schema,
+    main_for,
+)
+from neural_block_control.params import factory
 
 
 class ReferenceNode(LoopNode):
@@ -58,7 +65,7 @@ class ReferenceNode(LoopNode):
         topic = p["topic"] or f"/{self.joint}/reference"
         # the tick subscription first: once the plant sees this node's publisher, it is
         # announced too (the plant also checks that every /clock subscriber is matched)
-        # messages travel as CDR bytes (nodes/wire.py): a third of the CPU per message
+        # messages travel as CDR bytes (loop/codec.py): a third of the CPU per message
         self.create_subscription(Clock, "/clock", self._on_clock, CLOCK_QOS, raw=True)
         if self.publish_period == 1:
             every = f"every T = {self.sample_time} s"

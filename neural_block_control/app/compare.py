@@ -6,9 +6,10 @@ import json
 from pathlib import Path
 from typing import Any, Sequence
 
-from neural_block_control.cli import write_json
-from neural_block_control.progress import Progress
-from neural_block_control.experiment import compose, run_in_process
+from neural_block_control.app.output import write_json
+from neural_block_control.app.progress import Progress
+from neural_block_control.app.simulate import run_in_process
+from neural_block_control.params.experiment import compose
 
 
 def compare(experiment: str, out: Path, *, controllers: Sequence[str], scenarios: Sequence[str],

@@ -30,12 +30,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from neural_block_control import config as cfg
-from neural_block_control import factory
-from neural_block_control.experiment import (CT_NODE, PLANT_NODE, Experiment, compose, controller_node,
-                                             write_trajectory_csv)
-from neural_block_control.launch_file import ProcessSpec, find_executable, load
-from neural_block_control.monitor import RunData
+from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
+from neural_block_control.app.monitor import RunData
+from neural_block_control.app.simulate import write_trajectory_csv
+from neural_block_control.params import factory
+from neural_block_control.params import files as cfg
+from neural_block_control.params.experiment import CT_NODE, PLANT_NODE, Experiment, compose, controller_node
 
 LAUNCH_FILE = "paper_experiment.launch.yaml"
 STEP_TIMING = "/plant_sim/step_timing"
@@ -196,7 +196,7 @@ class Monitor:
         if not live:
             from rosgraph_msgs.msg import Clock
 
-            from neural_block_control.nodes import wire
+            from neural_block_control.loop import codec as wire
             from neural_block_control.nodes.common import CLOCK_QOS
 
             def on_clock(data: bytes) -> None:
@@ -486,7 +486,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
                            extra={"domain_id": domain, "wall_time_total_s": wall_total,
                                   "monitor_cpu_s": monitor_cpu,
                                   "processes": stops, **({"failure": failure} if failure else {})})
-    from neural_block_control.cli import write_json
+    from neural_block_control.app.output import write_json
 
     write_json(out / "metrics.json", metrics)
     write_trajectory_csv(data.run_log(n), out / "trajectory.csv")

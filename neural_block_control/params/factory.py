@@ -1,21 +1,25 @@
-"""From validated parameters (parameters.py) to the core objects. Shared by the ROS nodes and
+"""From validated parameters (params/schema.py) to the core objects. Shared by the ROS nodes and
 the in-process runner so both build exactly the same controller from the same YAML."""
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any, Mapping
 
-from neural_block_control.config import package_share
 from neural_block_control.core.block_control import BlockGains
 from neural_block_control.core.computed_torque import ComputedTorqueController
-from neural_block_control.core.controllers import (JointController, NeuralBlockController,
-                                                   PIDController, PIDGains)
+from neural_block_control.core.controllers import (
+    JointController,
+    NeuralBlockController,
+    PIDController,
+    PIDGains,
+)
 from neural_block_control.core.ekf import EKFSettings
 from neural_block_control.core.identifier import IdentifierSettings
 from neural_block_control.core.references import Reference, make_reference
 from neural_block_control.core.regressor import Regressor
 from neural_block_control.core.velocity import VelocityEstimator
-from neural_block_control.parameters import robot_keys, validate
+from neural_block_control.params.files import package_share
+from neural_block_control.params.schema import robot_keys, validate
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
 

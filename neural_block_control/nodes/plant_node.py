@@ -48,12 +48,20 @@ from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from neural_block_control import factory
-from neural_block_control.nodes import wire
-from neural_block_control.nodes.common import (CLOCK_QOS, JOINT_STATES_QOS, RECORD_QOS, LoopNode,
-                                               ParameterError, declare_from_schema, loop_qos,
-                                               main_for, period_ns, sample_index)
-from neural_block_control.parameters import robot_keys
+from neural_block_control.loop import codec as wire
+from neural_block_control.loop.stamps import period_ns, sample_index
+from neural_block_control.nodes.common import (
+    CLOCK_QOS,
+    JOINT_STATES_QOS,
+    RECORD_QOS,
+    LoopNode,
+    ParameterError,
+    declare_from_schema,
+    loop_qos,
+    main_for,
+)
+from neural_block_control.params import factory
+from neural_block_control.params.schema import robot_keys
 
 THROTTLE_S = 1.0
 NAN = math.nan
@@ -106,7 +114,7 @@ class PlantNode(LoopNode):
         self._state_pubs = [self.create_publisher(JointState, t, qos) for t in self._state_topics]
         self._joint_states_pub = self.create_publisher(JointState, "/joint_states", JOINT_STATES_QOS)
         self._timing_pub = self.create_publisher(JointState, STEP_TIMING_TOPIC, RECORD_QOS)
-        # messages travel as CDR bytes (neural_block_control/nodes/wire.py): a third of the
+        # messages travel as CDR bytes (loop/codec.py): a third of the
         # CPU per message
         self._command_subs = [self.create_subscription(JointState, t, partial(self._on_command, i), qos, raw=True)
                               for i, t in enumerate(self._command_topics)]

@@ -15,35 +15,13 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from neural_block_control import config as cfg
-from neural_block_control.core.metrics import to_json_safe
-from neural_block_control.progress import Progress
-from neural_block_control.experiment import (CONTROLLERS, compose, run_in_process, write_figures,
-                                             write_trajectory_csv)
+from neural_block_control.app.output import metrics_table, write_json
+from neural_block_control.app.progress import Progress
+from neural_block_control.app.simulate import run_in_process, write_figures, write_trajectory_csv
+from neural_block_control.params import files as cfg
+from neural_block_control.params.experiment import CONTROLLERS, compose
 
 SCENARIOS = ("nominal", "payload_1kg", "payload_2kg", "friction_x2", "quantized")
-
-
-def write_json(path: Path, document: Any) -> None:
-    path.write_text(json.dumps(to_json_safe(document), indent=2, allow_nan=False) + "\n")
-
-
-def metrics_table(metrics: dict[str, Any]) -> str:
-    """A short fixed-width table of the per-joint figures (mrad, N m, %)."""
-    rows = [f"{'joint':<10} {'RMS track':>10} {'max track':>10} {'RMS ident':>10} "
-            f"{'peak |tau|':>10} {'limit':>7} {'saturated':>9}",
-            f"{'':<10} {'(mrad)':>10} {'(mrad)':>10} {'(mrad)':>10} {'(N m)':>10} {'(N m)':>7} {'(%)':>9}"]
-    for joint, m in metrics["joints"].items():
-        ident = m["rms_identification_error_rad"]
-        ident_text = "-" if ident != ident else f"{1e3 * ident:.4f}"
-        rows.append(f"{joint:<10} {1e3 * m['rms_tracking_error_rad']:>10.4f} "
-                    f"{1e3 * m['max_abs_tracking_error_rad']:>10.4f} {ident_text:>10} "
-                    f"{m['peak_abs_effort_nm']:>10.2f} {m['effort_limit_nm']:>7.1f} "
-                    f"{100 * m['saturated_fraction']:>9.2f}")
-    speed = metrics["sim_time_s"] / max(metrics["wall_time_s"], 1e-9)
-    rows.append(f"{metrics['steps']} steps, {metrics['sim_time_s']:.2f} s simulated in "
-                f"{metrics['wall_time_s']:.2f} s wall ({speed:.3g}x real time), mode {metrics['mode']}")
-    return "\n".join(rows)
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
@@ -81,7 +59,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from neural_block_control.compare import compare
+    from neural_block_control.app.compare import compare
 
     compare(args.experiment, args.out, controllers=args.controllers, scenarios=args.scenarios or list(SCENARIOS),
             plant=args.plant, overrides=_overrides(args))
@@ -96,8 +74,8 @@ def _launch_arg(text: str) -> tuple[str, str]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """Over ROS 2: every node its own process (neural_block_control/runner.py)."""
-    from neural_block_control.runner import RunError, RunOptions, run
+    """Over ROS 2: every node its own process (neural_block_control/app/runner.py)."""
+    from neural_block_control.app.runner import RunError, RunOptions, run
 
     options = RunOptions(experiment=args.experiment, controller=args.controller, mode=args.mode,
                          out=args.out, duration=args.duration, scenarios=args.scenarios,
@@ -121,6 +99,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     bag = "" if args.no_bag else f", the bag {args.out / 'bag'} (nbc report {args.out / 'bag'} --out DIR draws it)"
     print(f"wrote {args.out / 'metrics.json'}, {args.out / 'trajectory.csv'}, "
           f"{args.out / 'parameters.yaml'}{bag}, logs in {args.out / 'logs'}")
+    return 0
+
+
+def cmd_urdf(args: argparse.Namespace) -> int:
+    """The URDF of an arm given by a parameter table (config/robots), e.g. urdf/itl_2dof.urdf."""
+    from sim_plant.params import ArmParams
+    from sim_plant.urdf import make_urdf
+
+    path = args.plant if args.plant.endswith((".yaml", ".yml")) else cfg.config_dir() / "robots" / f"{args.plant}.yaml"
+    params = cfg.for_node(cfg.read_parameter_file(path), "plant_sim")
+    if not params:
+        raise ValueError(f"{path}: no 'plant_sim: ros__parameters:' (or '/**') section")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(make_urdf(ArmParams.from_parameters(params), args.payload), encoding="utf-8")
+    print(f"wrote {args.out}")
     return 0
 
 
@@ -163,7 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
                       help="controller files to compare (default: %(default)s)")
     comp.set_defaults(func=cmd_compare)
 
-    from neural_block_control import bag_cli
+    urdf = sub.add_parser("urdf", help="write the URDF generated from an arm's parameter table")
+    urdf.add_argument("--plant", default="itl_2dof", help="robot name in config/robots or a .yaml path")
+    urdf.add_argument("--payload", type=float, default=0.0, help="tip payload mass, kg")
+    urdf.add_argument("--out", type=Path, required=True, help="URDF file to write")
+    urdf.set_defaults(func=cmd_urdf)
+
+    from neural_block_control.app import bag_cli
 
     bag_cli.add_commands(sub)  # record, bag repair/info, play, identify, report
     return parser

@@ -19,8 +19,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from neural_block_control.app.simulate import RunLog
 from neural_block_control.core.metrics import latency_summary, run_metrics
-from neural_block_control.experiment import RunLog
 
 NAN = math.nan
 

@@ -88,7 +88,7 @@ def find_package_share(package: str) -> Path:
         if marker.is_file():
             return prefix / "share" / package
     if package == PACKAGE:
-        from neural_block_control.config import package_share
+        from neural_block_control.params.files import package_share
 
         return package_share()
     raise LaunchError(f"$(find-pkg-share {package}): package not found in the ament index of "

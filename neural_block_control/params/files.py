@@ -40,7 +40,7 @@ def package_share() -> Path:
     override = os.environ.get("NBC_SHARE_DIR")
     if override:
         return Path(override)
-    source = Path(__file__).resolve().parents[1]
+    source = Path(__file__).resolve().parents[2]
     if (source / "config").is_dir() and (source / "package.xml").is_file():
         return source
     import sys

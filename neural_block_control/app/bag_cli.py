@@ -17,7 +17,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from neural_block_control.progress import Progress
+from neural_block_control.app.progress import Progress
 
 
 def _progress(label: str) -> Any:
@@ -113,7 +113,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from neural_block_control.bag.report import write_report
 
     result = write_report(args.bags, args.out, progress=_progress if not args.quiet else None)
-    from neural_block_control.cli import metrics_table
+    from neural_block_control.app.output import metrics_table
 
     for run in result["runs"]:
         print(f"{run.label}:")

@@ -1,0 +1,31 @@
+"""What runs write: metrics.json (strict JSON, NaN as null) and the short table of a run's
+figures that every command prints."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from neural_block_control.core.metrics import to_json_safe
+
+
+def write_json(path: Path, document: Any) -> None:
+    path.write_text(json.dumps(to_json_safe(document), indent=2, allow_nan=False) + "\n")
+
+
+def metrics_table(metrics: dict[str, Any]) -> str:
+    """A short fixed-width table of the per-joint figures (mrad, N m, %)."""
+    rows = [f"{'joint':<10} {'RMS track':>10} {'max track':>10} {'RMS ident':>10} "
+            f"{'peak |tau|':>10} {'limit':>7} {'saturated':>9}",
+            f"{'':<10} {'(mrad)':>10} {'(mrad)':>10} {'(mrad)':>10} {'(N m)':>10} {'(N m)':>7} {'(%)':>9}"]
+    for joint, m in metrics["joints"].items():
+        ident = m["rms_identification_error_rad"]
+        ident_text = "-" if ident != ident else f"{1e3 * ident:.4f}"
+        rows.append(f"{joint:<10} {1e3 * m['rms_tracking_error_rad']:>10.4f} "
+                    f"{1e3 * m['max_abs_tracking_error_rad']:>10.4f} {ident_text:>10} "
+                    f"{m['peak_abs_effort_nm']:>10.2f} {m['effort_limit_nm']:>7.1f} "
+                    f"{100 * m['saturated_fraction']:>9.2f}")
+    speed = metrics["sim_time_s"] / max(metrics["wall_time_s"], 1e-9)
+    rows.append(f"{metrics['steps']} steps, {metrics['sim_time_s']:.2f} s simulated in "
+                f"{metrics['wall_time_s']:.2f} s wall ({speed:.3g}x real time), mode {metrics['mode']}")
+    return "\n".join(rows)

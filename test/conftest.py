@@ -1,0 +1,35 @@
+"""Shared set-up of the test suite: its two layers, and the helpers' folder on sys.path.
+
+- The unit layer (no marker): no rclpy, no processes, milliseconds per test. `make
+  test-fast` runs it: `pytest -m "not ros and not slow"`.
+- `ros`: starts nodes as processes over real DDS or uses rclpy in the test process. Each test
+  runs in its own ROS_DOMAIN_ID with localhost-only, UDPv4-only discovery (ros_helpers.ros_env)
+  and stops what it started by pid.
+- `slow`: no ROS, but whole experiments, reports with figures or the command line in a
+  subprocess (a second or more each).
+
+`make test` runs everything. Every test writes under its `tmp_path`, never into the tree.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:  # ros_helpers, bag_helpers
+    sys.path.insert(0, str(HERE))
+
+ROOT = HERE.parent
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "ros: starts ROS nodes or uses rclpy (the ROS layer)")
+    config.addinivalue_line("markers", "slow: a whole experiment, report or CLI run without ROS")
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    """The source tree (read-only for tests)."""
+    return ROOT

@@ -1,0 +1,153 @@
+"""The architecture the folder tree shows: each layer imports only layers below it, there is
+no import circle between modules, and the ROS-free layers stay free of rclpy.
+
+    rank 0  neural_block_control.core, sim_plant    the math (each imports only itself)
+    rank 1  neural_block_control.loop               the loop's rules, ROS-free
+    rank 2  neural_block_control.params            schema, files, experiment, factory
+    rank 3  neural_block_control.bag               bags, ROS-free
+    rank 4  neural_block_control.nodes             rclpy adapters
+    rank 5  neural_block_control.app               command line, runner, in-process loop
+
+Every import counts, also one inside a function: a lazy import is still a dependency.
+"""
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("neural_block_control", "sim_plant")
+RANK = {"neural_block_control.core": 0, "sim_plant": 0, "neural_block_control.loop": 1,
+        "neural_block_control.params": 2, "neural_block_control.bag": 3,
+        "neural_block_control.nodes": 4, "neural_block_control.app": 5}
+#: the two math layers import nothing of each other either
+LEAVES = ("neural_block_control.core", "sim_plant")
+#: what may import nothing of ROS (rclpy, message packages)
+ROS_FREE = ("neural_block_control.core", "sim_plant", "neural_block_control.loop",
+            "neural_block_control.params", "neural_block_control.bag")
+ROS_MODULES = ("rclpy", "sensor_msgs", "std_msgs", "trajectory_msgs", "rosgraph_msgs",
+               "builtin_interfaces", "rcl_interfaces", "std_srvs", "diagnostic_msgs")
+
+
+def modules() -> dict[str, Path]:
+    """Every module of the two packages, by dotted name."""
+    out = {}
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            out[name] = path
+    return out
+
+
+def imports(name: str, path: Path) -> set[str]:
+    """Absolute names of everything `name` imports (relative imports resolved)."""
+    found: set[str] = set()
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package.split(".")[:len(package.split(".")) - node.level + 1] + ([base] if base else []))
+            found.add(base)
+            found.update(f"{base}.{alias.name}" for alias in node.names)
+    return found
+
+
+def layer(name: str) -> str | None:
+    """The layer a module belongs to (None: the top-level package files)."""
+    for prefix in sorted(RANK, key=len, reverse=True):
+        if name == prefix or name.startswith(prefix + "."):
+            return prefix
+    return None
+
+
+def project_edges() -> dict[str, set[str]]:
+    """module -> the project modules it imports."""
+    mods = modules()
+    edges = {}
+    for name, path in mods.items():
+        edges[name] = {m for m in imports(name, path) if m in mods and m != name}
+    return edges
+
+
+def test_every_module_belongs_to_a_layer() -> None:
+    loose = [m for m in modules() if layer(m) is None and m not in ("neural_block_control",
+                                                                    "neural_block_control.__main__")]
+    assert not loose, f"modules outside the layers: {loose}"
+
+
+def test_layers_import_only_downwards() -> None:
+    wrong = []
+    for name, targets in project_edges().items():
+        source = layer(name)
+        if source is None:
+            continue
+        for target in targets:
+            into = layer(target)
+            if into is None or into == source:
+                continue
+            if RANK[into] >= RANK[source] or (source in LEAVES and into in LEAVES):
+                wrong.append(f"{name} -> {target}")
+    assert not wrong, "imports against the layering:\n" + "\n".join(sorted(wrong))
+
+
+def test_no_import_circle() -> None:
+    """Tarjan's strongly connected components of the module graph: each must be one module."""
+    edges = project_edges()
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    circles: list[list[str]] = []
+    sys.setrecursionlimit(10000)
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in edges[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                circles.append(sorted(component))
+
+    for v in edges:
+        if v not in index:
+            visit(v)
+    assert not circles, f"import circles: {circles}"
+
+
+def test_ros_free_layers_name_no_ros_package() -> None:
+    wrong = []
+    for name, path in modules().items():
+        if layer(name) in ROS_FREE:
+            for imported in imports(name, path):
+                if imported.split(".")[0] in ROS_MODULES:
+                    wrong.append(f"{name} imports {imported}")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_importing_the_ros_free_layers_loads_no_rclpy() -> None:
+    """Also through third-party imports: a fresh interpreter imports every ROS-free module."""
+    names = [m for m in modules() if layer(m) in ROS_FREE]
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in names)
+            + "bad = sorted(m for m in sys.modules if m.split('.')[0] in %r)\nprint(bad)\n" % (ROS_MODULES,))
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]", result.stdout
