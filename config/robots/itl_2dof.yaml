@@ -26,3 +26,9 @@ plant_sim:
       coulomb_friction: 1.734
       effort_limit: 15.0
       encoder_counts: 655360
+# The robot description of every node that reads one: the joint controllers take their
+# joints' position and velocity limits from its <limit> (their input guards,
+# docs/robustness.md), the computed-torque controller its nominal model.
+/**:
+  ros__parameters:
+    urdf_file: itl_2dof.urdf

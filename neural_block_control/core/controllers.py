@@ -2,9 +2,11 @@
 comparisons treat the neural block controller and the PID baseline alike.
 
 A controller sees only its own joint: position q (rad), measured velocity (rad/s, may be
-ignored) and the reference preview x_d(k), x_d(k+1), x_d(k+2). Bad input (a non-finite
-sample) is refused: the controller keeps its state, returns zero effort flagged `refused`, and
-counts it, so no wrong torque is produced silently.
+ignored) and the reference preview x_d(k), x_d(k+1), x_d(k+2). Bad input (non-finite, or
+implausible for the joint's limits: core/guards.py) is refused: the controller keeps its
+state, returns zero effort flagged `refused`, and counts it, so no wrong torque is produced
+silently. After a refused stretch, a gap, a restart or a divergence reset the torque ramps
+back to the law's (docs/robustness.md).
 
 Given the sample index k, a controller knows when samples were lost since its last step (a
 state that never arrived over best-effort DDS, a refused one) and steps across the gap
@@ -18,7 +20,16 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Sequence
 
+from neural_block_control.core import guards
 from neural_block_control.core.block_control import BlockGains, block_control
+from neural_block_control.core.guards import (
+    DivergenceMonitor,
+    DivergenceSettings,
+    GuardSettings,
+    Plausibility,
+    RecoveryRamp,
+    ReferenceBlend,
+)
 from neural_block_control.core.identifier import IdentifierSettings, RHONNIdentifier
 from neural_block_control.core.velocity import VelocityEstimator
 
@@ -39,14 +50,25 @@ class JointCommand:
 
 #: signals every joint controller reports first, whatever its law (docs/ros_interface.md)
 COMMON_SIGNALS = ("reference", "position", "tracking_error", "effort", "saturated", "refused")
+#: signals of the guards every joint controller reports last (docs/ros_interface.md): the
+#: refusal code of the sample (core.guards.REFUSAL_NAMES; 0 accepted), the refused samples so
+#: far, the law's output before the recovery ramp, 1 while the ramp bounds the torque, the
+#: offset of the reference the law sees while it re-engages (ReferenceBlend)
+GUARD_SIGNALS = ("guard_reason", "guard_refused", "effort_law", "ramp_active", "reference_offset")
+#: and the neural controller's divergence guard: the cause of a flag on this sample
+#: (core.guards.DIVERGENCE_NAMES; 0 none), the resets so far, the largest variance of each EKF
+DIVERGENCE_SIGNALS = ("divergence", "divergence_resets", "p1_max", "p2_max")
 
 
 class JointController(ABC):
-    """A decentralized controller of one joint."""
+    """A decentralized controller of one joint: the law (`_step`, `_reset`) of a subclass,
+    inside the guards of core/guards.py (configured by `configure_guards`)."""
 
     kind: str = ""
     #: names of the law's own signals, in the order `_step` returns them
     law_signals: tuple[str, ...] = ()
+    #: names of the guards' signals, after the law's (docs/ros_interface.md)
+    guard_signals: tuple[str, ...] = GUARD_SIGNALS
 
     def __init__(self, joint: str, tau_max: float) -> None:
         if not (math.isfinite(tau_max) and tau_max > 0.0):
@@ -55,17 +77,57 @@ class JointController(ABC):
         self.tau_max = tau_max
         self.refused = 0
         self.gaps = 0                 # steps that followed lost samples
+        self.refusals: dict[str, int] = {}   # refused samples by reason (REFUSAL_NAMES)
+        self.last_refusal = ""        # what was wrong with the last refused sample
+        self.recoveries = 0           # recoveries (refused stretches, gaps, restarts, resets)
         self._last_k: int | None = None
+        self._k = -1                  # index of the last sample seen (when no k is given)
+        self._restart_pending = False
+        self._last_effort = 0.0
+        self._recovering = False
+        self.latched = ""             # why the controller refuses every sample until reset
+        self.configure_guards(GuardSettings(), 1.0)
+
+    def configure_guards(self, settings: GuardSettings, sample_time: float) -> None:
+        """Plausibility limits, recovery ramp and divergence guard (core/guards.py)."""
+        self.guards = settings
+        self._plausibility = Plausibility(settings.inputs, sample_time) if settings.inputs else None
+        self._ramp = RecoveryRamp(settings.ramp_time, self.tau_max, sample_time)
+        velocity_limit = settings.inputs.limits.velocity if settings.inputs else math.inf
+        blend_time = settings.blend_time if settings.inputs else 0.0
+        self._blend = ReferenceBlend(blend_time, settings.blend_error, velocity_limit, sample_time)
+        self._T = sample_time
+        self._configure_divergence(settings.divergence, sample_time)
+
+    def _configure_divergence(self, settings: DivergenceSettings | None, sample_time: float) -> None:
+        """A law with an identifier watches it (NeuralBlockController); others have nothing to."""
 
     @property
     def signal_names(self) -> tuple[str, ...]:
-        """Names of JointCommand.signals: the common ones, then the law's."""
-        return COMMON_SIGNALS + self.law_signals
+        """Names of JointCommand.signals: the common ones, the law's, then the guards'."""
+        return COMMON_SIGNALS + self.law_signals + self.guard_signals
 
     def reset(self, q0: float, dq0: float) -> None:
-        """Start at the plant's initial state (no sample seen yet)."""
+        """Start at the plant's initial state (no sample seen yet). An implausible initial
+        state is not started from: the law starts at the first accepted sample instead. The
+        first command ramps from the torque the actuator applies (docs/robustness.md)."""
         self._last_k = None
-        self._reset(q0, dq0)
+        self._k = -1
+        self._restart_pending = False
+        self._last_effort = 0.0
+        self.latched = ""
+        if self._plausibility is not None:
+            self._plausibility.forget()
+            dq_bad = self.uses_measured_velocity and not abs(dq0) <= self._plausibility.velocity_max
+            if not math.isfinite(q0) or self._plausibility.position(q0) is not None or dq_bad:
+                self._restart_pending = True
+        self._recover()
+        self._restart_divergence()
+        if not self._restart_pending:
+            self._reset(q0, dq0)
+
+    def _restart_divergence(self) -> None:
+        """Clear the divergence guard's counts (a start)."""
 
     @abstractmethod
     def _reset(self, q0: float, dq0: float) -> None:
@@ -82,35 +144,122 @@ class JointController(ABC):
         """Whether dq_measured enters the law (else it may be NaN: not measured)."""
         return False
 
+    def _check(self, q: float, dq: float, preview: Sequence[float], k: int) -> tuple[int, str] | None:
+        """(code, what was wrong) for a sample the law must not see, else None."""
+        use_dq = self.uses_measured_velocity
+        if self.latched:
+            return guards.LATCHED, self.latched
+        # one finiteness test for the state: NaN and inf propagate through the sum
+        if not math.isfinite(q + dq if use_dq else q):
+            return guards.NON_FINITE, f"non-finite state q = {q!r}" + (f", dq = {dq!r}" if use_dq else "")
+        if len(preview) < 3:
+            return guards.REFERENCE_SHORT, (f"no reference window covering samples k..k+2 "
+                                            f"({len(preview)} point(s))")
+        if not math.isfinite(preview[0] + preview[1] + preview[2]):
+            return guards.REFERENCE_NON_FINITE, f"non-finite reference {list(preview[:3])!r}"
+        plausibility = self._plausibility
+        if plausibility is None:
+            return None
+        return plausibility.state(q, dq, use_dq, k) or plausibility.reference(preview, k)
+
     def step(self, q: float, dq_measured: float, preview: Sequence[float],
              applied_effort: float = math.nan, k: int | None = None) -> JointCommand:
-        """u(k) for this joint; refuses (zero effort, counted) a non-finite or short sample.
-        `applied_effort`: the torque the actuator applied over the last sample, when the
-        state reports it (NaN: unknown, taken to be the last command). `k`: the sample
-        index (None: the sample after the previous one)."""
-        # one finiteness test for the sample: NaN and inf propagate through the sum
-        if (len(preview) < 3 or not math.isfinite(q + preview[0] + preview[1] + preview[2])
-                or (self.uses_measured_velocity and not math.isfinite(dq_measured))):
-            return self._refuse(q, preview)
+        """u(k) for this joint; refuses (zero effort, counted) a non-finite, implausible or
+        short sample. `applied_effort`: the torque the actuator applied over the last
+        sample, when the state reports it (NaN: unknown, taken to be the last command). `k`:
+        the sample index (None: the sample after the previous one, refused ones included)."""
+        k = self._k + 1 if k is None else k
+        self._k = k
+        refusal = self._check(q, dq_measured, preview, k)
+        if refusal is not None:
+            return self._refuse(q, preview, *refusal)
+        if self._restart_pending:  # the reset's state was implausible: start from this one
+            self._restart_pending = False
+            self._reset(q, dq_measured)
         skipped = 0
-        if k is not None:
-            if self._last_k is not None and k > self._last_k + 1:
-                skipped = k - self._last_k - 1
-                self.gaps += 1
-            self._last_k = k
-        command = self._step(q, dq_measured, preview, applied_effort, skipped)
-        if not math.isfinite(command.effort):
-            return self._refuse(q, preview)
+        last_k = self._last_k
+        if last_k is not None and k > last_k + 1:
+            skipped = k - last_k - 1
+            self.gaps += 1
+            self._recover()
+        self._last_k = k
+        applied = applied_effort if math.isfinite(applied_effort) else self._last_effort
+        if self._recovering:  # the first sample of a recovery: ramp from the applied torque
+            self._recovering = False
+            self.recoveries += 1
+            self._ramp.arm(applied)
+            self._start_blend(q, dq_measured, preview, k)
+        law_preview = self._blend.apply(k, preview)
+        command = self._step(q, dq_measured, law_preview, applied_effort, skipped)
+        u_law, law_saturated = command.effort, command.saturated
+        if not math.isfinite(u_law):  # this sample made no prediction: the next one is a gap
+            self._last_k = last_k
+            self._recover()
+            return self._refuse(q, preview, guards.LAW, f"the law's output {u_law!r} is not finite")
+        if self._watch(q, command, law_saturated, k):
+            # the diverged law's output is not used: the applied torque is held this sample,
+            # and the restarted identifier's law is joined through a recovery
+            effort = applied
+            self._recover()
+        else:
+            effort = self._ramp(u_law)
+        ramping = effort != u_law
+        if ramping:
+            command.effort = effort
+            command.saturated = law_saturated and abs(effort) >= self.tau_max
+        self._commanded(effort, u_law)
+        if self._plausibility is not None:
+            self._plausibility.accept(q, preview[0], k)
+        self._last_effort = effort
         xd = preview[0]
-        command.signals = (xd, q, xd - q, command.effort, float(command.saturated), 0.0,
-                           *command.signals)
+        command.signals = (xd, q, xd - q, effort, float(command.saturated), 0.0, *command.signals,
+                           *self._guard_values(0, u_law, ramping, law_preview[0] - xd))
         return command
 
-    def _refuse(self, q: float, preview: Sequence[float]) -> JointCommand:
-        """Zero effort, counted; the law's state is left as it was."""
+    def _recover(self) -> None:
+        """A recovery starts: the next accepted sample's torque ramps from the applied one,
+        and the law re-engages from where the joint is if it is far from its reference."""
+        self._recovering = True
+
+    def _start_blend(self, q: float, dq: float, preview: Sequence[float], k: int) -> None:
+        """The joint's position and velocity errors at the first sample of a recovery."""
+        plausibility = self._plausibility
+        if plausibility is None:
+            return
+        T = self._T
+        if self.uses_measured_velocity:
+            velocity = dq
+        elif plausibility.last is not None:
+            k_last, q_last = plausibility.last
+            velocity = (q - q_last) / ((k - k_last) * T)
+        else:
+            velocity = 0.0
+        self._blend.start(k, q - preview[0], velocity - (preview[1] - preview[0]) / T)
+
+    def _watch(self, q: float, command: JointCommand, law_saturated: bool, k: int) -> int:
+        """The divergence guard after the law's step (0: nothing wrong); a law with an
+        identifier restarts it on a flag, and sets `latched` when flags come too often."""
+        return 0
+
+    def _commanded(self, effort: float, u_law: float) -> None:
+        """The torque sent this sample (differs from the law's u_law while ramping)."""
+
+    def _guard_values(self, reason: int, u_law: float, ramping: bool, offset: float) -> tuple[float, ...]:
+        return (float(reason), float(self.refused), u_law, float(ramping), offset)
+
+    def _refuse(self, q: float, preview: Sequence[float], code: int = guards.NON_FINITE,
+                why: str = "") -> JointCommand:
+        """Zero effort, counted by reason; the law's state is left as it was, and the sample
+        is never trained on. The next accepted sample is a gap: the law steps across it and
+        its torque ramps from the applied one."""
         self.refused += 1
+        name = guards.REFUSAL_NAMES[code]
+        self.refusals[name] = self.refusals.get(name, 0) + 1
+        self.last_refusal = why or name
+        self._last_effort = 0.0
         xd = preview[0] if len(preview) else math.nan
-        signals = (xd, q, xd - q, 0.0, 0.0, 1.0) + (math.nan,) * len(self.law_signals)
+        signals = ((xd, q, xd - q, 0.0, 0.0, 1.0) + (math.nan,) * len(self.law_signals)
+                   + self._guard_values(code, math.nan, False, math.nan))
         return JointCommand(effort=0.0, refused=True, signals=signals)
 
 
@@ -131,10 +280,71 @@ class NeuralBlockController(JointController):
             *(f"w1_{i}" for i in range(len(self.identifier.z1))),
             *(f"w2_{i}" for i in range(len(self.identifier.z2))),
         )
+        self._index = {name: i for i, name in enumerate(self.law_signals)}
 
     @property
     def uses_measured_velocity(self) -> bool:
         return self.velocity.source == "measured"
+
+    # -- the divergence guard (core/guards.py) around the law --------------------------------
+    guard_signals = GUARD_SIGNALS + DIVERGENCE_SIGNALS
+
+    def _configure_divergence(self, settings: DivergenceSettings | None, sample_time: float) -> None:
+        self.divergence = DivergenceMonitor(settings, sample_time) if settings else None
+        self.divergence_resets = 0
+        self.divergences: dict[str, int] = {}    # flags by cause (DIVERGENCE_NAMES)
+        self.last_divergence = ""                # what the last flag saw
+        self.covariance_caps = 0                 # samples on which P was capped
+        self._flag = 0
+        self._restart_at: tuple[float, float] | None = None
+
+    def _restart_divergence(self) -> None:
+        if self.divergence is not None:
+            self.divergence.restart()
+
+    def _watch(self, q: float, command: JointCommand, law_saturated: bool, k: int) -> int:
+        """Cap P, then look for a symptom; on a flag the identifier restarts (in `_commanded`,
+        once the torque of this sample is known), or the controller latches when flags
+        come too often."""
+        monitor = self.divergence
+        self._flag = 0
+        if monitor is None:
+            return 0
+        ident = self.identifier
+        p_max = monitor.settings.covariance_max
+        capped = ident.ekf1.cap_covariance(p_max * ident.settings.ekf1.p0)
+        if ident.ekf2.cap_covariance(p_max * ident.settings.ekf2.p0) or capped:
+            self.covariance_caps += 1
+        signals, index = command.signals, self._index
+        e1, e2 = signals[index["identification_error"]], signals[index["velocity_identification_error"]]
+        cause, why = monitor.observe(e1, e2, law_saturated, ident.w1 + ident.w2)
+        if cause:
+            self._flag = cause
+            self.divergence_resets += 1
+            name = guards.DIVERGENCE_NAMES[cause]
+            self.divergences[name] = self.divergences.get(name, 0) + 1
+            self.last_divergence = why
+            monitor.clear()
+            self._restart_at = (q, signals[index["chi2"]])
+            if monitor.latches(k):
+                s = monitor.settings
+                self.latched = (f"latched after {s.latch_resets} divergence resets within "
+                                f"{s.latch_window:g} s (the last: {why}); restart the controller")
+        return cause
+
+    def _commanded(self, effort: float, u_law: float) -> None:
+        ident = self.identifier
+        if self._restart_at is not None:
+            ident.restart(*self._restart_at, effort)   # initial weights and P(0)
+            self._restart_at = None
+        elif effort != u_law:   # ramping: x2(k+1) from the torque really sent
+            ident.correct_input(effort)
+
+    def _guard_values(self, reason: int, u_law: float, ramping: bool, offset: float) -> tuple[float, ...]:
+        ident = self.identifier
+        flag = 0 if reason else self._flag
+        return (float(reason), float(self.refused), u_law, float(ramping), offset, float(flag),
+                float(self.divergence_resets), ident.ekf1.max_variance(), ident.ekf2.max_variance())
 
     def _reset(self, q0: float, dq0: float) -> None:
         self.velocity.reset(q0)

@@ -62,6 +62,38 @@ class EKFTrainer:
         p0 = self.settings.p0
         self.P = [[p0 if i == j else 0.0 for j in range(n)] for i in range(n)]
 
+    def restart(self, weights: Sequence[float]) -> None:
+        """Back to the given weights and P(0) (a divergence reset); the counts are kept."""
+        if len(weights) != len(self.weights) or not all(math.isfinite(w) for w in weights):
+            raise ValueError(f"restart weights {list(weights)} must be {len(self.weights)} finite numbers")
+        self.weights = [float(w) for w in weights]
+        self.reset_covariance()
+
+    def max_variance(self) -> float:
+        """The largest diagonal entry of P."""
+        return max(self.P[i][i] for i in range(len(self.P)))
+
+    def cap_covariance(self, p_max: float) -> bool:
+        """Keep every diagonal entry of P at most p_max: P <- D P D with D_ii = min(1,
+        sqrt(p_max / P_ii)), a congruence, so P stays symmetric and positive definite and
+        only the directions beyond the cap shrink. Without it P grows by Q every sample in
+        a direction the regressor does not excite (at rest at q = 0 in both blocks). Returns
+        True when it capped."""
+        P = self.P
+        n = len(P)
+        scale = [1.0] * n
+        capped = False
+        for i in range(n):
+            if P[i][i] > p_max:
+                scale[i] = math.sqrt(p_max / P[i][i])
+                capped = True
+        if capped:
+            for i in range(n):
+                for j in range(n):
+                    P[i][j] *= scale[i] * scale[j]
+                P[i][i] = min(P[i][i], p_max)  # exact, whatever the rounding of the product
+        return capped
+
     def update(self, H: Sequence[float], e: float) -> bool:
         """One training step with regressor H (= dx/dw) and identification error e."""
         # one test for all: the sum is finite only when every entry is (NaN and inf propagate)

@@ -72,6 +72,16 @@ class RHONNIdentifier:
         self._H1 = self._H2 = None
         self._u = 0.0
 
+    def restart(self, chi1: float, chi2: float, u: float) -> None:
+        """Divergence reset (core/guards.py): the initial weights and covariances again, and
+        x(k+1) predicted anew from the plant state chi(k) and the torque u(k) being applied,
+        so the next sample trains on a prediction of the restarted network. The EKFs'
+        counts are kept."""
+        s = self.settings
+        self.ekf1.restart(_initial(s.w1_initial, len(self.z1), "w1"))
+        self.ekf2.restart(_initial(s.w2_initial, len(self.z2), "w2"))
+        self.predict(chi1, chi2, u)
+
     @property
     def w1(self) -> list[float]:
         return self.ekf1.weights

@@ -123,6 +123,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
         for joint in joints:
             node = controller_node(joint)
             values = node_values(node, "joint_controller")
+            _fill_limits(values, params.setdefault(node, {}), plant_values["urdf_file"])
             factory.joint_controller(values, node)
             exp.controllers[joint] = values
     _check_consistency(exp, arm)
@@ -131,6 +132,15 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
         raise ValueError(f"parameters given for unknown node(s) {', '.join(unknown)}; "
                          f"this experiment has {', '.join(sorted(known - {cfg.WILDCARD}))}")
     return exp
+
+
+def _fill_limits(values: dict[str, Any], layer: dict[str, Any], robot_urdf: str) -> None:
+    """A controller whose files set neither its joint's limits nor a robot description reads
+    them from the experiment's robot (plant_sim's urdf_file); the value goes into the
+    parameters every node of the run gets (docs/robustness.md, "Where the limits come from")."""
+    if values["urdf_file"] or (values["position_limits"] and values["velocity_limit"] > 0.0):
+        return
+    values["urdf_file"] = layer["urdf_file"] = robot_urdf
 
 
 def _check_consistency(exp: Experiment, arm: Any) -> None:

@@ -2,6 +2,7 @@
 the in-process runner so both build exactly the same controller from the same YAML."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -14,6 +15,7 @@ from neural_block_control.core.controllers import (
     PIDGains,
 )
 from neural_block_control.core.ekf import EKFSettings
+from neural_block_control.core.guards import DivergenceSettings, GuardSettings, InputLimits, JointLimits
 from neural_block_control.core.identifier import IdentifierSettings
 from neural_block_control.core.references import Reference, make_reference
 from neural_block_control.core.regressor import Regressor
@@ -52,17 +54,93 @@ def _settings(p: Mapping[str, Any], node: str) -> tuple[IdentifierSettings, Bloc
 
 
 def joint_controller(p: Mapping[str, Any], node: str = "joint_controller") -> JointController:
-    """A validated joint_controller parameter set to its controller."""
+    """A validated joint_controller parameter set to its controller, guards included."""
     if not p["joint"]:
         raise ValueError(f"{node}: parameter joint is empty; it must name the joint to control")
+    settings = guard_settings(p, node)
+    controller: JointController
     if p["controller_type"] == "pid":
         gains = PIDGains(kp=p["pid.kp"], ki=p["pid.ki"], kd=p["pid.kd"],
                          derivative_filter=p["pid.derivative_filter"],
                          antiwindup_time=p["pid.antiwindup_time"], tau_max=p["tau_max"])
-        return PIDController(p["joint"], gains, p["sample_time"])
-    ident, gains = _settings(p, node)
-    velocity = VelocityEstimator(p["velocity_source"], p["sample_time"])
-    return NeuralBlockController(p["joint"], ident, gains, velocity)
+        controller = PIDController(p["joint"], gains, p["sample_time"])
+    else:
+        ident, block_gains = _settings(p, node)
+        velocity = VelocityEstimator(p["velocity_source"], p["sample_time"])
+        controller = NeuralBlockController(p["joint"], ident, block_gains, velocity)
+    controller.configure_guards(settings, p["sample_time"])
+    return controller
+
+
+def guard_settings(p: Mapping[str, Any], node: str = "joint_controller") -> GuardSettings:
+    """The guards of a joint_controller (docs/robustness.md): the joint's limits from the
+    parameters or, where they are not set, from urdf_file. A controller with neither does not
+    start: an unguarded controller is not a default."""
+    limits = joint_limits(p, node)
+    try:
+        inputs = InputLimits(limits, position_margin=p["guard.position_margin"],
+                             velocity_margin=p["guard.velocity_margin"], jump_margin=p["guard.jump_margin"])
+        divergence = DivergenceSettings(
+            weight_max=p["divergence.weight_max"], covariance_max=p["divergence.covariance_max"],
+            position_error_max=p["divergence.position_error_max"],
+            velocity_error_max=p["divergence.velocity_error_max"],
+            error_time=p["divergence.error_time"], saturation_time=p["divergence.saturation_time"],
+            latch_resets=p["divergence.latch_resets"], latch_window=p["divergence.latch_window"])
+    except ValueError as error:
+        raise ValueError(f"{node}: {error}") from None
+    return GuardSettings(inputs=inputs, ramp_time=p["recovery.ramp_time"], blend_time=p["recovery.blend_time"],
+                         blend_error=p["recovery.blend_error"], divergence=divergence)
+
+
+def joint_limits(p: Mapping[str, Any], node: str = "joint_controller") -> JointLimits:
+    """position_limits and velocity_limit, each from the parameters when set (non-empty, > 0),
+    else from the <limit> of the joint in urdf_file."""
+    position, velocity = list(p["position_limits"]), float(p["velocity_limit"])
+    if position and len(position) != 2:
+        raise ValueError(f"{node}: parameter position_limits: {position} must be [lower, upper] (rad)")
+    if not (position and velocity > 0.0):
+        if not p["urdf_file"]:
+            missing = " and ".join(n for n, unset in (("position_limits", not position),
+                                                     ("velocity_limit", velocity <= 0.0)) if unset)
+            raise ValueError(
+                f"{node}: no limits of joint {p['joint']!r}: set {missing}, or urdf_file to read them "
+                "from the robot description (the guards need them, docs/robustness.md)")
+        urdf = urdf_joint_limits(p["urdf_file"], p["joint"])
+        position = position or [urdf.lower, urdf.upper]
+        velocity = velocity if velocity > 0.0 else urdf.velocity
+    try:
+        return JointLimits(position[0], position[1], velocity)
+    except ValueError as error:
+        raise ValueError(f"{node}: joint {p['joint']!r}: {error}") from None
+
+
+def urdf_joint_limits(name: str, joint: str) -> JointLimits:
+    """The <limit lower upper velocity> of a joint in a URDF (a file in urdf/, or a path). A
+    continuous joint has no position limits (infinite)."""
+    import xml.etree.ElementTree as ET
+
+    path = Path(name) if Path(name).is_file() else urdf_path(name)
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as error:
+        raise ValueError(f"urdf_file: {path} is not valid XML ({error})") from None
+    element = next((j for j in root.iter("joint") if j.get("name") == joint), None)
+    if element is None:
+        names = [j.get("name") for j in root.iter("joint") if j.get("type") != "fixed"]
+        raise ValueError(f"urdf_file: {path} has no joint {joint!r} (its joints: {names})")
+    limit = element.find("limit")
+    kind = element.get("type")
+    try:
+        if limit is None or limit.get("velocity") is None:
+            raise ValueError("no <limit velocity=...>")
+        velocity = float(limit.get("velocity"))
+        if kind == "continuous":
+            return JointLimits(-math.inf, math.inf, velocity)
+        if limit.get("lower") is None or limit.get("upper") is None:
+            raise ValueError(f"a {kind} joint needs <limit lower=... upper=...>")
+        return JointLimits(float(limit.get("lower")), float(limit.get("upper")), velocity)
+    except ValueError as error:
+        raise ValueError(f"urdf_file: joint {joint!r} of {path}: {error}") from None
 
 
 def reference(p: Mapping[str, Any], node: str = "reference_generator") -> Reference:

@@ -131,6 +131,24 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("signals_topic", "", str, "internal signals output; empty: /<joint>/controller_signals"),
     _mode("loop of the run: lockstep buffers a state until its reference window arrives; realtime refuses the sample (zero effort) when none arrives before the next state"),
     *QOS,
+    # guards (docs/robustness.md): plausibility of every input, bounded recovery, divergence
+    Param("urdf_file", "", str, "robot description (a file in urdf/, or a path) whose <limit lower upper velocity> of this joint gives position_limits and velocity_limit when those are not set; with neither, the controller does not start"),
+    Param("position_limits", [], "float[]", "[lower, upper] of the joint (rad); empty: from urdf_file (nbc fills it from the experiment's robot)"),
+    Param("velocity_limit", 0.0, float, "velocity limit of the joint (rad/s); 0: from urdf_file (nbc fills it from the experiment's robot)", 0.0),
+    Param("guard.position_margin", 0.1, float, "a state or reference beyond position_limits by more than this (rad) is refused", 0.0),
+    Param("guard.velocity_margin", 0.5, float, "a measured velocity beyond (1 + this) velocity_limit is refused, and so is a position or reference that moves faster", 0.0),
+    Param("guard.jump_margin", 0.01, float, "a position (or reference) jump between samples is allowed this much (rad) beyond what the velocity allows (noise, quantization)", 0.0),
+    Param("recovery.ramp_time", 0.02, float, "after a refused stretch, a gap, a restart or a divergence reset the torque moves to the law's output by at most tau_max per this time (s); 0: at once", 0.0, 10.0),
+    Param("recovery.blend_time", 0.5, float, "and when such a recovery finds the joint further than recovery.blend_error from its reference, the law re-engages from the joint's position and velocity, joining the reference over this time (s; longer for a large error); 0: the law pulls the error back at once", 0.0, 60.0),
+    Param("recovery.blend_error", 0.01, float, "the tracking error (rad) above which a recovery re-engages through recovery.blend_time", 0.0),
+    Param("divergence.weight_max", 1.0e5, float, "neural: a flag when an adjustable weight leaves +-this", 0.0, open_low=True),
+    Param("divergence.covariance_max", 100.0, float, "neural: every diagonal entry of an EKF's P is capped at this times its p0", 1.0),
+    Param("divergence.position_error_max", 0.01, float, "neural: a flag when |identification error| stays above this (rad) for divergence.error_time", 0.0, open_low=True),
+    Param("divergence.velocity_error_max", 2.0, float, "neural: a flag when |velocity identification error| stays above this (rad/s) for divergence.error_time", 0.0, open_low=True),
+    Param("divergence.error_time", 0.1, float, "neural: how long (s) an identification error must persist to be flagged", 0.0, open_low=True),
+    Param("divergence.latch_resets", 3, int, "neural: this many divergence resets within divergence.latch_window latch the controller (every sample refused, zero torque, until it is restarted); 0: never", 0, 1000),
+    Param("divergence.latch_window", 10.0, float, "neural: the window (s) of divergence.latch_resets", 0.0, open_low=True),
+    Param("divergence.saturation_time", 0.8, float, "neural: a flag when the law stays saturated this long (s), a break cancelling four times its length (the 2 kg payload case reaches 0.58 s)", 0.0, open_low=True),
 )
 
 COMPUTED_TORQUE: tuple[Param, ...] = (
