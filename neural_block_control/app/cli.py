@@ -165,6 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
     from neural_block_control.app import bag_cli
 
     bag_cli.add_commands(sub)  # record, bag repair/info, play, identify, report
+    from neural_block_control.app import fault_probe
+
+    fault_probe.add_command(sub)  # faults (docs/robustness.md)
     return parser
 
 

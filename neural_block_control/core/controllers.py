@@ -79,6 +79,7 @@ class JointController(ABC):
         self.gaps = 0                 # steps that followed lost samples
         self.refusals: dict[str, int] = {}   # refused samples by reason (REFUSAL_NAMES)
         self.last_refusal = ""        # what was wrong with the last refused sample
+        self.last_refusal_kind = ""   # and its name (REFUSAL_NAMES)
         self.recoveries = 0           # recoveries (refused stretches, gaps, restarts, resets)
         self._last_k: int | None = None
         self._k = -1                  # index of the last sample seen (when no k is given)
@@ -86,6 +87,9 @@ class JointController(ABC):
         self._last_effort = 0.0
         self._recovering = False
         self.latched = ""             # why the controller refuses every sample until reset
+        self.divergence_resets = 0    # identifier restarts by the divergence guard
+        self.divergences: dict[str, int] = {}    # and by cause (DIVERGENCE_NAMES)
+        self.last_divergence = ""     # what the last one saw
         self.configure_guards(GuardSettings(), 1.0)
 
     def configure_guards(self, settings: GuardSettings, sample_time: float) -> None:
@@ -256,6 +260,7 @@ class JointController(ABC):
         name = guards.REFUSAL_NAMES[code]
         self.refusals[name] = self.refusals.get(name, 0) + 1
         self.last_refusal = why or name
+        self.last_refusal_kind = name
         self._last_effort = 0.0
         xd = preview[0] if len(preview) else math.nan
         signals = ((xd, q, xd - q, 0.0, 0.0, 1.0) + (math.nan,) * len(self.law_signals)
@@ -291,9 +296,6 @@ class NeuralBlockController(JointController):
 
     def _configure_divergence(self, settings: DivergenceSettings | None, sample_time: float) -> None:
         self.divergence = DivergenceMonitor(settings, sample_time) if settings else None
-        self.divergence_resets = 0
-        self.divergences: dict[str, int] = {}    # flags by cause (DIVERGENCE_NAMES)
-        self.last_divergence = ""                # what the last flag saw
         self.covariance_caps = 0                 # samples on which P was capped
         self._flag = 0
         self._restart_at: tuple[float, float] | None = None

@@ -17,14 +17,17 @@ A thin adapter between topics and core.controllers (docs/ros_interface.md):
   past its deadline, so the plant holds the newest command it has);
 - answers a repeated state stamp (the lockstep plant re-publishing after command_timeout)
   with the command already computed: the identifier never trains twice on one sample;
-- the core refuses non-finite input (zero effort, counted); states that name another joint
-  are counted, warned about and not answered.
+- the core refuses non-finite or implausible input (zero effort, counted; the guards of
+  docs/robustness.md, with the joint's limits from the parameters or urdf_file), logged once
+  per refused stretch with what was wrong; states that name another joint are counted,
+  warned about and not answered.
 
 The controller is reset from the first state it receives (the identifier's initial state is
 the plant's, as in the in-process run).
 """
 from __future__ import annotations
 
+import time
 from collections import deque
 from typing import Any, Sequence
 
@@ -96,10 +99,14 @@ class JointControllerNode(LoopNode):
         self._command_pub = self.create_publisher(JointState, command_topic, qos)
         self._signals_pub = self.create_publisher(JointState, signals_topic, RECORD_QOS)
         self._command = b""
+        self._refusing: tuple[int, str] | None = None  # first sample and kind of a refused stretch
+        self._logged: dict[str, float] = {}             # when each kind was last logged
         self._signals = wire.JointStateTemplate(self.names)
+        limits = self.controller.guards.inputs.limits  # type: ignore[union-attr]
         self.get_logger().info(
             f"{self.controller.kind} controller of joint {joint!r}, T = {p['sample_time']} s, "
-            f"{self.mode}; {state_topic} + {reference_topic} -> {command_topic}, {signals_topic}")
+            f"{self.mode}; {state_topic} + {reference_topic} -> {command_topic}, {signals_topic}; "
+            f"limits [{limits.lower:g}, {limits.upper:g}] rad, {limits.velocity:g} rad/s")
 
     # ---------------------------------------------------------------------------- inputs
     def _on_reference(self, data: bytes) -> None:
@@ -168,8 +175,7 @@ class JointControllerNode(LoopNode):
         if not self._started:
             controller.reset(q, dq)
             self._started = True
-        refused_before = controller.refused
-        gaps = controller.gaps
+        gaps, resets = controller.gaps, controller.divergence_resets
         command = controller.step(q, dq, preview, applied, k)
         if controller.gaps > gaps:
             self.get_logger().warn(f"sample {k}: samples since the last one were lost; stepping across "
@@ -179,17 +185,40 @@ class JointControllerNode(LoopNode):
             self._command_pub.publish(self._command)  # the latency-critical message first
         self._answered_ns, self._answered_k = ns, k
         self.counts["answered"] += 1
-        if controller.refused > refused_before and len(preview) >= 3:
+        if command.refused and len(preview) >= 3:  # (a missing window is logged where it is found)
             self.counts["refused_input"] += 1
-            self.get_logger().warn(f"refused sample {k} (zero effort): non-finite input q={q!r}, "
-                                   f"dq={dq!r}; {self.counts['refused_input']} so far",
-                                   throttle_duration_sec=THROTTLE_S)
+        self._log_guards(k, command.refused and len(preview) >= 3, resets)
         self._signals_pub.publish(self._signals.encode(ns, command.signals))
+
+    def _log_guards(self, k: int, refused: bool, resets: int) -> None:
+        """The guards' events (docs/robustness.md): a refused stretch logged once, at its first
+        sample, with what was wrong (and again if that changes); its end; a divergence reset;
+        the latch, as an error."""
+        c = self.controller
+        log = self.get_logger()
+        if refused:
+            kind = c.last_refusal_kind
+            if self._refusing is None or self._refusing[1] != kind:
+                self._refusing = (k, kind)
+                now = time.monotonic()  # at most once a second for each kind (a flood of glitches)
+                if now - self._logged.get(kind, -THROTTLE_S) >= THROTTLE_S:
+                    self._logged[kind] = now
+                    (log.error if c.latched else log.warn)(
+                        f"refused sample {k} (zero effort): {c.last_refusal}; {c.refused} refused so far")
+        elif self._refusing is not None:
+            log.info(f"sample {k} accepted after {k - self._refusing[0]} refused; the torque ramps back")
+            self._refusing = None
+        if c.divergence_resets > resets:
+            log.warn(f"sample {k}: divergence ({c.last_divergence}): the identifier restarts from its "
+                     f"initial weights ({c.divergence_resets} resets so far)", throttle_duration_sec=THROTTLE_S)
 
     def on_shutdown(self) -> None:
         counts = ", ".join(f"{k} {v}" for k, v in self.counts.items())
-        self.get_logger().info(f"{self.joint}: {counts}; refused by the law {self.controller.refused}; "
-                               f"gaps stepped across {self.controller.gaps}")
+        c = self.controller
+        self.get_logger().info(f"{self.joint}: {counts}; refused by the controller {c.refused} {c.refusals}; "
+                               f"gaps stepped across {c.gaps}; divergence resets {c.divergence_resets} "
+                               f"{c.divergences}"
+                               + (f"; {c.latched}" if c.latched else ""))
 
 
 def main(args: Any = None) -> int:
