@@ -123,7 +123,7 @@ def test_the_covariance_cap_keeps_p_symmetric_positive_definite_and_bounded():
     for _ in range(50):
         ekf.update([0.0, 0.0, 0.0], 0.0)
     before = [row[:] for row in ekf.P]
-    assert ekf.cap_covariance(1000.0)
+    assert ekf.cap_covariance(1000.0) > 1000.0   # the largest variance before the cap
     P = ekf.P
     assert all(P[i][i] <= 1000.0 for i in range(3)) and all(P[i][j] == P[j][i] for i in range(3) for j in range(3))
     import numpy as np
@@ -133,7 +133,7 @@ def test_the_covariance_cap_keeps_p_symmetric_positive_definite_and_bounded():
     assert P[0][1] / math.sqrt(P[0][0] * P[1][1]) == pytest.approx(
         before[0][1] / math.sqrt(before[0][0] * before[1][1]), rel=1e-12)
     small = EKFTrainer(EKFSettings(p0=1.0, q=1e-3, r=1.0), [0.0])
-    assert not small.cap_covariance(10.0) and small.P == [[1.0]]
+    assert small.cap_covariance(10.0) == 1.0 and small.P == [[1.0]]
 
 
 SETTINGS = DivergenceSettings(weight_max=1e3, position_error_max=0.01, velocity_error_max=2.0,

@@ -86,6 +86,7 @@ class JointController(ABC):
         self._restart_pending = False
         self._last_effort = 0.0
         self._recovering = False
+        self._use_dq: bool | None = None
         self.latched = ""             # why the controller refuses every sample until reset
         self.divergence_resets = 0    # identifier restarts by the divergence guard
         self.divergences: dict[str, int] = {}    # and by cause (DIVERGENCE_NAMES)
@@ -150,7 +151,9 @@ class JointController(ABC):
 
     def _check(self, q: float, dq: float, preview: Sequence[float], k: int) -> tuple[int, str] | None:
         """(code, what was wrong) for a sample the law must not see, else None."""
-        use_dq = self.uses_measured_velocity
+        use_dq = self._use_dq
+        if use_dq is None:  # a property of the law, fixed once it is built
+            use_dq = self._use_dq = self.uses_measured_velocity
         if self.latched:
             return guards.LATCHED, self.latched
         # one finiteness test for the state: NaN and inf propagate through the sum
@@ -164,7 +167,7 @@ class JointController(ABC):
         plausibility = self._plausibility
         if plausibility is None:
             return None
-        return plausibility.state(q, dq, use_dq, k) or plausibility.reference(preview, k)
+        return plausibility.sample(q, dq, use_dq, preview, k)
 
     def step(self, q: float, dq_measured: float, preview: Sequence[float],
              applied_effort: float = math.nan, k: int | None = None) -> JointCommand:
@@ -193,31 +196,34 @@ class JointController(ABC):
             self.recoveries += 1
             self._ramp.arm(applied)
             self._start_blend(q, dq_measured, preview, k)
-        law_preview = self._blend.apply(k, preview)
+        law_preview = self._blend.apply(k, preview) if self._blend.active else preview
         command = self._step(q, dq_measured, law_preview, applied_effort, skipped)
         u_law, law_saturated = command.effort, command.saturated
         if not math.isfinite(u_law):  # this sample made no prediction: the next one is a gap
             self._last_k = last_k
             self._recover()
             return self._refuse(q, preview, guards.LAW, f"the law's output {u_law!r} is not finite")
-        if self._watch(q, command, law_saturated, k):
+        flagged = self._watch(q, command, law_saturated, k)
+        if flagged:
             # the diverged law's output is not used: the applied torque is held this sample,
             # and the restarted identifier's law is joined through a recovery
             effort = applied
             self._recover()
         else:
-            effort = self._ramp(u_law)
+            effort = self._ramp(u_law) if self._ramp.active else u_law
         ramping = effort != u_law
         if ramping:
             command.effort = effort
             command.saturated = law_saturated and abs(effort) >= self.tau_max
-        self._commanded(effort, u_law)
+        if ramping or flagged:
+            self._commanded(effort)
         if self._plausibility is not None:
             self._plausibility.accept(q, preview[0], k)
         self._last_effort = effort
         xd = preview[0]
         command.signals = (xd, q, xd - q, effort, float(command.saturated), 0.0, *command.signals,
-                           *self._guard_values(0, u_law, ramping, law_preview[0] - xd))
+                           0.0, float(self.refused), u_law, float(ramping), law_preview[0] - xd,
+                           *self._watch_values)
         return command
 
     def _recover(self) -> None:
@@ -242,14 +248,21 @@ class JointController(ABC):
 
     def _watch(self, q: float, command: JointCommand, law_saturated: bool, k: int) -> int:
         """The divergence guard after the law's step (0: nothing wrong); a law with an
-        identifier restarts it on a flag, and sets `latched` when flags come too often."""
+        identifier restarts it on a flag, and sets `latched` when flags come too often. It
+        leaves the values of the law's guard_signals beyond GUARD_SIGNALS in _watch_values."""
         return 0
 
-    def _commanded(self, effort: float, u_law: float) -> None:
-        """The torque sent this sample (differs from the law's u_law while ramping)."""
+    #: the values of guard_signals beyond GUARD_SIGNALS, of the last accepted sample
+    _watch_values: tuple[float, ...] = ()
 
-    def _guard_values(self, reason: int, u_law: float, ramping: bool, offset: float) -> tuple[float, ...]:
-        return (float(reason), float(self.refused), u_law, float(ramping), offset)
+    def _refused_watch_values(self) -> tuple[float, ...]:
+        """The same on a refused sample."""
+        return self._watch_values
+
+    def _commanded(self, effort: float) -> None:
+        """The torque sent this sample when it is not the law's (ramping), or after a
+        divergence flag."""
+
 
     def _refuse(self, q: float, preview: Sequence[float], code: int = guards.NON_FINITE,
                 why: str = "") -> JointCommand:
@@ -264,7 +277,8 @@ class JointController(ABC):
         self._last_effort = 0.0
         xd = preview[0] if len(preview) else math.nan
         signals = ((xd, q, xd - q, 0.0, 0.0, 1.0) + (math.nan,) * len(self.law_signals)
-                   + self._guard_values(code, math.nan, False, math.nan))
+                   + (float(code), float(self.refused), math.nan, 0.0, math.nan)
+                   + self._refused_watch_values())
         return JointCommand(effort=0.0, refused=True, signals=signals)
 
 
@@ -275,6 +289,7 @@ class NeuralBlockController(JointController):
 
     def __init__(self, joint: str, identifier: IdentifierSettings, gains: BlockGains,
                  velocity: VelocityEstimator) -> None:
+        self._identifier_settings = identifier  # for the divergence guard, configured by super()
         super().__init__(joint, gains.tau_max)
         self.identifier = RHONNIdentifier(identifier)
         self.gains = gains
@@ -285,7 +300,9 @@ class NeuralBlockController(JointController):
             *(f"w1_{i}" for i in range(len(self.identifier.z1))),
             *(f"w2_{i}" for i in range(len(self.identifier.z2))),
         )
-        self._index = {name: i for i, name in enumerate(self.law_signals)}
+        index = self.law_signals.index
+        self._index_e1, self._index_e2 = index("identification_error"), index("velocity_identification_error")
+        self._index_chi2 = index("chi2")
 
     @property
     def uses_measured_velocity(self) -> bool:
@@ -297,7 +314,9 @@ class NeuralBlockController(JointController):
     def _configure_divergence(self, settings: DivergenceSettings | None, sample_time: float) -> None:
         self.divergence = DivergenceMonitor(settings, sample_time) if settings else None
         self.covariance_caps = 0                 # samples on which P was capped
-        self._flag = 0
+        cap = settings.covariance_max if settings else math.inf
+        self._p_max = (cap * self._identifier_settings.ekf1.p0, cap * self._identifier_settings.ekf2.p0)
+        self._watch_values = (0.0, 0.0, self._identifier_settings.ekf1.p0, self._identifier_settings.ekf2.p0)
         self._restart_at: tuple[float, float] | None = None
 
     def _restart_divergence(self) -> None:
@@ -309,44 +328,42 @@ class NeuralBlockController(JointController):
         once the torque of this sample is known), or the controller latches when flags
         come too often."""
         monitor = self.divergence
-        self._flag = 0
-        if monitor is None:
-            return 0
         ident = self.identifier
-        p_max = monitor.settings.covariance_max
-        capped = ident.ekf1.cap_covariance(p_max * ident.settings.ekf1.p0)
-        if ident.ekf2.cap_covariance(p_max * ident.settings.ekf2.p0) or capped:
+        p1_max, p2_max = self._p_max
+        p1, p2 = ident.ekf1.cap_covariance(p1_max), ident.ekf2.cap_covariance(p2_max)
+        if p1 > p1_max or p2 > p2_max:
             self.covariance_caps += 1
-        signals, index = command.signals, self._index
-        e1, e2 = signals[index["identification_error"]], signals[index["velocity_identification_error"]]
-        cause, why = monitor.observe(e1, e2, law_saturated, ident.w1 + ident.w2)
+            p1, p2 = min(p1, p1_max), min(p2, p2_max)
+        cause, why = 0, ""
+        if monitor is not None:
+            signals = command.signals
+            cause, why = monitor.observe(signals[self._index_e1], signals[self._index_e2], law_saturated,
+                                         ident.w1, ident.w2)
         if cause:
-            self._flag = cause
             self.divergence_resets += 1
             name = guards.DIVERGENCE_NAMES[cause]
             self.divergences[name] = self.divergences.get(name, 0) + 1
             self.last_divergence = why
             monitor.clear()
-            self._restart_at = (q, signals[index["chi2"]])
+            self._restart_at = (q, signals[self._index_chi2])
             if monitor.latches(k):
                 s = monitor.settings
                 self.latched = (f"latched after {s.latch_resets} divergence resets within "
                                 f"{s.latch_window:g} s (the last: {why}); restart the controller")
+        self._watch_values = (float(cause), float(self.divergence_resets), p1, p2)
         return cause
 
-    def _commanded(self, effort: float, u_law: float) -> None:
+    def _refused_watch_values(self) -> tuple[float, ...]:
+        return (0.0, *self._watch_values[1:])
+
+    def _commanded(self, effort: float) -> None:
         ident = self.identifier
         if self._restart_at is not None:
             ident.restart(*self._restart_at, effort)   # initial weights and P(0)
             self._restart_at = None
-        elif effort != u_law:   # ramping: x2(k+1) from the torque really sent
+        else:   # ramping: x2(k+1) from the torque really sent
             ident.correct_input(effort)
 
-    def _guard_values(self, reason: int, u_law: float, ramping: bool, offset: float) -> tuple[float, ...]:
-        ident = self.identifier
-        flag = 0 if reason else self._flag
-        return (float(reason), float(self.refused), u_law, float(ramping), offset, float(flag),
-                float(self.divergence_resets), ident.ekf1.max_variance(), ident.ekf2.max_variance())
 
     def _reset(self, q0: float, dq0: float) -> None:
         self.velocity.reset(q0)

@@ -71,28 +71,32 @@ class EKFTrainer:
 
     def max_variance(self) -> float:
         """The largest diagonal entry of P."""
-        return max(self.P[i][i] for i in range(len(self.P)))
+        P = self.P
+        largest = P[0][0]
+        for i in range(1, len(P)):
+            if P[i][i] > largest:
+                largest = P[i][i]
+        return largest
 
-    def cap_covariance(self, p_max: float) -> bool:
+    def cap_covariance(self, p_max: float) -> float:
         """Keep every diagonal entry of P at most p_max: P <- D P D with D_ii = min(1,
         sqrt(p_max / P_ii)), a congruence, so P stays symmetric and positive definite and
         only the directions beyond the cap shrink. Without it P grows by Q every sample in
-        a direction the regressor does not excite (at rest at q = 0 in both blocks). Returns
-        True when it capped."""
+        a direction the regressor does not excite (at rest at q = 0 in both blocks).
+        Returns the largest variance before the cap (above p_max: it capped)."""
         P = self.P
-        n = len(P)
-        scale = [1.0] * n
-        capped = False
-        for i in range(n):
-            if P[i][i] > p_max:
-                scale[i] = math.sqrt(p_max / P[i][i])
-                capped = True
-        if capped:
+        if len(P) == 2:  # the common blocks written out: this runs every sample
+            largest = P[0][0] if P[0][0] > P[1][1] else P[1][1]
+        else:
+            largest = self.max_variance()
+        if largest > p_max:
+            n = len(P)
+            scale = [math.sqrt(p_max / P[i][i]) if P[i][i] > p_max else 1.0 for i in range(n)]
             for i in range(n):
                 for j in range(n):
                     P[i][j] *= scale[i] * scale[j]
                 P[i][i] = min(P[i][i], p_max)  # exact, whatever the rounding of the product
-        return capped
+        return largest
 
     def update(self, H: Sequence[float], e: float) -> bool:
         """One training step with regressor H (= dx/dw) and identification error e."""

@@ -134,6 +134,20 @@ class Plausibility:
                           f"than {self._allowed(k):g} rad that the velocity limit allows")
         return None
 
+    def sample(self, q: float, dq: float, check_velocity: bool, preview: Sequence[float],
+               k: int) -> tuple[int, str] | None:
+        """`state` and `reference` at once; the common case (all plausible) in one test."""
+        low, high, x0, x1, x2 = self.low, self.high, preview[0], preview[1], preview[2]
+        step = self.step_max + self.jump_margin
+        allowed = step if self._k is None else self.step_max * max(1, k - self._k) + self.jump_margin
+        if (low <= q <= high and low <= x0 <= high and low <= x1 <= high and low <= x2 <= high
+                and (not check_velocity or -self.velocity_max <= dq <= self.velocity_max)
+                and -step <= x1 - x0 <= step and -step <= x2 - x1 <= step
+                and (self._k is None or (-allowed <= q - self._q <= allowed
+                                         and -allowed <= x0 - self._xd <= allowed))):
+            return None
+        return self.state(q, dq, check_velocity, k) or self.reference(preview, k)
+
     def reference(self, preview: Sequence[float], k: int) -> tuple[int, str] | None:
         """None if the window's x_d(k), x_d(k+1), x_d(k+2) are plausible (they are finite)."""
         for i in range(3):
@@ -290,11 +304,15 @@ class DivergenceMonitor:
         self._flags = [j for j in self._flags if k - j < self.latch_samples] + [k]
         return len(self._flags) >= s.latch_resets
 
-    def observe(self, e1: float, e2: float, saturated: bool, weights: Sequence[float]) -> tuple[int, str]:
+    def observe(self, e1: float, e2: float, saturated: bool, *weights: Sequence[float]) -> tuple[int, str]:
+        """The symptoms of one sample: the identification errors (NaN: none), whether the law
+        is saturated, and the identifier's weights (one sequence per block)."""
         s = self.settings
-        w = max(abs(x) for x in weights) if weights else 0.0
-        if not w <= s.weight_max:
-            return WEIGHTS, f"a weight reached {w:.6g}, beyond +-{s.weight_max:g}"
+        bound = s.weight_max
+        for block in weights:
+            for w in block:
+                if not -bound <= w <= bound:
+                    return WEIGHTS, f"a weight reached {w:.6g}, beyond +-{bound:g}"
         if e1 == e1:  # not NaN
             self._e1 = self._e1 + 1 if abs(e1) > s.position_error_max else 0
         if e2 == e2:
