@@ -257,9 +257,10 @@ def test_the_shipped_robot_gives_every_controller_its_urdf_limits(repo_root):
 
 
 def test_compose_fills_the_limits_from_the_robot_when_no_file_sets_them(tmp_path, repo_root):
-    """A robot file without the `/**` urdf_file entry (e.g. one of another robot): the
-    controllers read the plant's URDF, and the nodes of a run get it in parameters.yaml."""
-    text = (repo_root / "config/robots/itl_2dof.yaml").read_text().split("/**:")[0]
+    """A robot file without the controllers' urdf_file entries (e.g. one of another robot):
+    the controllers read the plant's URDF, and the nodes of a run get it in parameters.yaml."""
+    text = (repo_root / "config/robots/itl_2dof.yaml").read_text().split("shoulder_controller:")[0]
+    assert "urdf_file: itl_2dof.urdf" in text and "elbow_controller" not in text
     robot = tmp_path / "robot.yaml"
     robot.write_text(text)
     exp = compose("paper", "neural", plant=str(robot))

@@ -26,9 +26,12 @@ plant_sim:
       coulomb_friction: 1.734
       effort_limit: 15.0
       encoder_counts: 655360
-# The robot description of every node that reads one: the joint controllers take their
-# joints' position and velocity limits from its <limit> (their input guards,
-# docs/robustness.md), the computed-torque controller its nominal model.
-/**:
+# The robot description the joint controllers read their joints' position and velocity limits
+# from (<limit lower upper velocity>: the input guards, docs/robustness.md), when started by
+# hand with this file; `nbc` fills them from plant_sim's urdf_file for any robot.
+shoulder_controller:
+  ros__parameters:
+    urdf_file: itl_2dof.urdf
+elbow_controller:
   ros__parameters:
     urdf_file: itl_2dof.urdf

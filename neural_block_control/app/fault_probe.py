@@ -227,7 +227,8 @@ def _nan_stretch(probe: Probe) -> dict[str, Any]:
     k0, n = probe.k0, 500
     trace = probe.loop().run(probe.steps(n), state=lambda k, q, dq: (math.nan, math.nan) if k0 <= k < k0 + n else None)
     figures = probe.after(trace, k0, k0 + n)
-    figures["drift_mrad"] = 1e3 * float(np.max(np.abs(trace.error[k0:k0 + n + 1, JOINT])))
+    figures["drift_mrad"] = 1e3 * float(np.max(np.abs(trace.position[k0:k0 + n + 1, JOINT] - trace.position[k0, JOINT])))
+    figures["error_after_mrad"] = 1e3 * float(abs(trace.error[k0 + n, JOINT]))
     figures |= {f"{key}_after": value for key, value in _window(trace, k0 + n, k0 + n + int(1 / probe.T)).items()}
     return figures
 
@@ -307,6 +308,24 @@ def _unresponsive(source: str, duration: float) -> Callable[[Probe], dict[str, A
     return run
 
 
+def _covariance_at_rest(probe: Probe) -> dict[str, Any]:
+    """At rest at exactly q = 0 with the reference at rest too, 2000 s: nothing saturates,
+    nothing is flagged, the regressor of block 2 is zero and P grows by q a sample."""
+    exp = probe.exp
+    joint = exp.joints[JOINT]
+    c = probe.loop().controller(joint)
+    c.reset(0.0, 0.0)
+    steps = int(round(2000.0 / exp.sample_time))
+    ident = c.identifier  # type: ignore[attr-defined]
+    grown = []
+    for k in range(steps):
+        c.step(0.0, 0.0, (0.0, 0.0, 0.0), 0.0, k)
+        if k in (steps // 4 - 1, steps - 1):
+            grown.append(ident.ekf2.max_variance())
+    return {"samples": steps, "p2_500s": grown[0], "p2_2000s": grown[1], "resets": c.divergence_resets,
+            "refused": c.refused}
+
+
 def _wrong_velocity_sign(probe: Probe) -> dict[str, Any]:
     """The measured velocity with the wrong sign from t = 5 s for 2 s: plausible, inconsistent."""
     k0, n = probe.k0, 800
@@ -330,6 +349,8 @@ FAULTS: tuple[Fault, ...] = (
           _unresponsive("rest", 500.0), "flagged and reset within 1 s"),
     Fault("swinging", "60 s of states of an arm whose actuator is cut (a swinging pendulum)",
           _unresponsive("swinging", 60.0), "flagged and reset within 1 s"),
+    Fault("covariance_at_rest", "2000 s at rest at exactly q = 0, the reference at rest too",
+          _covariance_at_rest, "block 2's P bounded"),
 )
 
 
@@ -355,6 +376,9 @@ def _cell(name: str, r: dict[str, Any]) -> str:
     """The figures of one run of a fault, as one table cell."""
     def ms(x: float) -> str:
         return "never" if x == math.inf else f"{x:.0f} ms"
+    if name == "covariance_at_rest":
+        return (f"P2 max {r['p2_500s']:.3g} after 500 s, {r['p2_2000s']:.3g} after 2000 s; "
+                f"{r['resets']} resets, {r['refused']} refused")
     if "at_limit_fraction" in r:
         flag = "no flag" if r["resets"] == 0 else f"first flag at {r['first_flag_s']:.3f} s, {r['resets']} resets"
         if r.get("latched_s", math.nan) == r.get("latched_s"):
@@ -365,8 +389,8 @@ def _cell(name: str, r: dict[str, Any]) -> str:
             f"{r['excursion_mrad']:.3g} mrad, largest torque step {r['max_step_nm']:.3g} N m, "
             f"error back within 0.1 mrad after {ms(r['returned_ms'])}")
     if name == "nan_stretch":
-        text = (f"drift {r['drift_mrad']:.0f} mrad; then {r['at_limit_after']} at the limit in 1 s, largest step "
-                f"{r['max_step_nm_after']:.3g} N m")
+        text = (f"the joint drifts {r['drift_mrad']:.0f} mrad ({r['error_after_mrad']:.0f} mrad from its reference); "
+                f"then {r['at_limit_after']} at the limit in 1 s, largest step {r['max_step_nm_after']:.3g} N m")
     elif name == "restart":
         text = (f"error {r['error_at_restart_mrad']:.0f} mrad at the restart; then {r['at_limit_after']} at the "
                 f"limit in 1 s, largest step {r['max_step_nm_after']:.3g} N m")

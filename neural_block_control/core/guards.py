@@ -257,7 +257,7 @@ class DivergenceSettings:
     refuses every sample (zero torque) until it is restarted; 0: never latch."""
 
     weight_max: float = 1.0e5
-    covariance_max: float = 100.0
+    covariance_max: float = 20.0
     position_error_max: float = 0.01
     velocity_error_max: float = 2.0
     error_time: float = 0.1

@@ -142,7 +142,7 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("recovery.blend_time", 0.5, float, "and when such a recovery finds the joint further than recovery.blend_error from its reference, the law re-engages from the joint's position and velocity, joining the reference over this time (s; longer for a large error); 0: the law pulls the error back at once", 0.0, 60.0),
     Param("recovery.blend_error", 0.01, float, "the tracking error (rad) above which a recovery re-engages through recovery.blend_time", 0.0),
     Param("divergence.weight_max", 1.0e5, float, "neural: a flag when an adjustable weight leaves +-this", 0.0, open_low=True),
-    Param("divergence.covariance_max", 100.0, float, "neural: every diagonal entry of an EKF's P is capped at this times its p0", 1.0),
+    Param("divergence.covariance_max", 20.0, float, "neural: every diagonal entry of an EKF's P is capped at this times its p0 (the fault-free runs stay below 12 p0)", 1.0),
     Param("divergence.position_error_max", 0.01, float, "neural: a flag when |identification error| stays above this (rad) for divergence.error_time", 0.0, open_low=True),
     Param("divergence.velocity_error_max", 2.0, float, "neural: a flag when |velocity identification error| stays above this (rad/s) for divergence.error_time", 0.0, open_low=True),
     Param("divergence.error_time", 0.1, float, "neural: how long (s) an identification error must persist to be flagged", 0.0, open_low=True),
