@@ -29,6 +29,8 @@ START = 5.0          # s, when a fault begins
 WINDOW = 2.0         # s after a fault that the figures look at
 #: the tracking error has "returned" when it stays this close to the fault-free run's
 RETURN_TOLERANCE = 1.0e-4   # rad (0.1 mrad; the fault-free elbow's RMS is 0.058 mrad)
+#: after a long fault: when the tracking error stays below this
+SETTLED = 1.0e-3            # rad (the fault-free elbow's largest error is 0.64 mrad)
 
 StateFault = Callable[[int, float, float], "tuple[float, float] | None"]
 ReferenceFault = Callable[[int, list], "list | None"]
@@ -202,12 +204,14 @@ class Probe:
         end = min(last + int(round(WINDOW / self.T)), trace.effort.shape[0])
         faulty, ok = _window(trace, first, end), _window(clean, first, end)
         back = _returned_after(trace.error[:end, JOINT], clean.error[:end, JOINT], last, RETURN_TOLERANCE, self.T)
+        zero = np.zeros(end)
+        settled = _returned_after(trace.error[:end, JOINT], zero, last, SETTLED, self.T)
         return {"at_limit": faulty["at_limit"], "at_limit_fault_free": ok["at_limit"],
                 "excursion_mrad": 1e3 * float(np.max(np.abs(trace.position[first:end, JOINT]
                                                             - clean.position[first:end, JOINT]))),
                 "max_error_mrad": faulty["max_error_mrad"], "max_step_nm": faulty["max_step_nm"],
                 "max_step_fault_free_nm": ok["max_step_nm"],
-                "returned_ms": 1e3 * back,
+                "returned_ms": 1e3 * back, "settled_ms": 1e3 * settled,
                 "weight_max": float(np.nanmax(trace.weight_max[first:end, JOINT])),
                 "refused": int(trace.refused[first:end, JOINT].sum()),
                 "resets": int((trace.divergence[first:end, JOINT] > 0).sum()),
@@ -390,13 +394,16 @@ def _cell(name: str, r: dict[str, Any]) -> str:
             f"error back within 0.1 mrad after {ms(r['returned_ms'])}")
     if name == "nan_stretch":
         text = (f"the joint drifts {r['drift_mrad']:.0f} mrad ({r['error_after_mrad']:.0f} mrad from its reference); "
-                f"then {r['at_limit_after']} at the limit in 1 s, largest step {r['max_step_nm_after']:.3g} N m")
+                f"then {r['at_limit_after']} at the limit in 1 s, largest step {r['max_step_nm_after']:.3g} N m, "
+                f"error below 1 mrad after {ms(r['settled_ms'])}")
     elif name == "restart":
         text = (f"error {r['error_at_restart_mrad']:.0f} mrad at the restart; then {r['at_limit_after']} at the "
-                f"limit in 1 s, largest step {r['max_step_nm_after']:.3g} N m")
+                f"limit in 1 s, largest step {r['max_step_nm_after']:.3g} N m, error below 1 mrad after "
+                f"{ms(r['settled_ms'])}")
     elif name == "nan_reference":
         text = (f"first command {r['first_command_nm']:.3g} N m (before: {r['command_before_nm']:.3g}); "
-                f"{r['at_limit']} at the limit; largest step {r['max_step_nm']:.3g} N m")
+                f"{r['at_limit']} at the limit; largest step {r['max_step_nm']:.3g} N m, error below 1 mrad "
+                f"after {ms(r['settled_ms'])}")
     elif name == "jumps_1e150":
         text = (f"|w| up to {r['weight_max']:.3g}; {r['at_limit_of_next_500']} of the next 500 good samples "
                 f"at the limit")

@@ -177,9 +177,15 @@ class JointController(ABC):
         the sample index (None: the sample after the previous one, refused ones included)."""
         k = self._k + 1 if k is None else k
         self._k = k
-        refusal = self._check(q, dq_measured, preview, k)
-        if refusal is not None:
-            return self._refuse(q, preview, *refusal)
+        use_dq, plausibility = self._use_dq, self._plausibility
+        # the common case in one test (the messages are made by _check when it fails)
+        if (use_dq is None or self.latched or len(preview) < 3
+                or not math.isfinite((q + dq_measured if use_dq else q) + preview[0] + preview[1] + preview[2])
+                or (plausibility is not None
+                    and plausibility.sample(q, dq_measured, use_dq, preview, k) is not None)):
+            refusal = self._check(q, dq_measured, preview, k)
+            if refusal is not None:
+                return self._refuse(q, preview, *refusal)
         if self._restart_pending:  # the reset's state was implausible: start from this one
             self._restart_pending = False
             self._reset(q, dq_measured)
@@ -217,8 +223,6 @@ class JointController(ABC):
             command.saturated = law_saturated and abs(effort) >= self.tau_max
         if ramping or flagged:
             self._commanded(effort)
-        if self._plausibility is not None:
-            self._plausibility.accept(q, preview[0], k)
         self._last_effort = effort
         xd = preview[0]
         command.signals = (xd, q, xd - q, effort, float(command.saturated), 0.0, *command.signals,
@@ -239,8 +243,8 @@ class JointController(ABC):
         T = self._T
         if self.uses_measured_velocity:
             velocity = dq
-        elif plausibility.last is not None:
-            k_last, q_last = plausibility.last
+        elif plausibility.previous is not None:   # (this sample is the last accepted)
+            k_last, q_last = plausibility.previous
             velocity = (q - q_last) / ((k - k_last) * T)
         else:
             velocity = 0.0
@@ -330,9 +334,13 @@ class NeuralBlockController(JointController):
         monitor = self.divergence
         ident = self.identifier
         p1_max, p2_max = self._p_max
-        p1, p2 = ident.ekf1.cap_covariance(p1_max), ident.ekf2.cap_covariance(p2_max)
+        P1, P2 = ident.ekf1.P, ident.ekf2.P   # the paper's blocks (1 and 2 weights) written out
+        p1 = P1[0][0] if len(P1) == 1 else ident.ekf1.max_variance()
+        p2 = (P2[0][0] if P2[0][0] > P2[1][1] else P2[1][1]) if len(P2) == 2 else ident.ekf2.max_variance()
         if p1 > p1_max or p2 > p2_max:
             self.covariance_caps += 1
+            ident.ekf1.cap_covariance(p1_max)
+            ident.ekf2.cap_covariance(p2_max)
             p1, p2 = min(p1, p1_max), min(p2, p2_max)
         cause, why = 0, ""
         if monitor is not None:

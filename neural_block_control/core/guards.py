@@ -86,8 +86,9 @@ class InputLimits:
 
 
 class Plausibility:
-    """Checks one joint's samples (state and reference window) against InputLimits. `accept`
-    records an accepted sample: the jump checks compare with it."""
+    """Checks one joint's samples (state and reference window) against InputLimits. A sample
+    `sample` finds plausible (or one given to `accept`) is the one the next jump checks
+    compare with."""
 
     def __init__(self, settings: InputLimits, sample_time: float) -> None:
         _positive("sample_time", sample_time)
@@ -105,14 +106,11 @@ class Plausibility:
         self._k: int | None = None
         self._q = 0.0
         self._xd = 0.0
+        self.previous: tuple[int, float] | None = None   # (k, q) of the one before the last
 
     def accept(self, q: float, xd: float, k: int) -> None:
+        self.previous = None if self._k is None else (self._k, self._q)
         self._k, self._q, self._xd = k, q, xd
-
-    @property
-    def last(self) -> tuple[int, float] | None:
-        """(k, q) of the last accepted sample."""
-        return None if self._k is None else (self._k, self._q)
 
     def _allowed(self, k: int) -> float:
         return self.step_max * max(1, k - self._k) + self.jump_margin  # type: ignore[operator]
@@ -136,7 +134,8 @@ class Plausibility:
 
     def sample(self, q: float, dq: float, check_velocity: bool, preview: Sequence[float],
                k: int) -> tuple[int, str] | None:
-        """`state` and `reference` at once; the common case (all plausible) in one test."""
+        """`state` and `reference` at once, the common case (all plausible) in one test; a
+        plausible sample is accepted."""
         low, high, x0, x1, x2 = self.low, self.high, preview[0], preview[1], preview[2]
         step = self.step_max + self.jump_margin
         allowed = step if self._k is None else self.step_max * max(1, k - self._k) + self.jump_margin
@@ -145,6 +144,7 @@ class Plausibility:
                 and -step <= x1 - x0 <= step and -step <= x2 - x1 <= step
                 and (self._k is None or (-allowed <= q - self._q <= allowed
                                          and -allowed <= x0 - self._xd <= allowed))):
+            self.accept(q, x0, k)
             return None
         return self.state(q, dq, check_velocity, k) or self.reference(preview, k)
 
