@@ -376,44 +376,48 @@ def probe(only: Sequence[str] = (), overrides: Sequence[str] = (), guarded: Sequ
             "overrides": list(overrides), "faults": results}
 
 
+def _ms(x: float) -> str:
+    return "never" if x == math.inf else f"{x:.0f} ms"
+
+
+def _flags(r: dict[str, Any]) -> str:
+    if r["resets"] == 0:
+        return "no flag"
+    text = f"first flag after {r['first_flag_s']:.3f} s, {r['resets']} resets"
+    if r.get("latched_s", math.nan) == r.get("latched_s"):
+        text += f", latched after {r['latched_s']:.2f} s"
+    return text
+
+
 def _cell(name: str, r: dict[str, Any]) -> str:
     """The figures of one run of a fault, as one table cell."""
-    def ms(x: float) -> str:
-        return "never" if x == math.inf else f"{x:.0f} ms"
     if name == "covariance_at_rest":
         return (f"P2 max {r['p2_500s']:.3g} after 500 s, {r['p2_2000s']:.3g} after 2000 s; "
                 f"{r['resets']} resets, {r['refused']} refused")
     if "at_limit_fraction" in r:
-        flag = "no flag" if r["resets"] == 0 else f"first flag at {r['first_flag_s']:.3f} s, {r['resets']} resets"
-        if r.get("latched_s", math.nan) == r.get("latched_s"):
-            flag += f", latched at {r['latched_s']:.2f} s"
-        return (f"{100 * r['at_limit_fraction']:.1f} % of {r['samples']} samples at the limit; {flag}; "
+        return (f"{100 * r['at_limit_fraction']:.1f} % of {r['samples']} samples at the limit; {_flags(r)}; "
                 f"P2 max {r['p2_max']:.3g}, |w| max {r['weight_max']:.3g}")
+    then = (f"then {r.get('at_limit_after')} at the limit in 1 s, largest step {r.get('max_step_nm_after', 0):.3g} "
+            f"N m, error below 1 mrad after {_ms(r['settled_ms'])}")
+    if name == "nan_stretch":
+        return (f"the joint drifts {r['drift_mrad']:.0f} mrad ({r['error_after_mrad']:.0f} mrad from its "
+                f"reference); {then}")
+    if name == "restart":
+        return f"error {r['error_at_restart_mrad']:.0f} mrad at the restart; {then}"
+    if name == "nan_reference":
+        return (f"first command {r['first_command_nm']:.3g} N m (before: {r['command_before_nm']:.3g}); "
+                f"{r['at_limit']} at the limit; largest step {r['max_step_nm']:.3g} N m, error below 1 mrad "
+                f"after {_ms(r['settled_ms'])}")
+    if name == "jumps_1e150":
+        return (f"|w| up to {r['weight_max']:.3g}; {r['at_limit_of_next_500']} of the next 500 good samples "
+                f"at the limit")
+    if name == "wrong_velocity_sign":
+        return (f"{r['at_limit']} at the limit (fault-free: {r['at_limit_fault_free']}); {_flags(r)}; "
+                f"excursion {r['excursion_mrad']:.3g} mrad")
     text = (f"{r['at_limit']} at the limit (fault-free: {r['at_limit_fault_free']}), excursion "
             f"{r['excursion_mrad']:.3g} mrad, largest torque step {r['max_step_nm']:.3g} N m, "
-            f"error back within 0.1 mrad after {ms(r['returned_ms'])}")
-    if name == "nan_stretch":
-        text = (f"the joint drifts {r['drift_mrad']:.0f} mrad ({r['error_after_mrad']:.0f} mrad from its reference); "
-                f"then {r['at_limit_after']} at the limit in 1 s, largest step {r['max_step_nm_after']:.3g} N m, "
-                f"error below 1 mrad after {ms(r['settled_ms'])}")
-    elif name == "restart":
-        text = (f"error {r['error_at_restart_mrad']:.0f} mrad at the restart; then {r['at_limit_after']} at the "
-                f"limit in 1 s, largest step {r['max_step_nm_after']:.3g} N m, error below 1 mrad after "
-                f"{ms(r['settled_ms'])}")
-    elif name == "nan_reference":
-        text = (f"first command {r['first_command_nm']:.3g} N m (before: {r['command_before_nm']:.3g}); "
-                f"{r['at_limit']} at the limit; largest step {r['max_step_nm']:.3g} N m, error below 1 mrad "
-                f"after {ms(r['settled_ms'])}")
-    elif name == "jumps_1e150":
-        text = (f"|w| up to {r['weight_max']:.3g}; {r['at_limit_of_next_500']} of the next 500 good samples "
-                f"at the limit")
-    elif name == "wrong_velocity_sign":
-        flag = "no flag" if r["resets"] == 0 else f"first flag after {r['first_flag_s']:.3f} s, {r['resets']} resets"
-        if r.get("latched_s", math.nan) == r.get("latched_s"):
-            flag += f", latched after {r['latched_s']:.2f} s"
-        text = f"{r['at_limit']} at the limit (fault-free: {r['at_limit_fault_free']}); {flag}; " + \
-               f"excursion {r['excursion_mrad']:.3g} mrad"
-    elif name == "glitch_1e300":
+            f"error back within 0.1 mrad after {_ms(r['returned_ms'])}")
+    if name == "glitch_1e300":
         text += f"; |w| up to {r['weight_max']:.3g}"
     return text
 
