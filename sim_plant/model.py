@@ -1,4 +1,5 @@
-"""Pinocchio model of the arm, built from the generated URDF (design.md section 3).
+"""Pinocchio model of the arm: the 2-DOF arm's generated URDF (design.md section 3), or any
+arm's URDF through sim_plant.robot.
 
 The simulator integrates this model; tests check it against sim_plant.closed_form (M, C, g to
 1e-9). Friction is not in the URDF dynamics Pinocchio uses: the plant adds it as a joint torque.
@@ -11,6 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from sim_plant.params import ArmParams
+from sim_plant.robot import Robot
 from sim_plant.urdf import make_urdf
 
 
@@ -22,13 +24,16 @@ def _symmetric(upper: np.ndarray) -> np.ndarray:
 class ArmModel:
     """Rigid-body dynamics of the arm: tau = M(q) ddq + C(q, dq) dq + g(q) (no friction)."""
 
-    def __init__(self, urdf_xml: str, *, gravity: float, joints: Sequence[str] = ("shoulder", "elbow")):
-        """Parse `urdf_xml` (fixed base) and set gravity to (0, 0, -gravity) m/s^2.
+    def __init__(self, urdf_xml: str | pin.Model, *, gravity: float,
+                 joints: Sequence[str] = ("shoulder", "elbow")):
+        """Parse `urdf_xml` (fixed base; or take a built model) and set gravity to (0, 0,
+        -gravity) m/s^2.
 
         Raises ValueError when the model's joints are not exactly `joints`, in this order,
         each with one configuration and one velocity coordinate (revolute).
         """
-        self.model: pin.Model = pin.buildModelFromXML(urdf_xml)
+        self.model: pin.Model = (urdf_xml if isinstance(urdf_xml, pin.Model)
+                                 else pin.buildModelFromXML(urdf_xml))
         names = tuple(self.model.names)[1:]  # names[0] is "universe"
         if names != tuple(joints) or self.model.nq != len(joints) or self.model.nv != len(joints):
             raise ValueError(
@@ -44,8 +49,17 @@ class ArmModel:
         """The model of make_urdf(arm, payload_mass) with arm.gravity."""
         return cls(make_urdf(arm, payload_mass), gravity=arm.gravity, joints=arm.joints)
 
+    @classmethod
+    def from_robot(cls, robot: Robot, payload_mass: float = 0.0) -> ArmModel:
+        """The model of any arm (locked joints folded in, payload at its frame)."""
+        return cls(robot.build_model(payload_mass), gravity=robot.gravity, joints=robot.joint_names)
+
+    @property
+    def n(self) -> int:
+        return len(self.joints)
+
     def mass_matrix(self, q: Sequence[float]) -> np.ndarray:
-        """M(q), 2x2 symmetric (CRBA)."""
+        """M(q), n x n symmetric (CRBA)."""
         return _symmetric(pin.crba(self.model, self.data, np.asarray(q, dtype=float)))
 
     def coriolis_matrix(self, q: Sequence[float], dq: Sequence[float]) -> np.ndarray:

@@ -1,8 +1,10 @@
-"""The sampled plant: the 2-DOF arm with friction, actuator saturation, zero-order hold and an
+"""The sampled plant: an arm with friction, actuator saturation, zero-order hold and an
 optional encoder model (design.md section 3). The simulator node and the in-process runner
-both step this class, so it is written for speed: the inner loop works on Python floats (a
-numpy call costs about 1 us, a float operation about 30 ns) and calls the dynamics once per
-sub-step.
+both step this class, so it is written for speed: for two joints the inner loop works on
+Python floats (a numpy call costs about 1 us, a float operation about 30 ns) and calls the
+dynamics once per sub-step; any other number of joints (a Robot from its URDF,
+sim_plant.robot) runs the same scheme on arrays (sim_plant.generic), which the tests hold
+equal to the float path to 1e-12 on the same model.
 
 Model: M(q) ddq + C(q, dq) dq + g(q) + tau_f(dq) = sat(tau), tau held over each sample T,
 tau_f,i = friction_scale (fv_i dq_i + fc_i coulomb(dq_i)).
@@ -43,8 +45,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pinocchio as pin
 
+from sim_plant.generic import Integrator, friction
 from sim_plant.model import ArmModel
 from sim_plant.params import ArmParams
+from sim_plant.robot import Robot
 
 Accel = Callable[[float, float, float, float, float, float], Sequence[float]]
 Mass = Callable[[float, float], tuple[float, float, float]]
@@ -177,14 +181,16 @@ def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
 class ArmPlant:
     """The arm sampled with period `sample_time`: step(tau) holds tau for one sample.
 
-    The state (q, dq) is the true state; measured_position() is what an encoder reports.
-    payload_mass adds a point mass at the tip of link 2 (ArmParams.with_payload);
-    friction_scale multiplies both friction coefficients of both joints.
+    `arm` is the 2-DOF parameter table (ArmParams) or any Robot (sim_plant.robot). The state
+    (q, dq) is the true state; measured_position() is what an encoder reports. payload_mass
+    adds a point mass at the tip of link 2 (ArmParams.with_payload) or at the Robot's
+    payload_frame; friction_scale multiplies every friction coefficient of every joint.
+    fast_path=False runs a 2-joint arm on the N-joint array path (for tests).
     """
 
     def __init__(
         self,
-        arm: ArmParams,
+        arm: ArmParams | Robot,
         *,
         sample_time: float,
         substeps: int = 10,
@@ -195,9 +201,14 @@ class ArmPlant:
         quantize: bool = False,
         dynamics: str = "pinocchio",
         integrator: str = "semi_implicit",
+        fast_path: bool = True,
     ) -> None:
-        if not isinstance(arm, ArmParams):
-            raise ValueError(f"arm = {arm!r}: must be an ArmParams")
+        if isinstance(arm, ArmParams):
+            robot = Robot.from_arm(arm)
+        elif isinstance(arm, Robot):
+            robot = arm
+        else:
+            raise ValueError(f"arm = {arm!r}: must be an ArmParams or a Robot")
         self.sample_time = _check_number("sample_time", sample_time, positive=True)
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps = {substeps!r}: must be an integer >= 1")
@@ -217,48 +228,78 @@ class ArmPlant:
                 "only (stick-slip needs the time-stepping 'semi_implicit' integrator)"
             )
 
-        self.arm = arm
-        self.params = arm.with_payload(self.payload_mass)  # what is simulated
-        self.theta = self.params.theta()
+        self.robot = robot
+        self.arm = robot.arm  # the 2-DOF table, or None for a URDF robot
+        self.joints = robot.joint_names
+        self.n = robot.n
+        if self.arm is not None:
+            self.params: ArmParams | None = self.arm.with_payload(self.payload_mass)  # what is simulated
+            self.theta: tuple[float, ...] | None = self.params.theta()
+        else:
+            self.params = self.theta = None
+            if self.dynamics == "closed_form":
+                raise ValueError(f"dynamics = 'closed_form': only for the 2-DOF parameter table; "
+                                 f"{robot.name} needs 'pinocchio'")
+        self._fast = self.n == 2 and bool(fast_path)
         if self.dynamics == "pinocchio":
-            self.model: ArmModel | None = ArmModel.from_params(arm, self.payload_mass)
-            self._accel, self._mass = _pinocchio_dynamics(self.model)
+            self.model: ArmModel | None = (ArmModel.from_params(self.arm, self.payload_mass)
+                                           if self.arm is not None
+                                           else ArmModel.from_robot(robot, self.payload_mass))
         else:
             self.model = None
-            self._accel, self._mass = _closed_form_dynamics(self.theta)
         s = self.friction_scale
-        l1, l2 = self.params.links
-        self._fv = (s * l1.viscous_friction, s * l2.viscous_friction)
-        self._fc = (s * l1.coulomb_friction, s * l2.coulomb_friction)
-        self._limit = (l1.effort_limit, l2.effort_limit)
-        self._resolution = (2.0 * math.pi / l1.encoder_counts, 2.0 * math.pi / l2.encoder_counts)
+        self._fv = tuple(s * j.viscous_friction for j in robot.joints)
+        self._fc = tuple(s * j.coulomb_friction for j in robot.joints)
+        self._limit = tuple(j.effort_limit for j in robot.joints)
+        self._resolution = tuple(2.0 * math.pi / j.encoder_counts for j in robot.joints)
         self._h = self.sample_time / self.substeps
-        if self.integrator == "rk4":
-            self._advance = self._advance_rk4
-        elif self.coulomb_model == "tanh":
-            self._advance = self._advance_tanh
+        if self._fast:
+            if self.model is not None:
+                self._accel, self._mass = _pinocchio_dynamics(self.model)
+            else:
+                self._accel, self._mass = _closed_form_dynamics(self.theta)  # type: ignore[arg-type]
+            if self.integrator == "rk4":
+                self._advance = self._advance_rk4
+            elif self.coulomb_model == "tanh":
+                self._advance = self._advance_tanh
+            else:
+                self._advance = self._advance_karnopp
         else:
-            self._advance = self._advance_karnopp
+            assert self.model is not None
+            self._integrator = Integrator(self.model.model, viscous=np.array(self._fv),
+                                          coulomb=np.array(self._fc), coulomb_velocity=self.coulomb_velocity)
+            self._advance_n = {"rk4": self._integrator.rk4, "tanh": self._integrator.tanh,
+                               "karnopp": self._integrator.karnopp}[
+                "rk4" if self.integrator == "rk4" else self.coulomb_model]
+            self._limit_array = np.array(self._limit)
+            self._resolution_array = np.array(self._resolution)
         self.reset()
 
     # ---------------------------------------------------------------- state and measurement
-    def reset(self, q0: Sequence[float] = (0.0, 0.0), dq0: Sequence[float] = (0.0, 0.0)) -> None:
-        """Set the true state (rad, rad/s) and the sample counter to zero."""
+    def reset(self, q0: Sequence[float] | None = None, dq0: Sequence[float] | None = None) -> None:
+        """Set the true state (rad, rad/s; default zero) and the sample counter to zero."""
+        n = self.n
+        q0 = (0.0,) * n if q0 is None else q0
+        dq0 = (0.0,) * n if dq0 is None else dq0
         values = [float(x) for x in (*q0, *dq0)]
-        if len(q0) != 2 or len(dq0) != 2 or not all(math.isfinite(x) for x in values):
-            raise ValueError(f"reset(q0={q0!r}, dq0={dq0!r}): must be two finite numbers each")
-        self._q1, self._q2, self._v1, self._v2 = values
+        if len(q0) != n or len(dq0) != n or not all(math.isfinite(x) for x in values):
+            raise ValueError(f"reset(q0={q0!r}, dq0={dq0!r}): must be {n} finite numbers each "
+                             f"(one per joint of {', '.join(self.joints)})")
+        if self._fast:
+            self._q1, self._q2, self._v1, self._v2 = values
+        else:
+            self._qn, self._vn = np.array(values[:n]), np.array(values[n:])
         self.steps = 0
 
     @property
     def q(self) -> np.ndarray:
         """True joint positions, rad (a copy)."""
-        return np.array([self._q1, self._q2])
+        return np.array([self._q1, self._q2]) if self._fast else self._qn.copy()
 
     @property
     def dq(self) -> np.ndarray:
         """True joint velocities, rad/s (a copy)."""
-        return np.array([self._v1, self._v2])
+        return np.array([self._v1, self._v2]) if self._fast else self._vn.copy()
 
     @property
     def time(self) -> float:
@@ -274,12 +315,17 @@ class ArmPlant:
         """
         if not self.quantize:
             return self.q
+        if not self._fast:
+            r = self._resolution_array
+            return np.floor(self._qn / r) * r
         r1, r2 = self._resolution
         return np.array([math.floor(self._q1 / r1) * r1, math.floor(self._q2 / r2) * r2])
 
     def measured(self) -> tuple[list[float], list[float]]:
         """(measured_position(), dq) as Python floats: the sample a loop hands to controllers,
         without the cost of two small arrays per sample."""
+        if not self._fast:
+            return self.measured_position().tolist(), self._vn.tolist()
         if self.quantize:
             r1, r2 = self._resolution
             q = [math.floor(self._q1 / r1) * r1, math.floor(self._q2 / r2) * r2]
@@ -291,6 +337,9 @@ class ArmPlant:
         """tau_f(dq) of the model in use (friction_scale included). For "karnopp" this is the
         slipping value; inside the stick band the Coulomb part depends on the applied torque
         (it is whatever holds the joint, up to fc) and is reported here as 0."""
+        if not self._fast:
+            return friction(np.array(self._fv), np.array(self._fc), np.asarray(dq, dtype=float),
+                            self.coulomb_velocity, self.coulomb_model)
         out = []
         for fv, fc, v in zip(self._fv, self._fc, (float(dq[0]), float(dq[1]))):
             if self.coulomb_model == "tanh":
@@ -302,11 +351,17 @@ class ArmPlant:
 
     # ---------------------------------------------------------------- stepping
     def step(self, tau: Sequence[float]) -> np.ndarray:
-        """Apply tau (N m, 2 values) for one sample and return the torque actually applied,
-        tau clipped to each joint's effort_limit (actuator saturation).
+        """Apply tau (N m, one value per joint) for one sample and return the torque actually
+        applied, tau clipped to each joint's effort_limit (actuator saturation).
 
         Raises ValueError for a non-finite or wrongly sized tau: callers must never send one.
         """
+        if not self._fast:
+            clipped = self._clip_n(tau)
+            self._qn, self._vn = self._advance_n(self._qn, self._vn, clipped, self.substeps, self._h,
+                                                 self._integrator.mass(self._qn))
+            self.steps += 1
+            return clipped.copy()
         t1, t2 = self._clip(tau)
         self._advance(t1, t2, self.substeps, self._h)
         self.steps += 1
@@ -331,8 +386,19 @@ class ArmPlant:
         starts = [float(t) for t, _ in segments]
         if not all(b > a for a, b in zip(starts, starts[1:])) or not starts[-1] < T:
             raise ValueError(f"segment starts {starts!r}: must increase strictly from 0 and stay below T = {T}")
-        torques = [self._clip(tau) for _, tau in segments]
         ends = starts[1:] + [T]
+        if not self._fast:
+            clipped = [self._clip_n(tau) for _, tau in segments]
+            mass_n = self._integrator.mass(self._qn)  # frozen at the sample's start
+            q, v, mean = self._qn, self._vn, np.zeros(self.n)
+            for torque, a, b in zip(clipped, starts, ends):
+                mean += torque * (b - a)
+                for n, length in _substeps(a, b, h):
+                    q, v = self._advance_n(q, v, torque, n, length, mass_n)
+            self._qn, self._vn = q, v
+            self.steps += 1
+            return mean / T
+        torques = [self._clip(tau) for _, tau in segments]
         mass = self._mass(self._q1, self._q2)  # frozen at the sample's start, as in step()
         mean1 = mean2 = 0.0
         for (t1, t2), a, b in zip(torques, starts, ends):
@@ -342,6 +408,15 @@ class ArmPlant:
                 self._advance(t1, t2, n, length, mass)
         self.steps += 1
         return np.array([mean1 / T, mean2 / T])
+
+    def _clip_n(self, tau: Sequence[float]) -> np.ndarray:
+        """tau as an array clipped to the effort limits; ValueError if not n finite values."""
+        if len(tau) != self.n:
+            raise ValueError(f"tau = {tau!r}: must have {self.n} values (one per joint)")
+        values = np.array([float(x) for x in tau])
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"tau = {tau!r}: must be finite")
+        return np.clip(values, -self._limit_array, self._limit_array)
 
     def _clip(self, tau: Sequence[float]) -> tuple[float, float]:
         """tau as two floats clipped to the effort limits; ValueError if not two finite values."""
