@@ -11,12 +11,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from neural_block_control.params import files as cfg
 from sim_plant.generic import box_qp_pgs
 from sim_plant.model import ArmModel
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant, _box_qp
 from sim_plant.robot import load_robot, resolve_package_uri
-from sim_plant.urdf import read_parameter_file
 
 ROOT = Path(__file__).resolve().parents[1]
 T = 0.0025
@@ -27,7 +27,7 @@ PENDULUM = "package://example-robot-data/robots/double_pendulum_description/urdf
 
 
 def overlay(name: str) -> dict:
-    return read_parameter_file(ROOT / "config" / "robots" / f"{name}.yaml")
+    return cfg.for_node(cfg.read_parameter_file(ROOT / "config" / "robots" / f"{name}.yaml"), "plant_sim")
 
 
 @pytest.fixture(scope="module")
