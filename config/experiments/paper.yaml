@@ -8,6 +8,12 @@ nbc:
 /**:
   ros__parameters:
     sample_time: 0.0025
+    # every reference generator: a window on every /clock tick (10 samples), published ahead,
+    # 23 points: it covers the previews (k, k+1, k+2) of the next 10 samples with a slack of
+    # 10; the controllers wake once per sample (docs/ros_interface.md, "reference windows")
+    publish_period: 10
+    preview_points: 23
+    velocity_source: measured   # the controllers' chi2
 plant_sim:
   ros__parameters:
     duration: 20.0
@@ -19,11 +25,6 @@ plant_sim:
 shoulder_reference:
   ros__parameters:
     joint: shoulder
-    # a window on every /clock tick (10 samples), published ahead, 23 points: it covers the
-    # previews (k, k+1, k+2) of the next 10 samples with a slack of 10; the controllers wake once per
-    # sample (docs/ros_interface.md, "reference windows")
-    publish_period: 10
-    preview_points: 23
     type: paper
     b: 0.7853981633974483       # pi/4
     c: 0.17453292519943295      # pi/18
@@ -32,16 +33,8 @@ shoulder_reference:
 elbow_reference:
   ros__parameters:
     joint: elbow
-    publish_period: 10
-    preview_points: 23
     type: paper
     b: 1.0471975511965976       # pi/3
     c: 2.181661564992912        # 25 pi/36
     d: -1.8
     omega: 1.0
-shoulder_controller:
-  ros__parameters:
-    velocity_source: measured
-elbow_controller:
-  ros__parameters:
-    velocity_source: measured

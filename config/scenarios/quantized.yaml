@@ -4,12 +4,6 @@ plant_sim:
   ros__parameters:
     quantize_encoders: true
     publish_velocity: false
-shoulder_controller:
+/**:
   ros__parameters:
-    velocity_source: difference
-elbow_controller:
-  ros__parameters:
-    velocity_source: difference
-computed_torque_controller:
-  ros__parameters:
-    velocity_source: difference
+    velocity_source: difference   # every controller, computed torque included

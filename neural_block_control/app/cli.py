@@ -3,6 +3,7 @@
     nbc simulate --experiment paper --controller neural --out results/paper
     nbc run      --experiment paper --controller neural --mode lockstep --out results/ros
     nbc compare  --experiment paper --out results/compare
+    nbc tune     --plant ur5 --out results/ur5_gains
 
 A bad configuration is reported (node, key, value, what is allowed) with exit status 2
 before anything runs.
@@ -43,6 +44,9 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 def cmd_simulate(args: argparse.Namespace) -> int:
     exp = compose(args.experiment, args.controller, plant=args.plant,
                   scenarios=args.scenarios, overrides=_overrides(args))
+    from neural_block_control.app.feasibility import announce
+
+    announce(exp)
     args.out.mkdir(parents=True, exist_ok=True)
     log, metrics = run_in_process(exp, Progress(f"{exp.name}/{exp.controller}") if not args.quiet else None)
     write_json(args.out / "metrics.json", metrics)
@@ -102,6 +106,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Controller parameter files for an arm (neural_block_control/app/tune.py)."""
+    from neural_block_control.app.tune import TuneOptions, tune
+
+    options = TuneOptions(plant=args.plant, out=args.out, experiment=args.experiment, duration=args.duration,
+                          scenarios=args.scenarios, overrides=args.overrides, from_bag=args.from_bag,
+                          check=not args.no_check)
+    tune(options, None if args.quiet else (lambda label: Progress(f"check {label}")))
+    return 0
+
+
 def cmd_urdf(args: argparse.Namespace) -> int:
     """The URDF of an arm given by a parameter table (config/robots), e.g. urdf/itl_2dof.urdf."""
     from sim_plant.params import ArmParams
@@ -155,6 +170,14 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
                       help="controller files to compare (default: %(default)s)")
     comp.set_defaults(func=cmd_compare)
+
+    tun = sub.add_parser("tune", help="derive neural and PID gains for an arm (model or bag), check them")
+    _common(tun)
+    tun.add_argument("--from-bag", type=Path, default=None, metavar="BAG",
+                     help="estimate each joint from a recorded excitation run instead of the model")
+    tun.add_argument("--no-check", action="store_true", help="skip the check in simulation")
+    tun.add_argument("--quiet", action="store_true", help="no progress bar")
+    tun.set_defaults(func=cmd_tune)
 
     urdf = sub.add_parser("urdf", help="write the URDF generated from an arm's parameter table")
     urdf.add_argument("--plant", default="itl_2dof", help="robot name in config/robots or a .yaml path")

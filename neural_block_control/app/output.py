@@ -15,13 +15,14 @@ def write_json(path: Path, document: Any) -> None:
 
 def metrics_table(metrics: dict[str, Any]) -> str:
     """A short fixed-width table of the per-joint figures (mrad, N m, %)."""
-    rows = [f"{'joint':<10} {'RMS track':>10} {'max track':>10} {'RMS ident':>10} "
+    width = max(10, *(len(j) for j in metrics["joints"]))
+    rows = [f"{'joint':<{width}} {'RMS track':>10} {'max track':>10} {'RMS ident':>10} "
             f"{'peak |tau|':>10} {'limit':>7} {'saturated':>9}",
-            f"{'':<10} {'(mrad)':>10} {'(mrad)':>10} {'(mrad)':>10} {'(N m)':>10} {'(N m)':>7} {'(%)':>9}"]
+            f"{'':<{width}} {'(mrad)':>10} {'(mrad)':>10} {'(mrad)':>10} {'(N m)':>10} {'(N m)':>7} {'(%)':>9}"]
     for joint, m in metrics["joints"].items():
         ident = m["rms_identification_error_rad"]
         ident_text = "-" if ident != ident else f"{1e3 * ident:.4f}"
-        rows.append(f"{joint:<10} {1e3 * m['rms_tracking_error_rad']:>10.4f} "
+        rows.append(f"{joint:<{width}} {1e3 * m['rms_tracking_error_rad']:>10.4f} "
                     f"{1e3 * m['max_abs_tracking_error_rad']:>10.4f} {ident_text:>10} "
                     f"{m['peak_abs_effort_nm']:>10.2f} {m['effort_limit_nm']:>7.1f} "
                     f"{100 * m['saturated_fraction']:>9.2f}")

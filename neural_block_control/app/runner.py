@@ -33,7 +33,6 @@ from typing import Any, Callable, Sequence
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.app.monitor import RunData
 from neural_block_control.app.simulate import write_trajectory_csv
-from neural_block_control.params import factory
 from neural_block_control.params import files as cfg
 from neural_block_control.params.experiment import CT_NODE, PLANT_NODE, Experiment, compose, controller_node
 
@@ -345,11 +344,10 @@ def recorder_spec(exp: Experiment, mode: str, out: Path, params_dir: Path) -> tu
         kept = out / f"bag.{time.strftime('%Y%m%d-%H%M%S', time.localtime(bag.stat().st_mtime))}"
         bag.rename(kept)
         print(f"nbc run: the previous bag of {out} is kept as {kept}", file=sys.stderr)
-    arm = factory.arm(exp.plant)
     custom = [f"experiment={exp.name}", f"controller={exp.controller}", f"mode={mode}",
               f"sample_time={exp.sample_time!r}", f"metrics_from={exp.runner['metrics_from']!r}",
               f"robot={exp.runner['robot']}", "joints=" + ",".join(exp.joints),
-              *(f"effort_limit.{j}={link.effort_limit!r}" for j, link in zip(exp.joints, arm.links))]
+              *(f"effort_limit.{j}={limit!r}" for j, limit in exp.effort_limits.items())]
     ready = out / "logs" / "recorder.ready"
     ready.unlink(missing_ok=True)
     params_dir.mkdir(parents=True, exist_ok=True)
@@ -378,6 +376,9 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     """The whole run; returns metrics.json's document. ValueError: bad configuration (nothing
     started); RunError: the run failed (processes stopped, partial results written)."""
     exp = compose_run(options)
+    from neural_block_control.app.feasibility import announce
+
+    announce(exp)  # what compose generated, and references that need more than a joint's limit
     out = options.out.resolve()  # the nodes run with OUT as their working directory
     launch_path = options.launch_file or (cfg.package_share() / "launch" / LAUNCH_FILE)
     generated = out / "launch_params"
@@ -475,8 +476,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
             failure = failure or f"cannot read the run's bag {bag}: {error}"
     data = monitor.decode(T)
     monitor.close()
-    arm = factory.arm(exp.plant)
-    limits = {j: link.effort_limit for j, link in zip(exp.joints, arm.links)}
+    limits = dict(exp.effort_limits)
     recorded = data.steps()
     n = steps if not failure else recorded
     stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",

@@ -47,7 +47,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
                    ) -> tuple[RunLog, dict[str, Any]]:
     """The closed loop in one process, in the order a lockstep ROS run uses: measure state k,
     each joint's controller answers from its own state and reference, the plant integrates."""
-    arm, plant = factory.plant(exp.plant)
+    robot, plant = factory.plant(exp.plant)
     T, N, joints = exp.sample_time, exp.steps, exp.joints
     refs = [factory.reference(exp.references[j]) for j in joints]
     n = len(joints)
@@ -62,7 +62,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     signal_rows: list[list[tuple[float, ...]]] = [[] for _ in joints]
     signal_names: list[tuple[str, ...]] = [() for _ in joints]
     if exp.centralized:
-        ct = factory.computed_torque(exp.computed_torque, arm)  # type: ignore[arg-type]
+        ct = factory.computed_torque(exp.computed_torque, robot)  # type: ignore[arg-type]
         ct.reset(q0)
         step = _centralized_step(ct, refs, T, rows)
     else:
@@ -97,7 +97,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
             table[k] = values
         signals[joint] = {name: table[:, c] for c, name in enumerate(names)}
     log = RunLog(joints, T, np.arange(N) * T, signals=signals, **arrays)
-    limits = {j: link.effort_limit for j, link in zip(joints, arm.links)}
+    limits = dict(exp.effort_limits)
     metrics = run_metrics(experiment=exp.name, controller=exp.controller, mode="in_process",
                           sample_time=T, time=log.time, joints=log.series(limits), wall_time_s=wall,
                           metrics_from=exp.runner["metrics_from"],

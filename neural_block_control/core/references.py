@@ -38,12 +38,14 @@ class Reference(ABC):
 
 @dataclass(frozen=True)
 class PaperReference(Reference):
-    """Section V.C: x_d = (1 - e^{d t^3})(b + c sin(omega t)); d < 0 for a smooth rise."""
+    """Section V.C: x_d = (1 - e^{d t^3})(b + c sin(omega t)); d < 0 for a smooth rise.
+    `offset` moves it to start from a joint's home posture (any arm but the paper's)."""
 
     b: float
     c: float
     d: float
     omega: float
+    offset: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.d < 0.0:
@@ -51,7 +53,8 @@ class PaperReference(Reference):
 
     def position(self, t: float) -> float:
         g = 1.0 - math.exp(self.d * t * t * t)
-        return g * (self.b + self.c * math.sin(self.omega * t))
+        x = g * (self.b + self.c * math.sin(self.omega * t))
+        return x + self.offset if self.offset else x
 
     def evaluate(self, t: float) -> tuple[float, float, float]:
         d, w = self.d, self.omega
@@ -59,7 +62,8 @@ class PaperReference(Reference):
         g, g1, g2 = 1.0 - e, -3.0 * d * t * t * e, -(6.0 * d * t + 9.0 * d * d * t ** 4) * e
         s, c = math.sin(w * t), math.cos(w * t)
         h, h1, h2 = self.b + self.c * s, self.c * w * c, -self.c * w * w * s
-        return g * h, g1 * h + g * h1, g2 * h + 2.0 * g1 * h1 + g * h2
+        x = g * h
+        return (x + self.offset if self.offset else x), g1 * h + g * h1, g2 * h + 2.0 * g1 * h1 + g * h2
 
 
 @dataclass(frozen=True)
@@ -193,7 +197,7 @@ def make_reference(params: Mapping[str, Any], base_dir: Path | None = None) -> R
         return float(value)
 
     if kind == "paper":
-        return PaperReference(need("b"), need("c"), need("d"), need("omega"))
+        return PaperReference(need("b"), need("c"), need("d"), need("omega"), float(params.get("offset", 0.0)))
     if kind == "constant":
         return ConstantReference(need("value"))
     if kind == "smooth_step":

@@ -61,7 +61,6 @@ from neural_block_control.nodes.common import (
     main_for,
 )
 from neural_block_control.params import factory
-from neural_block_control.params.schema import robot_keys
 
 THROTTLE_S = 1.0
 NAN = math.nan
@@ -76,19 +75,13 @@ def _who(info: Any, topic: str) -> str:
     return f"the node publishing {topic}" if not name or name.startswith("_") else name
 
 
-def _joints(values: dict[str, Any]) -> list[str]:
-    joints = values.get("joints", ["shoulder", "elbow"])
-    ok = isinstance(joints, list) and all(isinstance(j, str) and j for j in joints)
-    return joints if ok else []
-
-
 class PlantNode(LoopNode):
     """The arm (sim_plant.plant.ArmPlant) stepped by its joints' effort commands."""
 
     def __init__(self) -> None:
         super().__init__("plant_sim")
         # the robot-table keys to declare depend on the joints
-        p = declare_from_schema(self, "plant_sim", extra=lambda values: robot_keys(_joints(values)),
+        p = declare_from_schema(self, "plant_sim", extra=factory.plant_extra_keys,
                                 validator=lambda values, node: factory.validate_plant(values, node))
         try:
             self.arm, self.plant = factory.plant(p, self.get_name())
@@ -141,7 +134,7 @@ class PlantNode(LoopNode):
         self._tick_timer = None
         self._deadline_timer = None
         self.get_logger().info(
-            f"{self.arm.joints} arm, T = {self.sample_time} s, {p['substeps']} substeps, "
+            f"{self.arm.joint_names} arm, T = {self.sample_time} s, {p['substeps']} substeps, "
             f"{p['dynamics']} dynamics, {self.mode}, "
             + (f"{self.steps} steps ({p['duration']} s)" if self.steps else "until stopped"))
 

@@ -63,6 +63,10 @@ class Experiment:
     references: dict[str, dict[str, Any]]
     controllers: dict[str, dict[str, Any]] = field(default_factory=dict)
     computed_torque: dict[str, Any] | None = None
+    #: each joint's actuator limit (N m), from the robot
+    effort_limits: dict[str, float] = field(default_factory=dict)
+    #: what compose generated for the robot (references, gains), for the command line to say
+    notes: list[str] = field(default_factory=list)
 
     @property
     def centralized(self) -> bool:
@@ -93,6 +97,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     files = [_resolve("robots", str(robot), "--plant"),
              controller_file, experiment_file, *scenario_files]
     params = cfg.merge(*(cfg.read_parameter_file(f) for f in files), override_layer)
+    notes = _fit_to_robot(params, files[0].stem, experiment_layer, override_layer)
     # every node an experiment can have: scenario files may address all of them
     known = {RUNNER_NODE, PLANT_NODE, CT_NODE, cfg.WILDCARD}
 
@@ -107,9 +112,12 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     runner = node_values(RUNNER_NODE, "nbc")
     plant_values = node_values(PLANT_NODE, "plant_sim")
     joints = list(plant_values["joints"])
-    arm = factory.arm(plant_values)
+    arm = factory.robot(plant_values)
+    notes += _generate(params, arm, plant_values, controller_file, centralized,
+                       lambda node, kind: node_values(node, kind))
     exp = Experiment(name=runner["name"], controller=controller_file.stem, files=files, params=params,
-                     joints=joints, runner=runner, plant=plant_values, references={})
+                     joints=joints, runner=runner, plant=plant_values, references={},
+                     effort_limits={j.name: j.effort_limit for j in arm.joints}, notes=notes)
     known.update(controller_node(j) for j in joints)
     for joint in joints:
         node = reference_node(joint)
@@ -142,7 +150,7 @@ def _check_consistency(exp: Experiment, arm: Any) -> None:
     for node, values in nodes:
         if not math.isclose(values["sample_time"], T, rel_tol=0, abs_tol=1e-12):
             raise ValueError(f"{node}: sample_time {values['sample_time']} differs from plant_sim's {T}")
-    for joint, link in zip(exp.joints, arm.links):
+    for joint, link in zip(exp.joints, arm.joints):
         for node, values in ((reference_node(joint), exp.references[joint]),
                              (controller_node(joint), exp.controllers.get(joint))):
             if values is not None and values["joint"] != joint:
@@ -151,3 +159,90 @@ def _check_consistency(exp: Experiment, arm: Any) -> None:
         if values is not None and values["tau_max"] > link.effort_limit + 1e-12:
             raise ValueError(f"{controller_node(joint)}: tau_max {values['tau_max']} exceeds the "
                              f"actuator limit {link.effort_limit} of {joint}")
+
+
+def _joint_of(node: str) -> str | None:
+    """The joint a per-joint node is for (<joint>_reference, <joint>_controller), else None."""
+    for suffix in ("_reference", "_controller"):
+        if node.endswith(suffix) and node != CT_NODE:
+            return node[: -len(suffix)]
+    return None
+
+
+def _fit_to_robot(params: cfg.Params, robot_name: str, experiment_layer: cfg.Params,
+                  override_layer: cfg.Params) -> list[str]:
+    """An experiment written for other joints (the paper's, for the ITL arm) run on this robot:
+    its per-joint sections for joints the robot lacks and its initial state go (a per-joint
+    section given by --set stays, and is then an error); compose generates the rest."""
+    robot = factory.robot(cfg.for_node(params, PLANT_NODE))
+    joints = set(robot.joint_names)
+    written_for = {_joint_of(n) for n in experiment_layer if n.endswith("_reference")}
+    if not written_for or written_for == joints:
+        return []
+    dropped = sorted(n for n in params if _joint_of(n) is not None and _joint_of(n) not in joints
+                     and n not in override_layer)
+    for node in dropped:
+        del params[node]
+    plant = params.setdefault(PLANT_NODE, {})
+    for key in ("initial_positions", "initial_velocities"):
+        if key in experiment_layer.get(PLANT_NODE, {}) and key not in override_layer.get(PLANT_NODE, {}):
+            plant.pop(key, None)
+    params.setdefault(RUNNER_NODE, {}).setdefault("robot", robot_name)
+    if params[RUNNER_NODE]["robot"] != robot_name and "robot" not in override_layer.get(RUNNER_NODE, {}):
+        params[RUNNER_NODE]["robot"] = robot_name
+    return [f"the experiment is written for joints {', '.join(sorted(written_for))}: {robot_name} "
+            f"({', '.join(robot.joint_names)}) starts from its home posture"
+            + (f", without {', '.join(dropped)}" if dropped else "")]
+
+
+def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controller_file: Path,
+              centralized: bool, node_values: Any) -> list[str]:
+    """Per-joint sections the files do not give, derived for this robot (docs/robots.md):
+    paper-like references scaled to each joint, then gains from the model along them
+    (params/tuning.py: what `nbc tune` writes, without its check in simulation), and the
+    computed-torque section sized to the joints. Written into `params`, so parameters.yaml
+    and every node of `nbc run` see the same values."""
+    from neural_block_control.params import robot_experiment, tuning
+
+    notes: list[str] = []
+    T, duration = float(plant["sample_time"]), float(plant["duration"]) or 20.0
+    joints = list(robot.joint_names)
+    missing = [j for j in joints if reference_node(j) not in params]
+    if missing:
+        generated = robot_experiment.paper_like(robot, T, duration, coulomb_velocity=float(plant["coulomb_velocity"]))
+        for joint in missing:
+            params[reference_node(joint)] = dict(generated[joint])
+        notes.append(f"paper-like references generated for {', '.join(missing)} (scaled to each "
+                     "joint's range, speed and torque limits)")
+    if centralized:
+        ct = params.setdefault(CT_NODE, {})
+        if list(ct.get("joints", [])) != joints:
+            n = len(joints)
+            first = lambda key, default: (list(ct.get(key) or [default]) + [default])[0]  # noqa: E731
+            ct.update({"joints": joints, "kp": [float(first("kp", 6400.0))] * n,
+                       "kd": [float(first("kd", 160.0))] * n,
+                       "tau_max": [j.effort_limit for j in robot.joints]})
+            notes.append(f"computed_torque_controller sized to {n} joints (kp, kd of its first joint; "
+                         "tau_max the effort limits)")
+        return notes
+    lacking = [j for j in joints if controller_node(j) not in params]
+    if not lacking:
+        return notes
+    kinds = {str(values.get("controller_type", "neural")) for node, values in cfg.read_parameter_file(controller_file).items()
+             if node.endswith("_controller")}
+    kind = "pid" if kinds == {"pid"} else "neural"
+    refs = [factory.reference(node_values(reference_node(j), "reference_generator")) for j in joints]
+    estimates, masses = tuning.from_model(robot, refs, T, duration)
+    if kind == "pid":
+        import numpy as np
+
+        wn = tuning.largest_wn(masses, np.array([e.inertia for e in estimates]), T)
+    for i, (joint, est) in enumerate(zip(joints, estimates)):
+        if joint not in lacking:
+            continue
+        derived = tuning.neural(est)[0] if kind == "neural" else tuning.pid(est, float(wn[i]))
+        params[controller_node(joint)] = cfg.flatten(derived)
+    notes.append(f"{kind} gains derived from the model for {', '.join(lacking)} (the rules of nbc tune; "
+                 f"`nbc tune --plant ... --out DIR` writes and checks them)")
+    return notes
+

@@ -22,6 +22,7 @@ from neural_block_control.params.files import package_share
 from neural_block_control.params.schema import robot_keys, validate
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
+from sim_plant.robot import JOINT_KEYS, Robot, is_urdf_overlay, load_robot
 
 
 def _weights(values: list[float], n: int, name: str) -> tuple[float, ...]:
@@ -79,9 +80,49 @@ def arm(p: Mapping[str, Any], node: str = "plant_sim") -> ArmParams:
         raise ValueError(f"{node}: {error}") from None
 
 
-def plant(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[ArmParams, ArmPlant]:
-    """The simulated arm from validated plant_sim parameters (robot table included)."""
-    params = arm(p, node)
+def robot(p: Mapping[str, Any], node: str = "plant_sim") -> Robot:
+    """The arm of plant_sim parameters: a URDF with its overlay (urdf_path or
+    robot_description, docs/robots.md), else the 2-DOF parameter table through its URDF."""
+    try:
+        if is_urdf_overlay(p):
+            return load_robot(p, base_dir=package_share())
+        return Robot.from_arm(ArmParams.from_parameters(p))
+    except ValueError as error:
+        raise ValueError(f"{node}: {error}") from None
+
+
+def urdf_joint_names(p: Mapping[str, Any]) -> list[str]:
+    """Every joint of the URDF that plant parameters name (locked ones too); [] if none."""
+    if not is_urdf_overlay(p):
+        return []
+    import pinocchio as pin
+
+    from sim_plant.robot import resolve_package_uri
+
+    text = p.get("robot_description") or ""
+    try:
+        if not text:
+            path = resolve_package_uri(str(p["urdf_path"]))
+            path = path if path.is_absolute() else package_share() / path
+            text = path.read_text()
+        return list(pin.buildModelFromXML(text).names)[1:]
+    except (OSError, ValueError, RuntimeError):
+        return []  # robot() reports what is wrong
+
+
+def plant_extra_keys(values: Mapping[str, Any]) -> list[str]:
+    """The per-joint keys plant_sim takes besides its schema: the robot table's for the 2-DOF
+    arm, the overlay's (JOINT_KEYS) for every joint of a URDF."""
+    urdf_joints = urdf_joint_names(values)
+    if urdf_joints:
+        return [f"{j}.{key}" for j in urdf_joints for key in JOINT_KEYS]
+    joints = values.get("joints", ["shoulder", "elbow"])
+    return robot_keys(joints if isinstance(joints, (list, tuple)) else [])
+
+
+def plant(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, ArmPlant]:
+    """The simulated arm from validated plant_sim parameters (robot table or URDF)."""
+    params = robot(p, node)
     try:
         sim = ArmPlant(params, sample_time=p["sample_time"], substeps=p["substeps"],
                        payload_mass=p["payload_mass"], friction_scale=p["friction_scale"],
@@ -93,27 +134,41 @@ def plant(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[ArmParams, Arm
     return params, sim
 
 
-def computed_torque(p: Mapping[str, Any], nominal: ArmParams) -> ComputedTorqueController:
+def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> ComputedTorqueController:
     """The centralized baseline on the nominal model (no payload, nominal friction)."""
     from sim_plant.model import ArmModel
 
-    n = len(nominal.joints)
+    nominal = Robot.from_arm(nominal) if isinstance(nominal, ArmParams) else nominal
+    n = nominal.n
     for key in ("kp", "kd", "tau_max"):
         if len(p[key]) != n:
             raise ValueError(f"computed_torque_controller: parameter {key}: {p[key]} needs {n} entries")
-    model = ArmModel.from_params(nominal)
-    fv = [link.viscous_friction for link in nominal.links] if p["friction_compensation"] else [0.0] * n
-    fc = [link.coulomb_friction for link in nominal.links] if p["friction_compensation"] else [0.0] * n
+    model = ArmModel.from_robot(nominal)
+    fv = nominal.array("viscous_friction").tolist() if p["friction_compensation"] else [0.0] * n
+    fc = nominal.array("coulomb_friction").tolist() if p["friction_compensation"] else [0.0] * n
     return ComputedTorqueController(model, kp=p["kp"], kd=p["kd"], tau_max=p["tau_max"],
                                     viscous=fv, coulomb=fc, coulomb_velocity=p["coulomb_velocity"],
                                     velocity_source=p["velocity_source"], sample_time=p["sample_time"])
 
 
 def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[str, Any]:
-    joints = values.get("joints", ["shoulder", "elbow"])
-    if not isinstance(joints, (list, tuple)):
-        joints = []
-    result = validate("plant_sim", values, node=node, extra_keys=robot_keys(joints))
+    """The schema with the robot's per-joint keys; for a URDF robot also the robot itself:
+    `joints` becomes its controlled joints, and the initial state defaults to its home."""
+    result = validate("plant_sim", values, node=node, extra_keys=plant_extra_keys(values))
+    if is_urdf_overlay(result):
+        loaded = robot(result, node)
+        names = list(loaded.joint_names)
+        if "joints" in values and list(values["joints"]) != names:
+            raise ValueError(f"{node}: parameter joints = {list(values['joints'])}: the URDF's controlled "
+                             f"joints are {names} (leave joints out for a URDF robot)")
+        result["joints"] = names
+        for key, default in (("initial_positions", list(loaded.home_positions)),
+                             ("initial_velocities", [0.0] * loaded.n)):
+            if key not in values:
+                result[key] = default
+            elif len(result[key]) != loaded.n:
+                raise ValueError(f"{node}: parameter {key} = {result[key]}: needs {loaded.n} entries, "
+                                 f"one per joint of {', '.join(names)}")
     if result["fault.drop_state_every"] and result["mode"] != "realtime":
         raise ValueError(f"{node}: parameter fault.drop_state_every = {result['fault.drop_state_every']}: "
                          "states are dropped in realtime only (lockstep would wait for their commands)")

@@ -1,0 +1,34 @@
+"""Before a run: what compose generated for the robot, and whether the references can be
+followed at all (inverse dynamics along them against each joint's torque limit, on the plant's
+own model: payload and friction scale included; docs/robots.md, "Feasibility")."""
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from neural_block_control.params import factory
+from neural_block_control.params import robot_experiment
+from neural_block_control.params.experiment import Experiment
+
+
+def needs(exp: Experiment) -> list[robot_experiment.Need]:
+    """Per joint, the torque and speed the experiment's references need of the plant."""
+    robot = factory.robot(exp.plant)
+    refs = {j: factory.reference(exp.references[j]) for j in exp.joints}
+    return robot_experiment.check(robot, refs, exp.plant)
+
+
+def warnings(exp: Experiment) -> list[str]:
+    """One line per joint whose reference needs more torque than its limit."""
+    return [need.warning() for need in needs(exp) if not need.feasible]
+
+
+def announce(exp: Experiment, stream: Any = None) -> list[str]:
+    """Print the notes of compose and the feasibility warnings (stderr); return the warnings."""
+    stream = stream or sys.stderr
+    for note in exp.notes:
+        print(f"nbc: {note}", file=stream)
+    found = warnings(exp)
+    for line in found:
+        print(f"nbc: warning: {line}", file=stream)
+    return found

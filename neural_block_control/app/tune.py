@@ -1,0 +1,233 @@
+"""`nbc tune --plant X --out DIR`: controller parameter files for an arm, derived from its model
+(or, with --from-bag, from a recorded excitation run), explained in their comments, then
+checked in simulation (docs/robots.md, "Tuning").
+
+    DIR/neural.yaml   the neural block controller of every joint (params/tuning.py)
+    DIR/pid.yaml      the decentralized PID of every joint, 6 dB gain margin of the coupled loop
+    DIR/tune.json     what was derived and what the check measured
+
+Both files are what `nbc simulate/run --controller FILE` take.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import yaml
+
+from neural_block_control.app.output import metrics_table, write_json
+from neural_block_control.params import factory, tuning
+from neural_block_control.params.experiment import Experiment, compose, controller_node
+
+SATURATION_LIMIT = 0.01   # the check: at most 1 % of samples saturated where feasible
+MAX_MARGIN_SCALE = 16.0
+
+
+@dataclass
+class TuneOptions:
+    plant: str | None = None
+    out: Path = Path("results/tune")
+    experiment: str = "paper"
+    duration: float | None = None
+    scenarios: list[str] = field(default_factory=list)
+    overrides: list[str] = field(default_factory=list)
+    from_bag: Path | None = None
+    check: bool = True
+
+
+@dataclass
+class Tuned:
+    """What tuning derived for an arm."""
+
+    robot: str
+    source: str
+    sample_time: float
+    estimates: list[tuning.JointEstimate]
+    masses: list[np.ndarray]
+    wn: np.ndarray
+    margin: float                    # the smallest gain scale that destabilizes the coupled loop
+    neural: dict[str, dict[str, Any]] = field(default_factory=dict)
+    neural_comments: dict[str, list[str]] = field(default_factory=dict)
+    pid: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        T = self.sample_time
+        return {"robot": self.robot, "source": self.source, "sample_time_s": T,
+                "gain_margin_db": 20.0 * math.log10(self.margin),
+                "joints": {e.joint: {"input_gain_over_T": [x / T for x in e.input_gain], "inertia": e.inertia,
+                                     "viscous_friction": e.viscous_friction, "coulomb_friction": e.coulomb_friction,
+                                     "w2_prime": self.neural[e.joint]["w2_prime"],
+                                     "ekf2_q": self.neural[e.joint]["ekf2"]["q"],
+                                     "pid_wn": float(w), **{f"pid_{k}": v for k, v in self.pid[e.joint]["pid"].items()}}
+                           for e, w in zip(self.estimates, self.wn)}}
+
+
+def gain_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray, T: float) -> float:
+    """The gain scale at which the coupled sampled PID loop first goes unstable (bisection
+    above 1; MAX_MARGIN_SCALE if it does not up to there)."""
+    if tuning.pid_loop(masses, inertia, wn, T, MAX_MARGIN_SCALE) < 1.0:
+        return MAX_MARGIN_SCALE
+    low, high = 1.0, MAX_MARGIN_SCALE
+    while high / low > 1.002:
+        mid = math.sqrt(low * high)
+        low, high = (mid, high) if tuning.pid_loop(masses, inertia, wn, T, mid) < 1.0 else (low, mid)
+    return high
+
+
+def derive(robot_name: str, estimates: list[tuning.JointEstimate], masses: list[np.ndarray],
+           source: str) -> Tuned:
+    """Both controllers' gains from per-joint estimates and the mass matrices (for the margin)."""
+    T = estimates[0].sample_time
+    inertia = np.array([e.inertia for e in estimates])
+    wn = tuning.largest_wn(masses, inertia, T)
+    tuned = Tuned(robot=robot_name, source=source, sample_time=T, estimates=estimates, masses=masses,
+                  wn=wn, margin=gain_margin(masses, inertia, wn, T))
+    if tuned.margin < tuning.GAIN_MARGIN:
+        raise ValueError(f"the PID's coupled loop keeps only {20 * math.log10(tuned.margin):.1f} dB of gain margin")
+    for est, w in zip(estimates, wn):
+        tuned.neural[est.joint], tuned.neural_comments[est.joint] = tuning.neural(est)
+        tuned.pid[est.joint] = tuning.pid(est, float(w))
+    return tuned
+
+
+def from_model(exp: Experiment) -> Tuned:
+    robot = factory.robot(exp.plant)
+    refs = [factory.reference(exp.references[j]) for j in exp.joints]
+    estimates, masses = tuning.from_model(robot, refs, exp.sample_time, float(exp.plant["duration"]) or 20.0)
+    return derive(robot.name, estimates, masses, "model")
+
+
+def _section(node: str, params: dict[str, Any], comments: Sequence[str]) -> str:
+    body = yaml.safe_dump(params, default_flow_style=None, sort_keys=False, width=1000)
+    lines = [f"{node}:", "  ros__parameters:", *(f"    # {c}" for c in comments)]
+    lines += [f"    {line}" for line in body.rstrip("\n").split("\n")]
+    return "\n".join(lines) + "\n"
+
+
+def write_files(tuned: Tuned, out: Path) -> tuple[Path, Path]:
+    """DIR/neural.yaml and DIR/pid.yaml, every choice explained in comments."""
+    out.mkdir(parents=True, exist_ok=True)
+    T = tuned.sample_time
+    header = [f"# Written by `nbc tune` for {tuned.robot} from the {tuned.source}; T = {T} s.",
+              "# docs/robots.md, \"Tuning\", gives the rules; each joint's lines say what they gave."]
+    neural = "\n".join([
+        *header,
+        "# Neural block controller, eq. (18) with the EKF (4)-(6) and block control (19)-(25), one node",
+        "# per joint. tanh(beta x) with beta = 0.001: near-linear, so the RHONN is a linear-in-state",
+        "# model whose time-varying weights carry gravity, friction and the coupling.",
+        "",
+    ]) + "\n" + "".join(_section(controller_node(j), tuned.neural[j], tuned.neural_comments[j])
+                        for j in tuned.neural)
+    margin_db = 20.0 * math.log10(tuned.margin)
+    pid_sections = []
+    for est, w in zip(tuned.estimates, tuned.wn):
+        comments = [f"J = M_ii = {est.inertia:.5g} kg m^2 (median over the workspace, {tuned.source}); "
+                    f"wn = {w:.4g} rad/s: (s + wn)^3, kp = 3 J wn^2, ki = J wn^3, kd = 3 J wn",
+                    f"derivative filter T/5, back-calculation anti-windup sqrt(3)/wn; tau_max = the effort limit"]
+        pid_sections.append(_section(controller_node(est.joint), tuned.pid[est.joint], comments))
+    pid = "\n".join([
+        *header,
+        "# Decentralized PID, pole placement (s + wn)^3 on each joint's inertia. Each wn is the largest",
+        "# that keeps every gain doubled stable (6 dB gain margin) in the COUPLED sampled loop (the arm's",
+        "# M(q) at the workspace's postures, zero-order hold, the PIDs' filtered derivative): first each",
+        "# joint alone, then the common share the coupling allows, then each joint raised in turn.",
+        f"# Checked: the coupled loop goes unstable at {tuned.margin:.3g}x the gains ({margin_db:.1f} dB).",
+        "",
+    ]) + "\n" + "".join(pid_sections)
+    neural_path, pid_path = out / "neural.yaml", out / "pid.yaml"
+    neural_path.write_text(neural)
+    pid_path.write_text(pid)
+    return neural_path, pid_path
+
+
+def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str], Any] | None = None
+          ) -> dict[str, Any]:
+    """Run the experiment in process with each written file; the figures and the verdicts."""
+    from neural_block_control.app.feasibility import needs
+    from neural_block_control.app.simulate import run_in_process
+
+    overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else [])]
+    results: dict[str, Any] = {}
+    feasible: dict[str, bool] = {}
+    for path in files:
+        exp = compose(options.experiment, str(path), plant=options.plant, scenarios=options.scenarios,
+                      overrides=overrides)
+        if not feasible:
+            feasible = {n.joint: n.feasible for n in needs(exp)}
+        _, metrics = run_in_process(exp, progress(path.stem) if progress else None)
+        print(f"{path.stem}:")
+        print(metrics_table(metrics))
+        results[path.stem] = metrics
+    verdicts: dict[str, Any] = {}
+    for joint in results[files[0].stem]["joints"]:
+        row = {name: {"rms_tracking_error_rad": m["joints"][joint]["rms_tracking_error_rad"],
+                      "saturated_fraction": m["joints"][joint]["saturated_fraction"]}
+               for name, m in results.items()}
+        row["feasible"] = feasible.get(joint, True)
+        row["no_chattering"] = all(v["saturated_fraction"] <= SATURATION_LIMIT
+                                   for k, v in row.items() if isinstance(v, dict)) or not row["feasible"]
+        if "neural" in row and "pid" in row:
+            row["neural_over_pid"] = (row["neural"]["rms_tracking_error_rad"]
+                                      / max(row["pid"]["rms_tracking_error_rad"], 1e-300))
+        verdicts[joint] = row
+    return {"metrics": results, "joints": verdicts}
+
+
+def tune(options: TuneOptions, progress: Callable[[str], Any] | None = None) -> dict[str, Any]:
+    """Derive, write, check; returns tune.json's document."""
+    start = time.perf_counter()
+    if options.from_bag is not None:
+        from neural_block_control.app.tune_bag import from_bag
+
+        tuned = from_bag(options.from_bag, robot_name=options.plant or "the recorded arm")
+    else:
+        if options.plant is None:
+            raise ValueError("nbc tune: give --plant (a robot of config/robots or a .yaml path) or --from-bag BAG")
+        overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else [])]
+        exp = compose(options.experiment, "neural", plant=options.plant, scenarios=options.scenarios,
+                      overrides=overrides)
+        tuned = from_model(exp)
+    files = write_files(tuned, options.out)
+    document: dict[str, Any] = {"derived": tuned.summary(), "files": [str(f) for f in files],
+                                "derive_wall_time_s": time.perf_counter() - start}
+    print(summary_table(tuned))
+    print(f"wrote {files[0]} and {files[1]} ({document['derive_wall_time_s']:.1f} s)")
+    if options.check and options.plant is not None:
+        document["check"] = check(options, files, progress)
+        print(verdict_table(document["check"]))
+    document["wall_time_s"] = time.perf_counter() - start
+    write_json(options.out / "tune.json", document)
+    return document
+
+
+def summary_table(tuned: Tuned) -> str:
+    T = tuned.sample_time
+    width = max(10, *(len(e.joint) for e in tuned.estimates))
+    rows = [f"{'joint':<{width}} {'b/T min':>9} {'b/T max':>9} {'w2`/T':>9} {'ekf2.q':>9} "
+            f"{'J':>9} {'PID wn':>7} {'kp':>10}"]
+    for e, w in zip(tuned.estimates, tuned.wn):
+        rows.append(f"{e.joint:<{width}} {e.input_gain[0] / T:>9.4g} {e.input_gain[2] / T:>9.4g} "
+                    f"{tuned.neural[e.joint]['w2_prime'] / T:>9.4g} {tuned.neural[e.joint]['ekf2']['q']:>9.4g} "
+                    f"{e.inertia:>9.4g} {w:>7.1f} {tuned.pid[e.joint]['pid']['kp']:>10.4g}")
+    rows.append(f"from the {tuned.source}; PID coupled-loop gain margin {20 * math.log10(tuned.margin):.1f} dB "
+                f"(unstable at {tuned.margin:.3g}x)")
+    return "\n".join(rows)
+
+
+def verdict_table(result: dict[str, Any]) -> str:
+    joints = result["joints"]
+    width = max(10, *(len(j) for j in joints))
+    rows = [f"{'joint':<{width}} {'neural RMS':>11} {'PID RMS':>11} {'ratio':>6} {'sat n/p (%)':>12}  verdict"]
+    for joint, row in joints.items():
+        n, p = row.get("neural", {}), row.get("pid", {})
+        verdict = "ok" if row["no_chattering"] else "CHATTERS (saturated > 1 %)"
+        if not row["feasible"]:
+            verdict += " (reference infeasible)"
+        rows.append(f"{joint:<{width}} {1e3 * n.get('rms_tracking_error_rad', math.nan):>9.4f}mr "
+                    f"{1e3 * p.get('rms_tracking_error_rad', math.nan):>9.4f}mr {row.get('neural_over_pid', math.nan):>6.3f} "
+                    f"{100 * n.get('saturated_fraction', 0):>5.2f}/{100 * p.get('saturated_fraction', 0):<5.2f}  {verdict}")
+    return "\n".join(rows)

@@ -1,0 +1,157 @@
+"""A paper-like experiment for any arm: one reference per joint from the paper's family, scaled
+to the joint's range and limits, and the check that a reference is feasible at all
+(docs/robots.md, "References" and "Feasibility").
+
+The family, section V.C, moved to start from the joint's home posture h:
+
+    x_d(t) = h + (1 - e^{d t^3}) (b + c sin(omega t))
+
+For each joint, on the side of h with more room: amplitude A = 0.8 of that room (at most
+1 rad), b = 0.6 A, c = 0.4 A, so x_d stays between h and h +- A; omega cycles through 5, 1, 3,
+2, 4, 1.5, 2.5 rad/s over the joints (the paper's 5 and 1 first) so the joints do not move in
+step. Then, on the nominal model (Pinocchio RNEA plus the friction), the trajectory is
+slowed and shrunk until every joint needs at most TORQUE_SHARE of its effort limit and moves at
+most at VELOCITY_SHARE of its velocity limit: what is left is the controller's margin.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from neural_block_control.core.references import PaperReference, Reference
+from sim_plant.model import ArmModel
+from sim_plant.robot import Robot
+
+OMEGAS = (5.0, 1.0, 3.0, 2.0, 4.0, 1.5, 2.5)   # rad/s, cycled over the joints
+ENVELOPE_D = -2.0                                # 1/s^3, the paper's shoulder
+ROOM_SHARE = 0.8          # of the room between home and the nearer limit on the chosen side
+MAX_AMPLITUDE = 1.0       # rad (m for a prismatic joint: 0.05)
+UNLIMITED_ROOM = math.pi  # rad: the room of a joint without position limits
+TORQUE_SHARE = 0.6        # of the effort limit the reference may need (inverse dynamics)
+VELOCITY_SHARE = 0.5      # of the velocity limit
+CHECK_STEP = 4            # samples between the points the design checks
+
+
+@dataclass
+class Need:
+    """What a reference needs of one joint along a run (inverse dynamics, friction included)."""
+
+    joint: str
+    peak_torque: float        # N m
+    peak_time: float          # s
+    effort_limit: float       # N m
+    over_fraction: float      # of the samples with |tau| > the limit
+    first_over_time: float    # s, NaN if never over
+    peak_velocity: float      # rad/s
+    velocity_limit: float
+
+    @property
+    def feasible(self) -> bool:
+        return self.peak_torque <= self.effort_limit
+
+    def warning(self) -> str:
+        return (f"joint {self.joint}: the reference needs {self.peak_torque:.3g} N m at t = "
+                f"{self.peak_time:.3f} s against its {self.effort_limit:.3g} N m limit (over it for "
+                f"{100 * self.over_fraction:.2g} % of the run, first at t = {self.first_over_time:.3f} s): "
+                "no controller can track it there")
+
+
+def _room(robot: Robot, i: int) -> tuple[float, float]:
+    j, h = robot.joints[i], robot.home_positions[i]
+    up = j.position_upper - h if math.isfinite(j.position_upper) else UNLIMITED_ROOM
+    down = h - j.position_lower if math.isfinite(j.position_lower) else UNLIMITED_ROOM
+    return up, down
+
+
+def trajectory(refs: Sequence[Reference], times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Positions, velocities, accelerations of every reference at `times`: arrays (t, n)."""
+    values = np.array([[r.evaluate(float(t)) for r in refs] for t in times])  # (t, n, 3)
+    return values[:, :, 0], values[:, :, 1], values[:, :, 2]
+
+
+def inverse_dynamics(model: ArmModel, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+                     viscous: np.ndarray, coulomb: np.ndarray, coulomb_velocity: float) -> np.ndarray:
+    """tau(t) = RNEA(q, dq, ddq) + fv dq + fc tanh(dq / eps) at each row: what the actuators
+    must give to follow the trajectory exactly (the plant's friction model)."""
+    tau = np.array([model.rnea(a, b, c) for a, b, c in zip(q, dq, ddq)])
+    return tau + viscous * dq + coulomb * np.tanh(dq / coulomb_velocity)
+
+
+def needs(robot: Robot, refs: Sequence[Reference], sample_time: float, duration: float, *,
+          payload_mass: float = 0.0, friction_scale: float = 1.0, coulomb_velocity: float = 0.01,
+          every: int = 1) -> list[Need]:
+    """Per joint, the torque and speed the references need on the plant's own model (payload
+    and friction scale included), every `every`-th sample of the run."""
+    steps = max(1, int(round(duration / sample_time)))
+    times = np.arange(0, steps, every) * sample_time
+    q, dq, ddq = trajectory(refs, times)
+    model = ArmModel.from_robot(robot, payload_mass)
+    tau = np.abs(inverse_dynamics(model, q, dq, ddq, friction_scale * robot.array("viscous_friction"),
+                                  friction_scale * robot.array("coulomb_friction"), coulomb_velocity))
+    out = []
+    for i, joint in enumerate(robot.joints):
+        over = tau[:, i] > joint.effort_limit
+        k = int(np.argmax(tau[:, i]))
+        out.append(Need(joint=joint.name, peak_torque=float(tau[k, i]), peak_time=float(times[k]),
+                        effort_limit=joint.effort_limit, over_fraction=float(np.mean(over)),
+                        first_over_time=float(times[np.argmax(over)]) if over.any() else math.nan,
+                        peak_velocity=float(np.max(np.abs(dq[:, i]))), velocity_limit=joint.velocity_limit))
+    return out
+
+
+def _references(home: Sequence[float], b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                omega: np.ndarray) -> list[PaperReference]:
+    return [PaperReference(float(bi), float(ci), float(di), float(wi), float(h))
+            for h, bi, ci, di, wi in zip(home, b, c, d, omega)]
+
+
+def paper_like(robot: Robot, sample_time: float, duration: float, *,
+               coulomb_velocity: float = 0.01) -> dict[str, dict[str, Any]]:
+    """Reference-generator parameters (type paper with offset) for every joint of `robot`,
+    scaled to its range, velocity and torque limits (module docstring)."""
+    n = robot.n
+    sign, amplitude = np.ones(n), np.zeros(n)
+    for i, joint in enumerate(robot.joints):
+        up, down = _room(robot, i)
+        sign[i] = 1.0 if up >= down else -1.0
+        cap = 0.05 if joint.prismatic else MAX_AMPLITUDE
+        amplitude[i] = min(ROOM_SHARE * max(up, down), cap)
+    omega = np.array([OMEGAS[i % len(OMEGAS)] for i in range(n)])
+    d = np.full(n, ENVELOPE_D)
+    horizon = min(duration, 20.0)
+    vmax = robot.array("velocity_limit")
+    tmax = robot.array("effort_limit")
+    model = ArmModel.from_robot(robot)
+    fv, fc = robot.array("viscous_friction"), robot.array("coulomb_friction")
+    times = np.arange(0.0, horizon, CHECK_STEP * sample_time)
+    for _ in range(30):
+        refs = _references(robot.home_positions, sign * 0.6 * amplitude, 0.4 * amplitude, d, omega)
+        q, dq, ddq = trajectory(refs, times)
+        speed = np.max(np.abs(dq), axis=0) / (VELOCITY_SHARE * vmax)
+        torque = np.max(np.abs(inverse_dynamics(model, q, dq, ddq, fv, fc, coulomb_velocity)), axis=0)
+        load = torque / (TORQUE_SHARE * tmax)
+        if np.all(speed <= 1.0) and np.all(load <= 1.0):
+            break
+        # too fast: slow the joint down (frequency, and the envelope by the same time scale);
+        # too strong: slow down every joint (the coupling) and shrink the joint that is over
+        slow = np.where(speed > 1.0, 1.0 / np.maximum(speed, 1.0), 1.0)
+        if np.any(load > 1.0):
+            slow = np.minimum(slow, 0.85)
+            amplitude = np.where(load > 1.0, 0.85 * amplitude, amplitude)
+        omega = omega * slow
+        d = d * slow ** 3
+    return {joint.name: {"joint": joint.name, "type": "paper", "b": float(sign[i] * 0.6 * amplitude[i]),
+                         "c": float(0.4 * amplitude[i]), "d": float(d[i]), "omega": float(omega[i]),
+                         "offset": float(robot.home_positions[i])}
+            for i, joint in enumerate(robot.joints)}
+
+
+def check(robot: Robot, refs: Mapping[str, Reference], plant: Mapping[str, Any]) -> list[Need]:
+    """needs() for an experiment's plant parameters and its references, every sample."""
+    return needs(robot, [refs[j] for j in robot.joint_names], float(plant["sample_time"]),
+                 float(plant["duration"]) or 20.0, payload_mass=float(plant["payload_mass"]),
+                 friction_scale=float(plant["friction_scale"]),
+                 coulomb_velocity=float(plant["coulomb_velocity"]))

@@ -1,0 +1,198 @@
+"""Gains for an arm from what is known of each joint (docs/robots.md, "Tuning"): the neural block
+controller's fixed weights, EKF settings and k1, and the PID by pole placement with a 6 dB gain
+margin of the coupled sampled loop. The rules are those the shipped ITL gains follow
+(config/controllers/neural.yaml and pid.yaml, docs/tuning.md), written so that they need only
+per-joint quantities: the input gain b_i = T (M^-1)_ii over the workspace, the inertia M_ii,
+the friction and the torque limit. Those come from the model along the references
+(`from_model`) or from a recorded run (app/tune_bag.py).
+
+This module derives; app/tune.py writes the files and checks them in simulation.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from neural_block_control.core.references import Reference
+from sim_plant.model import ArmModel
+from sim_plant.robot import Robot
+
+BETA = 0.001            # tanh(beta x): near-linear over any joint's range (docs/tuning.md)
+LOOP_GAIN = 0.5         # true input gain / w2' at the workspace's largest gain
+K1 = 0.6                # block-1 pole, eq. (20): the shipped shoulder's
+P0_BETA2 = 0.9          # p0 beta^2 of block 1 (the shipped 9e5 at beta = 0.001)
+P0_BETA2_BLOCK2 = 9e-4  # p0 beta^2 of block 2: small, the initial weights are the kinematic model
+Q1_BETA2 = 1.0e-8       # q beta^2 of block 1 (the shipped shoulder's 0.01)
+R1 = 1.0e-6             # block-1 innovation covariance (rad^2)
+R2 = 1.0e-2             # block-2 innovation covariance ((rad/s)^2)
+Q2_GAIN_PRODUCT = 1.5e-3 * 0.452 / 3.0  # q2 beta^2 times b/T: a third of the shipped ITL product
+GAIN_MARGIN = 2.0       # every PID gain doubled: 6 dB
+FILTER_SHARE = 0.2      # derivative filter T/5
+POSTURES = 60           # workspace samples for the gains and the margin
+WN_RANGE = (1.0, 2000.0)
+
+
+@dataclass
+class JointEstimate:
+    """What tuning needs of one joint. input_gain: T (M^-1)_ii (rad/s per N m over one
+    sample) at the workspace samples (min, median, max); inertia: M_ii (kg m^2), median."""
+
+    joint: str
+    sample_time: float
+    input_gain: tuple[float, float, float]
+    inertia: float
+    effort_limit: float
+    viscous_friction: float = 0.0
+    coulomb_friction: float = 0.0
+    source: str = "model"
+    notes: list[str] = field(default_factory=list)
+
+
+def workspace(refs: Sequence[Reference], duration: float, points: int = POSTURES) -> np.ndarray:
+    """Postures along the references: `points` times spread over the run, (points, n)."""
+    times = np.linspace(0.0, duration, points)
+    return np.array([[r.position(float(t)) for r in refs] for t in times])
+
+
+def from_model(robot: Robot, refs: Sequence[Reference], sample_time: float, duration: float
+               ) -> tuple[list[JointEstimate], list[np.ndarray]]:
+    """Per joint, the input gain and inertia over the references' workspace on the nominal
+    model (no payload); also M at each posture, for the coupled PID margin."""
+    model = ArmModel.from_robot(robot)
+    masses = [model.mass_matrix(q) for q in workspace(refs, duration)]
+    gains = np.array([np.diag(np.linalg.inv(M)) for M in masses]) * sample_time
+    inertia = np.array([np.diag(M) for M in masses])
+    out = []
+    for i, joint in enumerate(robot.joints):
+        b = gains[:, i]
+        out.append(JointEstimate(joint=joint.name, sample_time=sample_time,
+                                 input_gain=(float(b.min()), float(np.median(b)), float(b.max())),
+                                 inertia=float(np.median(inertia[:, i])), effort_limit=joint.effort_limit,
+                                 viscous_friction=joint.viscous_friction,
+                                 coulomb_friction=joint.coulomb_friction))
+    return out, masses
+
+
+# ------------------------------------------------------------------------------ neural
+def neural(est: JointEstimate) -> tuple[dict[str, Any], list[str]]:
+    """joint_controller parameters of the neural block controller, and the comment lines
+    that say where each comes from. The velocity source is the experiment's (`/**`)."""
+    T = est.sample_time
+    b_min, b_med, b_max = est.input_gain
+    w2 = b_max / LOOP_GAIN
+    q2 = Q2_GAIN_PRODUCT / (b_med / T) / BETA**2
+    params = {
+        "joint": est.joint, "controller_type": "neural", "tau_max": est.effort_limit,
+        "activation": "tanh", "beta": BETA,
+        "block1_terms": ["S(chi1)"], "block2_terms": ["S(chi1)", "S(chi2)"],
+        "w1_prime": T, "w2_prime": w2,
+        "w1_initial": [1.0 / BETA], "w2_initial": [0.0, 1.0 / BETA],
+        "ekf1": {"p0": P0_BETA2 / BETA**2, "q": Q1_BETA2 / BETA**2, "r": R1, "eta": 1.0},
+        "ekf2": {"p0": P0_BETA2_BLOCK2 / BETA**2, "q": q2, "r": R2, "eta": 1.0},
+        "k1": K1, "k2": 0.0,
+    }
+    comments = [
+        f"input gain T (M^-1)_ii over the workspace ({est.source}): {b_min / T:.4g} .. {b_max / T:.4g} T "
+        f"(median {b_med / T:.4g} T)",
+        f"w1_prime = T: block 1 is the kinematics q(k+1) = q + T dq",
+        f"w2_prime = {w2 / T:.4g} T = the largest input gain / {LOOP_GAIN}: the loop gain g = true / w2' "
+        f"stays in {LOOP_GAIN * b_min / b_max:.2f} .. {LOOP_GAIN}, clear of the chattering mode near z = -1",
+        f"beta = {BETA}, tanh: S is near-linear, so only q beta^2 and p0 beta^2 matter (hence the large q, p0)",
+        f"block 1: p0 beta^2 = {P0_BETA2}, q beta^2 = {Q1_BETA2:g}, r = {R1:g} (the shipped ITL values)",
+        f"block 2: p0 beta^2 = {P0_BETA2_BLOCK2:g} (the initial weights are the kinematic model: a large p0 "
+        "made the first samples' updates large, a 10-40 mrad start on an arm whose home is far from 0)",
+        f"block 2: q = {q2:.4g}, so that q beta^2 x (b / T) = {Q2_GAIN_PRODUCT:.3g}: a third of the product "
+        "the shipped ITL gains have (1500 at 0.452 T, 50 at 10.6 T); the learning rate times the loop "
+        "gain is what chatters, so a joint with a larger input gain learns more slowly; r = "
+        f"{R2:g}",
+        f"k1 = {K1}, k2 = 0 (the paper's dead-beat sliding manifold (25)); tau_max = the effort limit",
+        "initial weights 1/beta: the identifier starts as the kinematic model",
+    ]
+    return params, comments
+
+
+# ------------------------------------------------------------------------------ PID
+def pid(est: JointEstimate, wn: float) -> dict[str, Any]:
+    """Pole placement (s + wn)^3 on J: kp = 3 J wn^2, ki = J wn^3, kd = 3 J wn; derivative
+    filter T/5; back-calculation anti-windup sqrt(Ti Td) = sqrt(3) / wn."""
+    J = est.inertia
+    return {"joint": est.joint, "controller_type": "pid", "tau_max": est.effort_limit,
+            "pid": {"kp": 3.0 * J * wn**2, "ki": J * wn**3, "kd": 3.0 * J * wn,
+                    "derivative_filter": FILTER_SHARE * est.sample_time,
+                    "antiwindup_time": math.sqrt(3.0) / wn}}
+
+
+def pid_loop(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float, T: float,
+             scale: float) -> float:
+    """The largest |eigenvalue| over the postures of the sampled closed loop: the arm M q'' =
+    u (zero-order hold, frozen M, friction left out: it only damps) under the PIDs of
+    core.controllers (derivative filtered on the position difference), joint i placed at
+    wn_i, with every gain times `scale`. State per joint: q, dq, q(k-1), the filtered
+    derivative, the integral."""
+    n = inertia.size
+    wn = np.broadcast_to(np.asarray(wn, dtype=float), (n,))
+    kp, ki, kd = 3.0 * inertia * wn**2, inertia * wn**3, 3.0 * inertia * wn
+    alpha = T / (FILTER_SHARE * T + T)
+    I, Z = np.eye(n), np.zeros((n, n))
+    # d+ = (1 - alpha) d + alpha (-q + q_prev) / T;  u = scale (-kp q + ki i + kd d+)
+    D = np.hstack([-alpha / T * I, Z, alpha / T * I, (1.0 - alpha) * I, Z])
+    U = scale * (np.hstack([-np.diag(kp), Z, Z, Z, np.diag(ki)]) + np.diag(kd) @ D)
+    top = [np.hstack([I, T * I, Z, Z, Z]), np.hstack([Z, I, Z, Z, Z])]
+    rest = np.vstack([np.hstack([I, Z, Z, Z, Z]), D, np.hstack([-T * I, Z, Z, Z, I])])
+    worst = 0.0
+    for M in masses:
+        Minv_U = np.linalg.solve(M, U)
+        A = np.vstack([top[0] + 0.5 * T * T * Minv_U, top[1] + T * Minv_U, rest])
+        worst = max(worst, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    return worst
+
+
+def stable_with_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float,
+                       T: float, margin: float = GAIN_MARGIN) -> bool:
+    """Stable for every gain scale in (0, margin] (checked at 0.25, 0.5, 1, 1.5 and margin)."""
+    return all(pid_loop(masses, inertia, wn, T, s) < 1.0 for s in (margin, 1.0, 1.5, 0.5, 0.25))
+
+
+def _bisect(ok: Any, low: float, high: float) -> float:
+    """The largest x in [low, high] with ok(x) (to 0.5 %), ok(low) assumed."""
+    while high / low > 1.005:
+        mid = math.sqrt(low * high)
+        low, high = (mid, high) if ok(mid) else (low, mid)
+    return low
+
+
+def largest_wn(masses: Sequence[np.ndarray], inertia: np.ndarray, T: float,
+               margin: float = GAIN_MARGIN, per_joint: bool = True) -> np.ndarray:
+    """Per joint the largest wn (rad/s) that keeps the gain margin of the coupled sampled
+    loop at every posture: first each joint alone (M_ii over the postures), then the
+    largest common fraction of those that the coupled loop takes, then each joint raised in
+    turn as far as the coupled loop allows. per_joint=False: one wn for all (bisection)."""
+    n = inertia.size
+    low, high = WN_RANGE
+    if not stable_with_margin(masses, inertia, low, T, margin):
+        raise ValueError(f"no PID bandwidth above {low} rad/s keeps a {20 * math.log10(margin):.0f} dB "
+                         f"gain margin at T = {T}")
+    if not per_joint:
+        return np.full(n, _bisect(lambda w: stable_with_margin(masses, inertia, w, T, margin), low, high))
+    alone = np.array([_bisect(lambda w, i=i: stable_with_margin([np.array([[M[i, i]]]) for M in masses],
+                                                               inertia[i:i + 1], w, T, margin), low, high)
+                      for i in range(n)])
+    share = _bisect(lambda s: stable_with_margin(masses, inertia, s * alone, T, margin), low / high, 1.0)
+    wn = share * alone
+    for i in range(n):
+        def raised(w: float, i: int = i) -> bool:
+            trial = wn.copy()
+            trial[i] = w
+            return stable_with_margin(masses, inertia, trial, T, margin)
+        wn[i] = _bisect(raised, wn[i], alone[i])
+    return wn
+
+
+def decoupled_masses(estimates: Sequence[JointEstimate]) -> list[np.ndarray]:
+    """Without a model (a bag), each joint alone: M = diag(1 / b) at the largest and the
+    median input gain (the coupling is then unknown: see app/tune_bag.py)."""
+    T = estimates[0].sample_time
+    return [np.diag([T / e.input_gain[k] for e in estimates]) for k in (1, 2)]
