@@ -9,8 +9,10 @@ The family, section V.C, moved to start from the joint's home posture h:
 For each joint, on the side of h with more room: amplitude A = 0.8 of that room (at most
 1 rad), b = 0.6 A, c = 0.4 A, so x_d stays between h and h +- A; omega cycles through 5, 1, 3,
 2, 4, 1.5, 2.5 rad/s over the joints (the paper's 5 and 1 first) so the joints do not move in
-step. Then, on the nominal model (Pinocchio RNEA plus the friction), the trajectory is
-slowed and shrunk until every joint needs at most TORQUE_SHARE of its effort limit and moves at
+step. Each joint's side is the one where the input gains T (M^-1)_ii vary least over the
+motion (away from postures where axes line up), and the amplitudes shrink until no joint's
+gain varies more than MAX_GAIN_SPREAD times. Then, on the nominal model (Pinocchio RNEA plus
+the friction), the trajectory is slowed and shrunk until every joint needs at most TORQUE_SHARE of its effort limit and moves at
 most at VELOCITY_SHARE of its velocity limit: what is left is the controller's margin.
 """
 from __future__ import annotations
@@ -33,6 +35,7 @@ UNLIMITED_ROOM = math.pi  # rad: the room of a joint without position limits
 TORQUE_SHARE = 0.6        # of the effort limit the reference may need (inverse dynamics)
 VELOCITY_SHARE = 0.5      # of the velocity limit
 CHECK_STEP = 4            # samples between the points the design checks
+MAX_GAIN_SPREAD = 2.5     # max / min of a joint's input gain T (M^-1)_ii over the motion
 
 
 @dataclass
@@ -125,6 +128,7 @@ def paper_like(robot: Robot, sample_time: float, duration: float, *,
     vmax = robot.array("velocity_limit")
     tmax = robot.array("effort_limit")
     model = ArmModel.from_robot(robot)
+    sign, amplitude = _away_from_singular(model, robot, sign, amplitude)
     fv, fc = robot.array("viscous_friction"), robot.array("coulomb_friction")
     times = np.arange(0.0, horizon, CHECK_STEP * sample_time)
     for _ in range(30):
@@ -147,6 +151,45 @@ def paper_like(robot: Robot, sample_time: float, duration: float, *,
                          "c": float(0.4 * amplitude[i]), "d": float(d[i]), "omega": float(omega[i]),
                          "offset": float(robot.home_positions[i])}
             for i, joint in enumerate(robot.joints)}
+
+
+def gain_spread(model: ArmModel, home: Sequence[float], sign: np.ndarray, amplitude: np.ndarray,
+                points: int = 9) -> float:
+    """max over joints of max / min of (M^-1)_ii over the box the references sweep (every
+    joint from home to home + sign A, on a grid along the diagonal and the corners' mix):
+    how much a joint's input gain changes across the motion. Near a posture where two axes
+    line up (the Panda's joints 1 and 3 at q2 = 0) it grows without bound."""
+    h = np.asarray(home, dtype=float)
+    rng = np.random.default_rng(0)
+    fractions = np.vstack([np.linspace(0.0, 1.0, points)[:, None] * np.ones(h.size),
+                           rng.uniform(0.0, 1.0, (3 * points, h.size))])
+    gains = np.array([np.diag(np.linalg.inv(model.mass_matrix(h + f * sign * amplitude))) for f in fractions])
+    return float(np.max(gains.max(axis=0) / gains.min(axis=0)))
+
+
+def _away_from_singular(model: ArmModel, robot: Robot, sign: np.ndarray, amplitude: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Each joint's side chosen (greedily, base to tip) so the input gains vary least, then
+    every amplitude shrunk until no joint's gain varies more than MAX_GAIN_SPREAD times: a
+    controller tuned for one input gain must hold over the whole motion."""
+    home = robot.home_positions
+    for i, joint in enumerate(robot.joints):
+        up, down = _room(robot, i)
+        options = []
+        for side, room in ((1.0, up), (-1.0, down)):
+            if room <= 0.0:
+                continue
+            trial_sign, trial_amp = sign.copy(), amplitude.copy()
+            trial_sign[i] = side
+            trial_amp[i] = min(ROOM_SHARE * room, 0.05 if joint.prismatic else MAX_AMPLITUDE)
+            options.append((gain_spread(model, home, trial_sign, trial_amp), -trial_amp[i], side, trial_amp[i]))
+        if options:
+            _, _, sign[i], amplitude[i] = min(options)
+    for _ in range(20):
+        if gain_spread(model, home, sign, amplitude) <= MAX_GAIN_SPREAD:
+            break
+        amplitude = 0.8 * amplitude
+    return sign, amplitude
 
 
 def check(robot: Robot, refs: Mapping[str, Reference], plant: Mapping[str, Any]) -> list[Need]:

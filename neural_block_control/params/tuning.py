@@ -152,8 +152,10 @@ def pid_loop(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray |
 
 def stable_with_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float,
                        T: float, margin: float = GAIN_MARGIN) -> bool:
-    """Stable for every gain scale in (0, margin] (checked at 0.25, 0.5, 1, 1.5 and margin)."""
-    return all(pid_loop(masses, inertia, wn, T, s) < 1.0 for s in (margin, 1.0, 1.5, 0.5, 0.25))
+    """Stable for every gain scale in [1 / margin, margin] (checked at 0.5, 1, 1.5 and margin):
+    a (s + wn)^3 PID is only conditionally stable, a plant 9x heavier than J destabilizes it,
+    so a gain margin downwards is checked too."""
+    return all(pid_loop(masses, inertia, wn, T, s) < 1.0 for s in (margin, 1.0, 1.5, 1.0 / margin))
 
 
 def _bisect(ok: Any, low: float, high: float) -> float:
