@@ -117,6 +117,25 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_launch(args: argparse.Namespace) -> int:
+    """A launch file for the robot's joints and the composed parameters it needs."""
+    from neural_block_control.app.launch_file import generate
+
+    exp = compose(args.experiment, args.controller, plant=args.plant, scenarios=args.scenarios,
+                  overrides=_overrides(args))
+    robot = str(exp.runner["robot"])
+    args.out.mkdir(parents=True, exist_ok=True)
+    parameters = args.out / f"{robot}.parameters.yaml"
+    parameters.write_text(cfg.dump(exp.params))
+    launch = args.out / f"{robot}.launch.yaml"
+    launch.write_text(generate(exp.joints, robot=robot, experiment=exp.name,
+                               parameters=f"$(dirname)/{parameters.name}",
+                               note=f"; {parameters.name}: the composed experiment for controller "
+                                    f"{exp.controller} (its references and gains), every node's last layer"))
+    print(f"wrote {launch} and {parameters}: ros2 launch {launch} (nbc run --launch-file {launch} ...)")
+    return 0
+
+
 def cmd_urdf(args: argparse.Namespace) -> int:
     """The URDF of an arm given by a parameter table (config/robots), e.g. urdf/itl_2dof.urdf."""
     from sim_plant.params import ArmParams
@@ -155,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--timeout", type=float, default=None,
                      help="wall-clock limit in s (default 60 + 10 x the simulated duration)")
     ros.add_argument("--launch-file", type=Path, default=None,
-                     help="launch file to interpret (default: launch/paper_experiment.launch.yaml)")
+                     help="launch file to interpret (default: one generated for the robot's joints "
+                          "into OUT/launch/, as `nbc launch` writes it)")
     ros.add_argument("--launch-arg", dest="launch_args", action="append", default=[], metavar="NAME=VALUE",
                      help="an argument of the launch file, e.g. controllers_use_sim_time=false (repeatable)")
     ros.add_argument("--rt-priority", type=int, default=None, metavar="N",
@@ -178,6 +198,11 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--no-check", action="store_true", help="skip the check in simulation")
     tun.add_argument("--quiet", action="store_true", help="no progress bar")
     tun.set_defaults(func=cmd_tune)
+
+    lau = sub.add_parser("launch", help="write a launch file for a robot's joints (and its composed parameters)")
+    _common(lau)
+    lau.add_argument("--controller", default="neural", help="the controller file whose gains the parameters carry")
+    lau.set_defaults(func=cmd_launch)
 
     urdf = sub.add_parser("urdf", help="write the URDF generated from an arm's parameter table")
     urdf.add_argument("--plant", default="itl_2dof", help="robot name in config/robots or a .yaml path")

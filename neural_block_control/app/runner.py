@@ -4,7 +4,8 @@
 
 1. compose and validate the experiment (experiment.compose): a bad configuration exits with
    status 2 before any process starts; write the merged parameters to OUT/parameters.yaml;
-2. interpret launch/paper_experiment.launch.yaml (launch_file.py) for the node list and
+2. interpret a launch file generated for the experiment's joints into OUT/launch/ (or
+   --launch-file, e.g. launch/paper_experiment.launch.yaml) for the node list and
    its parameter files, append OUT/parameters.yaml to each node's --params-file list;
 3. start a monitor node in this process, then every node as its own process and process
    group, with its own ROS_DOMAIN_ID (a free one unless --domain-id) and localhost-only
@@ -36,7 +37,6 @@ from neural_block_control.app.simulate import write_trajectory_csv
 from neural_block_control.params import files as cfg
 from neural_block_control.params.experiment import CT_NODE, PLANT_NODE, Experiment, compose, controller_node
 
-LAUNCH_FILE = "paper_experiment.launch.yaml"
 STEP_TIMING = "/plant_sim/step_timing"
 #: the monitor subscribes to this topic once its other subscriptions are matched; the plant
 #: waits for a subscriber here (plant_sim.wait_for_subscribers) before publishing sample 0
@@ -372,6 +372,18 @@ def launch_arguments(exp: Experiment, mode: str) -> dict[str, str]:
             "scenario_file": str(scenarios[0] if scenarios else nominal)}
 
 
+def generated_launch_file(exp: Experiment, out: Path) -> Path:
+    """OUT/launch/<robot>.launch.yaml: the node list from the experiment's joints (for the
+    ITL arm it starts what launch/paper_experiment.launch.yaml starts)."""
+    from neural_block_control.app.launch_file import generate
+
+    robot = str(exp.runner["robot"])
+    path = out / "launch" / f"{robot}.launch.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(generate(exp.joints, robot=robot, experiment=exp.name))
+    return path
+
+
 def run(options: RunOptions, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """The whole run; returns metrics.json's document. ValueError: bad configuration (nothing
     started); RunError: the run failed (processes stopped, partial results written)."""
@@ -380,7 +392,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
 
     announce(exp)  # what compose generated, and references that need more than a joint's limit
     out = options.out.resolve()  # the nodes run with OUT as their working directory
-    launch_path = options.launch_file or (cfg.package_share() / "launch" / LAUNCH_FILE)
+    launch_path = options.launch_file or generated_launch_file(exp, out)
     generated = out / "launch_params"
     arguments = {**launch_arguments(exp, options.mode), **options.launch_arguments}
     fixed = {"controller", "mode"} & set(options.launch_arguments)

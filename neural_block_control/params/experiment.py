@@ -184,9 +184,10 @@ def _fit_to_robot(params: cfg.Params, robot_name: str, experiment_layer: cfg.Par
     for node in dropped:
         del params[node]
     plant = params.setdefault(PLANT_NODE, {})
-    for key in ("initial_positions", "initial_velocities"):
-        if key in experiment_layer.get(PLANT_NODE, {}) and key not in override_layer.get(PLANT_NODE, {}):
-            plant.pop(key, None)
+    home = {"initial_positions": [float(x) for x in robot.home_positions], "initial_velocities": [0.0] * robot.n}
+    for key, value in home.items():  # explicit: a node reading the experiment file gets them too
+        if key not in override_layer.get(PLANT_NODE, {}):
+            plant[key] = value
     params.setdefault(RUNNER_NODE, {}).setdefault("robot", robot_name)
     if params[RUNNER_NODE]["robot"] != robot_name and "robot" not in override_layer.get(RUNNER_NODE, {}):
         params[RUNNER_NODE]["robot"] = robot_name

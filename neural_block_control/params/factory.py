@@ -19,7 +19,7 @@ from neural_block_control.core.references import Reference, make_reference
 from neural_block_control.core.regressor import Regressor
 from neural_block_control.core.velocity import VelocityEstimator
 from neural_block_control.params.files import package_share
-from neural_block_control.params.schema import robot_keys, validate
+from neural_block_control.params.schema import SCHEMAS, robot_keys, validate
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
 from sim_plant.robot import JOINT_KEYS, Robot, is_urdf_overlay, load_robot
@@ -158,13 +158,16 @@ def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[s
     if is_urdf_overlay(result):
         loaded = robot(result, node)
         names = list(loaded.joint_names)
-        if "joints" in values and list(values["joints"]) != names:
-            raise ValueError(f"{node}: parameter joints = {list(values['joints'])}: the URDF's controlled "
+        defaults = {p.name: p.default for p in SCHEMAS["plant_sim"]}
+        # a node sees every schema default as given: those mean "not given" here
+        given = {k: v for k, v in values.items() if k not in defaults or v != defaults[k]}
+        if "joints" in given and list(given["joints"]) != names:
+            raise ValueError(f"{node}: parameter joints = {list(given['joints'])}: the URDF's controlled "
                              f"joints are {names} (leave joints out for a URDF robot)")
         result["joints"] = names
         for key, default in (("initial_positions", list(loaded.home_positions)),
                              ("initial_velocities", [0.0] * loaded.n)):
-            if key not in values:
+            if key not in given:
                 result[key] = default
             elif len(result[key]) != loaded.n:
                 raise ValueError(f"{node}: parameter {key} = {result[key]}: needs {loaded.n} entries, "
