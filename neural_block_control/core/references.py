@@ -142,6 +142,21 @@ class ChirpReference(Reference):
                 a * (dw * math.cos(phi) - w * w * math.sin(phi)))
 
 
+@dataclass(frozen=True)
+class PaperChirpReference(Reference):
+    """The paper's family with a chirp on top: an excitation run for identification
+    (`nbc tune --from-bag`, docs/robots.md). The paper part moves the joint across the
+    workspace the experiment will cover, the chirp shakes it at every frequency from omega0 to
+    omega1 so the input gain shows in the torque-to-acceleration response."""
+
+    paper: PaperReference
+    chirp: ChirpReference
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        a, b = self.paper.evaluate(t), self.chirp.evaluate(t)
+        return a[0] + b[0], a[1] + b[1], a[2] + b[2]
+
+
 class TableReference(Reference):
     """A sampled trajectory (time, position) from a CSV file, interpolated linearly; velocity
     and acceleration by finite differences of the interpolant. Held at the ends."""
@@ -181,7 +196,7 @@ class TableReference(Reference):
         return p0, (pp - pm) / (2 * h), (pp - 2 * p0 + pm) / (h * h)
 
 
-REFERENCE_TYPES = ("paper", "constant", "smooth_step", "sinusoid", "chirp", "table")
+REFERENCE_TYPES = ("paper", "constant", "smooth_step", "sinusoid", "chirp", "paper_chirp", "table")
 
 
 def make_reference(params: Mapping[str, Any], base_dir: Path | None = None) -> Reference:
@@ -208,6 +223,10 @@ def make_reference(params: Mapping[str, Any], base_dir: Path | None = None) -> R
     if kind == "chirp":
         return ChirpReference(need("offset"), need("amplitude"), need("omega0"),
                               need("omega1"), need("duration"))
+    if kind == "paper_chirp":
+        return PaperChirpReference(
+            PaperReference(need("b"), need("c"), need("d"), need("omega"), float(params.get("offset", 0.0))),
+            ChirpReference(0.0, need("amplitude"), need("omega0"), need("omega1"), need("duration")))
     if kind == "table":
         path = Path(str(params.get("file", "")))
         if not path.is_absolute() and base_dir is not None:

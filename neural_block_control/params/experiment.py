@@ -114,7 +114,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     joints = list(plant_values["joints"])
     arm = factory.robot(plant_values)
     notes += _generate(params, arm, plant_values, controller_file, centralized,
-                       lambda node, kind: node_values(node, kind))
+                       lambda node, kind: node_values(node, kind), runner["generated_references"])
     exp = Experiment(name=runner["name"], controller=controller_file.stem, files=files, params=params,
                      joints=joints, runner=runner, plant=plant_values, references={},
                      effort_limits={j.name: j.effort_limit for j in arm.joints}, notes=notes)
@@ -177,8 +177,9 @@ def _fit_to_robot(params: cfg.Params, robot_name: str, experiment_layer: cfg.Par
     robot = factory.robot(cfg.for_node(params, PLANT_NODE))
     joints = set(robot.joint_names)
     written_for = {_joint_of(n) for n in experiment_layer if n.endswith("_reference")}
-    if not written_for or written_for == joints:
-        return []
+    experiment_robot = cfg.for_node(experiment_layer, RUNNER_NODE).get("robot")
+    if experiment_robot == robot_name or (written_for and written_for == joints):
+        return []  # written for this arm: every section must match (a typo is an error)
     dropped = sorted(n for n in params if _joint_of(n) is not None and _joint_of(n) not in joints
                      and n not in override_layer)
     for node in dropped:
@@ -191,13 +192,13 @@ def _fit_to_robot(params: cfg.Params, robot_name: str, experiment_layer: cfg.Par
     params.setdefault(RUNNER_NODE, {}).setdefault("robot", robot_name)
     if params[RUNNER_NODE]["robot"] != robot_name and "robot" not in override_layer.get(RUNNER_NODE, {}):
         params[RUNNER_NODE]["robot"] = robot_name
-    return [f"the experiment is written for joints {', '.join(sorted(written_for))}: {robot_name} "
-            f"({', '.join(robot.joint_names)}) starts from its home posture"
-            + (f", without {', '.join(dropped)}" if dropped else "")]
+    written = f"written for joints {', '.join(sorted(written_for))}" if written_for else "not written for one arm"
+    return [f"the experiment is {written}: {robot_name} ({', '.join(robot.joint_names)}) starts from "
+            "its home posture" + (f"; sections for other joints left out: {', '.join(dropped)}" if dropped else "")]
 
 
 def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controller_file: Path,
-              centralized: bool, node_values: Any) -> list[str]:
+              centralized: bool, node_values: Any, kind_of_references: str = "paper") -> list[str]:
     """Per-joint sections the files do not give, derived for this robot (docs/robots.md):
     paper-like references scaled to each joint, then gains from the model along them
     (params/tuning.py: what `nbc tune` writes, without its check in simulation), and the
@@ -211,10 +212,12 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
     missing = [j for j in joints if reference_node(j) not in params]
     if missing:
         generated = robot_experiment.paper_like(robot, T, duration, coulomb_velocity=float(plant["coulomb_velocity"]))
+        if kind_of_references == "excitation":
+            generated = robot_experiment.excitation(robot, generated, duration)
         for joint in missing:
             params[reference_node(joint)] = dict(generated[joint])
-        notes.append(f"paper-like references generated for {', '.join(missing)} (scaled to each "
-                     "joint's range, speed and torque limits)")
+        notes.append(f"paper-like references{' with a chirp on top' if kind_of_references == 'excitation' else ''} "
+                     f"generated for {', '.join(missing)} (scaled to each joint's range, speed and torque limits)")
     if centralized:
         ct = params.setdefault(CT_NODE, {})
         if list(ct.get("joints", [])) != joints:

@@ -192,6 +192,36 @@ def _away_from_singular(model: ArmModel, robot: Robot, sign: np.ndarray, amplitu
     return sign, amplitude
 
 
+CHIRP_BAND = (3.0, 60.0)    # rad/s: where the inertia, not gravity or friction, shapes the response
+CHIRP_TORQUE_SHARE = 0.3   # of the effort limit the chirp's acceleration may take
+CHIRP_SHARE = 0.1           # of the joint's amplitude, at most
+
+
+def excitation(robot: Robot, references: Mapping[str, Mapping[str, Any]], duration: float
+               ) -> dict[str, dict[str, Any]]:
+    """paper_chirp references: each paper-like reference with a chirp on top, sweeping
+    CHIRP_BAND over the run, up on even joints and down on odd ones so that no two joints are
+    shaken at the same frequency at the same time (the estimator tells their torques apart).
+    Amplitude: at most CHIRP_SHARE of the motion, and small enough that the chirp's peak
+    acceleration times the largest M_ii takes at most CHIRP_TORQUE_SHARE of the limit."""
+    model = ArmModel.from_robot(robot)
+    refs = [PaperReference(**{k: v for k, v in references[j].items() if k in ("b", "c", "d", "omega", "offset")})
+            for j in robot.joint_names]
+    postures = np.array([[r.position(float(t)) for r in refs] for t in np.linspace(0.0, min(duration, 20.0), 40)])
+    inertia = np.max([np.diag(model.mass_matrix(q)) for q in postures], axis=0)
+    low, high = CHIRP_BAND
+    out = {}
+    for i, joint in enumerate(robot.joints):
+        base = dict(references[joint.name])
+        span = abs(base["b"]) + abs(base["c"])
+        amplitude = min(CHIRP_SHARE * span, CHIRP_TORQUE_SHARE * joint.effort_limit / (inertia[i] * high**2),
+                        0.3 * joint.velocity_limit / high)
+        omega0, omega1 = (low, high) if i % 2 == 0 else (high, low)
+        out[joint.name] = {**base, "type": "paper_chirp", "amplitude": float(amplitude), "omega0": omega0,
+                           "omega1": omega1, "duration": float(duration)}
+    return out
+
+
 def check(robot: Robot, refs: Mapping[str, Reference], plant: Mapping[str, Any]) -> list[Need]:
     """needs() for an experiment's plant parameters and its references, every sample."""
     return needs(robot, [refs[j] for j in robot.joint_names], float(plant["sample_time"]),

@@ -209,6 +209,7 @@ RUNNER: tuple[Param, ...] = (
     Param("name", "paper", str, "experiment name written to metrics.json"),
     Param("robot", "itl_2dof", str, "robot parameter file in config/robots/"),
     Param("metrics_from", 0.5, float, "errors count from this time on (s)", 0.0),
+    Param("generated_references", "paper", str, "joints without a reference section get: paper (the paper's family scaled to the joint) or excitation (the same with a chirp on top, to record a bag for nbc tune --from-bag; docs/robots.md)", choices=("paper", "excitation")),
 )
 
 RECORDER: tuple[Param, ...] = (
