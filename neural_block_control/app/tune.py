@@ -1,5 +1,5 @@
 """`nbc tune --plant X --out DIR`: controller parameter files for an arm, derived from its model
-(or, with --from-bag, from a recorded excitation run), explained in their comments, then
+(or, with --from-bag, from a recorded excitation run: bag/estimate.py), explained in their comments, then
 checked in simulation (docs/robots.md, "Tuning").
 
     DIR/neural.yaml   the neural block controller of every joint (params/tuning.py)
@@ -101,6 +101,23 @@ def from_model(exp: Experiment) -> Tuned:
     return derive(robot.name, estimates, masses, "model")
 
 
+def from_bag(bag: Path | str, robot_name: str = "the recorded arm") -> Tuned:
+    """The gains of an arm without a model, from a recorded excitation run (bag/estimate.py),
+    by the same rules: the estimated T M^-1 of every window stands in for the model's M at
+    the workspace's postures, so the PID's margin is that of the coupled loop here too."""
+    from neural_block_control.bag.estimate import bag_joints, estimate
+
+    joints, limits = bag_joints(bag)
+    found = estimate(bag, joints)
+    tuned = derive(robot_name, found.estimates([limits[j] for j in joints]), found.masses(),
+                   f"bag {Path(bag).name} ({found.windows} windows)")
+    for est in tuned.estimates:
+        tuned.neural_comments[est.joint].append(
+            f"estimated friction: viscous {est.viscous_friction:.3g} N m s/rad, Coulomb "
+            f"{est.coulomb_friction:.3g} N m; {'; '.join(est.notes)}")
+    return tuned
+
+
 def _section(node: str, params: dict[str, Any], comments: Sequence[str]) -> str:
     body = yaml.safe_dump(params, default_flow_style=None, sort_keys=False, width=1000)
     lines = [f"{node}:", "  ros__parameters:", *(f"    # {c}" for c in comments)]
@@ -181,8 +198,6 @@ def tune(options: TuneOptions, progress: Callable[[str], Any] | None = None) -> 
     """Derive, write, check; returns tune.json's document."""
     start = time.perf_counter()
     if options.from_bag is not None:
-        from neural_block_control.app.tune_bag import from_bag
-
         tuned = from_bag(options.from_bag, robot_name=options.plant or "the recorded arm")
     else:
         if options.plant is None:
