@@ -32,6 +32,7 @@ WINDOW = 0.25           # s
 HOP = 0.125             # s
 TRIM = 0.1              # the input gain range: the 10 % and 90 % quantiles over the windows
 BLOCK = 4               # windows whose median is one posture's input-gain matrix
+OUTLIER = 1.5           # blocks whose input gain leaves [q25 / 1.5, q75 * 1.5] are left out
 MIN_TIME = 0.5          # s: the start (envelope still flat) is left out
 REVERSAL_VELOCITY = 0.05  # rad/s: rows where a joint is slower than this, or reverses, are left out
 
@@ -53,7 +54,8 @@ class BagEstimate:
         consecutive windows, kept where every joint's input gain is inside its trimmed range
         (one badly excited window must not set the bandwidth of every joint)."""
         n = len(self.joints)
-        low, high = np.quantile(self.gains[:, range(n), range(n)], [TRIM, 1.0 - TRIM], axis=0)
+        q1, q3 = np.quantile(self.gains[:, range(n), range(n)], [0.25, 0.75], axis=0)
+        low, high = q1 / OUTLIER, q3 * OUTLIER  # a block outside: a badly excited one
         out = []
         for start in range(0, len(self.gains) - BLOCK + 1, BLOCK):
             B = np.median(self.gains[start:start + BLOCK], axis=0)

@@ -114,7 +114,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     joints = list(plant_values["joints"])
     arm = factory.robot(plant_values)
     notes += _generate(params, arm, plant_values, controller_file, centralized,
-                       lambda node, kind: node_values(node, kind), runner["generated_references"])
+                       lambda node, kind: node_values(node, kind), bool(runner["excitation"]))
     exp = Experiment(name=runner["name"], controller=controller_file.stem, files=files, params=params,
                      joints=joints, runner=runner, plant=plant_values, references={},
                      effort_limits={j.name: j.effort_limit for j in arm.joints}, notes=notes)
@@ -198,7 +198,7 @@ def _fit_to_robot(params: cfg.Params, robot_name: str, experiment_layer: cfg.Par
 
 
 def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controller_file: Path,
-              centralized: bool, node_values: Any, kind_of_references: str = "paper") -> list[str]:
+              centralized: bool, node_values: Any, excitation: bool = False) -> list[str]:
     """Per-joint sections the files do not give, derived for this robot (docs/robots.md):
     paper-like references scaled to each joint, then gains from the model along them
     (params/tuning.py: what `nbc tune` writes, without its check in simulation), and the
@@ -212,12 +212,18 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
     missing = [j for j in joints if reference_node(j) not in params]
     if missing:
         generated = robot_experiment.paper_like(robot, T, duration, coulomb_velocity=float(plant["coulomb_velocity"]))
-        if kind_of_references == "excitation":
-            generated = robot_experiment.excitation(robot, generated, duration)
         for joint in missing:
             params[reference_node(joint)] = dict(generated[joint])
-        notes.append(f"paper-like references{' with a chirp on top' if kind_of_references == 'excitation' else ''} "
-                     f"generated for {', '.join(missing)} (scaled to each joint's range, speed and torque limits)")
+        notes.append(f"paper-like references generated for {', '.join(missing)} (scaled to each joint's "
+                     "range, speed and torque limits)")
+    if excitation:
+        papers = {j: node_values(reference_node(j), "reference_generator") for j in joints}
+        if any(p["type"] != "paper" for p in papers.values()):
+            raise ValueError("nbc.excitation: every joint's reference must be of type paper (the chirp goes on top)")
+        for joint, values in robot_experiment.excitation(robot, papers, duration).items():
+            params[reference_node(joint)].update({k: values[k] for k in
+                                                  ("type", "amplitude", "omega0", "omega1", "duration")})
+        notes.append("excitation: a chirp on top of every joint's reference (for nbc tune --from-bag)")
     if centralized:
         ct = params.setdefault(CT_NODE, {})
         if list(ct.get("joints", [])) != joints:

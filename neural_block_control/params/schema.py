@@ -209,7 +209,7 @@ RUNNER: tuple[Param, ...] = (
     Param("name", "paper", str, "experiment name written to metrics.json"),
     Param("robot", "itl_2dof", str, "robot parameter file in config/robots/"),
     Param("metrics_from", 0.5, float, "errors count from this time on (s)", 0.0),
-    Param("generated_references", "paper", str, "joints without a reference section get: paper (the paper's family scaled to the joint) or excitation (the same with a chirp on top, to record a bag for nbc tune --from-bag; docs/robots.md)", choices=("paper", "excitation")),
+    Param("excitation", False, bool, "a chirp on top of every joint's paper reference: an excitation run to record a bag for nbc tune --from-bag (config/scenarios/excitation.yaml; docs/robots.md)"),
 )
 
 RECORDER: tuple[Param, ...] = (

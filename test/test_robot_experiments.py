@@ -1,0 +1,165 @@
+"""Any arm end to end without ROS: an N-joint experiment in process, the feasibility warning,
+`nbc tune` on the ITL arm and on a second 2-DOF arm, and tuning from a bag against tuning from
+the model (docs/robots.md)."""
+from __future__ import annotations
+
+import io
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from neural_block_control.app import feasibility
+from neural_block_control.app.cli import main as nbc_main
+from neural_block_control.app.launch_file import generate, load
+from neural_block_control.app.simulate import run_in_process
+from neural_block_control.app.tune import TuneOptions, from_bag, from_model, tune
+from neural_block_control.bag import synthetic
+from neural_block_control.params import factory
+from neural_block_control.params.experiment import compose
+
+ROOT = Path(__file__).resolve().parents[1]
+UR5_3 = """plant_sim:
+  ros__parameters:
+    robot_name: ur5_3
+    urdf_path: package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf
+    locked_joints: [wrist_1_joint, wrist_2_joint, wrist_3_joint]
+    locked_positions: [-1.5707963267948966, -1.5707963267948966, 0.0]
+    home_positions: [0.0, -1.5707963267948966, 1.5707963267948966]
+    shoulder_pan_joint: {coulomb_friction: 4.5, viscous_friction: 0.95}
+    shoulder_lift_joint: {coulomb_friction: 4.5, viscous_friction: 0.95}
+    elbow_joint: {coulomb_friction: 4.5, viscous_friction: 0.95}
+"""
+
+
+@pytest.fixture(scope="module")
+def three_joints(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("robots") / "ur5_3.yaml"
+    path.write_text(UR5_3)
+    return path
+
+
+def test_a_three_joint_arm_runs_the_paper_like_experiment_in_process(three_joints: Path) -> None:
+    """UR5 with its wrists locked: 3 controllers, 3 generated references about the home
+    posture, gains derived from the model; it tracks every joint without saturating."""
+    exp = compose("paper", "neural", plant=str(three_joints), overrides=["plant_sim.duration=4.0"])
+    assert exp.joints == ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint"]
+    assert exp.plant["initial_positions"] == pytest.approx([0.0, -math.pi / 2, math.pi / 2])
+    for joint in exp.joints:
+        ref = exp.references[joint]
+        assert ref["type"] == "paper" and ref["offset"] == exp.plant["initial_positions"][exp.joints.index(joint)]
+        assert exp.controllers[joint]["w1_prime"] == exp.sample_time
+    assert any("generated" in note for note in exp.notes)
+    log, metrics = run_in_process(exp)
+    assert log.position.shape == (1600, 3)
+    for joint, m in metrics["joints"].items():
+        assert m["rms_tracking_error_rad"] < 2e-3, joint
+        assert m["saturated_fraction"] == 0.0
+        assert m["max_abs_tracking_error_rad"] < 0.02
+    moved = np.ptp(log.reference, axis=0)
+    assert np.all(moved > 0.2)  # every joint really moves
+
+
+def test_the_generated_launch_file_starts_a_node_per_joint(tmp_path: Path) -> None:
+    """The ITL arm's generated file starts what the hand-kept one starts; a 6-joint one a
+    controller and a generator per joint (computed torque: one node instead)."""
+    itl = tmp_path / "itl.launch.yaml"
+    itl.write_text(generate(["shoulder", "elbow"]))
+    kept = load(ROOT / "launch" / "paper_experiment.launch.yaml", {}, params_dir=tmp_path / "a")
+    ours = load(itl, {}, params_dir=tmp_path / "b")
+    assert [s.name for s in ours] == [s.name for s in kept]
+    assert [[Path(f).name for f in s.param_files] for s in ours] == [[Path(f).name for f in s.param_files] for s in kept]
+    joints = [f"j{i}" for i in range(6)]
+    six = tmp_path / "six.launch.yaml"
+    six.write_text(generate(joints, robot="ur5", parameters="$(dirname)/ur5.parameters.yaml"))
+    names = [s.name for s in load(six, {"robot": "ur5"}, params_dir=tmp_path / "c")]
+    assert names == ["plant_sim", *(f"{j}_reference" for j in joints), *(f"{j}_controller" for j in joints)]
+    ct = load(six, {"robot": "ur5", "controller": "computed_torque"}, params_dir=tmp_path / "d")
+    assert [s.name for s in ct][-1] == "computed_torque_controller" and len(ct) == 8
+    assert all(str(tmp_path / "ur5.parameters.yaml") == s.param_files[4] for s in ct)
+
+
+def test_infeasible_reference_is_named_with_joint_time_and_torque(capsys: pytest.CaptureFixture[str]) -> None:
+    """2 kg at the tip: the paper's elbow trajectory needs 15.9 N m against 15 N m."""
+    exp = compose("paper", "neural", scenarios=["payload_2kg"])
+    needs = {n.joint: n for n in feasibility.needs(exp)}
+    assert needs["shoulder"].feasible and not needs["elbow"].feasible
+    assert needs["elbow"].peak_torque == pytest.approx(15.9, abs=0.05)
+    assert 0.03 < needs["elbow"].over_fraction < 0.045
+    stream = io.StringIO()
+    found = feasibility.announce(exp, stream)
+    assert len(found) == 1 and "elbow" in found[0] and "15.9 N m" in found[0] and "t = " in found[0]
+    assert "warning" in stream.getvalue()
+    assert feasibility.warnings(compose("paper", "neural", scenarios=["payload_1kg"])) == []
+
+
+@pytest.mark.slow
+def test_tune_the_itl_arm_meets_the_paper_targets(tmp_path: Path) -> None:
+    """nbc tune on the ITL arm: the PID's wn is the README's 69 rad/s within 6 %, with a
+    6 dB margin of the coupled loop; the neural file meets the paper's targets within 2x of
+    the shipped gains' 0.0157 / 0.0583 mrad, and beats the tuned PID."""
+    assert nbc_main(["tune", "--plant", "itl_2dof", "--out", str(tmp_path), "--quiet"]) == 0
+    document = json.loads((tmp_path / "tune.json").read_text())
+    derived = document["derived"]["joints"]
+    assert document["derived"]["gain_margin_db"] >= 6.0
+    for joint in ("shoulder", "elbow"):
+        assert derived[joint]["pid_wn"] == pytest.approx(69.0, rel=0.06)
+    check = document["check"]["joints"]
+    for joint, shipped in (("shoulder", 0.0157e-3), ("elbow", 0.0583e-3)):
+        assert check[joint]["neural"]["rms_tracking_error_rad"] <= 2.0 * shipped
+        assert check[joint]["neural"]["saturated_fraction"] == 0.0
+        assert check[joint]["neural_over_pid"] < 0.5
+    text = (tmp_path / "neural.yaml").read_text()
+    assert "w2_prime" in text and "# " in text and "loop gain" in text
+    exp = compose("paper", str(tmp_path / "pid.yaml"))  # a file nbc simulate takes
+    assert exp.controllers["elbow"]["controller_type"] == "pid"
+
+
+@pytest.mark.slow
+def test_tune_a_second_two_joint_arm(tmp_path: Path) -> None:
+    """The double pendulum of example-robot-data (lighter links, its own limits): the tuned
+    neural controller at most half the tuned PID's error on both joints, nothing saturated."""
+    document = tune(TuneOptions(plant="double_pendulum", out=tmp_path, duration=10.0))
+    for joint, row in document["check"]["joints"].items():
+        assert row["no_chattering"], joint
+        assert row["neural"]["saturated_fraction"] <= 0.01 and row["pid"]["saturated_fraction"] <= 0.01
+        assert row["neural_over_pid"] <= 0.5, joint
+        ident = document["check"]["metrics"]["neural"]["joints"][joint]["rms_identification_error_rad"]
+        assert ident < 1e-3  # bounded
+
+
+@pytest.mark.slow
+def test_tune_from_a_bag_agrees_with_the_model(tmp_path: Path) -> None:
+    """An excitation run of the ITL arm (the paper's references with a chirp on top, under the
+    tuned PID), written to a bag: the gains tuned from it are those tuned from the model
+    (w2', the EKF's q, kp and kd within 20 %, ki within 25 %: it goes with wn^3), and the
+    friction it estimates is the arm's."""
+    exp = compose("paper", "pid", scenarios=["excitation"])
+    log, _ = run_in_process(exp)
+    refs = {j: factory.reference(exp.references[j]) for j in exp.joints}
+    custom = {"joints": ",".join(exp.joints), "sample_time": repr(exp.sample_time),
+              **{f"effort_limit.{j}": repr(v) for j, v in exp.effort_limits.items()}}
+    bag = tmp_path / "bag"
+    topics = [f"/{j}/{t}" for j in exp.joints for t in ("state", "effort_command")]
+    synthetic.write_bag(bag, synthetic.run_messages(log, refs, topics=topics), custom_data=custom)
+    bagged, modelled = from_bag(bag, "itl_2dof"), from_model(compose("paper", "neural"))
+    for joint in exp.joints:
+        nb, nm = bagged.neural[joint], modelled.neural[joint]
+        assert nb["w2_prime"] == pytest.approx(nm["w2_prime"], rel=0.2)
+        assert nb["ekf2"]["q"] == pytest.approx(nm["ekf2"]["q"], rel=0.2)
+        pb, pm = bagged.pid[joint]["pid"], modelled.pid[joint]["pid"]
+        for key, tolerance in (("kp", 0.2), ("kd", 0.2), ("ki", 0.25)):
+            assert pb[key] == pytest.approx(pm[key], rel=tolerance), (joint, key)
+    est = {e.joint: e for e in bagged.estimates}
+    assert est["shoulder"].coulomb_friction == pytest.approx(7.17, rel=0.1)
+    assert est["elbow"].coulomb_friction == pytest.approx(1.734, rel=0.1)
+    # and the file it writes tracks as well as the model's
+    out = tmp_path / "gains"
+    assert nbc_main(["tune", "--from-bag", str(bag), "--plant", "itl_2dof", "--out", str(out), "--quiet"]) == 0
+    check = json.loads((out / "tune.json").read_text())["check"]["joints"]
+    for joint, shipped in (("shoulder", 0.0157e-3), ("elbow", 0.0583e-3)):
+        assert check[joint]["neural"]["rms_tracking_error_rad"] <= 2.0 * shipped
+    shutil.rmtree(bag)

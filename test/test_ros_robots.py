@@ -1,0 +1,43 @@
+"""N joints over real DDS: the UR5 (6 joints from its URDF) in lockstep, 13 processes (plant, six
+reference generators, six joint controllers) from the launch file generated for its joints,
+equal to the in-process run at every sample (docs/robots.md)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from neural_block_control.app.simulate import run_in_process
+from neural_block_control.params.experiment import compose
+
+from ros_helpers import nbc, read_csv, ros_env
+
+pytestmark = pytest.mark.ros
+
+DURATION = 1.0
+
+
+def test_six_joint_lockstep_equals_in_process(tmp_path):
+    out = tmp_path / "ur5"
+    result = nbc("run", "--plant", "ur5", "--duration", str(DURATION), "--no-bag", "--out", str(out),
+                 "--quiet", env=ros_env())
+    assert result.returncode == 0, result.stdout + result.stderr
+    processes = json.loads((out / "processes.json").read_text())["processes"]
+    names = [p["name"] for p in processes]
+    exp = compose("paper", "neural", plant="ur5", overrides=[f"plant_sim.duration={DURATION}"])
+    assert len(exp.joints) == 6
+    assert sorted(names) == sorted(["plant_sim", *(f"{j}_reference" for j in exp.joints),
+                                    *(f"{j}_controller" for j in exp.joints)])
+    assert (out / "launch" / "ur5.launch.yaml").is_file()
+    log, reference = run_in_process(exp)
+    ros = read_csv(out / "trajectory.csv")
+    assert ros["time"].size == log.time.size == exp.steps
+    for i, joint in enumerate(exp.joints):
+        np.testing.assert_array_equal(ros[f"{joint}_position"], log.position[:, i])
+        np.testing.assert_array_equal(ros[f"{joint}_effort"], log.effort[:, i])
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["timing"]["late_or_missing_commands"] == 0
+    for joint, figures in reference["joints"].items():
+        assert metrics["joints"][joint]["rms_tracking_error_rad"] == pytest.approx(
+            figures["rms_tracking_error_rad"], abs=1e-12)
