@@ -53,6 +53,7 @@ class Integrator:
         self.fv = np.asarray(viscous, dtype=float)
         self.fc = np.asarray(coulomb, dtype=float)
         self.eps = float(coulomb_velocity)
+        self._lower = np.tril_indices(model.nv, -1)
         # views into the Cholesky data's M (Eigen column-major, shared memory): written in place
         self._chol_M = self._chol.M
         self._chol_diag = self._chol_M.reshape(-1, order="F")[:: model.nv + 1]
@@ -61,8 +62,9 @@ class Integrator:
 
     def mass(self, q: np.ndarray) -> np.ndarray:
         """M(q), full symmetric (CRBA fills the upper triangle)."""
-        upper = pin.crba(self.model, self.data, q)
-        return np.triu(upper) + np.triu(upper, 1).T
+        M = pin.crba(self.model, self.data, q).copy()
+        M[self._lower] = M.T[self._lower]
+        return M
 
     def accel(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         return pin.aba(self.model, self.data, q, v, tau)

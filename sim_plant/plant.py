@@ -413,10 +413,10 @@ class ArmPlant:
         """tau as an array clipped to the effort limits; ValueError if not n finite values."""
         if len(tau) != self.n:
             raise ValueError(f"tau = {tau!r}: must have {self.n} values (one per joint)")
-        values = np.array([float(x) for x in tau])
-        if not np.all(np.isfinite(values)):
+        values = np.asarray(tau, dtype=float)
+        if not math.isfinite(float(values.sum())):  # NaN and inf propagate through the sum
             raise ValueError(f"tau = {tau!r}: must be finite")
-        return np.clip(values, -self._limit_array, self._limit_array)
+        return np.minimum(np.maximum(values, -self._limit_array), self._limit_array)
 
     def _clip(self, tau: Sequence[float]) -> tuple[float, float]:
         """tau as two floats clipped to the effort limits; ValueError if not two finite values."""
