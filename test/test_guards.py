@@ -264,8 +264,8 @@ def test_compose_fills_the_limits_from_the_robot_when_no_file_sets_them(tmp_path
     robot = tmp_path / "robot.yaml"
     robot.write_text(text)
     exp = compose("paper", "neural", plant=str(robot))
-    assert exp.controllers["elbow"]["urdf_file"] == "itl_2dof.urdf"
-    assert exp.params["elbow_controller"]["urdf_file"] == "itl_2dof.urdf"
+    for values in (exp.controllers["elbow"], exp.params["elbow_controller"]):
+        assert values["position_limits"] == [-2 * math.pi, 2 * math.pi] and values["velocity_limit"] == 10.0
     own = compose("paper", "neural", plant=str(robot),
                   overrides=["elbow_controller.position_limits=[-1.0, 3.5]", "elbow_controller.velocity_limit=4.0"])
     assert own.controllers["elbow"]["urdf_file"] == ""   # a file that sets them wins
@@ -273,8 +273,27 @@ def test_compose_fills_the_limits_from_the_robot_when_no_file_sets_them(tmp_path
     assert (limits.lower, limits.upper, limits.velocity) == (-1.0, 3.5, 4.0)
 
 
+def test_a_robot_from_its_urdf_gives_its_limits_with_the_overlay():
+    """The double pendulum's URDF has no limits (all zero); its robot file's overlay gives
+    them, as the plant has them: the controllers get those."""
+    exp = compose("paper", "neural", plant="double_pendulum")
+    limits = factory.joint_controller(exp.controllers["joint1"], "joint1_controller").guards.inputs.limits
+    assert (limits.lower, limits.upper, limits.velocity) == pytest.approx((math.pi / 2, 3 * math.pi / 2, 4.8))
+    assert exp.params["joint1_controller"]["velocity_limit"] == 4.8
+
+
+def test_a_continuous_joint_is_declared_unbounded_not_left_unguarded():
+    exp = compose("paper", "neural")
+    values = dict(exp.controllers["elbow"], urdf_file="", position_limits=[], velocity_limit=3.0)
+    values["guard.position_unbounded"] = True
+    limits = factory.joint_controller(values, "elbow_controller").guards.inputs.limits
+    assert (limits.lower, limits.upper, limits.velocity) == (-math.inf, math.inf, 3.0)
+    with pytest.raises(ValueError, match="contradict"):
+        factory.joint_controller(dict(values, position_limits=[-1.0, 1.0]), "elbow_controller")
+
+
 def test_the_guard_parameters_are_declared_with_ranges():
-    for key, bad in (("recovery.ramp_time", -1.0), ("divergence.covariance_max", 0.5),
+    for key, bad in (("recovery.ramp_time", -1.0), ("divergence.covariance_time", 0.0),
                      ("velocity_limit", -1.0), ("divergence.latch_resets", -1), ("guard.jump_margin", -0.1)):
         with pytest.raises(ValueError, match=key.replace(".", r"\.")):
             validate("joint_controller", {key: bad}, node="elbow_controller")
@@ -316,11 +335,11 @@ def test_flags_further_apart_than_the_window_do_not_latch():
 
 
 def test_at_rest_at_q_0_the_block_2_covariance_is_capped():
-    c = _elbow(**{"divergence.covariance_max": 1.05})
+    c = _elbow(**{"divergence.covariance_time": 1.0})
     for k in range(2000):  # 5 s at rest, the reference at rest too: nothing to learn
         c.step(0.0, 0.0, REFERENCE, 0.0, k)
-    # without the cap: 900000 + 2000 x 50 (block 2's q)
-    assert c.identifier.ekf2.max_variance() == pytest.approx(1.05 * 900000.0)
+    # without the cap: 900000 + 2000 x 50 (block 2's q); with it, 1 s of that growth
+    assert c.identifier.ekf2.max_variance() == pytest.approx(900000.0 + 400 * 50.0)
     assert c.covariance_caps > 0 and c.divergence_resets == 0
 
 

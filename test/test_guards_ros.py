@@ -217,7 +217,7 @@ def test_states_that_do_not_respond_are_flagged_reset_then_latched(rig):
     latched = [k for k in sorted(bench.signals) if bench.signals[k]["guard_reason"] == guards.LATCHED]
     assert len(flags) == 3 and latched and latched[0] == flags[2] + 1, (flags, latched)
     assert efforts[-1] == 0.0
-    assert max(s["p2_max"] for s in bench.signals.values()) <= 100 * 900000.0
+    assert max(s["p2_max"] for s in bench.signals.values()) <= 900000.0 + 50.0 * 24000  # 60 s of q
     procs.stop_all()
     log = procs.output(proc)
     assert "divergence (saturated for" in log and "the identifier restarts from its initial weights" in log

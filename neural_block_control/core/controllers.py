@@ -318,8 +318,9 @@ class NeuralBlockController(JointController):
     def _configure_divergence(self, settings: DivergenceSettings | None, sample_time: float) -> None:
         self.divergence = DivergenceMonitor(settings, sample_time) if settings else None
         self.covariance_caps = 0                 # samples on which P was capped
-        cap = settings.covariance_max if settings else math.inf
-        self._p_max = (cap * self._identifier_settings.ekf1.p0, cap * self._identifier_settings.ekf2.p0)
+        samples = round(settings.covariance_time / sample_time) if settings else math.inf
+        ekf1, ekf2 = self._identifier_settings.ekf1, self._identifier_settings.ekf2
+        self._p_max = (ekf1.p0 + ekf1.q * samples, ekf2.p0 + ekf2.q * samples)
         self._watch_values = (0.0, 0.0, self._identifier_settings.ekf1.p0, self._identifier_settings.ekf2.p0)
         self._restart_at: tuple[float, float] | None = None
 

@@ -251,13 +251,14 @@ class DivergenceSettings:
     """Bounds of a healthy identifier. A flag when a weight leaves +-weight_max, when |e1| >
     position_error_max or |e2| > velocity_error_max for error_time, or when the law is
     saturated for saturation_time (a break cancels four times its length). Each diagonal
-    entry of P is capped at covariance_max p0 (the filter never gets much bolder than at its
-    start). latch_resets flags within latch_window seconds latch the controller: the data
+    entry of P is capped at p0 + q covariance_time / T: what covariance_time seconds without
+    any excitation make of P(0) (P grows by Q a sample in a direction the regressor does not
+    excite). latch_resets flags within latch_window seconds latch the controller: the data
     are not what a reset can cure (a frozen encoder, a velocity of the wrong sign), so it
     refuses every sample (zero torque) until it is restarted; 0: never latch."""
 
     weight_max: float = 1.0e5
-    covariance_max: float = 20.0
+    covariance_time: float = 60.0
     position_error_max: float = 0.01
     velocity_error_max: float = 2.0
     error_time: float = 0.1
@@ -267,10 +268,8 @@ class DivergenceSettings:
 
     def __post_init__(self) -> None:
         for name in ("weight_max", "position_error_max", "velocity_error_max", "error_time",
-                     "saturation_time", "latch_window"):
+                     "saturation_time", "latch_window", "covariance_time"):
             _positive(name, getattr(self, name))
-        if not (math.isfinite(self.covariance_max) and self.covariance_max >= 1.0):
-            raise ValueError(f"covariance_max: {self.covariance_max!r} must be a finite number >= 1 (x p0)")
         if self.latch_resets < 0:
             raise ValueError(f"latch_resets: {self.latch_resets!r} must be >= 0")
 

@@ -131,7 +131,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
         for joint in joints:
             node = controller_node(joint)
             values = node_values(node, "joint_controller")
-            _fill_limits(values, params.setdefault(node, {}), plant_values["urdf_file"])
+            _fill_limits(values, params.setdefault(node, {}), arm.joints[joints.index(joint)])
             factory.joint_controller(values, node)
             exp.controllers[joint] = values
     _check_consistency(exp, arm)
@@ -142,13 +142,25 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     return exp
 
 
-def _fill_limits(values: dict[str, Any], layer: dict[str, Any], robot_urdf: str) -> None:
-    """A controller whose files set neither its joint's limits nor a robot description reads
-    them from the experiment's robot (plant_sim's urdf_file); the value goes into the
-    parameters every node of the run gets (docs/robustness.md, "Where the limits come from")."""
-    if values["urdf_file"] or (values["position_limits"] and values["velocity_limit"] > 0.0):
+def _fill_limits(values: dict[str, Any], layer: dict[str, Any], joint: Any) -> None:
+    """A controller whose files set neither its joint's limits nor a robot description takes
+    them from the experiment's robot, as the plant has them (the URDF's <limit> and the robot
+    file's overlay); the values go into the parameters every node of the run gets
+    (docs/robustness.md, "Where the limits come from"). A limit the robot does not have
+    either stays unset: the controller then refuses to start, naming it."""
+    if values["urdf_file"]:
         return
-    values["urdf_file"] = layer["urdf_file"] = robot_urdf
+    filled: dict[str, Any] = {}
+    lower, upper = joint.position_lower, joint.position_upper
+    if not values["position_limits"] and not values["guard.position_unbounded"]:
+        if math.isfinite(lower) and math.isfinite(upper):
+            filled["position_limits"] = [float(lower), float(upper)]
+        elif lower == -math.inf and upper == math.inf:  # a continuous joint
+            filled["guard.position_unbounded"] = True
+    if values["velocity_limit"] <= 0.0 and math.isfinite(joint.velocity_limit):
+        filled["velocity_limit"] = float(joint.velocity_limit)
+    values.update(filled)
+    layer.update(filled)
 
 
 def _check_consistency(exp: Experiment, arm: Any) -> None:

@@ -82,7 +82,7 @@ def guard_settings(p: Mapping[str, Any], node: str = "joint_controller") -> Guar
         inputs = InputLimits(limits, position_margin=p["guard.position_margin"],
                              velocity_margin=p["guard.velocity_margin"], jump_margin=p["guard.jump_margin"])
         divergence = DivergenceSettings(
-            weight_max=p["divergence.weight_max"], covariance_max=p["divergence.covariance_max"],
+            weight_max=p["divergence.weight_max"], covariance_time=p["divergence.covariance_time"],
             position_error_max=p["divergence.position_error_max"],
             velocity_error_max=p["divergence.velocity_error_max"],
             error_time=p["divergence.error_time"], saturation_time=p["divergence.saturation_time"],
@@ -99,6 +99,11 @@ def joint_limits(p: Mapping[str, Any], node: str = "joint_controller") -> JointL
     position, velocity = list(p["position_limits"]), float(p["velocity_limit"])
     if position and len(position) != 2:
         raise ValueError(f"{node}: parameter position_limits: {position} must be [lower, upper] (rad)")
+    if p["guard.position_unbounded"]:
+        if position:
+            raise ValueError(f"{node}: parameters position_limits {position} and guard.position_unbounded "
+                             "contradict each other: give one")
+        position = [-math.inf, math.inf]
     if not (position and velocity > 0.0):
         if not p["urdf_file"]:
             missing = " and ".join(n for n, unset in (("position_limits", not position),
