@@ -136,7 +136,8 @@ def identify(samples: Samples, params: Mapping[str, Any], sample_time: float,
     """Run the identifier over the samples; returns the result document with the series."""
     from neural_block_control.params import factory
 
-    controller = factory.joint_controller(dict(params, sample_time=sample_time), f"{params['joint']}_controller")
+    controller = factory.joint_controller(dict(params, sample_time=sample_time), f"{params['joint']}_controller",
+                                          guarded=False)  # it only identifies: no torque, no guards
     ident = controller.identifier
     velocity = controller.velocity
     source = velocity.source

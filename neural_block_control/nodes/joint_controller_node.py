@@ -216,9 +216,8 @@ class JointControllerNode(LoopNode):
         counts = ", ".join(f"{k} {v}" for k, v in self.counts.items())
         c = self.controller
         self.get_logger().info(f"{self.joint}: {counts}; refused by the controller {c.refused} {c.refusals}; "
-                               f"gaps stepped across {c.gaps}; divergence resets {c.divergence_resets} "
-                               f"{c.divergences}"
-                               + (f"; {c.latched}" if c.latched else ""))
+                               f"divergence resets {c.divergence_resets} {c.divergences}"
+                               + (f"; {c.latched}" if c.latched else "") + f"; gaps stepped across {c.gaps}")
 
 
 def main(args: Any = None) -> int:

@@ -54,11 +54,14 @@ def _settings(p: Mapping[str, Any], node: str) -> tuple[IdentifierSettings, Bloc
     return ident, gains
 
 
-def joint_controller(p: Mapping[str, Any], node: str = "joint_controller") -> JointController:
-    """A validated joint_controller parameter set to its controller, guards included."""
+def joint_controller(p: Mapping[str, Any], node: str = "joint_controller", *,
+                     guarded: bool = True) -> JointController:
+    """A validated joint_controller parameter set to its controller, guards included.
+    `guarded=False` is for what drives no joint (offline identification from a bag): no
+    limits needed, finiteness checked only."""
     if not p["joint"]:
         raise ValueError(f"{node}: parameter joint is empty; it must name the joint to control")
-    settings = guard_settings(p, node)
+    settings = guard_settings(p, node) if guarded else GuardSettings()
     controller: JointController
     if p["controller_type"] == "pid":
         gains = PIDGains(kp=p["pid.kp"], ki=p["pid.ki"], kd=p["pid.kd"],
