@@ -4,7 +4,6 @@ covariance cap, the divergence monitor and latch, where the limits come from."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import pytest
 
