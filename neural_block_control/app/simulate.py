@@ -15,6 +15,7 @@ from neural_block_control.core.controllers import JointController
 from neural_block_control.core.metrics import JointSeries, run_metrics
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import Experiment, controller_node
+from sim_plant.actuator import DelayLine
 
 
 @dataclass
@@ -72,6 +73,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
             signal_names[i] = c.signal_names
         step = _decentralized_step(controllers, refs, T, rows, signal_rows)
     every = max(1, N // 100)
+    actuate = _actuation(plant, n, T, float(exp.plant["actuation_delay"]))
     start = _time.perf_counter()
     applied = [0.0] * n  # what a state message carries: the torque of the previous sample
     for k in range(N):
@@ -82,7 +84,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
         rows["position"].append(q)
         rows["velocity"].append(dq)
         rows["effort"].append(tau)
-        applied = plant.step(tau).tolist()
+        applied = actuate(k, tau)
         if progress is not None and (k % every == 0 or k == N - 1):
             progress(k + 1, N)
     wall = _time.perf_counter() - start
@@ -105,6 +107,23 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     return log, metrics
 
 
+def _actuation(plant: Any, joints: int, T: float, delay: float) -> Callable[[int, list[float]], list[float]]:
+    """How command k reaches the arm: with no delay it is held over sample k (the zero-order
+    hold, `plant.step`); with `delay` (plant_sim's actuation_delay) it acts from k T + delay
+    and the previous torque until then (sim_plant.actuator.DelayLine, `step_piecewise`).
+    Returns the torque applied over the sample (its mean), which the next state reports."""
+    if delay == 0.0:
+        return lambda k, tau: plant.step(tau).tolist()
+    line = DelayLine(joints, T)
+
+    def actuate(k: int, tau: list[float]) -> list[float]:
+        for j, value in enumerate(tau):
+            line.push(j, k * T + delay, value)
+        return plant.step_piecewise(line.segments(k * T)).tolist()
+
+    return actuate
+
+
 def _decentralized_step(controllers: list[JointController], refs: list[Any], T: float,
                         rows: dict[str, list[Any]], signal_rows: list[list[tuple[float, ...]]]):
     pairs = list(zip(controllers, refs, signal_rows))
@@ -113,7 +132,7 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
     def step(k: int, q: Sequence[float], dq: Sequence[float], applied: list[float]) -> list[float]:
         tau, xd, sat, ref = [], [], [], []
         for i, (c, r, sig) in enumerate(pairs):
-            preview = r.preview(k, T)
+            preview = r.preview(k, T, c.preview_points)
             command = c.step(q[i], dq[i], preview, applied[i], k)
             xd.append(preview[0])
             sat.append(command.saturated)

@@ -131,6 +131,8 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("signals_topic", "", str, "internal signals output; empty: /<joint>/controller_signals"),
     _mode("loop of the run: lockstep buffers a state until its reference window arrives; realtime refuses the sample (zero effort) when none arrives before the next state"),
     *QOS,
+    Param("expected_delay", 0.0, float, "neural: seconds from a sample instant until its command acts on the arm (computation, transport, the drive; plant_sim's actuation_delay in simulation); > 0 selects the delay-aware law, 0 is the paper's law (docs/delay.md)", 0.0, 1.0),
+    Param("velocity_observer_gain", 0.5, float, "neural, delay-aware law only: gain L of chi2 = x2 + L (measured - x2), the identifier's velocity prediction corrected by the measurement (docs/delay.md [D8])", 0.0, 1.0, open_low=True),
 )
 
 COMPUTED_TORQUE: tuple[Param, ...] = (
@@ -196,6 +198,7 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("clock_decimation", 1, int, "publish /clock on every N-th sample (and on every re-published one); 1: every sample, which reference generators with publish_period 1 need", 1, 100000),
     Param("wait_for_subscribers", [], "str[]", "more topics that need a subscriber before sample 0 is published (e.g. nbc's monitor, a recorder)"),
     Param("fault.drop_state_every", 0, int, "realtime fault injection (0: off): every N-th sample's per-joint states are not published, as lost best-effort messages (there is no netem here; the tests use it)", 0, 1000000),
+    Param("actuation_delay", 0.0, float, "seconds from a sample instant until its command starts to act on the arm (computation, transport, the drive's cycle); the previous torque acts until then. Lockstep and in process: command k acts at k T + actuation_delay; realtime: at its arrival plus actuation_delay (docs/delay.md)", 0.0, 1.0),
     *QOS,
 )
 
