@@ -18,9 +18,10 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Sequence
 
-from neural_block_control.core.block_control import BlockGains, block_control
+from neural_block_control.core.block_control import BlockGains, block_control, delay_aware_block_control
+from neural_block_control.core.delay import CommandHistory, DelaySplit
 from neural_block_control.core.identifier import IdentifierSettings, RHONNIdentifier
-from neural_block_control.core.velocity import VelocityEstimator
+from neural_block_control.core.velocity import VelocityEstimator, observed_velocity, trapezoid_velocity
 
 
 @dataclass
@@ -82,6 +83,11 @@ class JointController(ABC):
         """Whether dq_measured enters the law (else it may be NaN: not measured)."""
         return False
 
+    @property
+    def preview_points(self) -> int:
+        """Reference points x_d(k), x_d(k+1), ... the law uses (3; more under a delay)."""
+        return 3
+
     def step(self, q: float, dq_measured: float, preview: Sequence[float],
              applied_effort: float = math.nan, k: int | None = None) -> JointCommand:
         """u(k) for this joint; refuses (zero effort, counted) a non-finite or short sample.
@@ -115,16 +121,29 @@ class JointController(ABC):
 
 
 class NeuralBlockController(JointController):
-    """RHONN identifier (18) trained by EKF (4)-(6), block control (19)-(25)."""
+    """RHONN identifier (18) trained by EKF (4)-(6), block control (19)-(25).
+
+    `expected_delay` d > 0 (s): each command acts from d after its sample instant, the
+    previous one until then (docs/delay.md). The law is then the delay-aware one: the
+    identifier is fed the torque really applied over each sample [D1], the velocity is
+    observed with gain `observer_gain` [D7]-[D8], and (19)-(25) run at the predicted state
+    one delay ahead [D4]-[D6]. d = 0 is the paper's law, bit for bit."""
 
     kind = "neural"
 
     def __init__(self, joint: str, identifier: IdentifierSettings, gains: BlockGains,
-                 velocity: VelocityEstimator) -> None:
+                 velocity: VelocityEstimator, expected_delay: float = 0.0,
+                 observer_gain: float = 0.5) -> None:
         super().__init__(joint, gains.tau_max)
         self.identifier = RHONNIdentifier(identifier)
         self.gains = gains
         self.velocity = velocity
+        if not (math.isfinite(observer_gain) and 0.0 < observer_gain <= 1.0):
+            raise ValueError(f"observer_gain: {observer_gain!r} must be in (0, 1]")
+        self.observer_gain = observer_gain
+        split = DelaySplit.of(expected_delay, velocity.sample_time)
+        self.history: CommandHistory | None = CommandHistory(split) if expected_delay > 0.0 else None
+        self._chi2 = 0.0  # the delay-aware law's velocity of the previous sample
         self.law_signals = (
             "x1", "x2", "identification_error", "velocity_identification_error",
             "z1", "z2", "x2d", "u_eq", "chi2",
@@ -136,13 +155,22 @@ class NeuralBlockController(JointController):
     def uses_measured_velocity(self) -> bool:
         return self.velocity.source == "measured"
 
+    @property
+    def preview_points(self) -> int:
+        return 3 if self.history is None else self.history.split.preview_points
+
     def _reset(self, q0: float, dq0: float) -> None:
         self.velocity.reset(q0)
         chi2 = dq0 if self.uses_measured_velocity and math.isfinite(dq0) else 0.0
         self.identifier.reset(q0, chi2)
+        self._chi2 = chi2
+        if self.history is not None:
+            self.history.reset()
 
     def _step(self, q: float, dq_measured: float, preview: Sequence[float],
               applied_effort: float, skipped: int) -> JointCommand:
+        if self.history is not None:
+            return self._step_delayed(q, dq_measured, preview, applied_effort, skipped, self.history)
         ident = self.identifier
         chi2 = self.velocity(q, dq_measured, skipped + 1)
         if skipped:  # no prediction was made for this sample: nothing to train on
@@ -159,6 +187,44 @@ class NeuralBlockController(JointController):
         ident.predict(q, chi2, out.u, regressors[1:])       # (18) for k+1
         signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.w1, *ident.w2)
         return JointCommand(effort=out.u, saturated=out.saturated, signals=signals)
+
+    def _step_delayed(self, q: float, dq_measured: float, preview: Sequence[float],
+                      applied_effort: float, skipped: int, history: CommandHistory) -> JointCommand:
+        """The delay-aware law (docs/delay.md): the same steps as `_step`, with the torque
+        applied over each sample, the observed velocity and the law one delay ahead."""
+        ident = self.identifier
+        raw = self.velocity(q, dq_measured, skipped + 1)
+        if skipped:  # lost samples: the actuator held the last command meanwhile
+            history.hold(skipped)
+            chi2 = raw
+            ident.resync(q, chi2)
+            x1 = x2 = e1 = e2 = math.nan
+        else:
+            ident.correct_input(applied_effort)
+            x1, x2 = ident.x1, ident.x2                     # predictions made at k-1
+            chi2 = self._observe(raw, x2, history)
+            e1, e2 = ident.train(q, chi2)                   # (4)-(6)
+        self._chi2 = chi2
+        regressors = ident.regressors(q, chi2)
+        out = delay_aware_block_control(ident, self.gains, q, chi2, preview, history, regressors)
+        if not math.isfinite(out.u_eq):
+            return JointCommand(effort=math.nan)
+        ident.predict(q, chi2, history.mean_with(out.u), regressors[1:])   # (18) with [D1]
+        history.push(out.u)
+        signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.w1, *ident.w2)
+        return JointCommand(effort=out.u, saturated=out.saturated, signals=signals)
+
+    def _observe(self, raw: float, prediction: float, history: CommandHistory) -> float:
+        """chi2(k) of the delay-aware law [D7]-[D8]: the identifier's prediction corrected by
+        the measured velocity, or by the velocity the backward difference implies at k T."""
+        if self.uses_measured_velocity:
+            nu = raw
+        else:
+            older, newer = history.last_sample()
+            a = history.split.alpha
+            switch = self.identifier.w2_prime * a * (1.0 - a) * (newer - older)
+            nu = trapezoid_velocity(raw, self._chi2, switch)
+        return observed_velocity(prediction, nu, self.observer_gain)
 
 
 @dataclass(frozen=True)

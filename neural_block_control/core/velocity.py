@@ -1,5 +1,10 @@
 """Joint velocity for the controller: the measured one, or (as in the paper, which has only
-encoders) the backward difference of the (quantized) position, (q(k) - q(k-1)) / T."""
+encoders) the backward difference of the (quantized) position, (q(k) - q(k-1)) / T.
+
+Under an actuation delay the delay-aware law does not take either as it is: it observes the
+velocity at the sample instant from the identifier's prediction and the measurement
+(`observed_velocity`; for the backward difference, which is the mean velocity over the last
+sample, through `trapezoid_velocity`), docs/delay.md "The velocity"."""
 from __future__ import annotations
 
 import math
@@ -29,3 +34,17 @@ class VelocityEstimator:
         previous = q if self._previous is None else self._previous
         self._previous = q
         return (q - previous) / (samples * self.sample_time)
+
+
+def trapezoid_velocity(difference: float, previous: float, switch: float = 0.0) -> float:
+    """The velocity at k T whose trapezoid with the previous estimate equals the backward
+    difference, the mean velocity over the sample (docs/delay.md [D7]): 2 dq_diff - dq(k-1),
+    plus `switch`, the correction for a torque that changed within the sample. Alone it has
+    a pole at z = -1; the observer [D8] with gain 1/2 places it at 0."""
+    return 2.0 * difference - previous + switch
+
+
+def observed_velocity(prediction: float, measurement: float, gain: float) -> float:
+    """chi2 = x2 + L (nu - x2): the identifier's velocity prediction for this sample,
+    corrected by the measurement nu with gain L in (0, 1] (docs/delay.md [D8])."""
+    return prediction + gain * (measurement - prediction)

@@ -62,7 +62,8 @@ def joint_controller(p: Mapping[str, Any], node: str = "joint_controller") -> Jo
         return PIDController(p["joint"], gains, p["sample_time"])
     ident, gains = _settings(p, node)
     velocity = VelocityEstimator(p["velocity_source"], p["sample_time"])
-    return NeuralBlockController(p["joint"], ident, gains, velocity)
+    return NeuralBlockController(p["joint"], ident, gains, velocity, expected_delay=p["expected_delay"],
+                                 observer_gain=p["velocity_observer_gain"])
 
 
 def reference(p: Mapping[str, Any], node: str = "reference_generator") -> Reference:
