@@ -61,8 +61,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     from neural_block_control.app.compare import compare
 
-    compare(args.experiment, args.out, controllers=args.controllers, scenarios=args.scenarios or list(SCENARIOS),
-            plant=args.plant, overrides=_overrides(args))
+    scenarios = args.scenarios or (["nominal"] if args.delays else list(SCENARIOS))
+    compare(args.experiment, args.out, controllers=args.controllers, scenarios=scenarios,
+            plant=args.plant, overrides=_overrides(args), delays=args.delays)
     return 0
 
 
@@ -82,7 +83,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                          overrides=args.overrides, plant=args.plant, domain_id=args.domain_id,
                          timeout=args.timeout, launch_file=args.launch_file, record=not args.no_bag,
                          launch_arguments=dict(_launch_arg(a) for a in args.launch_args),
-                         rt_priority=args.rt_priority)
+                         rt_priority=args.rt_priority, expected_delay=args.expected_delay)
     label = f"{args.experiment}/{args.controller}/{args.mode}"
     try:
         metrics = run(options, None if args.quiet else Progress(label))
@@ -146,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--rt-priority", type=int, default=None, metavar="N",
                      help="realtime: SCHED_FIFO priority of the plant and the controllers (their "
                           "thread_priority parameter, 50 by default; 0: the default scheduler)")
+    ros.add_argument("--expected-delay", default=None, metavar="auto|SECONDS",
+                     help="the neural controllers' expected_delay: seconds, or auto = plant_sim's "
+                          "actuation_delay plus, in realtime, the typical p50 latency (docs/delay.md)")
     ros.add_argument("--quiet", action="store_true", help="no progress bar")
     ros.add_argument("--no-bag", action="store_true", help="do not record the run into OUT/bag")
     ros.set_defaults(func=cmd_run)
@@ -153,7 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
     comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")
     _common(comp)
     comp.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
-                      help="controller files to compare (default: %(default)s)")
+                      help="controller files to compare (default: %(default)s); FILE@delay: adapted "
+                           "to each of --delays (a PID retuned, a neural controller expecting it)")
+    comp.add_argument("--delays", nargs="+", type=float, default=None, metavar="SECONDS",
+                      help="repeat at each actuation delay (plant_sim.actuation_delay), e.g. 0 0.5e-3 "
+                           "1e-3 2.5e-3: one table and delay.png against the delay (scenario: nominal "
+                           "unless given)")
     comp.set_defaults(func=cmd_compare)
 
     urdf = sub.add_parser("urdf", help="write the URDF generated from an arm's parameter table")

@@ -306,6 +306,25 @@ class RunOptions:
     launch_arguments: dict[str, str] = field(default_factory=dict)
     rt_priority: int | None = None  # thread_priority of the loop's nodes (None: the config's)
     record: bool = True          # record every topic of the run into OUT/bag
+    expected_delay: str | None = None  # "auto" or seconds: the neural controllers' expected_delay
+
+
+#: p50 latency from a state's publication to its command's arrival, realtime over DDS on this
+#: machine (docs/benchmarks.md): what `--expected-delay auto` adds to the declared delay
+LATENCY_P50_S = 0.3e-3
+
+
+def expected_delay_overrides(exp: Experiment, value: str, mode: str) -> list[str]:
+    """`--expected-delay`: seconds, or auto = the arm's declared actuation_delay plus, in
+    realtime, the typical p50 latency (docs/delay.md, "Choosing expected_delay")."""
+    if value == "auto":
+        delay = float(exp.plant["actuation_delay"]) + (LATENCY_P50_S if mode == "realtime" else 0.0)
+    else:
+        try:
+            delay = float(value)
+        except ValueError:
+            raise ValueError(f"--expected-delay {value!r}: must be auto or a number of seconds") from None
+    return [f"{controller_node(j)}.expected_delay={delay!r}" for j in exp.controllers]
 
 
 def compose_run(options: RunOptions) -> Experiment:
@@ -322,6 +341,10 @@ def compose_run(options: RunOptions) -> Experiment:
         extra.append(f"{PLANT_NODE}.duration={options.duration!r}")
     exp = compose(options.experiment, options.controller, plant=options.plant,
                   scenarios=options.scenarios, overrides=[*extra, *options.overrides])
+    if options.expected_delay is not None:
+        delays = expected_delay_overrides(exp, options.expected_delay, options.mode)
+        exp = compose(options.experiment, options.controller, plant=options.plant,
+                      scenarios=options.scenarios, overrides=[*extra, *options.overrides, *delays])
     modes = {PLANT_NODE: exp.plant["mode"], **{controller_node(j): v["mode"] for j, v in exp.controllers.items()}}
     if exp.computed_torque is not None:
         modes[CT_NODE] = exp.computed_torque["mode"]

@@ -202,7 +202,7 @@ class NeuralBlockController(JointController):
         else:
             ident.correct_input(applied_effort)
             x1, x2 = ident.x1, ident.x2                     # predictions made at k-1
-            chi2 = self._observe(raw, x2, history)
+            chi2 = self._observe(raw, x2)
             e1, e2 = ident.train(q, chi2)                   # (4)-(6)
         self._chi2 = chi2
         regressors = ident.regressors(q, chi2)
@@ -214,16 +214,10 @@ class NeuralBlockController(JointController):
         signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.w1, *ident.w2)
         return JointCommand(effort=out.u, saturated=out.saturated, signals=signals)
 
-    def _observe(self, raw: float, prediction: float, history: CommandHistory) -> float:
+    def _observe(self, raw: float, prediction: float) -> float:
         """chi2(k) of the delay-aware law [D7]-[D8]: the identifier's prediction corrected by
         the measured velocity, or by the velocity the backward difference implies at k T."""
-        if self.uses_measured_velocity:
-            nu = raw
-        else:
-            older, newer = history.last_sample()
-            a = history.split.alpha
-            switch = self.identifier.w2_prime * a * (1.0 - a) * (newer - older)
-            nu = trapezoid_velocity(raw, self._chi2, switch)
+        nu = raw if self.uses_measured_velocity else trapezoid_velocity(raw, self._chi2)
         return observed_velocity(prediction, nu, self.observer_gain)
 
 

@@ -50,12 +50,11 @@ class DelaySplit:
 
 
 class CommandHistory:
-    """u(k-1), u(k-2), ..., u(k-m-2): the commands that act over the next samples, and over
-    the last one."""
+    """u(k-1), u(k-2), ..., u(k-m-1): the commands sent that act over the next samples."""
 
     def __init__(self, split: DelaySplit) -> None:
         self.split = split
-        self._u = [0.0] * (split.m + 2)   # _u[i] = u(k-1-i)
+        self._u = [0.0] * (split.m + 1)   # _u[i] = u(k-1-i)
 
     def reset(self) -> None:
         self._u = [0.0] * len(self._u)
@@ -85,12 +84,6 @@ class CommandHistory:
         s = self.split
         newer = u if s.m == 0 else self.before(s.m)
         return s.alpha * self.before(s.m + 1) + (1.0 - s.alpha) * newer
-
-    def last_sample(self) -> tuple[float, float]:
-        """(older, newer): the commands that acted over sample k-1, before and after its
-        switch at alpha T (u(k-m-2), u(k-m-1))."""
-        m = self.split.m
-        return self.before(m + 2), self.before(m + 1)
 
 
 def preview_at(preview: Sequence[float], index: float) -> float:

@@ -36,12 +36,11 @@ class VelocityEstimator:
         return (q - previous) / (samples * self.sample_time)
 
 
-def trapezoid_velocity(difference: float, previous: float, switch: float = 0.0) -> float:
+def trapezoid_velocity(difference: float, previous: float) -> float:
     """The velocity at k T whose trapezoid with the previous estimate equals the backward
-    difference, the mean velocity over the sample (docs/delay.md [D7]): 2 dq_diff - dq(k-1),
-    plus `switch`, the correction for a torque that changed within the sample. Alone it has
-    a pole at z = -1; the observer [D8] with gain 1/2 places it at 0."""
-    return 2.0 * difference - previous + switch
+    difference, the mean velocity over the sample (docs/delay.md [D7]): 2 dq_diff - dq(k-1).
+    Alone it has a pole at z = -1; the observer [D8] with gain 1/2 places it at 0."""
+    return 2.0 * difference - previous
 
 
 def observed_velocity(prediction: float, measurement: float, gain: float) -> float:

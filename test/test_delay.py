@@ -1,0 +1,259 @@
+"""Control under an actuation delay (docs/delay.md): the delay in the in-process loop, the
+delay-aware block-control law by hand and on a plant it identifies exactly, the paper's law
+unchanged at zero delay, the PID's tuning rule with the delay in its loop model."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from neural_block_control.app.simulate import run_in_process
+from neural_block_control.core.block_control import (
+    BlockGains,
+    block_control,
+    delay_aware_block_control,
+    state_at_actuation,
+)
+from neural_block_control.core.controllers import PIDController, PIDGains
+from neural_block_control.core.delay import CommandHistory, DelaySplit, preview_at
+from neural_block_control.core.ekf import EKFSettings
+from neural_block_control.core.identifier import IdentifierSettings, RHONNIdentifier
+from neural_block_control.core.pid_tuning import _held_torque, closed_loop_matrix, largest_wn, pole_placement
+from neural_block_control.params import factory
+from neural_block_control.params.experiment import compose, controller_node
+
+T = 0.0025
+
+
+def _identifier(**overrides) -> RHONNIdentifier:
+    settings = dict(w1_prime=T, w2_prime=0.01, ekf1=EKFSettings(1.0, 1e-3, 0.1), ekf2=EKFSettings(1.0, 1e-3, 0.1),
+                    activation="tanh", beta=1.0, w1_initial=(0.9,), w2_initial=(0.1, 0.2))
+    settings.update(overrides)
+    return RHONNIdentifier(IdentifierSettings(**settings))
+
+
+# ------------------------------------------------------------------------- bookkeeping [D1]
+def test_a_delay_splits_into_whole_samples_and_a_fraction():
+    s = DelaySplit.of(0.0, T)
+    assert (s.m, s.alpha, s.preview_points) == (0, 0.0, 3)
+    s = DelaySplit.of(1e-3, T)
+    assert (s.m, s.alpha, s.preview_points) == (0, pytest.approx(0.4), 4)
+    s = DelaySplit.of(2.5e-3, T)  # one sample, whatever the rounding of 2.5e-3 / 0.0025
+    assert (s.m, s.alpha, s.preview_points) == (1, 0.0, 4)
+    s = DelaySplit.of(6e-3, T)
+    assert (s.m, s.alpha, s.preview_points) == (2, pytest.approx(0.4), 6)
+    with pytest.raises(ValueError, match="expected_delay"):
+        DelaySplit.of(-1e-3, T)
+
+
+def test_the_mean_torque_of_a_sample_is_split_at_the_delay():
+    """[D1]: u_bar(k) = alpha u(k-m-1) + (1 - alpha) u(k-m)."""
+    h = CommandHistory(DelaySplit.of(1e-3, T))      # m = 0, alpha = 0.4
+    h.push(2.0)                                     # u(k-1)
+    assert h.mean_with(5.0) == pytest.approx(0.4 * 2.0 + 0.6 * 5.0)
+    h = CommandHistory(DelaySplit.of(3.5e-3, T))    # m = 1, alpha = 0.4
+    for u in (1.0, 2.0):                            # u(k-2) = 1, u(k-1) = 2
+        h.push(u)
+    assert h.mean_over(0) == pytest.approx(0.4 * 1.0 + 0.6 * 2.0)  # over sample k: committed
+    assert h.mean_with(7.0) == pytest.approx(0.4 * 1.0 + 0.6 * 2.0)  # u(k) does not act yet
+    h.hold(1)                                       # a lost sample: the drive held u = 2
+    assert (h.before(1), h.before(2)) == (2.0, 2.0)
+
+
+def test_the_reference_between_samples_is_exact_on_a_parabola():
+    xd = [0.1 + 0.2 * i - 0.03 * i * i for i in range(5)]
+    for index in (0.0, 0.4, 1.0, 2.4, 3.0, 3.7, 4.5):  # 4.5: beyond the window, extrapolated
+        assert preview_at(xd, index) == pytest.approx(0.1 + 0.2 * index - 0.03 * index ** 2, abs=1e-14)
+    assert preview_at(xd, 2.0) == xd[2]
+
+
+# ------------------------------------------------------------------------- the law [D4]-[D6]
+def test_the_state_at_actuation_by_hand():
+    """[D5] with m = 0, alpha = 0.4: one step of (18) with u(k-1), then the arc of constant
+    acceleration that ends there; [D4] with m = 1: (18) with the committed u(k-1)."""
+    ident = _identifier()
+    S = math.tanh
+    chi1, chi2, u_prev = 0.2, 0.5, 3.0
+    h = CommandHistory(DelaySplit.of(1e-3, T))
+    h.push(u_prev)
+    n1 = 0.9 * S(chi1) + T * chi2
+    n2 = 0.1 * S(chi1) + 0.2 * S(chi2) + 0.01 * u_prev
+    a = 0.4
+    p1 = chi1 + a * (n1 - chi1) - 0.5 * a * (1 - a) * T * (n2 - chi2)
+    p2 = chi2 + a * (n2 - chi2)
+    assert state_at_actuation(ident, chi1, chi2, h) == pytest.approx((p1, p2), rel=1e-13)
+    h = CommandHistory(DelaySplit.of(T, T))
+    h.push(u_prev)
+    assert state_at_actuation(ident, chi1, chi2, h) == pytest.approx((n1, n2), rel=1e-13)
+
+
+def test_the_delay_aware_law_is_the_block_law_one_delay_ahead_by_hand():
+    """[D6]: (19)-(25) at the predicted state, against the reference 0.4 samples later
+    (interpolated), the prediction standing for both the plant and the neural state."""
+    ident = _identifier()
+    ident.reset(0.0, 0.0)
+    gains = BlockGains(k1=0.3, k2=0.2, tau_max=1e5)
+    h = CommandHistory(DelaySplit.of(1e-3, T))
+    h.push(-1.0)
+    chi1, chi2 = 0.1, 1.0
+    preview = [0.12, 0.125, 0.13, 0.136]
+    p1, p2 = state_at_actuation(ident, chi1, chi2, h)
+    S = math.tanh
+    xd = [preview_at(preview, 0.4 + i) for i in range(3)]
+    z1 = p1 - xd[0]                                                   # (19)
+    x2d = (-0.9 * S(p1) + xd[1] + 0.3 * z1) / T                       # (21)
+    x1n = 0.9 * S(p1) + T * p2
+    x2d_next = (-0.9 * S(x1n) + xd[2] + 0.3 * (x1n - xd[1])) / T      # [M2]
+    z2 = p2 - x2d                                                     # (22)
+    ueq = (-(0.1 * S(p1) + 0.2 * S(p2)) + x2d_next + 0.2 * z2) / 0.01  # (23)
+    out = delay_aware_block_control(ident, gains, chi1, chi2, preview, h)
+    assert (out.z1, out.x2d, out.z2, out.u_eq) == pytest.approx((z1, x2d, z2, ueq), rel=1e-12)
+
+
+@pytest.mark.parametrize("m,k1,k2", [(1, 0.3, 0.0), (1, 0.5, 0.6), (2, 0.4, 0.3)])
+def test_with_a_plant_the_identifier_equals_the_block_dynamics_hold_one_delay_ahead(m, k1, k2):
+    """Plant = the RHONN with fixed weights, its input m samples late: with the torque really
+    applied fed to it the identifier predicts exactly (e = 0), the predicted state at k + m is
+    the plant's, and (13) holds on that grid: z1(k+1) = k1 z1(k) + w1' z2(k), z2(k+1) = k2 z2(k)."""
+    w1, w2, w1p, w2p = (0.8,), (0.3, 0.5), T, 0.01
+    S = math.tanh
+    ident = _identifier(w1_initial=w1, w2_initial=w2, w2_prime=w2p)
+    chi1, chi2 = 0.05, 0.0
+    ident.reset(chi1, chi2)
+    h = CommandHistory(DelaySplit.of(m * T, T))
+    gains = BlockGains(k1, k2, tau_max=1e9)
+    xd = lambda k: 0.3 * math.sin(0.01 * k) + 0.1
+    sent: list[float] = []
+    states, zs, predicted = [], [], []
+    for k in range(200):
+        e1, e2 = ident.train(chi1, chi2)
+        assert abs(e1) < 1e-12 and abs(e2) < 1e-9
+        states.append((chi1, chi2))
+        predicted.append(state_at_actuation(ident, chi1, chi2, h))
+        out = delay_aware_block_control(ident, gains, chi1, chi2, [xd(k + i) for i in range(3 + m)], h)
+        zs.append((out.z1, out.z2))
+        ident.predict(chi1, chi2, h.mean_with(out.u))
+        h.push(out.u)
+        sent.append(out.u)
+        applied = sent[k - m] if k >= m else 0.0
+        chi1, chi2 = (w1[0] * S(chi1) + w1p * chi2, w2[0] * S(chi1) + w2[1] * S(chi2) + w2p * applied)
+    for k in range(len(predicted) - m):
+        assert predicted[k] == pytest.approx(states[k + m], abs=1e-12)
+    for (z1, z2), (z1n, z2n) in zip(zs[m:], zs[m + 1:]):
+        assert z1n == pytest.approx(k1 * z1 + w1p * z2, abs=1e-10)
+        assert z2n == pytest.approx(k2 * z2, abs=1e-8)
+
+
+# ------------------------------------------------------------------------- the loop
+def _exp(controller: str, *sets: str, scenario: str | None = None, duration: float = 0.5):
+    return compose("paper", controller, scenarios=[scenario] if scenario else [],
+                   overrides=[f"plant_sim.duration={duration}", *sets])
+
+
+def test_zero_delay_is_the_paper_law_bit_for_bit():
+    """actuation_delay = 0 and expected_delay = 0 (the defaults, given explicitly) are today's
+    loop and law: identical trajectories, torques and signals."""
+    base, _ = run_in_process(_exp("neural"))
+    zero, _ = run_in_process(_exp("neural", "plant_sim.actuation_delay=0.0",
+                                  "shoulder_controller.expected_delay=0.0", "elbow_controller.expected_delay=0.0"))
+    assert np.array_equal(base.position, zero.position) and np.array_equal(base.effort, zero.effort)
+    for joint in base.joints:
+        for name, values in base.signals[joint].items():
+            assert np.array_equal(values, zero.signals[joint][name], equal_nan=True), name
+
+
+def test_in_process_a_delay_of_one_sample_applies_each_command_one_sample_later():
+    """The loop with actuation_delay = T against a loop written out here: the PID's command
+    k is held over sample k + 1 (zero before the first), bit for bit."""
+    exp = _exp("pid", f"plant_sim.actuation_delay={T}", duration=0.25)
+    log, _ = run_in_process(exp)
+    _, plant = factory.plant(exp.plant)
+    pids = [factory.joint_controller(exp.controllers[j], controller_node(j)) for j in exp.joints]
+    refs = [factory.reference(exp.references[j]) for j in exp.joints]
+    previous = [0.0, 0.0]
+    for k in range(exp.steps):
+        q, _ = plant.measured()
+        assert q == list(log.position[k])
+        u = [c.step(q[i], math.nan, refs[i].preview(k, T), math.nan, k).effort for i, c in enumerate(pids)]
+        assert u == list(log.effort[k])
+        plant.step(previous)
+        previous = u
+
+
+def test_in_process_a_torque_step_acts_exactly_the_delay_later():
+    """A step of the command at sample k0 under a 1 ms delay: the arm moves as under the old
+    torque until k0 T + 1 ms, then as under the new one (two plants, integrated piecewise by
+    hand: segment boundaries on the plant's exact switch time)."""
+    exp = _exp("pid", "plant_sim.actuation_delay=0.001", duration=0.05)
+    from neural_block_control.app.simulate import _actuation
+
+    _, delayed = factory.plant(exp.plant)
+    _, by_hand = factory.plant(exp.plant)
+    actuate = _actuation(delayed, 2, T, 1e-3)
+    commands = [[0.0, 0.0]] * 5 + [[30.0, 3.0]] * 5
+    applied = []
+    for k, u in enumerate(commands):
+        applied.append(actuate(k, u))
+    previous = [0.0, 0.0]
+    for k, u in enumerate(commands):
+        switch = (k * T + 1e-3) - k * T  # the loop's clock: the command's time minus the sample's
+        mean = by_hand.step_piecewise([(0.0, previous), (switch, u)])
+        previous = u
+        assert list(mean) == pytest.approx(applied[k], abs=0.0)
+    assert delayed.q.tolist() == by_hand.q.tolist() and delayed.dq.tolist() == by_hand.dq.tolist()
+    assert applied[5] == pytest.approx([0.6 * 30.0, 0.6 * 3.0])   # 1.5 ms of the 2.5 ms sample
+    assert applied[4] == [0.0, 0.0] and applied[6] == pytest.approx([30.0, 3.0], rel=1e-15)
+
+
+# ------------------------------------------------------------------------- the PID's rule
+def test_the_pid_rule_gives_the_shipped_bandwidth_and_less_under_delay():
+    """(s + wn)^3 on M_ii(q2 = pi/2), 6 dB margin of the coupled loop: 69 rad/s without delay
+    (config/controllers/pid.yaml), 96 rad/s for a joint alone, and less with the delay."""
+    th1, th2, th3 = 2.3516, 0.0838, 0.1019
+    masses = [np.array([[th1 + 2 * th2 * math.cos(q2), th3 + th2 * math.cos(q2)],
+                        [th3 + th2 * math.cos(q2), th3]]) for q2 in np.linspace(-1.134, 3.229, 41)]
+    J = [th1, th3]
+    assert largest_wn(masses, J, T) == pytest.approx(69.0, abs=0.2)
+    assert largest_wn([np.diag(J)], J, T) == pytest.approx(96.4, abs=0.2)
+    under = [largest_wn(masses, J, T, d) for d in (0.5e-3, 1e-3, 2.5e-3)]
+    assert 69.0 > under[0] > under[1] > under[2] > 25.0
+
+
+def test_the_pid_loop_model_is_the_pid_and_the_delayed_plant():
+    """closed_loop_matrix against the PIDController stepping one joint (J ddq = tau, exact
+    sampling) whose command acts 1 ms late: the same trajectory."""
+    J, d = 0.1019, 1e-3
+    g = pole_placement(J, 40.0, T)
+    A_cl = closed_loop_matrix(np.array([[J]]), [g], T, d)
+    x = np.zeros(A_cl.shape[0])
+    x[0], x[4] = 0.01, -0.01  # q(0), and e(-1) = e(0) as the PID starts (no derivative kick)
+    pid = PIDController("j", PIDGains(g.kp, g.ki, g.kd, g.derivative_filter, g.antiwindup_time, 1e9), T)
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0 / J]])
+    phi_a, psi_a = _held_torque(A, B, d)
+    phi_b, psi_b = _held_torque(A, B, T - d)
+    state, previous = np.array([0.01, 0.0]), 0.0
+    for _ in range(60):
+        u = pid.step(state[0], 0.0, [0.0, 0.0, 0.0]).effort
+        state = phi_b @ (phi_a @ state + psi_a[:, 0] * previous) + psi_b[:, 0] * u
+        previous = u
+        x = A_cl @ x
+        assert x[:2] == pytest.approx(state, rel=1e-9, abs=1e-15)
+
+
+# ------------------------------------------------------------------------- end to end
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["quantized", "nominal"])
+def test_one_sample_of_delay_the_delay_aware_law_does_not_chatter(scenario):
+    """2.5 ms of actuation delay (one sample), 5 s of the paper's experiment: the paper's law
+    chatters against its bounds; config/controllers/neural_delay.yaml stays off them
+    (saturated <= 1 %) and tracks better than the PID without any delay."""
+    sets = ("plant_sim.actuation_delay=0.0025",)
+    _, paper = run_in_process(_exp("neural", *sets, scenario=scenario, duration=5.0))
+    _, aware = run_in_process(_exp("neural_delay", *sets, scenario=scenario, duration=5.0))
+    assert max(j["saturated_fraction"] for j in paper["joints"].values()) > 0.05
+    for joint, pid_rms in (("shoulder", 0.091e-3), ("elbow", 0.215e-3)):
+        j = aware["joints"][joint]
+        assert j["saturated_fraction"] <= 0.01
+        assert j["rms_tracking_error_rad"] < pid_rms
