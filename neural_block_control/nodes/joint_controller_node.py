@@ -141,7 +141,10 @@ class JointControllerNode(LoopNode):
     # ---------------------------------------------------------------------------- pairing
     def _try_answer(self, newest_k0: int | None = None) -> None:
         k, ns, q, dq, applied = self._pending  # type: ignore[misc]
-        preview = covering(self._windows, k)
+        # the delay-aware law looks further ahead; a window too short for it still gives the
+        # three points of the paper's law, and the law extrapolates the rest (core/delay.py)
+        preview = (covering(self._windows, k, self.controller.preview_points)
+                   or covering(self._windows, k))
         if preview is None:
             if newest_k0 is not None and newest_k0 > k:  # windows moved past this sample
                 self._refuse_pending(f"the reference windows start after it (k0 = {newest_k0})")
