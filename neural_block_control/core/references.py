@@ -38,12 +38,14 @@ class Reference(ABC):
 
 @dataclass(frozen=True)
 class PaperReference(Reference):
-    """Section V.C: x_d = (1 - e^{d t^3})(b + c sin(omega t)); d < 0 for a smooth rise."""
+    """Section V.C: x_d = (1 - e^{d t^3})(b + c sin(omega t)); d < 0 for a smooth rise.
+    `offset` moves it to start from a joint's home posture (any arm but the paper's)."""
 
     b: float
     c: float
     d: float
     omega: float
+    offset: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.d < 0.0:
@@ -51,7 +53,8 @@ class PaperReference(Reference):
 
     def position(self, t: float) -> float:
         g = 1.0 - math.exp(self.d * t * t * t)
-        return g * (self.b + self.c * math.sin(self.omega * t))
+        x = g * (self.b + self.c * math.sin(self.omega * t))
+        return x + self.offset if self.offset else x
 
     def evaluate(self, t: float) -> tuple[float, float, float]:
         d, w = self.d, self.omega
@@ -59,7 +62,8 @@ class PaperReference(Reference):
         g, g1, g2 = 1.0 - e, -3.0 * d * t * t * e, -(6.0 * d * t + 9.0 * d * d * t ** 4) * e
         s, c = math.sin(w * t), math.cos(w * t)
         h, h1, h2 = self.b + self.c * s, self.c * w * c, -self.c * w * w * s
-        return g * h, g1 * h + g * h1, g2 * h + 2.0 * g1 * h1 + g * h2
+        x = g * h
+        return (x + self.offset if self.offset else x), g1 * h + g * h1, g2 * h + 2.0 * g1 * h1 + g * h2
 
 
 @dataclass(frozen=True)
@@ -138,6 +142,21 @@ class ChirpReference(Reference):
                 a * (dw * math.cos(phi) - w * w * math.sin(phi)))
 
 
+@dataclass(frozen=True)
+class PaperChirpReference(Reference):
+    """The paper's family with a chirp on top: an excitation run for identification
+    (`nbc tune --from-bag`, docs/robots.md). The paper part moves the joint across the
+    workspace the experiment will cover, the chirp shakes it at every frequency from omega0 to
+    omega1 so the input gain shows in the torque-to-acceleration response."""
+
+    paper: PaperReference
+    chirp: ChirpReference
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        a, b = self.paper.evaluate(t), self.chirp.evaluate(t)
+        return a[0] + b[0], a[1] + b[1], a[2] + b[2]
+
+
 class TableReference(Reference):
     """A sampled trajectory (time, position) from a CSV file, interpolated linearly; velocity
     and acceleration by finite differences of the interpolant. Held at the ends."""
@@ -177,7 +196,7 @@ class TableReference(Reference):
         return p0, (pp - pm) / (2 * h), (pp - 2 * p0 + pm) / (h * h)
 
 
-REFERENCE_TYPES = ("paper", "constant", "smooth_step", "sinusoid", "chirp", "table")
+REFERENCE_TYPES = ("paper", "constant", "smooth_step", "sinusoid", "chirp", "paper_chirp", "table")
 
 
 def make_reference(params: Mapping[str, Any], base_dir: Path | None = None) -> Reference:
@@ -193,7 +212,7 @@ def make_reference(params: Mapping[str, Any], base_dir: Path | None = None) -> R
         return float(value)
 
     if kind == "paper":
-        return PaperReference(need("b"), need("c"), need("d"), need("omega"))
+        return PaperReference(need("b"), need("c"), need("d"), need("omega"), float(params.get("offset", 0.0)))
     if kind == "constant":
         return ConstantReference(need("value"))
     if kind == "smooth_step":
@@ -204,6 +223,10 @@ def make_reference(params: Mapping[str, Any], base_dir: Path | None = None) -> R
     if kind == "chirp":
         return ChirpReference(need("offset"), need("amplitude"), need("omega0"),
                               need("omega1"), need("duration"))
+    if kind == "paper_chirp":
+        return PaperChirpReference(
+            PaperReference(need("b"), need("c"), need("d"), need("omega"), float(params.get("offset", 0.0))),
+            ChirpReference(0.0, need("amplitude"), need("omega0"), need("omega1"), need("duration")))
     if kind == "table":
         path = Path(str(params.get("file", "")))
         if not path.is_absolute() and base_dir is not None:
