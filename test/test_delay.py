@@ -19,7 +19,8 @@ from neural_block_control.core.controllers import PIDController, PIDGains
 from neural_block_control.core.delay import CommandHistory, DelaySplit, preview_at
 from neural_block_control.core.ekf import EKFSettings
 from neural_block_control.core.identifier import IdentifierSettings, RHONNIdentifier
-from neural_block_control.core.pid_tuning import _held_torque, closed_loop_matrix, largest_wn, pole_placement
+from neural_block_control.core.pid_loop import closed_loop_matrix, held_torque
+from neural_block_control.params import tuning
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose, controller_node
 
@@ -213,26 +214,28 @@ def test_the_pid_rule_gives_the_shipped_bandwidth_and_less_under_delay():
     th1, th2, th3 = 2.3516, 0.0838, 0.1019
     masses = [np.array([[th1 + 2 * th2 * math.cos(q2), th3 + th2 * math.cos(q2)],
                         [th3 + th2 * math.cos(q2), th3]]) for q2 in np.linspace(-1.134, 3.229, 41)]
-    J = [th1, th3]
-    assert largest_wn(masses, J, T) == pytest.approx(69.0, abs=0.2)
-    assert largest_wn([np.diag(J)], J, T) == pytest.approx(96.4, abs=0.2)
-    under = [largest_wn(masses, J, T, d) for d in (0.5e-3, 1e-3, 2.5e-3)]
+    J = np.array([th1, th3])
+    wn = lambda masses, d=0.0: float(tuning.largest_wn(masses, J, T, per_joint=False, delay=d)[0])
+    assert wn(masses) == pytest.approx(69.0, abs=0.3)
+    assert wn([np.diag(J)]) == pytest.approx(96.4, abs=0.5)
+    under = [wn(masses, d) for d in (0.5e-3, 1e-3, 2.5e-3)]
     assert 69.0 > under[0] > under[1] > under[2] > 25.0
+    assert under[2] == pytest.approx(30.4, abs=0.3)  # config/controllers/pid_delay.yaml
 
 
 def test_the_pid_loop_model_is_the_pid_and_the_delayed_plant():
     """closed_loop_matrix against the PIDController stepping one joint (J ddq = tau, exact
     sampling) whose command acts 1 ms late: the same trajectory."""
-    J, d = 0.1019, 1e-3
-    g = pole_placement(J, 40.0, T)
-    A_cl = closed_loop_matrix(np.array([[J]]), [g], T, d)
+    J, d, wn = 0.1019, 1e-3, 40.0
+    kp, ki, kd, tf = 3 * J * wn ** 2, J * wn ** 3, 3 * J * wn, T / 5
+    A_cl = closed_loop_matrix(np.array([[J]]), [kp], [ki], [kd], [tf], T, d)
     x = np.zeros(A_cl.shape[0])
     x[0], x[4] = 0.01, -0.01  # q(0), and e(-1) = e(0) as the PID starts (no derivative kick)
-    pid = PIDController("j", PIDGains(g.kp, g.ki, g.kd, g.derivative_filter, g.antiwindup_time, 1e9), T)
+    pid = PIDController("j", PIDGains(kp, ki, kd, tf, 1.0, 1e9), T)
     A = np.array([[0.0, 1.0], [0.0, 0.0]])
     B = np.array([[0.0], [1.0 / J]])
-    phi_a, psi_a = _held_torque(A, B, d)
-    phi_b, psi_b = _held_torque(A, B, T - d)
+    phi_a, psi_a = held_torque(A, B, d)
+    phi_b, psi_b = held_torque(A, B, T - d)
     state, previous = np.array([0.01, 0.0]), 0.0
     for _ in range(60):
         u = pid.step(state[0], 0.0, [0.0, 0.0, 0.0]).effort

@@ -3,9 +3,9 @@
 # with the delay in its loop model (docs/delay.md, "A PID that is fair under delay"):
 # - (s + wn)^3 on J = M_ii at q2 = pi/2 (2.3516, 0.1019 kg m^2):
 #   kp = 3 J wn^2, ki = J wn^3, kd = 3 J wn; derivative filter T/5; anti-windup sqrt(3)/wn;
-# - wn = 30.4 rad/s: the largest for which the coupled two-joint sampled loop, the delay
-#   in it, stays stable with every gain x2 over q2 in [-1.13, 3.23] rad (T = 0.0025 s;
-#   wn = 69 rad/s without the delay). Written by tools/tune_pid.py --delay 0.0025.
+# - wn = 30.4 rad/s: the largest for which the coupled sampled loop, the delay in it,
+#   keeps a 6 dB gain margin over q2 in [-1.13, 3.23] rad (T = 0.0025 s;
+#   69 rad/s without the delay). Written by tools/tune_pid.py --delay 0.0025.
 shoulder_controller:
   ros__parameters:
     joint: shoulder

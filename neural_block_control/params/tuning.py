@@ -16,6 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from neural_block_control.core.pid_loop import closed_loop_matrix
 from neural_block_control.core.references import Reference
 from sim_plant.model import ArmModel
 from sim_plant.robot import Robot
@@ -126,36 +127,25 @@ def pid(est: JointEstimate, wn: float) -> dict[str, Any]:
 
 
 def pid_loop(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float, T: float,
-             scale: float) -> float:
+             scale: float, delay: float = 0.0) -> float:
     """The largest |eigenvalue| over the postures of the sampled closed loop: the arm M q'' =
-    u (zero-order hold, frozen M, friction left out: it only damps) under the PIDs of
-    core.controllers (derivative filtered on the position difference), joint i placed at
-    wn_i, with every gain times `scale`. State per joint: q, dq, q(k-1), the filtered
-    derivative, the integral."""
+    u (frozen M, friction left out: it only damps) under the PIDs of core.controllers (derivative
+    filtered on the position difference), joint i placed at wn_i, with every gain times
+    `scale`, each command acting `delay` after its sample instant (core/pid_loop.py)."""
     n = inertia.size
     wn = np.broadcast_to(np.asarray(wn, dtype=float), (n,))
-    kp, ki, kd = 3.0 * inertia * wn**2, inertia * wn**3, 3.0 * inertia * wn
-    alpha = T / (FILTER_SHARE * T + T)
-    I, Z = np.eye(n), np.zeros((n, n))
-    # d+ = (1 - alpha) d + alpha (-q + q_prev) / T;  u = scale (-kp q + ki i + kd d+)
-    D = np.hstack([-alpha / T * I, Z, alpha / T * I, (1.0 - alpha) * I, Z])
-    U = scale * (np.hstack([-np.diag(kp), Z, Z, Z, np.diag(ki)]) + np.diag(kd) @ D)
-    top = [np.hstack([I, T * I, Z, Z, Z]), np.hstack([Z, I, Z, Z, Z])]
-    rest = np.vstack([np.hstack([I, Z, Z, Z, Z]), D, np.hstack([-T * I, Z, Z, Z, I])])
-    worst = 0.0
-    for M in masses:
-        Minv_U = np.linalg.solve(M, U)
-        A = np.vstack([top[0] + 0.5 * T * T * Minv_U, top[1] + T * Minv_U, rest])
-        worst = max(worst, float(np.max(np.abs(np.linalg.eigvals(A)))))
-    return worst
+    kp, ki, kd = scale * 3.0 * inertia * wn**2, scale * inertia * wn**3, scale * 3.0 * inertia * wn
+    filters = np.full(n, FILTER_SHARE * T)
+    return max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(M, kp, ki, kd, filters, T, delay)))))
+               for M in masses)
 
 
 def stable_with_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float,
-                       T: float, margin: float = GAIN_MARGIN) -> bool:
+                       T: float, margin: float = GAIN_MARGIN, delay: float = 0.0) -> bool:
     """Stable for every gain scale in [1 / margin, margin] (checked at 0.5, 1, 1.5 and margin):
     a (s + wn)^3 PID is only conditionally stable, a plant 9x heavier than J destabilizes it,
     so a gain margin downwards is checked too."""
-    return all(pid_loop(masses, inertia, wn, T, s) < 1.0 for s in (margin, 1.0, 1.5, 1.0 / margin))
+    return all(pid_loop(masses, inertia, wn, T, s, delay) < 1.0 for s in (margin, 1.0, 1.5, 1.0 / margin))
 
 
 def _bisect(ok: Any, low: float, high: float) -> float:
@@ -167,28 +157,29 @@ def _bisect(ok: Any, low: float, high: float) -> float:
 
 
 def largest_wn(masses: Sequence[np.ndarray], inertia: np.ndarray, T: float,
-               margin: float = GAIN_MARGIN, per_joint: bool = True) -> np.ndarray:
+               margin: float = GAIN_MARGIN, per_joint: bool = True, delay: float = 0.0) -> np.ndarray:
     """Per joint the largest wn (rad/s) that keeps the gain margin of the coupled sampled
     loop at every posture: first each joint alone (M_ii over the postures), then the
     largest common fraction of those that the coupled loop takes, then each joint raised in
-    turn as far as the coupled loop allows. per_joint=False: one wn for all (bisection)."""
+    turn as far as the coupled loop allows. per_joint=False: one wn for all (bisection).
+    `delay`: each command acts that long after its sample instant (docs/delay.md)."""
     n = inertia.size
     low, high = WN_RANGE
-    if not stable_with_margin(masses, inertia, low, T, margin):
+    if not stable_with_margin(masses, inertia, low, T, margin, delay):
         raise ValueError(f"no PID bandwidth above {low} rad/s keeps a {20 * math.log10(margin):.0f} dB "
                          f"gain margin at T = {T}")
     if not per_joint:
-        return np.full(n, _bisect(lambda w: stable_with_margin(masses, inertia, w, T, margin), low, high))
+        return np.full(n, _bisect(lambda w: stable_with_margin(masses, inertia, w, T, margin, delay), low, high))
     alone = np.array([_bisect(lambda w, i=i: stable_with_margin([np.array([[M[i, i]]]) for M in masses],
-                                                               inertia[i:i + 1], w, T, margin), low, high)
+                                                               inertia[i:i + 1], w, T, margin, delay), low, high)
                       for i in range(n)])
-    share = _bisect(lambda s: stable_with_margin(masses, inertia, s * alone, T, margin), low / high, 1.0)
+    share = _bisect(lambda s: stable_with_margin(masses, inertia, s * alone, T, margin, delay), low / high, 1.0)
     wn = share * alone
     for i in range(n):
         def raised(w: float, i: int = i) -> bool:
             trial = wn.copy()
             trial[i] = w
-            return stable_with_margin(masses, inertia, trial, T, margin)
+            return stable_with_margin(masses, inertia, trial, T, margin, delay)
         wn[i] = _bisect(raised, wn[i], alone[i])
     return wn
 
