@@ -260,3 +260,46 @@ def test_one_sample_of_delay_the_delay_aware_law_does_not_chatter(scenario):
         j = aware["joints"][joint]
         assert j["saturated_fraction"] <= 0.01
         assert j["rms_tracking_error_rad"] < pid_rms
+
+
+# ------------------------------------------------------------------------- configuration
+def test_the_delays_are_validated_and_nbc_run_sets_the_expected_one():
+    from neural_block_control.app.runner import LATENCY_P50_S, expected_delay_overrides
+
+    with pytest.raises(ValueError, match="actuation_delay"):
+        _exp("neural", "plant_sim.actuation_delay=-0.001")
+    with pytest.raises(ValueError, match="expected_delay"):
+        _exp("neural", "elbow_controller.expected_delay=-0.001")
+    exp = _exp("neural", "plant_sim.actuation_delay=0.002")
+    assert expected_delay_overrides(exp, "auto", "lockstep") == [
+        "shoulder_controller.expected_delay=0.002", "elbow_controller.expected_delay=0.002"]
+    assert expected_delay_overrides(exp, "auto", "realtime")[0] == \
+        f"shoulder_controller.expected_delay={0.002 + LATENCY_P50_S!r}"
+    assert expected_delay_overrides(exp, "0.0025", "realtime")[1] == "elbow_controller.expected_delay=0.0025"
+    with pytest.raises(ValueError, match="--expected-delay"):
+        expected_delay_overrides(exp, "soon", "realtime")
+
+
+def test_a_controller_asks_for_the_reference_points_its_law_needs():
+    exp = _exp("neural_delay")
+    c = factory.joint_controller(exp.controllers["elbow"], controller_node("elbow"))
+    assert c.preview_points == 4  # 2.5 ms: x_d(k) .. x_d(k+3)
+    exp = _exp("neural", "elbow_controller.expected_delay=0.001")
+    assert factory.joint_controller(exp.controllers["elbow"], controller_node("elbow")).preview_points == 4
+    assert factory.joint_controller(_exp("neural").controllers["elbow"], "elbow_controller").preview_points == 3
+
+
+@pytest.mark.slow
+def test_compare_sweeps_the_delay_with_a_table_and_a_figure(tmp_path):
+    from neural_block_control.app.compare import compare
+
+    doc = compare("paper", tmp_path, controllers=["neural", "pid@delay"], scenarios=["nominal"],
+                  overrides=["plant_sim.duration=0.6"], delays=[0.0, 2.5e-3])
+    by_delay = doc["results_by_delay"]
+    assert set(by_delay) == {"0.0", "0.0025"}
+    paper = by_delay["0.0"]["nominal"]["neural"]["joints"]["shoulder"]
+    late = by_delay["0.0025"]["nominal"]["neural"]["joints"]["shoulder"]
+    assert late["rms_tracking_error_rad"] > paper["rms_tracking_error_rad"]
+    text = (tmp_path / "compare.md").read_text()
+    assert "| 2.5 ms |" in text and "pid@delay" in text
+    assert (tmp_path / "delay.png").stat().st_size > 10000
