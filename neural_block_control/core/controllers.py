@@ -125,7 +125,7 @@ class NeuralBlockController(JointController):
 
     `expected_delay` d > 0 (s): each command acts from d after its sample instant, the
     previous one until then (docs/delay.md). The law is then the delay-aware one: the
-    identifier is fed the torque really applied over each sample [D1], the velocity is
+    identifier is fed the torque really applied over each sample [D1]-[D2], the velocity is
     observed with gain `observer_gain` [D7]-[D8], and (19)-(25) run at the predicted state
     one delay ahead [D4]-[D6]. d = 0 is the paper's law, bit for bit."""
 
@@ -209,7 +209,7 @@ class NeuralBlockController(JointController):
         out = delay_aware_block_control(ident, self.gains, q, chi2, preview, history, regressors)
         if not math.isfinite(out.u_eq):
             return JointCommand(effort=math.nan)
-        ident.predict(q, chi2, history.mean_with(out.u), regressors[1:])   # (18) with [D1]
+        ident.predict(q, chi2, history.mean_with(out.u), regressors[1:])   # [D2]: (18) with [D1]
         history.push(out.u)
         signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.w1, *ident.w2)
         return JointCommand(effort=out.u, saturated=out.saturated, signals=signals)

@@ -1,4 +1,5 @@
-"""The actuation delay as a controller sees it (docs/delay.md, [D1]-[D3]).
+"""The actuation delay as a controller sees it (docs/delay.md [D1], and the reference between
+samples that [D6] aims at).
 
 Command u(k) is computed from the state sampled at k T and starts to act at k T + d; the
 previous command acts until then. With d = (m + alpha) T, m whole samples and a fraction
