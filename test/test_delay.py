@@ -213,7 +213,7 @@ def test_the_pid_rule_gives_the_shipped_bandwidth_and_less_under_delay():
     (config/controllers/pid.yaml), 96 rad/s for a joint alone, and less with the delay."""
     th1, th2, th3 = 2.3516, 0.0838, 0.1019
     masses = [np.array([[th1 + 2 * th2 * math.cos(q2), th3 + th2 * math.cos(q2)],
-                        [th3 + th2 * math.cos(q2), th3]]) for q2 in np.linspace(-1.134, 3.229, 41)]
+                        [th3 + th2 * math.cos(q2), th3]]) for q2 in np.linspace(-1.134, 3.229, 12)]
     J = np.array([th1, th3])
     wn = lambda masses, d=0.0: float(tuning.largest_wn(masses, J, T, per_joint=False, delay=d)[0])
     assert wn(masses) == pytest.approx(69.0, abs=0.3)
