@@ -303,3 +303,11 @@ def test_compare_sweeps_the_delay_with_a_table_and_a_figure(tmp_path):
     text = (tmp_path / "compare.md").read_text()
     assert "| 2.5 ms |" in text and "pid@delay" in text
     assert (tmp_path / "delay.png").stat().st_size > 10000
+
+
+def test_a_pid_is_retuned_for_a_delay_not_told_it():
+    from neural_block_control.app.runner import expected_delay_overrides
+
+    with pytest.raises(ValueError, match="tune_pid"):
+        _exp("pid", "elbow_controller.expected_delay=0.0025")
+    assert expected_delay_overrides(_exp("pid"), "auto", "realtime") == []

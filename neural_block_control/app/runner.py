@@ -315,7 +315,8 @@ LATENCY_P50_S = 0.3e-3
 
 def expected_delay_overrides(exp: Experiment, value: str, mode: str) -> list[str]:
     """`--expected-delay`: seconds, or auto = the arm's declared actuation_delay plus, in
-    realtime, the typical p50 latency (docs/delay.md, "Choosing expected_delay")."""
+    realtime, the typical p50 latency (docs/delay.md, "Choosing expected_delay"); for the
+    neural controllers (a PID is retuned for a delay instead)."""
     if value == "auto":
         delay = float(exp.plant["actuation_delay"]) + (LATENCY_P50_S if mode == "realtime" else 0.0)
     else:
@@ -323,7 +324,8 @@ def expected_delay_overrides(exp: Experiment, value: str, mode: str) -> list[str
             delay = float(value)
         except ValueError:
             raise ValueError(f"--expected-delay {value!r}: must be auto or a number of seconds") from None
-    return [f"{controller_node(j)}.expected_delay={delay!r}" for j in exp.controllers]
+    return [f"{controller_node(j)}.expected_delay={delay!r}" for j, values in exp.controllers.items()
+            if values["controller_type"] == "neural"]
 
 
 def compose_run(options: RunOptions) -> Experiment:

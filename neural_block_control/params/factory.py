@@ -57,6 +57,10 @@ def joint_controller(p: Mapping[str, Any], node: str = "joint_controller") -> Jo
     if not p["joint"]:
         raise ValueError(f"{node}: parameter joint is empty; it must name the joint to control")
     if p["controller_type"] == "pid":
+        if p["expected_delay"] > 0.0:
+            raise ValueError(f"{node}: parameter expected_delay = {p['expected_delay']!r} is for the neural "
+                             "law; a PID is retuned for a delay instead (tools/tune_pid.py --delay, "
+                             "config/controllers/pid_delay.yaml)")
         gains = PIDGains(kp=p["pid.kp"], ki=p["pid.ki"], kd=p["pid.kd"],
                          derivative_filter=p["pid.derivative_filter"],
                          antiwindup_time=p["pid.antiwindup_time"], tau_max=p["tau_max"])
