@@ -24,6 +24,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from neural_block_control.loop.stamps import period_ns
+
 SIGNALS = ["reference", "position", "tracking_error", "effort", "saturated", "refused", "x1", "x2",
            "identification_error", "velocity_identification_error", "z1", "z2", "x2d", "u_eq", "chi2",
            "w1_0", "w2_0", "w2_1"]
@@ -65,7 +67,7 @@ def main() -> int:
     time.sleep(0.2)  # matched on our side; give the other side's discovery a moment too
     print("publishing", flush=True)
     T = 1.0 / args.rate
-    T_ns = round(T * 1e9)
+    T_ns = period_ns(T)
     steps = int(round(args.duration * args.rate))
     counts = {name: 0 for name in pubs}
     wall = []

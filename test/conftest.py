@@ -12,7 +12,9 @@
 """
 from __future__ import annotations
 
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -27,6 +29,19 @@ ROOT = HERE.parent
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ros: starts ROS nodes or uses rclpy (the ROS layer)")
     config.addinivalue_line("markers", "slow: a whole experiment, report or CLI run without ROS")
+    _hypothesis_outside_the_tree(config)
+
+
+def _hypothesis_outside_the_tree(config: pytest.Config) -> None:
+    """hypothesis (test_codec_fuzz.py) keeps files in ./.hypothesis by default: a temporary
+    directory instead, removed at the end of the session."""
+    try:
+        from hypothesis.configuration import set_hypothesis_home_dir
+    except ImportError:
+        return
+    home = tempfile.mkdtemp(prefix="nbc-hypothesis-")
+    set_hypothesis_home_dir(home)
+    config.add_cleanup(lambda: shutil.rmtree(home, ignore_errors=True))
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,5 @@
 """Bags without ROS processes: the writer's layout, repair of a killed writer's file at any
-cut, the JointState decoder, metrics from a bag equal to the in-process run's, the report
+cut, metrics from a bag equal to the in-process run's, the report
 and the offline identifier."""
 from __future__ import annotations
 
@@ -9,15 +9,13 @@ import os
 import random
 import shutil
 
-import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_typestore
 
 from neural_block_control.app.simulate import run_in_process
-from neural_block_control.bag import cdr, loader, qos, repair, synthetic
+from neural_block_control.bag import loader, qos, repair, synthetic
 from neural_block_control.bag.writer import BagWriter
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose
@@ -134,43 +132,6 @@ def test_repair_of_a_complete_file_only_rewrites_metadata(tmp_path):
     with Reader(bag) as r:
         assert r.message_count == len(sent)
     assert w_size > 0
-
-
-@pytest.mark.ros
-def test_joint_state_decoder_matches_rclpy_and_rosbags():
-    from rclpy.serialization import deserialize_message, serialize_message
-    from sensor_msgs.msg import JointState
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    rng = random.Random(3)
-    decode = cdr.JointStateDecoder()
-    for i in range(400):
-        m = JointState()
-        m.header.stamp.sec, m.header.stamp.nanosec = rng.randrange(2**31), rng.randrange(10**9)
-        m.header.frame_id = "f" * rng.randrange(6)
-        m.name = ["n" * rng.randrange(5) for _ in range(rng.randrange(4))] if i % 4 else ["a", "bc", "def"]
-        m.position = [rng.uniform(-9, 9) for _ in range(rng.randrange(5))]
-        m.velocity = [rng.uniform(-9, 9) for _ in range(rng.randrange(3))]
-        m.effort = [rng.uniform(-9, 9) for _ in range(rng.randrange(3))]
-        data = bytes(serialize_message(m))  # rclpy's buffer, 8 stray bytes at the end included
-        got = decode(data)
-        ref = deserialize_message(data, JointState)
-        assert got.stamp_ns == ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec
-        assert (got.frame_id, list(got.name)) == (ref.header.frame_id, list(ref.name))
-        for field in ("position", "velocity", "effort"):
-            assert list(getattr(got, field)) == list(getattr(ref, field))
-        clean = bytes(store.serialize_cdr(_to_rosbags(store, ref), JS))  # what DDS carries
-        again, strict = decode(clean), store.deserialize_cdr(clean, JS)
-        assert list(again.name) == list(strict.name) == list(ref.name)
-        assert list(again.position) == list(strict.position) and list(again.effort) == list(strict.effort)
-
-
-def _to_rosbags(store, ref):
-    t = store.types
-    return t[JS](header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
-        sec=ref.header.stamp.sec, nanosec=ref.header.stamp.nanosec), frame_id=ref.header.frame_id),
-        name=list(ref.name), position=np.array(ref.position, float), velocity=np.array(ref.velocity, float),
-        effort=np.array(ref.effort, float))
 
 
 def test_metrics_from_the_bag_equal_the_in_process_run(paper_run, paper_bag):

@@ -13,7 +13,8 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from neural_block_control.bag import cdr, qos
+from neural_block_control.bag import qos
+from neural_block_control.loop import codec
 
 from bag_helpers import Processes, published, publisher, recorder, ros_env, stop
 from ros_helpers import nbc
@@ -162,7 +163,7 @@ def test_kill_9_then_repair_loses_at_most_the_last_second(tmp_path):
         assert r.message_count == info["message_count"]
         stamps = defaultdict(set)
         for c, _, data in r.messages():
-            stamps[c.topic].add(cdr.stamp_ns(bytes(data)))
+            stamps[c.topic].add(codec.decode_stamp(bytes(data)))
     assert len(stamps) == 11
     for topic, values in stamps.items():
         missing = [k for k in before if k * T_ns not in values]

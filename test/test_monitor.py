@@ -9,6 +9,7 @@ import pytest
 
 from neural_block_control.app.monitor import RunData
 from neural_block_control.app.simulate import run_in_process
+from neural_block_control.loop.stamps import period_ns
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose
 
@@ -22,7 +23,7 @@ def run():
 
 def messages(exp, log):
     """What the topics of a lockstep run carry, as (kind, args) in a shuffled order."""
-    t_ns = int(round(exp.sample_time * 1e9))
+    t_ns = period_ns(exp.sample_time)
     out = []
     for k in range(log.time.size):
         for i, joint in enumerate(exp.joints):

@@ -21,6 +21,7 @@ import numpy as np
 
 from neural_block_control.app.simulate import RunLog
 from neural_block_control.core.metrics import latency_summary, run_metrics
+from neural_block_control.loop.stamps import period_ns, sample_index
 
 NAN = math.nan
 
@@ -36,12 +37,12 @@ class RunData:
     joint_states: dict[int, dict[str, tuple[float, float, float]]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.t_ns = int(round(self.sample_time * 1e9))
+        self.t_ns = period_ns(self.sample_time)
         for joint in self.joints:
             self.signals.setdefault(joint, {})
 
     def index(self, stamp_ns: int) -> int:
-        return (int(stamp_ns) + self.t_ns // 2) // self.t_ns
+        return sample_index(int(stamp_ns), self.t_ns)
 
     # ---------------------------------------------------------------------------- input
     def add_signals(self, joint: str, stamp_ns: int, names: Sequence[str], values: Sequence[float]) -> None:

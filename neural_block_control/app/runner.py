@@ -33,6 +33,7 @@ from typing import Any, Callable, Sequence
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.app.monitor import RunData
 from neural_block_control.app.simulate import write_trajectory_csv
+from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.params import factory
 from neural_block_control.params import files as cfg
 from neural_block_control.params.experiment import CT_NODE, PLANT_NODE, Experiment, compose, controller_node
@@ -234,8 +235,7 @@ class Monitor:
         """Samples done so far: step_timing messages, or (recording) the newest /clock."""
         if self.live:
             return len(self.raw[STEP_TIMING])
-        t_ns = int(round(sample_time * 1e9))
-        return (self._clock_ns + t_ns // 2) // t_ns + 1 if self._clock_ns >= 0 else 0
+        return sample_index(self._clock_ns, period_ns(sample_time)) + 1 if self._clock_ns >= 0 else 0
 
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds

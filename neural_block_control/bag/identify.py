@@ -27,10 +27,11 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from neural_block_control.bag import cdr, reader
+from neural_block_control.bag import reader
 from neural_block_control.bag.loader import infer_sample_time
-from neural_block_control.bag.series import sample_index
 from neural_block_control.core.metrics import to_json_safe
+from neural_block_control.loop import codec
+from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.loop.topics import joint_topic
 
 MAX_JSON_POINTS = 2000
@@ -89,18 +90,21 @@ def read_samples(bag: Path | str, joint: str, sample_time: float | None = None,
         raise ValueError(f"bag {bag}: no {state_t} (topics: {', '.join(sorted(available))})")
     topics = [t for t in (state_t, command_t, signals_t) if t in available]
     rows: dict[str, list[Any]] = {t: [] for t in topics}
-    decoders = {t: cdr.JointStateDecoder() for t in topics}
+    decoders = {t: codec.JointStateDecoder() for t in topics}
     for msg in reader.iter_messages(bag, topics=topics, log_time_order=False):
-        rows[msg.topic].append(decoders[msg.topic](msg.data))
+        try:
+            rows[msg.topic].append(decoders[msg.topic](msg.data))
+        except codec.CodecError:
+            continue  # a malformed message is no sample; the gap is stepped across
     states = rows[state_t]
     if sample_time is None:
         custom = reader.custom_data(bag)
         sample_time = float(custom["sample_time"]) if "sample_time" in custom else \
             infer_sample_time([s.stamp_ns for s in states])
-    T_ns = int(round(sample_time * 1e9))
+    T_ns = period_ns(sample_time)
 
-    def first(a: np.ndarray) -> float:
-        return float(a[0]) if a.size else math.nan
+    def first(a: tuple[float, ...]) -> float:
+        return float(a[0]) if a else math.nan
 
     by_k: dict[int, Any] = {}
     for s in states:
@@ -126,7 +130,7 @@ def read_samples(bag: Path | str, joint: str, sample_time: float | None = None,
             sig_k.setdefault(sample_index(s.stamp_ns, T_ns), s)
         names = rows[signals_t][0].name
         for c, name in enumerate(names):
-            online[name] = np.array([float(sig_k[i].position[c]) if i in sig_k and sig_k[i].position.size > c
+            online[name] = np.array([float(sig_k[i].position[c]) if i in sig_k and len(sig_k[i].position) > c
                                      else math.nan for i in k.tolist()])
     return Samples(k, position, velocity, applied, effort_source, online), sample_time
 

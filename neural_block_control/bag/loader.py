@@ -17,9 +17,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from neural_block_control.bag import cdr, reader
+from neural_block_control.bag import reader
 from neural_block_control.bag import metadata as meta
 from neural_block_control.bag.series import Collector, RunSeries, metrics
+from neural_block_control.loop import codec
 from neural_block_control.loop.topics import STEP_TIMING, TRAJECTORY_TYPE, joint_topic, joints_in
 
 DEFAULT_JOINT_ORDER = ("shoulder", "elbow")
@@ -40,6 +41,8 @@ class BagRun:
     effort_limits: dict[str, float]
     wall_time_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
+    #: messages that did not decode (codec.CodecError), by topic: skipped
+    malformed: dict[str, int] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -118,31 +121,37 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
     except (FileNotFoundError, ValueError, NotADirectoryError):
         total = 0
     decoded: list[tuple[str, int, tuple[str, ...], np.ndarray]] = []
-    decoders: dict[str, cdr.JointStateDecoder] = {}
+    decoders: dict[str, codec.JointStateDecoder] = {}
     windows: dict[str, list[tuple[int, list[tuple[int, float]]]]] = {}
+    malformed: dict[str, int] = {}
     every = max(1, total // 50)
+    nan = math.nan
     for n, msg in enumerate(reader.iter_messages(bag, topics=wanted, log_time_order=False), 1):
         if progress is not None and total and n % every == 0:
             progress(min(n, total), total)
-        if channel_types.get(msg.topic) == TRAJECTORY_TYPE:
-            traj = cdr.deserialize(msg.data, TRAJECTORY_TYPE)
-            stamp = traj.header.stamp.sec * 1_000_000_000 + traj.header.stamp.nanosec
-            points = [(stamp + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec,
-                       float(p.positions[0]) if len(p.positions) else math.nan) for p in traj.points]
-            windows.setdefault(msg.topic, []).append((stamp, points))
+        try:
+            if channel_types.get(msg.topic) == TRAJECTORY_TYPE:
+                traj = codec.decode_trajectory(msg.data)
+                stamp = traj.stamp_ns
+                windows.setdefault(msg.topic, []).append(
+                    (stamp, [(stamp + offset, position)
+                             for offset, position in zip(traj.time_from_start_ns, traj.positions)]))
+                continue
+            decoder = decoders.get(msg.topic)
+            if decoder is None:
+                decoder = decoders[msg.topic] = codec.JointStateDecoder()
+            js = decoder(msg.data)
+        except codec.CodecError:  # recorded as received: a malformed one is skipped, counted
+            malformed[msg.topic] = malformed.get(msg.topic, 0) + 1
             continue
-        decoder = decoders.get(msg.topic)
-        if decoder is None:
-            decoder = decoders[msg.topic] = cdr.JointStateDecoder()
-        js = decoder(msg.data)
         if msg.topic.endswith("/state"):
-            values = np.array([js.position[0] if js.position.size else math.nan,
-                               js.velocity[0] if js.velocity.size else math.nan,
-                               js.effort[0] if js.effort.size else math.nan])
+            values = np.array([js.position[0] if js.position else nan,
+                               js.velocity[0] if js.velocity else nan,
+                               js.effort[0] if js.effort else nan])
         elif msg.topic.endswith("/effort_command"):
-            values = js.effort[:1] if js.effort.size else np.array([math.nan])
+            values = np.array([js.effort[0] if js.effort else nan])
         else:
-            values = js.position
+            values = np.array(js.position)
         decoded.append((msg.topic, js.stamp_ns, js.name, values))
     if progress is not None and total:
         progress(total, total)
@@ -170,8 +179,11 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
     run = BagRun(path=bag, name=reader.bag_name(bag), custom=custom, joints=joints, series=series,
                  experiment=custom.get("experiment", "unknown"), controller=controller,
                  source_mode=custom.get("mode", ""), metrics_from=float(custom.get("metrics_from", 0.5)),
-                 effort_limits=limits, wall_time_s=float(custom.get("wall_time_s", duration)))
-    extra = {"bag": str(bag), "source_mode": run.source_mode} if run.source_mode else {"bag": str(bag)}
+                 effort_limits=limits, wall_time_s=float(custom.get("wall_time_s", duration)),
+                 malformed=malformed)
+    extra: dict[str, Any] = {"bag": str(bag), "source_mode": run.source_mode} if run.source_mode else {"bag": str(bag)}
+    if malformed:
+        extra["malformed_messages"] = dict(malformed)
     run.metrics = metrics(series, experiment=run.experiment, controller=run.controller,
                           effort_limits=limits, metrics_from=run.metrics_from,
                           wall_time_s=run.wall_time_s, extra=extra)

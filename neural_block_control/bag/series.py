@@ -1,7 +1,7 @@
 """From a run's messages to its sampled series and its metrics.json (ROS-free).
 
 Input: decoded messages as (topic, header stamp in ns, names, values); sample k of period
-T has the stamp k*T, so k = round(stamp / T_ns) (docs/ros_interface.md). Per joint, the
+T has the stamp k*T, so k = loop.stamps.sample_index(stamp, T_ns) (docs/ros_interface.md). Per joint, the
 controller's `controller_signals` carry everything Figs. 3-7 and the metrics need
 (reference, position, effort, saturated, refused, x1, identification_error, ...); a joint
 without them (a controller that publishes none) is rebuilt from its state (position),
@@ -24,10 +24,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from neural_block_control.core.metrics import JointSeries, latency_summary, run_metrics
-
-
-def sample_index(stamp_ns: int, T_ns: int) -> int:
-    return int(round(stamp_ns / T_ns))
+from neural_block_control.loop.stamps import period_ns, sample_index
 
 
 @dataclass
@@ -98,7 +95,7 @@ class Collector:
     def __init__(self, joints: Iterable[str], sample_time: float) -> None:
         self.joints = list(joints)
         self.sample_time = float(sample_time)
-        self.T_ns = int(round(self.sample_time * 1e9))
+        self.T_ns = period_ns(self.sample_time)
         self.streams = {j: JointStreams() for j in self.joints}
         self.timing = Stream()
 

@@ -16,6 +16,7 @@ import numpy as np
 from neural_block_control.bag import msgdefs
 from neural_block_control.bag import qos as qos_
 from neural_block_control.bag.writer import BagWriter
+from neural_block_control.loop.stamps import period_ns
 from neural_block_control.loop.topics import (
     CLOCK,
     CLOCK_TYPE,
@@ -72,7 +73,7 @@ def run_messages(log: Any, references: Mapping[str, Any] | None = None, *, previ
     """The run's messages (see module text). `log` is an experiment.RunLog; `references`
     (joint -> core Reference) gives the preview windows, else they repeat the logged x_d."""
     types = _Types()
-    T_ns = int(round(log.sample_time * 1e9))
+    T_ns = period_ns(log.sample_time)
     joints = list(log.joints)
     keep = None if topics is None else set(topics)
     sig_names = {j: tuple(log.signals.get(j, {}).keys()) for j in joints}

@@ -1,32 +1,75 @@
-"""CDR encoding and decoding of the loop's hot messages, for raw subscriptions and publishing
-serialized messages (both are rclpy API: `create_subscription(..., raw=True)` hands the
-callback the CDR bytes, `publisher.publish(bytes)` sends them as they are).
+"""The CDR codec of the loop's messages, from bytes to values and back (ROS-free).
 
-Why: on this 2-core machine a message costs about 90 us of CPU per hop with rclpy's
-conversion between Python objects and C structures, about 55 us as bytes; a lockstep sample
-moves a dozen messages. Only the types and fields of docs/ros_interface.md are covered:
+The one place where the project turns message bytes into values: the nodes (raw
+subscriptions: `create_subscription(..., raw=True)` hands the callback the CDR bytes,
+`publisher.publish(bytes)` sends them as they are), the bag loader and the run monitor all
+decode here. Only the types and fields of docs/ros_interface.md are covered:
 
-    sensor_msgs/JointState          encode_joint_state / decode_joint_state
-    trajectory_msgs/JointTrajectory encode_trajectory / decode_trajectory_positions
-    rosgraph_msgs/Clock             encode_clock / decode_clock
+    sensor_msgs/JointState          encode_joint_state, JointStateTemplate / decode_joint_state,
+                                    JointStateDecoder -> JointStateData
+    trajectory_msgs/JointTrajectory encode_trajectory / decode_trajectory -> TrajectoryData
+    rosgraph_msgs/Clock             encode_clock / decode_clock -> stamp (ns)
 
-Layout: the 4-byte encapsulation header (CDR little endian, 00 01 00 00), then XCDR1 with
-each primitive aligned to its size relative to the end of the encapsulation header; strings
-as uint32 length including the NUL, bytes, NUL. test/test_wire.py checks both directions
-against rclpy.serialization (the bytes differ only in padding, which rclpy leaves
-uninitialised).
+Why hand-written: about 2-3 us a JointState against 5-13 us for rosbags' deserializer and
+about 10 us for rclpy's, and on this 2-core machine a lockstep sample moves a dozen messages
+while a bag of a 20 s run holds tens of thousands.
+
+Layout: the 4-byte encapsulation header, then XCDR1 with each primitive aligned to its size
+relative to the end of that header; strings as uint32 length including the NUL, bytes, NUL.
+The encoders write little-endian CDR (00 01 00 00). The decoders read little- and big-endian
+CDR (00 01 / 00 00: the byte order of a foreign DDS is decoded, not refused) and refuse
+everything else by raising CodecError, a ValueError saying what was wrong: another
+encapsulation (XCDR2, parameter lists), a truncated message, a sequence or string that runs
+past the end, a string without its NUL or not UTF-8, a nanosec field of 10^9 or more.
+Trailing bytes after the last field are ignored (rclpy's `serialize_message` buffer has
+some, and a node publishing it puts them on the wire). Values are not judged here: NaN is a
+value; what a non-finite or implausible one means is the controllers' business.
+
+test/test_codec.py checks both directions against rosbags (unit layer) and rclpy (ros layer);
+test/test_codec_fuzz.py feeds the decoders random and mutated bytes (docs/robustness.md).
 """
 from __future__ import annotations
 
+import math
 import struct
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 HEADER = b"\x00\x01\x00\x00"
+NS = 1_000_000_000
 _U32 = struct.Struct("<I")
 _I32U32 = struct.Struct("<iI")
-NS = 1_000_000_000
 
 
+class CodecError(ValueError):
+    """Bytes that are not a well-formed message of the expected type; the text says what was
+    wrong. A ValueError, so that code catching ValueError catches it too."""
+
+
+class JointStateData(NamedTuple):
+    """A decoded sensor_msgs/JointState (header.frame_id is checked, not kept). A tuple, so
+    `stamp_ns, names, position, velocity, effort = decode_joint_state(data)` works."""
+
+    stamp_ns: int
+    name: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+class TrajectoryData(NamedTuple):
+    """A decoded trajectory_msgs/JointTrajectory, per point the first joint's values (the
+    loop's windows name one joint, docs/ros_interface.md): position NaN when a point has
+    none, velocity and acceleration 0.0 when it has none."""
+
+    stamp_ns: int
+    joint_names: tuple[str, ...]
+    positions: tuple[float, ...]
+    velocities: tuple[float, ...]
+    accelerations: tuple[float, ...]
+    time_from_start_ns: tuple[int, ...]
+
+
+# ------------------------------------------------------------------------------ encoding
 def _pad(length: int, align: int) -> int:
     """Bytes of padding before a field of alignment `align` at payload offset `length`."""
     return -length % align
@@ -54,7 +97,6 @@ def _header(out: bytearray, stamp_ns: int, frame_id: str = "") -> None:
     _string(out, frame_id)
 
 
-# ------------------------------------------------------------------------------ JointState
 def encode_joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float] = (),
                        velocity: Sequence[float] = (), effort: Sequence[float] = ()) -> bytes:
     out = bytearray(HEADER)
@@ -89,56 +131,6 @@ class JointStateTemplate:
                          self._values.pack(*values), self._tail))
 
 
-def _read_string(data: bytes, pos: int) -> tuple[str, int]:
-    pos += _pad(pos - 4, 4)
-    (length,) = _U32.unpack_from(data, pos)
-    pos += 4
-    return data[pos:pos + length - 1].decode(), pos + length
-
-
-def _read_strings(data: bytes, pos: int) -> tuple[list[str], int]:
-    """A sequence<string> at pos (already aligned to 4)."""
-    (count,) = _U32.unpack_from(data, pos)
-    pos += 4
-    names = []
-    for _ in range(count):
-        name, pos = _read_string(data, pos)
-        names.append(name)
-    return names, pos
-
-
-def _read_doubles(data: bytes, pos: int) -> tuple[tuple[float, ...], int]:
-    pos += _pad(pos - 4, 4)
-    (count,) = _U32.unpack_from(data, pos)
-    pos += 4
-    if not count:
-        return (), pos
-    pos += _pad(pos - 4, 8)
-    return struct.unpack_from(f"<{count}d", data, pos), pos + 8 * count
-
-
-def _read_header(data: bytes) -> tuple[int, int]:
-    """(stamp_ns, position after the header) of a message that starts with std_msgs/Header."""
-    if data[:2] != b"\x00\x01":
-        raise ValueError("not a little-endian CDR message")
-    sec, nanosec = _I32U32.unpack_from(data, 4)
-    _, pos = _read_string(data, 12)
-    return sec * NS + nanosec, pos
-
-
-def decode_joint_state(data: bytes) -> tuple[int, list[str], tuple[float, ...], tuple[float, ...],
-                                             tuple[float, ...]]:
-    """(stamp_ns, names, position, velocity, effort)."""
-    stamp, pos = _read_header(data)
-    pos += _pad(pos - 4, 4)
-    names, pos = _read_strings(data, pos)
-    position, pos = _read_doubles(data, pos)
-    velocity, pos = _read_doubles(data, pos)
-    effort, pos = _read_doubles(data, pos)
-    return stamp, names, position, velocity, effort
-
-
-# ------------------------------------------------------------------------------ JointTrajectory
 def encode_trajectory(stamp_ns: int, joint: str, positions: Sequence[float], velocities: Sequence[float],
                       accelerations: Sequence[float], period_ns: int) -> bytes:
     """One joint's preview window: point i = (positions[i], velocities[i], accelerations[i]) at
@@ -160,27 +152,6 @@ def encode_trajectory(stamp_ns: int, joint: str, positions: Sequence[float], vel
     return bytes(out)
 
 
-def decode_trajectory_positions(data: bytes) -> tuple[int, list[str], list[tuple[float, float, float]]]:
-    """(stamp_ns, joint_names, [(position, velocity, acceleration) of the first joint per
-    point]); NaN-free zeros for an empty velocity or acceleration field."""
-    stamp, pos = _read_header(data)
-    pos += _pad(pos - 4, 4)
-    names, pos = _read_strings(data, pos)
-    pos += _pad(pos - 4, 4)
-    (points,) = _U32.unpack_from(data, pos)
-    pos += 4
-    out = []
-    for _ in range(points):
-        p, pos = _read_doubles(data, pos)
-        v, pos = _read_doubles(data, pos)
-        a, pos = _read_doubles(data, pos)
-        _, pos = _read_doubles(data, pos)
-        pos += _pad(pos - 4, 4) + 8  # time_from_start
-        out.append((p[0] if p else float("nan"), v[0] if v else 0.0, a[0] if a else 0.0))
-    return stamp, names, out
-
-
-# ------------------------------------------------------------------------------ Clock
 _CLOCK = struct.Struct("<4siI")
 
 
@@ -189,6 +160,202 @@ def encode_clock(stamp_ns: int) -> bytes:
     return _CLOCK.pack(HEADER, sec, nanosec)
 
 
-def decode_clock(data: bytes) -> int:
-    _, sec, nanosec = _CLOCK.unpack_from(data)
+# ------------------------------------------------------------------------------ decoding
+class _Order:
+    """The struct formats of one byte order, and its double-array formats by length."""
+
+    __slots__ = ("u32", "time", "doubles", "prefix")
+
+    def __init__(self, prefix: str) -> None:
+        self.prefix = prefix
+        self.u32 = struct.Struct(prefix + "I").unpack_from
+        self.time = struct.Struct(prefix + "iI").unpack_from
+        self.doubles: dict[int, struct.Struct] = {}
+
+    def unpack_doubles(self, data: bytes, pos: int, count: int) -> tuple[float, ...]:
+        fmt = self.doubles.get(count)
+        if fmt is None:
+            fmt = struct.Struct(f"{self.prefix}{count}d")
+            if count <= 256:
+                self.doubles[count] = fmt
+        return fmt.unpack_from(data, pos)
+
+
+_LITTLE, _BIG = _Order("<"), _Order(">")
+_EMPTY: tuple[float, ...] = ()
+
+
+def _order(data: bytes, what: str) -> _Order:
+    if len(data) < 4:
+        raise CodecError(f"{what}: {len(data)} bytes, shorter than the encapsulation header")
+    if data[0] == 0 and data[1] == 1:
+        return _LITTLE
+    if data[0] == 0 and data[1] == 0:
+        return _BIG
+    raise CodecError(f"{what}: encapsulation {bytes(data[:2]).hex()} is not plain CDR (00 00 or 00 01)")
+
+
+def _time(order: _Order, data: bytes, pos: int, what: str) -> int:
+    """builtin_interfaces/Time (or Duration) at pos (aligned to 4) as nanoseconds."""
+    if pos + 8 > len(data):
+        raise CodecError(f"{what}: truncated at its time field ({len(data)} bytes)")
+    sec, nanosec = order.time(data, pos)
+    if nanosec >= NS:
+        raise CodecError(f"{what}: nanosec {nanosec} is not below 10^9")
     return sec * NS + nanosec
+
+
+def _read_string(order: _Order, data: bytes, pos: int, what: str) -> tuple[str, int]:
+    pos += -pos % 4
+    size = len(data)
+    if pos + 4 > size:
+        raise CodecError(f"{what}: truncated at a string length ({size} bytes)")
+    (length,) = order.u32(data, pos)
+    pos += 4
+    end = pos + length
+    if end > size:
+        raise CodecError(f"{what}: a string of {length} bytes runs past the end ({size} bytes)")
+    if length == 0:  # not conforming, but what Fast CDR reads as ""
+        return "", pos
+    if data[end - 1] != 0:
+        raise CodecError(f"{what}: a string is not NUL-terminated")
+    try:
+        return data[pos:end - 1].decode(), end
+    except UnicodeDecodeError:
+        raise CodecError(f"{what}: a string is not UTF-8") from None
+
+
+def _read_count(order: _Order, data: bytes, pos: int, item_size: int, what: str) -> tuple[int, int]:
+    """A sequence length at pos (aligned to 4): (count, position after it); refused when
+    `count` items of at least `item_size` bytes cannot fit in what is left."""
+    pos += -pos % 4
+    size = len(data)
+    if pos + 4 > size:
+        raise CodecError(f"{what}: truncated at a sequence length ({size} bytes)")
+    (count,) = order.u32(data, pos)
+    pos += 4
+    if count * item_size > size - pos:
+        raise CodecError(f"{what}: a sequence of {count} runs past the end ({size} bytes)")
+    return count, pos
+
+
+def _read_doubles(order: _Order, data: bytes, pos: int, what: str) -> tuple[tuple[float, ...], int]:
+    count, pos = _read_count(order, data, pos, 8, what)
+    if not count:
+        return _EMPTY, pos
+    pos += (4 - pos) % 8  # doubles align to 8 relative to the end of the 4-byte header
+    end = pos + 8 * count
+    if end > len(data):
+        raise CodecError(f"{what}: {count} doubles run past the end ({len(data)} bytes)")
+    return order.unpack_doubles(data, pos, count), end
+
+
+def _read_strings(order: _Order, data: bytes, pos: int, what: str) -> tuple[tuple[str, ...], int]:
+    count, pos = _read_count(order, data, pos, 4, what)
+    names = []
+    for _ in range(count):
+        name, pos = _read_string(order, data, pos, what)
+        names.append(name)
+    return tuple(names), pos
+
+
+def _bytes(data: bytes) -> bytes:
+    """rclpy and the bag readers give bytes; a memoryview or bytearray is copied once."""
+    return data if type(data) is bytes else bytes(data)
+
+
+class JointStateDecoder:
+    """Decodes sensor_msgs/JointState. The name list of a topic repeats from message to
+    message, so the names of the previous message are kept with their bytes and reused when
+    the next message has the same bytes there (one decoder per topic is fastest; any mix of
+    topics is still decoded right)."""
+
+    __slots__ = ("_last",)
+    WHAT = "JointState"
+
+    def __init__(self) -> None:
+        # (byte order, bytes of the name sequence, names); the first matches no message
+        self._last: tuple[_Order | None, bytes, tuple[str, ...]] = (None, b"", ())
+
+    def __call__(self, data: bytes) -> JointStateData:
+        data = _bytes(data)
+        what = self.WHAT
+        order = _order(data, what)
+        stamp = _time(order, data, 4, what)
+        _, pos = _read_string(order, data, 12, what)  # frame_id: checked, not kept
+        pos += -pos % 4
+        last_order, key, names = self._last
+        if last_order is order and data.startswith(key, pos):  # the names of the previous message
+            pos += len(key)
+        else:
+            start = pos
+            names, pos = _read_strings(order, data, pos, what)
+            self._last = (order, data[start:pos], names)
+        # position, velocity, effort: _read_doubles, inlined (the loader decodes ~10^5 of these)
+        size = len(data)
+        u32 = order.u32
+        arrays = []
+        for _ in range(3):
+            pos += -pos % 4
+            if pos + 4 > size:
+                raise CodecError(f"{what}: truncated at a sequence length ({size} bytes)")
+            (count,) = u32(data, pos)
+            pos += 4
+            if not count:
+                arrays.append(_EMPTY)
+                continue
+            pos += (4 - pos) % 8
+            end = pos + 8 * count
+            if end > size:
+                raise CodecError(f"{what}: {count} doubles run past the end ({size} bytes)")
+            arrays.append(order.unpack_doubles(data, pos, count))
+            pos = end
+        return JointStateData(stamp, names, *arrays)
+
+
+_joint_state = JointStateDecoder()
+
+
+def decode_joint_state(data: bytes) -> JointStateData:
+    """A sensor_msgs/JointState from its CDR bytes; CodecError when they are not one."""
+    return _joint_state(data)
+
+
+def decode_trajectory(data: bytes) -> TrajectoryData:
+    """A trajectory_msgs/JointTrajectory from its CDR bytes (the first joint's values of each
+    point, see TrajectoryData); CodecError when they are not one."""
+    data = _bytes(data)
+    what = "JointTrajectory"
+    order = _order(data, what)
+    stamp = _time(order, data, 4, what)
+    _, pos = _read_string(order, data, 12, what)
+    names, pos = _read_strings(order, data, pos, what)
+    # a point is at least four sequence lengths and a Duration: 24 bytes
+    count, pos = _read_count(order, data, pos, 24, what)
+    positions, velocities, accelerations, offsets = [], [], [], []
+    for _ in range(count):
+        p, pos = _read_doubles(order, data, pos, what)
+        v, pos = _read_doubles(order, data, pos, what)
+        a, pos = _read_doubles(order, data, pos, what)
+        _, pos = _read_doubles(order, data, pos, what)  # effort
+        pos += -pos % 4
+        offsets.append(_time(order, data, pos, what))
+        pos += 8
+        positions.append(p[0] if p else math.nan)
+        velocities.append(v[0] if v else 0.0)
+        accelerations.append(a[0] if a else 0.0)
+    return TrajectoryData(stamp, names, tuple(positions), tuple(velocities), tuple(accelerations),
+                          tuple(offsets))
+
+
+def decode_clock(data: bytes) -> int:
+    """A rosgraph_msgs/Clock's time in nanoseconds; CodecError when the bytes are not one."""
+    data = _bytes(data)
+    return _time(_order(data, "Clock"), data, 4, "Clock")
+
+
+def decode_stamp(data: bytes) -> int:
+    """header.stamp of a message that starts with a std_msgs/Header (or a Clock's time), in
+    nanoseconds, without decoding the rest."""
+    data = _bytes(data)
+    return _time(_order(data, "message"), data, 4, "message")

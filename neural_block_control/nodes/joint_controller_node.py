@@ -103,14 +103,15 @@ class JointControllerNode(LoopNode):
 
     # ---------------------------------------------------------------------------- inputs
     def _on_reference(self, data: bytes) -> None:
-        ns, joints, points = wire.decode_trajectory_positions(data)
+        window = wire.decode_trajectory(data)
+        ns, joints = window.stamp_ns, list(window.joint_names)
         if joints != [self.joint]:
             self.counts["other_joint_references"] += 1
             self.get_logger().warn(f"ignoring a reference for {joints}, not [{self.joint!r}]",
                                    throttle_duration_sec=THROTTLE_S)
             return
         k0 = sample_index(ns, self.t_ns)
-        self._windows.append((k0, tuple(point[0] for point in points)))
+        self._windows.append((k0, window.positions))
         if self._pending is not None:
             self._try_answer(newest_k0=k0)
 
