@@ -28,7 +28,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.app.monitor import RunData
@@ -186,6 +186,8 @@ class Monitor:
         self.live_topics = self.topics if live else []
         self.joints = list(joints)
         self._clock_ns = -1
+        #: messages of the run that did not decode, by topic (decode)
+        self.malformed: dict[str, int] = {}
         for topic in self.topics:
             self.raw.setdefault(topic, [])
         for topic in self.live_topics:
@@ -197,11 +199,14 @@ class Monitor:
         if not live:
             from rosgraph_msgs.msg import Clock
 
-            from neural_block_control.loop import codec as wire
+            from neural_block_control.loop import codec
             from neural_block_control.nodes.common import CLOCK_QOS
 
             def on_clock(data: bytes) -> None:
-                self._clock_ns = max(self._clock_ns, wire.decode_clock(data))
+                try:
+                    self._clock_ns = max(self._clock_ns, codec.decode_clock(data))
+                except codec.CodecError:
+                    pass  # progress only: a malformed tick is no tick
 
             self.node.create_subscription(Clock, "/clock", on_clock, CLOCK_QOS, raw=True)
         self._matched_at: float | None = None
@@ -261,24 +266,28 @@ class Monitor:
         self.raw = raw
 
     def decode(self, sample_time: float) -> RunData:
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import JointState
+        """The recorded messages as RunData (loop/codec.py; a message that does not decode
+        is skipped and counted in `malformed`)."""
+        from neural_block_control.loop import codec
 
         data = RunData(self.joints, sample_time)
+        self.malformed = {}
 
-        def ns(msg: Any) -> int:
-            return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        def decoded(topic: str) -> Iterator[codec.JointStateData]:
+            decoder = codec.JointStateDecoder()
+            for raw in self.raw[topic]:
+                try:
+                    yield decoder(raw)
+                except codec.CodecError:
+                    self.malformed[topic] = self.malformed.get(topic, 0) + 1
 
         for joint in self.joints:
-            for raw in self.raw[f"/{joint}/controller_signals"]:
-                msg = deserialize_message(raw, JointState)
-                data.add_signals(joint, ns(msg), msg.name, msg.position)
-        for raw in self.raw[STEP_TIMING]:
-            msg = deserialize_message(raw, JointState)
-            data.add_step_timing(ns(msg), msg.name, msg.position)
-        for raw in self.raw["/joint_states"]:
-            msg = deserialize_message(raw, JointState)
-            data.add_joint_states(ns(msg), msg.name, msg.position, msg.velocity, msg.effort)
+            for msg in decoded(f"/{joint}/controller_signals"):
+                data.add_signals(joint, msg.stamp_ns, msg.name, msg.position)
+        for msg in decoded(STEP_TIMING):
+            data.add_step_timing(msg.stamp_ns, msg.name, msg.position)
+        for msg in decoded("/joint_states"):
+            data.add_joint_states(msg.stamp_ns, msg.name, msg.position, msg.velocity, msg.effort)
         return data
 
     def close(self) -> None:
@@ -485,7 +494,8 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
                            metrics_from=exp.runner["metrics_from"], effort_limits=limits, steps=n,
                            extra={"domain_id": domain, "wall_time_total_s": wall_total,
                                   "monitor_cpu_s": monitor_cpu,
-                                  "processes": stops, **({"failure": failure} if failure else {})})
+                                  "processes": stops, **({"failure": failure} if failure else {}),
+                                  **({"malformed_messages": monitor.malformed} if monitor.malformed else {})})
     from neural_block_control.app.output import write_json
 
     write_json(out / "metrics.json", metrics)

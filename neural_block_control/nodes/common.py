@@ -24,12 +24,12 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import rclpy
 import rclpy.logging
-from builtin_interfaces.msg import Time as TimeMsg
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from neural_block_control.loop import pairing
 from neural_block_control.nodes.executor import LeanExecutor
 from neural_block_control.params.schema import SCHEMAS, Param, validate
 
@@ -156,17 +156,6 @@ JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                               reliability=ReliabilityPolicy.RELIABLE)
 
 
-# ------------------------------------------------------------------------------ stamps
-def stamp_ns(stamp: Any) -> int:
-    """builtin_interfaces/Time as integer nanoseconds."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def to_stamp(ns: int) -> TimeMsg:
-    sec, nanosec = divmod(int(ns), 1_000_000_000)
-    return TimeMsg(sec=sec, nanosec=nanosec)
-
-
 def stop_on_signals(target: Any) -> None:
     """SIGINT and SIGTERM set `target.stop`: a node that runs its own loop (recorder, player)
     ends it, closes what it writes and exits 0."""
@@ -204,9 +193,34 @@ def realtime_scheduling(node: Node, mode: str, priority: int) -> bool:
     return True
 
 
-def first(values: Sequence[float]) -> float:
-    """The single entry of a one-joint JointState field, NaN when the field is empty."""
-    return float(values[0]) if len(values) else NAN
+# ------------------------------------------------------------------------------ what a node refuses
+#: a warning of one kind at most this often (s); everything is counted
+THROTTLE_S = 1.0
+
+
+def warn_malformed(node: "LoopNode", what: str, error: Exception) -> None:
+    """Bytes on the `what` subscription that are not a message (loop/codec.CodecError):
+    counted in node.malformed, warned about at most once a second, never answered."""
+    node.malformed += 1
+    node.get_logger().warn(f"ignoring a malformed {what} message: {error} ({node.malformed} so far)",
+                           throttle_duration_sec=THROTTLE_S)
+
+
+def log_pairing_event(node: Node, event: Any, counts: Mapping[str, int]) -> None:
+    """The log line of a loop/pairing event that is not a plain answer (each kind at most
+    once a second; `counts`, Pairing.counts, counts them all)."""
+    log = node.get_logger()
+    if isinstance(event, pairing.Refuse):
+        log.warn(f"refused {event.reason} (zero effort, no command); "
+                 f"{counts['no_reference']} refused so far", throttle_duration_sec=THROTTLE_S)
+    elif isinstance(event, pairing.Dropped):
+        log.warn(f"not answering the state of sample {event.k}: {event.reason}; "
+                 f"{counts['stale_states']} so far", throttle_duration_sec=THROTTLE_S)
+    elif isinstance(event, pairing.Resync):
+        log.warn(str(event), throttle_duration_sec=THROTTLE_S)
+    elif isinstance(event, pairing.WindowRefused):
+        log.warn(f"{event.reason}; {counts['refused_windows']} so far",
+                 throttle_duration_sec=THROTTLE_S)
 
 
 # ------------------------------------------------------------------------------ main
@@ -231,6 +245,7 @@ class LoopNode(Node):
         super().__init__(name, **kwargs)
         self.executor_: LeanExecutor | None = None
         self.samples = 0
+        self.malformed = 0  # messages that did not decode (warn_malformed)
         self._cpu0: float | None = None
         self.throttled: dict[Any, float] = {}
         clock_sub = getattr(self._time_source, "_clock_sub", None)  # rclpy 7.1 (Jazzy)

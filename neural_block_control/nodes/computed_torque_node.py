@@ -8,48 +8,42 @@ signals (reference, position, tracking_error, effort, saturated, refused). Its n
 comes from the URDF (`urdf_file`, `gravity`), as on a robot where the controller knows the
 robot description but not the simulator's parameter table (or a payload it carries).
 
-Pairing as in the joint controllers: /joint_states of sample k with, for every joint, the
-newest reference window that covers k (its position, velocity and acceleration at k). In
-lockstep the sample waits for them; in realtime a sample still unpaired when the next one
-arrives is refused (zero effort, counted). A repeated stamp is answered from the cache.
+A thin adapter as the joint controllers are: loop/codec.py decodes (a malformed message is
+counted and warned about), loop/pairing.py pairs /joint_states of sample k with, for every
+joint, the newest reference window that covers k (its position, velocity and acceleration
+at k; one stream a joint, cover 1), with the same rules for waiting, refusing, repeated and
+stale stamps and stamp discontinuities. /joint_states that lack one of the joints are
+counted and not answered; with velocity_source measured, a first /joint_states without
+velocities stops the node with exit status 2 and says what to set.
 """
 from __future__ import annotations
 
 import math
-from collections import deque
-from typing import Any, Sequence
+from typing import Any
 
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from neural_block_control.core.controllers import COMMON_SIGNALS
-from neural_block_control.loop.stamps import period_ns, sample_index
+from neural_block_control.loop import codec
+from neural_block_control.loop.pairing import Answer, Event, Pairing, Refuse, Repeat, Sample, max_gap
+from neural_block_control.loop.stamps import period_ns
 from neural_block_control.nodes.common import (
+    EXIT_BAD_PARAMETER,
     RECORD_QOS,
     REFERENCE_QOS,
     LoopNode,
     ParameterError,
     declare_from_schema,
+    log_pairing_event,
     loop_qos,
     main_for,
-    stamp_ns,
-    to_stamp,
+    warn_malformed,
 )
 from neural_block_control.params import factory
 
 THROTTLE_S = 1.0
 NAN = math.nan
-WINDOWS = 8
-
-Window = tuple[int, tuple[tuple[float, float, float], ...]]
-
-
-def sample_at(windows: Sequence[Window], k: int) -> tuple[float, float, float] | None:
-    """(position, velocity, acceleration) at sample k from the newest window covering it."""
-    for k0, points in reversed(windows):
-        if 0 <= k - k0 < len(points):
-            return points[k - k0]
-    return None
 
 
 class ComputedTorqueNode(LoopNode):
@@ -67,89 +61,87 @@ class ComputedTorqueNode(LoopNode):
             raise ParameterError(text if text.startswith(self.get_name()) else f"{self.get_name()}: {text}") from None
         self.mode: str = p["mode"]
         self.thread_priority: int = p["thread_priority"]
-        self.t_ns = period_ns(p["sample_time"])
-        qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
+        self.measured_velocity = p["velocity_source"] == "measured"
+        t_ns = period_ns(p["sample_time"])
         n = len(self.joints)
-        self._windows: list[deque[Window]] = [deque(maxlen=WINDOWS) for _ in range(n)]
-        self._pending: tuple[int, int, list[float], list[float]] | None = None
-        self._answered_ns: int | None = None
-        self._answered_k = -1
-        self._started = False
-        self.counts = {"answered": 0, "repeated_states": 0, "stale_states": 0, "no_reference": 0,
-                       "refused_input": 0, "incomplete_states": 0}
-        self.create_subscription(JointState, "/joint_states", self._on_joint_states, qos)
+        self.pairing = Pairing(t_ns, self.mode, streams=n, cover=1, max_gap=max_gap(t_ns))
+        qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
+        self.counts = {"incomplete_states": 0, "other_joint_references": 0, "refused_input": 0}
+        self._decode_states = codec.JointStateDecoder()
+        self._checked_velocity = False
+        self.create_subscription(JointState, "/joint_states", self._on_joint_states, qos, raw=True)
         for i, joint in enumerate(self.joints):
             self.create_subscription(JointTrajectory, f"/{joint}/reference",
-                                     lambda msg, i=i: self._on_reference(i, msg), REFERENCE_QOS)
+                                     lambda data, i=i: self._on_reference(i, data), REFERENCE_QOS, raw=True)
         self._command_pubs = [self.create_publisher(JointState, f"/{j}/effort_command", qos)
                               for j in self.joints]
         self._signal_pubs = [self.create_publisher(JointState, f"/{j}/controller_signals", RECORD_QOS)
                              for j in self.joints]
-        self._commands = [JointState(name=[j], effort=[0.0]) for j in self.joints]
-        self._signals = [JointState(name=list(COMMON_SIGNALS)) for _ in self.joints]
+        self._commands: list[bytes] = [b""] * n
+        self._signals = codec.JointStateTemplate(COMMON_SIGNALS)
         self.get_logger().info(f"computed torque on {self.joints} from {p['urdf_file']}, {self.mode}")
 
-    def _on_reference(self, i: int, msg: JointTrajectory) -> None:
-        k0 = sample_index(stamp_ns(msg.header.stamp), self.t_ns)
-        points = tuple((pt.positions[0], pt.velocities[0] if len(pt.velocities) else 0.0,
-                        pt.accelerations[0] if len(pt.accelerations) else 0.0) for pt in msg.points)
-        self._windows[i].append((k0, points))
-        if self._pending is not None:
-            self._try_answer(newest_k0=k0)
-
-    def _on_joint_states(self, msg: JointState) -> None:
-        ns = stamp_ns(msg.header.stamp)
-        if ns == self._answered_ns:
-            self.counts["repeated_states"] += 1
-            for pub, command in zip(self._command_pubs, self._commands):
-                pub.publish(command)
-            return
-        if self._pending is not None and self._pending[1] == ns:
-            return
-        names = list(msg.name)
+    def _on_reference(self, i: int, data: bytes) -> None:
         try:
-            index = [names.index(j) for j in self.joints]
-        except ValueError:
+            window = codec.decode_trajectory(data)
+        except codec.CodecError as error:
+            warn_malformed(self, f"/{self.joints[i]}/reference", error)
+            return
+        if window.joint_names != (self.joints[i],):
+            self.counts["other_joint_references"] += 1
+            self.get_logger().warn(f"ignoring a reference for {list(window.joint_names)} on "
+                                   f"/{self.joints[i]}/reference", throttle_duration_sec=THROTTLE_S)
+            return
+        points = tuple(zip(window.positions, window.velocities, window.accelerations))
+        self._handle(self.pairing.reference(i, window.stamp_ns, points, window.time_from_start_ns))
+
+    def _on_joint_states(self, data: bytes) -> None:
+        try:
+            js = self._decode_states(data)
+        except codec.CodecError as error:
+            warn_malformed(self, "/joint_states", error)
+            return
+        names = js.name
+        if not all(j in names for j in self.joints):
             self.counts["incomplete_states"] += 1
-            self.get_logger().warn(f"/joint_states {names} lacks one of {self.joints}",
+            self.get_logger().warn(f"/joint_states {list(names)} lacks one of {self.joints}",
                                    throttle_duration_sec=THROTTLE_S)
             return
-        k = sample_index(ns, self.t_ns)
-        if self._started and k <= self._answered_k:
-            self.counts["stale_states"] += 1
-            return
-        q = [float(msg.position[j]) for j in index]
-        dq = [float(msg.velocity[j]) if len(msg.velocity) > j else NAN for j in index]
-        if self._pending is not None:
-            self._refuse_pending()
-        self._pending = (k, ns, q, dq)
-        self._try_answer()
+        index = [names.index(j) for j in self.joints]
+        if not self._checked_velocity:
+            if self.measured_velocity and len(js.velocity) <= max(index):
+                self.get_logger().error(
+                    "velocity_source is 'measured' but the first /joint_states has no velocities: "
+                    f"set velocity_source: difference for {self.get_name()}; stopping")
+                self.stop(EXIT_BAD_PARAMETER)
+                return
+            self._checked_velocity = True
+        position, velocity = js.position, js.velocity
+        q = [position[j] if j < len(position) else NAN for j in index]
+        dq = [velocity[j] if j < len(velocity) else NAN for j in index]
+        self._handle(self.pairing.state(js.stamp_ns, (q, dq)))
 
-    def _try_answer(self, newest_k0: int | None = None) -> None:
-        k, ns, q, dq = self._pending  # type: ignore[misc]
-        samples = [sample_at(w, k) for w in self._windows]
-        if any(s is None for s in samples):
-            if newest_k0 is not None and newest_k0 > k:
-                self._refuse_pending()
-            return
-        self._pending = None
-        self._answer(k, ns, q, dq, samples)  # type: ignore[arg-type]
+    def _handle(self, events: list[Event]) -> None:
+        for event in events:
+            kind = type(event)
+            if kind is Answer:
+                self._answer(event.sample, [p[0] for p in event.preview], event.reset)  # type: ignore[union-attr]
+            elif kind is Repeat:
+                for pub, command in zip(self._command_pubs, self._commands):
+                    pub.publish(command)
+            else:
+                log_pairing_event(self, event, self.pairing.counts)
+                if kind is Refuse:
+                    self._answer(event.sample, None, event.reset)  # type: ignore[union-attr]
 
-    def _refuse_pending(self) -> None:
-        k, ns, q, dq = self._pending  # type: ignore[misc]
-        self._pending = None
-        self.counts["no_reference"] += 1
-        self.get_logger().warn(f"refused sample {k} (zero effort): no reference window covers it; "
-                               f"{self.counts['no_reference']} so far", throttle_duration_sec=THROTTLE_S)
-        self._answer(k, ns, q, dq, None, send=False)  # past its deadline: see joint_controller
-
-    def _answer(self, k: int, ns: int, q: list[float], dq: list[float],
-                samples: list[tuple[float, float, float]] | None, send: bool = True) -> None:
+    def _answer(self, sample: Sample, samples: list[tuple[float, float, float]] | None, reset: bool) -> None:
+        """Step on the sample; `samples` None: refused (zero effort in the signals, no
+        command: past its deadline, see joint_controller)."""
         self.count_sample()
         ct = self.controller
-        if not self._started:
+        q, dq = sample.state
+        if reset:
             ct.reset(q)
-            self._started = True
         n = len(self.joints)
         if samples is None:
             tau, saturated, refused = [0.0] * n, [False] * n, True
@@ -161,24 +153,21 @@ class ComputedTorqueNode(LoopNode):
             refused = ct.refused > before
             if refused:
                 self.counts["refused_input"] += 1
-                self.get_logger().warn(f"refused sample {k}: non-finite input", throttle_duration_sec=THROTTLE_S)
+                self.get_logger().warn(f"sample {sample.k}: the controller refused its input (zero effort)",
+                                       throttle_duration_sec=THROTTLE_S)
             reference = [s[0] for s in samples]
-        stamp = to_stamp(ns)
-        for i, (pub, command) in enumerate(zip(self._command_pubs, self._commands)):
-            command.header.stamp = stamp
-            command.effort = [float(tau[i])]
-            if send:
-                pub.publish(command)
-        self._answered_ns, self._answered_k = ns, k
-        self.counts["answered"] += 1
-        for i, (pub, signals) in enumerate(zip(self._signal_pubs, self._signals)):
-            signals.header.stamp = stamp
-            signals.position = [reference[i], q[i], reference[i] - q[i], float(tau[i]),
-                                float(bool(saturated[i])), float(refused)]
-            pub.publish(signals)
+        ns = sample.stamp_ns
+        if samples is not None:
+            for i, (pub, joint) in enumerate(zip(self._command_pubs, self.joints)):
+                self._commands[i] = codec.encode_joint_state(ns, (joint,), (), (), (float(tau[i]),))
+                pub.publish(self._commands[i])
+        for i, pub in enumerate(self._signal_pubs):
+            pub.publish(self._signals.encode(ns, (reference[i], q[i], reference[i] - q[i], float(tau[i]),
+                                                  float(bool(saturated[i])), float(refused))))
 
     def on_shutdown(self) -> None:
-        self.get_logger().info(", ".join(f"{k} {v}" for k, v in self.counts.items()))
+        everything = {**self.pairing.counts, **self.counts, "malformed": self.malformed}
+        self.get_logger().info(", ".join(f"{k} {v}" for k, v in everything.items()))
 
 
 def main(args: Any = None) -> int:

@@ -41,6 +41,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from neural_block_control.bag import qos as qos_
 from neural_block_control.bag.writer import BagWriter, ThreadedBagWriter
+from neural_block_control.loop import codec
 from neural_block_control.loop.topics import CLOCK, run_topics
 from neural_block_control.nodes.common import declare_from_schema as declare
 from neural_block_control.nodes.common import stop_on_signals
@@ -112,6 +113,7 @@ class Recorder:
         self.unavailable: set[str] = set()
         self.use_sim_time = bool(node.get_parameter("use_sim_time").value)
         self.sim_now = 0
+        self.malformed_clock = 0  # /clock messages that did not decode (sim time not moved)
         self._clock_sub = None
         if self.use_sim_time and CLOCK not in self.wanted:
             from rosgraph_msgs.msg import Clock
@@ -236,10 +238,12 @@ class Recorder:
         return len(out)
 
     def _clock(self, data: bytes) -> None:
-        if len(data) >= 12:
-            sec = int.from_bytes(data[4:8], "little", signed=True)
-            nsec = int.from_bytes(data[8:12], "little")
-            self.sim_now = sec * 1_000_000_000 + nsec
+        """Sim time from a /clock message; a malformed one is recorded as received (when
+        /clock is recorded) but moves no time."""
+        try:
+            self.sim_now = codec.decode_clock(data)
+        except codec.CodecError:
+            self.malformed_clock += 1
 
     def spin(self) -> None:
         p = self.p
@@ -280,6 +284,8 @@ class Recorder:
         missing = [name for name in self.wanted if name not in self.topics]
         if missing:
             lines.append(f"  never published: {', '.join(missing)}")
+        if self.malformed_clock:
+            lines.append(f"  /clock messages that did not decode (no time step): {self.malformed_clock}")
         self.log.info("\n".join(lines))
         return doc
 

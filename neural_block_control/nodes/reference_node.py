@@ -26,7 +26,7 @@ from typing import Any
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
-from neural_block_control.loop import codec as wire
+from neural_block_control.loop import codec
 from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.nodes.common import (
     CLOCK_QOS,
@@ -35,6 +35,7 @@ from neural_block_control.nodes.common import (
     ParameterError,
     declare_from_schema,
     main_for,
+    warn_malformed,
 )
 from neural_block_control.params import factory
 
@@ -90,11 +91,15 @@ class ReferenceNode(LoopNode):
         derivatives = [self._derivative(k + i) for i in range(self.points)]
         if len(self._derivatives) > 4 * self.points:
             self._derivatives = {s: v for s, v in self._derivatives.items() if s >= k}
-        return wire.encode_trajectory(k * self.t_ns, self.joint, positions, [d[0] for d in derivatives],
+        return codec.encode_trajectory(k * self.t_ns, self.joint, positions, [d[0] for d in derivatives],
                                       [d[1] for d in derivatives], self.t_ns)
 
     def _on_clock(self, data: bytes) -> None:
-        k = sample_index(wire.decode_clock(data), self.t_ns)
+        try:
+            k = sample_index(codec.decode_clock(data), self.t_ns)
+        except codec.CodecError as error:
+            warn_malformed(self, "/clock", error)
+            return
         last = self._last
         if last is not None:
             if last[0] == k:
@@ -116,7 +121,8 @@ class ReferenceNode(LoopNode):
         self.published += 1
 
     def on_shutdown(self) -> None:
-        self.get_logger().info(f"{self.joint}: {self.published} windows published")
+        self.get_logger().info(f"{self.joint}: {self.published} windows published, "
+                               f"{self.malformed} malformed /clock messages ignored")
 
 
 def main(args: Any = None) -> int:
