@@ -200,10 +200,12 @@ THROTTLE_S = 1.0
 
 def warn_malformed(node: "LoopNode", what: str, error: Exception) -> None:
     """Bytes on the `what` subscription that are not a message (loop/codec.CodecError):
-    counted in node.malformed, warned about at most once a second, never answered."""
+    counted in node.malformed, warned about at most once a second per `what`, never answered."""
     node.malformed += 1
-    node.get_logger().warn(f"ignoring a malformed {what} message: {error} ({node.malformed} so far)",
-                           throttle_duration_sec=THROTTLE_S)
+    now = time.monotonic()
+    if now - node.malformed_warned.get(what, -math.inf) >= THROTTLE_S:
+        node.malformed_warned[what] = now
+        node.get_logger().warn(f"ignoring a malformed {what} message: {error} ({node.malformed} so far)")
 
 
 def log_pairing_event(node: Node, event: Any, counts: Mapping[str, int]) -> None:
@@ -246,11 +248,24 @@ class LoopNode(Node):
         self.executor_: LeanExecutor | None = None
         self.samples = 0
         self.malformed = 0  # messages that did not decode (warn_malformed)
+        self.malformed_warned: dict[str, float] = {}
         self._cpu0: float | None = None
         self.throttled: dict[Any, float] = {}
         clock_sub = getattr(self._time_source, "_clock_sub", None)  # rclpy 7.1 (Jazzy)
         if clock_sub is not None:
             self.throttled[clock_sub] = SIM_TIME_POLL_S
+            clock_sub.callback = self._sim_time_guard(clock_sub.callback)
+
+    def _sim_time_guard(self, callback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """rclpy's /clock callback raises on a time it cannot take (a negative one): that
+        /clock message is counted and warned about instead of ending the node."""
+        def guarded(msg: Any) -> None:
+            try:
+                callback(msg)
+            except ValueError as error:
+                warn_malformed(self, "/clock (ROS time)", error)
+
+        return guarded
 
     def count_sample(self) -> None:
         """One sample handled; CPU time is accounted from the first one (start-up excluded)."""

@@ -17,7 +17,9 @@ path of the loop and the controllers wake once per sample, on their state. The s
 preview_points - M - 3 is how many samples the generator may see the clock late (the plant's
 clock_decimation included) before a controller has to wait (lockstep) or refuse a sample
 (realtime); a tick past the slack is warned about. A repeated tick of the window's own
-sample (the lockstep plant re-publishing sample 0) re-publishes it.
+sample (the lockstep plant re-publishing sample 0) re-publishes it. A /clock message that
+does not decode (loop/codec.py), or a time before 0, is counted and warned about, never
+answered; a clock that goes back (a restarted plant) gets the window of its sample.
 """
 from __future__ import annotations
 
@@ -96,10 +98,13 @@ class ReferenceNode(LoopNode):
 
     def _on_clock(self, data: bytes) -> None:
         try:
-            k = sample_index(codec.decode_clock(data), self.t_ns)
+            ns = codec.decode_clock(data)
+            if ns < 0:
+                raise codec.CodecError(f"Clock: a time before 0 ({ns} ns)")
         except codec.CodecError as error:
             warn_malformed(self, "/clock", error)
             return
+        k = sample_index(ns, self.t_ns)
         last = self._last
         if last is not None:
             if last[0] == k:
