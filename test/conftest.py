@@ -48,3 +48,16 @@ def _hypothesis_outside_the_tree(config: pytest.Config) -> None:
 def repo_root() -> Path:
     """The source tree (read-only for tests)."""
     return ROOT
+
+
+@pytest.fixture
+def procs(tmp_path: Path):
+    """The ROS processes of one test (ros_helpers.Processes, logs in tmp_path), stopped at
+    its end by their own pids."""
+    from ros_helpers import Processes
+
+    processes = Processes(tmp_path)
+    try:
+        yield processes
+    finally:
+        processes.stop_all()

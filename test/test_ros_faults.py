@@ -14,21 +14,12 @@ from rosbags.typesys import Stores, get_typestore
 
 from neural_block_control.loop import codec
 
-from ros_helpers import Processes, in_this_process, node_argv, ros_env
+from ros_helpers import in_this_process, node_argv, ros_env
 
 pytestmark = pytest.mark.ros
 
 T_NS = 2_500_000
 JOINT = "shoulder"
-
-
-@pytest.fixture
-def procs(tmp_path):
-    processes = Processes(tmp_path)
-    try:
-        yield processes
-    finally:
-        processes.stop_all()
 
 
 class Harness:

@@ -205,16 +205,19 @@ def _time(order: _Order, data: bytes, pos: int, what: str) -> int:
     return sec * NS + nanosec
 
 
-def _read_string(order: _Order, data: bytes, pos: int, what: str) -> tuple[str, int]:
+def _read_u32(order: _Order, data: bytes, pos: int, what: str, field: str) -> tuple[int, int]:
+    """A length field (uint32, aligned to 4) at pos: (value, position after it)."""
     pos += -pos % 4
-    size = len(data)
-    if pos + 4 > size:
-        raise CodecError(f"{what}: truncated at a string length ({size} bytes)")
-    (length,) = order.u32(data, pos)
-    pos += 4
+    if pos + 4 > len(data):
+        raise CodecError(f"{what}: truncated at {field} ({len(data)} bytes)")
+    return order.u32(data, pos)[0], pos + 4
+
+
+def _read_string(order: _Order, data: bytes, pos: int, what: str) -> tuple[str, int]:
+    length, pos = _read_u32(order, data, pos, what, "a string length")
     end = pos + length
-    if end > size:
-        raise CodecError(f"{what}: a string of {length} bytes runs past the end ({size} bytes)")
+    if end > len(data):
+        raise CodecError(f"{what}: a string of {length} bytes runs past the end ({len(data)} bytes)")
     if length == 0:  # not conforming, but what Fast CDR reads as ""
         return "", pos
     if data[end - 1] != 0:
@@ -226,16 +229,11 @@ def _read_string(order: _Order, data: bytes, pos: int, what: str) -> tuple[str, 
 
 
 def _read_count(order: _Order, data: bytes, pos: int, item_size: int, what: str) -> tuple[int, int]:
-    """A sequence length at pos (aligned to 4): (count, position after it); refused when
-    `count` items of at least `item_size` bytes cannot fit in what is left."""
-    pos += -pos % 4
-    size = len(data)
-    if pos + 4 > size:
-        raise CodecError(f"{what}: truncated at a sequence length ({size} bytes)")
-    (count,) = order.u32(data, pos)
-    pos += 4
-    if count * item_size > size - pos:
-        raise CodecError(f"{what}: a sequence of {count} runs past the end ({size} bytes)")
+    """A sequence length at pos: (count, position after it); refused when `count` items of
+    at least `item_size` bytes cannot fit in what is left."""
+    count, pos = _read_u32(order, data, pos, what, "a sequence length")
+    if count * item_size > len(data) - pos:
+        raise CodecError(f"{what}: a sequence of {count} runs past the end ({len(data)} bytes)")
     return count, pos
 
 
