@@ -5,12 +5,12 @@ plant's effort command, a controller's signals, a reference window and /clock. W
 bytes, a decoder returns a well-typed message or raises CodecError: never another exception,
 never a hang. A decoder with a name cache decodes as a fresh one does, whatever came before.
 
-How many: NBC_FUZZ_MESSAGES mutated messages per decoder kind (default 400: seconds in `make
-test`); `make soak` sets 25000, so 100 000 in all:
+How many: NBC_FUZZ_MESSAGES mutated messages per kind (default 400: seconds in `make test`),
+plus half as many of random bytes; for the soak, 20000 a kind is 100 000 mutated in all:
 
-    NBC_FUZZ_MESSAGES=25000 .venv/bin/python -m pytest -q -s test/test_codec_fuzz.py
+    NBC_FUZZ_MESSAGES=20000 .venv/bin/python -m pytest -q -s test/test_codec_fuzz.py
 
-Each test prints its count, refusals and time (with -s). The examples database is off and
+Each test prints its counts, refusals and time (with -s). The examples database is off and
 hypothesis keeps its other files in a temporary directory (test/conftest.py), not in the tree.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from hypothesis import strategies as st
 from neural_block_control.loop import codec
 
 MESSAGES = int(os.environ.get("NBC_FUZZ_MESSAGES", "400"))
-SETTINGS = settings(max_examples=MESSAGES, deadline=None, database=None, derandomize=False,
+SETTINGS = settings(deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
@@ -96,11 +96,17 @@ def mutate(data: bytes, mutations: list[tuple[Any, ...]]) -> bytes:
     return bytes(out)
 
 
-def messages(kind: str) -> st.SearchStrategy[bytes]:
+PER_EXAMPLE = 4  # mutated messages per hypothesis example (its overhead is most of the time)
+
+
+def examples(kind: str) -> st.SearchStrategy[tuple[list[bytes], list[bytes]]]:
+    """(PER_EXAMPLE mutated good messages of `kind`, two of random bytes: bare, and behind
+    a plain CDR header)."""
     mutated = st.builds(mutate, st.sampled_from(SEEDS[kind]), st.lists(MUTATION, min_size=1, max_size=6))
-    random_bytes = st.binary(max_size=400)
-    with_header = st.builds(lambda b, order: bytes([0, order, 0, 0]) + b, st.binary(max_size=400), st.sampled_from([0, 1]))
-    return st.one_of(mutated, mutated, mutated, random_bytes, with_header)
+    with_header = st.builds(lambda b, order: bytes([0, order, 0, 0]) + b, st.binary(max_size=400),
+                            st.sampled_from([0, 1]))
+    return st.tuples(st.lists(mutated, min_size=PER_EXAMPLE, max_size=PER_EXAMPLE),
+                     st.tuples(st.binary(max_size=400), with_header).map(list))
 
 
 def _check_joint_state(got: Any) -> None:
@@ -128,12 +134,9 @@ CHECKS: dict[str, Callable[[Any], None]] = {"state": _check_joint_state, "comman
 def _fuzz(kind: str) -> None:
     decode, check = DECODERS[kind], CHECKS[kind]
     cached = codec.JointStateDecoder()  # one decoder for everything: its name cache must never lie
-    tally = {"messages": 0, "refused": 0}
+    tally = {"mutated": 0, "random": 0, "refused": 0}
 
-    @SETTINGS
-    @given(messages(kind))
-    def run(data: bytes) -> None:
-        tally["messages"] += 1
+    def one(data: bytes) -> None:
         try:
             got = decode(data)
         except codec.CodecError as error:
@@ -144,11 +147,23 @@ def _fuzz(kind: str) -> None:
         if decode is codec.decode_joint_state:
             assert repr(cached(data)) == repr(codec.JointStateDecoder()(data)) == repr(got)
 
+    @settings(SETTINGS, max_examples=-(-MESSAGES // PER_EXAMPLE))
+    @given(examples(kind))
+    def run(example: tuple[list[bytes], list[bytes]]) -> None:
+        mutated, random_bytes = example
+        for data in mutated:
+            tally["mutated"] += 1
+            one(data)
+        for data in random_bytes:
+            tally["random"] += 1
+            one(data)
+
     t0 = time.perf_counter()
     run()
     elapsed = time.perf_counter() - t0
-    print(f"\nfuzz {kind}: {tally['messages']} messages, {tally['refused']} refused, {elapsed:.1f} s")
-    assert tally["messages"] >= min(MESSAGES, 100)
+    print(f"\nfuzz {kind}: {tally['mutated']} mutated + {tally['random']} random messages, "
+          f"{tally['refused']} refused, {elapsed:.1f} s")
+    assert tally["mutated"] >= min(MESSAGES, 100)
 
 
 @pytest.mark.parametrize("kind", sorted(DECODERS))
