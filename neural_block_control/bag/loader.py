@@ -116,10 +116,11 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
             wanted += [t for t in (joint_topic(j, "state"), joint_topic(j, "effort_command"),
                                    joint_topic(j, "reference")) if t in channel_types]
     try:
-        counts = {t.name: t.message_count for t in meta.topics_of(meta.read(bag))}
-        total = sum(counts.get(t, 0) for t in wanted)
+        info: dict[str, Any] = meta.read(bag)
     except (FileNotFoundError, ValueError, NotADirectoryError):
-        total = 0
+        info = {}
+    counts = {t.name: t.message_count for t in meta.topics_of(info)}
+    total = sum(counts.get(t, 0) for t in wanted)
     decoded: list[tuple[str, int, tuple[str, ...], np.ndarray]] = []
     decoders: dict[str, codec.JointStateDecoder] = {}
     windows: dict[str, list[tuple[int, list[tuple[int, float]]]]] = {}
@@ -173,8 +174,8 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
         if f"effort_limit.{j}" in custom:
             limits[j] = float(custom[f"effort_limit.{j}"])
     try:
-        duration = meta.read(bag)["duration"]["nanoseconds"] / 1e9
-    except (FileNotFoundError, ValueError, KeyError, NotADirectoryError):
+        duration = info["duration"]["nanoseconds"] / 1e9
+    except (KeyError, TypeError):
         duration = math.nan
     run = BagRun(path=bag, name=reader.bag_name(bag), custom=custom, joints=joints, series=series,
                  experiment=custom.get("experiment", "unknown"), controller=controller,

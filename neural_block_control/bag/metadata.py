@@ -107,7 +107,9 @@ def write(bag: Path | str, doc: Mapping[str, Any]) -> Path:
 def read(bag: Path | str) -> dict[str, Any]:
     """The bag's rosbag2_bagfile_information; FileNotFoundError when there is none."""
     text = (Path(bag) / FILE_NAME).read_text()
-    doc = yaml.safe_load(text) or {}
+    # libyaml's safe loader when there is one: the same document, a tenth of the time (a
+    # run's metadata.yaml takes ~20 ms in pure Python, and loading a bag reads it 5 times)
+    doc = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader)) or {}
     info = doc.get("rosbag2_bagfile_information")
     if not isinstance(info, dict):
         raise ValueError(f"{Path(bag) / FILE_NAME}: no rosbag2_bagfile_information")
