@@ -164,12 +164,13 @@ def encode_clock(stamp_ns: int) -> bytes:
 class _Order:
     """The struct formats of one byte order, and its double-array formats by length."""
 
-    __slots__ = ("u32", "time", "doubles", "prefix")
+    __slots__ = ("u32", "time", "double", "doubles", "prefix")
 
     def __init__(self, prefix: str) -> None:
         self.prefix = prefix
         self.u32 = struct.Struct(prefix + "I").unpack_from
         self.time = struct.Struct(prefix + "iI").unpack_from
+        self.double = struct.Struct(prefix + "d").unpack_from
         self.doubles: dict[int, struct.Struct] = {}
 
     def unpack_doubles(self, data: bytes, pos: int, count: int) -> tuple[float, ...]:
@@ -280,8 +281,11 @@ class JointStateDecoder:
         what = self.WHAT
         order = _order(data, what)
         stamp = _time(order, data, 4, what)
-        _, pos = _read_string(order, data, 12, what)  # frame_id: checked, not kept
-        pos += -pos % 4
+        if data.startswith(b"\x00", 16) and order.u32(data, 12)[0] == 1:
+            pos = 20  # frame_id "" (every message of the loop): checked here, not kept
+        else:
+            _, pos = _read_string(order, data, 12, what)
+            pos += -pos % 4
         last_order, key, names = self._last
         if last_order is order and data.startswith(key, pos):  # the names of the previous message
             pos += len(key)
@@ -330,18 +334,35 @@ def decode_trajectory(data: bytes) -> TrajectoryData:
     names, pos = _read_strings(order, data, pos, what)
     # a point is at least four sequence lengths and a Duration: 24 bytes
     count, pos = _read_count(order, data, pos, 24, what)
+    size = len(data)
+    u32, first, time_ = order.u32, order.double, order.time
+    nan = math.nan
     positions, velocities, accelerations, offsets = [], [], [], []
-    for _ in range(count):
-        p, pos = _read_doubles(order, data, pos, what)
-        v, pos = _read_doubles(order, data, pos, what)
-        a, pos = _read_doubles(order, data, pos, what)
-        _, pos = _read_doubles(order, data, pos, what)  # effort
+    for _ in range(count):  # _read_doubles and _time inlined: a window has tens of points
+        for values, empty in ((positions, nan), (velocities, 0.0), (accelerations, 0.0), (None, 0.0)):
+            pos += -pos % 4
+            if pos + 4 > size:
+                raise CodecError(f"{what}: truncated at a sequence length ({size} bytes)")
+            (n,) = u32(data, pos)
+            pos += 4
+            if n:
+                pos += (4 - pos) % 8
+                end = pos + 8 * n
+                if end > size:
+                    raise CodecError(f"{what}: {n} doubles run past the end ({size} bytes)")
+                if values is not None:
+                    values.append(first(data, pos)[0])
+                pos = end
+            elif values is not None:
+                values.append(empty)
         pos += -pos % 4
-        offsets.append(_time(order, data, pos, what))
+        if pos + 8 > size:
+            raise CodecError(f"{what}: truncated at its time field ({size} bytes)")
+        sec, nanosec = time_(data, pos)
+        if nanosec >= NS:
+            raise CodecError(f"{what}: nanosec {nanosec} is not below 10^9")
+        offsets.append(sec * NS + nanosec)
         pos += 8
-        positions.append(p[0] if p else math.nan)
-        velocities.append(v[0] if v else 0.0)
-        accelerations.append(a[0] if a else 0.0)
     return TrajectoryData(stamp, names, tuple(positions), tuple(velocities), tuple(accelerations),
                           tuple(offsets))
 

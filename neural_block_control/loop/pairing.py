@@ -52,7 +52,7 @@ def max_gap(t_ns: int) -> int:
     return max(1, round(MAX_GAP_S * 1e9 / t_ns))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Sample:
     """A state waiting for, or given, its reference: sample index, stamp, the node's values."""
 
@@ -61,7 +61,7 @@ class Sample:
     state: Any
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Answer:
     """Step the controller on `sample` with `preview` (per stream, the points of k ..
     k+cover-1) and send the command. `reset`: reset the controller from this state first."""
@@ -71,7 +71,7 @@ class Answer:
     reset: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Refuse:
     """No reference for `sample` in time: zero effort in its signals, counted; its command is
     not sent (a newer sample exists, the plant holds its newest command). `reset` as Answer."""
@@ -81,14 +81,14 @@ class Refuse:
     reset: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Repeat:
     """The last answered state again: re-send its command."""
 
     stamp_ns: int
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Dropped:
     """A state that is not answered (stale, or the first of what may be a new timeline)."""
 
@@ -97,7 +97,7 @@ class Dropped:
     reason: str
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Resync:
     """The stamps of `what` ("states", or "reference <stream>") jumped from sample `from_k`
     to `to_k`: the pairing follows the new timeline."""
@@ -114,7 +114,7 @@ class Resync:
         return text + ": its older windows are dropped"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WindowRefused:
     """A window that can cover no sample: too short, or not on the sample grid."""
 
@@ -126,7 +126,7 @@ class WindowRefused:
 Event = Union[Answer, Refuse, Repeat, Dropped, Resync, WindowRefused]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Window(Generic[P]):
     k0: int
     points: tuple[P, ...]
@@ -254,17 +254,20 @@ class Pairing:
     def _try_answer(self, newest: tuple[int, int] | None = None) -> list[Event]:
         sample = self._pending
         assert sample is not None
-        preview = tuple(self._covering(s, sample.k) for s in range(self.streams))
-        if all(p is not None for p in preview):
-            self._pending = None
-            self._answered_ns = sample.stamp_ns
-            self.counts["answered"] += 1
-            return [Answer(sample, preview, self._pending_reset)]  # type: ignore[arg-type]
-        if newest is not None:
-            stream, k0 = newest
-            if k0 > sample.k and preview[stream] is None:  # that stream has moved past it
-                return [self._refuse(f"the reference windows moved past it: {self._why_uncovered(sample.k)}")]
-        return []
+        k = sample.k
+        preview = []
+        for stream in range(self.streams):
+            points = self._covering(stream, k)
+            if points is None:
+                if newest is not None and newest[1] > k and self._covering(newest[0], k) is None:
+                    # that stream has moved past it: no window of it will cover k
+                    return [self._refuse(f"the reference windows moved past it: {self._why_uncovered(k)}")]
+                return []
+            preview.append(points)
+        self._pending = None
+        self._answered_ns = sample.stamp_ns
+        self.counts["answered"] += 1
+        return [Answer(sample, tuple(preview), self._pending_reset)]
 
     def _why_uncovered(self, k: int) -> str:
         """Why no window covers k, for the log: per stream that lacks one."""
