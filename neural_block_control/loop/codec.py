@@ -10,9 +10,10 @@ decode here. Only the types and fields of docs/ros_interface.md are covered:
     trajectory_msgs/JointTrajectory encode_trajectory / decode_trajectory -> TrajectoryData
     rosgraph_msgs/Clock             encode_clock / decode_clock -> stamp (ns)
 
-Why hand-written: about 2-3 us a JointState against 5-13 us for rosbags' deserializer and
-about 10 us for rclpy's, and on this 2-core machine a lockstep sample moves a dozen messages
-while a bag of a 20 s run holds tens of thousands.
+Why hand-written: about 2 us a JointState against 5-20 us for rosbags' deserializer and
+14-16 us for rclpy's, 30 us a 23-point window against 106 and 153 us (measured on this
+2-core machine, loaded); a lockstep sample moves a dozen messages, and a bag of a 20 s run
+holds tens of thousands.
 
 Layout: the 4-byte encapsulation header, then XCDR1 with each primitive aligned to its size
 relative to the end of that header; strings as uint32 length including the NUL, bytes, NUL.
