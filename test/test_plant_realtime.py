@@ -1,83 +1,224 @@
-"""The realtime plant's deadline logic, on a real PlantNode (rclpy, no graph needed): a tick
-decides per joint whether the command of the sample that ended is fresh, and a state that
-went out late (a delayed tick) still gets its full period."""
+"""The plant side without ROS (loop/bridge.py with the simulated arm of loop/backend.py): the
+realtime arm never waits (a command acts from when it arrives, a late one when it comes, no
+sample is deferred, a stall is caught up), lockstep integrates when every command is in,
+the actuation delay, and the probe's faults refused at the core. Times are injected, so
+these are exact and need no DDS."""
 from __future__ import annotations
 
-import time
-
+import numpy as np
 import pytest
 
 from neural_block_control.loop import codec as wire
+from neural_block_control.loop.bridge import BridgeCore
+from neural_block_control.loop.safety import ACTIVE, DAMPING, DISARMED
+from neural_block_control.params import factory
+from neural_block_control.params.experiment import compose
+from sim_plant.actuator import DelayLine
 
-from ros_helpers import PAPER_FILES, in_this_process, ros_env
-
-pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def plant():
-    """A realtime plant_sim node, started (as after the graph check) but not spun: the test
-    calls its tick and command callbacks itself."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    from neural_block_control.nodes.plant_node import PlantNode
-
-    args = ["plant_sim", "--ros-args", *(a for f in PAPER_FILES for a in ("--params-file", str(f))),
-            "-p", "mode:=realtime", "-p", "thread_priority:=0"]
-    with in_this_process(ros_env()):
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-        node = PlantNode()
-        node.destroy_timer(node._start_timer)
-        node._running = True
-        node._t_start = node._t_tick = time.perf_counter()
-        node._publish_sample()
-        yield node
-        node.destroy_node()
-        rclpy.try_shutdown()
+T = 0.0025
+T_NS = 2_500_000
 
 
-def command(node, joint_index: int, k: int, effort: float) -> None:
-    joint = node.joints[joint_index]
-    node._on_command(joint_index, wire.encode_joint_state(k * node.t_ns, (joint,), (), (), (effort,)))
+def make(mode: str = "realtime", *, delay: float = 0.0, arm: bool = True, **overrides):
+    """A core over the paper's simulated arm, started (sample 0 published at t = 0), and a
+    twin plant stepped by hand for the expected physics."""
+    sets = [f"plant_sim.actuation_delay={delay!r}"] + [f"plant_sim.{k}={v!r}" for k, v in overrides.items()]
+    exp = compose("paper", "neural", overrides=sets)
+    _, backend = factory.simulated_arm(exp.plant)
+    core = BridgeCore(backend, factory.safety_config(exp.plant, backend.joints, backend.effort_limits),
+                      realtime=mode == "realtime")
+    core.start(arm=arm)
+    core.gate.published(0.0)
+    _, twin = factory.plant(exp.plant)
+    return core, twin
 
 
-def test_fresh_commands_are_applied_and_the_sample_advances(plant):
-    command(plant, 0, 0, 1.0)
-    command(plant, 1, 0, 0.5)
-    plant._t_publish -= plant.sample_time  # the tick comes one period after the state
-    plant._tick()
-    assert plant.k == 1 and plant.counts["late_or_missing"] == 0 and plant.counts["deferred"] == 0
-    assert plant._applied == [1.0, 0.5]
+def command(core: BridgeCore, joint: int, k: int, effort: float, now: float, name: str | None = None) -> bool:
+    name = core.joints[joint] if name is None else name
+    return core.on_command(joint, wire.encode_joint_state(k * T_NS, (name,), (), (), (effort,)), now)
 
 
-def test_a_missing_command_after_a_full_period_is_held_and_counted(plant):
-    command(plant, 0, 0, 1.0)
-    command(plant, 1, 0, 0.5)
-    plant._t_publish -= plant.sample_time
-    plant._tick()
-    command(plant, 0, 1, 2.0)  # the elbow's answer to sample 1 does not come
-    plant._t_publish -= plant.sample_time
-    plant._tick()
-    assert plant.k == 2 and plant.counts["late_or_missing"] == 1 and plant.counts["deferred"] == 0
-    assert plant._applied == [2.0, 0.5]  # zero-order hold of the elbow's newest command
+def positions(core: BridgeCore) -> list[float]:
+    return list(core.sample.q)
 
 
-def test_a_state_that_went_out_late_gets_its_full_period(plant):
-    """The tick comes early relative to the state (the previous tick was delayed): the sample
-    waits for its commands, and is integrated as soon as the last one arrives."""
-    command(plant, 0, 0, 1.0)
-    plant._tick()  # at once after publishing: the elbow still has most of its period
-    assert plant.k == 0 and plant.counts["deferred"] == 1 and plant._deadline_timer is not None
-    command(plant, 1, 0, 0.5)
-    assert plant.k == 1 and plant._deadline_timer is None
-    assert plant.counts["late_or_missing"] == 0 and plant._applied == [1.0, 0.5]
+def near(values: list[float]) -> object:
+    """Realtime switch times are sums of floats (k T + offset): equal to rounding."""
+    return pytest.approx(values, rel=0, abs=1e-15)
 
 
-def test_a_deferred_sample_is_integrated_at_its_deadline_without_the_command(plant):
-    command(plant, 0, 0, 1.0)
-    plant._tick()
-    assert plant.counts["deferred"] == 1
-    plant._deadline()  # one period after the state went out: the elbow's command never came
-    assert plant.k == 1 and plant._deadline_timer is None
-    assert plant.counts["late_or_missing"] == 1 and plant._applied == [1.0, 0.0]
+def test_a_command_acts_from_the_moment_it_arrives_within_its_sample():
+    core, twin = make()
+    command(core, 0, 0, 20.0, 0.0003)   # 0.3 ms into sample 0
+    command(core, 1, 0, 2.0, 0.0007)
+    steps = core.tick(T)
+    assert len(steps) == 1 and steps[0].row.late == 0
+    applied = twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0003, [20.0, 0.0]), (0.0007, [20.0, 2.0])])
+    assert positions(core) == twin.measured()[0]                    # exact: same switch times
+    assert core.sample.effort == applied.tolist()                   # the mean applied torque
+    assert core.sample.effort[0] == pytest.approx(20.0 * (T - 0.0003) / T)
+    assert steps[0].row.arrival == pytest.approx((0.0003, 0.0007))
+
+
+def test_no_sample_waits_for_a_missing_command():
+    """The tick at (k + 1) T integrates sample k with what has come (the held torque), at once."""
+    core, twin = make()
+    command(core, 0, 0, 20.0, 0.0001)
+    command(core, 1, 0, 2.0, 0.0001)
+    core.tick(T)
+    command(core, 0, 1, 30.0, T + 0.0002)          # the elbow's answer to sample 1 does not come
+    steps = core.tick(2 * T)
+    assert core.gate.k == 2 and steps[0].row.late == 1
+    twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0001, [20.0, 2.0])])
+    twin.step_piecewise([(0.0, [20.0, 2.0]), (0.0002, [30.0, 2.0])])   # the elbow holds 2 N m
+    assert positions(core) == near(twin.measured()[0])
+
+
+def test_a_late_command_acts_when_it_comes_in_the_next_sample():
+    core, twin = make()
+    command(core, 0, 0, 20.0, 0.0001)
+    command(core, 1, 0, 2.0, 0.0001)
+    core.tick(T)
+    command(core, 0, 1, 30.0, T + 0.0001)
+    steps = core.tick(2 * T)                        # sample 1 ends without the elbow's command
+    command(core, 1, 1, 3.0, 2 * T + 0.0004)        # ... which comes 0.4 ms into sample 2: late
+    command(core, 0, 2, 31.0, 2 * T + 0.0005)
+    steps += core.tick(3 * T)
+    assert [s.row.late for s in steps] == [1, 1]    # the elbow's command for 2 never came
+    for segments in ([(0.0, [0.0, 0.0]), (0.0001, [20.0, 2.0])],
+                     [(0.0, [20.0, 2.0]), (0.0001, [30.0, 2.0])],
+                     [(0.0, [30.0, 2.0]), (0.0004, [30.0, 3.0]), (0.0005, [31.0, 3.0])]):
+        twin.step_piecewise(segments)
+    assert positions(core) == near(twin.measured()[0])
+
+
+def test_a_stall_is_caught_up_on_the_wall_clock_and_does_not_trip_the_watchdog():
+    """The arm does not wait for its bridge either: a tick 10 periods late integrates the
+    ten samples (the held torque), publishes only the newest; the unpublished samples could
+    not be answered, so they do not count for the watchdog."""
+    core, twin = make()
+    command(core, 0, 0, 20.0, 0.0001)
+    command(core, 1, 0, 2.0, 0.0001)
+    steps = core.tick(10 * T + 0.0001)
+    assert len(steps) == 10 and core.gate.k == 10 and core.safety.state == ACTIVE
+    twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0001, [20.0, 2.0])])
+    for _ in range(9):
+        twin.step([20.0, 2.0])
+    assert positions(core) == near(twin.measured()[0])
+    assert core.tick(10 * T + 0.0002) == []          # the next sample has not ended yet
+
+
+def test_a_dead_controller_latches_damping_within_the_watchdogs_periods():
+    core, _ = make(watchdog_periods=4)
+    for k in range(20):
+        command(core, 0, k, 5.0, k * T + 0.0002)
+        if k <= 10:
+            command(core, 1, k, 0.5, k * T + 0.0002)   # the elbow's controller dies after 10
+        core.tick((k + 1) * T)
+        if core.safety.state == DAMPING:
+            break
+    assert core.gate.k == 15   # the command of sample 10 held over samples 11..14, damping from 15
+    assert "elbow (last sample 10)" in core.safety.reason
+    limit = core.safety.config.per_joint["damping_limit"]
+    for k in range(15, 400):                           # the shoulder still commands: refused
+        command(core, 0, k, 5.0, k * T + 0.0002)
+        core.tick((k + 1) * T)
+        assert all(abs(e) <= b + 1e-12 for e, b in zip(core.sample.effort, limit)), k
+    assert core.safety.count("refused_while_latched") > 300
+
+
+def test_the_actuation_delay_adds_to_the_arrival_in_realtime():
+    core, twin = make(delay=0.001)
+    command(core, 0, 0, 20.0, 0.0003)
+    command(core, 1, 0, 2.0, 0.0003)
+    core.tick(T)
+    twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0013, [20.0, 2.0])])
+    assert positions(core) == near(twin.measured()[0])
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.0011, 0.0025, 0.004])
+def test_lockstep_integrates_when_every_command_is_in_with_the_delay_on_simulated_time(delay):
+    """Command k acts at k T + actuation_delay (the DelayLine's rule, as the in-process loop
+    applies it); with no delay each sample is ArmPlant.step of the commands, bit for bit."""
+    core, twin = make("lockstep", delay=delay)
+    line = DelayLine(2, T)
+    rng = np.random.default_rng(3)
+    for k in range(40):
+        tau = [float(rng.uniform(-40, 40)), float(rng.uniform(-4, 4))]
+        assert not command(core, 1, k, tau[1], 1e3)   # wall time is irrelevant in lockstep
+        assert command(core, 0, k, tau[0], 1e3)       # the last one completes the sample
+        step = core.advance()
+        for j in (0, 1):
+            line.push(j, k * T + delay, tau[j])
+        applied = twin.step_piecewise(line.segments(k * T))
+        if delay == 0.0:
+            assert len(line.segments((k + 1) * T)) == 1
+        assert positions(core) == twin.measured()[0] and core.sample.effort == applied.tolist()
+        assert step.row.late == 0 and step.row.k == k
+
+
+def test_lockstep_with_no_delay_is_the_plants_zero_order_hold():
+    core, twin = make("lockstep")
+    for k in range(5):
+        command(core, 0, k, 10.0 + k, 0.0)
+        command(core, 1, k, 1.0 - k, 0.0)
+        core.advance()
+        assert core.sample.effort == twin.step([10.0 + k, 1.0 - k]).tolist()
+        assert positions(core) == twin.measured()[0]
+
+
+PROBE = [  # the fault probe's commands, sent in realtime while the arm is active
+    ("future", lambda k: wire.encode_joint_state((k + 2000) * T_NS, ("elbow",), (), (), (15.0,))),
+    ("wrong_joint", lambda k: wire.encode_joint_state(k * T_NS, ("",), (), (), (15.0,))),
+    ("malformed", lambda k: wire.encode_joint_state(k * T_NS, ("elbow",), (), (), (15.0,))[:-5]),
+    ("malformed", lambda k: b"\x00\x00\x00\x00" + wire.encode_joint_state(k * T_NS, ("elbow",), (), (), (1.0,))[4:]),
+    ("malformed", lambda k: b""),
+    ("non_finite", lambda k: wire.encode_joint_state(k * T_NS, ("elbow",), (), (), (float("nan"),))),
+    ("off_grid", lambda k: wire.encode_joint_state(k * T_NS + 7, ("elbow",), (), (), (15.0,))),
+]
+
+
+@pytest.mark.parametrize("reason, make_bytes", PROBE, ids=[p[0] for p in PROBE])
+def test_the_probes_commands_are_refused_and_do_not_block_the_real_ones(reason, make_bytes):
+    core, _ = make()
+    command(core, 0, 0, 0.0, 0.0001)
+    command(core, 1, 0, -1.0, 0.0001)
+    core.tick(T)
+    assert not core.on_command(1, make_bytes(1), T + 0.0001)
+    assert core.safety.count(f"refused_{reason}") == 1
+    command(core, 0, 1, 0.0, T + 0.0002)
+    command(core, 1, 1, -2.0, T + 0.0002)            # the real controller's command still acts
+    core.tick(2 * T)
+    assert core.safety.output[1] == -2.0 and core.gate.newest[1] == 1
+
+
+def test_an_excessive_command_is_clamped_and_counted():
+    core, _ = make()
+    command(core, 1, 0, 1000.0, 0.0001)
+    core.tick(T)
+    assert core.sample.effort[1] == pytest.approx(15.0 * (T - 0.0001) / T)
+    assert core.safety.count("clamped") == 1
+
+
+def test_a_bridge_that_is_not_armed_applies_nothing():
+    core, twin = make(arm=False)
+    assert core.safety.state == DISARMED
+    command(core, 0, 0, 50.0, 0.0001)
+    command(core, 1, 0, 5.0, 0.0001)
+    core.tick(T)
+    twin.step([0.0, 0.0])
+    assert core.sample.effort == [0.0, 0.0] and positions(core) == twin.measured()[0]
+    assert core.safety.count("refused_while_disarmed") == 2
+    assert core.arm()[0]
+    command(core, 0, 1, 50.0, T + 0.0001)
+    assert core.safety.state == ACTIVE
+
+
+def test_lockstep_needs_a_backend_that_steps_on_demand():
+    core, _ = make()
+
+    class Drive:
+        joints, effort_limits, sample_time, steps_on_demand = core.joints, (150.0, 15.0), T, False
+
+    with pytest.raises(ValueError, match="lockstep"):
+        BridgeCore(Drive(), core.safety.config, realtime=False)

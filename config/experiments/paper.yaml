@@ -16,6 +16,9 @@ plant_sim:
     initial_velocities: [0.0, 0.0]
     quantize_encoders: false
     clock_decimation: 10        # /clock every 25 ms of simulated time
+    # a simulation arms itself at the start; a bridge to a real arm starts disarmed and waits
+    # for ~/arm (docs/hardware_bridge.md, "Arming")
+    auto_arm: true
 shoulder_reference:
   ros__parameters:
     joint: shoulder

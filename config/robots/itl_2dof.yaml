@@ -26,3 +26,11 @@ plant_sim:
       coulomb_friction: 1.734
       effort_limit: 15.0
       encoder_counts: 655360
+    # the safety layer (docs/hardware_bridge.md): soft limits around the paper's trajectories
+    # (shoulder 0 .. 0.96 rad, elbow -1.14 .. 3.23 rad, |dq| up to 1.0 and 4.8 rad/s) and the
+    # watchdog's damping (about critically damped about the hanging pose)
+    safety:
+      position_min: [-1.5, -2.0]      # rad
+      position_max: [1.5, 3.6]        # rad
+      velocity_max: [3.0, 8.0]        # rad/s
+      damping: [20.0, 2.0]            # N m s/rad

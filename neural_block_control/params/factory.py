@@ -3,7 +3,7 @@ the in-process runner so both build exactly the same controller from the same YA
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from neural_block_control.core.block_control import BlockGains
 from neural_block_control.core.computed_torque import ComputedTorqueController
@@ -18,8 +18,10 @@ from neural_block_control.core.identifier import IdentifierSettings
 from neural_block_control.core.references import Reference, make_reference
 from neural_block_control.core.regressor import Regressor
 from neural_block_control.core.velocity import VelocityEstimator
+from neural_block_control.loop.backend import SimulatedArm
+from neural_block_control.loop.safety import SafetyConfig
 from neural_block_control.params.files import package_share
-from neural_block_control.params.schema import robot_keys, validate
+from neural_block_control.params.schema import MAX_WATCHDOG_S, robot_keys, validate
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
 
@@ -117,7 +119,42 @@ def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[s
     if result["fault.drop_state_every"] and result["mode"] != "realtime":
         raise ValueError(f"{node}: parameter fault.drop_state_every = {result['fault.drop_state_every']}: "
                          "states are dropped in realtime only (lockstep would wait for their commands)")
+    validate_bridge(result, node)
     return result
+
+
+def validate_bridge(p: Mapping[str, Any], node: str) -> None:
+    """What the schema's ranges cannot say about a bridge's parameters (schema.BRIDGE): the
+    watchdog's span in seconds, and per-joint lists of one value or one per joint."""
+    span = p["watchdog_periods"] * p["sample_time"]
+    if span > MAX_WATCHDOG_S + 1e-12:
+        raise ValueError(f"{node}: parameter watchdog_periods = {p['watchdog_periods']}: with sample_time "
+                         f"{p['sample_time']} s that is {span:g} s without a command before damping; it must "
+                         f"be at most {MAX_WATCHDOG_S} s ({int(MAX_WATCHDOG_S / p['sample_time'] + 1e-9)} periods)")
+    try:
+        safety_config(p, p["joints"], [1.0] * len(p["joints"]))
+    except ValueError as error:
+        raise ValueError(f"{node}: safety parameters: {error}") from None
+
+
+def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Sequence[float]) -> SafetyConfig:
+    """The safety layer's settings from a bridge's validated parameters (schema.BRIDGE) and
+    the arm's joints and effort limits."""
+    fraction = p["safety.damping_effort_fraction"]
+    return SafetyConfig(
+        joints=tuple(joints), effort_limit=tuple(effort_limits), sample_time=p["sample_time"],
+        watchdog_periods=p["watchdog_periods"], damping=p["safety.damping"],
+        damping_limit=[fraction * limit for limit in effort_limits],
+        still_velocity=p["safety.still_velocity"], still_periods=p["safety.still_periods"],
+        position_min=p["safety.position_min"], position_max=p["safety.position_max"],
+        velocity_max=p["safety.velocity_max"], torque_rate_limit=p["safety.torque_rate_limit"])
+
+
+def simulated_arm(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[ArmParams, SimulatedArm]:
+    """plant_sim's backend: the simulated arm behind its delay line (loop/backend.py)."""
+    params, sim = plant(p, node)
+    limits = [link.effort_limit for link in params.links]
+    return params, SimulatedArm(sim, params.joints, limits, actuation_delay=p["actuation_delay"])
 
 
 def validate_reference_generator(values: Mapping[str, Any], node: str = "reference_generator") -> dict[str, Any]:

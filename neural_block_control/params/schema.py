@@ -98,6 +98,25 @@ QOS = [
 
 MODES = ("lockstep", "realtime")
 
+#: longest watchdog span (s): watchdog_periods * sample_time must not exceed it
+MAX_WATCHDOG_S = 0.1
+
+#: the plant side of every bridge (loop/gate.py, loop/safety.py; docs/hardware_bridge.md)
+BRIDGE = [
+    Param("watchdog_periods", 4, int, "a joint without a valid command for this many whole periods latches damping (at most 0.1 s worth: watchdog_periods * sample_time <= 0.1)", 1, 1000),
+    Param("command_timeout", 2.0, float, "lockstep: seconds to wait for the commands of a sample before re-publishing it", 0.0, 10.0, open_low=True),
+    Param("auto_arm", False, bool, "arm at the start without an ~/arm request; for simulation (config/experiments set it): a bridge to hardware starts disarmed"),
+    Param("emergency_stop_topic", "/emergency_stop", str, "std_msgs/Bool: true disarms at once (zero torque) and blocks arming until false"),
+    Param("safety.damping", [10.0], "float[]", "watchdog damping Kd per joint (N m s/rad; one value: every joint): tau = -Kd dq; keep Kd T well below the joint's inertia", 0.0),
+    Param("safety.damping_effort_fraction", 0.3, float, "|tau| in damping at most this fraction of each joint's effort limit", 0.0, 1.0, open_low=True),
+    Param("safety.still_velocity", 0.05, float, "damping ends in zero torque (stopped) once every joint's |dq| is below this (rad/s) for safety.still_periods samples", 0.0, open_low=True),
+    Param("safety.still_periods", 20, int, "samples in a row below safety.still_velocity before damping ends in zero torque", 1, 100000),
+    Param("safety.position_min", [-1000.0], "float[]", "soft lower position limit per joint (rad; one value: every joint): no torque that pushes further down"),
+    Param("safety.position_max", [1000.0], "float[]", "soft upper position limit per joint (rad): no torque that pushes further up"),
+    Param("safety.velocity_max", [1000.0], "float[]", "soft velocity limit per joint (rad/s): beyond it no torque that accelerates further", 0.0, open_low=True),
+    Param("safety.torque_rate_limit", 0.0, float, "largest change of a joint's commanded torque per second (N m/s; 0: off)", 0.0),
+]
+
 
 def _mode(what: str) -> Param:
     return Param("mode", "lockstep", str, what, choices=MODES, read_only=True)
@@ -190,8 +209,8 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("quantize_encoders", False, bool, "quantize measured positions to the encoder counts"),
     Param("dynamics", "pinocchio", str, "forward dynamics", choices=("pinocchio", "closed_form")),
     Param("mode", "lockstep", str, "loop: lockstep (wait for every command) or realtime (wall clock)", choices=("lockstep", "realtime"), read_only=True),
-    Param("watchdog_periods", 4, int, "realtime: zero torque after this many periods without a command", 1, 100000),
-    Param("command_timeout", 2.0, float, "lockstep: seconds to wait for the commands of a step before giving up", 0.0, open_low=True),
+    Param("actuation_delay", 0.0, float, "a command acts this long (s) after its sample instant (lockstep, simulated time) or after it arrives (realtime); the previous torque acts until then (docs/hardware_bridge.md)", 0.0, 1.0),
+    *BRIDGE,
     Param("publish_velocity", True, bool, "include the measured velocity in each joint's state"),
     Param("clock_decimation", 1, int, "publish /clock on every N-th sample (and on every re-published one); 1: every sample, which reference generators with publish_period 1 need", 1, 100000),
     Param("wait_for_subscribers", [], "str[]", "more topics that need a subscriber before sample 0 is published (e.g. nbc's monitor, a recorder)"),

@@ -1,0 +1,86 @@
+"""What a bridge drives: the backend interface (ROS-free), and the simulated arm behind it.
+
+A bridge (docs/hardware_bridge.md, "Bridges and backends") is a node that owns a StepGate
+(loop/gate.py), a SafetyLayer (loop/safety.py) and a backend. The backend is the arm as the
+bridge sees it:
+
+    read(k)              the measurement at sample instant k: positions, velocities (NaN
+                         when not measured) and the torque actually applied over the sample
+                         before it (its mean, when the torque switched within it)
+    write(joint, tau, t) from time t (s from sample 0 on the backend's clock) the joint's
+                         commanded torque is tau; it holds until the next write
+    steps_on_demand      True if the backend integrates when asked (a simulator: lockstep
+                         is possible); a drive runs on its own clock (realtime only)
+
+Only the safety layer's output is written: nothing reaches an actuator around it.
+`SimulatedArm` is sim_plant's ArmPlant behind a DelayLine: the simulated drive, whose
+commands act `actuation_delay` after they reach it and which holds the previous torque until
+then. A drive behind a socket or a ros2_control adapter implements the same three members.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+from sim_plant.actuator import DelayLine
+from sim_plant.plant import ArmPlant
+
+
+@dataclass(frozen=True)
+class Sample:
+    """The measurement at a sample instant (one value per joint)."""
+
+    q: list[float]        # rad (the encoder's reading)
+    dq: list[float]       # rad/s; NaN where the backend does not measure it
+    effort: list[float]   # N m applied over the previous sample (mean), after clamping
+
+
+class Backend(Protocol):
+    """The arm behind a bridge (see the module docstring)."""
+
+    joints: tuple[str, ...]
+    effort_limits: tuple[float, ...]
+    sample_time: float
+    steps_on_demand: bool
+
+    def read(self, k: int) -> Sample: ...
+
+    def write(self, joint: int, tau: float, t: float) -> None: ...
+
+
+class SimulatedArm:
+    """ArmPlant + DelayLine: the simulated drive. read(k) integrates up to instant k."""
+
+    steps_on_demand = True
+
+    def __init__(self, plant: ArmPlant, joints: Sequence[str], effort_limits: Sequence[float],
+                 actuation_delay: float = 0.0) -> None:
+        if not (math.isfinite(actuation_delay) and actuation_delay >= 0.0):
+            raise ValueError(f"actuation_delay = {actuation_delay!r}: must be a finite number >= 0")
+        self.plant = plant
+        self.joints = tuple(joints)
+        self.effort_limits = tuple(float(x) for x in effort_limits)
+        if len(self.effort_limits) != len(self.joints):
+            raise ValueError(f"{len(self.effort_limits)} effort limits for {len(self.joints)} joints")
+        self.sample_time = plant.sample_time
+        self.actuation_delay = float(actuation_delay)
+        self.delay_line = DelayLine(len(self.joints), self.sample_time)
+        self._k = 0
+        self._effort = [0.0] * len(self.joints)
+
+    def write(self, joint: int, tau: float, t: float) -> None:
+        """The command reaches the drive at t and acts actuation_delay later."""
+        self.delay_line.push(joint, t + self.actuation_delay, tau)
+
+    def read(self, k: int) -> Sample:
+        """Integrate every sample before instant k (piecewise torque from the delay line;
+        one segment is ArmPlant.step bit for bit) and measure."""
+        if k < self._k:
+            raise ValueError(f"read({k}): the arm is at sample {self._k} already")
+        T, plant, line = self.sample_time, self.plant, self.delay_line
+        while self._k < k:
+            self._effort = plant.step_piecewise(line.segments(self._k * T)).tolist()
+            self._k += 1
+        q, dq = plant.measured()
+        return Sample(q, dq, list(self._effort))

@@ -1,0 +1,130 @@
+"""The plant side of the loop without ROS: gate, safety layer and backend put together. A
+bridge node (nodes/bridge_node.py) only moves bytes between topics and this class, so every
+bridge follows one implementation of the contract (docs/hardware_bridge.md).
+
+Times (`now`) are seconds from sample 0's instant on the bridge's steady clock. The
+backend's clock is the same in realtime; in lockstep it is simulated time: a command for
+sample k reaches the backend at k T (the loop took no simulated time to compute it).
+
+lockstep: `on_command` returns True when the current sample's commands are all in; then
+`advance()` integrates it and measures the next sample.
+realtime: `tick(now)` integrates every sample whose period has ended by `now` (several after
+a stall: the arm never waits), each with the torques written during it, from when they came.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from neural_block_control.loop import codec as wire
+from neural_block_control.loop.backend import Backend, Sample
+from neural_block_control.loop.gate import ACCEPTED, DUPLICATE, Row, StepGate
+from neural_block_control.loop.safety import SafetyConfig, SafetyLayer, Writes
+from neural_block_control.loop.stamps import sample_index
+
+#: what a malformed CDR message raises in the decoders (truncated: struct.error or
+#: IndexError; a foreign encapsulation or bad UTF-8: ValueError)
+DECODE_ERRORS = (ValueError, struct.error, IndexError)
+
+
+@dataclass(frozen=True)
+class Step:
+    """One integrated sample: its timing row and the measurement at the next instant."""
+
+    row: Row
+    sample: Sample
+    safety_state: float
+    refused: int
+    clamped: int
+
+
+class BridgeCore:
+    """Gate + safety layer + backend, for lockstep (`advance`) or realtime (`tick`)."""
+
+    def __init__(self, backend: Backend, safety: SafetyConfig, *, realtime: bool) -> None:
+        if not realtime and not backend.steps_on_demand:
+            raise ValueError("lockstep needs a backend that steps on demand (a simulator)")
+        if tuple(safety.joints) != tuple(backend.joints):
+            raise ValueError(f"safety joints {list(safety.joints)} differ from the backend's {list(backend.joints)}")
+        self.backend = backend
+        self.realtime = realtime
+        self.joints = tuple(backend.joints)
+        self.gate = StepGate(len(self.joints), backend.sample_time, realtime=realtime,
+                             max_age=safety.watchdog_periods)
+        self.safety = SafetyLayer(safety)
+        self.sample: Sample | None = None
+
+    # ---------------------------------------------------------------------------- time
+    def backend_time(self, now: float) -> float:
+        """Where `now` is on the backend's clock (lockstep: the current sample instant)."""
+        return now if self.realtime else self.gate.instant()
+
+    def _write(self, writes: Writes, t: float) -> None:
+        for joint, tau in writes:
+            self.backend.write(joint, tau, t)
+
+    # ---------------------------------------------------------------------------- start
+    def start(self, *, arm: bool = False) -> Sample:
+        """Sample 0's measurement (to publish); arm first if asked (simulation's auto_arm)."""
+        if arm:
+            self.safety.arm("auto_arm (simulation)")
+        self.sample = self.backend.read(0)
+        self._write(self.safety.on_sample(0, self.sample.q, self.sample.dq), 0.0)
+        return self.sample
+
+    # ---------------------------------------------------------------------------- commands
+    def on_command(self, joint: int, data: bytes, now: float) -> bool:
+        """A command's CDR bytes on `joint`'s topic, received at `now`; True when lockstep's
+        current sample is complete. Never raises on bad bytes (refused, counted)."""
+        safety = self.safety
+        try:
+            ns, names, _, _, efforts = wire.decode_joint_state(data)
+        except DECODE_ERRORS as error:
+            safety.refuse("malformed", joint, f"{type(error).__name__}: {error}")
+            return False
+        value = safety.check(joint, names, efforts)
+        if value is None:
+            return False
+        verdict = self.gate.classify(joint, ns, now)
+        if verdict not in ACCEPTED:
+            if verdict == DUPLICATE:
+                safety.tally("duplicates")
+            else:
+                k = sample_index(ns, self.gate.t_ns)
+                safety.refuse(verdict, joint, f"stamp {ns} ns (sample {k}), current sample {self.gate.k}")
+            return False
+        tau = safety.apply(joint, sample_index(ns, self.gate.t_ns), value)
+        if tau is not None:
+            self.backend.write(joint, tau, self.backend_time(now))
+        return not self.realtime and self.gate.complete()
+
+    # ---------------------------------------------------------------------------- samples
+    def advance(self, published: bool = True) -> Step:
+        """Close the current sample, integrate it, measure the next instant (and let the
+        safety layer act on it: watchdog, damping, soft limits). published=False: the
+        closed sample's state never went out (a realtime catch-up)."""
+        row = self.gate.close()
+        k = self.gate.k
+        sample = self.backend.read(k)
+        self.sample = sample
+        safety = self.safety
+        self._write(safety.on_sample(k, sample.q, sample.dq, published), self.gate.instant(k))
+        return Step(row, sample, safety.code, safety.refused, safety.count("clamped"))
+
+    def tick(self, now: float, last: int | None = None) -> list[Step]:
+        """Realtime: integrate every sample that has ended by `now` (none if the current one
+        has not), up to sample instant `last` at most."""
+        steps: list[Step] = []
+        while self.gate.ended(now) and (last is None or self.gate.k < last):
+            steps.append(self.advance(published=not steps))
+        return steps
+
+    # ---------------------------------------------------------------------------- arming
+    def arm(self, why: str = "arm request") -> tuple[bool, str]:
+        return self.safety.arm(why)
+
+    def disarm(self, now: float, why: str = "disarm request") -> None:
+        self._write(self.safety.disarm(why), self.backend_time(now))
+
+    def emergency_stop(self, engaged: bool, now: float) -> None:
+        self._write(self.safety.emergency_stop(engaged), self.backend_time(now))

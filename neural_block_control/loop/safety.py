@@ -1,0 +1,322 @@
+"""The safety layer between the controllers' commands and an actuator (docs/hardware_bridge.md,
+"Safety layer"). ROS-free; every bridge has one, so nothing reaches a motor without it.
+
+States of the arm (one for all joints: a joint that loses its controller is coupled to the
+others through the dynamics, so the whole arm goes to the safe state):
+
+    disarmed  zero torque; commands refused. The start state, and after ~/disarm or the
+              E-stop. Left only by an arm request (arm()).
+    armed     zero torque until the first valid command of any joint, then active.
+    active    valid commands are applied (clamped, soft limits, optional rate limit). The
+              watchdog runs: a joint without a valid command for `watchdog_periods` whole
+              periods (samples whose state went out) latches damping.
+    damping   latched: tau = -Kd dq per joint, |tau| <= damping_limit; commands refused.
+              Once every joint has been still (|dq| < still_velocity) for still_periods
+              samples: stopped.
+    stopped   latched: zero torque. Re-armed only on request.
+
+What a command must be, in this order (the first failure is the one counted): bytes that
+decode (`malformed`), name = [this joint] (`wrong_joint`: an empty or missing name is no
+joint), exactly one effort (`no_effort`), a finite one (`non_finite`); then the stamp rules of
+loop/gate.py; then the state: `while_disarmed`, `while_latched`. An applied command is clamped
+to the effort limit exactly as sim_plant.plant.ArmPlant clips (counted `clamped`), so a valid
+command is never changed and lockstep over DDS stays equal to the in-process run.
+
+Every transition is an event (logged once by the node, counted `to_<state>`); the first
+refusal of each kind is an event too, later ones are summed up by `refusal_summary()`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+INF = math.inf
+DISARMED, ARMED, ACTIVE, DAMPING, STOPPED = "disarmed", "armed", "active", "damping", "stopped"
+STATES = (DISARMED, ARMED, ACTIVE, DAMPING, STOPPED)
+#: the number a state has on /plant_sim/step_timing (`safety_state`)
+STATE_CODES = {state: float(code) for code, state in enumerate(STATES)}
+#: refusal reasons of the command's content and the arm's state (the stamp's are gate's)
+CONTENT_REASONS = ("malformed", "wrong_joint", "no_effort", "non_finite")
+STATE_REASONS = ("while_disarmed", "while_latched")
+
+Writes = list[tuple[int, float]]
+
+
+def _per_joint(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
+    """One value for every joint, or one per joint."""
+    values = tuple(float(v) for v in values)
+    if len(values) == 1:
+        return values * n
+    if len(values) != n:
+        raise ValueError(f"{name} = {list(values)}: give one value for all {n} joints or one per joint")
+    return values
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits and gains of the safety layer; sequences hold one value for all joints or one
+    per joint (docs/hardware_bridge.md lists the parameters these come from)."""
+
+    joints: tuple[str, ...]
+    effort_limit: tuple[float, ...]
+    sample_time: float
+    watchdog_periods: int = 4
+    damping: Sequence[float] = (10.0,)             # Kd, N m s/rad
+    damping_limit: Sequence[float] = (INF,)        # |tau| in damping, N m (also <= effort_limit)
+    still_velocity: float = 0.05                   # rad/s
+    still_periods: int = 20
+    position_min: Sequence[float] = (-INF,)        # soft limits, rad
+    position_max: Sequence[float] = (INF,)
+    velocity_max: Sequence[float] = (INF,)         # rad/s
+    torque_rate_limit: float = 0.0                 # N m/s, 0: off
+    per_joint: dict[str, tuple[float, ...]] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.joints)
+        if n < 1 or not all(isinstance(j, str) and j for j in self.joints):
+            raise ValueError(f"joints = {list(self.joints)}: must be non-empty names")
+        if len(self.effort_limit) != n or not all(x > 0.0 and math.isfinite(x) for x in self.effort_limit):
+            raise ValueError(f"effort_limit = {list(self.effort_limit)}: one finite value > 0 per joint")
+        if not (math.isfinite(self.sample_time) and self.sample_time > 0.0):
+            raise ValueError(f"sample_time = {self.sample_time!r}: must be > 0")
+        if self.watchdog_periods < 1 or self.still_periods < 1:
+            raise ValueError("watchdog_periods and still_periods must be >= 1")
+        if not self.still_velocity > 0.0 or not self.torque_rate_limit >= 0.0:
+            raise ValueError("still_velocity must be > 0 and torque_rate_limit >= 0")
+        table = {name: _per_joint(name, getattr(self, name), n)
+                 for name in ("damping", "damping_limit", "position_min", "position_max", "velocity_max")}
+        if any(x < 0.0 for x in table["damping"]) or any(not x > 0.0 for x in table["damping_limit"]):
+            raise ValueError("damping must be >= 0 and damping_limit > 0")
+        if any(not lo < hi for lo, hi in zip(table["position_min"], table["position_max"])):
+            raise ValueError(f"position_min {list(table['position_min'])} must be below "
+                             f"position_max {list(table['position_max'])}")
+        if any(not v > 0.0 for v in table["velocity_max"]):
+            raise ValueError("velocity_max must be > 0")
+        table["damping_limit"] = tuple(min(a, b) for a, b in zip(table["damping_limit"], self.effort_limit))
+        object.__setattr__(self, "per_joint", table)
+
+
+class SafetyLayer:
+    """Arming, command checks, clamping, soft limits, watchdog to damping, E-stop; counts."""
+
+    def __init__(self, config: SafetyConfig) -> None:
+        self.config = config
+        n = len(config.joints)
+        t = config.per_joint
+        self._kd, self._damp_max = t["damping"], t["damping_limit"]
+        self._qmin, self._qmax, self._vmax = t["position_min"], t["position_max"], t["velocity_max"]
+        self._limit = config.effort_limit
+        self._rate_step = config.torque_rate_limit * config.sample_time
+        self.state = DISARMED
+        self.reason = "start"
+        self.estop_engaged = False
+        self.output = [0.0] * n              # the torque last written per joint
+        self.last_k = [-1] * n               # sample answered by the newest applied command
+        self.silent = [0] * n                # published samples closed since then (watchdog)
+        self._q: list[float] | None = None   # the newest sample's measurement
+        self._dq: list[float] = [0.0] * n
+        self._still = 0
+        self.counts: dict[str, int] = {}
+        self.events: list[str] = []          # transitions and first refusals, for the log
+        self._unreported: dict[str, int] = {}
+
+    # ---------------------------------------------------------------------------- bookkeeping
+    @property
+    def code(self) -> float:
+        return STATE_CODES[self.state]
+
+    def tally(self, key: str) -> None:
+        """Count an occurrence of `key` (a refusal, a clamp, a transition)."""
+        self.counts[key] = self.counts.get(key, 0) + 1
+
+    def count(self, key: str) -> int:
+        return self.counts.get(key, 0)
+
+    @property
+    def refused(self) -> int:
+        """Commands refused so far, every reason together."""
+        return sum(v for k, v in self.counts.items() if k.startswith("refused_"))
+
+    def _transition(self, state: str, why: str) -> None:
+        if state == self.state:
+            return
+        self.events.append(f"safety: {self.state} -> {state}: {why}")
+        self.tally(f"to_{state}")
+        self.state, self.reason = state, why
+
+    def refuse(self, reason: str, joint: int | None = None, detail: str = "") -> None:
+        """Count a refused command; the first of each reason is an event."""
+        key = f"refused_{reason}"
+        first = key not in self.counts
+        self.tally(key)
+        if first:
+            where = f" for {self.config.joints[joint]}" if joint is not None else ""
+            self.events.append(f"refused a command{where} ({reason}{': ' + detail if detail else ''}); "
+                               "further ones are counted")
+        else:
+            self._unreported[reason] = self._unreported.get(reason, 0) + 1
+
+    def refusal_summary(self) -> str:
+        """Refusals since the last summary (after the first of each kind), '' if none."""
+        if not self._unreported:
+            return ""
+        text = ", ".join(f"{reason} {n}" for reason, n in sorted(self._unreported.items()))
+        self._unreported.clear()
+        return f"refused commands since the last report: {text}"
+
+    def drain_events(self) -> list[str]:
+        events, self.events = self.events, []
+        return events
+
+    def _zero(self) -> Writes:
+        writes = [(i, 0.0) for i, tau in enumerate(self.output) if tau != 0.0]
+        self.output = [0.0] * len(self.output)
+        return writes
+
+    # ---------------------------------------------------------------------------- arming
+    def arm(self, why: str = "arm request") -> tuple[bool, str]:
+        """Arm (from disarmed or stopped): zero torque until the first valid command."""
+        if self.estop_engaged:
+            return False, "the emergency stop is engaged: release it (publish false) first"
+        if self.state == DAMPING:
+            return False, "damping after the watchdog: wait until the arm is still (stopped), or disarm"
+        if self.state in (ARMED, ACTIVE):
+            return True, f"already {self.state}"
+        self._transition(ARMED, why)
+        return True, "armed: torque follows the first valid command"
+
+    def disarm(self, why: str = "disarm request") -> Writes:
+        """Disarm at once: zero torque, commands refused until armed again."""
+        self._transition(DISARMED, why)
+        return self._zero()
+
+    def emergency_stop(self, engaged: bool) -> Writes:
+        """The E-stop topic: engaged disarms at once and blocks arming until released."""
+        if engaged and not self.estop_engaged:
+            self.tally("emergency_stops")
+        self.estop_engaged = engaged
+        if engaged:
+            self._transition(DISARMED, "emergency stop")
+            return self._zero()
+        return []
+
+    # ---------------------------------------------------------------------------- commands
+    def check(self, joint: int, names: Sequence[str], efforts: Sequence[float]) -> float | None:
+        """The effort of a decoded command for `joint`, or None (refused, counted)."""
+        name = self.config.joints[joint]
+        if len(names) != 1 or names[0] != name:
+            self.refuse("wrong_joint", joint, f"name {list(names)!r}, expected [{name!r}]")
+            return None
+        if len(efforts) != 1:
+            self.refuse("no_effort", joint, f"{len(efforts)} effort values, expected 1")
+            return None
+        value = float(efforts[0])
+        if not math.isfinite(value):
+            self.refuse("non_finite", joint, repr(value))
+            return None
+        return value
+
+    def apply(self, joint: int, k: int, value: float) -> float | None:
+        """A checked command for sample k with an accepted stamp: the torque to write, or
+        None (refused in this state)."""
+        state = self.state
+        if state == DISARMED:
+            self.refuse("while_disarmed", joint, "arm first (~/arm)")
+            return None
+        if state in (DAMPING, STOPPED):
+            self.refuse("while_latched", joint, f"{state}; re-arm on request only")
+            return None
+        if state == ARMED:
+            self._transition(ACTIVE, f"first valid command ({self.config.joints[joint]}, sample {k})")
+            self.last_k = [k] * len(self.last_k)  # the watchdog counts from here for every joint
+            self.silent = [0] * len(self.silent)
+        limit = self._limit[joint]
+        tau = limit if value > limit else (-limit if value < -limit else value)  # as ArmPlant clips
+        if tau != value:
+            self.tally("clamped")
+        tau = self._soft_limit(joint, tau)
+        if self._rate_step > 0.0:
+            previous = self.output[joint]
+            bounded = min(previous + self._rate_step, max(previous - self._rate_step, tau))
+            if bounded != tau:
+                self.tally("rate_limited")
+            tau = bounded
+        self.last_k[joint] = k
+        self.silent[joint] = 0
+        self.output[joint] = tau
+        return tau
+
+    def _pushes_out(self, joint: int, tau: float) -> bool:
+        """tau drives the joint further beyond a soft position or velocity limit."""
+        if self._q is None or tau == 0.0:
+            return False
+        q, dq = self._q[joint], self._dq[joint]
+        if tau > 0.0:
+            return q >= self._qmax[joint] or dq >= self._vmax[joint]
+        return q <= self._qmin[joint] or dq <= -self._vmax[joint]
+
+    def _soft_limit(self, joint: int, tau: float) -> float:
+        if self._pushes_out(joint, tau):
+            self.tally("soft_limited")
+            return 0.0
+        return tau
+
+    # ---------------------------------------------------------------------------- samples
+    def on_sample(self, k: int, q: Sequence[float], dq: Sequence[float], published: bool = True) -> Writes:
+        """Sample instant k with its measurement (dq NaN: not measured, differenced): the
+        watchdog, damping and the soft limits on the held torque. Returns the torques to
+        write at the instant.
+
+        `published`: the sample that just ended (k - 1) had its state sent. The watchdog
+        counts only those: a sample the bridge itself never published (it stalled and
+        caught up) could not be answered; its own stalls are counted as overruns."""
+        T = self.config.sample_time
+        q = [float(x) for x in q]
+        previous = self._q
+        velocity = []
+        for i, v in enumerate(dq):
+            v = float(v)
+            if not math.isfinite(v):
+                v = (q[i] - previous[i]) / T if previous is not None else 0.0
+            velocity.append(v)
+        self._q, self._dq = q, velocity
+        if self.state == ACTIVE:
+            periods = self.config.watchdog_periods
+            if published:
+                for i, last in enumerate(self.last_k):
+                    if last < k - 1:
+                        self.silent[i] += 1
+            silent = [i for i, n in enumerate(self.silent) if n >= periods]
+            if silent:
+                who = ", ".join(f"{self.config.joints[i]} (last sample {self.last_k[i]})" for i in silent)
+                self.tally("watchdog")
+                self._transition(DAMPING, f"watchdog: no valid command for {periods} periods from {who}")
+                self._still = 0
+        if self.state == DAMPING:
+            return self._damp()
+        if self.state == ACTIVE:
+            writes = []
+            for i, tau in enumerate(self.output):
+                if self._pushes_out(i, tau):
+                    self.tally("soft_limited")
+                    self.output[i] = 0.0
+                    writes.append((i, 0.0))
+            return writes
+        return []
+
+    def _damp(self) -> Writes:
+        """tau = -Kd dq, bounded; zero torque (stopped) once the arm has been still."""
+        still = all(abs(v) < self.config.still_velocity for v in self._dq)
+        self._still = self._still + 1 if still else 0
+        if self._still >= self.config.still_periods:
+            self._transition(STOPPED, f"still for {self._still} samples after damping: zero torque")
+            return self._zero()
+        writes = []
+        for i, v in enumerate(self._dq):
+            bound = self._damp_max[i]
+            tau = min(bound, max(-bound, -self._kd[i] * v))
+            if tau != self.output[i]:
+                self.output[i] = tau
+                writes.append((i, tau))
+        return writes

@@ -1,0 +1,369 @@
+"""The ROS side of every bridge: topics, QoS, the start handshake, the sample clock, arming
+services, the E-stop topic and diagnostics (docs/hardware_bridge.md). The rules themselves
+(stamps, lockstep completion, realtime deadlines, the safety layer) are in
+loop/bridge.py's BridgeCore; a bridge is this node with a backend (loop/backend.py):
+`plant_sim` is the simulated arm, a drive or a ros2_control adapter brings its own.
+
+Publishes /clock, `/<joint>/state` per joint, /joint_states, /<node>/step_timing and
+/diagnostics; subscribes to `/<joint>/effort_command` (raw CDR: a malformed message is
+refused and counted, never a crash) and to the E-stop topic; serves ~/arm and ~/disarm
+(std_srvs/Trigger).
+
+Start: it waits until the loop is complete on the graph (logged every 2 s): for every joint
+a matched controller (a publisher of the effort command whose node subscribes to the joint's
+state or /joint_states and to its reference), a reference generator that subscribes to
+/clock, every subscriber the graph shows on /clock, the states and /joint_states matched by
+this node's publishers, and a subscriber on each of `wait_for_subscribers`. Other publishers
+of a command topic do not hold the start up: their commands meet the same checks.
+
+/clock goes out on every `clock_decimation`-th sample (as gazebo_ros_init's publish_rate:
+the loop's nodes take their sample time from the stamps) and on every re-published sample.
+
+lockstep: publish sample k; when every joint's command stamped t_k is in, integrate it and
+publish k+1. After `command_timeout` s without all of them, sample k is re-published (a
+controller answers a repeated stamp from its cache). realtime: a steady-clock timer at 1/T;
+each tick integrates every sample that has ended (the arm never waits: a command acts from
+when it arrives, a late one when it comes) and publishes the newest. After `duration` s of
+sample time (0: never) it lets reliable readers acknowledge and exits with status 0.
+
+step_timing (one message per integrated sample k, stamped t_k): `<joint>_latency_s`... (NaN
+when the command was late or missing), `late_or_missing`, `wall_time_s` (since sample 0),
+`<joint>_arrival_s`... (realtime: from the sample instant to the fresh command's arrival;
+it acts `actuation_delay` later), `safety_state` (loop/safety.py's STATE_CODES), `refused_commands` and `clamped_commands`
+(totals so far).
+"""
+from __future__ import annotations
+
+import time
+from functools import partial
+from typing import Any, Mapping, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
+
+from neural_block_control.loop import codec as wire
+from neural_block_control.loop.backend import Backend
+from neural_block_control.loop.bridge import BridgeCore, Step
+from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, SafetyConfig
+from neural_block_control.nodes.common import (
+    CLOCK_QOS,
+    JOINT_STATES_QOS,
+    RECORD_QOS,
+    LoopNode,
+    loop_qos,
+)
+
+START_RETRY_S = 0.2
+FLUSH_S = 0.5
+DIAGNOSTICS_PERIOD_S = 1.0
+#: the E-stop and /diagnostics: reliable, volatile (an E-stop publisher of any durability matches)
+EVENT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+_LEVELS = {ACTIVE: DiagnosticStatus.OK, ARMED: DiagnosticStatus.OK, DAMPING: DiagnosticStatus.ERROR}
+
+
+def _who(info: Any, topic: str) -> str:
+    """The node behind an endpoint, for the start-up log (its name comes a little later)."""
+    name = info.node_name
+    return f"the node publishing {topic}" if not name or name.startswith("_") else name
+
+
+class BridgeNode(LoopNode):
+    """A bridge between the loop's topics and a backend; subclasses call setup()."""
+
+    def setup(self, p: Mapping[str, Any], backend: Backend, safety: SafetyConfig) -> None:
+        """Everything from validated parameters (schema.BRIDGE, QOS and the loop's keys)."""
+        self.p = p
+        self.mode: str = p["mode"]
+        self.thread_priority: int = p["thread_priority"]
+        self.core = BridgeCore(backend, safety, realtime=self.mode == "realtime")
+        self.joints: list[str] = list(backend.joints)
+        self.sample_time: float = backend.sample_time
+        self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None
+        self.publish_velocity: bool = p["publish_velocity"]
+        self.clock_decimation: int = p["clock_decimation"]
+        self.drop_state_every: int = p.get("fault.drop_state_every", 0)
+        qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
+        name = self.get_name()
+
+        self._clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
+        self._state_topics = [f"/{j}/state" for j in self.joints]
+        self._command_topics = [f"/{j}/effort_command" for j in self.joints]
+        self._reference_topics = [f"/{j}/reference" for j in self.joints]
+        self._state_pubs = [self.create_publisher(JointState, t, qos) for t in self._state_topics]
+        self._joint_states_pub = self.create_publisher(JointState, "/joint_states", JOINT_STATES_QOS)
+        self._timing_pub = self.create_publisher(JointState, f"/{name}/step_timing", RECORD_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", EVENT_QOS)
+        # messages travel as CDR bytes (loop/codec.py): a third of the CPU per message
+        self._command_subs = [self.create_subscription(JointState, t, partial(self._on_command, i), qos, raw=True)
+                              for i, t in enumerate(self._command_topics)]
+        self.create_subscription(Bool, p["emergency_stop_topic"], self._on_emergency_stop, EVENT_QOS)
+        self.create_service(Trigger, "~/arm", self._on_arm)
+        self.create_service(Trigger, "~/disarm", self._on_disarm)
+
+        self.counts = {"steps": 0, "republished": 0, "late_or_missing": 0, "overruns": 0,
+                       "skipped_states": 0, "dropped_states": 0}
+        self._timing = wire.JointStateTemplate([f"{j}_latency_s" for j in self.joints] + [
+            "late_or_missing", "wall_time_s", *(f"{j}_arrival_s" for j in self.joints),
+            "safety_state", "refused_commands", "clamped_commands"])
+        self._t_start = 0.0
+        self._running = False
+        self._finished = False
+        self._last_wait_log = 0.0
+        self._extra_logged: set[str] = set()
+        self._start_timer = self.create_timer(0.05, self._check_graph)
+        self._timeout_timer = None
+        self._tick_timer = None
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer, clock=steady)
+
+    def now(self) -> float:
+        """Seconds since sample 0's instant (steady clock)."""
+        return time.perf_counter() - self._t_start
+
+    # ---------------------------------------------------------------------------- start
+    def _node_subscribes(self, info: Any, topics: Sequence[str]) -> bool:
+        """Whether the node behind endpoint `info` subscribes to one of `topics`."""
+        try:
+            names = self.get_subscriber_names_and_types_by_node(info.node_name, info.node_namespace)
+        except Exception:  # the node is not (yet) in this node's graph
+            return False
+        subscribed = {name for name, _ in names}
+        return any(t in subscribed for t in topics)
+
+    def missing(self) -> list[str]:
+        """What the loop still lacks on the graph (empty: ready to publish sample 0)."""
+        out = []
+        for i, joint in enumerate(self.joints):
+            topic = self._command_topics[i]
+            commanders = self.get_publishers_info_by_topic(topic)
+            controllers = [info for info in commanders
+                           if self._node_subscribes(info, [self._state_topics[i], "/joint_states"])
+                           and self._node_subscribes(info, [self._reference_topics[i]])]
+            if not controllers or self._command_subs[i].get_publisher_count() < len(controllers):
+                out.append(f"a matched controller on {topic} (a publisher subscribing to "
+                           f"{self._state_topics[i]} or /joint_states and to {self._reference_topics[i]})")
+            for info in commanders:
+                who = _who(info, topic)
+                if info not in controllers and controllers and who not in self._extra_logged:
+                    self._extra_logged.add(who)
+                    self.get_logger().warn(f"{who} publishes {topic} but is no controller of the loop: "
+                                           "not waiting for it; its commands meet the same checks")
+            generators = [info for info in self.get_publishers_info_by_topic(self._reference_topics[i])
+                          if self._node_subscribes(info, ["/clock"])]
+            if not generators:
+                out.append(f"a publisher of {self._reference_topics[i]} that subscribes to /clock "
+                           f"({joint}'s reference generator)")
+        pubs = [(self._clock_pub, "/clock"), (self._joint_states_pub, "/joint_states"),
+                *zip(self._state_pubs, self._state_topics)]
+        for pub, topic in pubs:
+            known, matched = self.count_subscribers(topic), pub.get_subscription_count()
+            if matched < known:
+                out.append(f"matching {known - matched} more subscriber(s) of {topic}")
+        for topic in self.p["wait_for_subscribers"]:
+            if self.count_subscribers(topic) < 1:
+                out.append(f"a subscriber of {topic}")
+        return out
+
+    def _check_graph(self) -> None:
+        missing = self.missing()
+        now = time.monotonic()
+        if missing:
+            if now - self._last_wait_log >= 2.0:
+                self._last_wait_log = now
+                self.get_logger().info("waiting for " + "; ".join(missing))
+            return
+        self.destroy_timer(self._start_timer)
+        self._start_timer = None
+        self.get_logger().info("every joint's controller and reference generator is up: starting")
+        self._running = True
+        self.core.start(arm=self.p["auto_arm"])
+        self._t_start = time.perf_counter()
+        if self.mode == "lockstep":
+            timeout = self.p["command_timeout"]
+            self._timeout_timer = self.create_timer(min(timeout / 4.0, START_RETRY_S / 2.0), self._check_timeout)
+        else:
+            steady = RosClock(clock_type=ClockType.STEADY_TIME)
+            self._tick_timer = self.create_timer(self.sample_time, self._tick, clock=steady)
+        self._publish_sample()
+        self._after()
+        if self.core.safety.state != ARMED:
+            self.get_logger().warn(f"{self.core.safety.state}: zero torque until {self.get_name()}/arm "
+                                   "(std_srvs/Trigger) is called")
+
+    # ---------------------------------------------------------------------------- sample k
+    def _publish_sample(self, republish: bool = False) -> None:
+        """Each joint's state, /clock t_k and /joint_states (tools come last).
+
+        /clock on every clock_decimation-th sample and whenever a sample is re-published (a
+        generator that missed its tick learns of it). With clock_decimation 1 it goes first,
+        as reference generators with publish_period 1 answer it in parallel with the
+        controllers; otherwise after the states: nothing waits for it, and a publication to
+        its ~6 readers would delay them."""
+        gate, sample = self.core.gate, self.core.sample
+        k = gate.k
+        ns = gate.stamp_ns()
+        clock = republish or k % self.clock_decimation == 0
+        if clock and self.clock_decimation == 1:
+            self._clock_pub.publish(wire.encode_clock(ns))
+        q, dq, applied = sample.q, sample.dq, sample.effort
+        if self.drop_state_every and k > 0 and k % self.drop_state_every == 0:
+            self.counts["dropped_states"] += 1  # fault injection: lost on the way
+        else:
+            for i, joint in enumerate(self.joints):
+                velocity = (dq[i],) if self.publish_velocity else ()
+                self._state_pubs[i].publish(wire.encode_joint_state(ns, (joint,), (q[i],), velocity,
+                                                                    (applied[i],)))
+        gate.published(self.now(), again=republish)
+        if clock and self.clock_decimation > 1:
+            self._clock_pub.publish(wire.encode_clock(ns))
+        self._joint_states_pub.publish(wire.encode_joint_state(ns, self.joints, q, dq, applied))
+
+    def _publish_timing(self, step: Step) -> None:
+        row = step.row
+        values = [*row.latency, float(row.late), self.now(), *row.arrival, step.safety_state,
+                  float(step.refused), float(step.clamped)]
+        self._timing_pub.publish(self._timing.encode(row.k * self.core.gate.t_ns, values))
+        self.counts["late_or_missing"] += row.late
+
+    def _done(self) -> bool:
+        return self.steps is not None and self.core.gate.k >= self.steps
+
+    def _publish_steps(self, steps: list[Step]) -> None:
+        """After integrating: the newest sample's state first (latency-critical), then the
+        timing rows; the end of the run once `duration` is reached."""
+        for _ in steps:
+            self.count_sample()
+        self.counts["steps"] += len(steps)
+        done = self._done()
+        if not done:
+            self._publish_sample()
+        for step in steps:
+            self._publish_timing(step)
+        self._after()
+        if done:
+            self._finish()
+
+    # ---------------------------------------------------------------------------- commands
+    def _on_command(self, i: int, data: bytes) -> None:
+        if not self._running:
+            return
+        if self.core.on_command(i, data, self.now()):
+            self._publish_steps([self.core.advance()])  # lockstep: every command of k is in
+        elif self.core.safety.events:
+            self._after()
+
+    def _check_timeout(self) -> None:
+        """Re-publish sample k when its commands do not come within command_timeout (sample
+        0: within START_RETRY_S, as a subscriber matched just before the start may not have
+        matched this node's publisher yet; re-publishing is idempotent: same stamp)."""
+        gate = self.core.gate
+        if self._finished or gate.complete():
+            return
+        timeout = self.p["command_timeout"]
+        if gate.k == 0:
+            timeout = min(START_RETRY_S, timeout)
+        if self.now() - gate.republished_at < timeout:
+            return
+        waiting = ", ".join(self.joints[i] for i in gate.waiting())
+        self.counts["republished"] += 1
+        if gate.k == 0:
+            self.get_logger().info(f"no command from {waiting} for sample 0 yet: re-publishing it")
+        else:
+            self.get_logger().warn(
+                f"no command from {waiting} for sample {gate.k} within {self.p['command_timeout']} s: "
+                f"re-publishing it ({self.counts['republished']} times so far)", throttle_duration_sec=1.0)
+        self._publish_sample(republish=True)
+
+    # ---------------------------------------------------------------------------- realtime
+    def _tick(self) -> None:
+        """Integrate every sample that has ended (more than one after a stall: counted as an
+        overrun, the states in between are not published) and publish the newest."""
+        if self._finished:
+            return
+        steps = self.core.tick(self.now(), last=self.steps)
+        if not steps:
+            return
+        if len(steps) > 1:
+            self.counts["overruns"] += 1
+            self.counts["skipped_states"] += len(steps) - 1
+        self._publish_steps(steps)
+
+    # ---------------------------------------------------------------------------- safety I/O
+    def _on_emergency_stop(self, msg: Bool) -> None:
+        self.core.emergency_stop(bool(msg.data), self.now())
+        self.get_logger().warn(f"emergency stop {'engaged' if msg.data else 'released'} "
+                               f"({self.p['emergency_stop_topic']})")
+        self._after()
+
+    def _on_arm(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self.core.arm()
+        self.get_logger().info(f"arm request: {response.message}")
+        self._after()
+        return response
+
+    def _on_disarm(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.core.disarm(self.now())
+        response.success, response.message = True, "disarmed: zero torque"
+        self._after()
+        return response
+
+    def _after(self) -> None:
+        """Log the safety layer's events (each transition once) and publish diagnostics."""
+        events = self.core.safety.drain_events()
+        for event in events:
+            self.get_logger().warn(event)
+        if events:
+            self._publish_diagnostics()
+
+    def _on_diagnostics_timer(self) -> None:
+        summary = self.core.safety.refusal_summary()
+        if summary:
+            self.get_logger().warn(summary)
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        safety = self.core.safety
+        status = DiagnosticStatus(
+            level=_LEVELS.get(safety.state, DiagnosticStatus.WARN), name=f"{self.get_name()}: safety",
+            message=f"{safety.state}: {safety.reason}", hardware_id=str(self.p.get("robot_name", "")))
+        values = {"state": safety.state, "reason": safety.reason, "sample": self.core.gate.k,
+                  "emergency_stop": safety.estop_engaged, **safety.counts, **self.counts}
+        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(msg)
+
+    # ---------------------------------------------------------------------------- end
+    def _finish(self) -> None:
+        """The run is over: let reliable readers acknowledge, then end spin() with status 0."""
+        self._finished = True
+        self._running = False
+        for timer in (self._timeout_timer, self._tick_timer):
+            if timer is not None:
+                timer.cancel()
+        wall = self.now()
+        # the record of the run (/joint_states is volatile): the samples are on their way, the
+        # acknowledgement of the last ones may wait for the next heartbeat, so this is bounded
+        if not self._timing_pub.wait_for_all_acked(Duration(seconds=FLUSH_S)):
+            self.get_logger().info(f"{self._timing_pub.topic_name}: not every reader acknowledged "
+                                   f"within {FLUSH_S} s")
+        sim = self.core.gate.k * self.sample_time
+        self.get_logger().info(f"done: {self.core.gate.k} steps, {sim:.3f} s in {wall:.3f} s "
+                               f"({sim / max(wall, 1e-9):.2f}x real time)")
+        self.stop(0)
+
+    def on_shutdown(self) -> None:
+        safety = self.core.safety
+        counts = ", ".join(f"{k} {v}" for k, v in {**self.counts, **safety.counts}.items())
+        self.get_logger().info(f"{self.get_name()}: {counts}; safety {safety.state} ({safety.reason})")
+        summary = safety.refusal_summary()
+        if summary:
+            self.get_logger().warn(summary)
+

@@ -1,0 +1,265 @@
+"""The safety layer's rules (loop/safety.py), table-driven, no DDS."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from neural_block_control.loop.safety import (
+    ACTIVE,
+    ARMED,
+    DAMPING,
+    DISARMED,
+    STOPPED,
+    SafetyConfig,
+    SafetyLayer,
+)
+from sim_plant.params import ArmParams
+from sim_plant.plant import ArmPlant
+
+T = 0.0025
+JOINTS = ("shoulder", "elbow")
+LIMITS = (150.0, 15.0)
+
+
+def layer(**overrides) -> SafetyLayer:
+    settings = dict(joints=JOINTS, effort_limit=LIMITS, sample_time=T, watchdog_periods=4,
+                    damping=(20.0, 2.0), damping_limit=(45.0, 4.5), still_velocity=0.05, still_periods=3,
+                    position_min=(-1.5, -2.0), position_max=(1.5, 3.6), velocity_max=(3.0, 8.0))
+    settings.update(overrides)
+    return SafetyLayer(SafetyConfig(**settings))
+
+
+def active(**overrides) -> SafetyLayer:
+    s = layer(**overrides)
+    s.arm()
+    s.on_sample(0, [0.0, 0.0], [0.0, 0.0])
+    assert s.apply(0, 0, 1.0) == 1.0 and s.state == ACTIVE
+    s.apply(1, 0, 0.5)
+    return s
+
+
+CHECKS = [  # names, efforts, result (a value or the reason it is refused)
+    (["elbow"], [2.0], 2.0),
+    (["elbow"], [-15.0], -15.0),
+    ([""], [2.0], "wrong_joint"),                  # an empty name is no joint
+    ([], [2.0], "wrong_joint"),
+    (["shoulder"], [2.0], "wrong_joint"),
+    (["elbow", "elbow"], [2.0], "wrong_joint"),
+    (["elbow"], [], "no_effort"),
+    (["elbow"], [1.0, 2.0], "no_effort"),
+    (["elbow"], [math.nan], "non_finite"),
+    (["elbow"], [math.inf], "non_finite"),
+    (["elbow"], [-math.inf], "non_finite"),
+]
+
+
+@pytest.mark.parametrize("names, efforts, result", CHECKS)
+def test_a_commands_content_is_checked(names, efforts, result):
+    s = layer()
+    value = s.check(1, names, efforts)
+    if isinstance(result, str):
+        assert value is None and s.count(f"refused_{result}") == 1 and s.refused == 1
+        assert s.drain_events()[0].startswith("refused a command for elbow (" + result)
+    else:
+        assert value == result and s.refused == 0
+
+
+@pytest.mark.parametrize("value", [1000.0, -1000.0, 15.0000001, -15.0000001, 14.999, -7.5, 0.0, 1e300])
+def test_clamping_is_the_plants_own_clip_and_counted(value):
+    """The layer clamps exactly as ArmPlant clips, so a valid command passes unchanged (lockstep
+    over DDS stays equal to nbc simulate) and an excessive one is clamped and counted."""
+    s = active()
+    tau = s.apply(1, 1, value)
+    plant = ArmPlant(_arm(), sample_time=T)
+    assert tau == plant.step([0.0, value])[1]
+    assert s.count("clamped") == (abs(value) > 15.0)
+
+
+def _arm() -> ArmParams:
+    from neural_block_control.params import factory
+    from neural_block_control.params.experiment import compose
+
+    return factory.arm(compose("paper", "neural").plant)
+
+
+STATE_CASES = [  # how the layer was brought to a state, what a valid command then gives
+    ("start", DISARMED, None, "while_disarmed"),
+    ("armed", ARMED, 2.0, None),                    # the first valid command activates
+    ("disarmed", DISARMED, None, "while_disarmed"),
+    ("estop", DISARMED, None, "while_disarmed"),
+    ("damping", DAMPING, None, "while_latched"),
+    ("stopped", STOPPED, None, "while_latched"),
+]
+
+
+def bring(s: SafetyLayer, how: str) -> None:
+    if how == "armed":
+        s.arm()
+    elif how == "disarmed":
+        s.arm()
+        s.disarm()
+    elif how == "estop":
+        s.arm()
+        s.emergency_stop(True)
+    elif how in ("damping", "stopped"):
+        s.arm()
+        s.on_sample(0, [0.0, 0.0], [1.0, 1.0])
+        s.apply(0, 0, 1.0)
+        for k in range(1, 6):
+            s.on_sample(k, [0.0, 0.0], [1.0, 1.0])
+        assert s.state == DAMPING
+        if how == "stopped":
+            for k in range(6, 9):
+                s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+
+
+@pytest.mark.parametrize("how, state, tau, reason", STATE_CASES)
+def test_only_an_armed_layer_passes_commands(how, state, tau, reason):
+    s = layer()
+    bring(s, how)
+    assert s.state == state
+    assert s.apply(1, 10, 2.0) == tau
+    if reason:
+        assert s.count(f"refused_{reason}") == 1
+    else:
+        assert s.state == ACTIVE
+
+
+def test_the_watchdog_latches_damping_after_its_periods_and_then_stops_when_still():
+    s = active()                     # commands for sample 0
+    for k in range(1, 5):            # samples 1..3 closed without a command: still active
+        s.on_sample(k, [0.5, 0.5], [1.0, -10.0])
+        assert s.state == ACTIVE, k
+    writes = s.on_sample(5, [0.5, 0.5], [1.0, -10.0])   # the 4th period without one
+    assert s.state == DAMPING and s.count("watchdog") == 1
+    # tau = -Kd dq, bounded by damping_limit: shoulder -20 * 1, elbow +2 * 10 -> 4.5
+    assert writes == [(0, -20.0), (1, 4.5)]
+    assert s.apply(0, 5, 3.0) is None and s.count("refused_while_latched") == 1
+    assert s.on_sample(6, [0.5, 0.5], [0.01, 0.02]) == [(0, -0.2), (1, -0.04)]
+    s.on_sample(7, [0.5, 0.5], [0.01, 0.02])
+    assert s.state == DAMPING
+    writes = s.on_sample(8, [0.5, 0.5], [0.01, 0.02])      # still for still_periods = 3
+    assert s.state == STOPPED and sorted(writes) == [(0, 0.0), (1, 0.0)]
+    assert s.on_sample(9, [0.5, 0.5], [0.5, 0.5]) == [] and s.state == STOPPED  # latched
+    assert s.output == [0.0, 0.0]
+    events = s.drain_events()
+    assert [e.split(":")[1].strip() for e in events if e.startswith("safety")] == [
+        "disarmed -> armed", "armed -> active", "active -> damping", "damping -> stopped"]
+    assert s.arm() == (True, "armed: torque follows the first valid command") and s.state == ARMED
+
+
+def test_one_silent_joint_latches_the_whole_arm():
+    s = active()
+    for k in range(1, 6):
+        s.apply(0, k - 1, 1.0)       # the shoulder keeps answering
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+    assert s.state == DAMPING and "elbow (last sample 0)" in s.reason and "shoulder" not in s.reason
+
+
+def test_samples_the_bridge_never_published_do_not_count_for_the_watchdog():
+    s = active()
+    for k in range(1, 10):
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], published=False)
+    assert s.state == ACTIVE
+    for k in range(10, 14):
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+    assert s.state == DAMPING
+
+
+@pytest.mark.parametrize("periods", [1, 2, 4, 8])
+def test_damping_latches_within_the_configured_periods(periods):
+    s = active(watchdog_periods=periods)
+    k = 0
+    while s.state == ACTIVE:
+        k += 1
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+    assert k == periods + 1   # the command of sample 0 held over samples 1..periods
+
+
+def test_damping_differences_the_position_without_a_measured_velocity():
+    s = active()
+    for k in range(1, 5):
+        s.on_sample(k, [0.0, 0.0], [math.nan, math.nan])
+    writes = s.on_sample(5, [0.001, -0.0025], [math.nan, math.nan])   # 0.4 and -1 rad/s
+    assert s.state == DAMPING
+    assert writes == [(0, pytest.approx(-8.0)), (1, pytest.approx(2.0))]
+
+
+SOFT = [  # q, dq, commanded, applied (limits: shoulder q in [-1.5, 1.5], |dq| <= 3)
+    (0.0, 0.0, 10.0, 10.0),
+    (1.5, 0.0, 10.0, 0.0),       # at the upper limit: no torque further out
+    (1.6, 0.0, -10.0, -10.0),    # ... but torque back in
+    (-1.6, 0.0, -10.0, 0.0),
+    (-1.6, 0.0, 10.0, 10.0),
+    (0.0, 3.5, 10.0, 0.0),       # beyond the velocity limit: no torque that accelerates
+    (0.0, 3.5, -10.0, -10.0),
+    (0.0, -3.5, -10.0, 0.0),
+]
+
+
+@pytest.mark.parametrize("q, dq, tau, applied", SOFT)
+def test_soft_limits_refuse_torque_that_pushes_further_out(q, dq, tau, applied):
+    s = active()
+    s.apply(0, 0, 0.0)
+    s.on_sample(1, [q, 0.0], [dq, 0.0])
+    assert s.apply(0, 1, tau) == applied
+    assert s.count("soft_limited") == (applied != tau)
+
+
+def test_a_held_torque_is_cut_at_the_instant_the_joint_crosses_a_soft_limit():
+    s = active()
+    s.apply(0, 0, 10.0)
+    assert s.on_sample(1, [1.49, 0.0], [0.1, 0.0]) == []
+    assert s.on_sample(2, [1.51, 0.0], [0.1, 0.0]) == [(0, 0.0)] and s.count("soft_limited") == 1
+
+
+def test_the_emergency_stop_disarms_at_once_and_blocks_arming_until_released():
+    s = active()
+    s.apply(0, 1, 5.0)
+    assert sorted(s.emergency_stop(True)) == [(0, 0.0), (1, 0.0)]
+    assert s.state == DISARMED and s.reason == "emergency stop" and s.count("emergency_stops") == 1
+    ok, why = s.arm()
+    assert not ok and "emergency stop" in why and s.state == DISARMED
+    assert s.emergency_stop(False) == [] and s.state == DISARMED   # releasing does not arm
+    assert s.arm()[0] and s.state == ARMED
+
+
+def test_arming_during_damping_is_refused_and_disarming_zeroes():
+    s = layer()
+    bring(s, "damping")
+    ok, why = s.arm()
+    assert not ok and "damping" in why and s.state == DAMPING
+    assert sorted(s.disarm()) == [(0, 0.0), (1, 0.0)] and s.state == DISARMED
+
+
+def test_the_torque_rate_limit_bounds_each_change():
+    s = active(torque_rate_limit=400.0)   # 1 N m per sample of 2.5 ms
+    assert s.apply(1, 1, 10.0) == pytest.approx(1.5) and s.count("rate_limited") == 1
+    assert s.apply(1, 2, -10.0) == pytest.approx(0.5)
+    assert s.apply(1, 3, 0.8) == pytest.approx(0.8) and s.count("rate_limited") == 2
+
+
+def test_refusals_after_the_first_are_summed_up():
+    s = layer()
+    for _ in range(3):
+        s.check(0, [""], [1.0])
+    assert len([e for e in s.drain_events() if "wrong_joint" in e]) == 1
+    assert s.refusal_summary() == "refused commands since the last report: wrong_joint 2"
+    assert s.refusal_summary() == ""
+
+
+BAD_CONFIGS = [
+    dict(damping=(1.0, 2.0, 3.0)),
+    dict(position_min=(2.0,), position_max=(1.0,)),
+    dict(velocity_max=(0.0,)),
+    dict(watchdog_periods=0),
+    dict(effort_limit=(150.0,)),
+    dict(joints=("shoulder", "")),
+]
+
+
+@pytest.mark.parametrize("overrides", BAD_CONFIGS)
+def test_a_bad_configuration_is_refused(overrides):
+    with pytest.raises(ValueError):
+        layer(**overrides)
