@@ -10,7 +10,7 @@ import pytest
 
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.bridge import BridgeCore
-from neural_block_control.loop.safety import ACTIVE, DAMPING, DISARMED
+from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, DISARMED
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose
 from sim_plant.actuator import DelayLine
@@ -49,14 +49,19 @@ def near(values: list[float]) -> object:
 
 def test_a_command_acts_from_the_moment_it_arrives_within_its_sample():
     core, twin = make()
-    command(core, 0, 0, 20.0, 0.0003)   # 0.3 ms into sample 0
-    command(core, 1, 0, 2.0, 0.0007)
-    steps = core.tick(T)
+    command(core, 0, 0, 10.0, 0.0001)    # sample 0: both first commands, the arm goes active
+    command(core, 1, 0, 1.0, 0.0001)
+    core.tick(T)
+    command(core, 0, 1, 20.0, T + 0.0003)   # 0.3 ms into sample 1
+    command(core, 1, 1, 2.0, T + 0.0007)
+    steps = core.tick(2 * T)
     assert len(steps) == 1 and steps[0].row.late == 0
-    applied = twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0003, [20.0, 0.0]), (0.0007, [20.0, 2.0])])
+    twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0001, [10.0, 1.0])])
+    applied = twin.step_piecewise([(0.0, [10.0, 1.0]), ((T + 0.0003) - T, [20.0, 1.0]),
+                                   ((T + 0.0007) - T, [20.0, 2.0])])
     assert positions(core) == twin.measured()[0]                    # exact: same switch times
     assert core.sample.effort == applied.tolist()                   # the mean applied torque
-    assert core.sample.effort[0] == pytest.approx(20.0 * (T - 0.0003) / T)
+    assert core.sample.effort[0] == pytest.approx(10.0 + 10.0 * (T - 0.0003) / T)
     assert steps[0].row.arrival == pytest.approx((0.0003, 0.0007))
 
 
@@ -194,6 +199,7 @@ def test_the_probes_commands_are_refused_and_do_not_block_the_real_ones(reason, 
 
 def test_an_excessive_command_is_clamped_and_counted():
     core, _ = make()
+    command(core, 0, 0, 0.0, 0.0001)
     command(core, 1, 0, 1000.0, 0.0001)
     core.tick(T)
     assert core.sample.effort[1] == pytest.approx(15.0 * (T - 0.0001) / T)
@@ -211,7 +217,12 @@ def test_a_bridge_that_is_not_armed_applies_nothing():
     assert core.safety.count("refused_while_disarmed") == 2
     assert core.arm()[0]
     command(core, 0, 1, 50.0, T + 0.0001)
+    assert core.safety.state == ARMED                  # until the elbow's first command is in
+    command(core, 1, 1, 5.0, T + 0.0003)
     assert core.safety.state == ACTIVE
+    core.tick(2 * T)
+    twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0003, [50.0, 5.0])])   # both from the activation
+    assert positions(core) == near(twin.measured()[0])
 
 
 def test_lockstep_needs_a_backend_that_steps_on_demand():

@@ -34,8 +34,8 @@ def active(**overrides) -> SafetyLayer:
     s = layer(**overrides)
     s.arm()
     s.on_sample(0, [0.0, 0.0], [0.0, 0.0])
-    assert s.apply(0, 0, 1.0) == 1.0 and s.state == ACTIVE
-    s.apply(1, 0, 0.5)
+    assert s.apply(0, 0, 1.0) == [] and s.state == ARMED      # kept until the elbow's is in too
+    assert s.apply(1, 0, 0.5) == [(0, 1.0), (1, 0.5)] and s.state == ACTIVE
     return s
 
 
@@ -70,7 +70,7 @@ def test_clamping_is_the_plants_own_clip_and_counted(value):
     """The layer clamps exactly as ArmPlant clips, so a valid command passes unchanged (lockstep
     over DDS stays equal to nbc simulate) and an excessive one is clamped and counted."""
     s = active()
-    tau = s.apply(1, 1, value)
+    [(_, tau)] = s.apply(1, 1, value)
     plant = ArmPlant(_arm(), sample_time=T)
     assert tau == plant.step([0.0, value])[1]
     assert s.count("clamped") == (abs(value) > 15.0)
@@ -83,9 +83,9 @@ def _arm() -> ArmParams:
     return factory.arm(compose("paper", "neural").plant)
 
 
-STATE_CASES = [  # how the layer was brought to a state, what a valid command then gives
+STATE_CASES = [  # how the layer was brought to a state, what a valid command then writes
     ("start", DISARMED, None, "while_disarmed"),
-    ("armed", ARMED, 2.0, None),                    # the first valid command activates
+    ("armed", ARMED, [], None),                     # kept: the shoulder has sent nothing yet
     ("disarmed", DISARMED, None, "while_disarmed"),
     ("estop", DISARMED, None, "while_disarmed"),
     ("damping", DAMPING, None, "while_latched"),
@@ -106,6 +106,7 @@ def bring(s: SafetyLayer, how: str) -> None:
         s.arm()
         s.on_sample(0, [0.0, 0.0], [1.0, 1.0])
         s.apply(0, 0, 1.0)
+        s.apply(1, 0, 1.0)
         for k in range(1, 6):
             s.on_sample(k, [0.0, 0.0], [1.0, 1.0])
         assert s.state == DAMPING
@@ -123,7 +124,7 @@ def test_only_an_armed_layer_passes_commands(how, state, tau, reason):
     if reason:
         assert s.count(f"refused_{reason}") == 1
     else:
-        assert s.state == ACTIVE
+        assert s.state == ARMED and s.apply(0, 10, 3.0) == [(0, 3.0), (1, 2.0)] and s.state == ACTIVE
 
 
 def test_the_watchdog_latches_damping_after_its_periods_and_then_stops_when_still():
@@ -146,7 +147,7 @@ def test_the_watchdog_latches_damping_after_its_periods_and_then_stops_when_stil
     events = s.drain_events()
     assert [e.split(":")[1].strip() for e in events if e.startswith("safety")] == [
         "disarmed -> armed", "armed -> active", "active -> damping", "damping -> stopped"]
-    assert s.arm() == (True, "armed: torque follows the first valid command") and s.state == ARMED
+    assert s.arm()[0] and s.state == ARMED
 
 
 def test_one_silent_joint_latches_the_whole_arm():
@@ -203,7 +204,7 @@ def test_soft_limits_refuse_torque_that_pushes_further_out(q, dq, tau, applied):
     s = active()
     s.apply(0, 0, 0.0)
     s.on_sample(1, [q, 0.0], [dq, 0.0])
-    assert s.apply(0, 1, tau) == applied
+    assert s.apply(0, 1, tau) == [(0, applied)]
     assert s.count("soft_limited") == (applied != tau)
 
 
@@ -235,9 +236,9 @@ def test_arming_during_damping_is_refused_and_disarming_zeroes():
 
 def test_the_torque_rate_limit_bounds_each_change():
     s = active(torque_rate_limit=400.0)   # 1 N m per sample of 2.5 ms
-    assert s.apply(1, 1, 10.0) == pytest.approx(1.5) and s.count("rate_limited") == 1
-    assert s.apply(1, 2, -10.0) == pytest.approx(0.5)
-    assert s.apply(1, 3, 0.8) == pytest.approx(0.8) and s.count("rate_limited") == 2
+    assert s.apply(1, 1, 10.0) == [(1, pytest.approx(1.5))] and s.count("rate_limited") == 1
+    assert s.apply(1, 2, -10.0) == [(1, pytest.approx(0.5))]
+    assert s.apply(1, 3, 0.8) == [(1, pytest.approx(0.8))] and s.count("rate_limited") == 2
 
 
 def test_refusals_after_the_first_are_summed_up():

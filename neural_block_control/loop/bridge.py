@@ -32,10 +32,10 @@ class Step:
     """One integrated sample: its timing row and the measurement at the next instant."""
 
     row: Row
-    sample: Sample
-    safety_state: float
-    refused: int
-    clamped: int
+    sample: Sample          # at the next instant, after the safety layer acted on it
+    safety_state: float     # the state the sample ended in (loop/safety.py STATE_CODES)
+    refused: int            # refused commands so far
+    clamped: int            # clamped commands so far
 
 
 class BridgeCore:
@@ -93,9 +93,9 @@ class BridgeCore:
                 k = sample_index(ns, self.gate.t_ns)
                 safety.refuse(verdict, joint, f"stamp {ns} ns (sample {k}), current sample {self.gate.k}")
             return False
-        tau = safety.apply(joint, sample_index(ns, self.gate.t_ns), value)
-        if tau is not None:
-            self.backend.write(joint, tau, self.backend_time(now))
+        writes = safety.apply(joint, sample_index(ns, self.gate.t_ns), value)
+        if writes:
+            self._write(writes, self.backend_time(now))
         return not self.realtime and self.gate.complete()
 
     # ---------------------------------------------------------------------------- samples
@@ -103,13 +103,16 @@ class BridgeCore:
         """Close the current sample, integrate it, measure the next instant (and let the
         safety layer act on it: watchdog, damping, soft limits). published=False: the
         closed sample's state never went out (a realtime catch-up)."""
+        safety = self.safety
+        # the sample's record: the safety state it ended in (a latch at the next instant
+        # belongs to the next sample, whose torque it sets)
+        ended_in = (safety.code, safety.refused, safety.count("clamped"))
         row = self.gate.close()
         k = self.gate.k
         sample = self.backend.read(k)
         self.sample = sample
-        safety = self.safety
         self._write(safety.on_sample(k, sample.q, sample.dq, published), self.gate.instant(k))
-        return Step(row, sample, safety.code, safety.refused, safety.count("clamped"))
+        return Step(row, sample, *ended_in)
 
     def tick(self, now: float, last: int | None = None) -> list[Step]:
         """Realtime: integrate every sample that has ended by `now` (none if the current one

@@ -6,7 +6,8 @@ others through the dynamics, so the whole arm goes to the safe state):
 
     disarmed  zero torque; commands refused. The start state, and after ~/disarm or the
               E-stop. Left only by an arm request (arm()).
-    armed     zero torque until the first valid command of any joint, then active.
+    armed     zero torque until every joint has sent a valid command (each one's newest
+              is kept), then all of them act at once: active.
     active    valid commands are applied (clamped, soft limits, optional rate limit). The
               watchdog runs: a joint without a valid command for `watchdog_periods` whole
               periods (samples whose state went out) latches damping.
@@ -114,6 +115,7 @@ class SafetyLayer:
         self.output = [0.0] * n              # the torque last written per joint
         self.last_k = [-1] * n               # sample answered by the newest applied command
         self.silent = [0] * n                # published samples closed since then (watchdog)
+        self._first: list[tuple[int, float] | None] = [None] * n   # armed: each joint's first command
         self._q: list[float] | None = None   # the newest sample's measurement
         self._dq: list[float] = [0.0] * n
         self._still = 0
@@ -176,7 +178,8 @@ class SafetyLayer:
 
     # ---------------------------------------------------------------------------- arming
     def arm(self, why: str = "arm request") -> tuple[bool, str]:
-        """Arm (from disarmed or stopped): zero torque until the first valid command."""
+        """Arm (from disarmed or stopped): zero torque until every joint's first valid
+        command is in."""
         if self.estop_engaged:
             return False, "the emergency stop is engaged: release it (publish false) first"
         if self.state == DAMPING:
@@ -184,7 +187,8 @@ class SafetyLayer:
         if self.state in (ARMED, ACTIVE):
             return True, f"already {self.state}"
         self._transition(ARMED, why)
-        return True, "armed: torque follows the first valid command"
+        self._first = [None] * len(self.output)
+        return True, "armed: torque follows once every joint has sent a valid command"
 
     def disarm(self, why: str = "disarm request") -> Writes:
         """Disarm at once: zero torque, commands refused until armed again."""
@@ -217,9 +221,11 @@ class SafetyLayer:
             return None
         return value
 
-    def apply(self, joint: int, k: int, value: float) -> float | None:
-        """A checked command for sample k with an accepted stamp: the torque to write, or
-        None (refused in this state)."""
+    def apply(self, joint: int, k: int, value: float) -> Writes | None:
+        """A checked command for sample k with an accepted stamp: the torques to write now,
+        or None (refused in this state). Armed, a joint's first command waits until every
+        joint has sent one (then all are written at once and the arm is active): no joint
+        is driven while another's controller is not up yet."""
         state = self.state
         if state == DISARMED:
             self.refuse("while_disarmed", joint, "arm first (~/arm)")
@@ -227,10 +233,6 @@ class SafetyLayer:
         if state in (DAMPING, STOPPED):
             self.refuse("while_latched", joint, f"{state}; re-arm on request only")
             return None
-        if state == ARMED:
-            self._transition(ACTIVE, f"first valid command ({self.config.joints[joint]}, sample {k})")
-            self.last_k = [k] * len(self.last_k)  # the watchdog counts from here for every joint
-            self.silent = [0] * len(self.silent)
         limit = self._limit[joint]
         tau = limit if value > limit else (-limit if value < -limit else value)  # as ArmPlant clips
         if tau != value:
@@ -242,10 +244,22 @@ class SafetyLayer:
             if bounded != tau:
                 self.tally("rate_limited")
             tau = bounded
+        if state == ARMED:
+            self._first[joint] = (k, tau)
+            waiting = [j for j, first in zip(self.config.joints, self._first) if first is None]
+            if waiting:
+                return []
+            self._transition(ACTIVE, f"every joint's first valid command is in (the last: "
+                                     f"{self.config.joints[joint]}, sample {k})")
+            writes = [(i, first[1]) for i, first in enumerate(self._first)]  # type: ignore[index]
+            self.last_k = [first[0] for first in self._first]  # type: ignore[index]
+            self.output = [first[1] for first in self._first]  # type: ignore[index]
+            self.silent = [0] * len(self.silent)   # the watchdog counts from here
+            return writes
         self.last_k[joint] = k
         self.silent[joint] = 0
         self.output[joint] = tau
-        return tau
+        return [(joint, tau)]
 
     def _pushes_out(self, joint: int, tau: float) -> bool:
         """tau drives the joint further beyond a soft position or velocity limit."""

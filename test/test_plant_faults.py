@@ -1,0 +1,340 @@
+"""The fault probe of the plant side, re-run against plant_sim over real DDS (realtime): each
+fault must end in the safe outcome. One plant_sim process per test; the controllers are a
+scripted node in this process (it answers every state and sends the probe's commands at
+chosen samples) or the real ones (the kill -9 test)."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from neural_block_control.loop import codec as wire
+from neural_block_control.loop.safety import STATE_CODES
+
+from ros_helpers import PAPER_FILES, Processes, in_this_process, node_argv, ros_env
+
+pytestmark = pytest.mark.ros
+
+T = 0.0025
+T_NS = 2_500_000
+JOINTS = ("shoulder", "elbow")
+ACTIVE, DAMPING, STOPPED, DISARMED = (STATE_CODES[s] for s in ("active", "damping", "stopped", "disarmed"))
+
+
+def plant_file(tmp_path: Path, **values) -> Path:
+    """A parameter file for plant_sim, appended last (a node's own section beats `-p`)."""
+    lines = ["plant_sim:", "  ros__parameters:"]
+    lines += [f"    {k}: {v!r}" if not isinstance(v, str) else f"    {k}: '{v}'" for k, v in values.items()]
+    path = tmp_path / "plant_override.yaml"
+    path.write_text("\n".join(lines).replace("True", "true").replace("False", "false") + "\n")
+    return path
+
+
+class Recorder:
+    """Records step_timing rows and the applied torques of /joint_states as they come."""
+
+    def __init__(self, node) -> None:
+        from sensor_msgs.msg import JointState
+
+        from neural_block_control.nodes.common import JOINT_STATES_QOS, RECORD_QOS
+
+        self.rows: dict[int, dict[str, float]] = {}
+        self.efforts: dict[int, list[float]] = {}   # sample k -> torque applied over it
+        self.newest = -1
+        node.create_subscription(JointState, "/plant_sim/step_timing", self._on_timing, RECORD_QOS, raw=True)
+        node.create_subscription(JointState, "/joint_states", self._on_joint_states, JOINT_STATES_QOS, raw=True)
+
+    def _on_timing(self, data: bytes) -> None:
+        ns, names, values, _, _ = wire.decode_joint_state(data)
+        self.rows[ns // T_NS] = dict(zip(names, values))
+        self.newest = max(self.newest, ns // T_NS)
+
+    def _on_joint_states(self, data: bytes) -> None:
+        ns, _, _, _, effort = wire.decode_joint_state(data)   # the state of k + 1 carries sample k's
+        self.efforts[ns // T_NS - 1] = list(effort)
+
+    def state(self) -> float:
+        """The safety state in the newest step_timing row (NaN before the first)."""
+        return self.rows[self.newest]["safety_state"] if self.newest >= 0 else math.nan
+
+
+class ScriptedLoop:
+    """Both joints' 'controllers' and 'reference generators' as far as the plant's start
+    check sees them, answering each state with `policy(joint, k)`, plus a second publisher
+    of the elbow's command topic (present before the start) for the probe's faults."""
+
+    def __init__(self, env: dict[str, str], policy) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool
+        from trajectory_msgs.msg import JointTrajectory
+
+        from neural_block_control.nodes.common import CLOCK_QOS, REFERENCE_QOS, loop_qos
+        from neural_block_control.nodes.executor import LeanExecutor
+
+        self.context = Context()
+        with in_this_process(env):
+            rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]),
+                       signal_handler_options=SignalHandlerOptions.NO)
+        qos = loop_qos("realtime", "reliable", 10)  # as the plant's in these tests: nothing lost
+        self.node = rclpy.create_node("scripted_loop", context=self.context)
+        self.intruder = rclpy.create_node("intruder", context=self.context)
+        self.policy = policy
+        self.k = -1
+        self.commands = [self.node.create_publisher(JointState, f"/{j}/effort_command", qos) for j in JOINTS]
+        self.extra = self.intruder.create_publisher(JointState, "/elbow/effort_command", qos)
+        self.estop = self.intruder.create_publisher(Bool, "/emergency_stop", 10)
+        for i, joint in enumerate(JOINTS):
+            self.node.create_subscription(JointState, f"/{joint}/state",
+                                          lambda data, i=i: self._on_state(i, data), qos, raw=True)
+            self.node.create_subscription(JointTrajectory, f"/{joint}/reference", lambda _d: None,
+                                          REFERENCE_QOS, raw=True)
+            self.node.create_publisher(JointTrajectory, f"/{joint}/reference", REFERENCE_QOS)
+        self.node.create_subscription(Clock, "/clock", lambda _d: None, CLOCK_QOS, raw=True)
+        self.recorder = Recorder(self.node)
+        self.executor = LeanExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.intruder)
+
+    def _on_state(self, i: int, data: bytes) -> None:
+        ns = wire.decode_joint_state(data)[0]
+        self.k = max(self.k, ns // T_NS)
+        effort = self.policy(JOINTS[i], ns // T_NS)
+        if effort is not None:
+            self.commands[i].publish(wire.encode_joint_state(ns, (JOINTS[i],), (), (), (effort,)))
+
+    def spin_until(self, condition, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, "timed out"
+            self.executor.spin_once(0.01)
+
+    def call(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
+        """std_srvs/Trigger on a node of its own (the lean executor runs no clients)."""
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from std_srvs.srv import Trigger
+
+        node = rclpy.create_node("arm_client", context=self.context)
+        try:
+            client = node.create_client(Trigger, service)
+            assert client.wait_for_service(timeout_sec=timeout), service
+            future = client.call_async(Trigger.Request())
+            executor = SingleThreadedExecutor(context=self.context)
+            executor.add_node(node)
+            deadline = time.monotonic() + timeout
+            while not future.done() and time.monotonic() < deadline:
+                executor.spin_once(0.01)
+                self.executor.spin_once(0.0)   # the loop goes on answering meanwhile
+            executor.shutdown()
+            assert future.done(), f"{service} did not answer"
+            return future.result().success, future.result().message
+        finally:
+            node.destroy_node()
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=0.5)
+        self.node.destroy_node()
+        self.intruder.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    processes = Processes(tmp_path)
+    try:
+        yield processes
+    finally:
+        processes.stop_all()
+
+
+def counts_in_log(text: str) -> dict[str, int]:
+    """The plant's end-of-run counts line: 'plant_sim: steps 1200, ..., refused_future 1; safety ...'."""
+    line = next(line for line in text.splitlines() if "plant_sim: steps " in line)
+    body = line.split("plant_sim: ", 1)[1].split(";")[0]
+    return {key: int(value) for key, value in (item.rsplit(" ", 1) for item in body.split(", "))}
+
+
+def test_the_probes_faults_end_safe_over_dds(procs, tmp_path):
+    """Disarmed until armed; then a command stamped 2000 samples ahead, an empty name,
+    truncated and foreign-endian bytes and a NaN from a second publisher, +1000 N m from the
+    controller: refused or clamped and counted, the plant keeps running; the E-stop disarms
+    at once and blocks arming until released. The second publisher was there before the
+    start and did not hold it up."""
+    from std_msgs.msg import Bool
+
+    env = ros_env()
+    plan: dict[str, int] = {}
+
+    def policy(joint: str, k: int) -> float:
+        if joint == "elbow" and k >= plan.get("clamp", k + 1) and "clamped_at" not in plan:
+            plan["clamped_at"] = k   # once, on the first state from then on
+            return 1000.0
+        return 5.0 if joint == "shoulder" else 0.5
+
+    loop = ScriptedLoop(env, policy)
+    rec = loop.recorder
+    # reliable, keep last 10: the probe's messages must all reach the plant (with best effort,
+    # keep last 1, a command that follows at once would replace one in the reader's history)
+    override = plant_file(tmp_path, mode="realtime", duration=3.0, auto_arm=False, thread_priority=0,
+                          wait_for_subscribers=["/plant_sim/step_timing"], **{"qos.reliability": "reliable",
+                                                                              "qos.depth": 10})
+    plant = procs.start(node_argv("plant_sim", "plant_sim", files=[*PAPER_FILES, override]), env, "plant_sim")
+    try:
+        t0 = time.monotonic()
+        loop.spin_until(lambda: rec.newest >= 40, timeout=40)
+        start_s = time.monotonic() - t0
+        assert loop.call("/plant_sim/arm")[0]
+        loop.spin_until(lambda: rec.state() == ACTIVE, timeout=5)
+        k = loop.k
+        faults = [
+            wire.encode_joint_state((k + 2000) * T_NS, ("elbow",), (), (), (15.0,)),   # the future
+            wire.encode_joint_state(k * T_NS, ("",), (), (), (15.0,)),                 # no joint
+            wire.encode_joint_state(k * T_NS, ("elbow",), (), (), (15.0,))[:-6],       # truncated
+            b"\x00\x00\x00\x00" + wire.encode_joint_state(k * T_NS, ("elbow",), (), (), (15.0,))[4:],
+            wire.encode_joint_state(k * T_NS, ("elbow",), (), (), (math.nan,)),
+        ]
+        for data in faults:  # spaced: the plant's reader keeps the last 1 (best effort)
+            loop.extra.publish(data)
+            loop.spin_until(lambda n=loop.k: loop.k >= n + 2, timeout=5)
+        plan["clamp"] = loop.k + 10
+        loop.spin_until(lambda: loop.k >= plan["clamp"] + 20, timeout=5)
+        loop.estop.publish(Bool(data=True))
+        loop.spin_until(lambda: rec.state() == DISARMED, timeout=5)
+        k_stop = loop.k
+        refused_arm = loop.call("/plant_sim/arm")
+        loop.estop.publish(Bool(data=False))
+        loop.spin_until(lambda: loop.k >= k_stop + 60, timeout=5)
+        rearmed = loop.call("/plant_sim/arm")
+        loop.spin_until(lambda: plant.poll() is not None, timeout=20)
+        assert plant.wait(timeout=5) == 0, procs.output(plant)
+        for _ in range(20):
+            loop.executor.spin_once(0.01)
+    finally:
+        loop.close()
+    log = procs.output(plant)
+    counts = counts_in_log(log)
+    rows, efforts = rec.rows, rec.efforts
+    print(f"\nstart with a second publisher present: {start_s:.1f} s; counts {counts}")
+    assert "intruder publishes /elbow/effort_command but is no controller of the loop" in log
+    assert start_s < 15.0  # the probe's extra publisher held the start up for 40 s
+    assert counts["refused_future"] == 1 and counts["refused_wrong_joint"] == 1
+    assert counts["refused_malformed"] == 2 and counts["refused_non_finite"] == 1
+    assert counts["clamped"] == 1 and counts["refused_while_disarmed"] >= 40
+    assert not refused_arm[0] and "emergency stop" in refused_arm[1] and rearmed[0]
+    # disarmed before the arm request: zero torque although the commands came
+    first_active = min(k for k, r in rows.items() if r["safety_state"] == ACTIVE)
+    assert first_active >= 40 and all(efforts[k] == [0.0, 0.0] for k in range(first_active) if k in efforts)
+    # the command 2000 samples ahead never acted: the elbow kept its controller's 0.5 N m,
+    # except the clamped +1000 (15 N m from its arrival) in its one sample
+    clamp = plan["clamped_at"]
+    stop = min(k for k, r in rows.items() if k > first_active and r["safety_state"] == DISARMED)
+    for k in range(first_active + 2, stop):
+        if k in efforts and k not in (clamp, clamp + 1):
+            assert efforts[k][1] == pytest.approx(0.5, abs=1e-9), (k, efforts[k])
+    assert 0.5 < max(efforts[k][1] for k in (clamp, clamp + 1) if k in efforts) <= 15.0
+    assert max(abs(e[1]) for e in efforts.values()) <= 15.0
+    # the E-stop: zero torque from the sample after it (it acts within its own sample)
+    rearm = min(k for k, r in rows.items() if k > stop and r["safety_state"] == ACTIVE)
+    assert all(efforts[k] == [0.0, 0.0] for k in range(stop + 1, rearm) if k in efforts)
+    assert rearm - stop >= 60
+
+
+def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp_path):
+    """Realtime with the real nodes; kill -9 of the elbow's controller: damping within the
+    watchdog's periods of its last command, |tau| within the damping bound, zero torque once
+    the arm is still, latched; the arm kept its period while the controller was dead."""
+    env = ros_env()
+    watcher = _RecorderNode(env)
+    rec = watcher.recorder
+    override = plant_file(tmp_path, mode="realtime", duration=6.0,
+                          wait_for_subscribers=["/plant_sim/step_timing"])
+    files = [*PAPER_FILES, override]
+    plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+    controllers = {}
+    for joint in JOINTS:
+        procs.start(node_argv("reference_generator", f"{joint}_reference", "use_sim_time:=true", files=files),
+                    env, f"{joint}_reference")
+        controllers[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime",
+                                                   files=files), env, f"{joint}_controller")
+    try:
+        watcher.spin_until(lambda: rec.newest >= 600, timeout=60)   # 1.5 s into the run
+        os.kill(controllers["elbow"].pid, signal.SIGKILL)
+        killed_at = rec.newest
+        watcher.spin_until(lambda: plant.poll() is not None, timeout=30)
+        assert plant.wait(timeout=5) == 0, procs.output(plant)
+        watcher.spin_for(0.3)
+    finally:
+        watcher.close()
+    rows, efforts = rec.rows, rec.efforts
+    states = {k: r["safety_state"] for k, r in rows.items()}
+    last_fresh = max(k for k, r in rows.items() if math.isfinite(r["elbow_latency_s"]))
+    damping = min(k for k, s in states.items() if s == DAMPING)
+    stopped = min(k for k, s in states.items() if s == STOPPED)
+    # samples the plant itself never published (a stall, caught up) do not count
+    unpublished = sum(1 for k in range(last_fresh + 1, damping) if rows[k]["late_or_missing"] == 2)
+    assert killed_at - 10 <= last_fresh < damping <= last_fresh + 4 + 1 + unpublished, (last_fresh, damping)
+    assert all(states[k] == DAMPING for k in range(damping, stopped) if k in states)
+    assert all(states[k] == STOPPED for k in range(stopped, max(states) + 1) if k in states)  # latched
+    bounds = (0.3 * 150.0, 0.3 * 15.0)
+    after = [efforts[k] for k in range(damping, max(efforts) + 1) if k in efforts]
+    assert all(abs(e[i]) <= bounds[i] + 1e-9 for e in after for i in (0, 1))
+    assert all(efforts[k] == [0.0, 0.0] for k in range(stopped, max(efforts) + 1) if k in efforts)
+    window = [efforts[k] for k in range(last_fresh, last_fresh + 40) if k in efforts]   # 100 ms
+    peak = np.max(np.abs(np.array(window)), axis=0)
+    wall = np.array([[k, r["wall_time_s"]] for k, r in sorted(rows.items()) if k >= killed_at])
+    lag = wall[:, 1] - (wall[:, 0] + 1) * T
+    print(f"\nkill -9 at sample {killed_at}: last fresh elbow command {last_fresh}, damping from {damping} "
+          f"({(damping - last_fresh) * T * 1e3:.1f} ms), stopped at {stopped} "
+          f"({(stopped - damping) * T:.2f} s later); peak |tau| over the 100 ms after the last command: "
+          f"shoulder {peak[0]:.2f} N m, elbow {peak[1]:.3f} N m; wall-clock lag of the samples "
+          f"after the kill: max {1e3 * lag.max():.2f} ms")
+    assert lag.max() < 0.1   # the deferral let the arm fall 0.6 ms behind per sample
+
+
+class _RecorderNode:
+    """Only the recorder in this process (the loop is real)."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+
+        from neural_block_control.nodes.executor import LeanExecutor
+
+        self.context = Context()
+        with in_this_process(env):
+            rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]),
+                       signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("fault_recorder", context=self.context)
+        self.recorder = Recorder(self.node)
+        self.executor = LeanExecutor(context=self.context, take_limit=100)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, "timed out"
+            self.executor.spin_once(0.01)
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(0.01)
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=0.5)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
