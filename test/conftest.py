@@ -33,3 +33,15 @@ def pytest_configure(config: pytest.Config) -> None:
 def repo_root() -> Path:
     """The source tree (read-only for tests)."""
     return ROOT
+
+
+@pytest.fixture
+def procs(tmp_path):
+    """Processes started by a test (ros_helpers.Processes), stopped by pid at its end."""
+    from ros_helpers import Processes
+
+    processes = Processes(tmp_path)
+    try:
+        yield processes
+    finally:
+        processes.stop_all()

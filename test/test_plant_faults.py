@@ -16,7 +16,7 @@ import pytest
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES
 
-from ros_helpers import PAPER_FILES, Processes, in_this_process, node_argv, ros_env
+from ros_helpers import PAPER_FILES, in_this_process, node_argv, ros_env
 
 pytestmark = pytest.mark.ros
 
@@ -147,15 +147,6 @@ class ScriptedLoop:
         self.node.destroy_node()
         self.intruder.destroy_node()
         rclpy.try_shutdown(context=self.context)
-
-
-@pytest.fixture
-def procs(tmp_path):
-    processes = Processes(tmp_path)
-    try:
-        yield processes
-    finally:
-        processes.stop_all()
 
 
 def counts_in_log(text: str) -> dict[str, int]:

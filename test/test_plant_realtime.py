@@ -233,3 +233,23 @@ def test_lockstep_needs_a_backend_that_steps_on_demand():
 
     with pytest.raises(ValueError, match="lockstep"):
         BridgeCore(Drive(), core.safety.config, realtime=False)
+
+
+def test_a_sample_is_integrated_once_its_commands_are_in_and_again_if_a_write_follows():
+    """Once every fresh command of a sample is in, the simulated arm integrates it ahead (the
+    tick then only measures, as a drive does); a write that acts later in the same sample
+    (here the E-stop) makes it integrate again: the physics is the same either way."""
+    core, twin = make()
+    command(core, 0, 0, 10.0, 0.0001)
+    command(core, 1, 0, 1.0, 0.0001)
+    assert core.backend._k == 1                     # integrated ahead
+    core.tick(T)
+    command(core, 0, 1, 20.0, T + 0.0003)
+    command(core, 1, 1, 2.0, T + 0.0003)
+    assert core.backend._k == 2
+    core.emergency_stop(True, T + 0.001)
+    assert core.backend._k == 1 and core.backend.undone == 1
+    core.tick(2 * T)
+    twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0001, [10.0, 1.0])])
+    twin.step_piecewise([(0.0, [10.0, 1.0]), ((T + 0.0003) - T, [20.0, 2.0]), ((T + 0.001) - T, [0.0, 0.0])])
+    assert positions(core) == near(twin.measured()[0]) and core.safety.state == DISARMED

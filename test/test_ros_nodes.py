@@ -7,21 +7,12 @@ import time
 
 import pytest
 
-from ros_helpers import CONFIG, PAPER_FILES, Probe, Processes, node_argv, ros_env
+from ros_helpers import CONFIG, PAPER_FILES, Probe, node_argv, ros_env
 
 pytestmark = pytest.mark.ros
 
 CT_FILES = [CONFIG / "robots" / "itl_2dof.yaml", CONFIG / "controllers" / "computed_torque.yaml",
             CONFIG / "experiments" / "paper.yaml"]
-
-
-@pytest.fixture
-def procs(tmp_path):
-    processes = Processes(tmp_path)
-    try:
-        yield processes
-    finally:
-        processes.stop_all()
 
 
 def test_a_joint_controller_subscribes_only_to_its_own_joint(procs):

@@ -11,6 +11,8 @@ bridge sees it:
                          commanded torque is tau; it holds until the next write
     steps_on_demand      True if the backend integrates when asked (a simulator: lockstep
                          is possible); a drive runs on its own clock (realtime only)
+    prepare(k)           optional: get instant k's measurement ready ahead (the simulator
+                         integrates early; a write that changes that sample undoes it)
 
 Only the safety layer's output is written: nothing reaches an actuator around it.
 `SimulatedArm` is sim_plant's ArmPlant behind a DelayLine: the simulated drive, whose
@@ -19,11 +21,12 @@ then. A drive behind a socket or a ros2_control adapter implements the same thre
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Protocol, Sequence
 
-from sim_plant.actuator import DelayLine
+from sim_plant.actuator import EPSILON, DelayLine
 from sim_plant.plant import ArmPlant
 
 
@@ -68,19 +71,51 @@ class SimulatedArm:
         self.delay_line = DelayLine(len(self.joints), self.sample_time)
         self._k = 0
         self._effort = [0.0] * len(self.joints)
+        self._ahead: tuple | None = None   # the state before a prepare(), to return to
+        self.undone = 0                    # integrations ahead that a later write undid
 
     def write(self, joint: int, tau: float, t: float) -> None:
-        """The command reaches the drive at t and acts actuation_delay later."""
-        self.delay_line.push(joint, t + self.actuation_delay, tau)
+        """The command reaches the drive at t and acts actuation_delay later (a sample
+        integrated ahead that it acts in is integrated again)."""
+        act_at = t + self.actuation_delay
+        if self._ahead is not None and act_at < self._k * self.sample_time - EPSILON:
+            self._undo()
+        self.delay_line.push(joint, act_at, tau)
 
     def read(self, k: int) -> Sample:
         """Integrate every sample before instant k (piecewise torque from the delay line;
         one segment is ArmPlant.step bit for bit) and measure."""
+        if k < self._k and self._ahead is not None:
+            self._undo()  # integrated ahead further than asked
         if k < self._k:
             raise ValueError(f"read({k}): the arm is at sample {self._k} already")
+        self._ahead = None
         T, plant, line = self.sample_time, self.plant, self.delay_line
         while self._k < k:
             self._effort = plant.step_piecewise(line.segments(self._k * T)).tolist()
             self._k += 1
         q, dq = plant.measured()
         return Sample(q, dq, list(self._effort))
+
+    def prepare(self, k: int) -> None:
+        """Integrate up to instant k ahead of time (realtime: once the current sample's
+        commands are all in), so that read(k) at the instant only measures, as a drive
+        does; a write that acts before k makes read() integrate again, so the physics is
+        unchanged."""
+        if self._ahead is not None or k <= self._k:
+            return
+        plant = self.plant
+        self._ahead = (plant.q.tolist(), plant.dq.tolist(), plant.steps, copy.deepcopy(self.delay_line),
+                       self._k, self._effort)
+        T, line = self.sample_time, self.delay_line
+        while self._k < k:
+            self._effort = plant.step_piecewise(line.segments(self._k * T)).tolist()
+            self._k += 1
+
+    def _undo(self) -> None:
+        q, dq, steps, line, k, effort = self._ahead  # type: ignore[misc]
+        self.plant.reset(q, dq)
+        self.plant.steps = steps
+        self.delay_line, self._k, self._effort = line, k, effort
+        self._ahead = None
+        self.undone += 1

@@ -53,6 +53,7 @@ class BridgeCore:
                              max_age=safety.watchdog_periods)
         self.safety = SafetyLayer(safety)
         self.sample: Sample | None = None
+        self._prepare = getattr(backend, "prepare", None)
 
     # ---------------------------------------------------------------------------- time
     def backend_time(self, now: float) -> float:
@@ -96,7 +97,11 @@ class BridgeCore:
         writes = safety.apply(joint, sample_index(ns, self.gate.t_ns), value)
         if writes:
             self._write(writes, self.backend_time(now))
-        return not self.realtime and self.gate.complete()
+        if not self.realtime:
+            return self.gate.complete()
+        if self.gate.complete() and self._prepare is not None:
+            self._prepare(self.gate.k + 1)  # the sample's torques are known unless more come
+        return False
 
     # ---------------------------------------------------------------------------- samples
     def advance(self, published: bool = True) -> Step:

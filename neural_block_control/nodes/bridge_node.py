@@ -113,6 +113,7 @@ class BridgeNode(LoopNode):
             "late_or_missing", "wall_time_s", *(f"{j}_arrival_s" for j in self.joints),
             "safety_state", "refused_commands", "clamped_commands"])
         self._t_start = 0.0
+        self._pending_timing: list[tuple[Step, float]] = []
         self._running = False
         self._finished = False
         self._last_wait_log = 0.0
@@ -225,12 +226,17 @@ class BridgeNode(LoopNode):
             self._clock_pub.publish(wire.encode_clock(ns))
         self._joint_states_pub.publish(wire.encode_joint_state(ns, self.joints, q, dq, applied))
 
-    def _publish_timing(self, step: Step) -> None:
+    def _publish_timing(self, step: Step, wall: float) -> None:
         row = step.row
-        values = [*row.latency, float(row.late), self.now(), *row.arrival, step.safety_state,
+        values = [*row.latency, float(row.late), wall, *row.arrival, step.safety_state,
                   float(step.refused), float(step.clamped)]
         self._timing_pub.publish(self._timing.encode(row.k * self.core.gate.t_ns, values))
         self.counts["late_or_missing"] += row.late
+
+    def _flush_timing(self) -> None:
+        for step, wall in self._pending_timing:
+            self._publish_timing(step, wall)
+        self._pending_timing = []
 
     def _done(self) -> bool:
         return self.steps is not None and self.core.gate.k >= self.steps
@@ -242,10 +248,16 @@ class BridgeNode(LoopNode):
             self.count_sample()
         self.counts["steps"] += len(steps)
         done = self._done()
+        wall = self.now()
         if not done:
             self._publish_sample()
-        for step in steps:
-            self._publish_timing(step)
+        # realtime: the timing rows wait until the new sample's commands are in (or the next
+        # tick): they are for tools, and the window in which the controllers answer is the
+        # loop's delay, on two cores shared with them
+        self._flush_timing()
+        self._pending_timing = [(step, wall) for step in steps]
+        if not self.core.realtime or done:
+            self._flush_timing()
         self._after()
         if done:
             self._finish()
@@ -256,7 +268,10 @@ class BridgeNode(LoopNode):
             return
         if self.core.on_command(i, data, self.now()):
             self._publish_steps([self.core.advance()])  # lockstep: every command of k is in
-        elif self.core.safety.events:
+            return
+        if self._pending_timing and self.core.gate.complete():
+            self._flush_timing()
+        if self.core.safety.events:
             self._after()
 
     def _check_timeout(self) -> None:
