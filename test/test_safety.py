@@ -264,3 +264,28 @@ BAD_CONFIGS = [
 def test_a_bad_configuration_is_refused(overrides):
     with pytest.raises(ValueError):
         layer(**overrides)
+
+
+PLANT_PARAMETERS = [  # overrides of the paper experiment, the error's words (None: valid)
+    (["plant_sim.watchdog_periods=40"], None),                        # 0.1 s at 400 Hz
+    (["plant_sim.watchdog_periods=41"], "at most 0.1 s"),
+    (["/**.sample_time=0.001", "plant_sim.watchdog_periods=100"], None),
+    (["/**.sample_time=0.001", "plant_sim.watchdog_periods=101"], "at most 0.1 s"),
+    (["plant_sim.command_timeout=10.5"], "command_timeout"),
+    (["plant_sim.safety.damping=[1.0, 2.0, 3.0]"], "damping"),
+    (["plant_sim.safety.position_min=[2.0]", "plant_sim.safety.position_max=[1.0]"], "position_min"),
+    (["plant_sim.safety.damping_effort_fraction=0.0"], "damping_effort_fraction"),
+    (["plant_sim.actuation_delay=-0.001"], "actuation_delay"),
+    (["plant_sim.auto_arm=1"], "auto_arm"),
+]
+
+
+@pytest.mark.parametrize("overrides, error", PLANT_PARAMETERS)
+def test_the_bridge_parameters_are_validated_before_anything_runs(overrides, error):
+    from neural_block_control.params.experiment import compose
+
+    if error is None:
+        compose("paper", "neural", overrides=overrides)
+        return
+    with pytest.raises(ValueError, match=error):
+        compose("paper", "neural", overrides=overrides)

@@ -51,7 +51,8 @@ def one(rate: int, duration: float, out: Path, extra: list[str]) -> dict:
            "--duration", str(duration), "--out", str(run_dir), "--quiet"]
     for s in sets:
         cmd += ["--set", s]
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    # a run that loses recorded messages (a loaded machine) still writes its metrics.json
+    code = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     metrics = json.loads((run_dir / "metrics.json").read_text())
     exp = compose("paper", "neural", overrides=[*sets, f"plant_sim.duration={duration!r}"])
     _, lockstep = run_in_process(exp)
@@ -60,6 +61,8 @@ def one(rate: int, duration: float, out: Path, extra: list[str]) -> dict:
     return {"rate": rate, "duration": duration, "timing": metrics["timing"],
             "arrival_p50": float(np.percentile(a, 50)), "arrival_p99": float(np.percentile(a, 99)),
             "overruns": counts.get("overruns", 0), "skipped": counts.get("skipped_states", 0),
+            "watchdog": counts.get("watchdog", 0), "exit": code.returncode,
+            "failure": code.stderr.strip().splitlines()[0] if code.returncode else "",
             "rms": {j: (metrics["joints"][j]["rms_tracking_error_rad"], lockstep["joints"][j]["rms_tracking_error_rad"])
                     for j in exp.joints}}
 
@@ -85,10 +88,10 @@ def main() -> None:
         cells = [f"{rate} Hz, {duration} s", f"{100 * t['fresh_command_fraction']:.3f} %",
                  f"{1e3 * t['latency_p50_s']:.3f} / {1e3 * t['latency_p99_s']:.3f}",
                  f"{1e3 * r['arrival_p50']:.3f} / {1e3 * r['arrival_p99']:.3f}",
-                 f"{r['overruns']} ({r['skipped']})"]
+                 f"{r['overruns']} ({r['skipped']})" + (", watchdog" if r["watchdog"] else "")]
         for rt, ls in r["rms"].values():
             cells.append(f"{1e3 * rt:.4f} / {1e3 * ls:.4f} ({100 * (rt / ls - 1):+.0f} %)")
-        print("| " + " | ".join(cells) + " |", flush=True)
+        print("| " + " | ".join(cells) + " |" + (f" ({r['failure']})" if r["failure"] else ""), flush=True)
     print(f"load average after {os.getloadavg()[0]:.1f}")
     (args.out / "bench_bridge.json").write_text(json.dumps(results, indent=2) + "\n")
 
