@@ -105,7 +105,7 @@ class SimulatedArm:
         if self._ahead is not None or k <= self._k:
             return
         plant = self.plant
-        self._ahead = (plant.q.tolist(), plant.dq.tolist(), plant.steps, copy.deepcopy(self.delay_line),
+        self._ahead = (plant.q.tolist(), plant.dq.tolist(), plant.steps, _clone(self.delay_line),
                        self._k, self._effort)
         T, line = self.sample_time, self.delay_line
         while self._k < k:
@@ -119,3 +119,16 @@ class SimulatedArm:
         self.delay_line, self._k, self._effort = line, k, effort
         self._ahead = None
         self.undone += 1
+
+
+def _clone(line: DelayLine) -> DelayLine:
+    """A copy of the delay line to return to: its lists (per joint: held torques, queues of
+    immutable entries) copied, which costs a tenth of copy.deepcopy; anything else it might
+    hold is deep-copied."""
+    twin = copy.copy(line)
+    for name, value in vars(line).items():
+        if isinstance(value, list) and all(isinstance(v, (list, float, int)) for v in value):
+            setattr(twin, name, [list(v) if isinstance(v, list) else v for v in value])
+        elif not isinstance(value, (bool, int, float, str, tuple)):
+            return copy.deepcopy(line)
+    return twin
