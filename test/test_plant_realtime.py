@@ -24,9 +24,8 @@ def make(mode: str = "realtime", *, delay: float = 0.0, arm: bool = True, **over
     twin plant stepped by hand for the expected physics."""
     sets = [f"plant_sim.actuation_delay={delay!r}"] + [f"plant_sim.{k}={v!r}" for k, v in overrides.items()]
     exp = compose("paper", "neural", overrides=sets)
-    _, backend = factory.simulated_arm(exp.plant)
-    core = BridgeCore(backend, factory.safety_config(exp.plant, backend.joints, backend.effort_limits),
-                      realtime=mode == "realtime")
+    _, backend, safety = factory.simulated_bridge(exp.plant)
+    core = BridgeCore(backend, safety, realtime=mode == "realtime")
     core.start(arm=arm)
     core.gate.published(0.0)
     _, twin = factory.plant(exp.plant)

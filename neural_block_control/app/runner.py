@@ -4,7 +4,8 @@
 
 1. compose and validate the experiment (experiment.compose): a bad configuration exits with
    status 2 before any process starts; write the merged parameters to OUT/parameters.yaml;
-2. interpret launch/paper_experiment.launch.yaml (launch_file.py) for the node list and
+2. interpret a launch file generated for the experiment's joints into OUT/launch/ (or
+   --launch-file, e.g. launch/paper_experiment.launch.yaml) for the node list and
    its parameter files, append OUT/parameters.yaml to each node's --params-file list;
 3. start a monitor node in this process, then every node as its own process and process
    group, with its own ROS_DOMAIN_ID (a free one unless --domain-id) and localhost-only
@@ -33,11 +34,9 @@ from typing import Any, Callable, Sequence
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.app.monitor import RunData
 from neural_block_control.app.simulate import write_trajectory_csv
-from neural_block_control.params import factory
 from neural_block_control.params import files as cfg
 from neural_block_control.params.experiment import CT_NODE, PLANT_NODE, Experiment, compose, controller_node
 
-LAUNCH_FILE = "paper_experiment.launch.yaml"
 STEP_TIMING = "/plant_sim/step_timing"
 #: the monitor subscribes to this topic once its other subscriptions are matched; the plant
 #: waits for a subscriber here (plant_sim.wait_for_subscribers) before publishing sample 0
@@ -345,11 +344,10 @@ def recorder_spec(exp: Experiment, mode: str, out: Path, params_dir: Path) -> tu
         kept = out / f"bag.{time.strftime('%Y%m%d-%H%M%S', time.localtime(bag.stat().st_mtime))}"
         bag.rename(kept)
         print(f"nbc run: the previous bag of {out} is kept as {kept}", file=sys.stderr)
-    arm = factory.arm(exp.plant)
     custom = [f"experiment={exp.name}", f"controller={exp.controller}", f"mode={mode}",
               f"sample_time={exp.sample_time!r}", f"metrics_from={exp.runner['metrics_from']!r}",
               f"robot={exp.runner['robot']}", "joints=" + ",".join(exp.joints),
-              *(f"effort_limit.{j}={link.effort_limit!r}" for j, link in zip(exp.joints, arm.links))]
+              *(f"effort_limit.{j}={limit!r}" for j, limit in exp.effort_limits.items())]
     ready = out / "logs" / "recorder.ready"
     ready.unlink(missing_ok=True)
     params_dir.mkdir(parents=True, exist_ok=True)
@@ -374,12 +372,27 @@ def launch_arguments(exp: Experiment, mode: str) -> dict[str, str]:
             "scenario_file": str(scenarios[0] if scenarios else nominal)}
 
 
+def generated_launch_file(exp: Experiment, out: Path) -> Path:
+    """OUT/launch/<robot>.launch.yaml: the node list from the experiment's joints (for the
+    ITL arm it starts what launch/paper_experiment.launch.yaml starts)."""
+    from neural_block_control.app.launch_file import generate
+
+    robot = str(exp.runner["robot"])
+    path = out / "launch" / f"{robot}.launch.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(generate(exp.joints, robot=robot, experiment=exp.name))
+    return path
+
+
 def run(options: RunOptions, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """The whole run; returns metrics.json's document. ValueError: bad configuration (nothing
     started); RunError: the run failed (processes stopped, partial results written)."""
     exp = compose_run(options)
+    from neural_block_control.app.feasibility import announce
+
+    announce(exp)  # what compose generated, and references that need more than a joint's limit
     out = options.out.resolve()  # the nodes run with OUT as their working directory
-    launch_path = options.launch_file or (cfg.package_share() / "launch" / LAUNCH_FILE)
+    launch_path = options.launch_file or generated_launch_file(exp, out)
     generated = out / "launch_params"
     arguments = {**launch_arguments(exp, options.mode), **options.launch_arguments}
     fixed = {"controller", "mode"} & set(options.launch_arguments)
@@ -475,8 +488,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
             failure = failure or f"cannot read the run's bag {bag}: {error}"
     data = monitor.decode(T)
     monitor.close()
-    arm = factory.arm(exp.plant)
-    limits = {j: link.effort_limit for j, link in zip(exp.joints, arm.links)}
+    limits = dict(exp.effort_limits)
     recorded = data.steps()
     n = steps if not failure else recorded
     stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",

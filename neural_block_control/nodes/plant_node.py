@@ -5,7 +5,7 @@ backend is sim_plant's ArmPlant behind a delay line (loop/backend.py SimulatedAr
 
 It honours the contract of docs/hardware_bridge.md as a hardware bridge must, safety layer
 included; it runs on system time (it is the clock). The joints come from the robot's
-parameters (`joints` and the robot table), any number of them.
+parameters (the robot table, or a URDF and its overlay: docs/robots.md), any number of them.
 
 lockstep: deterministic; the run over DDS equals `nbc simulate` to the bit (a command for
 sample k acts at k T + actuation_delay of simulated time). realtime: the arm advances on the
@@ -19,13 +19,6 @@ from typing import Any
 from neural_block_control.nodes.bridge_node import BridgeNode
 from neural_block_control.nodes.common import ParameterError, declare_from_schema, main_for
 from neural_block_control.params import factory
-from neural_block_control.params.schema import robot_keys
-
-
-def _joints(values: dict[str, Any]) -> list[str]:
-    joints = values.get("joints", ["shoulder", "elbow"])
-    ok = isinstance(joints, list) and all(isinstance(j, str) and j for j in joints)
-    return joints if ok else []
 
 
 class PlantNode(BridgeNode):
@@ -33,12 +26,11 @@ class PlantNode(BridgeNode):
 
     def __init__(self) -> None:
         super().__init__("plant_sim")
-        # the robot-table keys to declare depend on the joints
-        p = declare_from_schema(self, "plant_sim", extra=lambda values: robot_keys(_joints(values)),
+        # the per-joint keys to declare (robot table or URDF overlay) depend on the robot
+        p = declare_from_schema(self, "plant_sim", extra=factory.plant_extra_keys,
                                 validator=lambda values, node: factory.validate_plant(values, node))
         try:
-            self.arm, backend = factory.simulated_arm(p, self.get_name())
-            safety = factory.safety_config(p, backend.joints, backend.effort_limits)
+            self.robot, backend, safety = factory.simulated_bridge(p, self.get_name())
         except ValueError as error:
             raise ParameterError(str(error)) from None
         self.setup(p, backend, safety)
