@@ -289,3 +289,26 @@ def test_the_bridge_parameters_are_validated_before_anything_runs(overrides, err
         return
     with pytest.raises(ValueError, match=error):
         compose("paper", "neural", overrides=overrides)
+
+
+def test_the_damping_gain_is_capped_by_the_joints_inertia():
+    """Sampled damping alone must not overshoot: Kd T / J <= 0.5 for each joint."""
+    s = layer(damping=(20.0, 20.0), inertia=(2.0, 0.01))
+    assert s.config.per_joint["damping"] == (20.0, pytest.approx(0.5 * 0.01 / T))
+
+
+@pytest.mark.parametrize("robot", ["panda", "itl_2dof"])
+def test_soft_limits_default_to_the_robots_and_the_damping_to_a_stable_gain(robot):
+    from neural_block_control.params import factory
+    from neural_block_control.params.experiment import compose
+
+    exp = compose("paper", "neural", plant=robot)
+    arm, _, config = factory.simulated_bridge(exp.plant)
+    t = config.per_joint
+    if robot == "panda":   # no safety.* given: the URDF's <limit>
+        assert list(t["position_min"]) == arm.array("position_lower").tolist()
+        assert list(t["position_max"]) == arm.array("position_upper").tolist()
+        assert list(t["velocity_max"]) == arm.array("velocity_limit").tolist()
+    else:                  # config/robots/itl_2dof.yaml gives its own, around the paper's trajectories
+        assert t["position_max"] == (1.5, 3.6) and t["damping"] == (20.0, 2.0)
+    assert all(kd * T / j <= 0.5 + 1e-12 for kd, j in zip(t["damping"], config.inertia))

@@ -42,6 +42,9 @@ CONTENT_REASONS = ("malformed", "wrong_joint", "no_effort", "non_finite")
 STATE_REASONS = ("while_disarmed", "while_latched")
 
 Writes = list[tuple[int, float]]
+#: the largest Kd T / J the damping is given (J: the joint's inertia): the sampled damper then
+#: takes at most half the velocity per sample and never reverses it
+DAMPING_SHARE = 0.5
 
 
 def _per_joint(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
@@ -71,6 +74,7 @@ class SafetyConfig:
     position_max: Sequence[float] = (INF,)
     velocity_max: Sequence[float] = (INF,)         # rad/s
     torque_rate_limit: float = 0.0                 # N m/s, 0: off
+    inertia: Sequence[float] = ()                  # kg m^2 per joint (empty: unknown), caps Kd
     per_joint: dict[str, tuple[float, ...]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -95,6 +99,11 @@ class SafetyConfig:
         if any(not v > 0.0 for v in table["velocity_max"]):
             raise ValueError("velocity_max must be > 0")
         table["damping_limit"] = tuple(min(a, b) for a, b in zip(table["damping_limit"], self.effort_limit))
+        if self.inertia:
+            # sampled damping alone must not overshoot: Kd T / J <= DAMPING_SHARE
+            inertia = _per_joint("inertia", self.inertia, n)
+            table["damping"] = tuple(min(kd, DAMPING_SHARE * j / self.sample_time)
+                                     for kd, j in zip(table["damping"], inertia))
         object.__setattr__(self, "per_joint", table)
 
 

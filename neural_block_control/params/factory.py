@@ -6,6 +6,8 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 from neural_block_control.core.block_control import BlockGains
 from neural_block_control.core.computed_torque import ComputedTorqueController
 from neural_block_control.core.controllers import (
@@ -200,8 +202,15 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
                   robot: Robot | None = None) -> SafetyConfig:
     """The safety layer's settings from a bridge's validated parameters (schema.BRIDGE) and
     the arm's joints and effort limits; soft limits not given are the robot's (its URDF's
-    <limit> and overlay), none without a robot."""
+    <limit> and overlay), none without a robot. With a robot, each joint's damping gain is
+    capped by its inertia at home (1 / (M^-1)_ii, the others free): SafetyConfig.inertia."""
     fraction = p["safety.damping_effort_fraction"]
+    inertia: list[float] = []
+    if robot is not None:
+        from sim_plant.model import ArmModel
+
+        mass = ArmModel.from_robot(robot).mass_matrix(robot.home_positions)
+        inertia = (1.0 / np.diag(np.linalg.inv(mass))).tolist()
 
     def limits(key: str, field: str, fallback: float) -> list[float]:
         if p[key]:
@@ -216,7 +225,7 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         position_min=limits("safety.position_min", "position_lower", -math.inf),
         position_max=limits("safety.position_max", "position_upper", math.inf),
         velocity_max=limits("safety.velocity_max", "velocity_limit", math.inf),
-        torque_rate_limit=p["safety.torque_rate_limit"])
+        torque_rate_limit=p["safety.torque_rate_limit"], inertia=inertia)
 
 
 def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, SimulatedArm, SafetyConfig]:
