@@ -15,6 +15,7 @@ import pytest
 
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES
+from neural_block_control.params.schema import PLANT_SIM
 
 from ros_helpers import PAPER_FILES, in_this_process, node_argv, ros_env
 
@@ -274,7 +275,8 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
     stopped = min(k for k, s in states.items() if s == STOPPED)
     # samples the plant itself never published (a stall, caught up) do not count
     unpublished = sum(1 for k in range(last_fresh + 1, damping) if rows[k]["late_or_missing"] == 2)
-    assert killed_at - 10 <= last_fresh < damping <= last_fresh + 4 + 1 + unpublished, (last_fresh, damping)
+    periods = next(p.default for p in PLANT_SIM if p.name == "watchdog_periods")
+    assert killed_at - 10 <= last_fresh < damping <= last_fresh + periods + 1 + unpublished, (last_fresh, damping)
     assert all(states[k] == DAMPING for k in range(damping, stopped) if k in states)
     assert all(states[k] == STOPPED for k in range(stopped, max(states) + 1) if k in states)  # latched
     bounds = (0.3 * 150.0, 0.3 * 15.0)

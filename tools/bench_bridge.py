@@ -47,6 +47,10 @@ def one(rate: int, duration: float, out: Path, extra: list[str]) -> dict:
     T = 1.0 / rate
     sets = [f"/**.sample_time={T!r}", *extra]
     run_dir = out / f"rt_{rate}hz_{int(duration)}s"
+    index = 1
+    while run_dir.exists():  # one folder per run: a repeated spec gets its own
+        index += 1
+        run_dir = out / f"rt_{rate}hz_{int(duration)}s_{index}"
     cmd = [sys.executable, "-m", "neural_block_control", "run", "--mode", "realtime", "--controller", "neural",
            "--duration", str(duration), "--out", str(run_dir), "--quiet"]
     for s in sets:

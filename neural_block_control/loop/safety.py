@@ -65,7 +65,7 @@ class SafetyConfig:
     joints: tuple[str, ...]
     effort_limit: tuple[float, ...]
     sample_time: float
-    watchdog_periods: int = 4
+    watchdog_periods: int = 10
     damping: Sequence[float] = (10.0,)             # Kd, N m s/rad
     damping_limit: Sequence[float] = (INF,)        # |tau| in damping, N m (also <= effort_limit)
     still_velocity: float = 0.05                   # rad/s

@@ -103,7 +103,7 @@ MAX_WATCHDOG_S = 0.1
 
 #: the plant side of every bridge (loop/gate.py, loop/safety.py; docs/hardware_bridge.md)
 BRIDGE = [
-    Param("watchdog_periods", 4, int, "a joint without a valid command for this many whole periods latches damping (at most 0.1 s worth: watchdog_periods * sample_time <= 0.1)", 1, 1000),
+    Param("watchdog_periods", 10, int, "a joint without a valid command for this many whole periods latches damping (25 ms at 400 Hz; at most 0.1 s worth: watchdog_periods * sample_time <= 0.1; docs/hardware_bridge.md, \"Choosing watchdog_periods\")", 1, 1000),
     Param("command_timeout", 2.0, float, "lockstep: seconds to wait for the commands of a sample before re-publishing it", 0.0, 10.0, open_low=True),
     Param("auto_arm", False, bool, "arm at the start without an ~/arm request; for simulation (config/experiments set it): a bridge to hardware starts disarmed"),
     Param("emergency_stop_topic", "/emergency_stop", str, "std_msgs/Bool: true disarms at once (zero torque) and blocks arming until false"),
