@@ -230,11 +230,14 @@ def test_the_probes_faults_end_safe_over_dds(procs, tmp_path):
     # the command 2000 samples ahead never acted: the elbow kept its controller's 0.5 N m,
     # except the clamped +1000 (15 N m from its arrival) in its one sample
     clamp = plan["clamped_at"]
+    # the clamped command acts from its arrival (within the watchdog's span of its sample,
+    # else it would be too old) until the next command of the elbow's arrives
+    clamped = range(clamp, clamp + 12)
     stop = min(k for k, r in rows.items() if k > first_active and r["safety_state"] == DISARMED)
     for k in range(first_active + 2, stop):
-        if k in efforts and k not in (clamp, clamp + 1):
+        if k in efforts and k not in clamped:
             assert efforts[k][1] == pytest.approx(0.5, abs=1e-9), (k, efforts[k])
-    assert 0.5 < max(efforts[k][1] for k in (clamp, clamp + 1) if k in efforts) <= 15.0
+    assert 0.5 < max(efforts[k][1] for k in clamped if k in efforts) <= 15.0
     assert max(abs(e[1]) for e in efforts.values()) <= 15.0
     # the E-stop: zero torque from the sample after it (it acts within its own sample)
     rearm = min(k for k, r in rows.items() if k > stop and r["safety_state"] == ACTIVE)
