@@ -12,7 +12,9 @@
 """
 from __future__ import annotations
 
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -27,9 +29,35 @@ ROOT = HERE.parent
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ros: starts ROS nodes or uses rclpy (the ROS layer)")
     config.addinivalue_line("markers", "slow: a whole experiment, report or CLI run without ROS")
+    _hypothesis_outside_the_tree(config)
+
+
+def _hypothesis_outside_the_tree(config: pytest.Config) -> None:
+    """hypothesis (test_codec_fuzz.py) keeps files in ./.hypothesis by default: a temporary
+    directory instead, removed at the end of the session."""
+    try:
+        from hypothesis.configuration import set_hypothesis_home_dir
+    except ImportError:
+        return
+    home = tempfile.mkdtemp(prefix="nbc-hypothesis-")
+    set_hypothesis_home_dir(home)
+    config.add_cleanup(lambda: shutil.rmtree(home, ignore_errors=True))
 
 
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     """The source tree (read-only for tests)."""
     return ROOT
+
+
+@pytest.fixture
+def procs(tmp_path: Path):
+    """The ROS processes of one test (ros_helpers.Processes, logs in tmp_path), stopped at
+    its end by their own pids."""
+    from ros_helpers import Processes
+
+    processes = Processes(tmp_path)
+    try:
+        yield processes
+    finally:
+        processes.stop_all()

@@ -383,3 +383,19 @@ def test_the_fault_probe_meets_its_targets():
     for source in ("rest", "swinging"):
         stuck = _unresponsive(source, 5.0)(probe)
         assert stuck["first_flag_s"] <= 1.0 and stuck["resets"] >= 1 and stuck["latched_s"] < 5.0
+
+
+def test_under_a_delay_the_ramped_torque_is_the_one_the_history_holds():
+    """The delay-aware law remembers the commands sent (docs/delay.md): while the ramp bounds
+    the law's torque, the history holds the torque really sent, not the law's."""
+    exp = compose("paper", "neural_delay", scenarios=["delay_one_sample"])
+    c = factory.joint_controller(exp.controllers["elbow"], controller_node("elbow"))
+    c.reset(0.0, 0.0)
+    preview = [0.0] * c.preview_points
+    c.step(0.0, 0.0, preview, 0.0, 0)
+    assert c.step(math.nan, 0.0, preview, 0.0, 1).refused
+    far = [0.005 * (i + 1) for i in range(c.preview_points)]   # the reference moved on meanwhile
+    command = c.step(0.0, 0.0, far, 0.0, 2)
+    values = command.signal_dict(c.signal_names)
+    assert values["ramp_active"] == 1.0 and abs(command.effort) <= 1.875 < abs(values["effort_law"])
+    assert c.history.before(1) == command.effort

@@ -92,7 +92,7 @@ class Loop:
             q, dq = plant.measured()
             tau, refused, flags, reasons, wmax, p2 = [], [], [], [], [], []
             for i, c in enumerate(ctrls):
-                preview = refs[i].preview(k, T)
+                preview = refs[i].preview(k, T, c.preview_points)
                 qi, dqi = q[i], dq[i]
                 if i == joint:
                     if restart_at is not None and k == restart_at:

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from neural_block_control.core import guards
-from neural_block_control.core.block_control import BlockGains, block_control
+from neural_block_control.core.block_control import BlockGains, block_control, delay_aware_block_control
+from neural_block_control.core.delay import CommandHistory, DelaySplit
 from neural_block_control.core.guards import (
     DivergenceMonitor,
     DivergenceSettings,
@@ -31,7 +32,7 @@ from neural_block_control.core.guards import (
     ReferenceBlend,
 )
 from neural_block_control.core.identifier import IdentifierSettings, RHONNIdentifier
-from neural_block_control.core.velocity import VelocityEstimator
+from neural_block_control.core.velocity import VelocityEstimator, observed_velocity, trapezoid_velocity
 
 
 @dataclass
@@ -86,7 +87,8 @@ class JointController(ABC):
         self._restart_pending = False
         self._last_effort = 0.0
         self._recovering = False
-        self._use_dq: bool | None = None
+        self._use_dq: bool | None = None  # uses_measured_velocity and preview_points, once known
+        self._points = 3
         self.latched = ""             # why the controller refuses every sample until reset
         self.divergence_resets = 0    # identifier restarts by the divergence guard
         self.divergences: dict[str, int] = {}    # and by cause (DIVERGENCE_NAMES)
@@ -149,11 +151,16 @@ class JointController(ABC):
         """Whether dq_measured enters the law (else it may be NaN: not measured)."""
         return False
 
+    @property
+    def preview_points(self) -> int:
+        """Reference points x_d(k), x_d(k+1), ... the law uses (3; more under a delay)."""
+        return 3
+
     def _check(self, q: float, dq: float, preview: Sequence[float], k: int) -> tuple[int, str] | None:
         """(code, what was wrong) for a sample the law must not see, else None."""
-        use_dq = self._use_dq
-        if use_dq is None:  # a property of the law, fixed once it is built
-            use_dq = self._use_dq = self.uses_measured_velocity
+        if self._use_dq is None:  # properties of the law, fixed once it is built
+            self._use_dq, self._points = self.uses_measured_velocity, self.preview_points
+        use_dq, n = self._use_dq, self._points
         if self.latched:
             return guards.LATCHED, self.latched
         # one finiteness test for the state: NaN and inf propagate through the sum
@@ -162,12 +169,13 @@ class JointController(ABC):
         if len(preview) < 3:
             return guards.REFERENCE_SHORT, (f"no reference window covering samples k..k+2 "
                                             f"({len(preview)} point(s))")
-        if not math.isfinite(preview[0] + preview[1] + preview[2]):
-            return guards.REFERENCE_NON_FINITE, f"non-finite reference {list(preview[:3])!r}"
+        n = min(n, len(preview))   # the points the law uses (up to preview_points; 3 suffice)
+        if not math.isfinite(sum(preview[:n])):
+            return guards.REFERENCE_NON_FINITE, f"non-finite reference {list(preview[:n])!r}"
         plausibility = self._plausibility
         if plausibility is None:
             return None
-        return plausibility.sample(q, dq, use_dq, preview, k)
+        return plausibility.sample(q, dq, use_dq, preview, k, n)
 
     def step(self, q: float, dq_measured: float, preview: Sequence[float],
              applied_effort: float = math.nan, k: int | None = None) -> JointCommand:
@@ -177,12 +185,13 @@ class JointController(ABC):
         the sample index (None: the sample after the previous one, refused ones included)."""
         k = self._k + 1 if k is None else k
         self._k = k
-        use_dq, plausibility = self._use_dq, self._plausibility
+        use_dq, n, plausibility = self._use_dq, self._points, self._plausibility
         # the common case in one test (the messages are made by _check when it fails)
         if (use_dq is None or self.latched or len(preview) < 3
-                or not math.isfinite((q + dq_measured if use_dq else q) + preview[0] + preview[1] + preview[2])
+                or not math.isfinite((q + dq_measured if use_dq else q)
+                                     + (preview[0] + preview[1] + preview[2] if n == 3 else sum(preview[:n])))
                 or (plausibility is not None
-                    and plausibility.sample(q, dq_measured, use_dq, preview, k) is not None)):
+                    and plausibility.sample(q, dq_measured, use_dq, preview, k, min(n, len(preview))) is not None)):
             refusal = self._check(q, dq_measured, preview, k)
             if refusal is not None:
                 return self._refuse(q, preview, *refusal)
@@ -222,7 +231,7 @@ class JointController(ABC):
             command.effort = effort
             command.saturated = law_saturated and abs(effort) >= self.tau_max
         if ramping or flagged:
-            self._commanded(effort)
+            self._commanded(effort, u_law)
         self._last_effort = effort
         xd = preview[0]
         command.signals = (xd, q, xd - q, effort, float(command.saturated), 0.0, *command.signals,
@@ -263,8 +272,8 @@ class JointController(ABC):
         """The same on a refused sample."""
         return self._watch_values
 
-    def _commanded(self, effort: float) -> None:
-        """The torque sent this sample when it is not the law's (ramping), or after a
+    def _commanded(self, effort: float, u_law: float) -> None:
+        """The torque sent this sample when it is not the law's u_law (ramping), or after a
         divergence flag."""
 
 
@@ -287,17 +296,30 @@ class JointController(ABC):
 
 
 class NeuralBlockController(JointController):
-    """RHONN identifier (18) trained by EKF (4)-(6), block control (19)-(25)."""
+    """RHONN identifier (18) trained by EKF (4)-(6), block control (19)-(25).
+
+    `expected_delay` d > 0 (s): each command acts from d after its sample instant, the
+    previous one until then (docs/delay.md). The law is then the delay-aware one: the
+    identifier is fed the torque really applied over each sample [D1]-[D2], the velocity is
+    observed with gain `observer_gain` [D7]-[D8], and (19)-(25) run at the predicted state
+    one delay ahead [D4]-[D6]. d = 0 is the paper's law, bit for bit."""
 
     kind = "neural"
 
     def __init__(self, joint: str, identifier: IdentifierSettings, gains: BlockGains,
-                 velocity: VelocityEstimator) -> None:
+                 velocity: VelocityEstimator, expected_delay: float = 0.0,
+                 observer_gain: float = 0.5) -> None:
         self._identifier_settings = identifier  # for the divergence guard, configured by super()
         super().__init__(joint, gains.tau_max)
         self.identifier = RHONNIdentifier(identifier)
         self.gains = gains
         self.velocity = velocity
+        if not (math.isfinite(observer_gain) and 0.0 < observer_gain <= 1.0):
+            raise ValueError(f"observer_gain: {observer_gain!r} must be in (0, 1]")
+        self.observer_gain = observer_gain
+        split = DelaySplit.of(expected_delay, velocity.sample_time)
+        self.history: CommandHistory | None = CommandHistory(split) if expected_delay > 0.0 else None
+        self._chi2 = 0.0  # the delay-aware law's velocity of the previous sample
         self.law_signals = (
             "x1", "x2", "identification_error", "velocity_identification_error",
             "z1", "z2", "x2d", "u_eq", "chi2",
@@ -311,6 +333,10 @@ class NeuralBlockController(JointController):
     @property
     def uses_measured_velocity(self) -> bool:
         return self.velocity.source == "measured"
+
+    @property
+    def preview_points(self) -> int:
+        return 3 if self.history is None else self.history.split.preview_points
 
     # -- the divergence guard (core/guards.py) around the law --------------------------------
     guard_signals = GUARD_SIGNALS + DIVERGENCE_SIGNALS
@@ -365,22 +391,34 @@ class NeuralBlockController(JointController):
     def _refused_watch_values(self) -> tuple[float, ...]:
         return (0.0, *self._watch_values[1:])
 
-    def _commanded(self, effort: float) -> None:
-        ident = self.identifier
+    def _commanded(self, effort: float, u_law: float) -> None:
+        """x2(k+1) from the torque really sent: it changes the torque applied over sample k
+        by its difference from the law's (under a delay by the share of the sample it acts
+        over, docs/delay.md [D1]), and the command history holds it."""
+        ident, history = self.identifier, self.history
+        delta = effort - u_law
+        if history is not None:
+            history.replace_last(effort)
+            delta *= (1.0 - history.split.alpha) if history.split.m == 0 else 0.0
         if self._restart_at is not None:
-            ident.restart(*self._restart_at, effort)   # initial weights and P(0)
+            ident.restart(*self._restart_at, delta)   # initial weights and P(0)
             self._restart_at = None
-        else:   # ramping: x2(k+1) from the torque really sent
-            ident.correct_input(effort)
+        else:
+            ident.rebase_input(delta)
 
 
     def _reset(self, q0: float, dq0: float) -> None:
         self.velocity.reset(q0)
         chi2 = dq0 if self.uses_measured_velocity and math.isfinite(dq0) else 0.0
         self.identifier.reset(q0, chi2)
+        self._chi2 = chi2
+        if self.history is not None:
+            self.history.reset()
 
     def _step(self, q: float, dq_measured: float, preview: Sequence[float],
               applied_effort: float, skipped: int) -> JointCommand:
+        if self.history is not None:
+            return self._step_delayed(q, dq_measured, preview, applied_effort, skipped, self.history)
         ident = self.identifier
         chi2 = self.velocity(q, dq_measured, skipped + 1)
         if skipped:  # no prediction was made for this sample: nothing to train on
@@ -397,6 +435,38 @@ class NeuralBlockController(JointController):
         ident.predict(q, chi2, out.u, regressors[1:])       # (18) for k+1
         signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.w1, *ident.w2)
         return JointCommand(effort=out.u, saturated=out.saturated, signals=signals)
+
+    def _step_delayed(self, q: float, dq_measured: float, preview: Sequence[float],
+                      applied_effort: float, skipped: int, history: CommandHistory) -> JointCommand:
+        """The delay-aware law (docs/delay.md): the same steps as `_step`, with the torque
+        applied over each sample, the observed velocity and the law one delay ahead."""
+        ident = self.identifier
+        raw = self.velocity(q, dq_measured, skipped + 1)
+        if skipped:  # lost samples: the actuator held the last command meanwhile
+            history.hold(skipped)
+            chi2 = raw
+            ident.resync(q, chi2)
+            x1 = x2 = e1 = e2 = math.nan
+        else:
+            ident.correct_input(applied_effort)
+            x1, x2 = ident.x1, ident.x2                     # predictions made at k-1
+            chi2 = self._observe(raw, x2)
+            e1, e2 = ident.train(q, chi2)                   # (4)-(6)
+        self._chi2 = chi2
+        regressors = ident.regressors(q, chi2)
+        out = delay_aware_block_control(ident, self.gains, q, chi2, preview, history, regressors)
+        if not math.isfinite(out.u_eq):
+            return JointCommand(effort=math.nan)
+        ident.predict(q, chi2, history.mean_with(out.u), regressors[1:])   # [D2]: (18) with [D1]
+        history.push(out.u)
+        signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.w1, *ident.w2)
+        return JointCommand(effort=out.u, saturated=out.saturated, signals=signals)
+
+    def _observe(self, raw: float, prediction: float) -> float:
+        """chi2(k) of the delay-aware law [D7]-[D8]: the identifier's prediction corrected by
+        the measured velocity, or by the velocity the backward difference implies at k T."""
+        nu = raw if self.uses_measured_velocity else trapezoid_velocity(raw, self._chi2)
+        return observed_velocity(prediction, nu, self.observer_gain)
 
 
 @dataclass(frozen=True)

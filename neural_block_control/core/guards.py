@@ -133,29 +133,34 @@ class Plausibility:
         return None
 
     def sample(self, q: float, dq: float, check_velocity: bool, preview: Sequence[float],
-               k: int) -> tuple[int, str] | None:
-        """`state` and `reference` at once, the common case (all plausible) in one test; a
-        plausible sample is accepted."""
-        low, high, x0, x1, x2 = self.low, self.high, preview[0], preview[1], preview[2]
-        step = self.step_max + self.jump_margin
-        allowed = step if self._k is None else self.step_max * max(1, k - self._k) + self.jump_margin
-        if (low <= q <= high and low <= x0 <= high and low <= x1 <= high and low <= x2 <= high
-                and (not check_velocity or -self.velocity_max <= dq <= self.velocity_max)
-                and -step <= x1 - x0 <= step and -step <= x2 - x1 <= step
-                and (self._k is None or (-allowed <= q - self._q <= allowed
-                                         and -allowed <= x0 - self._xd <= allowed))):
-            self.accept(q, x0, k)
-            return None
-        return self.state(q, dq, check_velocity, k) or self.reference(preview, k)
+               k: int, points: int = 3) -> tuple[int, str] | None:
+        """`state` and `reference` at once (the window's first `points` points, the ones the
+        law uses), the common case (all plausible) in one test; a plausible sample is
+        accepted."""
+        if points == 3:
+            low, high, x0, x1, x2 = self.low, self.high, preview[0], preview[1], preview[2]
+            step = self.step_max + self.jump_margin
+            allowed = step if self._k is None else self.step_max * max(1, k - self._k) + self.jump_margin
+            if (low <= q <= high and low <= x0 <= high and low <= x1 <= high and low <= x2 <= high
+                    and (not check_velocity or -self.velocity_max <= dq <= self.velocity_max)
+                    and -step <= x1 - x0 <= step and -step <= x2 - x1 <= step
+                    and (self._k is None or (-allowed <= q - self._q <= allowed
+                                             and -allowed <= x0 - self._xd <= allowed))):
+                self.accept(q, preview[0], k)
+                return None
+        refusal = self.state(q, dq, check_velocity, k) or self.reference(preview, k, points)
+        if refusal is None:
+            self.accept(q, preview[0], k)
+        return refusal
 
-    def reference(self, preview: Sequence[float], k: int) -> tuple[int, str] | None:
-        """None if the window's x_d(k), x_d(k+1), x_d(k+2) are plausible (they are finite)."""
-        for i in range(3):
+    def reference(self, preview: Sequence[float], k: int, points: int = 3) -> tuple[int, str] | None:
+        """None if the window's x_d(k) .. x_d(k + points - 1) are plausible (they are finite)."""
+        for i in range(points):
             if not self.low <= preview[i] <= self.high:
                 return REFERENCE_POSITION, (f"reference x_d(k+{i}) = {preview[i]!r} rad outside "
                                             f"[{self.low:g}, {self.high:g}] (the joint's range and its margin)")
         limit = self.step_max + self.jump_margin
-        for i in range(2):
+        for i in range(points - 1):
             if abs(preview[i + 1] - preview[i]) > limit:
                 return REFERENCE_VELOCITY, (f"reference moves {preview[i + 1] - preview[i]:+.6g} rad from "
                                             f"x_d(k+{i}) to x_d(k+{i + 1}), more than {limit:g} rad a sample "

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
+
+import numpy as np
 
 from neural_block_control.core.block_control import BlockGains
 from neural_block_control.core.computed_torque import ComputedTorqueController
@@ -20,8 +22,10 @@ from neural_block_control.core.identifier import IdentifierSettings
 from neural_block_control.core.references import Reference, make_reference
 from neural_block_control.core.regressor import Regressor
 from neural_block_control.core.velocity import VelocityEstimator
+from neural_block_control.loop.backend import SimulatedArm
+from neural_block_control.loop.safety import SafetyConfig
 from neural_block_control.params.files import package_share
-from neural_block_control.params.schema import SCHEMAS, robot_keys, validate
+from neural_block_control.params.schema import MAX_WATCHDOG_S, SCHEMAS, robot_keys, validate
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
 from sim_plant.robot import JOINT_KEYS, Robot, is_urdf_overlay, load_robot
@@ -64,6 +68,10 @@ def joint_controller(p: Mapping[str, Any], node: str = "joint_controller", *,
     settings = guard_settings(p, node) if guarded else GuardSettings()
     controller: JointController
     if p["controller_type"] == "pid":
+        if p["expected_delay"] > 0.0:
+            raise ValueError(f"{node}: parameter expected_delay = {p['expected_delay']!r} is for the neural "
+                             "law; a PID is retuned for a delay instead (tools/tune_pid.py --delay, "
+                             "config/controllers/pid_delay.yaml)")
         gains = PIDGains(kp=p["pid.kp"], ki=p["pid.ki"], kd=p["pid.kd"],
                          derivative_filter=p["pid.derivative_filter"],
                          antiwindup_time=p["pid.antiwindup_time"], tau_max=p["tau_max"])
@@ -71,7 +79,9 @@ def joint_controller(p: Mapping[str, Any], node: str = "joint_controller", *,
     else:
         ident, block_gains = _settings(p, node)
         velocity = VelocityEstimator(p["velocity_source"], p["sample_time"])
-        controller = NeuralBlockController(p["joint"], ident, block_gains, velocity)
+        controller = NeuralBlockController(p["joint"], ident, block_gains, velocity,
+                                           expected_delay=p["expected_delay"],
+                                           observer_gain=p["velocity_observer_gain"])
     controller.configure_guards(settings, p["sample_time"])
     return controller
 
@@ -261,7 +271,65 @@ def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[s
     if result["fault.drop_state_every"] and result["mode"] != "realtime":
         raise ValueError(f"{node}: parameter fault.drop_state_every = {result['fault.drop_state_every']}: "
                          "states are dropped in realtime only (lockstep would wait for their commands)")
+    validate_bridge(result, node)
     return result
+
+
+def validate_bridge(p: Mapping[str, Any], node: str) -> None:
+    """What the schema's ranges cannot say about a bridge's parameters (schema.BRIDGE): the
+    watchdog's span in seconds, and per-joint lists of one value or one per joint."""
+    span = p["watchdog_periods"] * p["sample_time"]
+    if span > MAX_WATCHDOG_S + 1e-12:
+        raise ValueError(f"{node}: parameter watchdog_periods = {p['watchdog_periods']}: with sample_time "
+                         f"{p['sample_time']} s that is {span:g} s without a command before damping; it must "
+                         f"be at most {MAX_WATCHDOG_S} s ({int(MAX_WATCHDOG_S / p['sample_time'] + 1e-9)} periods)")
+    try:
+        safety_config(p, p["joints"], [1.0] * len(p["joints"]))
+    except ValueError as error:
+        raise ValueError(f"{node}: safety parameters: {error}") from None
+
+
+def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Sequence[float],
+                  robot: Robot | None = None) -> SafetyConfig:
+    """The safety layer's settings from a bridge's validated parameters (schema.BRIDGE) and
+    the arm's joints and effort limits; soft limits not given are the robot's (its URDF's
+    <limit> and overlay), none without a robot. With a robot, each joint's damping gain is
+    capped by its inertia at home (1 / (M^-1)_ii, the others free): SafetyConfig.inertia."""
+    fraction = p["safety.damping_effort_fraction"]
+    inertia: list[float] = []
+    if robot is not None:
+        from sim_plant.model import ArmModel
+
+        mass = ArmModel.from_robot(robot).mass_matrix(robot.home_positions)
+        inertia = (1.0 / np.diag(np.linalg.inv(mass))).tolist()
+
+    def limits(key: str, field: str, fallback: float) -> list[float]:
+        if p[key]:
+            return list(p[key])
+        return robot.array(field).tolist() if robot is not None else [fallback]
+
+    return SafetyConfig(
+        joints=tuple(joints), effort_limit=tuple(effort_limits), sample_time=p["sample_time"],
+        watchdog_periods=p["watchdog_periods"], damping=p["safety.damping"],
+        damping_limit=[fraction * limit for limit in effort_limits],
+        still_velocity=p["safety.still_velocity"], still_periods=p["safety.still_periods"],
+        position_min=limits("safety.position_min", "position_lower", -math.inf),
+        position_max=limits("safety.position_max", "position_upper", math.inf),
+        velocity_max=limits("safety.velocity_max", "velocity_limit", math.inf),
+        torque_rate_limit=p["safety.torque_rate_limit"], inertia=inertia)
+
+
+def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, SimulatedArm, SafetyConfig]:
+    """plant_sim's backend (the simulated arm behind its delay line, loop/backend.py) and
+    its safety layer's settings."""
+    robot_, sim = plant(p, node)
+    backend = SimulatedArm(sim, robot_.joint_names, robot_.array("effort_limit").tolist(),
+                           actuation_delay=p["actuation_delay"])
+    try:
+        safety = safety_config(p, backend.joints, backend.effort_limits, robot_)
+    except ValueError as error:
+        raise ValueError(f"{node}: safety parameters: {error}") from None
+    return robot_, backend, safety
 
 
 def validate_reference_generator(values: Mapping[str, Any], node: str = "reference_generator") -> dict[str, Any]:

@@ -1,0 +1,134 @@
+"""What a bridge drives: the backend interface (ROS-free), and the simulated arm behind it.
+
+A bridge (docs/hardware_bridge.md, "Bridges and backends") is a node that owns a StepGate
+(loop/gate.py), a SafetyLayer (loop/safety.py) and a backend. The backend is the arm as the
+bridge sees it:
+
+    read(k)              the measurement at sample instant k: positions, velocities (NaN
+                         when not measured) and the torque actually applied over the sample
+                         before it (its mean, when the torque switched within it)
+    write(joint, tau, t) from time t (s from sample 0 on the backend's clock) the joint's
+                         commanded torque is tau; it holds until the next write
+    steps_on_demand      True if the backend integrates when asked (a simulator: lockstep
+                         is possible); a drive runs on its own clock (realtime only)
+    prepare(k)           optional: get instant k's measurement ready ahead (the simulator
+                         integrates early; a write that changes that sample undoes it)
+
+Only the safety layer's output is written: nothing reaches an actuator around it.
+`SimulatedArm` is sim_plant's ArmPlant behind a DelayLine: the simulated drive, whose
+commands act `actuation_delay` after they reach it and which holds the previous torque until
+then. A drive behind a socket or a ros2_control adapter implements the same three members.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+from sim_plant.actuator import EPSILON, DelayLine
+from sim_plant.plant import ArmPlant
+
+
+@dataclass(frozen=True)
+class Sample:
+    """The measurement at a sample instant (one value per joint)."""
+
+    q: list[float]        # rad (the encoder's reading)
+    dq: list[float]       # rad/s; NaN where the backend does not measure it
+    effort: list[float]   # N m applied over the previous sample (mean), after clamping
+
+
+class Backend(Protocol):
+    """The arm behind a bridge (see the module docstring)."""
+
+    joints: tuple[str, ...]
+    effort_limits: tuple[float, ...]
+    sample_time: float
+    steps_on_demand: bool
+
+    def read(self, k: int) -> Sample: ...
+
+    def write(self, joint: int, tau: float, t: float) -> None: ...
+
+
+class SimulatedArm:
+    """ArmPlant + DelayLine: the simulated drive. read(k) integrates up to instant k."""
+
+    steps_on_demand = True
+
+    def __init__(self, plant: ArmPlant, joints: Sequence[str], effort_limits: Sequence[float],
+                 actuation_delay: float = 0.0) -> None:
+        if not (math.isfinite(actuation_delay) and actuation_delay >= 0.0):
+            raise ValueError(f"actuation_delay = {actuation_delay!r}: must be a finite number >= 0")
+        self.plant = plant
+        self.joints = tuple(joints)
+        self.effort_limits = tuple(float(x) for x in effort_limits)
+        if len(self.effort_limits) != len(self.joints):
+            raise ValueError(f"{len(self.effort_limits)} effort limits for {len(self.joints)} joints")
+        self.sample_time = plant.sample_time
+        self.actuation_delay = float(actuation_delay)
+        self.delay_line = DelayLine(len(self.joints), self.sample_time)
+        self._k = 0
+        self._effort = [0.0] * len(self.joints)
+        self._ahead: tuple | None = None   # the state before a prepare(), to return to
+        self.undone = 0                    # integrations ahead that a later write undid
+
+    def write(self, joint: int, tau: float, t: float) -> None:
+        """The command reaches the drive at t and acts actuation_delay later (a sample
+        integrated ahead that it acts in is integrated again)."""
+        act_at = t + self.actuation_delay
+        if self._ahead is not None and act_at < self._k * self.sample_time - EPSILON:
+            self._undo()
+        self.delay_line.push(joint, act_at, tau)
+
+    def read(self, k: int) -> Sample:
+        """Integrate every sample before instant k (piecewise torque from the delay line;
+        one segment is ArmPlant.step bit for bit) and measure."""
+        if k < self._k and self._ahead is not None:
+            self._undo()  # integrated ahead further than asked
+        if k < self._k:
+            raise ValueError(f"read({k}): the arm is at sample {self._k} already")
+        self._ahead = None
+        T, plant, line = self.sample_time, self.plant, self.delay_line
+        while self._k < k:
+            self._effort = plant.step_piecewise(line.segments(self._k * T)).tolist()
+            self._k += 1
+        q, dq = plant.measured()
+        return Sample(q, dq, list(self._effort))
+
+    def prepare(self, k: int) -> None:
+        """Integrate up to instant k ahead of time (realtime: once the current sample's
+        commands are all in), so that read(k) at the instant only measures, as a drive
+        does; a write that acts before k makes read() integrate again, so the physics is
+        unchanged."""
+        if self._ahead is not None or k <= self._k:
+            return
+        plant = self.plant
+        self._ahead = (plant.q.tolist(), plant.dq.tolist(), plant.steps, _clone(self.delay_line),
+                       self._k, self._effort)
+        T, line = self.sample_time, self.delay_line
+        while self._k < k:
+            self._effort = plant.step_piecewise(line.segments(self._k * T)).tolist()
+            self._k += 1
+
+    def _undo(self) -> None:
+        q, dq, steps, line, k, effort = self._ahead  # type: ignore[misc]
+        self.plant.reset(q, dq)
+        self.plant.steps = steps
+        self.delay_line, self._k, self._effort = line, k, effort
+        self._ahead = None
+        self.undone += 1
+
+
+def _clone(line: DelayLine) -> DelayLine:
+    """A copy of the delay line to return to: its lists (per joint: held torques, queues of
+    immutable entries) copied, which costs a tenth of copy.deepcopy; anything else it might
+    hold is deep-copied."""
+    twin = copy.copy(line)
+    for name, value in vars(line).items():
+        if isinstance(value, list) and all(isinstance(v, (list, float, int)) for v in value):
+            setattr(twin, name, [list(v) if isinstance(v, list) else v for v in value])
+        elif not isinstance(value, (bool, int, float, str, tuple)):
+            return copy.deepcopy(line)
+    return twin
