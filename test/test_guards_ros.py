@@ -37,7 +37,7 @@ class Bench:
     """The test's side of the elbow's topics: publishes states and reference windows, keeps
     every command and signals message the node sends, by sample index."""
 
-    def __init__(self, env: dict[str, str]) -> None:
+    def __init__(self, env: dict[str, str], realtime: bool = False) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -52,11 +52,13 @@ class Bench:
                        signal_handler_options=SignalHandlerOptions.NO)
             self.node = rclpy.create_node("guard_bench", context=self.context, start_parameter_services=False)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # realtime: the node's state and command topics are best effort (docs/ros_interface.md, QoS)
+        commands = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT) if realtime else reliable
         self.state_pub = self.node.create_publisher(JointState, f"/{JOINT}/state", reliable)
         self.reference_pub = self.node.create_publisher(JointTrajectory, f"/{JOINT}/reference", reliable)
         self.commands: dict[int, float] = {}
         self.signals: dict[int, dict[str, float]] = {}
-        self.node.create_subscription(JointState, f"/{JOINT}/effort_command", self._on_command, reliable, raw=True)
+        self.node.create_subscription(JointState, f"/{JOINT}/effort_command", self._on_command, commands, raw=True)
         self.node.create_subscription(JointState, f"/{JOINT}/controller_signals", self._on_signals,
                                       QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -80,17 +82,19 @@ class Bench:
             self.executor.spin_once(timeout_sec=0.05)
         raise TimeoutError("the joint controller's topics did not appear")
 
-    def exchange(self, k: int, q: float, dq: float, applied: float, window: list[float]) -> float:
-        """Publish sample k (its window first), return the node's command for it."""
+    def exchange(self, k: int, q: float, dq: float, applied: float, window: list[float],
+                 command: bool = True) -> float:
+        """Publish sample k (its window first), return the node's command for it (`command`
+        False: wait for its signals only; NaN when no command came)."""
         self.reference_pub.publish(wire.encode_trajectory(k * T_NS, JOINT, window, [0.0] * len(window),
                                                           [0.0] * len(window), T_NS))
         self.state_pub.publish(wire.encode_joint_state(k * T_NS, (JOINT,), (q,), (dq,), (applied,)))
         deadline = time.monotonic() + 10.0
-        while k not in self.commands or k not in self.signals:
+        while (command and k not in self.commands) or k not in self.signals:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"no command for sample {k}")
             self.executor.spin_once(timeout_sec=0.05)
-        return self.commands[k]
+        return self.commands.get(k, math.nan)
 
     def close(self) -> None:
         import rclpy
@@ -113,8 +117,9 @@ def rig(tmp_path):
         procs.stop_all()
 
 
-def start_controller(procs: Processes, env: dict[str, str], bench: Bench, name: str = "elbow_controller"):
-    proc = procs.start(node_argv("joint_controller", "elbow_controller"), env, name)
+def start_controller(procs: Processes, env: dict[str, str], bench: Bench, name: str = "elbow_controller",
+                     *params: str):
+    proc = procs.start(node_argv("joint_controller", "elbow_controller", *params), env, name)
     bench.wait_for_controller()
     return proc
 
@@ -222,6 +227,37 @@ def test_states_that_do_not_respond_are_flagged_reset_then_latched(rig):
     log = procs.output(proc)
     assert "divergence (saturated for" in log and "the identifier restarts from its initial weights" in log
     assert "latched after 3 divergence resets within 10 s" in log, log[-2000:]
+
+
+def test_a_latched_realtime_controller_stops_commanding_so_the_plant_damps(tmp_path):
+    """In realtime the latch sends no command at all: the plant's watchdog then takes the
+    joint to its latched damped state (docs/hardware_bridge.md), which zero torque is not."""
+    env = ros_env()
+    procs = Processes(tmp_path)
+    bench = Bench(env, realtime=True)
+    try:
+        proc = start_controller(procs, env, bench, "elbow_controller", "mode:=realtime", "thread_priority:=0")
+        ref = factory.reference(compose("paper", "neural").references[JOINT])
+        latched = None  # the sample of the third divergence flag: it latches
+        for k in range(1500):
+            bench.exchange(k, 0.0, 0.0, 0.0, ref.preview(k, T), command=False)
+            if latched is None and bench.signals[k]["divergence_resets"] == 3:
+                latched = k
+            if latched is not None and k >= latched + 40:
+                break
+        assert latched is not None and latched * T < 4.0, latched
+        time.sleep(0.2)
+        bench.executor.spin_once(timeout_sec=0.1)
+        assert latched - 1 in bench.commands and len(bench.commands) > 0.9 * latched  # commanded until then
+        assert [k for k in bench.commands if k >= latched] == []   # silent from the latch on
+        assert all(bench.signals[k]["guard_reason"] == guards.LATCHED for k in range(latched + 1, latched + 41))
+        procs.stop_all()
+        log = procs.output(proc)
+        assert "no more commands: the plant's watchdog takes the joint to its damped state" in log, log[-2000:]
+        assert "latched 41" in log   # the node's count of samples it did not command
+    finally:
+        bench.close()
+        procs.stop_all()
 
 
 def nan_stretch(k: int, q: float, dq: float):

@@ -83,7 +83,7 @@ class JointControllerNode(LoopNode):
         command_topic = p["command_topic"] or f"/{joint}/effort_command"
         signals_topic = p["signals_topic"] or f"/{joint}/controller_signals"
         qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
-        self.counts = {"other_joint": 0, "other_joint_references": 0, "refused_input": 0}
+        self.counts = {"other_joint": 0, "other_joint_references": 0, "refused_input": 0, "latched": 0}
         self._decode_state = codec.JointStateDecoder()
         self._checked_velocity = False
         # subscriptions first: the plant starts when it sees the command publisher, by then
@@ -176,15 +176,21 @@ class JointControllerNode(LoopNode):
         if controller.gaps > gaps:
             self.get_logger().warn(f"sample {k}: samples since the last one were lost; stepping across "
                                    f"the gap ({controller.gaps} gaps so far)", throttle_duration_sec=THROTTLE_S)
+        answered = send  # False: the pairing refused the sample (and logged why)
+        if controller.latched and self.mode == "realtime":
+            # no command: the plant's watchdog latches damping (docs/hardware_bridge.md), the
+            # damped state a controller cannot command itself (lockstep waits for a command)
+            self.counts["latched"] += 1
+            send = False
         if send:
             self._command = codec.encode_joint_state(ns, (self.joint,), (), (), (command.effort,))
             self._command_pub.publish(self._command)  # the latency-critical message first
             if command.refused:
                 self.counts["refused_input"] += 1
-        self._log_guards(k, command.refused, send, resets)
+        self._log_guards(k, command.refused, answered, resets)
         self._signals_pub.publish(self._signals.encode(ns, command.signals))
 
-    def _log_guards(self, k: int, refused: bool, sent: bool, resets: int) -> None:
+    def _log_guards(self, k: int, refused: bool, answered: bool, resets: int) -> None:
         """The guards' events (docs/robustness.md): a refused stretch logged once, at its first
         sample, with what was wrong (and again if that changes; each kind at most once a
         second); its end; a divergence reset; the latch, as an error. (A sample refused for
@@ -193,13 +199,17 @@ class JointControllerNode(LoopNode):
         log = self.get_logger()
         if refused:
             kind = c.last_refusal_kind
-            if sent and (self._refusing is None or self._refusing[1] != kind):
+            if answered and (self._refusing is None or self._refusing[1] != kind):
                 self._refusing = (k, kind)
                 now = time.monotonic()
                 if now - self._logged.get(kind, -THROTTLE_S) >= THROTTLE_S:
                     self._logged[kind] = now
-                    (log.error if c.latched else log.warn)(
-                        f"refused sample {k} (zero effort): {c.last_refusal}; {c.refused} refused so far")
+                    if c.latched:
+                        log.error(f"sample {k}: {c.latched}; " + (
+                            "no more commands: the plant's watchdog takes the joint to its damped state"
+                            if self.mode == "realtime" else "zero effort from now on"))
+                    else:
+                        log.warn(f"refused sample {k} (zero effort): {c.last_refusal}; {c.refused} refused so far")
         elif self._refusing is not None:
             log.info(f"sample {k} accepted after {k - self._refusing[0]} refused; the torque ramps back")
             self._refusing = None
