@@ -304,3 +304,20 @@ def test_a_restarted_controller_ramps_from_the_applied_torque(rig):
     assert np.abs(efforts[400:]).max() < TAU_MAX
     assert set(bench.signals) == set(range(400, 800))
     assert tuple(bench.signals[400])[:len(COMMON_SIGNALS)] == COMMON_SIGNALS
+
+
+def test_a_latched_controller_hands_the_arm_to_the_plants_damping(tmp_path):
+    """The whole chain over DDS, realtime: a divergence guard set to flag short saturations
+    (0.05 s) latches the elbow's controller on the 2 kg payload run; its silence trips the
+    plant's watchdog, which latches damping (docs/hardware_bridge.md)."""
+    from ros_helpers import nbc
+
+    out = tmp_path / "run"
+    result = nbc("run", "--mode", "realtime", "--scenario", "payload_2kg", "--duration", "2.0", "--no-bag",
+                 "--set", "elbow_controller.divergence.saturation_time=0.05", "--quiet", "--out", str(out),
+                 env=ros_env(), timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    elbow = (out / "logs" / "elbow_controller.log").read_text()
+    plant = (out / "logs" / "plant_sim.log").read_text()
+    assert "latched after 3 divergence resets within 10 s" in elbow, elbow[-2000:]
+    assert "active -> damping: watchdog: no valid command for 10 periods from elbow" in plant, plant[-2000:]
