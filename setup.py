@@ -43,6 +43,10 @@ setup(
             "recorder = neural_block_control.nodes.recorder_node:main",
             "player = neural_block_control.nodes.player_node:main",
             "plant_sim = neural_block_control.nodes.plant_node:main",
+            "udp_bridge = neural_block_control.nodes.udp_bridge_node:main",
+            "drive_emulator = neural_block_control.app.drive_emulator:main",
+            "ros2_control_bridge = neural_block_control.nodes.ros2_control_bridge:main",
+            "ros2_control_standin = neural_block_control.nodes.ros2_control_standin:main",
         ],
     },
 )

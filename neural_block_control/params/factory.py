@@ -2,6 +2,7 @@
 the in-process runner so both build exactly the same controller from the same YAML."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -218,3 +219,24 @@ def nominal_arm_from_urdf(name: str, gravity: float, joints: list[str] | tuple[s
         raise ValueError(f"urdf_file: {path} does not describe joints {list(joints)} in "
                          f"sim_plant.urdf's layout ({type(error).__name__}: {error})") from None
     return ArmParams(joints=tuple(joints), links=tuple(params), gravity=gravity, urdf_file=name)
+
+
+def effort_limit_keys(joints: Sequence[str]) -> list[str]:
+    """The robot-table keys a bridge to hardware reads: `<joint>.effort_limit`."""
+    return [f"{joint}.effort_limit" for joint in joints]
+
+
+def validate_hardware_bridge(values: Mapping[str, Any], node: str, kind: str) -> dict[str, Any]:
+    """A bridge to hardware (schema.UDP_BRIDGE, ROS2_CONTROL_BRIDGE): its schema, the
+    bridge's rules (validate_bridge) and a finite effort limit > 0 for every joint."""
+    joints = values.get("joints", ["shoulder", "elbow"])
+    joints = joints if isinstance(joints, (list, tuple)) else []
+    result = validate(kind, values, node=node, extra_keys=effort_limit_keys(joints))
+    for key in effort_limit_keys(result["joints"]):
+        value = result.get(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < float(value) < math.inf:
+            raise ValueError(f"{node}: parameter {key} = {value!r}: the joint's effort limit (N m), a finite number > 0 "
+                             "(from the robot table, e.g. config/robots/itl_2dof.yaml)")
+        result[key] = float(value)
+    validate_bridge(result, node)
+    return result

@@ -218,6 +218,43 @@ PLANT_SIM: tuple[Param, ...] = (
     *QOS,
 )
 
+def _named(params: tuple[Param, ...], *names: str) -> tuple[Param, ...]:
+    """The entries of `params` with these names, in their order there."""
+    return tuple(p for p in params if p.name in names)
+
+
+#: what every bridge to real hardware shares with plant_sim (its robot, sample clock, topics)
+_HARDWARE_BRIDGE = (
+    *_named(PLANT_SIM, "robot_name", "joints", "sample_time", "duration"),
+    Param("mode", "realtime", str, "loop: a drive runs on its own clock, so realtime only", choices=("realtime",), read_only=True),
+    *BRIDGE,
+    *_named(PLANT_SIM, "publish_velocity", "clock_decimation", "wait_for_subscribers"),
+    *QOS,
+)
+
+#: udp_bridge: a bridge to a drive over UDP (loop/udp_drive.py; docs/hardware_bridge.md, "UDP drive protocol")
+UDP_BRIDGE: tuple[Param, ...] = (
+    *_HARDWARE_BRIDGE,
+    Param("drive.host", "127.0.0.1", str, "the drive's IPv4 address"),
+    Param("drive.port", 47100, int, "the drive's UDP port", 1, 65535),
+    Param("drive.connect_timeout", 5.0, float, "seconds to wait for the drive's first state at start-up", 0.0, 60.0, open_low=True),
+    Param("drive.state_timeout", 0.02, float, "no state from the drive for this long (s): the bridge disarms (zero torque) and says why", 0.0, 1.0, open_low=True),
+)
+
+#: ros2_control_bridge: an adapter to ros2_control's topics (nodes/ros2_control_bridge.py; docs/hardware_bridge.md, "ros2_control")
+ROS2_CONTROL_BRIDGE: tuple[Param, ...] = (
+    *_HARDWARE_BRIDGE,
+    Param("ros2_control.interface", "forward_command_controller", str, "what the adapter talks to: a ForwardCommandController (effort) with joint_state_broadcaster, or topic_based_ros2_control's JointState topics", choices=("forward_command_controller", "topic_based")),
+    Param("ros2_control.controller", "effort_controller", str, "forward_command_controller: the controller's name; commands go to /<controller>/commands"),
+    Param("ros2_control.controller_joints", [], "str[]", "forward_command_controller: the controller's `joints` parameter, in its order (empty: this bridge's joints)"),
+    Param("ros2_control.joint_states_topic", "/joint_state_broadcaster/joint_states", str, "forward_command_controller: joint_state_broadcaster's topic (use_local_topics: true, so it does not clash with this bridge's /joint_states)"),
+    Param("ros2_control.commands_topic", "/robot_joint_commands", str, "topic_based: topic_based_ros2_control's joint_commands_topic (sensor_msgs/JointState, effort)"),
+    Param("ros2_control.states_topic", "/robot_joint_states", str, "topic_based: topic_based_ros2_control's joint_states_topic"),
+    Param("ros2_control.connect_timeout", 10.0, float, "seconds to wait for the first joint state at start-up", 0.0, 60.0, open_low=True),
+    Param("ros2_control.state_timeout", 0.02, float, "no joint state for this long (s): the bridge disarms (zero torque) and says why", 0.0, 1.0, open_low=True),
+)
+
+
 RUNNER: tuple[Param, ...] = (
     Param("name", "paper", str, "experiment name written to metrics.json"),
     Param("robot", "itl_2dof", str, "robot parameter file in config/robots/"),
@@ -265,6 +302,8 @@ SCHEMAS: dict[str, tuple[Param, ...]] = {
     "nbc": RUNNER,
     "recorder": RECORDER,
     "player": PLAYER,
+    "udp_bridge": UDP_BRIDGE,
+    "ros2_control_bridge": ROS2_CONTROL_BRIDGE,
 }
 
 #: robot-table keys, validated by sim_plant.params.ArmParams (one group per joint)

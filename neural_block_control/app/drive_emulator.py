@@ -1,0 +1,92 @@
+"""`drive_emulator`: the simulated arm behind a UDP socket, a drive as the bridge sees one
+(loop/drive_emulator.py; the protocol: docs/hardware_bridge.md, "UDP drive protocol"). No ROS.
+
+    drive_emulator --params-file config/robots/itl_2dof.yaml --params-file config/experiments/paper.yaml \\
+                   --port 47100 --servo-rate 4000 --loss 0.01
+
+The arm is plant_sim's (the `plant_sim` section of the parameter files: robot table,
+initial state, friction, payload), integrated at the servo period instead of T. It serves
+until SIGINT/SIGTERM (or --duration s of its own clock) and prints its counts at the end.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import socket
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from neural_block_control.loop.drive_emulator import DriveEmulator, LinkFaults, serve
+from neural_block_control.params import factory
+from neural_block_control.params import files as cfg
+from neural_block_control.params.schema import SCHEMAS, robot_keys
+
+
+def plant_parameters(files: Sequence[Path], servo_period: float) -> tuple[dict[str, Any], Any, list[float]]:
+    """plant_sim's validated parameters from the files, and the arm at the servo period
+    (as many sub-steps per servo cycle as plant_sim takes per sub-step length, at least 1)."""
+    merged = cfg.load(files)
+    raw = cfg.for_node(merged, "plant_sim")
+    joints = raw.get("joints", ["shoulder", "elbow"])
+    declared = {p.name for p in SCHEMAS["plant_sim"]} | set(robot_keys(joints))
+    values = {k: v for k, v in raw.items() if k in declared}
+    p = factory.validate_plant({**values, "mode": "realtime"}, "drive_emulator")
+    h = p["sample_time"] / p["substeps"]
+    servo = {**p, "sample_time": servo_period, "substeps": max(1, round(servo_period / h))}
+    params, plant = factory.plant(servo, "drive_emulator")
+    return p, plant, [link.effort_limit for link in params.links]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="drive_emulator", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--params-file", dest="files", action="append", type=Path, required=True,
+                        help="ROS parameter file with a plant_sim section (repeatable, later wins)")
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback)")
+    parser.add_argument("--port", type=int, required=True, help="UDP port to serve")
+    parser.add_argument("--servo-rate", type=float, default=4000.0, help="servo cycles per second (Hz)")
+    parser.add_argument("--watchdog", type=float, default=0.05,
+                        help="s without an accepted command before the drive latches FAULT and brakes")
+    parser.add_argument("--brake", type=float, nargs="+", default=[10.0],
+                        help="braking gain Kd in FAULT, N m s/rad (one value or one per joint)")
+    parser.add_argument("--loss", type=float, default=0.0, help="probability of losing a packet (each way)")
+    parser.add_argument("--delay", type=float, default=0.0, help="one-way delay added to every packet (s)")
+    parser.add_argument("--jitter", type=float, default=0.0, help="uniform extra delay in [0, jitter) (s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the loss and jitter")
+    parser.add_argument("--state-every", type=int, default=1, help="send a state every N servo cycles")
+    parser.add_argument("--duration", type=float, default=0.0, help="stop after this long (s; 0: until signalled)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if not args.servo_rate > 0 or args.state_every < 1:
+            raise ValueError("--servo-rate must be > 0 and --state-every >= 1")
+        _, plant, limits = plant_parameters(args.files, 1.0 / args.servo_rate)
+        drive = DriveEmulator(plant, limits, watchdog_s=args.watchdog, brake=args.brake)
+        faults = LinkFaults(args.loss, args.delay, args.jitter)
+    except ValueError as error:
+        print(f"drive_emulator: error: {error}", file=sys.stderr)
+        return 2
+    stop = {"flag": False}
+
+    def on_signal(_signum: int, _frame: Any) -> None:
+        stop["flag"] = True
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, on_signal)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((args.host, args.port))
+    print(f"drive_emulator: {len(limits)} joints, servo {args.servo_rate:g} Hz, watchdog {args.watchdog} s, "
+          f"loss {args.loss}, delay {args.delay} s, jitter {args.jitter} s, on {args.host}:{args.port}", flush=True)
+    counts = serve(drive, sock, faults=faults, seed=args.seed, state_every=args.state_every,
+                   duration=args.duration, stop=lambda: stop["flag"],
+                   log=lambda text: print(text, flush=True))
+    sock.close()
+    print("drive_emulator: " + ", ".join(f"{k} {v}" for k, v in counts.items()), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,223 @@
+"""A simulated drive behind a UDP socket (docs/hardware_bridge.md, "UDP drive protocol"):
+sim_plant's ArmPlant with a servo cycle of its own, the drive's watchdog, and a lossy link.
+ROS-free; `drive_emulator` (app/drive_emulator.py) runs it as a process.
+
+Servo cycle (period P, e.g. 250 us for 4 kHz, much shorter than the loop's T): at each cycle
+the drive takes the newest torque it has accepted, clamps it to its limits and integrates
+the arm over P with it (zero-order hold over the cycle), then sends a state packet. It runs
+on its own clock: it never waits for a command. Watchdog: with no accepted command for
+`watchdog_s` it latches FAULT and brakes (tau = -Kd dq within its limits: a drive's dynamic
+braking) until a command with the RESET flag. A command without ENABLE: zero torque.
+
+The link injects what tc netem would on a real network (not available here): each packet, in
+either direction, is lost with probability `loss` and otherwise delayed by `delay` plus a
+uniform `jitter` (so packets may be reordered; the sequence numbers take care of that).
+"""
+from __future__ import annotations
+
+import math
+import random
+import select
+import socket
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+from neural_block_control.loop import drive_protocol as proto
+from neural_block_control.loop.stamps import period_ns
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    loss: float = 0.0      # probability a packet is lost
+    delay: float = 0.0     # s, one way
+    jitter: float = 0.0    # s, uniform in [0, jitter) on top of delay
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.loss < 1.0:
+            raise ValueError(f"loss = {self.loss!r}: must be in [0, 1)")
+        if not (self.delay >= 0.0 and self.jitter >= 0.0 and math.isfinite(self.delay + self.jitter)):
+            raise ValueError("delay and jitter must be finite numbers >= 0")
+
+
+class Link:
+    """One direction of the lossy link: put(packet, now), then due(now) hands out what has
+    arrived, in order of arrival time."""
+
+    def __init__(self, faults: LinkFaults, rng: random.Random) -> None:
+        self.faults, self.rng = faults, rng
+        self.queue: list[tuple[float, int, bytes]] = []
+        self.lost = 0
+        self._n = 0
+
+    def put(self, data: bytes, now: float) -> None:
+        f = self.faults
+        if f.loss and self.rng.random() < f.loss:
+            self.lost += 1
+            return
+        due = now + f.delay + (self.rng.random() * f.jitter if f.jitter else 0.0)
+        self._n += 1
+        self.queue.append((due, self._n, data))
+        if f.jitter:
+            self.queue.sort()
+
+    def due(self, now: float) -> list[bytes]:
+        out = []
+        while self.queue and self.queue[0][0] <= now:
+            out.append(self.queue.pop(0)[2])
+        return out
+
+
+class Plant:
+    """What the drive integrates: ArmPlant's step(tau) -> applied and measured() -> (q, dq)."""
+
+    sample_time: float
+
+    def step(self, tau: Sequence[float]) -> Sequence[float]: ...
+
+    def measured(self) -> tuple[list[float], list[float]]: ...
+
+
+class DriveEmulator:
+    """The drive's rules without a socket: receive(command bytes), cycle() -> state bytes."""
+
+    def __init__(self, plant: Plant, effort_limits: Sequence[float], *, watchdog_s: float = 0.05,
+                 brake: Sequence[float] = (10.0,)) -> None:
+        self.plant = plant
+        self.n = len(effort_limits)
+        self.limits = tuple(float(x) for x in effort_limits)
+        self.period = plant.sample_time
+        self.period_ns = period_ns(self.period)
+        if not watchdog_s > self.period:
+            raise ValueError(f"watchdog_s = {watchdog_s!r}: must exceed the servo period {self.period}")
+        self.watchdog_s = float(watchdog_s)
+        self.brake = tuple(brake) * self.n if len(brake) == 1 else tuple(brake)
+        self.status = proto.DISABLED
+        self.session = 0
+        self.newest_seq: int | None = None
+        self.echo_ns = 0
+        self.command = [0.0] * self.n
+        self.applied = [0.0] * self.n
+        self.impulse = [0.0] * self.n
+        self.cycles = 0
+        self.state_seq = 0
+        self.last_command_cycle: int | None = None
+        self.counts = {"commands": 0, "refused": 0, "out_of_order": 0, "watchdog_trips": 0,
+                       "resets": 0, "sessions": 0}
+        self.events: list[str] = []
+
+    @property
+    def time(self) -> float:
+        """The drive's clock: s since it started (servo cycles x period)."""
+        return self.cycles * self.period
+
+    def receive(self, data: bytes) -> bool:
+        """A datagram from the host; True if it was accepted as the newest command."""
+        try:
+            c = proto.decode_command(data)
+        except proto.ProtocolError as error:
+            self.counts["refused"] += 1
+            if self.counts["refused"] == 1:
+                self.events.append(f"refused a packet: {error}")
+            return False
+        if len(c.tau) != self.n:
+            self.counts["refused"] += 1
+            self.events.append(f"refused a command for {len(c.tau)} joints (this drive has {self.n})")
+            return False
+        if c.session != self.session or self.newest_seq is None:
+            self.counts["sessions"] += 1
+            self.events.append(f"host session {c.session:#010x} (seq {c.seq})")
+            self.session = c.session
+        elif not proto.newer(c.seq, self.newest_seq):
+            self.counts["out_of_order"] += 1
+            return False
+        self.newest_seq, self.echo_ns = c.seq, c.host_time_ns
+        self.last_command_cycle = self.cycles
+        self.counts["commands"] += 1
+        if c.flags & proto.RESET and self.status == proto.FAULT:
+            self.counts["resets"] += 1
+            self.events.append("fault reset by the host")
+            self.status = proto.DISABLED
+        if self.status != proto.FAULT:
+            self.status = proto.ENABLED if c.flags & proto.ENABLE else proto.DISABLED
+        self.command = [min(lim, max(-lim, t)) for t, lim in zip(c.tau, self.limits)]
+        return True
+
+    def _torque(self) -> list[float]:
+        if self.status == proto.ENABLED:
+            return list(self.command)
+        if self.status == proto.FAULT:
+            _, dq = self.plant.measured()
+            return [min(lim, max(-lim, -kd * v)) for kd, v, lim in zip(self.brake, dq, self.limits)]
+        return [0.0] * self.n
+
+    def cycle(self) -> bytes:
+        """One servo cycle: the watchdog, the torque held over the cycle, the state packet
+        (measured at the cycle's end)."""
+        silent = self.last_command_cycle is None or \
+            (self.cycles - self.last_command_cycle) * self.period > self.watchdog_s
+        if self.status == proto.ENABLED and silent:
+            self.status = proto.FAULT
+            self.counts["watchdog_trips"] += 1
+            self.events.append(f"watchdog: no command for {self.watchdog_s} s: braking (latched)")
+        tau = self._torque()
+        self.applied = [float(x) for x in self.plant.step(tau)]
+        for i, t in enumerate(self.applied):
+            self.impulse[i] += t * self.period
+        self.cycles += 1
+        self.state_seq = (self.state_seq + 1) % proto.SEQ_MOD
+        q, dq = self.plant.measured()
+        return proto.encode_state(proto.State(
+            self.status, self.session, self.state_seq, self.newest_seq or 0,
+            self.counts["watchdog_trips"], self.cycles * self.period_ns, self.echo_ns,
+            tuple(q), tuple(dq), tuple(self.applied), tuple(self.impulse)))
+
+
+def serve(drive: DriveEmulator, sock: socket.socket, *, faults: LinkFaults = LinkFaults(),
+          seed: int = 0, state_every: int = 1, duration: float = 0.0,
+          stop: Callable[[], bool] = lambda: False, log: Callable[[str], None] = print) -> dict[str, int]:
+    """Run the drive on `sock` (bound) until `stop()` or `duration` s (0: forever): the servo
+    cycles on the steady clock (several back to back after a stall: the arm follows the
+    wall clock), each fed with the commands that have arrived through the link. Replies go
+    to the address of the newest command. Returns the counts."""
+    rng = random.Random(seed)
+    inbound, outbound = Link(faults, rng), Link(faults, rng)
+    sock.setblocking(False)
+    peer = None
+    P = drive.period
+    t0 = time.perf_counter()
+    late = 0
+    while not stop() and not (duration and drive.time >= duration):
+        due = t0 + (drive.cycles + 1) * P
+        now = time.perf_counter()
+        if due > now:
+            select.select([sock], [], [], due - now)   # wakes early for a datagram
+        while True:  # the network card's buffer, into the link
+            try:
+                data, peer_ = sock.recvfrom(2048)
+            except BlockingIOError:
+                break
+            peer = peer_
+            inbound.put(data, time.perf_counter() - t0)
+        now = time.perf_counter()
+        if now < due:
+            continue
+        if now - due > P:
+            late += 1
+        for data in inbound.due(now - t0):
+            drive.receive(data)
+        state = drive.cycle()
+        if drive.cycles % state_every == 0:
+            outbound.put(state, now - t0)
+        for data in outbound.due(now - t0):
+            if peer is not None:
+                try:
+                    sock.sendto(data, peer)
+                except OSError:
+                    pass
+        for event in drive.events:
+            log(f"drive: {event}")
+        drive.events.clear()
+    return {**drive.counts, "cycles": drive.cycles, "late_cycles": late,
+            "lost_inbound": inbound.lost, "lost_outbound": outbound.lost}

@@ -1,0 +1,96 @@
+"""`udp_bridge`: the bridge node (nodes/bridge_node.py) over a drive on UDP (loop/udp_drive.py,
+docs/hardware_bridge.md, "UDP drive protocol"). The same node class as plant_sim: only the
+backend differs, and the bridge cannot tell a simulated drive (drive_emulator) from a real one.
+
+    udp_bridge --ros-args -r __node:=plant_sim --params-file config/robots/itl_2dof.yaml \\
+               -p drive.port:=47100
+
+Realtime only (a drive runs on its own clock). At start-up it waits for the drive's first
+state (drive.connect_timeout). While running, a drive that is silent for drive.state_timeout
+or reports its own watchdog's FAULT disarms the safety layer (zero torque commands; the drive
+brakes by itself): the reason is logged and in /diagnostics. An arm request resets a latched
+drive fault.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from neural_block_control.loop.udp_drive import DriveUnavailable, UdpDrive
+from neural_block_control.nodes.bridge_node import BridgeNode
+from neural_block_control.nodes.common import ParameterError, declare_from_schema, main_for
+from neural_block_control.params import factory
+
+
+def joints_of(values: dict[str, Any]) -> list[str]:
+    joints = values.get("joints", ["shoulder", "elbow"])
+    return joints if isinstance(joints, list) and all(isinstance(j, str) and j for j in joints) else []
+
+
+class HardwareBridgeNode(BridgeNode):
+    """A bridge whose backend reports its health (`fault()`): a fault disarms the safety layer."""
+
+    kind = ""
+
+    def declare(self) -> dict[str, Any]:
+        """This kind's validated parameters, the joints' effort limits included."""
+        return declare_from_schema(
+            self, self.kind, extra=lambda values: factory.effort_limit_keys(joints_of(values)),
+            validator=lambda values, node: factory.validate_hardware_bridge(values, node, self.kind))
+
+    def start_bridge(self, p: dict[str, Any], backend: Any) -> None:
+        limits = [p[key] for key in factory.effort_limit_keys(p["joints"])]
+        try:
+            safety = factory.safety_config(p, backend.joints, limits)
+        except ValueError as error:
+            raise ParameterError(f"{self.get_name()}: {error}") from None
+        self.backend = backend
+        self._fault = ""
+        self.setup(p, backend, safety)
+
+    def _tick(self) -> None:
+        super()._tick()
+        why = self.backend.fault()
+        if why and why != self._fault:
+            self.get_logger().error(f"backend: {why}")
+        self._fault = why
+        if why and self.core.safety.state != "disarmed":
+            self.core.disarm(self.now(), f"backend fault: {why}")
+            self._after()
+
+    def _on_arm(self, request: Any, response: Any) -> Any:
+        self.backend.reset()
+        return super()._on_arm(request, response)
+
+
+class UdpBridgeNode(HardwareBridgeNode):
+    kind = "udp_bridge"
+
+    def __init__(self) -> None:
+        super().__init__("udp_bridge")
+        p = self.declare()
+        limits = [p[key] for key in factory.effort_limit_keys(p["joints"])]
+        address = (p["drive.host"], p["drive.port"])
+        drive = UdpDrive(p["joints"], limits, p["sample_time"], address, state_timeout=p["drive.state_timeout"])
+        try:
+            first = drive.connect(p["drive.connect_timeout"])
+        except DriveUnavailable as error:
+            drive.close()
+            raise ParameterError(f"{self.get_name()}: {error}") from None
+        self.start_bridge(p, drive)
+        self.get_logger().info(
+            f"{list(drive.joints)} over UDP to {address[0]}:{address[1]}, session {drive.session:#010x}, "
+            f"T = {self.sample_time} s; the drive's clock at {first.drive_time_ns * 1e-9:.3f} s; starts disarmed"
+            + ("" if not p["auto_arm"] else " (auto_arm)"))
+
+    def on_shutdown(self) -> None:
+        super().on_shutdown()
+        self.get_logger().info("drive: " + ", ".join(f"{k} {v}" for k, v in self.backend.counts.items()))
+        self.backend.close()
+
+
+def main(args: Any = None) -> int:
+    return main_for(UdpBridgeNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

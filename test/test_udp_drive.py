@@ -1,0 +1,217 @@
+"""The UDP drive protocol (loop/drive_protocol.py), the emulated drive's servo and watchdog
+rules (loop/drive_emulator.py) and the UdpDrive backend against it over loopback sockets
+(loop/udp_drive.py). No DDS."""
+from __future__ import annotations
+
+import math
+import random
+import socket
+import struct
+import threading
+
+import pytest
+
+from neural_block_control.loop import drive_protocol as proto
+from neural_block_control.loop.drive_emulator import DriveEmulator, Link, LinkFaults, serve
+from neural_block_control.loop.udp_drive import UdpDrive
+from sim_plant.params import ArmParams
+from sim_plant.plant import ArmPlant
+
+from ros_helpers import PAPER_FILES
+
+P = 0.00025  # 4 kHz servo
+
+
+def arm_params() -> ArmParams:
+    from neural_block_control.params import files as cfg
+
+    return ArmParams.from_parameters(cfg.for_node(cfg.load(PAPER_FILES[:1]), "plant_sim"))
+
+
+def drive(**kw) -> DriveEmulator:
+    params = arm_params()
+    plant = ArmPlant(params, sample_time=P, substeps=1)
+    return DriveEmulator(plant, [l.effort_limit for l in params.links], **kw)
+
+
+def command(seq: int, tau=(1.0, -0.5), flags=proto.ENABLE, session=7, host_ns=123) -> bytes:
+    return proto.encode_command(proto.Command(session, seq, host_ns, tuple(tau), flags))
+
+
+# ------------------------------------------------------------------------------ protocol
+def test_the_command_layout_is_the_documented_one():
+    data = command(5, (1.5, -2.0), proto.ENABLE | proto.RESET, session=0xDEADBEEF, host_ns=42)
+    assert len(data) == 24 + 8 * 2 == proto.command_size(2)
+    assert data[:2] == b"ND" and data[2] == proto.VERSION and data[3] == proto.COMMAND
+    assert data[4] == 2 and data[5] == proto.ENABLE | proto.RESET
+    assert struct.unpack_from("<IIQ", data, 8) == (0xDEADBEEF, 5, 42)
+    assert struct.unpack_from("<2d", data, 24) == (1.5, -2.0)
+    assert proto.decode_command(data) == proto.Command(0xDEADBEEF, 5, 42, (1.5, -2.0), proto.ENABLE | proto.RESET)
+
+
+def test_the_state_layout_round_trips():
+    s = proto.State(proto.FAULT, 9, 2**32 - 1, 17, 3, 10**12, 55, (0.1, 0.2), (1.0, 2.0), (3.0, 4.0), (5.0, 6.0))
+    data = proto.encode_state(s)
+    assert len(data) == 40 + 32 * 2
+    assert data[5] == proto.FAULT
+    assert struct.unpack_from("<4d", data, 40) == (0.1, 1.0, 3.0, 5.0)  # joint 0: q, dq, tau, impulse
+    assert proto.decode_state(data) == s
+
+
+@pytest.mark.parametrize("mutate, what", [
+    (lambda b: b"XX" + b[2:], "magic"),
+    (lambda b: b[:2] + bytes([2]) + b[3:], "version"),
+    (lambda b: b[:3] + bytes([proto.STATE]) + b[4:], "packet type"),
+    (lambda b: b[:-1], "bytes for n"),
+    (lambda b: b[:10], "shorter than a header"),
+    (lambda b: b[:24] + struct.pack("<d", math.nan) + b[32:], "non-finite"),
+])
+def test_a_malformed_command_is_refused_with_its_reason(mutate, what):
+    with pytest.raises(proto.ProtocolError, match=what):
+        proto.decode_command(mutate(command(1)))
+
+
+def test_sequence_numbers_compare_across_the_wrap():
+    assert proto.newer(1, 0) and proto.newer(0, 2**32 - 1) and not proto.newer(5, 5)
+    assert not proto.newer(2**32 - 1, 0) and not proto.newer(3, 4)
+
+
+# ------------------------------------------------------------------------------ servo and watchdog
+def test_the_drive_is_disabled_until_enabled_and_applies_the_newest_torque_clamped():
+    d = drive()
+    d.cycle()
+    assert d.status == proto.DISABLED and d.applied == [0.0, 0.0]
+    assert d.receive(command(1, (1.0, 1e6)))
+    state = proto.decode_state(d.cycle())
+    assert state.status == proto.ENABLED and state.ack == 1 and state.echo_host_time_ns == 123
+    assert list(state.tau) == [1.0, d.limits[1]]
+    assert state.impulse == pytest.approx((P * 1.0, P * d.limits[1]))
+
+
+def test_an_out_of_order_command_is_ignored_and_a_new_session_starts_over():
+    d = drive()
+    assert d.receive(command(10, (1.0, 0.0)))
+    assert not d.receive(command(9, (5.0, 0.0)))      # reordered: older
+    assert not d.receive(command(10, (5.0, 0.0)))     # duplicate
+    assert d.command == [1.0, 0.0] and d.counts["out_of_order"] == 2
+    assert d.receive(command(0, (2.0, 0.0), session=8))  # a restarted host
+    assert d.command == [2.0, 0.0] and d.counts["sessions"] == 2
+
+
+def test_a_command_for_another_number_of_joints_is_refused():
+    d = drive()
+    assert not d.receive(proto.encode_command(proto.Command(1, 1, 0, (1.0, 2.0, 3.0))))
+    assert d.counts["refused"] == 1 and d.status == proto.DISABLED
+
+
+def test_the_watchdog_latches_braking_when_the_host_goes_silent_until_reset():
+    d = drive(watchdog_s=0.005)   # 20 servo cycles
+    d.plant.reset((0.0, 0.0), (1.0, -2.0))
+    d.receive(command(1, (0.0, 0.0)))
+    cycles = 0
+    while d.status == proto.ENABLED:
+        d.cycle()
+        cycles += 1
+    assert d.status == proto.FAULT and cycles == 22    # 21 cycles (5.25 ms) after the command: > 5 ms
+    d.cycle()
+    assert d.applied[0] < 0.0 < d.applied[1]          # braking: -Kd dq
+    assert d.receive(command(2, (3.0, 3.0)))           # a command without RESET: still braking
+    d.cycle()
+    assert d.status == proto.FAULT and d.applied[0] != 3.0
+    assert d.receive(command(3, (3.0, 3.0), proto.ENABLE | proto.RESET))
+    d.cycle()
+    assert d.status == proto.ENABLED and d.applied == [3.0, 3.0] and d.counts["watchdog_trips"] == 1
+
+
+def test_a_disabled_drive_has_no_watchdog_to_trip():
+    d = drive(watchdog_s=0.001)
+    d.receive(command(1, (0.0, 0.0), flags=0))
+    for _ in range(20):
+        d.cycle()
+    assert d.status == proto.DISABLED
+
+
+def test_the_servo_cycle_integrates_like_the_plant_at_the_servo_period():
+    d = drive()
+    params = arm_params()
+    reference = ArmPlant(params, sample_time=P, substeps=1)
+    d.receive(command(1, (2.0, -1.0)))
+    for _ in range(40):
+        d.cycle()
+        reference.step((2.0, -1.0))
+    assert d.plant.measured() == reference.measured()
+
+
+def test_the_link_loses_and_delays_as_configured():
+    link = Link(LinkFaults(loss=0.25, delay=0.001), random.Random(3))
+    for i in range(4000):
+        link.put(bytes([i % 256]), 0.0)
+    assert 900 < link.lost < 1100
+    assert link.due(0.0009) == [] and len(link.due(0.001)) == 4000 - link.lost
+    with pytest.raises(ValueError):
+        LinkFaults(loss=1.0)
+
+
+# ------------------------------------------------------------------------------ over loopback
+@pytest.fixture
+def served():
+    d = drive(watchdog_s=0.2)   # a loaded machine's sleeps overshoot
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    stop = threading.Event()
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(serve(d, sock, stop=stop.is_set, log=lambda _t: None)))
+    thread.start()
+    try:
+        yield d, sock.getsockname(), result
+    finally:
+        stop.set()
+        thread.join(5)
+        sock.close()
+
+
+def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
+    import time
+
+    d, address, _ = served
+    params = arm_params()
+    backend = UdpDrive(params.joints, [l.effort_limit for l in params.links], 0.0025, address)
+    try:
+        backend.connect(2.0)
+        assert d.status == proto.DISABLED            # connecting does not enable the drive
+        backend.read(0)
+        backend.write(0, 1.0, 0.0)
+        time.sleep(0.02)
+        backend.read(1)
+        time.sleep(0.02)
+        sample = backend.read(2)                     # 1 N m held over the whole interval
+        assert sample.effort[0] == pytest.approx(1.0, abs=1e-9) and sample.effort[1] == pytest.approx(0.0)
+        assert backend.fault() == ""
+        assert d.status == proto.ENABLED
+        time.sleep(0.5)                              # the host goes silent: the drive brakes
+        assert d.status == proto.FAULT
+        backend.poll()
+        assert "watchdog" in backend.fault()
+        backend.reset()
+        backend.read(3)
+        time.sleep(0.02)
+        backend.poll()
+        assert d.status == proto.ENABLED and backend.fault() == ""
+    finally:
+        backend.close()
+
+
+def test_a_silent_drive_is_a_fault_of_the_backend():
+    import time
+
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    backend = UdpDrive(("a", "b"), (1.0, 1.0), 0.0025, sink.getsockname(), state_timeout=0.01)
+    try:
+        assert "no state" in backend.fault()
+        backend.state = proto.State(proto.ENABLED, backend.session, 1, 0, 0, 0, 0, (0, 0), (0, 0), (0, 0), (0, 0))
+        backend.state_at = time.perf_counter() - 0.05
+        assert "no state from the drive for" in backend.fault()
+    finally:
+        backend.close()
+        sink.close()
