@@ -75,6 +75,7 @@ def _launch_arg(text: str) -> tuple[str, str]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Over ROS 2: every node its own process (neural_block_control/app/runner.py)."""
+    from neural_block_control.app.bridges import BridgeOptions
     from neural_block_control.app.runner import RunError, RunOptions, run
 
     options = RunOptions(experiment=args.experiment, controller=args.controller, mode=args.mode,
@@ -82,8 +83,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                          overrides=args.overrides, plant=args.plant, domain_id=args.domain_id,
                          timeout=args.timeout, launch_file=args.launch_file, record=not args.no_bag,
                          launch_arguments=dict(_launch_arg(a) for a in args.launch_args),
-                         rt_priority=args.rt_priority)
-    label = f"{args.experiment}/{args.controller}/{args.mode}"
+                         rt_priority=args.rt_priority,
+                         bridge=BridgeOptions(args.bridge, args.drive_loss, args.drive_delay))
+    label = f"{args.experiment}/{args.controller}/{args.mode}" + ("" if args.bridge == "sim" else f"/{args.bridge}")
     try:
         metrics = run(options, None if args.quiet else Progress(label))
     except RunError as error:
@@ -148,6 +150,13 @@ def build_parser() -> argparse.ArgumentParser:
                           "thread_priority parameter, 50 by default; 0: the default scheduler)")
     ros.add_argument("--quiet", action="store_true", help="no progress bar")
     ros.add_argument("--no-bag", action="store_true", help="do not record the run into OUT/bag")
+    ros.add_argument("--bridge", default="sim", choices=("sim", "udp", "ros2_control"),
+                     help="the plant side: sim (plant_sim), udp (udp_bridge + drive_emulator) or "
+                          "ros2_control (the adapter + a controller_manager stand-in); not sim: realtime only")
+    ros.add_argument("--drive-loss", type=float, default=0.0, metavar="P",
+                     help="--bridge udp: probability of losing each packet, both ways")
+    ros.add_argument("--drive-delay", type=float, default=0.0, metavar="S",
+                     help="--bridge udp: one-way delay of each packet (s)")
     ros.set_defaults(func=cmd_run)
 
     comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")
@@ -165,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     from neural_block_control.app import bag_cli
 
     bag_cli.add_commands(sub)  # record, bag repair/info, play, identify, report
+    from neural_block_control.app import conform
+
+    conform.add_command(sub)   # the conformance kit of a bridge
     return parser
 
 

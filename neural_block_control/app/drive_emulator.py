@@ -11,6 +11,7 @@ until SIGINT/SIGTERM (or --duration s of its own clock) and prints its counts at
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import socket
 import sys
@@ -54,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--jitter", type=float, default=0.0, help="uniform extra delay in [0, jitter) (s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the loss and jitter")
     parser.add_argument("--state-every", type=int, default=1, help="send a state every N servo cycles")
+    parser.add_argument("--rt-priority", type=int, default=60, metavar="N",
+                        help="SCHED_FIFO priority of the drive (0: the default scheduler); above the bridge's "
+                             "50, as a drive is hardware of its own that the host's load does not stall")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this long (s; 0: until signalled)")
     return parser
 
@@ -76,6 +80,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
+    if args.rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+        except (PermissionError, OSError, AttributeError) as error:
+            print(f"drive_emulator: SCHED_FIFO {args.rt_priority} not permitted ({error}): the default "
+                  "scheduler; expect a late servo cycle now and then", flush=True)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((args.host, args.port))
     print(f"drive_emulator: {len(limits)} joints, servo {args.servo_rate:g} Hz, watchdog {args.watchdog} s, "

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from neural_block_control.app import bridges
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.app.monitor import RunData
 from neural_block_control.app.simulate import write_trajectory_csv
@@ -306,6 +307,7 @@ class RunOptions:
     launch_arguments: dict[str, str] = field(default_factory=dict)
     rt_priority: int | None = None  # thread_priority of the loop's nodes (None: the config's)
     record: bool = True          # record every topic of the run into OUT/bag
+    bridge: bridges.BridgeOptions = field(default_factory=bridges.BridgeOptions)  # app/bridges.py
 
 
 def compose_run(options: RunOptions) -> Experiment:
@@ -313,6 +315,7 @@ def compose_run(options: RunOptions) -> Experiment:
     on the mode."""
     if options.mode not in MODES:
         raise ValueError(f"--mode {options.mode!r}: must be one of {', '.join(MODES)}")
+    bridges.check(options.bridge, options.mode)
     extra = [f"/**.mode={options.mode}"]
     if options.rt_priority is not None:
         if not 0 <= options.rt_priority <= 99:
@@ -392,6 +395,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     parameters.write_text(cfg.dump(exp.params))
     for spec in specs:
         spec.argv += ["--params-file", str(parameters.resolve())]
+    specs = bridges.with_bridge(specs, options.bridge)
     domain = options.domain_id if options.domain_id is not None else free_domain_id()
     env = isolated_env(domain)
     # this process hosts the monitor: the same discovery settings as the nodes
