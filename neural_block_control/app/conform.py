@@ -52,6 +52,8 @@ STEP_FRACTION = 0.03
 #: samples per level of the torque steps (effort_echo and latency)
 STEP_SAMPLES = 8
 STEPS = 12
+#: std_msgs/Bool: true tells the controller process of watchdog_kill to start answering
+CHILD_TOPIC = "/conform_probe/child_go"
 
 
 @dataclass
@@ -305,6 +307,8 @@ class Kit:
     # ---------------------------------------------------------------------------- phases
     def start(self) -> None:
         p = self.p
+        if "watchdog_kill" in self.options.rules:
+            self.spawn_child()
         p.policy = lambda i, k, q, dq: STEP_FRACTION * p.limits[i]   # valid commands while disarmed
         p.spin_until(lambda: p.k >= 0, self.options.start_timeout, f"the first state of /{self.options.node}")
         k = p.spin_samples(20)
@@ -483,18 +487,33 @@ class Kit:
         self._damping_after(last, "watchdog_silence", "every controller silent")
         self.wait_stopped()
 
-    def kill(self) -> None:
+    def spawn_child(self) -> None:
+        """The controller process the watchdog_kill rule kills, started before the loop runs
+        (a participant that joins later makes every process of the loop discover it, a stall
+        that is not what the rule is about); it answers once told to (CHILD_TOPIC)."""
+        from std_msgs.msg import Bool
+
         p = self.p
         env = dict(os.environ)
         env["ROS_DOMAIN_ID"] = str(p.context.get_domain_id())
+        self.child = subprocess.Popen(
+            [sys.executable, "-m", "neural_block_control.app.conform", "--child", p.joints[0],
+             "--child-limit", repr(p.limits[0]), "--rt-priority", str(self.options.rt_priority)],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        self.child_go = p.intruder.create_publisher(Bool, CHILD_TOPIC, 10)
+
+    def kill(self) -> None:
+        from std_msgs.msg import Bool
+
+        p = self.p
+        child = self.child
         joint = p.joints[0]
-        child = subprocess.Popen([sys.executable, "-m", "neural_block_control.app.conform", "--child", joint,
-                                  "--child-limit", repr(p.limits[0]), "--rt-priority", str(self.options.rt_priority)],
-                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             hold = self.hold()
             p.policy = lambda i, k, q, dq: None if i == 0 else hold(i, k, q, dq)
-            p.spin_until(lambda: p.other_commands.get(0, -1) > p.k - 3, 30.0, f"the {joint} controller process")
+            p.spin_until(lambda: self.child_go.get_subscription_count() > 0, 30.0, f"the {joint} controller process")
+            self.child_go.publish(Bool(data=True))
+            p.spin_until(lambda: p.other_commands.get(0, -1) > p.k - 3, 5.0, f"commands of the {joint} controller process")
             if not self.arm():
                 self.record("watchdog_kill", False, "not active with the controller process")
                 return
@@ -506,9 +525,13 @@ class Kit:
             self._damping_after(last, "watchdog_kill", f"the {joint} controller process killed (SIGKILL)")
             self.wait_stopped()
         finally:
-            if child.poll() is None:
-                os.kill(child.pid, signal.SIGKILL)
-                child.wait(5)
+            self.end_child()
+
+    def end_child(self) -> None:
+        child = getattr(self, "child", None)
+        if child is not None and child.poll() is None:
+            os.kill(child.pid, signal.SIGKILL)
+            child.wait(5)
 
     def stamps(self) -> None:
         p = self.p
@@ -564,6 +587,7 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
             if rule not in done and rule != "stamps":
                 kit.record(rule, False, f"not reached: {error}")
     finally:
+        kit.end_child()
         try:
             if probe.rows:
                 kit.stamps()
@@ -576,21 +600,28 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
 
 
 # ------------------------------------------------------------------------------ the child
-def child_controller(joint: str, limit: float) -> int:
+def child_controller(joint: str, limit: float, priority: int) -> int:
     """A controller process for one joint (the watchdog_kill rule kills it): a gentle PD."""
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
 
     rclpy.init()
     node = rclpy.create_node(f"conform_{joint}_controller", start_parameter_services=False)
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     pub = node.create_publisher(JointState, f"/{joint}/effort_command", reliable)
     q0: list[float] = []
+    go = [False]
+
+    def on_go(msg: Bool) -> None:
+        go[0] = bool(msg.data)
+
+    node.create_subscription(Bool, CHILD_TOPIC, on_go, 10)
 
     def on_state(data: bytes) -> None:
         ns, _, q, dq, _ = wire.decode_joint_state(data)
-        if not q:
+        if not q or not go[0]:
             return
         q0[:] = q0 or [q[0]]
         v = dq[0] if dq and math.isfinite(dq[0]) else 0.0
@@ -599,6 +630,7 @@ def child_controller(joint: str, limit: float) -> int:
 
     node.create_subscription(JointState, f"/{joint}/state", on_state,
                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+    realtime_priority(priority)   # after the start-up, which must not starve the loop
     rclpy.spin(node)
     return 0
 
@@ -643,9 +675,9 @@ def realtime_priority(priority: int) -> str:
 
 
 def cmd_conform(args: argparse.Namespace) -> int:
-    scheduling = realtime_priority(args.rt_priority)
     if args.child:
-        return child_controller(args.child, args.child_limit)
+        return child_controller(args.child, args.child_limit, args.rt_priority)
+    scheduling = realtime_priority(args.rt_priority)
     print(f"conform: probing /{args.node} ({scheduling})", file=sys.stderr, flush=True)
     results = check(options_from(args), log=lambda text: print(text, file=sys.stderr, flush=True))
     for result in results:

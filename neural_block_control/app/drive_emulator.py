@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback)")
     parser.add_argument("--port", type=int, required=True, help="UDP port to serve")
     parser.add_argument("--servo-rate", type=float, default=4000.0, help="servo cycles per second (Hz)")
-    parser.add_argument("--watchdog", type=float, default=0.05,
+    parser.add_argument("--watchdog", type=float, default=0.1,
                         help="s without an accepted command before the drive latches FAULT and brakes")
     parser.add_argument("--brake", type=float, nargs="+", default=[10.0],
                         help="braking gain Kd in FAULT, N m s/rad (one value or one per joint)")
