@@ -1,0 +1,119 @@
+"""The conformance kit (`nbc conform`, app/conform.py) against real bridges over DDS: plant_sim,
+the UDP bridge with its drive emulator and the ros2_control adapter with its stand-in (the
+stand-in reproduces ros2_control's documented behaviours; ros2_control itself is not
+installable here) pass every rule; a deliberately broken bridge (test/broken_bridge.py) fails
+with the broken rule named. Each test: the bridge (realtime, starting disarmed) as processes,
+the kit as `python -m neural_block_control conform` (SCHED_FIFO as the loop's controllers)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from neural_block_control.app.bridges import free_udp_port
+from neural_block_control.app.conform import RULES
+
+from ros_helpers import PAPER_FILES, Processes, nbc, node_argv, ros_env
+
+pytestmark = pytest.mark.ros
+
+HERE = Path(__file__).resolve().parent
+
+
+def bridge_file(tmp_path: Path) -> Path:
+    """plant_sim's section (every bridge runs as plant_sim): realtime, disarmed, no end."""
+    path = tmp_path / "bridge.yaml"
+    path.write_text("plant_sim:\n  ros__parameters:\n    mode: realtime\n    auto_arm: false\n    duration: 0.0\n")
+    return path
+
+
+@pytest.fixture
+def procs(tmp_path):
+    processes = Processes(tmp_path)
+    try:
+        yield processes
+    finally:
+        processes.stop_all()
+
+
+def conform(env, *args: str) -> tuple[int, dict[str, str], str]:
+    """Run the kit; (exit code, rule -> its PASS/FAIL line, the whole output)."""
+    result = nbc("conform", "--node", "plant_sim", "--start-timeout", "30", *args, env=env, timeout=120)
+    lines = {line.split()[1].rstrip(":"): line for line in result.stdout.splitlines()
+             if line.startswith(("PASS ", "FAIL "))}
+    return result.returncode, lines, result.stdout + result.stderr
+
+
+def start(procs, tmp_path, executable: str, *params: str, env=None, script: Path | None = None):
+    env = env or ros_env()
+    files = [*PAPER_FILES, bridge_file(tmp_path)]
+    argv = node_argv(executable, "plant_sim", *params, files=files)
+    if script is not None:
+        argv = [sys.executable, str(script), *argv[1:]]
+    procs.start(argv, env, "bridge")
+    return env, files
+
+
+def assert_all_pass(code: int, lines: dict[str, str], output: str) -> None:
+    assert code == 0, output
+    assert set(lines) == set(RULES), output
+    assert all(line.startswith("PASS") for line in lines.values()), output
+
+
+def test_plant_sim_conforms(procs, tmp_path):
+    env, _ = start(procs, tmp_path, "plant_sim")
+    assert_all_pass(*conform(env))
+
+
+def test_the_udp_bridge_over_the_drive_emulator_conforms(procs, tmp_path):
+    env = ros_env()
+    port = free_udp_port()
+    files = [*PAPER_FILES, bridge_file(tmp_path)]
+    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port)]
+    for f in files:
+        drive += ["--params-file", str(f)]
+    procs.start(drive, env, "drive_emulator")
+    start(procs, tmp_path, "udp_bridge", f"drive.port:={port}", env=env)
+    code, lines, output = conform(env)
+    assert_all_pass(code, lines, output)
+    # the bridge carried the drive's mean torque (impulses): the echo is the command exactly
+    assert "to 0.0e+00" in lines["effort_echo"] or "e-1" in lines["effort_echo"]
+
+
+@pytest.mark.parametrize("interface", ["forward_command_controller", "topic_based"])
+def test_the_ros2_control_adapter_over_the_stand_in_conforms(procs, tmp_path, interface):
+    env = ros_env()
+    files = [*PAPER_FILES, bridge_file(tmp_path)]
+    standin = node_argv("ros2_control_standin", "controller_manager", f"interface:={interface}", files=files)
+    procs.start(standin, env, "controller_manager")
+    start(procs, tmp_path, "ros2_control_bridge", f"ros2_control.interface:={interface}", env=env)
+    rules = RULES if interface == "forward_command_controller" else [r for r in RULES if r != "watchdog_kill"]
+    code, lines, output = conform(env, "--rules", ",".join(rules))
+    assert code == 0 and set(lines) == set(rules), output
+
+
+# the broken rule, the rules the kit is asked for (the broken one and what it needs), the rule that must fail
+BROKEN = [
+    ("disarmed_at_start", "disarmed_at_start", "disarmed_at_start"),
+    ("joint_names", "joint_names", "joint_names"),
+    ("effort_echo", "effort_echo", "effort_echo"),
+    ("latency", "latency", "latency"),
+    ("clamp", "clamp", "clamp"),
+    ("non_finite", "non_finite", "non_finite"),
+    ("stale", "stale", "stale"),
+    ("future", "future", "future"),
+    ("estop", "estop", "estop"),
+    ("watchdog", "watchdog_silence", "watchdog_silence"),
+    ("stamps", "stamps,effort_echo", "stamps"),
+]
+
+
+@pytest.mark.parametrize("broken, rules, failing", BROKEN, ids=[b[0] for b in BROKEN])
+def test_a_broken_bridge_fails_with_the_broken_rule_named(procs, tmp_path, broken, rules, failing):
+    env = {**ros_env(), "BROKEN_RULE": broken}
+    start(procs, tmp_path, "plant_sim", env=env, script=HERE / "broken_bridge.py")
+    code, lines, output = conform(env, "--rules", rules)
+    assert code == 1, output
+    assert lines[failing].startswith(f"FAIL {failing}:"), output
+    assert f"failed: {failing}" in output or f", {failing}" in output.split("failed")[-1], output
