@@ -84,7 +84,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                          timeout=args.timeout, launch_file=args.launch_file, record=not args.no_bag,
                          launch_arguments=dict(_launch_arg(a) for a in args.launch_args),
                          rt_priority=args.rt_priority,
-                         bridge=BridgeOptions(args.bridge, args.drive_loss, args.drive_delay))
+                         bridge=BridgeOptions(args.bridge, args.drive_loss, args.drive_delay),
+                         hosts=args.hosts)
     label = f"{args.experiment}/{args.controller}/{args.mode}" + ("" if args.bridge == "sim" else f"/{args.bridge}")
     try:
         metrics = run(options, None if args.quiet else Progress(label))
@@ -153,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--bridge", default="sim", choices=("sim", "udp", "ros2_control"),
                      help="the plant side: sim (plant_sim), udp (udp_bridge + drive_emulator) or "
                           "ros2_control (the adapter + a controller_manager stand-in); not sim: realtime only")
+    ros.add_argument("--hosts", action="store_true",
+                     help="each controller on a host of its own: network namespaces joined by veth, DDS over "
+                          "UDPv4 (needs root; docs/hardware_bridge.md, 'Several hosts')")
     ros.add_argument("--drive-loss", type=float, default=0.0, metavar="P",
                      help="--bridge udp: probability of losing each packet, both ways")
     ros.add_argument("--drive-delay", type=float, default=0.0, metavar="S",

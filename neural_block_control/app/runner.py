@@ -308,6 +308,7 @@ class RunOptions:
     rt_priority: int | None = None  # thread_priority of the loop's nodes (None: the config's)
     record: bool = True          # record every topic of the run into OUT/bag
     bridge: bridges.BridgeOptions = field(default_factory=bridges.BridgeOptions)  # app/bridges.py
+    hosts: bool = False          # each controller in a network namespace of its own (app/hosts.py)
 
 
 def compose_run(options: RunOptions) -> Experiment:
@@ -377,6 +378,20 @@ def launch_arguments(exp: Experiment, mode: str) -> dict[str, str]:
             "scenario_file": str(scenarios[0] if scenarios else nominal)}
 
 
+def _hosts(options: RunOptions, specs: list[ProcessSpec], env: dict[str, str]) -> Any:
+    """--hosts: the run's namespaces made, its processes placed, nbc in the control host."""
+    from neural_block_control.app import hosts as hosts_mod
+
+    ok, why = hosts_mod.available()
+    if not ok:
+        raise ValueError(f"--hosts: {why}")
+    hosts = hosts_mod.Hosts(sorted({hosts_mod.host_of(s) for s in specs}))
+    hosts.start()
+    hosts.place(specs)
+    hosts.enter_control()
+    return hosts
+
+
 def run(options: RunOptions, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """The whole run; returns metrics.json's document. ValueError: bad configuration (nothing
     started); RunError: the run failed (processes stopped, partial results written)."""
@@ -401,6 +416,10 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     # this process hosts the monitor: the same discovery settings as the nodes
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["ROS_DOMAIN_ID"] = str(domain)
+    hosts = _hosts(options, specs, env) if options.hosts else None   # app/hosts.py
+    if hosts is not None:
+        env = hosts.environment(env)
+        os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS")})
     (out / "processes.json").write_text(json.dumps(
         {"domain_id": domain, "processes": [{"name": s.name, "prefix": s.prefix, "argv": s.argv} for s in specs]}, indent=2) + "\n")
 
@@ -479,6 +498,8 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
             failure = failure or f"cannot read the run's bag {bag}: {error}"
     data = monitor.decode(T)
     monitor.close()
+    if hosts is not None:
+        hosts.close()
     arm = factory.arm(exp.plant)
     limits = {j: link.effort_limit for j, link in zip(exp.joints, arm.links)}
     recorded = data.steps()
