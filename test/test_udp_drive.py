@@ -155,7 +155,7 @@ def test_the_link_loses_and_delays_as_configured():
 # ------------------------------------------------------------------------------ over loopback
 @pytest.fixture
 def served():
-    d = drive(watchdog_s=0.2)   # a loaded machine's sleeps overshoot
+    d = drive(watchdog_s=0.5)   # a loaded machine's sleeps overshoot
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     stop = threading.Event()
@@ -175,27 +175,32 @@ def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
 
     d, address, _ = served
     params = arm_params()
-    backend = UdpDrive(params.joints, [l.effort_limit for l in params.links], 0.0025, address)
+    backend = UdpDrive(params.joints, [l.effort_limit for l in params.links], 0.0025, address, state_timeout=2.0)
+
+    def wait_for(condition) -> None:   # a loaded machine's sleeps overshoot: no timing asserted
+        deadline = time.monotonic() + 5.0
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.01)
+            backend.poll()
+
     try:
         backend.connect(2.0)
         assert d.status == proto.DISABLED            # connecting does not enable the drive
         backend.read(0)
         backend.write(0, 1.0, 0.0)
-        time.sleep(0.02)
+        wait_for(lambda: backend.state.tau[0] == 1.0)
         backend.read(1)
-        time.sleep(0.02)
+        t1 = backend.state.drive_time_ns
+        wait_for(lambda: backend.state.drive_time_ns > t1 + 10**7)
         sample = backend.read(2)                     # 1 N m held over the whole interval
         assert sample.effort[0] == pytest.approx(1.0, abs=1e-9) and sample.effort[1] == pytest.approx(0.0)
         assert backend.fault() == ""
         assert d.status == proto.ENABLED
-        time.sleep(0.5)                              # the host goes silent: the drive brakes
-        assert d.status == proto.FAULT
-        backend.poll()
-        assert "watchdog" in backend.fault()
+        wait_for(lambda: backend.state.status == proto.FAULT)   # the host went silent: the drive brakes
+        assert d.status == proto.FAULT and "watchdog" in backend.fault()
         backend.reset()
         backend.read(3)
-        time.sleep(0.02)
-        backend.poll()
+        wait_for(lambda: backend.state.status == proto.ENABLED)
         assert d.status == proto.ENABLED and backend.fault() == ""
     finally:
         backend.close()
