@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
+from neural_block_control.app import bridges
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.app.monitor import RunData
 from neural_block_control.app.simulate import write_trajectory_csv
@@ -315,6 +316,8 @@ class RunOptions:
     rt_priority: int | None = None  # thread_priority of the loop's nodes (None: the config's)
     record: bool = True          # record every topic of the run into OUT/bag
     expected_delay: str | None = None  # "auto" or seconds: the neural controllers' expected_delay
+    bridge: bridges.BridgeOptions = field(default_factory=bridges.BridgeOptions)  # app/bridges.py
+    hosts: bool = False          # each controller in a network namespace of its own (app/hosts.py)
 
 
 #: p50 latency from a state's publication to its command's arrival, realtime over DDS on this
@@ -342,6 +345,7 @@ def compose_run(options: RunOptions) -> Experiment:
     on the mode."""
     if options.mode not in MODES:
         raise ValueError(f"--mode {options.mode!r}: must be one of {', '.join(MODES)}")
+    bridges.check(options.bridge, options.mode)
     extra = [f"/**.mode={options.mode}"]
     if options.rt_priority is not None:
         if not 0 <= options.rt_priority <= 99:
@@ -418,6 +422,20 @@ def generated_launch_file(exp: Experiment, out: Path) -> Path:
     return path
 
 
+def _hosts(options: RunOptions, specs: list[ProcessSpec], env: dict[str, str]) -> Any:
+    """--hosts: the run's namespaces made, its processes placed, nbc in the control host."""
+    from neural_block_control.app import hosts as hosts_mod
+
+    ok, why = hosts_mod.available()
+    if not ok:
+        raise ValueError(f"--hosts: {why}")
+    hosts = hosts_mod.Hosts(sorted({hosts_mod.host_of(s) for s in specs}))
+    hosts.start()
+    hosts.place(specs)
+    hosts.enter_control()
+    return hosts
+
+
 def run(options: RunOptions, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """The whole run; returns metrics.json's document. ValueError: bad configuration (nothing
     started); RunError: the run failed (processes stopped, partial results written)."""
@@ -439,11 +457,16 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     parameters.write_text(cfg.dump(exp.params))
     for spec in specs:
         spec.argv += ["--params-file", str(parameters.resolve())]
+    specs = bridges.with_bridge(specs, options.bridge)
     domain = options.domain_id if options.domain_id is not None else free_domain_id()
     env = isolated_env(domain)
     # this process hosts the monitor: the same discovery settings as the nodes
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["ROS_DOMAIN_ID"] = str(domain)
+    hosts = _hosts(options, specs, env) if options.hosts else None   # app/hosts.py
+    if hosts is not None:
+        env = hosts.environment(env)
+        os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS")})
     (out / "processes.json").write_text(json.dumps(
         {"domain_id": domain, "processes": [{"name": s.name, "prefix": s.prefix, "argv": s.argv} for s in specs]}, indent=2) + "\n")
 
@@ -522,6 +545,8 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
             failure = failure or f"cannot read the run's bag {bag}: {error}"
     data = monitor.decode(T)
     monitor.close()
+    if hosts is not None:
+        hosts.close()
     limits = dict(exp.effort_limits)
     recorded = data.steps()
     n = steps if not failure else recorded
