@@ -1,4 +1,7 @@
-"""monitor.RunData (ROS-free): the messages of a run give back its log and its figures."""
+"""The one series model (loop/series.py, ROS-free): a run's messages give back its series
+and its figures, whichever way they come (live or from a bag), with one rule for repeated
+samples (the first message counts) and one for late counts (a sample without its step
+timing row is late for every joint)."""
 from __future__ import annotations
 
 import math
@@ -7,68 +10,139 @@ import random
 import numpy as np
 import pytest
 
-from neural_block_control.app.monitor import RunData
-from neural_block_control.app.simulate import run_in_process
+from neural_block_control.app.simulate import run_in_process, write_trajectory_csv
+from neural_block_control.bag import loader, synthetic
+from neural_block_control.loop.series import Collector
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose
+
+T_NS = 2_500_000
+TIMING = ["shoulder_latency_s", "elbow_latency_s", "late_or_missing", "wall_time_s"]
 
 
 @pytest.fixture(scope="module")
 def run():
     exp = compose("paper", "neural", overrides=["plant_sim.duration=1.0"])
     log, metrics = run_in_process(exp)
-    return exp, log, metrics
+    limits = {j: link.effort_limit for j, link in zip(exp.joints, factory.arm(exp.plant).links)}
+    return exp, log, metrics, limits
 
 
 def messages(exp, log):
     """What the topics of a lockstep run carry, as (kind, args) in a shuffled order."""
-    t_ns = int(round(exp.sample_time * 1e9))
     out = []
-    for k in range(log.time.size):
-        for i, joint in enumerate(exp.joints):
+    for k in range(log.steps):
+        for joint in exp.joints:
             names = list(log.signals[joint])
-            out.append(("signals", (joint, k * t_ns, names, [log.signals[joint][n][k] for n in names])))
-        out.append(("timing", (k * t_ns, ["shoulder_latency_s", "elbow_latency_s", "late_or_missing", "wall_time_s"],
-                               [1e-3 * (1 + k % 7), 2e-3, 0.0, 0.001 * k])))
-        out.append(("joint_states", (k * t_ns, exp.joints, log.position[k], log.velocity[k], log.effort[k])))
+            out.append(("signals", (joint, k * T_NS, names, [log.signals[joint][n][k] for n in names])))
+        out.append(("timing", (k * T_NS, TIMING, [1e-3 * (1 + k % 7), 2e-3, 0.0, 0.001 * k])))
+        out.append(("joint_states", (k * T_NS, exp.joints, log.position[k], log.velocity[k], log.effort[k])))
     random.Random(1).shuffle(out)
     return out
 
 
-def feed(data, items):
+def feed(collector, items):
     for kind, args in items:
-        {"signals": data.add_signals, "timing": data.add_step_timing, "joint_states": data.add_joint_states}[kind](*args)
+        {"signals": collector.add_signals, "timing": collector.add_step_timing,
+         "joint_states": collector.add_joint_states}[kind](*args)
 
 
-def test_the_log_and_metrics_equal_the_in_process_ones(run):
-    exp, log, metrics = run
-    data = RunData(exp.joints, exp.sample_time)
-    feed(data, messages(exp, log))
-    back = data.run_log()
-    for key in ("reference", "position", "effort", "velocity"):
+def figures(series, limits):
+    return series.metrics(experiment="paper", controller="neural", mode="lockstep", metrics_from=0.5,
+                          effort_limits=limits)
+
+
+def test_the_series_and_metrics_equal_the_in_process_ones(run, tmp_path):
+    exp, log, metrics, limits = run
+    collector = Collector(exp.joints, exp.sample_time)
+    feed(collector, messages(exp, log))
+    back = collector.build()
+    for key in ("reference", "position", "effort", "velocity", "saturated", "refused"):
         np.testing.assert_array_equal(getattr(back, key), getattr(log, key))
-    np.testing.assert_array_equal(back.saturated, log.saturated)
-    limits = {j: link.effort_limit for j, link in zip(exp.joints, factory.arm(exp.plant).links)}
-    figures = data.metrics(experiment="paper", controller="neural", mode="lockstep", metrics_from=0.5,
-                           effort_limits=limits)
-    assert figures["joints"] == metrics["joints"]
-    timing = figures["timing"]
+    got = figures(back, limits)
+    assert got["joints"] == metrics["joints"]
+    timing = got["timing"]
     assert timing["late_or_missing_commands"] == 0 and timing["fresh_command_fraction"] == 1.0
     assert timing["latency_p50_s"] == pytest.approx(np.percentile(
         [1e-3 * (1 + k % 7) for k in range(400)] + [2e-3] * 400, 50))
-    assert figures["wall_time_s"] == pytest.approx(0.399)
-    assert figures["missing_messages"] == {"shoulder_controller_signals": 0, "elbow_controller_signals": 0,
-                                           "step_timing": 0}
+    assert got["wall_time_s"] == pytest.approx(0.399)
+    assert got["missing_messages"] == {"shoulder_controller_signals": 0, "elbow_controller_signals": 0,
+                                       "step_timing": 0}
+    # trajectory.csv is the same writer for both
+    write_trajectory_csv(log, tmp_path / "a.csv")
+    write_trajectory_csv(back, tmp_path / "b.csv")
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
 
 
-def test_missing_messages_are_counted_and_late_commands_summed(run):
-    exp, log, _ = run
-    data = RunData(exp.joints, exp.sample_time)
-    items = [m for m in messages(exp, log) if not (m[0] == "signals" and m[1][0] == "elbow" and m[1][1] == 10 * 2_500_000)]
-    feed(data, items)
-    data.add_step_timing(5 * 2_500_000, ["shoulder_latency_s", "elbow_latency_s", "late_or_missing", "wall_time_s"],
-                         [math.nan, 1e-3, 1.0, 0.005])
-    assert data.missing()["elbow_controller_signals"] == 1
-    assert math.isnan(data.run_log().position[10, 1])
-    timing = data.timing_summary()
+def test_the_first_message_of_a_repeated_sample_counts(run):
+    """A re-published or spurious message of a sample already seen changes nothing, on every
+    stream (signals, step timing, joint states), and is counted."""
+    exp, log, metrics, limits = run
+    collector = Collector(exp.joints, exp.sample_time)
+    ordered = sorted(messages(exp, log), key=lambda m: m[1][1] if m[0] == "signals" else m[1][0])
+    feed(collector, ordered)
+    names = list(log.signals["elbow"])
+    collector.add_signals("elbow", 300 * T_NS, names, [99.0] * len(names))
+    collector.add_step_timing(300 * T_NS, TIMING, [5.0, 5.0, 2.0, 0.3])
+    collector.add_joint_states(300 * T_NS, exp.joints, [9.0, 9.0], [9.0, 9.0], [9.0, 9.0])
+    series = collector.build()
+    assert series.repeated == 3
+    assert series.position[300, 1] == log.position[300, 1] and series.velocity[300, 0] == log.velocity[300, 0]
+    got = figures(series, limits)
+    assert got["joints"] == metrics["joints"] and got["timing"]["late_or_missing_commands"] == 0
+    assert got["timing"]["latency_max_s"] < 1.0
+
+
+def test_a_sample_without_step_timing_is_late_for_every_joint(run):
+    exp, log, _, limits = run
+    collector = Collector(exp.joints, exp.sample_time)
+    items = [m for m in messages(exp, log)
+             if not (m[0] == "signals" and m[1][0] == "elbow" and m[1][1] == 10 * T_NS)
+             and not (m[0] == "timing" and m[1][0] in (20 * T_NS, 21 * T_NS))]
+    feed(collector, items)
+    collector.add_step_timing(5 * T_NS, TIMING, [math.nan, 1e-3, 1.0, 0.005])  # a repeat: ignored
+    series = collector.build()
+    assert series.steps == 400
+    got = figures(series, limits)
+    assert got["missing_messages"] == {"shoulder_controller_signals": 0, "elbow_controller_signals": 1,
+                                       "step_timing": 2}
+    assert math.isnan(series.position[10, 1]) and not series.saturated[10, 1]
+    timing = got["timing"]
+    assert timing["late_or_missing_commands"] == 2 * 2  # two rows missing, two joints each
+    assert timing["fresh_command_fraction"] == pytest.approx(398 / 400)
+
+
+def test_a_late_command_is_summed_from_its_row(run):
+    exp, log, _, limits = run
+    collector = Collector(exp.joints, exp.sample_time)
+    collector.add_step_timing(5 * T_NS, TIMING, [math.nan, 1e-3, 1.0, 0.005])  # first: counts
+    feed(collector, messages(exp, log))
+    timing = figures(collector.build(), limits)["timing"]
     assert timing["late_or_missing_commands"] == 1 and timing["fresh_command_fraction"] == pytest.approx(399 / 400)
+
+
+def test_rows_have_no_gap_when_every_stream_lost_a_sample(run):
+    """A state dropped for every joint (realtime, fault.drop_state_every) leaves no signals
+    for its sample: the row is there, NaN, and the step count is the plant's."""
+    exp, log, metrics, limits = run
+    collector = Collector(exp.joints, exp.sample_time)
+    feed(collector, [m for m in messages(exp, log) if not (m[0] == "signals" and m[1][1] % (40 * T_NS) == 0
+                                                          and m[1][1] > 0)])
+    series = collector.build()
+    assert series.steps == 400 and np.isnan(series.position[40]).all()
+    assert series.missing["shoulder_controller_signals"] == 9
+    assert figures(series, limits)["steps"] == 400
+
+
+def test_the_bag_loader_and_the_live_feed_are_one_decoder(run):
+    """loader.MessageFeed decodes a bag's messages and the monitor's raw ones alike: the
+    synthetic bag's bytes fed directly give the loader's series."""
+    exp, log, metrics, limits = run
+    feed_ = loader.MessageFeed()
+    for topic, msgtype, _, data in synthetic.run_messages(log, latency_s=1e-3):
+        if topic in ("/plant_sim/step_timing", "/joint_states") or topic.endswith("/controller_signals"):
+            feed_.add(topic, msgtype, data)
+    series = feed_.collector(exp.joints, exp.sample_time).build()
+    got = figures(series, limits)
+    assert got["joints"] == metrics["joints"] and got["timing"]["latency_p50_s"] == pytest.approx(1e-3)
+    np.testing.assert_array_equal(series.velocity, log.velocity)

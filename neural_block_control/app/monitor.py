@@ -1,155 +1,140 @@
-"""From the recorded topics of a run to its figures: ROS-free, so the live monitor of
-`nbc run` and a report made from a bag use exactly the same function.
+"""The live monitor of `nbc run`: an rclpy node in the runner's process that shows the
+progress and, live (`--no-bag`, or `--live-monitor` as a check of the record), takes the
+run's topics
 
-Feed it decoded messages (stamp in integer nanoseconds, names, values) of
+    /<joint>/controller_signals, /plant_sim/step_timing, /joint_states
 
-    /<joint>/controller_signals   add_signals(joint, stamp_ns, names, values)
-    /plant_sim/step_timing        add_step_timing(stamp_ns, names, values)
-    /joint_states                 add_joint_states(stamp_ns, names, position, velocity, effort)
-
-in any order (rows are keyed by the sample index k = round(stamp / T)); then run_log()
-gives the experiment.RunLog of the in-process runner (so trajectory.csv is written by the same
-code) and metrics() the metrics.json document of design §5 with the `timing` block.
+as raw CDR bytes while the run goes on. After the run they are decoded by the same
+MessageFeed as a bag's (bag/loader.py) into the one series model (loop/series.py), so live
+and recorded metrics follow one rule for alignment and late counts.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+import time
+from typing import Callable, Sequence
 
-import numpy as np
+from neural_block_control.bag.loader import MessageFeed
+from neural_block_control.loop.series import RunSeries
+from neural_block_control.loop.topics import JOINT_STATE_TYPE, STEP_TIMING
 
-from neural_block_control.app.simulate import RunLog
-from neural_block_control.core.metrics import latency_summary, run_metrics
+#: the monitor subscribes to this topic once its other subscriptions are matched; the plant
+#: waits for a subscriber here (plant_sim.wait_for_subscribers) before publishing sample 0
+READY_TOPIC = "/nbc_monitor/ready"
+#: after the monitor's readers see their publishers: time for the writers to see the readers
+#: (DDS matches each side separately; transient-local back-fill proved unreliable here)
+MATCH_SETTLE_S = 0.3
+#: the monitor takes its topics at most this often (s): it only sums up after the run
+MONITOR_POLL_S = 0.02
 
-NAN = math.nan
 
+class Monitor:
+    """The run's monitor: a node in this process for the progress (from /clock when a bag is
+    recorded, else from step_timing) and, live, the run's topics as serialized messages,
+    decoded after the run (taking raw bytes costs a fraction of deserializing them while the
+    loop runs on the same two cores)."""
 
-@dataclass
-class RunData:
-    """Rows of one run, by sample index."""
+    def __init__(self, joints: Sequence[str], domain: int, live: bool = True) -> None:
+        """live=False: subscribe to /clock only (progress); the run's topics come from its
+        bag after the run (bag/loader.py)."""
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import JointState
 
-    joints: list[str]
-    sample_time: float
-    signals: dict[str, dict[int, tuple[tuple[str, ...], tuple[float, ...]]]] = field(default_factory=dict)
-    timing: dict[int, dict[str, float]] = field(default_factory=dict)
-    joint_states: dict[int, dict[str, tuple[float, float, float]]] = field(default_factory=dict)
+        from neural_block_control.nodes.common import JOINT_STATES_QOS, RECORD_QOS
+        from neural_block_control.nodes.executor import LeanExecutor
 
-    def __post_init__(self) -> None:
-        self.t_ns = int(round(self.sample_time * 1e9))
-        for joint in self.joints:
-            self.signals.setdefault(joint, {})
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("nbc_monitor", context=self.context,
+                                      start_parameter_services=False)
+        self.executor = LeanExecutor(context=self.context, take_limit=200)
+        self.executor.add_node(self.node)
+        self.raw: dict[str, list[bytes]] = {}
+        self.topics = [*(f"/{j}/controller_signals" for j in joints), STEP_TIMING, "/joint_states"]
+        self.live = live
+        self.live_topics = self.topics if live else []
+        self.joints = list(joints)
+        self._clock_ns = -1
+        for topic in self.topics:
+            self.raw.setdefault(topic, [])
+        for topic in self.live_topics:
+            buffer = self.raw[topic]
+            qos = JOINT_STATES_QOS if topic == "/joint_states" else RECORD_QOS
+            sub = self.node.create_subscription(JointState, topic, buffer.append, qos, raw=True)
+            # a sink: drained in batches (depth 1000 holds MONITOR_POLL_S of samples)
+            self.executor.throttle(sub, MONITOR_POLL_S)
+        if not live:
+            from rosgraph_msgs.msg import Clock
 
-    def index(self, stamp_ns: int) -> int:
-        return (int(stamp_ns) + self.t_ns // 2) // self.t_ns
+            from neural_block_control.loop import codec as wire
+            from neural_block_control.nodes.common import CLOCK_QOS
 
-    # ---------------------------------------------------------------------------- input
-    def add_signals(self, joint: str, stamp_ns: int, names: Sequence[str], values: Sequence[float]) -> None:
-        """One controller_signals message (the last one of a sample wins)."""
-        if joint in self.signals:
-            self.signals[joint][self.index(stamp_ns)] = (tuple(names), tuple(float(v) for v in values))
+            def on_clock(data: bytes) -> None:
+                self._clock_ns = max(self._clock_ns, wire.decode_clock(data))
 
-    def add_step_timing(self, stamp_ns: int, names: Sequence[str], values: Sequence[float]) -> None:
-        self.timing[self.index(stamp_ns)] = {n: float(v) for n, v in zip(names, values)}
+            self.node.create_subscription(Clock, "/clock", on_clock, CLOCK_QOS, raw=True)
+        self._matched_at: float | None = None
+        self.ready = False
+        #: a further condition before the run may start (the recorder's readiness)
+        self.also_ready: Callable[[], bool] = lambda: True
 
-    def add_joint_states(self, stamp_ns: int, names: Sequence[str], position: Sequence[float],
-                         velocity: Sequence[float], effort: Sequence[float]) -> None:
-        row = {}
-        for i, name in enumerate(names):
-            row[name] = (float(position[i]) if i < len(position) else NAN,
-                         float(velocity[i]) if i < len(velocity) else NAN,
-                         float(effort[i]) if i < len(effort) else NAN)
-        self.joint_states[self.index(stamp_ns)] = row
+    def check_ready(self) -> bool:
+        """Subscribe to READY_TOPIC once every recording subscription has had a matched
+        publisher for MATCH_SETTLE_S (so no sample of the run is missed)."""
+        if self.ready:
+            return True
+        if not self.also_ready():
+            return False
+        subs = [s for s in self.node.subscriptions if s.topic_name in self.live_topics + ["/clock"]
+                and s.topic_name != "/joint_states"]
+        if not all(s.get_publisher_count() >= 1 for s in subs):
+            self._matched_at = None
+            return False
+        now = time.monotonic()
+        if self._matched_at is None:
+            self._matched_at = now
+        if now - self._matched_at >= MATCH_SETTLE_S:
+            from std_msgs.msg import Empty
 
-    # ---------------------------------------------------------------------------- output
-    def steps(self) -> int:
-        """Samples 0..N-1 with N = one past the last integrated sample (step_timing), or the
-        last answered one when there is no timing."""
-        last = max(self.timing, default=-1)
-        if last < 0:
-            last = max((max(rows, default=-1) for rows in self.signals.values()), default=-1)
-        return last + 1
+            self.node.create_subscription(Empty, READY_TOPIC, lambda _msg: None, 10)
+            self.ready = True
+        return self.ready
 
-    def missing(self, steps: int | None = None) -> dict[str, int]:
-        n = self.steps() if steps is None else steps
-        out = {f"{j}_controller_signals": sum(1 for k in range(n) if k not in rows)
-               for j, rows in self.signals.items()}
-        out["step_timing"] = sum(1 for k in range(n) if k not in self.timing)
-        return out
+    def samples(self, sample_time: float) -> int:
+        """Samples done so far: step_timing messages, or (recording) the newest /clock."""
+        if self.live:
+            return len(self.raw[STEP_TIMING])
+        t_ns = int(round(sample_time * 1e9))
+        return (self._clock_ns + t_ns // 2) // t_ns + 1 if self._clock_ns >= 0 else 0
 
-    def run_log(self, steps: int | None = None) -> RunLog:
-        """The run as experiment.RunLog (rows 0..steps-1; NaN where a message is missing)."""
-        n = self.steps() if steps is None else steps
-        joints = self.joints
-        m = len(joints)
-        reference = np.full((n, m), NAN)
-        position = np.full((n, m), NAN)
-        velocity = np.full((n, m), NAN)
-        effort = np.full((n, m), NAN)
-        saturated = np.zeros((n, m), dtype=bool)
-        refused = np.zeros((n, m), dtype=bool)
-        signals: dict[str, dict[str, np.ndarray]] = {}
-        for c, joint in enumerate(joints):
-            rows = self.signals[joint]
-            names: tuple[str, ...] = next(iter(rows.values()))[0] if rows else ()
-            table = np.full((n, len(names)), NAN)
-            for k, (row_names, values) in rows.items():
-                if 0 <= k < n and row_names == names:
-                    table[k] = values
-            columns = {name: table[:, i] for i, name in enumerate(names)}
-            signals[joint] = columns
-            if "reference" in columns:
-                reference[:, c] = columns["reference"]
-                position[:, c] = columns["position"]
-                effort[:, c] = columns["effort"]
-                saturated[:, c] = columns["saturated"] == 1.0
-                refused[:, c] = columns["refused"] == 1.0
-            for k, row in self.joint_states.items():
-                if 0 <= k < n and joint in row:
-                    velocity[k, c] = row[joint][1]
-        return RunLog(joints, self.sample_time, np.arange(n) * self.sample_time, reference=reference,
-                      position=position, velocity=velocity, effort=effort, saturated=saturated,
-                      refused=refused, signals=signals)
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self.executor.spin_once(min(left, 0.05))
 
-    def timing_summary(self, steps: int | None = None) -> dict[str, Any]:
-        """`timing` of metrics.json: commands late or missing, latency percentiles (all
-        joints pooled), the fraction of samples whose every command was fresh."""
-        n = self.steps() if steps is None else steps
-        latencies: list[float] = []
-        late = 0
-        fresh_steps = 0
-        for k in range(n):
-            row = self.timing.get(k)
-            if row is None:
-                late += len(self.joints)
-                continue
-            values = [row.get(f"{j}_latency_s", NAN) for j in self.joints]
-            latencies.extend(v for v in values if math.isfinite(v))
-            count = int(row.get("late_or_missing", 0.0))
-            late += count
-            fresh_steps += count == 0
-        summary: dict[str, Any] = {"late_or_missing_commands": late}
-        summary.update(latency_summary(latencies))
-        summary["fresh_command_fraction"] = fresh_steps / n if n else NAN
-        return summary
+    def received(self) -> int:
+        return sum(len(v) for v in self.raw.values())
 
-    def wall_time(self) -> float:
-        """Wall time of the run as the plant measured it (sample 0 to the last step)."""
-        last = max(self.timing, default=None)
-        return self.timing[last].get("wall_time_s", NAN) if last is not None else NAN
+    def complete(self, steps: int) -> bool:
+        return all(len(self.raw[t]) >= steps for t in self.live_topics if t != "/joint_states")
 
-    def metrics(self, *, experiment: str, controller: str, mode: str, metrics_from: float,
-                effort_limits: Mapping[str, float], steps: int | None = None,
-                wall_time_s: float | None = None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """The metrics.json document (design §5) of the recorded run."""
-        n = self.steps() if steps is None else steps
-        log = self.run_log(n)
-        document_extra = {"refused_samples": int(log.refused.sum()),
-                          "missing_messages": self.missing(n)}
-        document_extra.update(extra or {})
-        return run_metrics(experiment=experiment, controller=controller, mode=mode,
-                           sample_time=self.sample_time, time=log.time,
-                           joints=log.series(effort_limits),
-                           wall_time_s=self.wall_time() if wall_time_s is None else wall_time_s,
-                           metrics_from=metrics_from, timing=self.timing_summary(n),
-                           extra=document_extra)
+    def series(self, sample_time: float) -> RunSeries:
+        """The run's series from the messages taken live: decoded by the bag loader's
+        MessageFeed into the one Collector (loop/series.py), as a bag of the run is."""
+        feed = MessageFeed()
+        for topic, messages in self.raw.items():
+            if topic in self.live_topics:
+                for data in messages:
+                    feed.add(topic, JOINT_STATE_TYPE, data)
+        return feed.collector(self.joints, sample_time).build()
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=0.5)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)

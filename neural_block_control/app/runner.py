@@ -15,7 +15,10 @@
    the bag afterwards;
 4. show progress, wait for the plant to end its run (or the wall-clock limit, or a node to
    die), stop every process by its pid (SIGINT, then SIGTERM, then SIGKILL), and write
-   OUT/metrics.json and OUT/trajectory.csv from the recorded topics (monitor.RunData).
+   OUT/metrics.json and OUT/trajectory.csv from the run's series (loop/series.py): read
+   from the bag by the loader `nbc report` uses, or (--no-bag) from the topics the monitor
+   took live, decoded by the same MessageFeed. --live-monitor takes them live while
+   recording too and writes OUT/metrics_live.json: a check that the record is the run.
 """
 from __future__ import annotations
 
@@ -31,22 +34,15 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
-from neural_block_control.app.monitor import RunData
+from neural_block_control.app.monitor import READY_TOPIC, Monitor
 from neural_block_control.app.simulate import write_trajectory_csv
+from neural_block_control.bag import loader
+from neural_block_control.loop.series import Collector, RunSeries
 from neural_block_control.params import factory
 from neural_block_control.params import files as cfg
 from neural_block_control.params.experiment import CT_NODE, PLANT_NODE, Experiment, compose, controller_node
 
 LAUNCH_FILE = "paper_experiment.launch.yaml"
-STEP_TIMING = "/plant_sim/step_timing"
-#: the monitor subscribes to this topic once its other subscriptions are matched; the plant
-#: waits for a subscriber here (plant_sim.wait_for_subscribers) before publishing sample 0
-READY_TOPIC = "/nbc_monitor/ready"
-#: after the monitor's readers see their publishers: time for the writers to see the readers
-#: (DDS matches each side separately; transient-local back-fill proved unreliable here)
-MATCH_SETTLE_S = 0.3
-#: the monitor takes its topics at most this often (s): it only sums up after the run
-MONITOR_POLL_S = 0.02
 MODES = ("lockstep", "realtime")
 #: niceness of the recorder process
 RECORDER_NICE = 10
@@ -154,141 +150,6 @@ def cpu_seconds(pid: int) -> float | None:
         return None
 
 
-# ------------------------------------------------------------------------------ monitor
-class Monitor:
-    """The run's monitor: a node in this process for the progress (from /clock when a bag is
-    recorded, else from step_timing) and, without a bag, the run's topics as serialized
-    messages, decoded after the run (taking raw bytes costs a fraction of deserializing them
-    while the loop runs on the same two cores). With a bag it reads those topics from the
-    bag once it is closed (load_bag)."""
-
-    def __init__(self, joints: Sequence[str], domain: int, live: bool = True) -> None:
-        """live=False: subscribe to /clock only (progress); the run's topics come from the
-        bag after the run (load_bag)."""
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.signals import SignalHandlerOptions
-        from sensor_msgs.msg import JointState
-
-        from neural_block_control.nodes.common import JOINT_STATES_QOS, RECORD_QOS
-        from neural_block_control.nodes.executor import LeanExecutor
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("nbc_monitor", context=self.context,
-                                      start_parameter_services=False)
-        self.executor = LeanExecutor(context=self.context, take_limit=200)
-        self.executor.add_node(self.node)
-        self.raw: dict[str, list[bytes]] = {}
-        self.topics = [*(f"/{j}/controller_signals" for j in joints), STEP_TIMING, "/joint_states"]
-        self.live = live
-        self.live_topics = self.topics if live else []
-        self.joints = list(joints)
-        self._clock_ns = -1
-        for topic in self.topics:
-            self.raw.setdefault(topic, [])
-        for topic in self.live_topics:
-            buffer = self.raw[topic]
-            qos = JOINT_STATES_QOS if topic == "/joint_states" else RECORD_QOS
-            sub = self.node.create_subscription(JointState, topic, buffer.append, qos, raw=True)
-            # a sink: drained in batches (depth 1000 holds MONITOR_POLL_S of samples)
-            self.executor.throttle(sub, MONITOR_POLL_S)
-        if not live:
-            from rosgraph_msgs.msg import Clock
-
-            from neural_block_control.loop import codec as wire
-            from neural_block_control.nodes.common import CLOCK_QOS
-
-            def on_clock(data: bytes) -> None:
-                self._clock_ns = max(self._clock_ns, wire.decode_clock(data))
-
-            self.node.create_subscription(Clock, "/clock", on_clock, CLOCK_QOS, raw=True)
-        self._matched_at: float | None = None
-        self.ready = False
-        #: a further condition before the run may start (the recorder's readiness)
-        self.also_ready: Callable[[], bool] = lambda: True
-
-    def check_ready(self) -> bool:
-        """Subscribe to READY_TOPIC once every recording subscription has had a matched
-        publisher for MATCH_SETTLE_S (so no sample of the run is missed)."""
-        if self.ready:
-            return True
-        if not self.also_ready():
-            return False
-        subs = [s for s in self.node.subscriptions if s.topic_name in self.live_topics + ["/clock"]
-                and s.topic_name != "/joint_states"]
-        if not all(s.get_publisher_count() >= 1 for s in subs):
-            self._matched_at = None
-            return False
-        now = time.monotonic()
-        if self._matched_at is None:
-            self._matched_at = now
-        if now - self._matched_at >= MATCH_SETTLE_S:
-            from std_msgs.msg import Empty
-
-            self.node.create_subscription(Empty, READY_TOPIC, lambda _msg: None, 10)
-            self.ready = True
-        return self.ready
-
-    def samples(self, sample_time: float) -> int:
-        """Samples done so far: step_timing messages, or (recording) the newest /clock."""
-        if self.live:
-            return len(self.raw[STEP_TIMING])
-        t_ns = int(round(sample_time * 1e9))
-        return (self._clock_ns + t_ns // 2) // t_ns + 1 if self._clock_ns >= 0 else 0
-
-    def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return
-            self.executor.spin_once(min(left, 0.05))
-
-    def received(self) -> int:
-        return sum(len(v) for v in self.raw.values())
-
-    def complete(self, steps: int) -> bool:
-        return all(len(self.raw[t]) >= steps for t in self.live_topics if t != "/joint_states")
-
-    def load_bag(self, bag: Path) -> None:
-        """Take every topic of the run from the (closed) bag instead of the live messages."""
-        from neural_block_control.bag import reader
-
-        raw: dict[str, list[bytes]] = {topic: [] for topic in self.topics}
-        for msg in reader.iter_messages(bag, topics=self.topics, log_time_order=False):
-            raw[msg.topic].append(msg.data)
-        self.raw = raw
-
-    def decode(self, sample_time: float) -> RunData:
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import JointState
-
-        data = RunData(self.joints, sample_time)
-
-        def ns(msg: Any) -> int:
-            return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-        for joint in self.joints:
-            for raw in self.raw[f"/{joint}/controller_signals"]:
-                msg = deserialize_message(raw, JointState)
-                data.add_signals(joint, ns(msg), msg.name, msg.position)
-        for raw in self.raw[STEP_TIMING]:
-            msg = deserialize_message(raw, JointState)
-            data.add_step_timing(ns(msg), msg.name, msg.position)
-        for raw in self.raw["/joint_states"]:
-            msg = deserialize_message(raw, JointState)
-            data.add_joint_states(ns(msg), msg.name, msg.position, msg.velocity, msg.effort)
-        return data
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown(timeout_sec=0.5)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
 # ------------------------------------------------------------------------------ the run
 @dataclass
 class RunOptions:
@@ -306,6 +167,7 @@ class RunOptions:
     launch_arguments: dict[str, str] = field(default_factory=dict)
     rt_priority: int | None = None  # thread_priority of the loop's nodes (None: the config's)
     record: bool = True          # record every topic of the run into OUT/bag
+    live_monitor: bool = False   # recording: take the topics live too (OUT/metrics_live.json)
 
 
 def compose_run(options: RunOptions) -> Experiment:
@@ -402,7 +264,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
 
     steps, T = exp.steps, exp.sample_time
     limit = options.timeout if options.timeout is not None else 60.0 + 10.0 * steps * T
-    monitor = Monitor(exp.joints, domain, live=not options.record)
+    monitor = Monitor(exp.joints, domain, live=options.live_monitor or not options.record)
     bag = None
     if options.record:
         spec, ready_file = recorder_spec(exp, options.mode, out, generated)
@@ -468,30 +330,38 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
             signal.signal(s, handler)
     wall_total = time.monotonic() - t0
     monitor_cpu = time.process_time() - cpu0
+    live = monitor.series(T) if monitor.live else None
+    monitor.close()
+    series = live
     if bag is not None:
         try:
-            monitor.load_bag(bag)
-        except (OSError, ValueError) as error:  # the recorder failed: the live step timing only
+            series = loader.load(bag).series  # the series `nbc report` gives of this bag
+        except (OSError, ValueError) as error:  # the recorder failed
             failure = failure or f"cannot read the run's bag {bag}: {error}"
-    data = monitor.decode(T)
-    monitor.close()
+            series = None
+    if series is None:
+        series = Collector(exp.joints, T).build()
     arm = factory.arm(exp.plant)
     limits = {j: link.effort_limit for j, link in zip(exp.joints, arm.links)}
-    recorded = data.steps()
-    n = steps if not failure else recorded
     stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",
                       "cpu_s": cpu.get(p.name)} for p in processes}
-    metrics = data.metrics(experiment=exp.name, controller=exp.controller, mode=options.mode,
-                           metrics_from=exp.runner["metrics_from"], effort_limits=limits, steps=n,
-                           extra={"domain_id": domain, "wall_time_total_s": wall_total,
-                                  "monitor_cpu_s": monitor_cpu,
-                                  "processes": stops, **({"failure": failure} if failure else {})})
+    extra = {"domain_id": domain, "wall_time_total_s": wall_total, "monitor_cpu_s": monitor_cpu,
+             "processes": stops, **({"failure": failure} if failure else {})}
     from neural_block_control.app.output import write_json
 
+    def figures(of: RunSeries) -> dict[str, Any]:
+        return of.metrics(experiment=exp.name, controller=exp.controller, mode=options.mode,
+                          metrics_from=exp.runner["metrics_from"], effort_limits=limits, extra=extra)
+
+    metrics = figures(series)
     write_json(out / "metrics.json", metrics)
-    write_trajectory_csv(data.run_log(n), out / "trajectory.csv")
+    write_trajectory_csv(series, out / "trajectory.csv")
+    if live is not None and bag is not None:  # the check of the record: the live series' figures
+        write_json(out / "metrics_live.json", figures(live))
     if failure:
         raise RunError(failure)
+    if series.steps != steps:
+        raise RunError(f"the run finished but its record has {series.steps} samples of {steps}")
     missing = {k: v for k, v in metrics["missing_messages"].items() if v}
     if missing and (options.mode == "lockstep" or "step_timing" in missing):
         # lockstep is reliable end to end: nothing may be missing. In realtime a state can be

@@ -5,46 +5,24 @@ from __future__ import annotations
 import csv
 import math
 import time as _time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from neural_block_control.core.controllers import JointController
-from neural_block_control.core.metrics import JointSeries, run_metrics
+from neural_block_control.loop import series
+from neural_block_control.loop.series import RunSeries
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import Experiment, controller_node
 
 
-@dataclass
-class RunLog:
-    """Everything sampled during a run, one row per sample k (state before step k)."""
-
-    joints: list[str]
-    sample_time: float
-    time: np.ndarray
-    reference: np.ndarray        # (N, joints)
-    position: np.ndarray         # measured
-    velocity: np.ndarray         # as published (true, or NaN when not published)
-    effort: np.ndarray
-    saturated: np.ndarray
-    refused: np.ndarray
-    signals: dict[str, dict[str, np.ndarray]]  # joint -> signal -> (N,)
-
-    def series(self, effort_limits: Mapping[str, float]) -> dict[str, JointSeries]:
-        out = {}
-        for i, joint in enumerate(self.joints):
-            ident = self.signals.get(joint, {}).get("identification_error")
-            out[joint] = JointSeries(
-                reference=self.reference[:, i], position=self.position[:, i], effort=self.effort[:, i],
-                identification_error=ident if ident is not None else np.full(self.time.size, np.nan),
-                saturated=self.saturated[:, i], effort_limit=effort_limits[joint])
-        return out
+#: the in-process run's log is the one series model of every run (loop/series.py)
+RunLog = RunSeries
 
 
 def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None = None
-                   ) -> tuple[RunLog, dict[str, Any]]:
+                   ) -> tuple[RunSeries, dict[str, Any]]:
     """The closed loop in one process, in the order a lockstep ROS run uses: measure state k,
     each joint's controller answers from its own state and reference, the plant integrates."""
     arm, plant = factory.plant(exp.plant)
@@ -86,23 +64,31 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
         if progress is not None and (k % every == 0 or k == N - 1):
             progress(k + 1, N)
     wall = _time.perf_counter() - start
-    shape = (N, n)
-    arrays = {key: np.array(value, dtype=bool if key in ("saturated", "refused") else float).reshape(shape)
-              for key, value in rows.items()}
-    signals = {}
-    for i, joint in enumerate(joints):
-        names = signal_names[i]
-        table = np.full((N, len(names)), np.nan)
-        for k, values in enumerate(signal_rows[i]):
-            table[k] = values
-        signals[joint] = {name: table[:, c] for c, name in enumerate(names)}
-    log = RunLog(joints, T, np.arange(N) * T, signals=signals, **arrays)
+    log = series.from_rows(joints, T, _signals(joints, rows, signal_names, signal_rows, N),
+                           np.array(rows["velocity"], dtype=float).reshape(N, n))
     limits = {j: link.effort_limit for j, link in zip(joints, arm.links)}
-    metrics = run_metrics(experiment=exp.name, controller=exp.controller, mode="in_process",
-                          sample_time=T, time=log.time, joints=log.series(limits), wall_time_s=wall,
-                          metrics_from=exp.runner["metrics_from"],
-                          extra={"refused_samples": int(log.refused.sum())})
+    metrics = log.metrics(experiment=exp.name, controller=exp.controller, mode="in_process",
+                          metrics_from=exp.runner["metrics_from"], effort_limits=limits, wall_time_s=wall)
     return log, metrics
+
+
+def _signals(joints: Sequence[str], rows: dict[str, list[Any]], names: Sequence[tuple[str, ...]],
+             signal_rows: Sequence[list[tuple[float, ...]]], N: int) -> dict[str, dict[str, np.ndarray]]:
+    """Each joint's signals: its controller's (the common ones first), or for the
+    centralized baseline, which reports none, the common ones from the loop's rows (as its
+    node publishes them)."""
+    out = {}
+    for i, joint in enumerate(joints):
+        if names[i]:
+            table = np.array(signal_rows[i], dtype=float).reshape(N, len(names[i]))
+            out[joint] = {name: table[:, c] for c, name in enumerate(names[i])}
+            continue
+        column = {key: np.array(rows[key], dtype=float).reshape(N, len(joints))[:, i]
+                  for key in ("reference", "position", "effort", "saturated", "refused")}
+        out[joint] = {"reference": column["reference"], "position": column["position"],
+                      "tracking_error": column["reference"] - column["position"], "effort": column["effort"],
+                      "saturated": column["saturated"], "refused": column["refused"]}
+    return out
 
 
 def _decentralized_step(controllers: list[JointController], refs: list[Any], T: float,
@@ -140,19 +126,21 @@ def _centralized_step(ct: Any, refs: list[Any], T: float, rows: dict[str, list[A
     return step
 
 
-def write_trajectory_csv(log: RunLog, path: Path) -> None:
+def write_trajectory_csv(log: RunSeries, path: Path) -> None:
     """time; per joint: reference, position, velocity, neural states, errors, effort."""
     columns: list[tuple[str, np.ndarray]] = [("time", log.time)]
+    nan = np.full(log.steps, np.nan)
     for i, j in enumerate(log.joints):
         sig = log.signals.get(j, {})
-        nan = np.full(log.time.size, np.nan)
+        reference, position = sig.get("reference", nan), sig.get("position", nan)
+        saturated = (np.nan_to_num(sig.get("saturated", nan), nan=0.0) > 0.5).astype(float)
         columns += [
-            (f"{j}_reference", log.reference[:, i]), (f"{j}_position", log.position[:, i]),
+            (f"{j}_reference", reference), (f"{j}_position", position),
             (f"{j}_velocity", log.velocity[:, i]), (f"{j}_x1", sig.get("x1", nan)),
             (f"{j}_x2", sig.get("x2", nan)),
             (f"{j}_identification_error", sig.get("identification_error", nan)),
-            (f"{j}_tracking_error", log.reference[:, i] - log.position[:, i]),
-            (f"{j}_effort", log.effort[:, i]), (f"{j}_saturated", log.saturated[:, i].astype(float)),
+            (f"{j}_tracking_error", reference - position),
+            (f"{j}_effort", sig.get("effort", nan)), (f"{j}_saturated", saturated),
         ]
     data = np.column_stack([c for _, c in columns])
     with open(path, "w", newline="") as handle:
@@ -162,25 +150,14 @@ def write_trajectory_csv(log: RunLog, path: Path) -> None:
             writer.writerow(["" if math.isnan(v) else repr(float(v)) for v in row])
 
 
-def write_figures(exp: Experiment, log: RunLog, metrics: dict[str, Any], out: Path) -> list[str]:
+def write_figures(exp: Experiment, log: RunSeries, metrics: dict[str, Any], out: Path) -> list[str]:
     """The paper's Figs. 3-7 and report.html of an in-process run: the same drawing code as
-    `nbc report` of a bag, fed from the run's log instead of a bag."""
+    `nbc report` of a bag, fed from the run's series instead of a bag."""
     from neural_block_control.bag.loader import BagRun
     from neural_block_control.bag.report import write_runs_report
-    from neural_block_control.bag.series import RunSeries
 
-    k = np.arange(log.time.size)
-    # the common signals from the log's arrays: the centralized baseline reports no signals
-    signals = {}
-    for i, joint in enumerate(log.joints):
-        signals[joint] = {"reference": log.reference[:, i], "position": log.position[:, i],
-                          "tracking_error": log.reference[:, i] - log.position[:, i],
-                          "effort": log.effort[:, i], "saturated": log.saturated[:, i].astype(float),
-                          "refused": log.refused[:, i].astype(float), **log.signals.get(joint, {})}
-    series = RunSeries(joints=list(log.joints), sample_time=log.sample_time, k=k, time=log.time,
-                       signals=signals, timing={}, latencies=np.array([]), late_or_missing=0)
     limits = {j: m["effort_limit_nm"] for j, m in metrics["joints"].items()}
-    run = BagRun(path=out, name=exp.name, custom={}, joints=list(log.joints), series=series,
+    run = BagRun(path=out, name=exp.name, custom={}, joints=list(log.joints), series=log,
                  experiment=exp.name, controller=exp.controller, source_mode="in_process",
                  metrics_from=float(exp.runner["metrics_from"]), effort_limits=limits,
                  wall_time_s=float(metrics["wall_time_s"]), metrics=metrics)

@@ -29,7 +29,7 @@ import numpy as np
 
 from neural_block_control.bag import cdr, reader
 from neural_block_control.bag.loader import infer_sample_time
-from neural_block_control.bag.series import sample_index
+from neural_block_control.loop.stamps import sample_index
 from neural_block_control.core.metrics import to_json_safe
 from neural_block_control.loop.topics import joint_topic
 

@@ -19,8 +19,8 @@ import numpy as np
 
 from neural_block_control.bag import cdr, reader
 from neural_block_control.bag import metadata as meta
-from neural_block_control.bag.series import Collector, RunSeries, metrics
-from neural_block_control.loop.topics import STEP_TIMING, TRAJECTORY_TYPE, joint_topic, joints_in
+from neural_block_control.loop.series import Collector, RunSeries
+from neural_block_control.loop.topics import JOINT_STATES, STEP_TIMING, TRAJECTORY_TYPE, joint_topic, joints_in
 
 DEFAULT_JOINT_ORDER = ("shoulder", "elbow")
 Progress = Callable[[int, int], None]
@@ -81,6 +81,46 @@ def _controller_from(names: tuple[str, ...]) -> str:
     return "unknown"
 
 
+class MessageFeed:
+    """A run's raw messages (CDR bytes, any order) decoded for a Collector: the one place a
+    run's messages are decoded, for its bag (load) and live (app/monitor.py, `nbc run
+    --no-bag`), so both give the same series."""
+
+    def __init__(self) -> None:
+        self.decoded: list[tuple[str, int, tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]] = []
+        self.windows: dict[str, list[tuple[int, list[tuple[int, float]]]]] = {}
+        self._decoders: dict[str, cdr.JointStateDecoder] = {}
+
+    def add(self, topic: str, msgtype: str, data: bytes) -> None:
+        """One message of a JointState topic of the run, or a reference window."""
+        if msgtype == TRAJECTORY_TYPE:
+            traj = cdr.deserialize(data, TRAJECTORY_TYPE)
+            stamp = traj.header.stamp.sec * 1_000_000_000 + traj.header.stamp.nanosec
+            points = [(stamp + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec,
+                       float(p.positions[0]) if len(p.positions) else math.nan) for p in traj.points]
+            self.windows.setdefault(topic, []).append((stamp, points))
+            return
+        decoder = self._decoders.get(topic)
+        if decoder is None:
+            decoder = self._decoders[topic] = cdr.JointStateDecoder()
+        js = decoder(data)
+        self.decoded.append((topic, js.stamp_ns, js.name, js.position, js.velocity, js.effort))
+
+    def stamps(self, topic: str) -> list[int]:
+        return [d[1] for d in self.decoded if d[0] == topic]
+
+    def collector(self, joints: list[str], sample_time: float) -> Collector:
+        """Every message fed into a Collector of the run."""
+        collector = Collector(joints, sample_time)
+        for item in self.decoded:
+            collector.add_joint_state_message(*item)
+        for topic, published in self.windows.items():
+            joint = topic.strip("/").split("/")[0]
+            for _, stamp, _, value in _reference_points(topic, published):
+                collector.add_reference(joint, stamp, float(value[0]))
+        return collector
+
+
 def _reference_points(topic: str, windows: list[tuple[int, list[tuple[int, float]]]]
                       ) -> list[tuple[str, int, tuple[str, ...], np.ndarray]]:
     """x_d at each sample from the preview windows: a window's points up to the start of
@@ -97,6 +137,21 @@ def _reference_points(topic: str, windows: list[tuple[int, list[tuple[int, float
     return out
 
 
+def wanted_topics(joints: list[str], channel_types: dict[str, str]) -> list[str]:
+    """The topics a run's series is made of (loop/series.py), of those the bag has."""
+    wanted = [t for t in (STEP_TIMING, JOINT_STATES) if t in channel_types]
+    for j in joints:
+        if joint_topic(j, "controller_signals") in channel_types:
+            wanted.append(joint_topic(j, "controller_signals"))
+        else:  # rebuilt from the loop's own topics
+            wanted += [t for t in (joint_topic(j, "state"), joint_topic(j, "effort_command"),
+                                   joint_topic(j, "reference")) if t in channel_types]
+        if JOINT_STATES not in channel_types and joint_topic(j, "state") in channel_types \
+                and joint_topic(j, "state") not in wanted:  # the velocity column
+            wanted.append(joint_topic(j, "state"))
+    return wanted
+
+
 def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
     bag = Path(bag)
     custom = reader.custom_data(bag)
@@ -105,59 +160,28 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
     if not joints:
         raise ValueError(f"bag {bag}: no /<joint>/controller_signals or /<joint>/state topic in it "
                          f"(topics: {', '.join(sorted(channel_types))})")
-    wanted = [STEP_TIMING] if STEP_TIMING in channel_types else []
-    for j in joints:
-        if joint_topic(j, "controller_signals") in channel_types:
-            wanted.append(joint_topic(j, "controller_signals"))
-        else:  # rebuilt from the loop's own topics
-            wanted += [t for t in (joint_topic(j, "state"), joint_topic(j, "effort_command"),
-                                   joint_topic(j, "reference")) if t in channel_types]
+    wanted = wanted_topics(joints, channel_types)
     try:
         counts = {t.name: t.message_count for t in meta.topics_of(meta.read(bag))}
         total = sum(counts.get(t, 0) for t in wanted)
     except (FileNotFoundError, ValueError, NotADirectoryError):
         total = 0
-    decoded: list[tuple[str, int, tuple[str, ...], np.ndarray]] = []
-    decoders: dict[str, cdr.JointStateDecoder] = {}
-    windows: dict[str, list[tuple[int, list[tuple[int, float]]]]] = {}
+    feed = MessageFeed()
     every = max(1, total // 50)
     for n, msg in enumerate(reader.iter_messages(bag, topics=wanted, log_time_order=False), 1):
         if progress is not None and total and n % every == 0:
             progress(min(n, total), total)
-        if channel_types.get(msg.topic) == TRAJECTORY_TYPE:
-            traj = cdr.deserialize(msg.data, TRAJECTORY_TYPE)
-            stamp = traj.header.stamp.sec * 1_000_000_000 + traj.header.stamp.nanosec
-            points = [(stamp + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec,
-                       float(p.positions[0]) if len(p.positions) else math.nan) for p in traj.points]
-            windows.setdefault(msg.topic, []).append((stamp, points))
-            continue
-        decoder = decoders.get(msg.topic)
-        if decoder is None:
-            decoder = decoders[msg.topic] = cdr.JointStateDecoder()
-        js = decoder(msg.data)
-        if msg.topic.endswith("/state"):
-            values = np.array([js.position[0] if js.position.size else math.nan,
-                               js.velocity[0] if js.velocity.size else math.nan,
-                               js.effort[0] if js.effort.size else math.nan])
-        elif msg.topic.endswith("/effort_command"):
-            values = js.effort[:1] if js.effort.size else np.array([math.nan])
-        else:
-            values = js.position
-        decoded.append((msg.topic, js.stamp_ns, js.name, values))
+        feed.add(msg.topic, channel_types.get(msg.topic, ""), msg.data)
     if progress is not None and total:
         progress(total, total)
-    for topic, published in windows.items():
-        decoded += _reference_points(topic, published)
     if "sample_time" in custom:
         T = float(custom["sample_time"])
     else:
-        first_topic = wanted[-1] if wanted else ""
-        T = infer_sample_time([d[1] for d in decoded if d[0] == first_topic])
-    collector = Collector(joints, T)
-    for item in decoded:
-        collector.add(*item)
+        signal_topics = [t for t in wanted if t.endswith("/controller_signals") or t.endswith("/state")]
+        T = infer_sample_time(feed.stamps(signal_topics[0] if signal_topics else wanted[-1] if wanted else ""))
+    collector = feed.collector(joints, T)
     series = collector.build()
-    names = next((collector.streams[j].signals.names for j in joints if collector.streams[j].signals.names), ())
+    names = next((collector.signal_names(j) for j in joints if collector.signal_names(j)), ())
     controller = custom.get("controller") or _controller_from(names)
     limits = _limits_from_config(joints, custom.get("robot", "itl_2dof"))
     for j in joints:
@@ -170,9 +194,18 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
     run = BagRun(path=bag, name=reader.bag_name(bag), custom=custom, joints=joints, series=series,
                  experiment=custom.get("experiment", "unknown"), controller=controller,
                  source_mode=custom.get("mode", ""), metrics_from=float(custom.get("metrics_from", 0.5)),
-                 effort_limits=limits, wall_time_s=float(custom.get("wall_time_s", duration)))
+                 effort_limits=limits, wall_time_s=_wall_time(custom, series, duration))
     extra = {"bag": str(bag), "source_mode": run.source_mode} if run.source_mode else {"bag": str(bag)}
-    run.metrics = metrics(series, experiment=run.experiment, controller=run.controller,
-                          effort_limits=limits, metrics_from=run.metrics_from,
-                          wall_time_s=run.wall_time_s, extra=extra)
+    run.metrics = series.metrics(experiment=run.experiment, controller=run.controller, mode="bag",
+                                 effort_limits=limits, metrics_from=run.metrics_from,
+                                 wall_time_s=run.wall_time_s, extra=extra)
     return run
+
+
+def _wall_time(custom: dict[str, str], series: RunSeries, duration: float) -> float:
+    """The run's wall time: as its recorder was told, else as the plant measured it (step
+    timing), else the bag's duration."""
+    if "wall_time_s" in custom:
+        return float(custom["wall_time_s"])
+    measured = series.wall_time()
+    return measured if math.isfinite(measured) else duration

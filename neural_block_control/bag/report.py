@@ -130,15 +130,15 @@ def fig_torque(plt: Any, runs: Sequence[BagRun]) -> Any:
 
 def fig_latency(plt: Any, runs: Sequence[BagRun]) -> Any | None:
     """Histogram of state-to-command latencies (from /plant_sim/step_timing)."""
-    with_latency = [r for r in runs if r.series.latencies.size]
+    with_latency = [r for r in runs if r.series.latencies().size]
     if not with_latency:
         return None
     fig, ax = plt.subplots(figsize=(7.0, 3.2))
-    high = max(float(np.percentile(r.series.latencies, 99.9)) for r in with_latency) * 1e3
+    high = max(float(np.percentile(r.series.latencies(), 99.9)) for r in with_latency) * 1e3
     bins = np.linspace(0.0, max(high, 1e-3), 60)
     for run, color in zip(runs, COLORS):
-        if run.series.latencies.size:
-            ms = run.series.latencies * 1e3
+        if run.series.latencies().size:
+            ms = run.series.latencies() * 1e3
             ax.hist(np.clip(ms, 0, bins[-1]), bins=bins, color=color, alpha=0.5,
                     label=f"{run.label}: p50 {np.percentile(ms, 50):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms")
     ax.set(title="Latency: state published to command received", xlabel="latency (ms, last bin: beyond)",
