@@ -5,14 +5,22 @@ at every sample, and two runs must give identical files."""
 from __future__ import annotations
 
 import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from neural_block_control.app import supervisor
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
 
-from ros_helpers import nbc, read_csv, ros_env
+from ros_helpers import ROOT, Probe, in_this_process, nbc, read_csv, ros_env
 
 pytestmark = pytest.mark.ros
 
@@ -167,3 +175,187 @@ def test_dropping_states_in_lockstep_is_refused(tmp_path):
     result = nbc("run", "--controller", "pid", "--mode", "lockstep", "--set", "plant_sim.fault.drop_state_every=40",
                  "--out", str(tmp_path / "never"), env=ros_env(), timeout=60)
     assert result.returncode == 2 and "fault.drop_state_every" in result.stderr, result.stderr
+
+
+# ------------------------------------------------------------------------------ isolation
+def _start_nbc(*args: str, env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "neural_block_control", *args], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _wait_for_start(out: Path, proc: subprocess.Popen, timeout: float = 90.0) -> None:
+    """Until the plant has started its run (every node up and matched)."""
+    log = out / "logs" / "plant_sim.log"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"nbc run ended early: {proc.communicate()}")
+        if log.exists() and "starting" in log.read_text(errors="replace"):
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"the plant did not start within {timeout} s")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def test_kill_9_of_the_runner_leaves_no_node_and_no_shared_memory(tmp_path):
+    """SIGKILL of `nbc run`: every node ends within 1 s (parent-death signal), the supervisor
+    kills what is left and removes the run's Fast DDS shared-memory files (shared memory in
+    use: no UDPv4-only transport here)."""
+    env = ros_env()
+    env.pop("FASTDDS_BUILTIN_TRANSPORTS")
+    proc = _start_nbc("run", "--controller", "neural", "--duration", "120", "--out", str(tmp_path), "--quiet",
+                      env=env)
+    try:
+        _wait_for_start(tmp_path, proc)
+        children = _children(proc.pid)
+        nodes = [c for c in children if b"app.supervisor" not in Path(f"/proc/{c}/cmdline").read_bytes()]
+        sup = [c for c in children if c not in nodes]
+        assert len(nodes) == 6 and len(sup) == 1, children
+        segments = set().union(*(supervisor.mapped_segments(c) for c in [proc.pid, *nodes]))
+        assert segments, "the run uses no shared memory"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        time.sleep(1.0)
+        alive = [c for c in nodes if supervisor.start_time(c) is not None]
+        assert not alive, [Path(f"/proc/{c}/cmdline").read_bytes() for c in alive]
+        deadline = time.monotonic() + 10.0
+        while supervisor.start_time(sup[0]) is not None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert supervisor.start_time(sup[0]) is None, "the supervisor did not end"
+        left = sorted(name for name in os.listdir("/dev/shm") if any(name.startswith(b) or name == f"sem.{b}_mutex"
+                                                                     for b in segments))
+        assert not left, left
+    finally:
+        _stop(proc)
+
+
+def test_the_environment_is_scrubbed_of_what_routes_dds_elsewhere(tmp_path):
+    """A discovery server and another middleware in the user's shell: without the scrub the
+    nodes would wait for a server that is not there (or fail to load the middleware)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a port nothing serves
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    profiles = tmp_path / "profiles.xml"
+    profiles.write_text("<dds><profiles><participant profile_name='x' is_default_profile='true'><rtps>"
+                        "<builtin><discovery_config><discoveryProtocol>CLIENT</discoveryProtocol>"
+                        "</discovery_config></builtin></rtps></participant></profiles></dds>")
+    env = {**ros_env(), "ROS_DISCOVERY_SERVER": f"127.0.0.1:{port}", "ROS_SUPER_CLIENT": "TRUE",
+           "FASTDDS_DEFAULT_PROFILES_FILE": str(profiles), "RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp",
+           "ROS_LOCALHOST_ONLY": "0", "CYCLONEDDS_URI": "file:///nowhere.xml", "ZENOH_ROUTER_CHECK_ATTEMPTS": "1"}
+    out = tmp_path / "out"
+    result = nbc("run", "--controller", "pid", "--duration", "0.25", "--timeout", "120", "--out", str(out),
+                 "--quiet", env=env)
+    assert result.returncode == 0, result.stdout + result.stderr
+    line = next(l for l in result.stderr.splitlines() if "removed from the run's environment" in l)
+    for name in ("ROS_DISCOVERY_SERVER", "ROS_SUPER_CLIENT", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION",
+                 "ROS_LOCALHOST_ONLY", "CYCLONEDDS_URI", "ZENOH_ROUTER_CHECK_ATTEMPTS"):
+        assert name in line
+    assert "RMW_IMPLEMENTATION" in json.loads((out / "processes.json").read_text())["environment_removed"]
+    # kept on request, the middleware variable breaks the run: the scrub is what made it work
+    result = nbc("run", "--controller", "pid", "--duration", "0.25", "--timeout", "60", "--out",
+                 str(tmp_path / "kept"), "--keep-env", "RMW_IMPLEMENTATION", "--quiet", env=env)
+    assert result.returncode != 0
+
+
+def test_a_domain_in_use_is_refused_before_the_start(tmp_path):
+    """A participant of another program in the domain, or another nbc run given the same
+    --domain-id: a clear error, exit status 2, nothing written."""
+    env = ros_env()
+    domain = env["ROS_DOMAIN_ID"]
+    with in_this_process(env):
+        probe = Probe(env)
+        try:
+            result = nbc("run", "--controller", "pid", "--domain-id", domain, "--out", str(tmp_path / "a"),
+                         env=env, timeout=60)
+        finally:
+            probe.close()
+    assert result.returncode == 2 and f"--domain-id {domain}: the domain is in use" in result.stderr, result.stderr
+    assert not (tmp_path / "a").exists()
+    first = _start_nbc("run", "--controller", "pid", "--duration", "60", "--domain-id", domain, "--out",
+                       str(tmp_path / "first"), "--quiet", env=env)
+    try:
+        _wait_for_start(tmp_path / "first", first)
+        result = nbc("run", "--controller", "pid", "--domain-id", domain, "--out", str(tmp_path / "second"),
+                     env=env, timeout=60)
+        assert result.returncode == 2 and "the domain is in use" in result.stderr, result.stderr
+        assert not (tmp_path / "second").exists()
+    finally:
+        _stop(first)
+
+
+def test_live_and_bag_metrics_agree_with_dropped_and_repeated_samples(tmp_path):
+    """Realtime, every 40th state dropped (fault injection) and, from a test publisher, a
+    second message for samples already published (controller signals, step timing,
+    joint states, with absurd values): the monitor's live series and the bag's give the same
+    metrics, and the repeats count for nothing (the first message of a sample counts)."""
+    from rclpy.qos import QoSProfile  # noqa: F401  (rclpy is imported by Probe)
+    from sensor_msgs.msg import JointState
+
+    from neural_block_control.loop import codec
+    from neural_block_control.nodes.common import JOINT_STATES_QOS, RECORD_QOS
+
+    env = ros_env()
+    domain = env["ROS_DOMAIN_ID"]
+    proc = _start_nbc("run", "--controller", "neural", "--mode", "realtime", "--duration", "4", "--domain-id", domain,
+                      "--set", "plant_sim.fault.drop_state_every=40", "--live-monitor", "--out", str(tmp_path),
+                      "--quiet", env=env)
+    t_ns = 2_500_000
+    try:
+        _wait_for_start(tmp_path, proc)
+        with in_this_process(env):
+            probe = Probe(env)
+            try:
+                node = probe.node
+                signals = node.create_publisher(JointState, "/shoulder/controller_signals", RECORD_QOS)
+                timing = node.create_publisher(JointState, "/plant_sim/step_timing", RECORD_QOS)
+                states = node.create_publisher(JointState, "/joint_states", JOINT_STATES_QOS)
+                deadline = time.monotonic() + 20.0
+                while min(p.get_subscription_count() for p in (signals, timing, states)) < 2:
+                    assert time.monotonic() < deadline, "the monitor and the recorder did not match"
+                    time.sleep(0.05)
+                time.sleep(0.3)
+                names = ("reference", "position", "tracking_error", "effort", "saturated", "refused", "x1")
+                for k in (10, 11, 12):
+                    signals.publish(codec.encode_joint_state(k * t_ns, names, [99.0] * len(names)))
+                    timing.publish(codec.encode_joint_state(
+                        k * t_ns, ("shoulder_latency_s", "elbow_latency_s", "late_or_missing", "wall_time_s"),
+                        [5.0, 5.0, 2.0, 0.0]))
+                    states.publish(codec.encode_joint_state(k * t_ns, ("shoulder", "elbow"), [9.0, 9.0], [9.0, 9.0],
+                                                            [9.0, 9.0]))
+                time.sleep(0.5)
+            finally:
+                probe.close()
+        out, err = proc.communicate(timeout=120)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 0, out + err
+    recorded = json.loads((tmp_path / "metrics.json").read_text())
+    live = json.loads((tmp_path / "metrics_live.json").read_text())
+    assert recorded["steps"] == live["steps"] == 1600
+    assert recorded["missing_messages"] == live["missing_messages"]
+    assert recorded["missing_messages"]["shoulder_controller_signals"] >= 30  # the dropped states
+    assert recorded["repeated_messages"] == live["repeated_messages"] >= 9
+    for joint, figures in recorded["joints"].items():
+        for key, value in figures.items():
+            assert live["joints"][joint][key] == pytest.approx(value, abs=1e-9, nan_ok=True), (joint, key)
+    for key, value in recorded["timing"].items():
+        assert live["timing"][key] == pytest.approx(value, abs=1e-9), key
+    assert recorded["timing"]["latency_max_s"] < 1.0  # the repeated rows' 5 s latency counted for nothing
+    trajectory = read_csv(tmp_path / "trajectory.csv")
+    assert np.all(np.abs(trajectory["shoulder_position"][10:13]) < 3.0)

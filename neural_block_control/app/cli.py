@@ -75,6 +75,7 @@ def _launch_arg(text: str) -> tuple[str, str]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Over ROS 2: every node its own process (neural_block_control/app/runner.py)."""
+    from neural_block_control.app.isolation import describe
     from neural_block_control.app.runner import RunError, RunOptions, run
 
     options = RunOptions(experiment=args.experiment, controller=args.controller, mode=args.mode,
@@ -82,7 +83,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                          overrides=args.overrides, plant=args.plant, domain_id=args.domain_id,
                          timeout=args.timeout, launch_file=args.launch_file, record=not args.no_bag,
                          launch_arguments=dict(_launch_arg(a) for a in args.launch_args),
-                         rt_priority=args.rt_priority)
+                         rt_priority=args.rt_priority, allow_domain_0=args.allow_domain_0,
+                         keep_env=args.keep_env, allow_network=args.allow_network,
+                         live_monitor=args.live_monitor)
     label = f"{args.experiment}/{args.controller}/{args.mode}"
     try:
         metrics = run(options, None if args.quiet else Progress(label))
@@ -90,6 +93,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"nbc run: error: {error}", file=sys.stderr)
         print(f"logs in {args.out / 'logs'}; partial results in {args.out}", file=sys.stderr)
         return 130 if str(error).startswith("interrupted") else 1
+    except OSError as error:  # the output folder failed during the run (full, gone read-only)
+        print(f"nbc run: error: cannot write the run's output: {describe(error)}", file=sys.stderr)
+        return 1
     print(metrics_table(metrics))
     timing = metrics["timing"]
     p50, p99 = timing["latency_p50_s"], timing["latency_p99_s"]
@@ -136,9 +142,18 @@ def build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
                      help="lockstep: the plant waits for every command; realtime: wall-clock steps")
     ros.add_argument("--domain-id", type=int, default=None,
-                     help="ROS_DOMAIN_ID of the run (default: a free one, derived from the pid)")
+                     help="ROS_DOMAIN_ID of the run, 1-101 or 215-232 and free on this host (default: "
+                          "a free one of 1-101, derived from the pid)")
+    ros.add_argument("--allow-domain-0", action="store_true",
+                     help="allow --domain-id 0, the default ROS domain (where robots live)")
+    ros.add_argument("--keep-env", action="append", default=[], metavar="NAME",
+                     help="keep this variable in the run's environment although it could route DDS off "
+                          "the machine or change the middleware (e.g. FASTDDS_DEFAULT_PROFILES_FILE; repeatable)")
+    ros.add_argument("--allow-network", action="store_true",
+                     help="discovery beyond localhost: keep ROS_DISCOVERY_SERVER, ROS_STATIC_PEERS, "
+                          "ROS_SUPER_CLIENT, ROS_LOCALHOST_ONLY and ROS_AUTOMATIC_DISCOVERY_RANGE")
     ros.add_argument("--timeout", type=float, default=None,
-                     help="wall-clock limit in s (default 60 + 10 x the simulated duration)")
+                     help="wall-clock limit in s, at most 86400 (default 60 + 10 x the simulated duration)")
     ros.add_argument("--launch-file", type=Path, default=None,
                      help="launch file to interpret (default: launch/paper_experiment.launch.yaml)")
     ros.add_argument("--launch-arg", dest="launch_args", action="append", default=[], metavar="NAME=VALUE",
@@ -148,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "thread_priority parameter, 50 by default; 0: the default scheduler)")
     ros.add_argument("--quiet", action="store_true", help="no progress bar")
     ros.add_argument("--no-bag", action="store_true", help="do not record the run into OUT/bag")
+    ros.add_argument("--live-monitor", action="store_true",
+                     help="recording: take the run's topics live too and write OUT/metrics_live.json "
+                          "(a check of the record; costs CPU on every sample)")
     ros.set_defaults(func=cmd_run)
 
     comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")

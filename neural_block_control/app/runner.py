@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -33,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from neural_block_control.app import isolation
+from neural_block_control.app.isolation import free_domain_id  # noqa: F401  (the tests' domains)
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.app.monitor import READY_TOPIC, Monitor
 from neural_block_control.app.simulate import write_trajectory_csv
@@ -46,43 +47,12 @@ LAUNCH_FILE = "paper_experiment.launch.yaml"
 MODES = ("lockstep", "realtime")
 #: niceness of the recorder process
 RECORDER_NICE = 10
+#: upper bound of --timeout and of the default wall-clock limit (s)
+MAX_TIMEOUT_S = 24 * 3600.0
 
 
 class RunError(RuntimeError):
     """The run did not complete (a node died, the wall-clock limit passed, ...)."""
-
-
-# ------------------------------------------------------------------------------ isolation
-def domain_in_use(domain: int) -> bool:
-    """Whether a DDS participant is bound in this domain on this host: Fast DDS' first
-    participant takes the unicast metatraffic port 7410 + 250 d (RTPS port mapping)."""
-    for port in (7410 + 250 * domain, 7411 + 250 * domain):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("0.0.0.0", port))
-            except OSError:
-                return True
-    return False
-
-
-def free_domain_id(seed: int | None = None) -> int:
-    """A ROS_DOMAIN_ID in 1..101 with no participant on this host, derived from the pid."""
-    start = (os.getpid() if seed is None else seed) % 101
-    for offset in range(101):
-        domain = 1 + (start + offset) % 101
-        if not domain_in_use(domain):
-            return domain
-    raise RunError("no free ROS_DOMAIN_ID in 1..101 on this host")
-
-
-def isolated_env(domain: int, base: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment of every process of a run: its domain, localhost-only discovery,
-    unbuffered output, no colours in the logs."""
-    env = dict(os.environ if base is None else base)
-    env.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-                "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"})
-    env.pop("ROS_STATIC_PEERS", None)
-    return env
 
 
 # ------------------------------------------------------------------------------ processes
@@ -106,12 +76,45 @@ class Process:
 
 
 def start(spec: ProcessSpec, env: dict[str, str], logs: Path, cwd: Path) -> Process:
-    """One node as its own process group, stdout and stderr to logs/<name>.log."""
+    """One node as its own session and process group, stdout and stderr to logs/<name>.log,
+    ended by the kernel when this process dies (isolation.with_parent_death_signal)."""
     log_path = logs / f"{spec.name}.log"
     with open(log_path, "wb") as log:
-        popen = subprocess.Popen(spec.command, env={**env, **spec.env}, stdout=log, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, cwd=cwd, start_new_session=True)
+        popen = subprocess.Popen(isolation.with_parent_death_signal(spec.command), env={**env, **spec.env},
+                                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=cwd,
+                                 start_new_session=True)
     return Process(spec, popen, log_path)
+
+
+class Supervisor:
+    """The run's supervisor process (app/supervisor.py): told of every child, it kills the
+    ones left and removes the run's shared-memory files when this process ends its run or
+    dies, even by SIGKILL."""
+
+    def __init__(self, domain: int) -> None:
+        from neural_block_control.app.supervisor import start_time
+
+        self._start_time = start_time
+        self.popen = subprocess.Popen([sys.executable, "-m", "neural_block_control.app.supervisor",
+                                       "--runner", str(os.getpid()), "--domain", str(domain)],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                      start_new_session=True)
+
+    def watch(self, pid: int) -> None:
+        started = self._start_time(pid)
+        if started is not None and self.popen.stdin is not None:
+            self.popen.stdin.write(f"{pid} {started}\n".encode())
+            self.popen.stdin.flush()
+
+    def finish(self, timeout: float = 10.0) -> dict[str, Any]:
+        """Close its pipe (every child is stopped by now) and take its report."""
+        try:
+            out, _ = self.popen.communicate(timeout=timeout)
+            return json.loads(out.decode() or "{}")
+        except (subprocess.TimeoutExpired, ValueError):
+            self.popen.kill()
+            self.popen.wait()
+            return {}
 
 
 def stop_all(processes: Sequence[Process], *, interrupt_timeout: float = 3.0,
@@ -166,6 +169,9 @@ class RunOptions:
     launch_file: Path | None = None
     launch_arguments: dict[str, str] = field(default_factory=dict)
     rt_priority: int | None = None  # thread_priority of the loop's nodes (None: the config's)
+    allow_domain_0: bool = False  # the default domain, where robots live: refused unless asked
+    keep_env: list[str] = field(default_factory=list)  # variables kept though isolation removes them
+    allow_network: bool = False  # keep the discovery variables, discovery beyond localhost
     record: bool = True          # record every topic of the run into OUT/bag
     live_monitor: bool = False   # recording: take the topics live too (OUT/metrics_live.json)
 
@@ -175,6 +181,10 @@ def compose_run(options: RunOptions) -> Experiment:
     on the mode."""
     if options.mode not in MODES:
         raise ValueError(f"--mode {options.mode!r}: must be one of {', '.join(MODES)}")
+    if options.timeout is not None and not 0.0 < options.timeout <= MAX_TIMEOUT_S:
+        raise ValueError(f"--timeout {options.timeout!r}: must be > 0 and at most {MAX_TIMEOUT_S:.0f} s (24 h)")
+    if options.domain_id is not None:
+        isolation.check_domain(options.domain_id, options.allow_domain_0)
     extra = [f"/**.mode={options.mode}"]
     if options.rt_priority is not None:
         if not 0 <= options.rt_priority <= 99:
@@ -247,23 +257,36 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     fixed = {"controller", "mode"} & set(options.launch_arguments)
     if fixed:
         raise ValueError(f"--launch-arg {', '.join(sorted(fixed))}: given by --controller/--mode")
-    specs = load(launch_path, arguments, params_dir=generated)
-    out.mkdir(parents=True, exist_ok=True)
+    claim = isolation.claim_domain(options.domain_id, allow_zero=options.allow_domain_0)
+    try:
+        isolation.prepare_out(out)
+        return _run(options, exp, out, claim.domain, load(launch_path, arguments, params_dir=generated),
+                    generated, progress)
+    finally:
+        claim.release()
+
+
+def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: list[ProcessSpec],
+         generated: Path, progress: Callable[[int, int], None] | None) -> dict[str, Any]:
     (out / "logs").mkdir(exist_ok=True)
     parameters = out / "parameters.yaml"
     parameters.write_text(cfg.dump(exp.params))
     for spec in specs:
         spec.argv += ["--params-file", str(parameters.resolve())]
-    domain = options.domain_id if options.domain_id is not None else free_domain_id()
-    env = isolated_env(domain)
-    # this process hosts the monitor: the same discovery settings as the nodes
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    env, removed = isolation.isolated_env(domain, keep=options.keep_env, allow_network=options.allow_network)
+    if removed:
+        print(f"nbc run: removed from the run's environment (they could route DDS off this machine or "
+              f"change the middleware; --keep-env NAME keeps one): {', '.join(removed)}", file=sys.stderr)
+    # this process hosts the monitor: the same environment as the nodes
+    for name in removed:
+        os.environ.pop(name, None)
+    os.environ.update({k: v for k, v in env.items() if os.environ.get(k) != v})
     (out / "processes.json").write_text(json.dumps(
-        {"domain_id": domain, "processes": [{"name": s.name, "prefix": s.prefix, "argv": s.argv} for s in specs]}, indent=2) + "\n")
+        {"domain_id": domain, "environment_removed": removed,
+         "processes": [{"name": s.name, "prefix": s.prefix, "argv": s.argv} for s in specs]}, indent=2) + "\n")
 
     steps, T = exp.steps, exp.sample_time
-    limit = options.timeout if options.timeout is not None else 60.0 + 10.0 * steps * T
+    limit = options.timeout if options.timeout is not None else min(60.0 + 10.0 * steps * T, MAX_TIMEOUT_S)
     monitor = Monitor(exp.joints, domain, live=options.live_monitor or not options.record)
     bag = None
     if options.record:
@@ -283,9 +306,11 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     failure = ""
     t0 = time.monotonic()
     cpu0 = time.process_time()
+    supervisor = Supervisor(domain)
     try:
         for spec in specs:
             processes.append(start(spec, env, out / "logs", out))
+            supervisor.watch(processes[-1].popen.pid)
         plant = next(p for p in processes if p.name == PLANT_NODE)
         shown = -1
         while True:
@@ -332,6 +357,7 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     monitor_cpu = time.process_time() - cpu0
     live = monitor.series(T) if monitor.live else None
     monitor.close()
+    cleanup = supervisor.finish()
     series = live
     if bag is not None:
         try:
@@ -346,7 +372,8 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",
                       "cpu_s": cpu.get(p.name)} for p in processes}
     extra = {"domain_id": domain, "wall_time_total_s": wall_total, "monitor_cpu_s": monitor_cpu,
-             "processes": stops, **({"failure": failure} if failure else {})}
+             "processes": stops, "shared_memory_files_removed": len(cleanup.get("removed", [])),
+             **({"failure": failure} if failure else {})}
     from neural_block_control.app.output import write_json
 
     def figures(of: RunSeries) -> dict[str, Any]:

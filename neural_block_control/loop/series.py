@@ -147,6 +147,7 @@ class RunSeries:
         document_extra: dict[str, Any] = {"refused_samples": int(self.refused.sum())}
         if self.missing is not None:
             document_extra["missing_messages"] = dict(self.missing)
+            document_extra["repeated_messages"] = self.repeated
         document_extra.update(extra or {})
         return run_metrics(experiment=experiment, controller=controller, mode=mode,
                            sample_time=self.sample_time, time=self.time,
