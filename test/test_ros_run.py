@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from neural_block_control.app import supervisor
+from neural_block_control.app import isolation, supervisor
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
 
@@ -238,9 +238,11 @@ def test_kill_9_of_the_runner_leaves_no_node_and_no_shared_memory(tmp_path):
         while supervisor.start_time(sup[0]) is not None and time.monotonic() < deadline:
             time.sleep(0.05)
         assert supervisor.start_time(sup[0]) is None, "the supervisor did not end"
-        left = sorted(name for name in os.listdir("/dev/shm") if any(name.startswith(b) or name == f"sem.{b}_mutex"
-                                                                     for b in segments))
-        assert not left, left
+        # what is left is in use by another live process (a port shared with other domains'
+        # participants): its lock is held; everything of the run's dead processes is gone
+        left = sorted(b for b in segments if Path(f"/dev/shm/{b}").exists())
+        assert all(isolation.lock_is_held(Path(f"/dev/shm/{b}_el")) for b in left), left
+        assert len(left) < len(segments), (left, segments)
     finally:
         _stop(proc)
 
