@@ -131,8 +131,7 @@ def step_timing(bag: Path, joints: list[str]) -> tuple[np.ndarray, np.ndarray, n
     return np.array(wall), np.array(latency), np.array(late)
 
 
-def latency_windows(wall: np.ndarray, latency: np.ndarray) -> dict[str, Any]:
-    edges = np.linspace(np.nanmin(wall), np.nanmax(wall), WINDOWS + 1)
+def _percentiles(wall: np.ndarray, latency: np.ndarray, edges: np.ndarray) -> tuple[list, list, list]:
     which = np.clip(np.searchsorted(edges, wall, side="right") - 1, 0, WINDOWS - 1)
     t, p50, p99 = [], [], []
     for w in range(WINDOWS):
@@ -142,11 +141,23 @@ def latency_windows(wall: np.ndarray, latency: np.ndarray) -> dict[str, Any]:
             t.append(float(0.5 * (edges[w] + edges[w + 1])))
             p50.append(float(np.percentile(values, 50)))
             p99.append(float(np.percentile(values, 99)))
+    return t, p50, p99
+
+
+def latency_windows(wall: np.ndarray, latency: np.ndarray, joints: list[str]) -> dict[str, Any]:
+    """p50 and p99 per window of wall time, pooled (the check) and per joint (its
+    controller process)."""
+    edges = np.linspace(np.nanmin(wall), np.nanmax(wall), WINDOWS + 1)
+    t, p50, p99 = _percentiles(wall, latency, edges)
     quarter = max(1, len(p50) // 4)
     first, last = float(np.median(p50[:quarter])), float(np.median(p50[-quarter:]))
     first99, last99 = float(np.median(p99[:quarter])), float(np.median(p99[-quarter:]))
+    per_joint = {}
+    for i, joint in enumerate(joints):
+        jt, j50, j99 = _percentiles(wall, latency[:, i], edges)
+        per_joint[f"{joint}_controller"] = {"time_s": jt, "p50_s": j50, "p99_s": j99}
     return {"time_s": t, "p50_s": p50, "p99_s": p99, "p50_first_quarter_s": first, "p50_last_quarter_s": last,
-            "p99_first_quarter_s": first99, "p99_last_quarter_s": last99,
+            "p99_first_quarter_s": first99, "p99_last_quarter_s": last99, "per_process": per_joint,
             "ok": last <= LATENCY_GROWTH * first + LATENCY_SLACK_S}
 
 
@@ -171,7 +182,7 @@ def phase(mode: str, duration: float, out: Path, extra: list[str]) -> dict[str, 
     wall_t, latency, _ = step_timing(out / "bag", list(metrics["joints"]))
     result.update({
         "rms_tracking_error_rad": {j: m["rms_tracking_error_rad"] for j, m in metrics["joints"].items()},
-        "lost": lost, "latency": latency_windows(wall_t, latency),
+        "lost": lost, "latency": latency_windows(wall_t, latency, list(metrics["joints"])),
         "rss": {name: rss_check(samples) for name, samples in rss.items()},
         "rss_samples": {name: samples for name, samples in rss.items()},
         "cpu_s": {n: p.get("cpu_s") for n, p in metrics.get("processes", {}).items()},
@@ -197,12 +208,12 @@ def figure(results: list[dict[str, Any]], path: Path) -> None:
         ax.legend(fontsize=7, loc="center right")
         ax = axes[1, c]
         latency = result.get("latency", {})
-        if latency:
-            t = np.array(latency["time_s"]) / 60.0
-            ax.plot(t, np.array(latency["p50_s"]) * 1e3, label="p50")
-            ax.plot(t, np.array(latency["p99_s"]) * 1e3, label="p99")
-        ax.set(title="state-to-command latency per window", xlabel="wall time of the plant (min)",
-               ylabel="latency (ms)", ylim=(0, None))
+        for (name, curves), color in zip(sorted(latency.get("per_process", {}).items()), ("tab:blue", "tab:red")):
+            t = np.array(curves["time_s"]) / 60.0
+            ax.plot(t, np.array(curves["p50_s"]) * 1e3, "-", color=color, label=f"{name} p50")
+            ax.plot(t, np.array(curves["p99_s"]) * 1e3, ":", color=color, label=f"{name} p99")
+        ax.set(title="state-to-command latency per window, per controller", ylabel="latency (ms)",
+               xlabel="wall time of the plant (min)", yscale="log")
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
