@@ -13,8 +13,8 @@ Checks, per run:
   and, in lockstep, no message of the run missing; in realtime lost best-effort states and
   late commands are reported.
 
-Writes OUT/soak.json (figures and verdicts) and OUT/soak.png (RSS and latency over time,
-per process); exit status 1 when a check fails. docs/benchmarks.md ("Soak") has the figures.
+Writes OUT/soak.json (figures, verdicts, and the RSS and latency series over time) and
+OUT/soak.png (RSS and latency over time, per process); exit status 1 when a check fails. docs/benchmarks.md ("Soak") has the figures.
 
     python tools/soak.py --out results/soak [--lockstep 1800] [--realtime 300]
 """
@@ -184,7 +184,7 @@ def phase(mode: str, duration: float, out: Path, extra: list[str]) -> dict[str, 
         "rms_tracking_error_rad": {j: m["rms_tracking_error_rad"] for j, m in metrics["joints"].items()},
         "lost": lost, "latency": latency_windows(wall_t, latency, list(metrics["joints"])),
         "rss": {name: rss_check(samples) for name, samples in rss.items()},
-        "rss_samples": {name: samples for name, samples in rss.items()},
+        "rss_samples": {name: [(round(t, 2), round(v, 2)) for t, v in samples] for name, samples in rss.items()},
         "cpu_s": {n: p.get("cpu_s") for n, p in metrics.get("processes", {}).items()},
     })
     result["ok"] = lost["ok"] and result["latency"]["ok"] and all(r["ok"] for r in result["rss"].values())
@@ -233,7 +233,7 @@ def main() -> int:
                            f"{os.getloadavg()[0]:.2f} at the end", "started_by": "tools/soak.py",
                 "criteria": {"rss_growth_max": RSS_GROWTH, "latency_growth_max": LATENCY_GROWTH,
                              "latency_slack_s": LATENCY_SLACK_S},
-                "runs": [{k: v for k, v in r.items() if k != "rss_samples"} for r in results],
+                "runs": results,
                 "ok": all(r["ok"] for r in results)}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "soak.json").write_text(json.dumps(document, indent=2) + "\n")

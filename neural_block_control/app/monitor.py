@@ -14,7 +14,7 @@ import time
 from typing import Callable, Sequence
 
 from neural_block_control.bag.loader import MessageFeed
-from neural_block_control.loop.series import RunSeries
+from neural_block_control.loop.series import Collector, RunSeries
 from neural_block_control.loop.topics import JOINT_STATE_TYPE, STEP_TIMING
 
 #: the monitor subscribes to this topic once its other subscriptions are matched; the plant
@@ -125,7 +125,7 @@ class Monitor:
     def series(self, sample_time: float) -> RunSeries:
         """The run's series from the messages taken live: decoded by the bag loader's
         MessageFeed into the one Collector (loop/series.py), as a bag of the run is."""
-        feed = MessageFeed()
+        feed = MessageFeed(Collector(self.joints, sample_time))
         for topic, messages in self.raw.items():
             if topic in self.live_topics:
                 for data in messages:

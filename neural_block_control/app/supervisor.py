@@ -32,7 +32,7 @@ from pathlib import Path
 
 from neural_block_control.app.isolation import SHM_DIR, domain_ports, lock_is_held, shm_ports
 
-SNAPSHOT_S = 0.25
+SNAPSHOT_S = 0.5
 SIGKILL_AFTER_S = 0.4
 #: a Fast DDS shared-memory file, by its base name (segment or port) and companion suffix
 SHM_FILE = re.compile(r"^(?:sem\.)?(fastrtps_(?:port\d+|[0-9a-z]{16}))(_el|_sl|_mutex)?$")

@@ -86,10 +86,13 @@ class MessageFeed:
     run's messages are decoded, for its bag (load) and live (app/monitor.py, `nbc run
     --no-bag`), so both give the same series."""
 
-    def __init__(self) -> None:
+    def __init__(self, into: Collector | None = None) -> None:
+        """into: the Collector to route each message to as it comes (the run's sample time
+        known); else messages are kept until collector() (the sample time inferred)."""
         self.decoded: list[tuple[str, int, tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]] = []
         self.windows: dict[str, list[tuple[int, list[tuple[int, float]]]]] = {}
         self._decoders: dict[str, cdr.JointStateDecoder] = {}
+        self._into = into
 
     def add(self, topic: str, msgtype: str, data: bytes) -> None:
         """One message of a JointState topic of the run, or a reference window."""
@@ -104,14 +107,17 @@ class MessageFeed:
         if decoder is None:
             decoder = self._decoders[topic] = cdr.JointStateDecoder()
         js = decoder(data)
-        self.decoded.append((topic, js.stamp_ns, js.name, js.position, js.velocity, js.effort))
+        if self._into is not None:
+            self._into.add_joint_state_message(topic, js.stamp_ns, js.name, js.position, js.velocity, js.effort)
+        else:
+            self.decoded.append((topic, js.stamp_ns, js.name, js.position, js.velocity, js.effort))
 
     def stamps(self, topic: str) -> list[int]:
         return [d[1] for d in self.decoded if d[0] == topic]
 
     def collector(self, joints: list[str], sample_time: float) -> Collector:
-        """Every message fed into a Collector of the run."""
-        collector = Collector(joints, sample_time)
+        """Every message fed into a Collector of the run (the one given at the start, if)."""
+        collector = self._into if self._into is not None else Collector(joints, sample_time)
         for item in self.decoded:
             collector.add_joint_state_message(*item)
         for topic, published in self.windows.items():
@@ -166,7 +172,8 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
         total = sum(counts.get(t, 0) for t in wanted)
     except (FileNotFoundError, ValueError, NotADirectoryError):
         total = 0
-    feed = MessageFeed()
+    known = float(custom["sample_time"]) if "sample_time" in custom else None
+    feed = MessageFeed(Collector(joints, known) if known is not None else None)
     every = max(1, total // 50)
     for n, msg in enumerate(reader.iter_messages(bag, topics=wanted, log_time_order=False), 1):
         if progress is not None and total and n % every == 0:
@@ -174,8 +181,8 @@ def load(bag: Path | str, *, progress: Progress | None = None) -> BagRun:
         feed.add(msg.topic, channel_types.get(msg.topic, ""), msg.data)
     if progress is not None and total:
         progress(total, total)
-    if "sample_time" in custom:
-        T = float(custom["sample_time"])
+    if known is not None:
+        T = known
     else:
         signal_topics = [t for t in wanted if t.endswith("/controller_signals") or t.endswith("/state")]
         T = infer_sample_time(feed.stamps(signal_topics[0] if signal_topics else wanted[-1] if wanted else ""))

@@ -33,6 +33,7 @@ counts as not saturated and not refused; the metrics skip NaN (core.metrics).
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -167,11 +168,13 @@ def from_rows(joints: Sequence[str], sample_time: float, signals: Mapping[str, M
 # ------------------------------------------------------------------------------ messages
 class Stream:
     """One stamped, named vector stream, rows keyed by sample; the first message of a
-    sample counts (module text)."""
+    sample counts (module text). Rows are kept in one flat buffer of doubles (a 30 min run
+    has millions of rows: a numpy array each would cost several times their data)."""
 
     def __init__(self) -> None:
         self.names: tuple[str, ...] = ()
-        self.rows: dict[int, np.ndarray] = {}
+        self.rows: dict[int, int] = {}      # sample index -> row in the buffer
+        self._data = array("d")
         self.repeated = 0
 
     def add(self, k: int, names: Sequence[str], values: Sequence[float]) -> None:
@@ -179,25 +182,29 @@ class Stream:
             self.repeated += 1
             return
         names = tuple(names)
-        values = np.asarray(values, dtype=float)
         if not self.names:
             self.names = names
-        elif names != self.names:  # a changed name list: mapped by name onto the first one
-            lookup = dict(zip(names, values.tolist()))
-            values = np.array([lookup.get(n, NAN) for n in self.names])
-        if values.size < len(self.names):
-            values = np.concatenate([values, np.full(len(self.names) - values.size, NAN)])
-        self.rows[k] = values[:len(self.names)]
+        width = len(self.names)
+        if names != self.names:  # a changed name list: mapped by name onto the first one
+            lookup = dict(zip(names, np.asarray(values, dtype=float).tolist()))
+            values = [lookup.get(n, NAN) for n in self.names]
+        row = np.full(width, NAN)
+        given = np.asarray(values, dtype=float)[:width]
+        row[:given.size] = given
+        self.rows[k] = len(self.rows)
+        self._data.frombytes(row.tobytes())
 
     def table(self, ks: np.ndarray) -> dict[str, np.ndarray]:
         """name -> values at the samples ks (NaN where this stream has none)."""
-        out = np.full((ks.size, len(self.names)), NAN)
-        if ks.size:
+        width = len(self.names)
+        out = np.full((ks.size, width), NAN)
+        if ks.size and self.rows:
+            data = np.frombuffer(self._data, dtype=float).reshape(-1, width)
             first = int(ks[0])
-            for k, row in self.rows.items():
-                i = k - first
-                if 0 <= i < ks.size:
-                    out[i] = row
+            where = np.fromiter(self.rows.keys(), dtype=np.int64, count=len(self.rows)) - first
+            which = np.fromiter(self.rows.values(), dtype=np.int64, count=len(self.rows))
+            inside = (where >= 0) & (where < ks.size)
+            out[where[inside]] = data[which[inside]]
         return {name: out[:, c] for c, name in enumerate(self.names)}
 
     def missing(self, ks: np.ndarray) -> int:
