@@ -25,7 +25,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
                    ) -> tuple[RunSeries, dict[str, Any]]:
     """The closed loop in one process, in the order a lockstep ROS run uses: measure state k,
     each joint's controller answers from its own state and reference, the plant integrates."""
-    arm, plant = factory.plant(exp.plant)
+    robot, plant = factory.plant(exp.plant)
     T, N, joints = exp.sample_time, exp.steps, exp.joints
     refs = [factory.reference(exp.references[j]) for j in joints]
     n = len(joints)
@@ -40,7 +40,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     signal_rows: list[list[tuple[float, ...]]] = [[] for _ in joints]
     signal_names: list[tuple[str, ...]] = [() for _ in joints]
     if exp.centralized:
-        ct = factory.computed_torque(exp.computed_torque, arm)  # type: ignore[arg-type]
+        ct = factory.computed_torque(exp.computed_torque, robot)  # type: ignore[arg-type]
         ct.reset(q0)
         step = _centralized_step(ct, refs, T, rows)
     else:
@@ -66,7 +66,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     wall = _time.perf_counter() - start
     log = series.from_rows(joints, T, _signals(joints, rows, signal_names, signal_rows, N),
                            np.array(rows["velocity"], dtype=float).reshape(N, n))
-    limits = {j: link.effort_limit for j, link in zip(joints, arm.links)}
+    limits = dict(exp.effort_limits)
     metrics = log.metrics(experiment=exp.name, controller=exp.controller, mode="in_process",
                           metrics_from=exp.runner["metrics_from"], effort_limits=limits, wall_time_s=wall)
     return log, metrics

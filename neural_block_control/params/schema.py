@@ -163,7 +163,7 @@ REFERENCE_GENERATOR: tuple[Param, ...] = (
     Param("final", 0.0, float, "smooth_step: end position (rad)"),
     Param("start", 0.0, float, "smooth_step: start time (s)", 0.0),
     Param("duration", 1.0, float, "smooth_step/chirp: duration (s)", 0.0, open_low=True),
-    Param("offset", 0.0, float, "sinusoid/chirp: offset (rad)"),
+    Param("offset", 0.0, float, "paper/sinusoid/chirp: offset (rad); paper: x_d = offset + (1 - e^{d t^3})(b + c sin(omega t))"),
     Param("amplitude", 0.0, float, "sinusoid/chirp: amplitude (rad)"),
     Param("phase", 0.0, float, "sinusoid: phase (rad)"),
     Param("omega0", 1.0, float, "chirp: start frequency (rad/s)"),
@@ -177,6 +177,12 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("robot_name", "itl_2dof", str, "robot name"),
     Param("urdf_file", "itl_2dof.urdf", str, "URDF in urdf/, generated from the parameter table"),
     Param("joints", ["shoulder", "elbow"], "str[]", "joint names, from the URDF", read_only=True),
+    Param("urdf_path", "", str, "a robot by its URDF (docs/robots.md): a file (relative to the package share) or package://PKG/PATH; empty: the 2-DOF parameter table (<joint>.mass, ...); per-joint overlay keys <joint>.coulomb_friction, .viscous_friction, .effort_limit, .velocity_limit, .position_lower, .position_upper, .encoder_counts", read_only=True),
+    Param("robot_description", "", str, "a robot by its URDF text, as ROS nodes take it (instead of urdf_path)", read_only=True),
+    Param("locked_joints", [], "str[]", "URDF joints held fixed (grippers, fingers): Pinocchio's reduced model", read_only=True),
+    Param("locked_positions", [], "float[]", "positions of the locked joints (rad or m; empty: 0 clipped into each one's limits)", read_only=True),
+    Param("payload_frame", "", str, "URDF frame that carries payload_mass (empty: the last body)", read_only=True),
+    Param("home_positions", [], "float[]", "URDF robots: the posture experiments start from and generated references move about (empty: 0 clipped into the limits)", read_only=True),
     Param("gravity", 9.81, float, "gravity (m/s^2)", 0.0),
     Param("sample_time", 0.0025, float, "sample time T (s): torque held over T (zero-order hold)", 0.0, 1.0, open_low=True, read_only=True),
     Param("substeps", 10, int, "integration sub-steps per sample", 1, 1000),
@@ -203,6 +209,7 @@ RUNNER: tuple[Param, ...] = (
     Param("name", "paper", str, "experiment name written to metrics.json"),
     Param("robot", "itl_2dof", str, "robot parameter file in config/robots/"),
     Param("metrics_from", 0.5, float, "errors count from this time on (s)", 0.0),
+    Param("excitation", False, bool, "a chirp on top of every joint's paper reference: an excitation run to record a bag for nbc tune --from-bag (config/scenarios/excitation.yaml; docs/robots.md)"),
 )
 
 RECORDER: tuple[Param, ...] = (
