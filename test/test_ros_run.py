@@ -21,6 +21,7 @@ from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
 
 from ros_helpers import ROOT, Probe, in_this_process, nbc, read_csv, ros_env
+from test_isolation import mount_tmpfs  # noqa: F401  (a fixture)
 
 pytestmark = pytest.mark.ros
 
@@ -361,3 +362,14 @@ def test_live_and_bag_metrics_agree_with_dropped_and_repeated_samples(tmp_path):
     assert recorded["timing"]["latency_max_s"] < 1.0  # the repeated rows' 5 s latency counted for nothing
     trajectory = read_csv(tmp_path / "trajectory.csv")
     assert np.all(np.abs(trajectory["shoulder_position"][10:13]) < 3.0)
+
+
+def test_a_disk_that_fills_during_the_run_is_one_line(mount_tmpfs):
+    """OUT passes the start's check (a 256 KiB probe) but fills while the run writes: one
+    line, exit status 1, no traceback."""
+    point = mount_tmpfs("size=700k")
+    result = nbc("run", "--controller", "pid", "--duration", "5", "--out", str(point / "out"), "--quiet",
+                 env=ros_env())
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert result.stderr.strip().splitlines() == [
+        f"nbc run: error: cannot write the run's output: {point / 'out'}: no space left on the device"]

@@ -98,7 +98,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"logs in {args.out / 'logs'}; partial results in {args.out}", file=sys.stderr)
         return 130 if str(error).startswith("interrupted") else 1
     except OSError as error:  # the output folder failed during the run (full, gone read-only)
-        print(f"nbc run: error: cannot write the run's output: {describe(error)}", file=sys.stderr)
+        where = "" if error.filename else f"{args.out}: "
+        print(f"nbc run: error: cannot write the run's output: {where}{describe(error)}", file=sys.stderr)
         return 1
     print(metrics_table(metrics))
     timing = metrics["timing"]
