@@ -198,7 +198,7 @@ class Stream:
         """name -> values at the samples ks (NaN where this stream has none)."""
         width = len(self.names)
         out = np.full((ks.size, width), NAN)
-        if ks.size and self.rows:
+        if ks.size and self.rows and width:
             data = np.frombuffer(self._data, dtype=float).reshape(-1, width)
             first = int(ks[0])
             where = np.fromiter(self.rows.keys(), dtype=np.int64, count=len(self.rows)) - first
