@@ -16,77 +16,42 @@
    the bag afterwards;
 4. show progress, wait for the plant to end its run (or the wall-clock limit, or a node to
    die), stop every process by its pid (SIGINT, then SIGTERM, then SIGKILL), and write
-   OUT/metrics.json and OUT/trajectory.csv from the recorded topics (monitor.RunData).
+   OUT/metrics.json and OUT/trajectory.csv from the run's series (loop/series.py): read
+   from the bag by the loader `nbc report` uses, or (--no-bag) from the topics the monitor
+   took live, decoded by the same MessageFeed. --live-monitor takes them live while
+   recording too and writes OUT/metrics_live.json: a check that the record is the run.
 """
 from __future__ import annotations
 
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Sequence
 
+from neural_block_control.app import bridges, isolation
+from neural_block_control.app.isolation import free_domain_id  # noqa: F401  (the tests' domains)
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
-from neural_block_control.app.monitor import RunData
+from neural_block_control.app.monitor import READY_TOPIC, Monitor
 from neural_block_control.app.simulate import write_trajectory_csv
-from neural_block_control.loop.stamps import period_ns, sample_index
+from neural_block_control.bag import loader
+from neural_block_control.loop.series import Collector, RunSeries
 from neural_block_control.params import files as cfg
 from neural_block_control.params.experiment import CT_NODE, PLANT_NODE, Experiment, compose, controller_node
 
-STEP_TIMING = "/plant_sim/step_timing"
-#: the monitor subscribes to this topic once its other subscriptions are matched; the plant
-#: waits for a subscriber here (plant_sim.wait_for_subscribers) before publishing sample 0
-READY_TOPIC = "/nbc_monitor/ready"
-#: after the monitor's readers see their publishers: time for the writers to see the readers
-#: (DDS matches each side separately; transient-local back-fill proved unreliable here)
-MATCH_SETTLE_S = 0.3
-#: the monitor takes its topics at most this often (s): it only sums up after the run
-MONITOR_POLL_S = 0.02
 MODES = ("lockstep", "realtime")
 #: niceness of the recorder process
 RECORDER_NICE = 10
+#: upper bound of --timeout and of the default wall-clock limit (s)
+MAX_TIMEOUT_S = 24 * 3600.0
 
 
 class RunError(RuntimeError):
     """The run did not complete (a node died, the wall-clock limit passed, ...)."""
-
-
-# ------------------------------------------------------------------------------ isolation
-def domain_in_use(domain: int) -> bool:
-    """Whether a DDS participant is bound in this domain on this host: Fast DDS' first
-    participant takes the unicast metatraffic port 7410 + 250 d (RTPS port mapping)."""
-    for port in (7410 + 250 * domain, 7411 + 250 * domain):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("0.0.0.0", port))
-            except OSError:
-                return True
-    return False
-
-
-def free_domain_id(seed: int | None = None) -> int:
-    """A ROS_DOMAIN_ID in 1..101 with no participant on this host, derived from the pid."""
-    start = (os.getpid() if seed is None else seed) % 101
-    for offset in range(101):
-        domain = 1 + (start + offset) % 101
-        if not domain_in_use(domain):
-            return domain
-    raise RunError("no free ROS_DOMAIN_ID in 1..101 on this host")
-
-
-def isolated_env(domain: int, base: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment of every process of a run: its domain, localhost-only discovery,
-    unbuffered output, no colours in the logs."""
-    env = dict(os.environ if base is None else base)
-    env.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-                "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"})
-    env.pop("ROS_STATIC_PEERS", None)
-    return env
 
 
 # ------------------------------------------------------------------------------ processes
@@ -110,12 +75,45 @@ class Process:
 
 
 def start(spec: ProcessSpec, env: dict[str, str], logs: Path, cwd: Path) -> Process:
-    """One node as its own process group, stdout and stderr to logs/<name>.log."""
+    """One node as its own session and process group, stdout and stderr to logs/<name>.log,
+    ended by the kernel when this process dies (isolation.with_parent_death_signal)."""
     log_path = logs / f"{spec.name}.log"
     with open(log_path, "wb") as log:
-        popen = subprocess.Popen(spec.command, env={**env, **spec.env}, stdout=log, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, cwd=cwd, start_new_session=True)
+        popen = subprocess.Popen(isolation.with_parent_death_signal(spec.command), env={**env, **spec.env},
+                                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=cwd,
+                                 start_new_session=True)
     return Process(spec, popen, log_path)
+
+
+class Supervisor:
+    """The run's supervisor process (app/supervisor.py): told of every child, it kills the
+    ones left and removes the run's shared-memory files when this process ends its run or
+    dies, even by SIGKILL."""
+
+    def __init__(self, domain: int) -> None:
+        from neural_block_control.app.supervisor import start_time
+
+        self._start_time = start_time
+        self.popen = subprocess.Popen([sys.executable, "-m", "neural_block_control.app.supervisor",
+                                       "--runner", str(os.getpid()), "--domain", str(domain)],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                      start_new_session=True)
+
+    def watch(self, pid: int) -> None:
+        started = self._start_time(pid)
+        if started is not None and self.popen.stdin is not None:
+            self.popen.stdin.write(f"{pid} {started}\n".encode())
+            self.popen.stdin.flush()
+
+    def finish(self, timeout: float = 10.0) -> dict[str, Any]:
+        """Close its pipe (every child is stopped by now) and take its report."""
+        try:
+            out, _ = self.popen.communicate(timeout=timeout)
+            return json.loads(out.decode() or "{}")
+        except (subprocess.TimeoutExpired, ValueError):
+            self.popen.kill()
+            self.popen.wait()
+            return {}
 
 
 def stop_all(processes: Sequence[Process], *, interrupt_timeout: float = 3.0,
@@ -154,149 +152,6 @@ def cpu_seconds(pid: int) -> float | None:
         return None
 
 
-# ------------------------------------------------------------------------------ monitor
-class Monitor:
-    """The run's monitor: a node in this process for the progress (from /clock when a bag is
-    recorded, else from step_timing) and, without a bag, the run's topics as serialized
-    messages, decoded after the run (taking raw bytes costs a fraction of deserializing them
-    while the loop runs on the same two cores). With a bag it reads those topics from the
-    bag once it is closed (load_bag)."""
-
-    def __init__(self, joints: Sequence[str], domain: int, live: bool = True) -> None:
-        """live=False: subscribe to /clock only (progress); the run's topics come from the
-        bag after the run (load_bag)."""
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.signals import SignalHandlerOptions
-        from sensor_msgs.msg import JointState
-
-        from neural_block_control.nodes.common import JOINT_STATES_QOS, RECORD_QOS
-        from neural_block_control.nodes.executor import LeanExecutor
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("nbc_monitor", context=self.context,
-                                      start_parameter_services=False)
-        self.executor = LeanExecutor(context=self.context, take_limit=200)
-        self.executor.add_node(self.node)
-        self.raw: dict[str, list[bytes]] = {}
-        self.topics = [*(f"/{j}/controller_signals" for j in joints), STEP_TIMING, "/joint_states"]
-        self.live = live
-        self.live_topics = self.topics if live else []
-        self.joints = list(joints)
-        self._clock_ns = -1
-        #: messages of the run that did not decode, by topic (decode)
-        self.malformed: dict[str, int] = {}
-        for topic in self.topics:
-            self.raw.setdefault(topic, [])
-        for topic in self.live_topics:
-            buffer = self.raw[topic]
-            qos = JOINT_STATES_QOS if topic == "/joint_states" else RECORD_QOS
-            sub = self.node.create_subscription(JointState, topic, buffer.append, qos, raw=True)
-            # a sink: drained in batches (depth 1000 holds MONITOR_POLL_S of samples)
-            self.executor.throttle(sub, MONITOR_POLL_S)
-        if not live:
-            from rosgraph_msgs.msg import Clock
-
-            from neural_block_control.loop import codec
-            from neural_block_control.nodes.common import CLOCK_QOS
-
-            def on_clock(data: bytes) -> None:
-                try:
-                    self._clock_ns = max(self._clock_ns, codec.decode_clock(data))
-                except codec.CodecError:
-                    pass  # progress only: a malformed tick is no tick
-
-            self.node.create_subscription(Clock, "/clock", on_clock, CLOCK_QOS, raw=True)
-        self._matched_at: float | None = None
-        self.ready = False
-        #: a further condition before the run may start (the recorder's readiness)
-        self.also_ready: Callable[[], bool] = lambda: True
-
-    def check_ready(self) -> bool:
-        """Subscribe to READY_TOPIC once every recording subscription has had a matched
-        publisher for MATCH_SETTLE_S (so no sample of the run is missed)."""
-        if self.ready:
-            return True
-        if not self.also_ready():
-            return False
-        subs = [s for s in self.node.subscriptions if s.topic_name in self.live_topics + ["/clock"]
-                and s.topic_name != "/joint_states"]
-        if not all(s.get_publisher_count() >= 1 for s in subs):
-            self._matched_at = None
-            return False
-        now = time.monotonic()
-        if self._matched_at is None:
-            self._matched_at = now
-        if now - self._matched_at >= MATCH_SETTLE_S:
-            from std_msgs.msg import Empty
-
-            self.node.create_subscription(Empty, READY_TOPIC, lambda _msg: None, 10)
-            self.ready = True
-        return self.ready
-
-    def samples(self, sample_time: float) -> int:
-        """Samples done so far: step_timing messages, or (recording) the newest /clock."""
-        if self.live:
-            return len(self.raw[STEP_TIMING])
-        return sample_index(self._clock_ns, period_ns(sample_time)) + 1 if self._clock_ns >= 0 else 0
-
-    def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return
-            self.executor.spin_once(min(left, 0.05))
-
-    def received(self) -> int:
-        return sum(len(v) for v in self.raw.values())
-
-    def complete(self, steps: int) -> bool:
-        return all(len(self.raw[t]) >= steps for t in self.live_topics if t != "/joint_states")
-
-    def load_bag(self, bag: Path) -> None:
-        """Take every topic of the run from the (closed) bag instead of the live messages."""
-        from neural_block_control.bag import reader
-
-        raw: dict[str, list[bytes]] = {topic: [] for topic in self.topics}
-        for msg in reader.iter_messages(bag, topics=self.topics, log_time_order=False):
-            raw[msg.topic].append(msg.data)
-        self.raw = raw
-
-    def decode(self, sample_time: float) -> RunData:
-        """The recorded messages as RunData (loop/codec.py; a message that does not decode
-        is skipped and counted in `malformed`)."""
-        from neural_block_control.loop import codec
-
-        data = RunData(self.joints, sample_time)
-        self.malformed = {}
-
-        def decoded(topic: str) -> Iterator[codec.JointStateData]:
-            decoder = codec.JointStateDecoder()
-            for raw in self.raw[topic]:
-                try:
-                    yield decoder(raw)
-                except codec.CodecError:
-                    self.malformed[topic] = self.malformed.get(topic, 0) + 1
-
-        for joint in self.joints:
-            for msg in decoded(f"/{joint}/controller_signals"):
-                data.add_signals(joint, msg.stamp_ns, msg.name, msg.position)
-        for msg in decoded(STEP_TIMING):
-            data.add_step_timing(msg.stamp_ns, msg.name, msg.position)
-        for msg in decoded("/joint_states"):
-            data.add_joint_states(msg.stamp_ns, msg.name, msg.position, msg.velocity, msg.effort)
-        return data
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown(timeout_sec=0.5)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
 # ------------------------------------------------------------------------------ the run
 @dataclass
 class RunOptions:
@@ -313,8 +168,14 @@ class RunOptions:
     launch_file: Path | None = None
     launch_arguments: dict[str, str] = field(default_factory=dict)
     rt_priority: int | None = None  # thread_priority of the loop's nodes (None: the config's)
+    allow_domain_0: bool = False  # the default domain, where robots live: refused unless asked
+    keep_env: list[str] = field(default_factory=list)  # variables kept though isolation removes them
+    allow_network: bool = False  # keep the discovery variables, discovery beyond localhost
     record: bool = True          # record every topic of the run into OUT/bag
     expected_delay: str | None = None  # "auto" or seconds: the neural controllers' expected_delay
+    bridge: bridges.BridgeOptions = field(default_factory=bridges.BridgeOptions)  # app/bridges.py
+    hosts: bool = False          # each controller in a network namespace of its own (app/hosts.py)
+    live_monitor: bool = False   # recording: take the topics live too (OUT/metrics_live.json)
 
 
 #: p50 latency from a state's publication to its command's arrival, realtime over DDS on this
@@ -342,6 +203,11 @@ def compose_run(options: RunOptions) -> Experiment:
     on the mode."""
     if options.mode not in MODES:
         raise ValueError(f"--mode {options.mode!r}: must be one of {', '.join(MODES)}")
+    bridges.check(options.bridge, options.mode)
+    if options.timeout is not None and not 0.0 < options.timeout <= MAX_TIMEOUT_S:
+        raise ValueError(f"--timeout {options.timeout!r}: must be > 0 and at most {MAX_TIMEOUT_S:.0f} s (24 h)")
+    if options.domain_id is not None:
+        isolation.check_domain(options.domain_id, options.allow_domain_0)
     extra = [f"/**.mode={options.mode}"]
     if options.rt_priority is not None:
         if not 0 <= options.rt_priority <= 99:
@@ -418,6 +284,20 @@ def generated_launch_file(exp: Experiment, out: Path) -> Path:
     return path
 
 
+def _hosts(options: RunOptions, specs: list[ProcessSpec], env: dict[str, str]) -> Any:
+    """--hosts: the run's namespaces made, its processes placed, nbc in the control host."""
+    from neural_block_control.app import hosts as hosts_mod
+
+    ok, why = hosts_mod.available()
+    if not ok:
+        raise ValueError(f"--hosts: {why}")
+    hosts = hosts_mod.Hosts(sorted({hosts_mod.host_of(s) for s in specs}))
+    hosts.start()
+    hosts.place(specs)
+    hosts.enter_control()
+    return hosts
+
+
 def run(options: RunOptions, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """The whole run; returns metrics.json's document. ValueError: bad configuration (nothing
     started); RunError: the run failed (processes stopped, partial results written)."""
@@ -426,30 +306,48 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
 
     announce(exp)  # what compose generated, and references that need more than a joint's limit
     out = options.out.resolve()  # the nodes run with OUT as their working directory
-    launch_path = options.launch_file or generated_launch_file(exp, out)
     generated = out / "launch_params"
     arguments = {**launch_arguments(exp, options.mode), **options.launch_arguments}
     fixed = {"controller", "mode"} & set(options.launch_arguments)
     if fixed:
         raise ValueError(f"--launch-arg {', '.join(sorted(fixed))}: given by --controller/--mode")
-    specs = load(launch_path, arguments, params_dir=generated)
-    out.mkdir(parents=True, exist_ok=True)
+    claim = isolation.claim_domain(options.domain_id, allow_zero=options.allow_domain_0)
+    try:
+        isolation.prepare_out(out)  # before anything is written there
+        launch_path = options.launch_file or generated_launch_file(exp, out)
+        return _run(options, exp, out, claim.domain, load(launch_path, arguments, params_dir=generated),
+                    generated, progress)
+    finally:
+        claim.release()
+
+
+def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: list[ProcessSpec],
+         generated: Path, progress: Callable[[int, int], None] | None) -> dict[str, Any]:
     (out / "logs").mkdir(exist_ok=True)
     parameters = out / "parameters.yaml"
     parameters.write_text(cfg.dump(exp.params))
     for spec in specs:
         spec.argv += ["--params-file", str(parameters.resolve())]
-    domain = options.domain_id if options.domain_id is not None else free_domain_id()
-    env = isolated_env(domain)
-    # this process hosts the monitor: the same discovery settings as the nodes
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    specs = bridges.with_bridge(specs, options.bridge)
+    env, removed = isolation.isolated_env(domain, keep=options.keep_env, allow_network=options.allow_network)
+    if removed:
+        print(f"nbc run: removed from the run's environment (they could route DDS off this machine or "
+              f"change the middleware; --keep-env NAME keeps one): {', '.join(removed)}", file=sys.stderr)
+    # this process hosts the monitor: the same environment as the nodes
+    for name in removed:
+        os.environ.pop(name, None)
+    os.environ.update({k: v for k, v in env.items() if os.environ.get(k) != v})
+    hosts = _hosts(options, specs, env) if options.hosts else None   # app/hosts.py
+    if hosts is not None:
+        env = hosts.environment(env)
+        os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS")})
     (out / "processes.json").write_text(json.dumps(
-        {"domain_id": domain, "processes": [{"name": s.name, "prefix": s.prefix, "argv": s.argv} for s in specs]}, indent=2) + "\n")
+        {"domain_id": domain, "environment_removed": removed,
+         "processes": [{"name": s.name, "prefix": s.prefix, "argv": s.argv} for s in specs]}, indent=2) + "\n")
 
     steps, T = exp.steps, exp.sample_time
-    limit = options.timeout if options.timeout is not None else 60.0 + 10.0 * steps * T
-    monitor = Monitor(exp.joints, domain, live=not options.record)
+    limit = options.timeout if options.timeout is not None else min(60.0 + 10.0 * steps * T, MAX_TIMEOUT_S)
+    monitor = Monitor(exp.joints, domain, live=options.live_monitor or not options.record)
     bag = None
     if options.record:
         spec, ready_file = recorder_spec(exp, options.mode, out, generated)
@@ -468,9 +366,11 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     failure = ""
     t0 = time.monotonic()
     cpu0 = time.process_time()
+    supervisor = Supervisor(domain)
     try:
         for spec in specs:
             processes.append(start(spec, env, out / "logs", out))
+            supervisor.watch(processes[-1].popen.pid)
         plant = next(p for p in processes if p.name == PLANT_NODE)
         shown = -1
         while True:
@@ -515,30 +415,44 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
             signal.signal(s, handler)
     wall_total = time.monotonic() - t0
     monitor_cpu = time.process_time() - cpu0
+    live = monitor.series(T) if monitor.live else None
+    monitor.close()
+    cleanup = supervisor.finish()
+    series = live
+    malformed = dict(monitor.malformed) if monitor.live else {}
     if bag is not None:
         try:
-            monitor.load_bag(bag)
-        except (OSError, ValueError) as error:  # the recorder failed: the live step timing only
+            loaded = loader.load(bag)  # the series `nbc report` gives of this bag
+            series, malformed = loaded.series, loaded.malformed
+        except (OSError, ValueError) as error:  # the recorder failed
             failure = failure or f"cannot read the run's bag {bag}: {error}"
-    data = monitor.decode(T)
-    monitor.close()
+            series = None
+    if series is None:
+        series = Collector(exp.joints, T).build()
+    if hosts is not None:
+        hosts.close()
     limits = dict(exp.effort_limits)
-    recorded = data.steps()
-    n = steps if not failure else recorded
     stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",
                       "cpu_s": cpu.get(p.name)} for p in processes}
-    metrics = data.metrics(experiment=exp.name, controller=exp.controller, mode=options.mode,
-                           metrics_from=exp.runner["metrics_from"], effort_limits=limits, steps=n,
-                           extra={"domain_id": domain, "wall_time_total_s": wall_total,
-                                  "monitor_cpu_s": monitor_cpu,
-                                  "processes": stops, **({"failure": failure} if failure else {}),
-                                  **({"malformed_messages": monitor.malformed} if monitor.malformed else {})})
+    extra = {"domain_id": domain, "wall_time_total_s": wall_total, "monitor_cpu_s": monitor_cpu,
+             "processes": stops, "shared_memory_files_removed": len(cleanup.get("removed", [])),
+             **({"failure": failure} if failure else {}),
+             **({"malformed_messages": malformed} if malformed else {})}
     from neural_block_control.app.output import write_json
 
+    def figures(of: RunSeries) -> dict[str, Any]:
+        return of.metrics(experiment=exp.name, controller=exp.controller, mode=options.mode,
+                          metrics_from=exp.runner["metrics_from"], effort_limits=limits, extra=extra)
+
+    metrics = figures(series)
     write_json(out / "metrics.json", metrics)
-    write_trajectory_csv(data.run_log(n), out / "trajectory.csv")
+    write_trajectory_csv(series, out / "trajectory.csv")
+    if live is not None and bag is not None:  # the check of the record: the live series' figures
+        write_json(out / "metrics_live.json", figures(live))
     if failure:
         raise RunError(failure)
+    if series.steps != steps:
+        raise RunError(f"the run finished but its record has {series.steps} samples of {steps}")
     missing = {k: v for k, v in metrics["missing_messages"].items() if v}
     if missing and (options.mode == "lockstep" or "step_timing" in missing):
         # lockstep is reliable end to end: nothing may be missing. In realtime a state can be
