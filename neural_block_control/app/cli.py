@@ -11,10 +11,9 @@ before anything runs.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Sequence
 
 from neural_block_control.app.output import metrics_table, write_json
 from neural_block_control.app.progress import Progress

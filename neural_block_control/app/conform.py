@@ -353,18 +353,25 @@ class Kit:
         p.spin_until(lambda: p.k >= end + 2, 5.0 + 20 * (end - p.k) * p.T, "the torque steps")
         p.policy = self.hold()
         p.spin_until(lambda: max(p.echo, default=-1) >= end, 2.0, "the echo of the steps")
-        errors, delays = [], []
+        errors, delays, unjudged = [], [], 0
         for s in range(1, STEPS):
             k0 = start + s * STEP_SAMPLES
             for i in range(n):
                 new, old = levels[i] * level(k0), levels[i] * level(k0 - 1)
                 block = [p.echo.get(k, [math.nan] * n)[i] for k in range(k0, k0 + STEP_SAMPLES)]
-                errors += [abs(block[-1] - new) / p.limits[i]]
-                delays.append(p.T * sum((e - new) / (old - new) for e in block))
+                if self._in_force(i, k0 + STEP_SAMPLES - 1, new):
+                    errors.append(abs(block[-1] - new) / p.limits[i])
+                else:  # a stall: the command in force over the block's last sample is unknown
+                    unjudged += 1
+                if all(math.isfinite(e) for e in block):
+                    delays.append(p.T * sum((e - new) / (old - new) for e in block))
         worst = max(errors, default=math.nan)
-        self.record("effort_echo", worst <= 1e-6, f"the echoed torque equals the command in force to "
-                    f"{worst:.1e} of the limit ({len(errors)} steps)" if worst <= 1e-6 else
-                    f"echoed torque differs from the applied command by {worst:.3g} of the limit")
+        skipped = f"; {unjudged} not judged (a stall: no echo, or a command not sent in time)" if unjudged else ""
+        ok = worst <= 1e-6 and len(errors) >= unjudged
+        self.record("effort_echo", ok, f"the echoed torque equals the command in force to "
+                    f"{worst:.1e} of the limit ({len(errors)} steps{skipped})" if ok else
+                    f"echoed torque differs from the applied command by {worst:.3g} of the limit"
+                    f" ({len(errors)} steps judged{skipped})")
         finite = [d for d in delays if math.isfinite(d)]
         limit = self.options.max_latency or 2 * p.T
         if not finite:
@@ -379,6 +386,20 @@ class Kit:
         self.latency = (p50, p99)
         self.record("latency", p99 <= limit, f"state to applied torque p50 {1e3 * p50:.3f} ms, p99 {1e3 * p99:.3f} ms "
                     f"over {len(finite)} steps (limit {1e3 * limit:.3f} ms){bridge}")
+
+    def _in_force(self, i: int, k: int, value: float) -> bool:
+        """Whether joint i's torque over sample k is known to be `value` throughout: the echo
+        is there, and the probe sent `value` for k and for k - 1 and both came in time (a
+        stalled bridge publishes only its newest state, and a command never sent or late
+        leaves the previous torque in force for part of the sample)."""
+        p = self.p
+        if k not in p.echo or not math.isfinite(p.echo[k][i]):
+            return False
+        for j in (k - 1, k):
+            row = p.rows.get(j)
+            if p.sent.get((i, j)) != value or row is None or row.get("late_or_missing", 1.0) != 0.0:
+                return False
+        return True
 
     def clamp(self) -> None:
         p = self.p

@@ -20,23 +20,13 @@ from typing import Any, Sequence
 
 from neural_block_control.loop.drive_emulator import DriveEmulator, LinkFaults, serve
 from neural_block_control.params import factory
-from neural_block_control.params import files as cfg
-from neural_block_control.params.schema import SCHEMAS, robot_keys
 
 
 def plant_parameters(files: Sequence[Path], servo_period: float) -> tuple[dict[str, Any], Any, list[float]]:
-    """plant_sim's validated parameters from the files, and the arm at the servo period
-    (as many sub-steps per servo cycle as plant_sim takes per sub-step length, at least 1)."""
-    merged = cfg.load(files)
-    raw = cfg.for_node(merged, "plant_sim")
-    joints = raw.get("joints", ["shoulder", "elbow"])
-    declared = {p.name for p in SCHEMAS["plant_sim"]} | set(robot_keys(joints))
-    values = {k: v for k, v in raw.items() if k in declared}
-    p = factory.validate_plant({**values, "mode": "realtime"}, "drive_emulator")
-    h = p["sample_time"] / p["substeps"]
-    servo = {**p, "sample_time": servo_period, "substeps": max(1, round(servo_period / h))}
-    params, plant = factory.plant(servo, "drive_emulator")
-    return p, plant, [link.effort_limit for link in params.links]
+    """plant_sim's validated parameters from the files, the arm at the servo period, and the
+    joints' effort limits."""
+    p, robot, plant = factory.plant_from_files(files, servo_period, "drive_emulator")
+    return p, plant, robot.array("effort_limit").tolist()
 
 
 def build_parser() -> argparse.ArgumentParser:

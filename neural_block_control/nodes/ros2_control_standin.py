@@ -46,8 +46,6 @@ from neural_block_control.loop import codec as wire
 from neural_block_control.loop.ros2_control import JointOrder
 from neural_block_control.nodes.common import LoopNode, ParameterError, main_for
 from neural_block_control.params import factory
-from neural_block_control.params import files as cfg
-from neural_block_control.params.schema import SCHEMAS, robot_keys
 
 SYSTEM_DEFAULT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 SENSOR_DATA = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -57,15 +55,8 @@ NAN = math.nan
 def plant_from_files(argv: Sequence[str], period: float) -> tuple[list[str], Any, list[float]]:
     """plant_sim's arm from the --params-file files of argv, at `period` per step."""
     files = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
-    raw = cfg.for_node(cfg.load(files), "plant_sim")
-    joints = raw.get("joints", ["shoulder", "elbow"])
-    declared = {p.name for p in SCHEMAS["plant_sim"]} | set(robot_keys(joints))
-    p = factory.validate_plant({**{k: v for k, v in raw.items() if k in declared}, "mode": "realtime"},
-                               "ros2_control_standin")
-    h = p["sample_time"] / p["substeps"]
-    params, plant = factory.plant({**p, "sample_time": period, "substeps": max(1, round(period / h))},
-                                  "ros2_control_standin")
-    return list(params.joints), plant, [link.effort_limit for link in params.links]
+    _, robot, plant = factory.plant_from_files(files, period, "ros2_control_standin")
+    return list(robot.joint_names), plant, robot.array("effort_limit").tolist()
 
 
 class StandIn(LoopNode):

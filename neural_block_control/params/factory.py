@@ -23,6 +23,7 @@ from neural_block_control.core.regressor import Regressor
 from neural_block_control.core.velocity import VelocityEstimator
 from neural_block_control.loop.backend import SimulatedArm
 from neural_block_control.loop.safety import SafetyConfig
+from neural_block_control.params import files as cfg
 from neural_block_control.params.files import package_share
 from neural_block_control.params.schema import MAX_WATCHDOG_S, SCHEMAS, robot_keys, validate
 from sim_plant.params import ArmParams
@@ -142,6 +143,21 @@ def plant(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, ArmPlan
     except ValueError as error:
         raise ValueError(f"{node}: {error}") from None
     return params, sim
+
+
+def plant_from_files(files: Sequence[str | Path], period: float, node: str
+                     ) -> tuple[dict[str, Any], Robot, ArmPlant]:
+    """plant_sim's validated parameters from parameter files, its robot, and its arm stepped
+    every `period` (a drive's servo cycle, a controller_manager's update period: as many
+    sub-steps per step as plant_sim's sub-step length gives, at least one). For the
+    processes that simulate an arm behind a real transport (the drive emulator, the
+    ros2_control stand-in); the returned parameters keep plant_sim's own sample time."""
+    raw = cfg.for_node(cfg.load(files), "plant_sim")
+    declared = {param.name for param in SCHEMAS["plant_sim"]} | set(plant_extra_keys(raw))
+    p = validate_plant({**{k: v for k, v in raw.items() if k in declared}, "mode": "realtime"}, node)
+    h = p["sample_time"] / p["substeps"]
+    robot_, sim = plant({**p, "sample_time": period, "substeps": max(1, round(period / h))}, node)
+    return p, robot_, sim
 
 
 def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> ComputedTorqueController:
