@@ -34,3 +34,12 @@ plant_sim:
       position_max: [1.5, 3.6]        # rad
       velocity_max: [3.0, 8.0]        # rad/s
       damping: [20.0, 2.0]            # N m s/rad
+# The robot description the joint controllers read their joints' position and velocity limits
+# from (<limit lower upper velocity>: the input guards, docs/robustness.md), when started by
+# hand with this file; `nbc` fills them from the robot for any arm.
+shoulder_controller:
+  ros__parameters:
+    urdf_file: itl_2dof.urdf
+elbow_controller:
+  ros__parameters:
+    urdf_file: itl_2dof.urdf

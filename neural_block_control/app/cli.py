@@ -253,9 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
     from neural_block_control.app import bag_cli
 
     bag_cli.add_commands(sub)  # record, bag repair/info, play, identify, report
-    from neural_block_control.app import conform
+    from neural_block_control.app import conform, fault_probe
 
     conform.add_command(sub)   # the conformance kit of a bridge
+    fault_probe.add_command(sub)  # faults (docs/robustness.md)
     return parser
 
 

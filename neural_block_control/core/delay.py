@@ -69,6 +69,11 @@ class CommandHistory:
         self._u.insert(0, float(u))
         self._u.pop()
 
+    def replace_last(self, u: float) -> None:
+        """The command sent at k was not the one pushed (a guard bounded it, core/guards.py):
+        u(k-1) of the next sample is this one."""
+        self._u[0] = float(u)
+
     def hold(self, samples: int) -> None:
         """Samples went by without a command (lost states): the actuator held the last one."""
         for _ in range(min(samples, len(self._u))):

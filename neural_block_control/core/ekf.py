@@ -62,6 +62,42 @@ class EKFTrainer:
         p0 = self.settings.p0
         self.P = [[p0 if i == j else 0.0 for j in range(n)] for i in range(n)]
 
+    def restart(self, weights: Sequence[float]) -> None:
+        """Back to the given weights and P(0) (a divergence reset); the counts are kept."""
+        if len(weights) != len(self.weights) or not all(math.isfinite(w) for w in weights):
+            raise ValueError(f"restart weights {list(weights)} must be {len(self.weights)} finite numbers")
+        self.weights = [float(w) for w in weights]
+        self.reset_covariance()
+
+    def max_variance(self) -> float:
+        """The largest diagonal entry of P."""
+        P = self.P
+        largest = P[0][0]
+        for i in range(1, len(P)):
+            if P[i][i] > largest:
+                largest = P[i][i]
+        return largest
+
+    def cap_covariance(self, p_max: float) -> float:
+        """Keep every diagonal entry of P at most p_max: P <- D P D with D_ii = min(1,
+        sqrt(p_max / P_ii)), a congruence, so P stays symmetric and positive definite and
+        only the directions beyond the cap shrink. Without it P grows by Q every sample in
+        a direction the regressor does not excite (at rest at q = 0 in both blocks).
+        Returns the largest variance before the cap (above p_max: it capped)."""
+        P = self.P
+        if len(P) == 2:  # the common blocks written out: this runs every sample
+            largest = P[0][0] if P[0][0] > P[1][1] else P[1][1]
+        else:
+            largest = self.max_variance()
+        if largest > p_max:
+            n = len(P)
+            scale = [math.sqrt(p_max / P[i][i]) if P[i][i] > p_max else 1.0 for i in range(n)]
+            for i in range(n):
+                for j in range(n):
+                    P[i][j] *= scale[i] * scale[j]
+                P[i][i] = min(P[i][i], p_max)  # exact, whatever the rounding of the product
+        return largest
+
     def update(self, H: Sequence[float], e: float) -> bool:
         """One training step with regressor H (= dx/dw) and identification error e."""
         # one test for all: the sum is finite only when every entry is (NaN and inf propagate)

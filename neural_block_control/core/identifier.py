@@ -72,6 +72,24 @@ class RHONNIdentifier:
         self._H1 = self._H2 = None
         self._u = 0.0
 
+    def restart(self, chi1: float, chi2: float, delta: float = 0.0) -> None:
+        """Divergence reset (core/guards.py): the initial weights and covariances again, and
+        x(k+1) predicted anew from the plant state chi(k) and the torque applied over sample
+        k (the one the last prediction used, plus `delta`), so the next sample trains on a
+        prediction of the restarted network. The EKFs' counts are kept."""
+        s = self.settings
+        self.ekf1.restart(_initial(s.w1_initial, len(self.z1), "w1"))
+        self.ekf2.restart(_initial(s.w2_initial, len(self.z2), "w2"))
+        self.predict(chi1, chi2, self._u + delta)
+
+    def rebase_input(self, delta: float) -> None:
+        """The torque applied over sample k differs by `delta` from the one x2(k+1) was
+        predicted with (a guard bounded the law's, core/guards.py): x2(k+1) follows, as
+        `correct_input` does for the torque a state reports."""
+        if self._H2 is not None and delta:
+            self.x2 += self.w2_prime * delta
+            self._u += delta
+
     @property
     def w1(self) -> list[float]:
         return self.ekf1.weights

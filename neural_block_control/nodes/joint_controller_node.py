@@ -18,7 +18,11 @@ A thin adapter between topics and core.controllers (docs/ros_interface.md):
 - a state must name this joint (an empty name is no joint's); one that does not is counted,
   warned about and not answered;
 - with velocity_source measured, a first state without velocity is an error: the node says
-  how to configure it and exits 2 (an encoder-only robot needs velocity_source difference).
+  how to configure it and exits 2 (an encoder-only robot needs velocity_source difference);
+- the controller refuses non-finite or implausible input (zero effort, counted; the guards of
+  docs/robustness.md, with the joint's limits from the parameters or urdf_file): the node
+  logs a refused stretch once, with what was wrong, and its end; divergence resets and the
+  latch too.
 
 The controller is reset from the first state it receives (the identifier's initial state is
 the plant's, as in the in-process run), and again when the stamps restart (Pairing).
@@ -26,6 +30,7 @@ the plant's, as in the in-process run), and again when the stamps restart (Pairi
 from __future__ import annotations
 
 import math
+import time
 from typing import Any, Sequence
 
 from sensor_msgs.msg import JointState
@@ -78,7 +83,7 @@ class JointControllerNode(LoopNode):
         command_topic = p["command_topic"] or f"/{joint}/effort_command"
         signals_topic = p["signals_topic"] or f"/{joint}/controller_signals"
         qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
-        self.counts = {"other_joint": 0, "other_joint_references": 0, "refused_input": 0}
+        self.counts = {"other_joint": 0, "other_joint_references": 0, "refused_input": 0, "latched": 0}
         self._decode_state = codec.JointStateDecoder()
         self._checked_velocity = False
         # subscriptions first: the plant starts when it sees the command publisher, by then
@@ -90,9 +95,13 @@ class JointControllerNode(LoopNode):
         self._signals_pub = self.create_publisher(JointState, signals_topic, RECORD_QOS)
         self._command = b""
         self._signals = codec.JointStateTemplate(self.controller.signal_names)
+        self._refusing: tuple[int, str] | None = None  # first sample and kind of a refused stretch
+        self._logged: dict[str, float] = {}             # when each kind was last logged
+        limits = self.controller.guards.inputs.limits  # type: ignore[union-attr]
         self.get_logger().info(
             f"{self.controller.kind} controller of joint {joint!r}, T = {p['sample_time']} s, "
-            f"{self.mode}; {self.state_topic} + {reference_topic} -> {command_topic}, {signals_topic}")
+            f"{self.mode}; {self.state_topic} + {reference_topic} -> {command_topic}, {signals_topic}; "
+            f"limits [{limits.lower:g}, {limits.upper:g}] rad, {limits.velocity:g} rad/s")
 
     # ---------------------------------------------------------------------------- inputs
     def _on_reference(self, data: bytes) -> None:
@@ -162,27 +171,59 @@ class JointControllerNode(LoopNode):
         q, dq, applied = sample.state
         if reset:
             controller.reset(q, dq)
-        refused_before = controller.refused
-        gaps = controller.gaps
+        gaps, resets = controller.gaps, controller.divergence_resets
         command = controller.step(q, dq, preview, applied, k)
         if controller.gaps > gaps:
             self.get_logger().warn(f"sample {k}: samples since the last one were lost; stepping across "
                                    f"the gap ({controller.gaps} gaps so far)", throttle_duration_sec=THROTTLE_S)
+        answered = send  # False: the pairing refused the sample (and logged why)
+        if controller.latched and self.mode == "realtime":
+            # no command: the plant's watchdog latches damping (docs/hardware_bridge.md), the
+            # damped state a controller cannot command itself (lockstep waits for a command)
+            self.counts["latched"] += 1
+            send = False
         if send:
             self._command = codec.encode_joint_state(ns, (self.joint,), (), (), (command.effort,))
             self._command_pub.publish(self._command)  # the latency-critical message first
-            if controller.refused > refused_before:
+            if command.refused:
                 self.counts["refused_input"] += 1
-                self.get_logger().warn(f"sample {k}: the controller refused its input (zero effort): q={q!r}, "
-                                       f"dq={dq!r}; {self.counts['refused_input']} so far",
-                                       throttle_duration_sec=THROTTLE_S)
+        self._log_guards(k, command.refused, answered, resets)
         self._signals_pub.publish(self._signals.encode(ns, command.signals))
+
+    def _log_guards(self, k: int, refused: bool, answered: bool, resets: int) -> None:
+        """The guards' events (docs/robustness.md): a refused stretch logged once, at its first
+        sample, with what was wrong (and again if that changes; each kind at most once a
+        second); its end; a divergence reset; the latch, as an error. (A sample refused for
+        want of a window is logged by the pairing.)"""
+        c = self.controller
+        log = self.get_logger()
+        if refused:
+            kind = c.last_refusal_kind
+            if answered and (self._refusing is None or self._refusing[1] != kind):
+                self._refusing = (k, kind)
+                now = time.monotonic()
+                if now - self._logged.get(kind, -THROTTLE_S) >= THROTTLE_S:
+                    self._logged[kind] = now
+                    if c.latched:
+                        log.error(f"sample {k}: {c.latched}; " + (
+                            "no more commands: the plant's watchdog takes the joint to its damped state"
+                            if self.mode == "realtime" else "zero effort from now on"))
+                    else:
+                        log.warn(f"refused sample {k} (zero effort): {c.last_refusal}; {c.refused} refused so far")
+        elif self._refusing is not None:
+            log.info(f"sample {k} accepted after {k - self._refusing[0]} refused; the torque ramps back")
+            self._refusing = None
+        if c.divergence_resets > resets:
+            log.warn(f"sample {k}: divergence ({c.last_divergence}): the identifier restarts from its "
+                     f"initial weights ({c.divergence_resets} resets so far)", throttle_duration_sec=THROTTLE_S)
 
     def on_shutdown(self) -> None:
         everything = {**self.pairing.counts, **self.counts, "malformed": self.malformed}
         counts = ", ".join(f"{k} {v}" for k, v in everything.items())
-        self.get_logger().info(f"{self.joint}: {counts}; refused by the law {self.controller.refused}; "
-                               f"gaps stepped across {self.controller.gaps}")
+        c = self.controller
+        self.get_logger().info(f"{self.joint}: {counts}; refused by the controller {c.refused} {c.refusals}; "
+                               f"divergence resets {c.divergence_resets} {c.divergences}"
+                               + (f"; {c.latched}" if c.latched else "") + f"; gaps stepped across {c.gaps}")
 
 
 def main(args: Any = None) -> int:

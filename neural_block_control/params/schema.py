@@ -152,6 +152,25 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     *QOS,
     Param("expected_delay", 0.0, float, "neural: seconds from a sample instant until its command acts on the arm (computation, transport, the drive; plant_sim's actuation_delay in simulation); > 0 selects the delay-aware law, 0 is the paper's law (docs/delay.md)", 0.0, 1.0),
     Param("velocity_observer_gain", 0.5, float, "neural, delay-aware law only: gain L of chi2 = x2 + L (measured - x2), the identifier's velocity prediction corrected by the measurement (docs/delay.md [D8])", 0.0, 1.0, open_low=True),
+    # guards (docs/robustness.md): plausibility of every input, bounded recovery, divergence
+    Param("urdf_file", "", str, "robot description (a file in urdf/, or a path) whose <limit lower upper velocity> of this joint gives position_limits and velocity_limit when those are not set; with neither, the controller does not start (nbc fills the limits from the experiment's robot)"),
+    Param("position_limits", [], "float[]", "[lower, upper] of the joint (rad); empty: from urdf_file (nbc fills it from the experiment's robot)"),
+    Param("velocity_limit", 0.0, float, "velocity limit of the joint (rad/s); 0: from urdf_file (nbc fills it from the experiment's robot)", 0.0),
+    Param("guard.position_unbounded", False, bool, "the joint has no position limits (a continuous joint): position_limits is not needed, and only the velocity and jump checks apply to positions"),
+    Param("guard.position_margin", 0.1, float, "a state or reference beyond position_limits by more than this (rad) is refused", 0.0),
+    Param("guard.velocity_margin", 0.5, float, "a measured velocity beyond (1 + this) velocity_limit is refused, and so is a position or reference that moves faster", 0.0),
+    Param("guard.jump_margin", 0.01, float, "a position (or reference) jump between samples is allowed this much (rad) beyond what the velocity allows (noise, quantization)", 0.0),
+    Param("recovery.ramp_time", 0.02, float, "after a refused stretch, a gap, a restart or a divergence reset the torque moves to the law's output by at most tau_max per this time (s); 0: at once", 0.0, 10.0),
+    Param("recovery.blend_time", 0.5, float, "and when such a recovery finds the joint further than recovery.blend_error from its reference, the law re-engages from the joint's position and velocity, joining the reference over this time (s; longer for a large error); 0: the law pulls the error back at once", 0.0, 60.0),
+    Param("recovery.blend_error", 0.01, float, "the tracking error (rad) above which a recovery re-engages through recovery.blend_time", 0.0),
+    Param("divergence.weight_max", 1.0e5, float, "neural: a flag when an adjustable weight leaves +-this", 0.0, open_low=True),
+    Param("divergence.covariance_time", 60.0, float, "neural: every diagonal entry of an EKF's P is capped at p0 + q (this / T): the P this many seconds without any excitation make (the fault-free runs stay below 17 s of it)", 0.0, open_low=True),
+    Param("divergence.position_error_max", 0.01, float, "neural: a flag when |identification error| stays above this (rad) for divergence.error_time", 0.0, open_low=True),
+    Param("divergence.velocity_error_max", 2.0, float, "neural: a flag when |velocity identification error| stays above this (rad/s) for divergence.error_time", 0.0, open_low=True),
+    Param("divergence.error_time", 0.1, float, "neural: how long (s) an identification error must persist to be flagged", 0.0, open_low=True),
+    Param("divergence.latch_resets", 3, int, "neural: this many divergence resets within divergence.latch_window latch the controller (every sample refused, zero torque, until it is restarted); 0: never", 0, 1000),
+    Param("divergence.latch_window", 10.0, float, "neural: the window (s) of divergence.latch_resets", 0.0, open_low=True),
+    Param("divergence.saturation_time", 0.8, float, "neural: a flag when the law stays saturated this long (s), a break cancelling four times its length (the 2 kg payload case reaches 0.58 s)", 0.0, open_low=True),
 )
 
 COMPUTED_TORQUE: tuple[Param, ...] = (
