@@ -1,6 +1,6 @@
 """Closed-form rigid-body model of the 2-DOF arm in the base parameters th1..th5.
 
-design.md section 3: M(q) ddq + C(q, dq) dq + g(q) + fv dq + fc sign(dq) = tau, with
+docs/method.md, "The plant": M(q) ddq + C(q, dq) dq + g(q) + fv dq + fc sign(dq) = tau, with
 
     M11 = th1 + 2 th2 cos q2,  M12 = M21 = th3 + th2 cos q2,  M22 = th3,
     C   = th2 sin q2 [[-dq2, -(dq1 + dq2)], [dq1, 0]]   (Christoffel form: Mdot - 2C is skew),
@@ -27,7 +27,7 @@ def mass_matrix(th: Theta, q: Sequence[float]) -> np.ndarray:
 
 
 def coriolis_matrix(th: Theta, q: Sequence[float], dq: Sequence[float]) -> np.ndarray:
-    """Coriolis/centrifugal matrix C(q, dq) in the Christoffel form of design.md section 3."""
+    """Coriolis/centrifugal matrix C(q, dq) in the Christoffel form of docs/method.md, "The plant"."""
     h = th[1] * math.sin(q[1])
     return np.array([[-h * dq[1], -h * (dq[0] + dq[1])], [h * dq[0], 0.0]])
 

@@ -1,4 +1,4 @@
-"""Pinocchio model of the arm: the 2-DOF arm's generated URDF (design.md section 3), or any
+"""Pinocchio model of the arm: the 2-DOF arm's generated URDF (docs/method.md, "The plant"), or any
 arm's URDF through sim_plant.robot.
 
 The simulator integrates this model; tests check it against sim_plant.closed_form (M, C, g to

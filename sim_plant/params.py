@@ -1,4 +1,4 @@
-"""Physical parameters of the direct-drive 2-DOF arm (design.md section 3).
+"""Physical parameters of the direct-drive 2-DOF arm (docs/method.md, "The plant").
 
 The parameter table lives in config/robots/itl_2dof.yaml (ROS parameter-file form). This module
 turns the *flattened* parameter dict ("gravity", "shoulder.mass", ...) into validated, frozen
@@ -165,7 +165,7 @@ class ArmParams:
         return cls(links=tuple(links), gravity=gravity, joints=joints, urdf_file=urdf_file)
 
     def theta(self) -> tuple[float, float, float, float, float]:
-        """Base parameters th1..th5 of the closed-form model (design.md section 3):
+        """Base parameters th1..th5 of the closed-form model (docs/method.md, "The plant"):
 
         th1 = m1 lc1^2 + m2 (l1^2 + lc2^2) + I1 + I2,  th2 = m2 l1 lc2,  th3 = m2 lc2^2 + I2,
         th4 = (m1 lc1 + m2 l1) g,  th5 = m2 lc2 g.

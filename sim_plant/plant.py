@@ -1,5 +1,5 @@
 """The sampled plant: an arm with friction, actuator saturation, zero-order hold and an
-optional encoder model (design.md section 3). The simulator node and the in-process runner
+optional encoder model (docs/method.md, "The plant"). The simulator node and the in-process runner
 both step this class, so it is written for speed: for two joints the inner loop works on
 Python floats (a numpy call costs about 1 us, a float operation about 30 ns) and calls the
 dynamics once per sub-step; any other number of joints (a Robot from its URDF,
@@ -82,7 +82,7 @@ def _pinocchio_dynamics(model: ArmModel) -> tuple[Accel, Mass]:
 
 
 def _closed_form_dynamics(th: Sequence[float]) -> tuple[Accel, Mass]:
-    """design.md section 3 in floats: ddq = M^-1 (tau - C dq - g), explicit 2x2 inverse."""
+    """The closed form of docs/method.md ("The plant") in floats: ddq = M^-1 (tau - C dq - g), explicit 2x2 inverse."""
     th1, th2, th3, th4, th5 = (float(x) for x in th)
     sin, cos = math.sin, math.cos
 

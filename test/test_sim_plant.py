@@ -21,7 +21,7 @@ from sim_plant.urdf import make_urdf
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = ROOT / "config" / "robots" / "itl_2dof.yaml"
-T = 0.0025  # design.md section 2: the paper's sample time
+T = 0.0025  # the paper's sample time (section V.C)
 
 
 
@@ -47,7 +47,7 @@ def random_states(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def reference(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The paper's desired trajectories (design.md section 2) and their derivatives."""
+    """The paper's desired trajectories (section V.C, docs/method.md "References") and their derivatives."""
     out = []
     for b, c, d, w in ((math.pi / 4, math.pi / 18, -2.0, 5.0), (math.pi / 3, 25 * math.pi / 36, -1.8, 1.0)):
         e = math.exp(d * t**3)
@@ -88,8 +88,8 @@ def track(plant: ArmPlant, steps: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ parameters
-def test_theta_matches_design(arm: ArmParams) -> None:
-    # design.md section 3: th1..th5 of the published table, to 4 significant digits
+def test_theta_matches_the_published_values(arm: ArmParams) -> None:
+    # docs/method.md, "The plant": th1..th5 of the published table, to 4 significant digits
     assert arm.theta() == pytest.approx((2.3516, 0.0838, 0.1019, 38.466, 1.827), rel=5e-4)
     assert arm.joints == ("shoulder", "elbow")
     assert arm.links[1].encoder_counts == 655360 and arm.urdf_file == "itl_2dof.urdf"
@@ -172,7 +172,7 @@ def test_pinocchio_matches_closed_form(arm: ArmParams, payload: float) -> None:
     th = arm.with_payload(payload).theta()
     for q, dq in random_states(50):
         np.testing.assert_allclose(model.mass_matrix(q), cf.mass_matrix(th, q), rtol=0, atol=1e-9)
-        # Pinocchio's C is the Christoffel form, identical to design.md section 3's C
+        # Pinocchio's C is the Christoffel form, identical to the C of docs/method.md, "The plant"
         np.testing.assert_allclose(model.coriolis_matrix(q, dq), cf.coriolis_matrix(th, q, dq),
                                    rtol=0, atol=1e-9)
         np.testing.assert_allclose(model.gravity(q), cf.gravity_vector(th, q), rtol=0, atol=1e-9)

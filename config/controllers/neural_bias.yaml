@@ -1,5 +1,5 @@
 # The neural block controller with a richer regressor: a bias term "1" (the empty product of
-# model (3)) in both blocks, and the logistic S(.) of design section 2 in its near-linear range
+# model (3)) in both blocks, and the logistic S(.) (docs/method.md, "The identifier") in its near-linear range
 # (beta = 0.001: S(x) ~ 1/2 + beta x / 4). The bias lets the weights carry the offset S(0) = 1/2
 # and the slowly varying part of gravity and coupling; initial weights make w . z the identity:
 # -2/beta + (4/beta) S(x) ~ x. Everything else as config/controllers/neural.yaml.

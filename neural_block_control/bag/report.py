@@ -1,7 +1,7 @@
 """`nbc report BAG [BAG ...] --out DIR`: a run's figures and metrics from its bag (no ROS).
 
 Writes, in DIR:
-- metrics.json: the run's metrics.json (design §5) with mode "bag", computed by the same
+- metrics.json: the run's metrics.json (docs/method.md, "Metrics") with mode "bag", computed by the same
   function as every live run; with several bags {"mode": "bag", "runs": [...]} and, per bag,
   metrics_<bag>.json;
 - the paper's figures, as PNG and SVG: fig3_shoulder_position, fig4_elbow_position

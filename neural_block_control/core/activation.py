@@ -1,5 +1,7 @@
-"""The RHONN activation S(.). The paper does not specify it; design §2 fixes the logistic
-1/(1+exp(-beta x)) as default with tanh(beta x) as an option."""
+"""The RHONN activation S(.). The paper does not give it: the logistic 1/(1+exp(-beta x)) and
+tanh(beta x) are offered; the shipped gains use tanh with a small beta, since with (18)'s
+regressors, which have no bias term, the logistic's S(0) = 1/2 makes the loop chatter
+(docs/method.md, "The identifier")."""
 from __future__ import annotations
 
 import math

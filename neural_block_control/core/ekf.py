@@ -9,7 +9,7 @@ One filter per neural state (per block), as in the paper:
     w = w + eta K e                  (4)
     P = P - K H' P + Q               (4)
 
-The paper's prose swaps the names of Q and R; the equations are used as written (design §2):
+The paper's prose swaps the names of Q and R; the equations are used as written (docs/method.md, "EKF training"):
 Q is added to P, R sits in the innovation.
 
 Written with plain Python floats: a block has a handful of weights, and for that size list

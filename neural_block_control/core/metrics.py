@@ -1,4 +1,4 @@
-"""The figures every run reports (design §5), computed the same way for in-process runs,
+"""The figures every run reports (docs/method.md, "Metrics"), computed the same way for in-process runs,
 runs over ROS and reports made from bags."""
 from __future__ import annotations
 

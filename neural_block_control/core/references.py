@@ -1,8 +1,8 @@
 """Desired joint trajectories x_d(t). Each gives position, velocity and acceleration at any
-time, so a controller can preview x_d(k+1), x_d(k+2) (design §2) and the computed-torque
+time, so a controller can preview x_d(k+1), x_d(k+2) (docs/method.md, "Block control") and the computed-torque
 baseline gets its feedforward.
 
-The paper's trajectory, section V.C, with the cube on kT (design §2: read literally, e^{d k T^3}
+The paper's trajectory, section V.C, with the cube on kT (docs/method.md, "References": read literally, e^{d k T^3}
 keeps the arm still for 20 s):
 
     x_d(t) = (1 - e^{d t^3}) (b + c sin(w t)),   t = kT

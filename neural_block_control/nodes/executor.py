@@ -6,7 +6,7 @@ guard-condition triggers that cost one more wake-up each). Measured here (2 core
 JointState ping-pong between two processes) that is 0.39 ms round trip and 2300 round
 trips/s, against 0.23 ms and 3900/s with this executor; a lockstep step crosses three such
 hops. rclpy 7.1's EventsExecutor was no alternative: here it spins at 100 % CPU when idle,
-stalls the ping-pong and ignores SIGINT and SIGTERM (design §6).
+stalls the ping-pong and ignores SIGINT and SIGTERM (seen with rclpy 7.1.6 here).
 
 What it does differently, for the same semantics on what our nodes use (subscriptions,
 timers, services, guard conditions, QoS event handlers; no clients, no coroutine callbacks):
