@@ -46,15 +46,13 @@ clean:
 
 # The soak (not in `make test`): 30 min simulated in lockstep, 5 min in realtime, resident
 # memory and latency watched over time (tools/soak.py; docs/benchmarks.md, "Soak"). Then the
-# fuzz tests with a raised count, once they exist (SOAK_FUZZ_COUNT: the count they read
-# from NBC_FUZZ_COUNT).
+# codec's fuzz test with a raised count: SOAK_FUZZ_MESSAGES mutated messages per message kind
+# (five kinds: 100,000 in all by default; test/test_codec_fuzz.py reads NBC_FUZZ_MESSAGES).
 SOAK_OUT        ?= results/soak
 SOAK_LOCKSTEP   ?= 1800
 SOAK_REALTIME   ?= 300
-SOAK_FUZZ_COUNT ?= 100000
+SOAK_FUZZ_MESSAGES ?= 20000
 .PHONY: soak
 soak: setup
 	$(PY) tools/soak.py --out $(SOAK_OUT) --lockstep $(SOAK_LOCKSTEP) --realtime $(SOAK_REALTIME)
-	@if ls test/test_*fuzz*.py >/dev/null 2>&1; then \
-	  NBC_FUZZ_COUNT=$(SOAK_FUZZ_COUNT) bash tools/run_tests.sh test/test_*fuzz*.py; \
-	else echo "soak: no fuzz test in test/ yet"; fi
+	NBC_FUZZ_MESSAGES=$(SOAK_FUZZ_MESSAGES) bash tools/run_tests.sh -s test/test_codec_fuzz.py
