@@ -24,7 +24,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags, mcap and mcap-ros2-support come from PyPI (requirements.txt): they have no
+  <!-- rosbags, mcap, example-robot-data and hypothesis come from PyPI (requirements.txt): they have no
        rosdep keys. -->
 
   <test_depend>python3-pytest</test_depend>
