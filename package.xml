@@ -24,10 +24,11 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags, mcap, example-robot-data and hypothesis come from PyPI (requirements.txt): they have no
-       rosdep keys. -->
+  <!-- rosbags, mcap and example-robot-data come from PyPI (requirements.txt) here; rosbags and
+       mcap have no rosdep keys. -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
