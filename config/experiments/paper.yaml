@@ -5,6 +5,9 @@ nbc:
     name: paper
     robot: itl_2dof
     metrics_from: 0.5           # s: errors are counted from here on
+    # what `nbc compare` runs by default: every controller on every scenario, gains unchanged
+    compare_controllers: [neural, pid, computed_torque]
+    compare_scenarios: [nominal, payload_1kg, payload_2kg, friction_x2, quantized]
 /**:
   ros__parameters:
     sample_time: 0.0025

@@ -19,9 +19,10 @@ from neural_block_control.app.output import metrics_table, write_json
 from neural_block_control.app.progress import Progress
 from neural_block_control.app.simulate import run_in_process, write_figures, write_trajectory_csv
 from neural_block_control.params import files as cfg
-from neural_block_control.params.experiment import CONTROLLERS, compose
+from neural_block_control.app.bridges import BRIDGES
+from neural_block_control.params.experiment import available, comparison, compose
+from neural_block_control.params.schema import MODES
 
-SCENARIOS = ("nominal", "payload_1kg", "payload_2kg", "friction_x2", "quantized")
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
@@ -31,7 +32,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE",
                         help="override one parameter, e.g. shoulder_controller.k1=0.4 (repeatable)")
     parser.add_argument("--scenario", dest="scenarios", action="append", default=[],
-                        help=f"scenario overlay from config/scenarios ({', '.join(SCENARIOS)}) or a path")
+                        help=f"scenario overlay from config/scenarios ({', '.join(available('scenarios'))}) or a path")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
 
 
@@ -64,8 +65,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     from neural_block_control.app.compare import compare
 
-    scenarios = args.scenarios or (["nominal"] if args.delays else list(SCENARIOS))
-    compare(args.experiment, args.out, controllers=args.controllers, scenarios=scenarios,
+    controllers, scenarios = comparison(args.experiment)  # the experiment file's defaults
+    scenarios = args.scenarios or (["nominal"] if args.delays else scenarios)
+    compare(args.experiment, args.out, controllers=args.controllers or controllers, scenarios=scenarios,
             plant=args.plant, overrides=_overrides(args), delays=args.delays)
     return 0
 
@@ -168,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("simulate", help="closed loop in one process (no DDS)")
     _common(sim)
     sim.add_argument("--controller", default="neural",
-                     help=f"a file of config/controllers ({', '.join(CONTROLLERS)}, ...) or a .yaml path")
+                     help=f"a file of config/controllers ({', '.join(available('controllers'))}) or a .yaml path")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.add_argument("--no-figures", action="store_true", help="skip the figures and report.html")
     sim.set_defaults(func=cmd_simulate)
@@ -176,8 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
     ros = sub.add_parser("run", help="over ROS 2: plant, reference generators and controllers as processes")
     _common(ros)
     ros.add_argument("--controller", default="neural",
-                     help=f"a file of config/controllers ({', '.join(CONTROLLERS)}, ...) or a .yaml path")
-    ros.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
+                     help=f"a file of config/controllers ({', '.join(available('controllers'))}) or a .yaml path")
+    ros.add_argument("--mode", default="lockstep", choices=MODES,
                      help="lockstep: the plant waits for every command; realtime: wall-clock steps")
     ros.add_argument("--domain-id", type=int, default=None,
                      help="ROS_DOMAIN_ID of the run, 1-101 or 215-232 and free on this host (default: "
@@ -205,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "actuation_delay plus, in realtime, the typical p50 latency (docs/delay.md)")
     ros.add_argument("--quiet", action="store_true", help="no progress bar")
     ros.add_argument("--no-bag", action="store_true", help="do not record the run into OUT/bag")
-    ros.add_argument("--bridge", default="sim", choices=("sim", "udp", "ros2_control"),
+    ros.add_argument("--bridge", default="sim", choices=BRIDGES,
                      help="the plant side: sim (plant_sim), udp (udp_bridge + drive_emulator) or "
                           "ros2_control (the adapter + a controller_manager stand-in); not sim: realtime only")
     ros.add_argument("--hosts", action="store_true",
@@ -222,8 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     comp = sub.add_parser("compare", help="every controller on every scenario, no retuning")
     _common(comp)
-    comp.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
-                      help="controller files to compare (default: %(default)s); FILE@delay: adapted "
+    comp.add_argument("--controllers", nargs="+", default=None,
+                      help="controller files to compare (default: the experiment file's "
+                           "nbc.compare_controllers); FILE@delay: adapted "
                            "to each of --delays (a PID retuned, a neural controller expecting it)")
     comp.add_argument("--delays", nargs="+", type=float, default=None, metavar="SECONDS",
                       help="repeat at each actuation delay (plant_sim.actuation_delay), e.g. 0 0.5e-3 "

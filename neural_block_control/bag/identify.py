@@ -43,8 +43,6 @@ def controller_parameters(joint: str, params_file: Path | str | None = None,
     """The joint controller's validated parameters: its section of the parameter file
     (default config/controllers/neural.yaml) plus `key=value` overrides (key: a parameter
     name such as ekf1.q, optionally prefixed by the node name)."""
-    import yaml
-
     from neural_block_control.params import files as cfg
     from neural_block_control.params.schema import JOINT_CONTROLLER, validate
 
@@ -54,17 +52,7 @@ def controller_parameters(joint: str, params_file: Path | str | None = None,
     declared = [p.name for p in JOINT_CONTROLLER]
     values = cfg.for_node(layer, node, declared)
     values.setdefault("joint", joint)
-    for item in overrides:
-        if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected key=value, e.g. ekf1.q=0.02")
-        key, text = item.split("=", 1)
-        key = key.strip()
-        if key.startswith(node + "."):
-            key = key[len(node) + 1:]
-        try:
-            values[key] = yaml.safe_load(text)
-        except yaml.YAMLError:
-            raise ValueError(f"--set {item!r}: the value is not valid YAML") from None
+    values.update(cfg.parse_overrides(overrides, node=node).get(node, {}))  # the one --set reader
     if values.get("controller_type", "neural") != "neural":
         values["controller_type"] = "neural"
     return validate("joint_controller", values, node=node)

@@ -47,6 +47,10 @@ ACCEPTED = (FRESH, LATE)
 END_TOLERANCE_S = 20e-6
 
 
+#: the two loops a bridge runs (docs/hardware_bridge.md, "The two loops"): the one list of them
+MODES = ("lockstep", "realtime")
+
+
 @dataclass(frozen=True)
 class Row:
     """The timing of one closed sample (an entry of /plant_sim/step_timing)."""

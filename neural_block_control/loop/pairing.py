@@ -37,10 +37,10 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Generic, Sequence, TypeVar, Union
 
+from neural_block_control.loop.gate import MODES
 from neural_block_control.loop.stamps import sample_index
 
 P = TypeVar("P")  # a window point: x_d (joint controller), (x_d, dx_d, ddx_d) (computed torque)
-MODES = ("lockstep", "realtime")
 #: windows kept per stream (newest last); the newest covering window is used
 WINDOWS = 8
 #: states further apart than this (s) are a stamp discontinuity, not lost samples

@@ -49,7 +49,7 @@ class ReferenceNode(LoopNode):
 
     def __init__(self) -> None:
         super().__init__("reference_generator")
-        p = declare_from_schema(self, "reference_generator", validator=factory.validate_reference_generator)
+        p = declare_from_schema(self, "reference_generator")
         if not p["joint"]:
             raise ParameterError(f"{self.get_name()}: parameter joint is empty; it must name the joint")
         try:

@@ -21,8 +21,6 @@ from neural_block_control.params import factory
 from neural_block_control.params import files as cfg
 from neural_block_control.params.schema import SCHEMAS, validate
 
-#: the controller files shipped in config/controllers (any other file there, or a path, works)
-CONTROLLERS = ("neural", "pid", "computed_torque")
 PLANT_NODE = "plant_sim"
 RUNNER_NODE = "nbc"
 CT_NODE = "computed_torque_controller"
@@ -44,9 +42,24 @@ def _resolve(folder: str, name: str, what: str) -> Path:
     candidate = cfg.config_dir() / folder / f"{name}.yaml"
     if candidate.is_file():
         return candidate
-    known = sorted(p.stem for p in (cfg.config_dir() / folder).glob("*.yaml"))
+    known = available(folder)
     raise ValueError(f"{what} {name!r}: no such file; known: {', '.join(known) or 'none'} "
                      f"(in {cfg.config_dir() / folder}), or give a path to a .yaml file")
+
+
+def available(folder: str) -> list[str]:
+    """The names of the files in config/<folder> (controllers, scenarios, robots,
+    experiments): what the command line offers."""
+    return sorted(p.stem for p in (cfg.config_dir() / folder).glob("*.yaml"))
+
+
+def comparison(experiment: str) -> tuple[list[str], list[str]]:
+    """The controllers and scenarios `nbc compare` runs by default: the experiment file's
+    (nbc.compare_controllers, nbc.compare_scenarios), else the schema's defaults."""
+    values = cfg.for_node(cfg.read_parameter_file(_resolve("experiments", experiment, "--experiment")),
+                          RUNNER_NODE, [p.name for p in SCHEMAS["nbc"]])
+    runner = validate("nbc", values, node=RUNNER_NODE)
+    return list(runner["compare_controllers"]), list(runner["compare_scenarios"])
 
 
 @dataclass
@@ -105,8 +118,6 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
         values = cfg.for_node(params, node, [p.name for p in SCHEMAS[kind]])
         if kind == "plant_sim":
             return factory.validate_plant(values, node)
-        if kind == "reference_generator":
-            return factory.validate_reference_generator(values, node)
         return validate(kind, values, node=node)
 
     runner = node_values(RUNNER_NODE, "nbc")

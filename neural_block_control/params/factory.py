@@ -26,7 +26,8 @@ from neural_block_control.loop.backend import SimulatedArm
 from neural_block_control.loop.safety import SafetyConfig
 from neural_block_control.params import files as cfg
 from neural_block_control.params.files import package_share
-from neural_block_control.params.schema import MAX_WATCHDOG_S, SCHEMAS, robot_keys, validate
+from neural_block_control.params.schema import (JOINT_OVERLAY, ROBOT_TABLE, SCHEMAS, Param, check_rules,
+                                                per_joint, validate)
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
 from sim_plant.robot import JOINT_KEYS, Robot, is_urdf_overlay, load_robot
@@ -68,11 +69,7 @@ def joint_controller(p: Mapping[str, Any], node: str = "joint_controller", *,
         raise ValueError(f"{node}: parameter joint is empty; it must name the joint to control")
     settings = guard_settings(p, node) if guarded else GuardSettings()
     controller: JointController
-    if p["controller_type"] == "pid":
-        if p["expected_delay"] > 0.0:
-            raise ValueError(f"{node}: parameter expected_delay = {p['expected_delay']!r} is for the neural "
-                             "law; a PID is retuned for a delay instead (tools/tune_pid.py --delay, "
-                             "config/controllers/pid_delay.yaml)")
+    if p["controller_type"] == "pid":  # expected_delay > 0 was refused by the schema's rules
         gains = PIDGains(kp=p["pid.kp"], ki=p["pid.ki"], kd=p["pid.kd"],
                          derivative_filter=p["pid.derivative_filter"],
                          antiwindup_time=p["pid.antiwindup_time"], tau_max=p["tau_max"])
@@ -207,14 +204,15 @@ def urdf_joint_names(p: Mapping[str, Any]) -> list[str]:
         return []  # robot() reports what is wrong
 
 
-def plant_extra_keys(values: Mapping[str, Any]) -> list[str]:
-    """The per-joint keys plant_sim takes besides its schema: the robot table's for the 2-DOF
-    arm, the overlay's (JOINT_KEYS) for every joint of a URDF."""
+def plant_extra_keys(values: Mapping[str, Any]) -> dict[str, Param]:
+    """The per-joint keys plant_sim takes besides its schema, each checked by its schema
+    entry: the robot table's (schema.ROBOT_TABLE) for the 2-DOF arm, the overlay's
+    (schema.JOINT_OVERLAY) for every joint of a URDF."""
     urdf_joints = urdf_joint_names(values)
     if urdf_joints:
-        return [f"{j}.{key}" for j in urdf_joints for key in JOINT_KEYS]
+        return per_joint(urdf_joints, JOINT_OVERLAY)
     joints = values.get("joints", ["shoulder", "elbow"])
-    return robot_keys(joints if isinstance(joints, (list, tuple)) else [])
+    return per_joint(joints if isinstance(joints, (list, tuple)) else [], ROBOT_TABLE)
 
 
 def plant(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, ArmPlant]:
@@ -266,7 +264,7 @@ def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> Compute
 def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[str, Any]:
     """The schema with the robot's per-joint keys; for a URDF robot also the robot itself:
     `joints` becomes its controlled joints, and the initial state defaults to its home."""
-    result = validate("plant_sim", values, node=node, extra_keys=plant_extra_keys(values))
+    result = validate("plant_sim", values, node=node, extra_keys=plant_extra_keys(values), rules=False)
     if is_urdf_overlay(result):
         loaded = robot(result, node)
         names = list(loaded.joint_names)
@@ -284,21 +282,14 @@ def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[s
             elif len(result[key]) != loaded.n:
                 raise ValueError(f"{node}: parameter {key} = {result[key]}: needs {loaded.n} entries, "
                                  f"one per joint of {', '.join(names)}")
-    if result["fault.drop_state_every"] and result["mode"] != "realtime":
-        raise ValueError(f"{node}: parameter fault.drop_state_every = {result['fault.drop_state_every']}: "
-                         "states are dropped in realtime only (lockstep would wait for their commands)")
+    check_rules("plant_sim", result, node)  # once the joints are the robot's
     validate_bridge(result, node)
     return result
 
 
 def validate_bridge(p: Mapping[str, Any], node: str) -> None:
-    """What the schema's ranges cannot say about a bridge's parameters (schema.BRIDGE): the
-    watchdog's span in seconds, and per-joint lists of one value or one per joint."""
-    span = p["watchdog_periods"] * p["sample_time"]
-    if span > MAX_WATCHDOG_S + 1e-12:
-        raise ValueError(f"{node}: parameter watchdog_periods = {p['watchdog_periods']}: with sample_time "
-                         f"{p['sample_time']} s that is {span:g} s without a command before damping; it must "
-                         f"be at most {MAX_WATCHDOG_S} s ({int(MAX_WATCHDOG_S / p['sample_time'] + 1e-9)} periods)")
+    """That the safety layer can be built from a bridge's validated parameters (schema.BRIDGE;
+    the schema's rules have checked them)."""
     try:
         safety_config(p, p["joints"], [1.0] * len(p["joints"]))
     except ValueError as error:
@@ -346,19 +337,6 @@ def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Rob
     except ValueError as error:
         raise ValueError(f"{node}: safety parameters: {error}") from None
     return robot_, backend, safety
-
-
-def validate_reference_generator(values: Mapping[str, Any], node: str = "reference_generator") -> dict[str, Any]:
-    """The schema, and a window long enough for its period: published every M samples, it
-    must cover the previews k..k+2 of every sample until the next one."""
-    result = validate("reference_generator", values, node=node)
-    points, period = result["preview_points"], result["publish_period"]
-    if points < period + 3:
-        raise ValueError(
-            f"{node}: preview_points = {points} with publish_period = {period}: a window must "
-            f"cover the previews k..k+2 of every sample until the next one, so preview_points "
-            f"must be at least publish_period + 3 = {period + 3}")
-    return result
 
 
 def urdf_path(name: str) -> Path:
@@ -411,9 +389,9 @@ def nominal_arm_from_urdf(name: str, gravity: float, joints: list[str] | tuple[s
     return ArmParams(joints=tuple(joints), links=tuple(params), gravity=gravity, urdf_file=name)
 
 
-def effort_limit_keys(joints: Sequence[str]) -> list[str]:
+def effort_limit_keys(joints: Sequence[str]) -> dict[str, Param]:
     """The robot-table keys a bridge to hardware reads: `<joint>.effort_limit`."""
-    return [f"{joint}.effort_limit" for joint in joints]
+    return per_joint(joints, [p for p in ROBOT_TABLE if p.name == "effort_limit"])
 
 
 def validate_hardware_bridge(values: Mapping[str, Any], node: str, kind: str) -> dict[str, Any]:

@@ -107,19 +107,28 @@ def load(paths: Iterable[Path | str]) -> Params:
     return merge(*(read_parameter_file(p) for p in paths))
 
 
-def parse_overrides(items: Iterable[str]) -> Params:
-    """`node.param=value` strings (value parsed as YAML) into a parameter layer."""
+def parse_overrides(items: Iterable[str], node: str | None = None) -> Params:
+    """`--set` strings into a parameter layer, the value read as a parameter file reads it
+    (rcl's rules: 1e-6 is a number). `node.param=value`; with `node` given (a command about
+    one node), `param=value` or `node.param=value`."""
     layer: Params = {}
     for item in items:
-        if "=" not in item or "." not in item.split("=", 1)[0]:
-            raise ValueError(f"--set {item!r}: expected node.parameter=value, e.g. shoulder_controller.k1=0.4")
-        key, text = item.split("=", 1)
-        node, name = key.split(".", 1)
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if node is not None:
+            if not sep or not key:
+                raise ValueError(f"--set {item!r}: expected parameter=value, e.g. ekf1.q=0.02")
+            name = key[len(node) + 1:] if key.startswith(node + ".") else key
+            target = node
+        else:
+            if not sep or "." not in key:
+                raise ValueError(f"--set {item!r}: expected node.parameter=value, e.g. shoulder_controller.k1=0.4")
+            target, name = key.split(".", 1)
         try:
             value = _yaml(text)
         except yaml.YAMLError:
             raise ValueError(f"--set {item!r}: the value is not valid YAML") from None
-        layer.setdefault(_node_key(node), {})[name] = value
+        layer.setdefault(_node_key(target), {})[name] = value
     return layer
 
 

@@ -7,13 +7,15 @@ parameter files in config/ (ROS parameter-file form) and explicit overrides.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 from neural_block_control.core.activation import ACTIVATIONS
 from neural_block_control.core.references import REFERENCE_TYPES
 from neural_block_control.core.velocity import VELOCITY_SOURCES
+from neural_block_control.loop.gate import MODES
 
 INF = math.inf
 
@@ -32,6 +34,7 @@ class Param:
     read_only: bool = False
     open_low: bool = False     # the lower bound excluded (e.g. > 0)
     open_high: bool = False    # the upper bound excluded (e.g. |k1| < 1)
+    nonzero: bool = False      # 0 excluded (a controllability weight)
 
     def check(self, value: Any) -> Any:
         """Return the value converted to the declared type, or raise ValueError naming it."""
@@ -51,8 +54,11 @@ class Param:
                 raise self._error(value, "a list of strings")
             return list(value)
         if kind == "float[]":
-            if not isinstance(value, (list, tuple)) or len(value) == 0:
-                raise self._error(value, "a non-empty list of numbers")
+            # empty is a value only where it is the default (it means "not given": e.g. the
+            # robot's limits), so a validated set validates again unchanged
+            empty_ok = isinstance(self.default, list) and not self.default
+            if not isinstance(value, (list, tuple)) or (len(value) == 0 and not empty_ok):
+                raise self._error(value, "a list of numbers" if empty_ok else "a non-empty list of numbers")
             return [self._number(v, float) for v in value]
         return self._number(value, kind)
 
@@ -68,12 +74,15 @@ class Param:
         high_ok = number < self.high if self.open_high else number <= self.high
         if not (low_ok and high_ok):
             raise self._error(value, self.range_text())
+        if self.nonzero and number == 0:
+            raise self._error(value, "a finite number other than 0")
         return number
 
     def range_text(self) -> str:
         low = "" if self.low == -INF else f"{'>' if self.open_low else '>='} {self.low:g}"
         high = "" if self.high == INF else f"{'<' if self.open_high else '<='} {self.high:g}"
-        return " and ".join(p for p in (low, high) if p) or "any finite number"
+        nonzero = "not 0" if self.nonzero else ""
+        return " and ".join(p for p in (low, high, nonzero) if p) or "any finite number"
 
     def _error(self, value: Any, allowed: str) -> ValueError:
         return ValueError(f"parameter {self.name}: {value!r} is not allowed; it must be {allowed}")
@@ -95,8 +104,6 @@ QOS = [
     Param("qos.depth", 0, int, "QoS history depth (keep last) of the state and command topics; 0: auto, 10 in lockstep, 1 in realtime", 0, 1000),
     Param("thread_priority", 50, int, "realtime: SCHED_FIFO priority of this process's threads, as ros2_control's controller_manager (0: the default scheduler); where it is not permitted (needs CAP_SYS_NICE or an rtprio limit) a warning, and the default scheduler", 0, 99),
 ]
-
-MODES = ("lockstep", "realtime")
 
 #: longest watchdog span (s): watchdog_periods * sample_time must not exceed it
 MAX_WATCHDOG_S = 0.1
@@ -131,8 +138,8 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("beta", 1.0, float, "slope of S(.)", 0.0, open_low=True),
     Param("block1_terms", ["S(chi1)"], "str[]", "regressor of x1, eq. (18) by default (high-order terms of (3) allowed)"),
     Param("block2_terms", ["S(chi1)", "S(chi2)"], "str[]", "regressor of x2, eq. (18) by default"),
-    Param("w1_prime", 0.0025, float, "fixed controllability weight w1' of block 1 (non-zero)"),
-    Param("w2_prime", 0.001, float, "fixed controllability weight w2' of block 2 (non-zero)"),
+    Param("w1_prime", 0.0025, float, "fixed controllability weight w1' of block 1, (18) (non-zero)", nonzero=True),
+    Param("w2_prime", 0.001, float, "fixed controllability weight w2' of block 2, (18) (non-zero)", nonzero=True),
     Param("w1_initial", [0.0], "float[]", "initial adjustable weights of block 1 (one value: all)"),
     Param("w2_initial", [0.0], "float[]", "initial adjustable weights of block 2 (one value: all)"),
     *_ekf(1, 1.0e3, 1.0e-2, 1.0e-6),
@@ -196,7 +203,7 @@ REFERENCE_GENERATOR: tuple[Param, ...] = (
     Param("type", "paper", str, "trajectory kind", choices=REFERENCE_TYPES),
     Param("b", 0.0, float, "paper: offset amplitude b (rad)"),
     Param("c", 0.0, float, "paper: sinusoid amplitude c (rad)"),
-    Param("d", -1.0, float, "paper: envelope rate d (< 0, 1/s^3)", high=0.0),
+    Param("d", -1.0, float, "paper: envelope rate d (< 0, 1/s^3)", high=0.0, open_high=True),
     Param("omega", 1.0, float, "paper/sinusoid: frequency (rad/s)"),
     Param("value", 0.0, float, "constant: position (rad)"),
     Param("initial", 0.0, float, "smooth_step: start position (rad)"),
@@ -235,7 +242,7 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("coulomb_velocity", 0.01, float, "Coulomb smoothing / stiction band (rad/s)", 0.0, open_low=True),
     Param("quantize_encoders", False, bool, "quantize measured positions to the encoder counts"),
     Param("dynamics", "pinocchio", str, "forward dynamics", choices=("pinocchio", "closed_form")),
-    Param("mode", "lockstep", str, "loop: lockstep (wait for every command) or realtime (wall clock)", choices=("lockstep", "realtime"), read_only=True),
+    Param("mode", "lockstep", str, "loop: lockstep (wait for every command) or realtime (wall clock)", choices=MODES, read_only=True),
     *BRIDGE,
     Param("publish_velocity", True, bool, "include the measured velocity in each joint's state"),
     Param("clock_decimation", 1, int, "publish /clock on every N-th sample (and on every re-published one); 1: every sample, which reference generators with publish_period 1 need", 1, 100000),
@@ -286,6 +293,8 @@ RUNNER: tuple[Param, ...] = (
     Param("name", "paper", str, "experiment name written to metrics.json"),
     Param("robot", "itl_2dof", str, "robot parameter file in config/robots/"),
     Param("metrics_from", 0.5, float, "errors count from this time on (s)", 0.0),
+    Param("compare_controllers", ["neural", "pid", "computed_torque"], "str[]", "what `nbc compare` runs by default: files of config/controllers"),
+    Param("compare_scenarios", ["nominal"], "str[]", "the scenarios `nbc compare` runs by default: files of config/scenarios"),
     Param("excitation", False, bool, "a chirp on top of every joint's paper reference: an excitation run to record a bag for nbc tune --from-bag (config/scenarios/excitation.yaml; docs/robots.md)"),
 )
 
@@ -334,22 +343,158 @@ SCHEMAS: dict[str, tuple[Param, ...]] = {
     "ros2_control_bridge": ROS2_CONTROL_BRIDGE,
 }
 
-#: robot-table keys, validated by sim_plant.params.ArmParams (one group per joint)
-LINK_KEYS = ("mass", "length", "com", "inertia", "viscous_friction", "coulomb_friction",
-             "effort_limit", "encoder_counts")
+#: the 2-DOF arm's parameter table, one group per joint: `<joint>.<key>` (sim_plant.params)
+ROBOT_TABLE: tuple[Param, ...] = (
+    Param("mass", 1.0, float, "link mass (kg)", 0.0, open_low=True),
+    Param("length", 1.0, float, "link length, joint to joint (m)", 0.0, open_low=True),
+    Param("com", 0.5, float, "centre of mass from the joint axis, along the link (m; <= length)", 0.0),
+    Param("inertia", 1.0, float, "inertia about the centre of mass for the rotation axis (kg m^2)", 0.0, open_low=True),
+    Param("viscous_friction", 0.0, float, "viscous friction fv (N m s/rad)", 0.0),
+    Param("coulomb_friction", 0.0, float, "Coulomb friction fc (N m)", 0.0),
+    Param("effort_limit", 1.0, float, "the actuator's torque limit (N m)", 0.0, open_low=True),
+    Param("encoder_counts", 1, int, "encoder counts per revolution", 1),
+)
+
+#: a URDF robot's overlay, one group per joint: what the URDF lacks or what overrides it
+#: (sim_plant.robot.JOINT_KEYS; docs/robots.md)
+JOINT_OVERLAY: tuple[Param, ...] = (
+    Param("viscous_friction", 0.0, float, "viscous friction (N m s/rad; the URDF's <dynamics damping>)", 0.0),
+    Param("coulomb_friction", 0.0, float, "Coulomb friction (N m; the URDF's <dynamics friction>)", 0.0),
+    Param("effort_limit", 1.0, float, "torque limit (N m; the URDF's <limit effort>)", 0.0, open_low=True),
+    Param("velocity_limit", 1.0, float, "velocity limit (rad/s; the URDF's <limit velocity>)", 0.0, open_low=True),
+    Param("position_lower", 0.0, float, "lower position limit (rad; the URDF's <limit lower>)"),
+    Param("position_upper", 0.0, float, "upper position limit (rad; the URDF's <limit upper>)"),
+    Param("encoder_counts", 1, int, "encoder counts per revolution", 1),
+)
 
 
+def per_joint(joints: Iterable[str], group: Iterable[Param]) -> dict[str, Param]:
+    """The `<joint>.<key>` entries of a per-joint group (ROBOT_TABLE, JOINT_OVERLAY) for these
+    joints, each checked like any declared parameter."""
+    return {f"{j}.{p.name}": dataclasses.replace(p, name=f"{j}.{p.name}") for j in joints for p in group}
+
+
+# ------------------------------------------------------------------------------ cross-field rules
+#: a rule between a node's parameters that no single range states: the validated values in,
+#: the problem (None: none) out
+Rule = Callable[[Mapping[str, Any]], "str | None"]
+RULES: dict[str, list[Rule]] = {}
+
+
+def rule(*kinds: str) -> Callable[[Rule], Rule]:
+    """Register a cross-field rule of these schemas; `validate` applies it."""
+    def register(fn: Rule) -> Rule:
+        for kind in kinds:
+            RULES.setdefault(kind, []).append(fn)
+        return fn
+    return register
+
+
+def check_rules(kind: str, values: Mapping[str, Any], node: str = "") -> None:
+    """Every cross-field rule of `kind` on validated values; ValueError naming the node."""
+    for fn in RULES.get(kind, ()):
+        problem = fn(values)
+        if problem:
+            raise ValueError(f"{node or kind}: {problem}")
+
+
+@rule("reference_generator")
+def _window_covers_its_period(p: Mapping[str, Any]) -> str | None:
+    """Published every M samples, a window must cover the previews k..k+2 of every sample
+    until the next one (docs/ros_interface.md, "Reference windows")."""
+    points, period = p["preview_points"], p["publish_period"]
+    if points < period + 3:
+        return (f"preview_points = {points} with publish_period = {period}: a window must cover the "
+                f"previews k..k+2 of every sample until the next one, so preview_points must be at "
+                f"least publish_period + 3 = {period + 3}")
+    return None
+
+
+@rule("plant_sim")
+def _states_are_dropped_in_realtime_only(p: Mapping[str, Any]) -> str | None:
+    if p["fault.drop_state_every"] and p["mode"] != "realtime":
+        return (f"parameter fault.drop_state_every = {p['fault.drop_state_every']}: states are dropped "
+                "in realtime only (lockstep would wait for their commands)")
+    return None
+
+
+@rule("plant_sim", "udp_bridge", "ros2_control_bridge")
+def _watchdog_span(p: Mapping[str, Any]) -> str | None:
+    """The watchdog's span in seconds is bounded: a dead controller's torque must not act long."""
+    span = p["watchdog_periods"] * p["sample_time"]
+    if span > MAX_WATCHDOG_S + 1e-12:
+        return (f"parameter watchdog_periods = {p['watchdog_periods']}: with sample_time {p['sample_time']} s "
+                f"that is {span:g} s without a command before damping; it must be at most {MAX_WATCHDOG_S} s "
+                f"({int(MAX_WATCHDOG_S / p['sample_time'] + 1e-9)} periods)")
+    return None
+
+
+@rule("plant_sim", "udp_bridge", "ros2_control_bridge")
+def _safety_lists_per_joint(p: Mapping[str, Any]) -> str | None:
+    """The safety layer's per-joint lists: one value for every joint, or one per joint (the
+    soft limits may also be empty: the robot's)."""
+    n = len(p["joints"])
+    for key in ("safety.damping", "safety.position_min", "safety.position_max", "safety.velocity_max"):
+        values = p[key]
+        if len(values) not in (0 if key != "safety.damping" else 1, 1, n):
+            return f"parameter {key} = {list(values)}: one value for every joint, or {n} (one per joint of {p['joints']})"
+    return None
+
+
+@rule("plant_sim")
+def _centre_of_mass_on_the_link(p: Mapping[str, Any]) -> str | None:
+    for joint in p["joints"]:
+        com, length = p.get(f"{joint}.com"), p.get(f"{joint}.length")
+        if com is not None and length is not None and com > length:
+            return (f"parameter {joint}.com = {com!r}: must be <= {joint}.length = {length!r} (the centre of "
+                    "mass lies on the link)")
+    return None
+
+
+@rule("plant_sim")
+def _position_limits_in_order(p: Mapping[str, Any]) -> str | None:
+    for joint in p["joints"]:
+        lower, upper = p.get(f"{joint}.position_lower"), p.get(f"{joint}.position_upper")
+        if lower is not None and upper is not None and not lower < upper:
+            return (f"parameters {joint}.position_lower = {lower!r} and {joint}.position_upper = {upper!r}: "
+                    "the lower limit must be below the upper")
+    return None
+
+
+@rule("computed_torque_controller")
+def _one_gain_per_joint(p: Mapping[str, Any]) -> str | None:
+    n = len(p["joints"])
+    for key in ("kp", "kd", "tau_max"):
+        if len(p[key]) != n:
+            return f"parameter {key}: {p[key]} needs {n} entries, one per joint of {p['joints']}"
+    return None
+
+
+@rule("joint_controller")
+def _expected_delay_is_the_neural_laws(p: Mapping[str, Any]) -> str | None:
+    if p["controller_type"] != "neural" and p["expected_delay"] > 0.0:
+        return (f"parameter expected_delay = {p['expected_delay']!r} is for the neural law; a PID is "
+                "retuned for a delay instead (tools/tune_pid.py --delay, config/controllers/pid_delay.yaml)")
+    return None
+
+
+# ------------------------------------------------------------------------------ validation
 def validate(kind: str, values: Mapping[str, Any], *, node: str = "",
-             extra_keys: Iterable[str] = ()) -> dict[str, Any]:
-    """Defaults filled in, every value checked; an unknown key is an error naming the node."""
+             extra_keys: Iterable[str] | Mapping[str, Param] = (), rules: bool = True) -> dict[str, Any]:
+    """Defaults filled in, every value checked, then the cross-field rules (`rules` False:
+    the caller applies them once it has filled in what depends on other sources, with
+    check_rules). `extra_keys`: further keys, checked by their Param where one is given (the
+    per-joint groups), else taken as they are. An unknown key is an error naming the node."""
     schema = {p.name: p for p in SCHEMAS[kind]}
+    checked = dict(extra_keys) if isinstance(extra_keys, Mapping) else {}
     allowed_extra = set(extra_keys)
     where = f"{node or kind}: "
     result = {name: p.default for name, p in schema.items()}
     for key, value in values.items():
-        if key in schema:
+        param = schema.get(key) or checked.get(key)
+        if param is not None:
             try:
-                result[key] = schema[key].check(value)
+                result[key] = param.check(value)
             except ValueError as error:
                 raise ValueError(where + str(error)) from None
         elif key in allowed_extra or key == "use_sim_time":
@@ -359,8 +504,6 @@ def validate(kind: str, values: Mapping[str, Any], *, node: str = "",
                 f"{where}unknown parameter {key!r}; declared parameters are: "
                 + ", ".join(sorted(schema))
             )
+    if rules:
+        check_rules(kind, result, node)
     return result
-
-
-def robot_keys(joints: Iterable[str]) -> list[str]:
-    return [f"{joint}.{key}" for joint in joints for key in LINK_KEYS]
