@@ -11,7 +11,6 @@ import pytest
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.core.block_control import (
     BlockGains,
-    block_control,
     delay_aware_block_control,
     state_at_actuation,
 )

@@ -30,8 +30,8 @@ def main() -> None:
     state = {"k": 0}
 
     def controller_step() -> None:
-        k = state["k"] = state["k"] + 1
-        t = k * 0.0025
+        state["k"] += 1
+        k = state["k"]
         ctrl.step(0.3 + 1e-4 * (k % 50), 0.1, [0.3, 0.3001, 0.3002])
 
     print(f"controller step (identifier update + control law, one joint): "

@@ -20,7 +20,6 @@ import random
 import select
 import socket
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Sequence
 

@@ -30,7 +30,7 @@ from neural_block_control.params.schema import (JOINT_OVERLAY, ROBOT_TABLE, SCHE
                                                 per_joint, validate)
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
-from sim_plant.robot import JOINT_KEYS, Robot, is_urdf_overlay, load_robot
+from sim_plant.robot import Robot, is_urdf_overlay, load_robot
 
 
 def _weights(values: list[float], n: int, name: str) -> tuple[float, ...]:
