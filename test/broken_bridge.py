@@ -71,7 +71,7 @@ class BrokenBridge(PlantNode):
             safety.config = dataclasses.replace(safety.config, watchdog_periods=10**6)
         elif rule == "stamps":
             publish = self._publish_timing
-            self._publish_timing = lambda step: None if step.row.k % 50 == 7 else publish(step)
+            self._publish_timing = lambda step, wall: None if step.row.k % 50 == 7 else publish(step, wall)
 
 
 if __name__ == "__main__":

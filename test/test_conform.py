@@ -89,7 +89,9 @@ def test_the_ros2_control_adapter_over_the_stand_in_conforms(procs, tmp_path, in
     procs.start(standin, env, "controller_manager")
     start(procs, tmp_path, "ros2_control_bridge", f"ros2_control.interface:={interface}", env=env)
     rules = RULES if interface == "forward_command_controller" else [r for r in RULES if r != "watchdog_kill"]
-    code, lines, output = conform(env, "--rules", ",".join(rules))
+    # the stand-in is a Python process at 1 kHz beside the bridge: its update cycle and its
+    # reported efforts add about one sample (docs/hardware_bridge.md, "ros2_control"): 3 T
+    code, lines, output = conform(env, "--rules", ",".join(rules), "--max-latency", "0.0075")
     assert code == 0 and set(lines) == set(rules), output
 
 

@@ -76,8 +76,11 @@ class Bench:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if (self.state_pub.get_subscription_count() and self.reference_pub.get_subscription_count()
-                    and self.node.count_publishers(f"/{JOINT}/effort_command")):
-                self.executor.spin_once(timeout_sec=0.2)  # let the node's endpoints match ours too
+                    and self.node.count_publishers(f"/{JOINT}/effort_command")
+                    and self.node.count_publishers(f"/{JOINT}/controller_signals")):
+                settle = time.monotonic() + 0.5  # let the node's endpoints match ours too
+                while time.monotonic() < settle:
+                    self.executor.spin_once(timeout_sec=0.05)
                 return
             self.executor.spin_once(timeout_sec=0.05)
         raise TimeoutError("the joint controller's topics did not appear")
@@ -86,13 +89,22 @@ class Bench:
                  command: bool = True) -> float:
         """Publish sample k (its window first), return the node's command for it (`command`
         False: wait for its signals only; NaN when no command came)."""
-        self.reference_pub.publish(wire.encode_trajectory(k * T_NS, JOINT, window, [0.0] * len(window),
-                                                          [0.0] * len(window), T_NS))
-        self.state_pub.publish(wire.encode_joint_state(k * T_NS, (JOINT,), (q,), (dq,), (applied,)))
+        messages = [(self.reference_pub, wire.encode_trajectory(k * T_NS, JOINT, window, [0.0] * len(window),
+                                                                [0.0] * len(window), T_NS)),
+                    (self.state_pub, wire.encode_joint_state(k * T_NS, (JOINT,), (q,), (dq,), (applied,)))]
+        for pub, data in messages:
+            pub.publish(data)
         deadline = time.monotonic() + 10.0
+        retry = time.monotonic() + 1.0
         while (command and k not in self.commands) or k not in self.signals:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"no command for sample {k}")
+            if k == 0 and time.monotonic() > retry:
+                # sample 0 went out before every endpoint matched: again, as plant_sim does (a
+                # node that had it answers a repeated stamp with its command again)
+                for pub, data in messages:
+                    pub.publish(data)
+                retry = time.monotonic() + 1.0
             self.executor.spin_once(timeout_sec=0.05)
         return self.commands.get(k, math.nan)
 

@@ -13,6 +13,7 @@ from neural_block_control.loop.safety import (
     STOPPED,
     SafetyConfig,
     SafetyLayer,
+    WATCHDOG_HARD_FACTOR,
 )
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
@@ -166,6 +167,33 @@ def test_samples_the_bridge_never_published_do_not_count_for_the_watchdog():
     for k in range(10, 14):
         s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
     assert s.state == DAMPING
+
+
+@pytest.mark.parametrize("every, latched, hard", [(2, 8, False), (5, 20, False), (10, 20, True), (25, 50, True)])
+def test_a_bridge_that_keeps_stalling_still_latches_within_the_hard_bound(every, latched, hard):
+    """Only every `every`-th sample's state goes out (the bridge stalls and catches up, again
+    and again): the watchdog counts those (4 periods), but a command WATCHDOG_HARD_FACTOR x
+    watchdog_periods = 16 samples old latches damping at the second unanswered publication."""
+    s = active()                     # watchdog_periods 4; the command of sample 0
+    assert WATCHDOG_HARD_FACTOR * 4 == 16
+    k = 0
+    while s.state == ACTIVE:
+        k += 1
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], published=k % every == 0)
+    assert k == latched
+    assert ("hard bound" in s.reason) == hard
+
+
+def test_one_stall_of_the_bridge_does_not_trip_the_hard_bound():
+    """50 samples integrated in one catch-up, then the controllers answer the newest state."""
+    s = active()
+    for k in range(1, 51):
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], published=k == 1)
+    for k in range(51, 60):
+        s.apply(0, k - 1, 1.0)
+        s.apply(1, k - 1, 1.0)
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+    assert s.state == ACTIVE
 
 
 @pytest.mark.parametrize("periods", [1, 2, 4, 8])

@@ -17,8 +17,10 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
     non_finite         NaN and Inf commands are refused (counted), nothing non-finite applied
     stale              a command older than the newest accepted one is refused
     future             a command stamped ahead of the newest published sample is refused
-    estop              the E-stop topic disarms at once (zero torque) and blocks arming
-    watchdog_silence   commands stop: damping latches within watchdog_periods (+ 1 sample)
+    estop              the E-stop topic disarms at once (zero torque echoed from the second
+                       sample after) and blocks arming
+    watchdog_silence   commands stop: damping latches within watchdog_periods (+ 1) samples
+                       whose state went out (a bridge's own stalls are not counted)
     watchdog_kill      a controller process is killed (SIGKILL): likewise
     stamps             every stamp is k T; each joint's states increasing, step_timing
                        consecutive (checked over everything received; a best-effort state the
@@ -42,7 +44,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from neural_block_control.loop import codec as wire
-from neural_block_control.loop.safety import STATE_CODES
+from neural_block_control.loop.safety import STATE_CODES, WATCHDOG_HARD_FACTOR
 
 RULES = ("disarmed_at_start", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
          "future", "estop", "watchdog_silence", "watchdog_kill", "stamps")
@@ -51,9 +53,17 @@ DISARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "acti
 STEP_FRACTION = 0.03
 #: samples per level of the torque steps (effort_echo and latency)
 STEP_SAMPLES = 8
+#: steps per round; rounds go on (up to MAX_ROUNDS) until MIN_JUDGED steps could be judged:
+#: a step is judged only where the command in force is known (a loaded machine loses some)
 STEPS = 12
+MAX_ROUNDS = 4
+MIN_JUDGED = 8
 #: std_msgs/Bool: true tells the controller process of watchdog_kill to start answering
 CHILD_TOPIC = "/conform_probe/child_go"
+#: tries of each refusal case before it fails
+REFUSAL_ATTEMPTS = 3
+#: s to let the discovery of that process settle before the probe starts judging
+CHILD_SETTLE_S = 1.0
 
 
 @dataclass
@@ -163,8 +173,9 @@ class Probe:
                                      best_effort, raw=True)
             node.create_subscription(JointTrajectory, f"/{joint}/reference", lambda _d: None, REFERENCE_QOS, raw=True)
             node.create_publisher(JointTrajectory, f"/{joint}/reference", REFERENCE_QOS)
+            # reliable: the newest sample the killed controller commanded must not be missed
             self.intruder.create_subscription(JointState, f"/{joint}/effort_command",
-                                              lambda d, i=i: self._on_other_command(i, d), best_effort, raw=True)
+                                              lambda d, i=i: self._on_other_command(i, d), reliable, raw=True)
         node.create_subscription(Clock, "/clock", lambda _d: None, CLOCK_QOS, raw=True)
         node.create_subscription(JointState, f"/{self.options.node}/step_timing", self._on_timing, RECORD_QOS, raw=True)
         node.create_subscription(JointState, "/joint_states", self._on_joint_states, JOINT_STATES_QOS, raw=True)
@@ -309,6 +320,10 @@ class Kit:
         p = self.p
         if "watchdog_kill" in self.options.rules:
             self.spawn_child()
+            # every process discovers the new participant: a stall of the loop (measured here:
+            # up to ~0.1 s) that must be over before anything is judged
+            p.spin_until(lambda: self.child_go.get_subscription_count() > 0, 30.0, "the controller process")
+            self._settle(CHILD_SETTLE_S)
         p.policy = lambda i, k, q, dq: STEP_FRACTION * p.limits[i]   # valid commands while disarmed
         p.spin_until(lambda: p.k >= 0, self.options.start_timeout, f"the first state of /{self.options.node}")
         k = p.spin_samples(20)
@@ -326,6 +341,11 @@ class Kit:
             self.record("disarmed_at_start", False, "not active within 2 s of ~/arm with every joint commanding")
             raise ConformanceError("the bridge did not become active")
 
+    def _settle(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.p.executor.spin_once(0.01)
+
     def names(self) -> None:
         p = self.p
         expected = {"/joint_states": {tuple(p.joints)}, **{f"/{j}/state": {(j,)} for j in p.joints}}
@@ -335,7 +355,42 @@ class Kit:
 
     def steps(self) -> None:
         """Torque steps between +a and -a, STEP_SAMPLES samples each: the echo must equal the
-        command once it is in force; the delay from the sample instant until it is."""
+        command once it is in force; the delay from the sample instant until it is. In rounds
+        of STEPS steps until MIN_JUDGED steps of each kind could be measured."""
+        p = self.p
+        errors: list[float] = []
+        delays: list[float] = []
+        unjudged = rounds = 0
+        windows: list[tuple[int, int]] = []
+        while rounds < MAX_ROUNDS and (len(errors) < MIN_JUDGED or len(delays) < MIN_JUDGED):
+            start, end, e, d, u = self._step_round()
+            errors, delays, unjudged, rounds = errors + e, delays + d, unjudged + u, rounds + 1
+            windows.append((start, end))
+        worst = max(errors, default=math.nan)
+        skipped = f"; {unjudged} not judged (a stall: no echo, or a command not sent in time)" if unjudged else ""
+        ok = worst <= 1e-6 and len(errors) >= MIN_JUDGED
+        self.record("effort_echo", ok, f"the echoed torque equals the command in force to "
+                    f"{worst:.1e} of the limit ({len(errors)} steps{skipped})" if ok else
+                    f"echoed torque differs from the applied command by {worst:.3g} of the limit"
+                    f" ({len(errors)} steps judged, at least {MIN_JUDGED} needed{skipped})")
+        limit = self.options.max_latency or 2 * p.T
+        if not delays:
+            self.record("latency", False, "no torque step could be measured")
+            return
+        q = statistics.quantiles(delays, n=100, method="inclusive") if len(delays) > 1 else [delays[0]] * 99
+        p50, p99 = statistics.median(delays), q[98]
+        timing = [p.rows[k].get(f"{j}_latency_s", math.nan) for start, end in windows for k in range(start, end)
+                  if k in p.rows for j in p.joints]
+        timing = [t for t in timing if math.isfinite(t)]
+        bridge = (f"; the bridge's state-to-command latency p50 {1e3 * statistics.median(timing):.3f} ms"
+                  if timing else "")
+        self.latency = (p50, p99)
+        self.record("latency", p99 <= limit, f"state to applied torque p50 {1e3 * p50:.3f} ms, p99 {1e3 * p99:.3f} ms "
+                    f"over {len(delays)} steps (limit {1e3 * limit:.3f} ms){bridge}")
+
+    def _step_round(self) -> tuple[int, int, list[float], list[float], int]:
+        """One round of STEPS steps: (first sample, end, echo errors / limit of the judged
+        steps, delays of the measured ones (s), steps not judged)."""
         p = self.p
         n = len(p.joints)
         start = p.k + 2
@@ -344,10 +399,11 @@ class Kit:
         def level(k: int) -> int:
             return 1 if ((k - start) // STEP_SAMPLES) % 2 == 0 else -1
 
-        def policy(i: int, k: int, q: float, dq: float) -> float:
-            return levels[i] * level(k) if k >= start else self.hold_policy(i, k, q, dq)
+        hold = self.hold()
 
-        self.hold_policy = p.policy
+        def policy(i: int, k: int, q: float, dq: float) -> float:
+            return levels[i] * level(k) if k >= start else hold(i, k, q, dq)
+
         p.policy = policy
         end = start + STEPS * STEP_SAMPLES
         p.spin_until(lambda: p.k >= end + 2, 5.0 + 20 * (end - p.k) * p.T, "the torque steps")
@@ -365,27 +421,7 @@ class Kit:
                     unjudged += 1
                 if all(math.isfinite(e) for e in block):
                     delays.append(p.T * sum((e - new) / (old - new) for e in block))
-        worst = max(errors, default=math.nan)
-        skipped = f"; {unjudged} not judged (a stall: no echo, or a command not sent in time)" if unjudged else ""
-        ok = worst <= 1e-6 and len(errors) >= unjudged
-        self.record("effort_echo", ok, f"the echoed torque equals the command in force to "
-                    f"{worst:.1e} of the limit ({len(errors)} steps{skipped})" if ok else
-                    f"echoed torque differs from the applied command by {worst:.3g} of the limit"
-                    f" ({len(errors)} steps judged{skipped})")
-        finite = [d for d in delays if math.isfinite(d)]
-        limit = self.options.max_latency or 2 * p.T
-        if not finite:
-            self.record("latency", False, "no torque step could be measured")
-            return
-        q = statistics.quantiles(finite, n=100, method="inclusive") if len(finite) > 1 else [finite[0]] * 99
-        p50, p99 = statistics.median(finite), q[98]
-        timing = [p.rows[k].get(f"{j}_latency_s", math.nan) for k in range(start, end) if k in p.rows for j in p.joints]
-        timing = [t for t in timing if math.isfinite(t)]
-        bridge = (f"; the bridge's state-to-command latency p50 {1e3 * statistics.median(timing):.3f} ms"
-                  if timing else "")
-        self.latency = (p50, p99)
-        self.record("latency", p99 <= limit, f"state to applied torque p50 {1e3 * p50:.3f} ms, p99 {1e3 * p99:.3f} ms "
-                    f"over {len(finite)} steps (limit {1e3 * limit:.3f} ms){bridge}")
+        return start, end, errors, [d for d in delays if math.isfinite(d)], unjudged
 
     def _in_force(self, i: int, k: int, value: float) -> bool:
         """Whether joint i's torque over sample k is known to be `value` throughout: the echo
@@ -437,16 +473,20 @@ class Kit:
                  ("future", lambda k: (k + 50, 0.5 * p.limits[0]))]
         outcome: dict[str, list[str]] = {}
         for rule, make in cases:
-            p.spin_samples(3)
-            p.settle_rows(p.k - 1)
-            before = p.refused()
-            k, value = make(p.k)
-            p.intrude(0, k, value)
-            try:
-                p.spin_until(lambda: p.refused() > before, 0.5, "the refusal")
-                text = f"{value!r} stamped {k - p.k:+d} samples refused"
-            except ConformanceError:
-                text = f"FAILED: {value!r} stamped {k - p.k:+d} samples was not refused"
+            for attempt in range(REFUSAL_ATTEMPTS):   # a message lost or delayed on the way is tried again
+                p.spin_samples(3)
+                p.settle_rows(p.k - 1)
+                before = p.refused()
+                k, value = make(p.k)
+                sent_at = p.k
+                p.intrude(0, k, value)
+                try:
+                    p.spin_until(lambda: p.refused() > before, 0.5, "the refusal")
+                    text = f"{value!r} stamped {k - sent_at:+d} samples refused"
+                    break
+                except ConformanceError:
+                    text = (f"FAILED: {value!r} stamped {k - sent_at:+d} samples was not refused within 0.5 s "
+                            f"({REFUSAL_ATTEMPTS} tries)")
             outcome.setdefault(rule, []).append(text)
         p.spin_samples(4)
         finite = all(math.isfinite(e) for efforts in p.echo.values() for e in efforts)
@@ -468,8 +508,10 @@ class Kit:
             p.spin_until(lambda: p.newest_row().get("safety_state") == DISARMED, 1.0, "disarmed after the E-stop")
             latched_at = max(p.rows)
             p.spin_samples(4)
-            p.spin_until(lambda: max(p.echo, default=-1) >= latched_at + 2, 1.0, "the echo")
-            zero = all(p.echo[k][i] == 0.0 for k in p.echo if k >= latched_at + 1 for i in range(n))
+            p.spin_until(lambda: max(p.echo, default=-1) >= latched_at + 3, 1.0, "the echo")
+            # from the second sample after: an echo of reported torques (ros2_control) may show
+            # the torque of before the E-stop in the sample after it
+            zero = all(p.echo[k][i] == 0.0 for k in p.echo if k >= latched_at + 2 for i in range(n))
             armed, message = p.trigger("arm")
             ok = zero and not armed
             text = (f"disarmed {latched_at - k0} samples after the E-stop, zero torque after; arming refused while "
@@ -483,18 +525,35 @@ class Kit:
             raise ConformanceError("not active again after the E-stop was released")
 
     def _damping_after(self, last: int, rule: str, how: str) -> None:
+        """Damping must latch within watchdog_periods + 1 answerable samples after `last`, the
+        newest sample commanded (the hard bound, WATCHDOG_HARD_FACTOR x the periods on the
+        arm's clock, may latch it sooner). A sample is answerable when its state went out:
+        the first of the samples one tick of the bridge integrated (its step_timing rows
+        share one wall_time_s)."""
         p = self.p
+        wait = max(2.0, 40 * WATCHDOG_HARD_FACTOR * p.periods * p.T)
         try:
             p.spin_until(lambda: any(row.get("safety_state") == DAMPING for k, row in p.rows.items() if k > last),
-                         max(2.0, 40 * p.periods * p.T), "damping")
+                         wait, "damping")
         except ConformanceError:
-            self.record(rule, False, f"{how}: no damping within {max(2.0, 40 * p.periods * p.T):.1f} s "
-                        f"(watchdog_periods {p.periods})")
+            self.record(rule, False, f"{how}: no damping within {wait:.1f} s (watchdog_periods {p.periods})")
             return
         latched = min(k for k, row in p.rows.items() if k > last and row.get("safety_state") == DAMPING)
-        within = latched - last <= p.periods + 1
+        answerable = sum(1 for k in range(last + 1, latched) if self._published(k))
+        hard = WATCHDOG_HARD_FACTOR * p.periods
+        within = answerable <= p.periods + 1
+        stalls = f", {latched - last - 1 - answerable} of them never published (bridge stalls)" \
+            if answerable < latched - last - 1 else ""
         self.record(rule, within, f"{how}: damping latched at sample {latched}, {latched - last} samples after the "
-                    f"last command (watchdog_periods {p.periods}{'' if within else ': too late'})")
+                    f"last command{stalls} (watchdog_periods {p.periods}, hard bound {hard}"
+                    f"{')' if within else '): too late'}")
+
+    def _published(self, k: int) -> bool:
+        """Whether sample k's state went out (unknown: counted as if it did)."""
+        row, previous = self.p.rows.get(k), self.p.rows.get(k - 1)
+        if row is None or previous is None:
+            return True
+        return row.get("wall_time_s") != previous.get("wall_time_s")
 
     def wait_stopped(self) -> None:
         p = self.p
@@ -532,7 +591,6 @@ class Kit:
         try:
             hold = self.hold()
             p.policy = lambda i, k, q, dq: None if i == 0 else hold(i, k, q, dq)
-            p.spin_until(lambda: self.child_go.get_subscription_count() > 0, 30.0, f"the {joint} controller process")
             self.child_go.publish(Bool(data=True))
             p.spin_until(lambda: p.other_commands.get(0, -1) > p.k - 3, 5.0, f"commands of the {joint} controller process")
             if not self.arm():
@@ -556,6 +614,9 @@ class Kit:
 
     def stamps(self) -> None:
         p = self.p
+        if not hasattr(p, "t_ns"):   # not configured: the bridge's parameters never came
+            self.record("stamps", False, "nothing to check: the bridge's parameters were not read")
+            return
         problems: list[str] = []
         missing: list[int] = []     # best effort: lost on the way or while the probe was busy
         for i, joint in enumerate(p.joints):
@@ -577,6 +638,8 @@ class Kit:
         if holes:
             problems.append(f"step_timing: not consecutive ({len(holes)} holes, e.g. {holes[0]})")
         n = sum(len(s) for s in p.state_stamps)
+        if not rows or not n:
+            problems.append(f"nothing to check: {n} states, {len(rows)} step_timing rows received")
         self.record("stamps", not problems, "; ".join(problems) or
                     f"{n} states and {len(rows)} step_timing rows stamped k T = k x {p.t_ns} ns, increasing; "
                     f"step_timing consecutive (states not received by the probe: {missing})")
@@ -609,9 +672,9 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
                 kit.record(rule, False, f"not reached: {error}")
     finally:
         kit.end_child()
+        kit.stamps()
         try:
             if probe.rows:
-                kit.stamps()
                 probe.trigger("disarm")
         except ConformanceError:
             pass

@@ -10,7 +10,11 @@ others through the dynamics, so the whole arm goes to the safe state):
               is kept), then all of them act at once: active.
     active    valid commands are applied (clamped, soft limits, optional rate limit). The
               watchdog runs: a joint without a valid command for `watchdog_periods` whole
-              periods (samples whose state went out) latches damping.
+              periods (samples whose state went out) latches damping; so does one whose
+              newest command is WATCHDOG_HARD_FACTOR x watchdog_periods samples old on the
+              arm's clock once two published states went unanswered (a bridge that stalls
+              and catches up again and again must not stretch the time a dead controller's
+              torque acts; one stall, after which the controllers answer, does not trip it).
     damping   latched: tau = -Kd dq per joint, |tau| <= damping_limit; commands refused.
               Once every joint has been still (|dq| < still_velocity) for still_periods
               samples: stopped.
@@ -45,6 +49,10 @@ Writes = list[tuple[int, float]]
 #: the largest Kd T / J the damping is given (J: the joint's inertia): the sampled damper then
 #: takes at most half the velocity per sample and never reverses it
 DAMPING_SHARE = 0.5
+#: the watchdog's hard bound, in multiples of watchdog_periods, on the arm's own clock: a
+#: joint's newest command this many samples old latches damping at the next published sample
+#: left unanswered, even if the bridge's stalls kept most of those states from going out
+WATCHDOG_HARD_FACTOR = 4
 
 
 def _per_joint(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
@@ -310,11 +318,18 @@ class SafetyLayer:
                 for i, last in enumerate(self.last_k):
                     if last < k - 1:
                         self.silent[i] += 1
+            hard = WATCHDOG_HARD_FACTOR * periods
             silent = [i for i, n in enumerate(self.silent) if n >= periods]
-            if silent:
-                who = ", ".join(f"{self.config.joints[i]} (last sample {self.last_k[i]})" for i in silent)
+            # the hard bound: only once two published states went unanswered, so that one stall
+            # of the bridge's own, after which the controllers answer at once, does not trip it
+            stalled = [i for i, last in enumerate(self.last_k)
+                       if published and self.silent[i] >= 2 and k - 1 - last >= hard and i not in silent]
+            if silent or stalled:
+                who = ", ".join(f"{self.config.joints[i]} (last sample {self.last_k[i]})" for i in silent + stalled)
                 self.tally("watchdog")
-                self._transition(DAMPING, f"watchdog: no valid command for {periods} periods from {who}")
+                why = (f"no valid command for {periods} periods" if silent else
+                       f"the newest command {hard} samples old (the hard bound; the bridge stalled)")
+                self._transition(DAMPING, f"watchdog: {why} from {who}")
                 self._still = 0
         if self.state == DAMPING:
             return self._damp()
