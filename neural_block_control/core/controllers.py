@@ -23,6 +23,7 @@ from typing import Sequence
 from neural_block_control.core import guards
 from neural_block_control.core.block_control import BlockGains, block_control, delay_aware_block_control
 from neural_block_control.core.delay import CommandHistory, DelaySplit
+from neural_block_control.core.excitation import OFF, ExcitationSettings, TorqueExcitation
 from neural_block_control.core.guards import (
     DivergenceMonitor,
     DivergenceSettings,
@@ -94,6 +95,13 @@ class JointController(ABC):
         self.divergences: dict[str, int] = {}    # and by cause (DIVERGENCE_NAMES)
         self.last_divergence = ""     # what the last one saw
         self.configure_guards(GuardSettings(), 1.0)
+        self.configure_excitation(OFF, 1.0)
+
+    def configure_excitation(self, settings: ExcitationSettings, sample_time: float) -> None:
+        """A known torque e(k), a function of the sample index alone, added to every accepted
+        sample's command, the sum clipped to +-tau_max (core/excitation.py): an excitation
+        run for `nbc tune --from-bag`. OFF (the default) adds nothing."""
+        self.excitation = TorqueExcitation(settings, self.tau_max, sample_time)
 
     def configure_guards(self, settings: GuardSettings, sample_time: float) -> None:
         """Plausibility limits, recovery ramp and divergence guard (core/guards.py)."""
@@ -230,7 +238,13 @@ class JointController(ABC):
         if ramping:
             command.effort = effort
             command.saturated = law_saturated and abs(effort) >= self.tau_max
-        if ramping or flagged:
+        excited = False
+        if self.excitation.amplitude:
+            effort, clipped = self._excite(effort, k)
+            command.effort = effort
+            command.saturated = command.saturated or clipped
+            excited = True
+        if ramping or flagged or excited:
             self._commanded(effort, u_law)
         self._last_effort = effort
         xd = preview[0]
@@ -238,6 +252,18 @@ class JointController(ABC):
                            0.0, float(self.refused), u_law, float(ramping), law_preview[0] - xd,
                            *self._watch_values)
         return command
+
+    def _excite(self, effort: float, k: int) -> tuple[float, bool]:
+        """The command with the excitation e(k) added, clipped to +-tau_max; and whether
+        it was clipped. The law's own output (effort_law) is left as it was: what is sent,
+        and what the plant echoes as applied, is the sum."""
+        total = effort + self.excitation(k)
+        tau = self.tau_max
+        if total > tau:
+            return tau, True
+        if total < -tau:
+            return -tau, True
+        return total, False
 
     def _recover(self) -> None:
         """A recovery starts: the next accepted sample's torque ramps from the applied one,
@@ -273,8 +299,8 @@ class JointController(ABC):
         return self._watch_values
 
     def _commanded(self, effort: float, u_law: float) -> None:
-        """The torque sent this sample when it is not the law's u_law (ramping), or after a
-        divergence flag."""
+        """The torque sent this sample when it is not the law's u_law (ramping, the
+        excitation added), or after a divergence flag."""
 
 
     def _refuse(self, q: float, preview: Sequence[float], code: int = guards.NON_FINITE,

@@ -17,6 +17,7 @@ from neural_block_control.core.controllers import (
     PIDGains,
 )
 from neural_block_control.core.ekf import EKFSettings
+from neural_block_control.core.excitation import ExcitationSettings
 from neural_block_control.core.guards import DivergenceSettings, GuardSettings, InputLimits, JointLimits
 from neural_block_control.core.identifier import IdentifierSettings
 from neural_block_control.core.references import Reference, make_reference
@@ -81,7 +82,20 @@ def joint_controller(p: Mapping[str, Any], node: str = "joint_controller", *,
                                            expected_delay=p["expected_delay"],
                                            observer_gain=p["velocity_observer_gain"])
     controller.configure_guards(settings, p["sample_time"])
+    controller.configure_excitation(excitation_settings(p, node), p["sample_time"])
     return controller
+
+
+def excitation_settings(p: Mapping[str, Any], node: str = "joint_controller") -> ExcitationSettings:
+    """The known torque an excitation run adds to the command (core/excitation.py); off
+    unless excitation.fraction > 0."""
+    try:
+        return ExcitationSettings(fraction=p["excitation.fraction"], signal=p["excitation.signal"],
+                                  band=(float(p["excitation.band"][0]), float(p["excitation.band"][-1])),
+                                  index=p["excitation.index"], joints=p["excitation.joints"],
+                                  period=p["excitation.period"], fade_time=p["excitation.fade_time"])
+    except ValueError as error:
+        raise ValueError(f"{node}: {error}") from None
 
 
 def guard_settings(p: Mapping[str, Any], node: str = "joint_controller") -> GuardSettings:

@@ -178,6 +178,14 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("divergence.latch_resets", 3, int, "neural: this many divergence resets within divergence.latch_window latch the controller (every sample refused, zero torque, until it is restarted); 0: never", 0, 1000),
     Param("divergence.latch_window", 10.0, float, "neural: the window (s) of divergence.latch_resets", 0.0, open_low=True),
     Param("divergence.saturation_time", 0.8, float, "neural: a flag when the law stays saturated this long (s), a break cancelling four times its length (the 2 kg payload case reaches 0.58 s)", 0.0, open_low=True),
+    # excitation (core/excitation.py; docs/robots.md, "Tuning from a bag"): a known torque added to the command
+    Param("excitation.fraction", 0.0, float, "excitation run: a known torque e(k), a function of the sample index alone (never of the state), is added to the command, peak this fraction of tau_max; the sum is clipped to +-tau_max (0: off; the excitation scenario sets it; docs/robots.md, \"Tuning from a bag\")", 0.0, 0.5),
+    Param("excitation.signal", "multisine", str, "the excitation's signal: a multisine on this joint's share of the frequency grid, or a held pseudo-random binary sequence", choices=("multisine", "prbs")),
+    Param("excitation.band", [6.0, 250.0], "float[]", "[low, high] (rad/s) of the excitation's frequencies (prbs: held 2 pi / (high T) samples)", 0.0, open_low=True),
+    Param("excitation.index", 0, int, "this joint's share of the excitation's frequency grid (every excitation.joints-th line from this one; prbs: its seed), so no two joints are excited at one frequency; nbc sets it per joint", 0, 1000),
+    Param("excitation.joints", 1, int, "how many joints share the excitation's frequency grid; nbc sets it", 1, 1000),
+    Param("excitation.period", 4.0, float, "the excitation repeats after this (s); the multisine's lines are 2 pi / period apart", 0.01, 3600.0),
+    Param("excitation.fade_time", 0.5, float, "the excitation fades in linearly over this (s) from the first sample", 0.0, 60.0),
 )
 
 COMPUTED_TORQUE: tuple[Param, ...] = (
@@ -475,6 +483,23 @@ def _expected_delay_is_the_neural_laws(p: Mapping[str, Any]) -> str | None:
     if p["controller_type"] != "neural" and p["expected_delay"] > 0.0:
         return (f"parameter expected_delay = {p['expected_delay']!r} is for the neural law; a PID is "
                 "retuned for a delay instead (tools/tune_pid.py --delay, config/controllers/pid_delay.yaml)")
+    return None
+
+
+@rule("joint_controller")
+def _excitation_band_in_order(p: Mapping[str, Any]) -> str | None:
+    """[low, high] with low < high, below the sampled loop's Nyquist frequency, and a grid
+    share that exists."""
+    band = p["excitation.band"]
+    if len(band) != 2 or not band[0] < band[1]:
+        return f"parameter excitation.band = {list(band)}: it must be [low, high] with low < high (rad/s)"
+    nyquist = math.pi / p["sample_time"]
+    if band[1] >= nyquist:
+        return (f"parameter excitation.band = {list(band)}: its upper end must be below the Nyquist "
+                f"frequency pi / T = {nyquist:.4g} rad/s")
+    if p["excitation.index"] >= p["excitation.joints"]:
+        return (f"parameter excitation.index = {p['excitation.index']}: it must be below excitation.joints "
+                f"= {p['excitation.joints']}")
     return None
 
 
