@@ -126,6 +126,8 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     arm = factory.robot(plant_values)
     notes += _generate(params, arm, plant_values, controller_file, centralized,
                        lambda node, kind: node_values(node, kind), bool(runner["excitation"]))
+    if runner["excitation"] and not centralized:
+        _share_excitation(params, joints, override_layer)
     exp = Experiment(name=runner["name"], controller=controller_file.stem, files=files, params=params,
                      joints=joints, runner=runner, plant=plant_values, references={},
                      effort_limits={j.name: j.effort_limit for j in arm.joints}, notes=notes)
@@ -151,6 +153,19 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
         raise ValueError(f"parameters given for unknown node(s) {', '.join(unknown)}; "
                          f"this experiment has {', '.join(sorted(known - {cfg.WILDCARD}))}")
     return exp
+
+
+def _share_excitation(params: cfg.Params, joints: list[str], override_layer: cfg.Params) -> None:
+    """An excitation run: joint i takes share i of the n joints' excitation grid
+    (core/excitation.py), so no two joints' added torques share a frequency (or, for
+    prbs, a seed); --set may still choose otherwise."""
+    for i, joint in enumerate(joints):
+        node = controller_node(joint)
+        given = override_layer.get(node, {})
+        section = params.setdefault(node, {})
+        for key, value in (("excitation.index", i), ("excitation.joints", len(joints))):
+            if key not in given:
+                section[key] = value
 
 
 def _fill_limits(values: dict[str, Any], layer: dict[str, Any], joint: Any) -> None:
