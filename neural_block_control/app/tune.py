@@ -109,8 +109,14 @@ def from_bag(bag: Path | str, robot_name: str = "the recorded arm") -> Tuned:
 
     joints, limits = bag_joints(bag)
     found = estimate(bag, joints)
-    tuned = derive(robot_name, found.estimates([limits[j] for j in joints]), found.masses(),
-                   f"bag {Path(bag).name} ({found.windows} windows)")
+    return from_estimate(found, [limits[j] for j in joints], robot_name, f"bag {Path(bag).name}")
+
+
+def from_estimate(found: Any, effort_limits: Sequence[float], robot_name: str, source: str) -> Tuned:
+    """The gains from an estimate of the recorded samples (bag/estimate.BagEstimate), by the
+    rules from_model follows; the friction found goes into the comments."""
+    tuned = derive(robot_name, found.estimates(effort_limits), found.masses(),
+                   f"{source} ({found.windows} windows)")
     for est in tuned.estimates:
         tuned.neural_comments[est.joint].append(
             f"estimated friction: viscous {est.viscous_friction:.3g} N m s/rad, Coulomb "
