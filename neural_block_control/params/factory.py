@@ -17,7 +17,7 @@ from neural_block_control.core.controllers import (
     PIDGains,
 )
 from neural_block_control.core.ekf import EKFSettings
-from neural_block_control.core.excitation import ExcitationSettings
+from neural_block_control.core.excitation import OFF, ExcitationSettings
 from neural_block_control.core.guards import DivergenceSettings, GuardSettings, InputLimits, JointLimits
 from neural_block_control.core.identifier import IdentifierSettings
 from neural_block_control.core.references import Reference, make_reference
@@ -89,6 +89,8 @@ def joint_controller(p: Mapping[str, Any], node: str = "joint_controller", *,
 def excitation_settings(p: Mapping[str, Any], node: str = "joint_controller") -> ExcitationSettings:
     """The known torque an excitation run adds to the command (core/excitation.py); off
     unless excitation.fraction > 0."""
+    if p["excitation.fraction"] == 0.0:
+        return OFF
     try:
         return ExcitationSettings(fraction=p["excitation.fraction"], signal=p["excitation.signal"],
                                   band=(float(p["excitation.band"][0]), float(p["excitation.band"][-1])),

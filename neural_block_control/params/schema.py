@@ -488,8 +488,10 @@ def _expected_delay_is_the_neural_laws(p: Mapping[str, Any]) -> str | None:
 
 @rule("joint_controller")
 def _excitation_band_in_order(p: Mapping[str, Any]) -> str | None:
-    """[low, high] with low < high, below the sampled loop's Nyquist frequency, and a grid
-    share that exists."""
+    """When the excitation is on: [low, high] with low < high, below the sampled loop's
+    Nyquist frequency, and a grid share that exists."""
+    if p["excitation.fraction"] == 0.0:
+        return None
     band = p["excitation.band"]
     if len(band) != 2 or not band[0] < band[1]:
         return f"parameter excitation.band = {list(band)}: it must be [low, high] with low < high (rad/s)"
