@@ -237,7 +237,10 @@ def build_parser() -> argparse.ArgumentParser:
     tun = sub.add_parser("tune", help="derive neural and PID gains for an arm (model or bag), check them")
     _common(tun)
     tun.add_argument("--from-bag", type=Path, default=None, metavar="BAG",
-                     help="estimate each joint from a recorded excitation run instead of the model")
+                     help="estimate each joint from a recorded excitation run instead of the model: "
+                          "record it with `nbc run --plant ARM --scenario excitation --controller pid` (a "
+                          "chirp on the reference and a known multisine added to each joint's torque, "
+                          "excitation.fraction of its limit; docs/robots.md section 5)")
     tun.add_argument("--no-check", action="store_true", help="skip the check in simulation")
     tun.add_argument("--quiet", action="store_true", help="no progress bar")
     tun.set_defaults(func=cmd_tune)
