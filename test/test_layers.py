@@ -151,3 +151,15 @@ def test_importing_the_ros_free_layers_loads_no_rclpy() -> None:
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]", result.stdout
+
+
+def test_every_tool_still_imports() -> None:
+    """tools/ (benchmarks, the soak) is not imported by the package or the tests otherwise: a
+    module they use that moved must fail here, not when someone runs `make soak`."""
+    tools = sorted((ROOT / "tools").glob("*.py"))
+    code = ("import importlib.util\n"
+            "for path in %r:\n"
+            "    spec = importlib.util.spec_from_file_location('tool', path)\n"
+            "    spec.loader.exec_module(importlib.util.module_from_spec(spec))\n" % ([str(p) for p in tools],))
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert tools and result.returncode == 0, result.stderr

@@ -32,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from neural_block_control.bag import cdr, reader
+from neural_block_control.bag import reader
+from neural_block_control.loop import codec
 from neural_block_control.loop.topics import STEP_TIMING
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,11 +121,11 @@ def rss_check(samples: list[tuple[float, float]]) -> dict[str, Any]:
 
 def step_timing(bag: Path, joints: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """wall time (s), pooled latency per sample (NaN when late), late count per sample."""
-    decode = cdr.JointStateDecoder()
+    decode = codec.JointStateDecoder()
     wall, latency, late = [], [], []
     for msg in reader.iter_messages(bag, topics=[STEP_TIMING], log_time_order=False):
         js = decode(msg.data)
-        row = dict(zip(js.name, js.position.tolist()))
+        row = dict(zip(js.name, js.position))
         wall.append(row.get("wall_time_s", np.nan))
         latency.append([row.get(f"{j}_latency_s", np.nan) for j in joints])
         late.append(row.get("late_or_missing", np.nan))
