@@ -263,7 +263,7 @@ def test_one_sample_of_delay_the_delay_aware_law_does_not_chatter(scenario):
 
 # ------------------------------------------------------------------------- configuration
 def test_the_delays_are_validated_and_nbc_run_sets_the_expected_one():
-    from neural_block_control.app.runner import LATENCY_P50_S, expected_delay_overrides
+    from neural_block_control.app.runner import ARRIVAL_P50_S, expected_delay_overrides
 
     with pytest.raises(ValueError, match="actuation_delay"):
         _exp("neural", "plant_sim.actuation_delay=-0.001")
@@ -273,7 +273,7 @@ def test_the_delays_are_validated_and_nbc_run_sets_the_expected_one():
     assert expected_delay_overrides(exp, "auto", "lockstep") == [
         "shoulder_controller.expected_delay=0.002", "elbow_controller.expected_delay=0.002"]
     assert expected_delay_overrides(exp, "auto", "realtime")[0] == \
-        f"shoulder_controller.expected_delay={0.002 + LATENCY_P50_S!r}"
+        f"shoulder_controller.expected_delay={0.002 + ARRIVAL_P50_S!r}"
     assert expected_delay_overrides(exp, "0.0025", "realtime")[1] == "elbow_controller.expected_delay=0.0025"
     with pytest.raises(ValueError, match="--expected-delay"):
         expected_delay_overrides(exp, "soon", "realtime")

@@ -204,7 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "thread_priority parameter, 50 by default; 0: the default scheduler)")
     ros.add_argument("--expected-delay", default=None, metavar="auto|SECONDS",
                      help="the neural controllers' expected_delay: seconds, or auto = plant_sim's "
-                          "actuation_delay plus, in realtime, the typical p50 latency (docs/delay.md)")
+                          "actuation_delay plus, in realtime, the typical p50 from the sample instant "
+                          "to the command's arrival (docs/delay.md)")
     ros.add_argument("--quiet", action="store_true", help="no progress bar")
     ros.add_argument("--no-bag", action="store_true", help="do not record the run into OUT/bag")
     ros.add_argument("--bridge", default="sim", choices=BRIDGES,

@@ -178,17 +178,20 @@ class RunOptions:
     live_monitor: bool = False   # recording: take the topics live too (OUT/metrics_live.json)
 
 
-#: p50 latency from a state's publication to its command's arrival, realtime over DDS on this
-#: machine (docs/benchmarks.md): what `--expected-delay auto` adds to the declared delay
-LATENCY_P50_S = 0.3e-3
+#: p50 from a sample instant to its command's arrival at the plant, realtime over DDS on this
+#: machine (0.57-0.73 ms, docs/benchmarks.md): what `--expected-delay auto` adds to the declared
+#: delay. Not the state-to-command latency (0.3-0.4 ms): the plant's own part, from the
+#: instant to the state going out, delays the torque too
+ARRIVAL_P50_S = 0.6e-3
 
 
 def expected_delay_overrides(exp: Experiment, value: str, mode: str) -> list[str]:
     """`--expected-delay`: seconds, or auto = the arm's declared actuation_delay plus, in
-    realtime, the typical p50 latency (docs/delay.md, "Choosing expected_delay"); for the
+    realtime, the typical p50 from the sample instant to the command's arrival (docs/delay.md,
+    "Choosing expected_delay"); for the
     neural controllers (a PID is retuned for a delay instead)."""
     if value == "auto":
-        delay = float(exp.plant["actuation_delay"]) + (LATENCY_P50_S if mode == "realtime" else 0.0)
+        delay = float(exp.plant["actuation_delay"]) + (ARRIVAL_P50_S if mode == "realtime" else 0.0)
     else:
         try:
             delay = float(value)
