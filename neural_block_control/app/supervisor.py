@@ -34,6 +34,11 @@ from neural_block_control.app.isolation import SHM_DIR, domain_ports, lock_is_he
 
 SNAPSHOT_S = 0.5
 SIGKILL_AFTER_S = 0.4
+#: s to wait for the killed children to be gone before their files are removed (a loaded
+#: machine takes more than a second to tear down six rclpy processes)
+REAP_WAIT_S = 10.0
+#: s after the first clean-up, for a second one (locks released while exiting)
+SECOND_CLEAN_S = 0.5
 #: a Fast DDS shared-memory file, by its base name (segment or port) and companion suffix
 SHM_FILE = re.compile(r"^(?:sem\.)?(fastrtps_(?:port\d+|[0-9a-z]{16}))(_el|_sl|_mutex)?$")
 
@@ -128,10 +133,13 @@ def supervise(runner: int, domain: int | None, stream=None, shm_dir: Path = SHM_
                 killed.append(pid)
             except (ProcessLookupError, PermissionError):
                 pass
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + REAP_WAIT_S
     while any(alive(p, s) for p, s in children.items()) and time.monotonic() < deadline:
         time.sleep(0.02)
-    return {"killed": killed, "removed": clean(seen, domain, shm_dir)}
+    removed = clean(seen, domain, shm_dir)
+    # a process that is still exiting holds its locks until its last file is closed: once more
+    time.sleep(SECOND_CLEAN_S)
+    return {"killed": killed, "removed": removed + clean(seen, domain, shm_dir)}
 
 
 def main(argv: list[str] | None = None) -> int:
