@@ -166,6 +166,7 @@ def _fuzz(kind: str) -> None:
     assert tally["mutated"] >= min(MESSAGES, 100)
 
 
+@pytest.mark.slow   # in `make test` and `make soak`, not in the unit layer (`make test-fast`)
 @pytest.mark.parametrize("kind", sorted(DECODERS))
 def test_no_bytes_crash_a_decoder(kind):
     _fuzz(kind)
@@ -180,6 +181,7 @@ def _same(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
     return len(a) == len(b) and all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))
 
 
+@pytest.mark.slow
 @settings(max_examples=max(100, MESSAGES // 4), deadline=None, database=None)
 @given(_stamps, _names, _floats, _floats, _floats)
 def test_what_is_encoded_decodes_to_itself(stamp, names, position, velocity, effort):

@@ -88,6 +88,15 @@ def test_the_schema_bounds_the_excitation() -> None:
     assert good["excitation.fraction"] == 0.0   # off unless an excitation run asks for it
 
 
+def test_the_excitation_scenario_on_the_paper_arm_gives_each_joint_its_share() -> None:
+    exp = compose("paper", "pid", scenarios=["excitation"])
+    assert [(exp.controllers[j]["excitation.index"], exp.controllers[j]["excitation.joints"])
+            for j in exp.joints] == [(0, 2), (1, 2)]
+    built = [factory.joint_controller(exp.controllers[j], controller_node(j)).excitation for j in exp.joints]
+    assert [b.amplitude for b in built] == pytest.approx([0.1 * exp.effort_limits[j] for j in exp.joints])
+
+
+@pytest.mark.slow   # composing the UR5's experiment derives its PID (8 s here)
 def test_the_excitation_scenario_gives_every_joint_its_own_share() -> None:
     exp = compose("paper", "pid", plant="ur5", scenarios=["excitation"])
     shares = [(exp.controllers[j]["excitation.index"], exp.controllers[j]["excitation.joints"]) for j in exp.joints]
