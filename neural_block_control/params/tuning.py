@@ -156,6 +156,11 @@ def _bisect(ok: Any, low: float, high: float) -> float:
     return low
 
 
+#: largest_wn's results by their inputs' bytes: composing an experiment for a URDF arm derives
+#: its PID, and the same arm is composed again and again (nbc tune, compare, the tests)
+_WN_CACHE: dict[tuple, np.ndarray] = {}
+
+
 def largest_wn(masses: Sequence[np.ndarray], inertia: np.ndarray, T: float,
                margin: float = GAIN_MARGIN, per_joint: bool = True, delay: float = 0.0) -> np.ndarray:
     """Per joint the largest wn (rad/s) that keeps the gain margin of the coupled sampled
@@ -163,6 +168,17 @@ def largest_wn(masses: Sequence[np.ndarray], inertia: np.ndarray, T: float,
     largest common fraction of those that the coupled loop takes, then each joint raised in
     turn as far as the coupled loop allows. per_joint=False: one wn for all (bisection).
     `delay`: each command acts that long after its sample instant (docs/delay.md)."""
+    inertia = np.asarray(inertia, dtype=float)
+    masses = [np.asarray(M, dtype=float) for M in masses]
+    key = (tuple((M.shape, M.tobytes()) for M in masses), inertia.tobytes(), float(T), float(margin),
+           bool(per_joint), float(delay))
+    if key not in _WN_CACHE:
+        _WN_CACHE[key] = _largest_wn(masses, inertia, T, margin, per_joint, delay)
+    return _WN_CACHE[key].copy()
+
+
+def _largest_wn(masses: Sequence[np.ndarray], inertia: np.ndarray, T: float, margin: float,
+                per_joint: bool, delay: float) -> np.ndarray:
     n = inertia.size
     low, high = WN_RANGE
     if not stable_with_margin(masses, inertia, low, T, margin, delay):
