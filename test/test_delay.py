@@ -275,6 +275,16 @@ def test_the_delays_are_validated_and_nbc_run_sets_the_expected_one():
     assert expected_delay_overrides(exp, "auto", "realtime")[0] == \
         f"shoulder_controller.expected_delay={0.002 + ARRIVAL_P50_S!r}"
     assert expected_delay_overrides(exp, "0.0025", "realtime")[1] == "elbow_controller.expected_delay=0.0025"
+    # a bridge's own delay is added in realtime: ros2_control's update cycle, the drive's link
+    from neural_block_control.app.bridges import BridgeOptions, declared_delay
+
+    assert declared_delay(BridgeOptions("sim")) == 0.0
+    assert declared_delay(BridgeOptions("ros2_control", update_rate=500.0)) == pytest.approx(2.1e-3)
+    assert declared_delay(BridgeOptions("udp", drive_delay=1e-3)) == pytest.approx(1.2e-3)
+    r2c = declared_delay(BridgeOptions("ros2_control"))
+    assert expected_delay_overrides(exp, "auto", "realtime", r2c)[0] == \
+        f"shoulder_controller.expected_delay={0.002 + ARRIVAL_P50_S + r2c!r}"
+    assert expected_delay_overrides(exp, "auto", "lockstep", r2c)[0] == "shoulder_controller.expected_delay=0.002"
     with pytest.raises(ValueError, match="--expected-delay"):
         expected_delay_overrides(exp, "soon", "realtime")
 

@@ -21,6 +21,12 @@ from neural_block_control.app.launch_file import ProcessSpec, find_executable
 BRIDGES = ("sim", "udp", "ros2_control")
 PACKAGE = "neural_block_control"
 PLANT = "plant_sim"
+#: udp: the link's own share of a command's way to the drive (s), beyond its one-way delay
+#: and half a servo cycle (measured: +0.2 ms in all at 4 kHz)
+UDP_LINK_S = 0.075e-3
+#: ros2_control: the reported efforts' share beyond the update cycle (measured: +1.1 ms in all
+#: at 1 kHz)
+ROS2_CONTROL_REPORT_S = 0.1e-3
 
 
 @dataclass(frozen=True)
@@ -31,6 +37,19 @@ class BridgeOptions:
     servo_rate: float = 4000.0    # udp: the drive's servo cycles per second
     update_rate: float = 1000.0   # ros2_control: the controller_manager stand-in's update rate (Hz)
     seed: int = 0
+
+
+def declared_delay(options: BridgeOptions) -> float:
+    """The delay this bridge adds to a command beyond the DDS loop's (s), what `--expected-delay
+    auto` adds for it (docs/delay.md, "Choosing expected_delay"): the drive's link and servo
+    cycle, or ros2_control's update cycle and its reported efforts. Measured here (nbc conform,
+    state to applied p50): plant_sim 0.55 ms, udp_bridge 0.75 ms (+0.2), ros2_control_bridge
+    1.65 ms (+1.1)."""
+    if options.kind == "udp":
+        return options.drive_delay + 0.5 / options.servo_rate + UDP_LINK_S
+    if options.kind == "ros2_control":
+        return 1.0 / options.update_rate + ROS2_CONTROL_REPORT_S
+    return 0.0
 
 
 def check(options: BridgeOptions, mode: str) -> None:

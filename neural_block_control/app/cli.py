@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     ros.add_argument("--expected-delay", default=None, metavar="auto|SECONDS",
                      help="the neural controllers' expected_delay: seconds, or auto = plant_sim's "
                           "actuation_delay plus, in realtime, the typical p50 from the sample instant "
-                          "to the command's arrival (docs/delay.md)")
+                          "to the command's arrival and the --bridge's own delay (docs/delay.md)")
     ros.add_argument("--quiet", action="store_true", help="no progress bar")
     ros.add_argument("--no-bag", action="store_true", help="do not record the run into OUT/bag")
     ros.add_argument("--bridge", default="sim", choices=BRIDGES,

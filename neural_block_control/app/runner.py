@@ -185,13 +185,13 @@ class RunOptions:
 ARRIVAL_P50_S = 0.6e-3
 
 
-def expected_delay_overrides(exp: Experiment, value: str, mode: str) -> list[str]:
+def expected_delay_overrides(exp: Experiment, value: str, mode: str, bridge_delay: float = 0.0) -> list[str]:
     """`--expected-delay`: seconds, or auto = the arm's declared actuation_delay plus, in
-    realtime, the typical p50 from the sample instant to the command's arrival (docs/delay.md,
-    "Choosing expected_delay"); for the
+    realtime, the typical p50 from the sample instant to the command's arrival and the
+    bridge's declared delay (app/bridges.py; docs/delay.md, "Choosing expected_delay"); for the
     neural controllers (a PID is retuned for a delay instead)."""
     if value == "auto":
-        delay = float(exp.plant["actuation_delay"]) + (ARRIVAL_P50_S if mode == "realtime" else 0.0)
+        delay = float(exp.plant["actuation_delay"]) + (ARRIVAL_P50_S + bridge_delay if mode == "realtime" else 0.0)
     else:
         try:
             delay = float(value)
@@ -221,7 +221,8 @@ def compose_run(options: RunOptions) -> Experiment:
     exp = compose(options.experiment, options.controller, plant=options.plant,
                   scenarios=options.scenarios, overrides=[*extra, *options.overrides])
     if options.expected_delay is not None:
-        delays = expected_delay_overrides(exp, options.expected_delay, options.mode)
+        delays = expected_delay_overrides(exp, options.expected_delay, options.mode,
+                                          bridges.declared_delay(options.bridge))
         exp = compose(options.experiment, options.controller, plant=options.plant,
                       scenarios=options.scenarios, overrides=[*extra, *options.overrides, *delays])
     modes = {PLANT_NODE: exp.plant["mode"], **{controller_node(j): v["mode"] for j, v in exp.controllers.items()}}
