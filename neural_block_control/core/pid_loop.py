@@ -45,6 +45,35 @@ def held_torque(A: np.ndarray, B: np.ndarray, duration: float) -> tuple[np.ndarr
     return e[:n, :n], e[:n, n:]
 
 
+#: the arm's sampled maps by (M, Fv, T, alpha): a tuning rule checks many gains on the same
+#: postures, and these do not depend on the gains
+_ARM_MAPS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_ARM_MAPS_MAX = 100_000
+
+
+def _arm_over_a_sample(M: np.ndarray, fv: np.ndarray, T: float, alpha: float
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Phi, Gamma_old, Gamma_new) of the arm over one sample: the state map, the effect of
+    the older command held over [0, alpha T) and of the newer one over [alpha T, T)."""
+    key = (M.shape, M.tobytes(), fv.tobytes(), T, alpha)
+    maps = _ARM_MAPS.get(key)
+    if maps is None:
+        n = M.shape[0]
+        Minv = np.linalg.inv(M)
+        A = np.zeros((2 * n, 2 * n))
+        A[:n, n:] = np.eye(n)
+        A[n:, n:] = -Minv @ np.diag(fv)
+        B = np.zeros((2 * n, n))
+        B[n:, :] = Minv
+        phi_a, psi_a = held_torque(A, B, alpha * T)
+        phi_b, psi_b = held_torque(A, B, (1.0 - alpha) * T)
+        maps = (phi_b @ phi_a, phi_b @ psi_a, psi_b)
+        if len(_ARM_MAPS) >= _ARM_MAPS_MAX:
+            _ARM_MAPS.clear()
+        _ARM_MAPS[key] = maps
+    return maps
+
+
 def closed_loop_matrix(mass: np.ndarray, kp: Sequence[float], ki: Sequence[float], kd: Sequence[float],
                        derivative_filter: Sequence[float], sample_time: float, delay: float = 0.0,
                        viscous: Sequence[float] | None = None) -> np.ndarray:
@@ -58,16 +87,7 @@ def closed_loop_matrix(mass: np.ndarray, kp: Sequence[float], ki: Sequence[float
     if alpha < 1e-9:
         alpha = 0.0
     fv = np.zeros(n) if viscous is None else np.asarray(viscous, dtype=float)
-    Minv = np.linalg.inv(M)
-    A = np.zeros((2 * n, 2 * n))
-    A[:n, n:] = np.eye(n)
-    A[n:, n:] = -Minv @ np.diag(fv)
-    B = np.zeros((2 * n, n))
-    B[n:, :] = Minv
-    # within a sample: the older command over [0, alpha T), the newer over [alpha T, T)
-    phi_a, psi_a = held_torque(A, B, alpha * T)
-    phi_b, psi_b = held_torque(A, B, (1.0 - alpha) * T)
-    phi, gamma_old, gamma_new = phi_b @ phi_a, phi_b @ psi_a, psi_b
+    phi, gamma_old, gamma_new = _arm_over_a_sample(M, fv, T, alpha)
     nb = m + 1                      # buffered commands u(k-1) .. u(k-m-1)
     size = 5 * n + nb * n
     iq, ii, idd, ie, ib = 0, 2 * n, 3 * n, 4 * n, 5 * n
