@@ -216,6 +216,12 @@ class Probe:
                 raise ConformanceError(f"timed out after {timeout} s waiting for {what}")
             self.executor.spin_once(0.01)
 
+    def spin_for(self, seconds: float) -> None:
+        """Go on answering and recording for `seconds`."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(0.01)
+
     def spin_samples(self, n: int) -> int:
         """Go on for n more samples (by the states received); the newest k then."""
         target = self.k + n
@@ -323,7 +329,7 @@ class Kit:
             # every process discovers the new participant: a stall of the loop (measured here:
             # up to ~0.1 s) that must be over before anything is judged
             p.spin_until(lambda: self.child_go.get_subscription_count() > 0, 30.0, "the controller process")
-            self._settle(CHILD_SETTLE_S)
+            p.spin_for(CHILD_SETTLE_S)
         p.policy = lambda i, k, q, dq: STEP_FRACTION * p.limits[i]   # valid commands while disarmed
         p.spin_until(lambda: p.k >= 0, self.options.start_timeout, f"the first state of /{self.options.node}")
         k = p.spin_samples(20)
@@ -340,11 +346,6 @@ class Kit:
         if not self.arm():
             self.record("disarmed_at_start", False, "not active within 2 s of ~/arm with every joint commanding")
             raise ConformanceError("the bridge did not become active")
-
-    def _settle(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.p.executor.spin_once(0.01)
 
     def names(self) -> None:
         p = self.p
