@@ -35,10 +35,9 @@ from neural_block_control.app.isolation import SHM_DIR, domain_ports, lock_is_he
 SNAPSHOT_S = 0.5
 SIGKILL_AFTER_S = 0.4
 #: s to wait for the killed children to be gone before their files are removed (a loaded
-#: machine takes more than a second to tear down six rclpy processes)
+#: machine takes more than a second to tear down six rclpy processes; a child counts as gone
+#: once it is a zombie, and by then it has closed its files, their locks with them)
 REAP_WAIT_S = 10.0
-#: s after the first clean-up, for a second one (locks released while exiting)
-SECOND_CLEAN_S = 0.5
 #: a Fast DDS shared-memory file, by its base name (segment or port) and companion suffix
 SHM_FILE = re.compile(r"^(?:sem\.)?(fastrtps_(?:port\d+|[0-9a-z]{16}))(_el|_sl|_mutex)?$")
 
@@ -136,10 +135,7 @@ def supervise(runner: int, domain: int | None, stream=None, shm_dir: Path = SHM_
     deadline = time.monotonic() + REAP_WAIT_S
     while any(alive(p, s) for p, s in children.items()) and time.monotonic() < deadline:
         time.sleep(0.02)
-    removed = clean(seen, domain, shm_dir)
-    # a process that is still exiting holds its locks until its last file is closed: once more
-    time.sleep(SECOND_CLEAN_S)
-    return {"killed": killed, "removed": removed + clean(seen, domain, shm_dir)}
+    return {"killed": killed, "removed": clean(seen, domain, shm_dir)}
 
 
 def main(argv: list[str] | None = None) -> int:
