@@ -15,6 +15,8 @@ slipping joint whose velocity would reverse within the sub-step joins the stick 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -42,8 +44,10 @@ def box_qp_pgs(W: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return x
 
 
+
 class Integrator:
-    """Sub-steps of one sample on arrays: q, v are numpy vectors of the controlled joints."""
+    """Sub-steps of one sample on arrays: q, v are numpy vectors of the controlled joints.
+    It keeps work arrays of its own (one thread at a time steps it, as its plant)."""
 
     def __init__(self, model: pin.Model, *, viscous: np.ndarray, coulomb: np.ndarray,
                  coulomb_velocity: float) -> None:
@@ -53,17 +57,44 @@ class Integrator:
         self.fv = np.asarray(viscous, dtype=float)
         self.fc = np.asarray(coulomb, dtype=float)
         self.eps = float(coulomb_velocity)
-        self._lower = np.tril_indices(model.nv, -1)
         # views into the Cholesky data's M (Eigen column-major, shared memory): written in place
         self._chol_M = self._chol.M
         self._chol_diag = self._chol_M.reshape(-1, order="F")[:: model.nv + 1]
         if not (np.shares_memory(self._chol_M, self._chol.M) and np.shares_memory(self._chol_diag, self._chol_M)):
             raise RuntimeError("Pinocchio's data.M is not a view: this build's bindings copy matrices")
+        n = model.nv
+        self._strictly_lower = np.tril(np.ones((n, n), dtype=bool), -1)
+        self._tanh_work(n)
+
+    def _tanh_work(self, n: int) -> None:
+        """Work arrays of the tanh scheme, written in place. At 6 joints a numpy call costs
+        more than its arithmetic (and one that allocates its result more again), so the
+        products of a sub-step are stacked, three vectors to a call: with rows
+        W = [v, y, y] and C = [fv, s, fc] (y = tanh(v / eps), s = h fc / eps), C * W holds
+        fv v, s y and fc y at once."""
+        self._W = np.empty((3, n))
+        self._v, self._y, self._y2 = self._W   # the velocity (updated in place), y, y again
+        self._C = np.empty((3, n))
+        self._C[0], self._C[2] = self.fv, self.fc
+        self._P = np.empty((3, n))            # C * W
+        self._P01, self._P1, self._P2 = self._P[:2], self._P[1], self._P[2]
+        self._L = np.empty((2, n))            # [tau, s]
+        self._S = np.empty((2, n))            # L - [fv v, s y y] = [tau - fv v, s - s y y]
+        self._S0, self._S1 = self._S[0], self._S[1]
+        self._q = np.empty(n)
+        self._t = np.empty(n)
+        self._A_diag = np.empty(n)
+        self._inv_eps = np.full(n, 1.0 / self.eps)
+        # what depends on the sub-step length h, made again when h changes (in realtime the
+        # partial sub-steps end where commands arrive, each of its own length)
+        self._h_rows = math.nan      # the sub-step length C[1], L[1], _hh and _h_fv hold
+        self._hh = np.empty(n)       # h in every entry
+        self._h_fv = np.zeros((n, n))  # diag(h fv), the viscous part of h D
 
     def mass(self, q: np.ndarray) -> np.ndarray:
-        """M(q), full symmetric (CRBA fills the upper triangle)."""
+        """M(q), full symmetric (CRBA fills the upper triangle; the lower one is copied from it)."""
         M = pin.crba(self.model, self.data, q).copy()
-        M[self._lower] = M.T[self._lower]
+        np.copyto(M, M.T, where=self._strictly_lower)
         return M
 
     def accel(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -71,22 +102,47 @@ class Integrator:
 
     def tanh(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, substeps: int, h: float,
              M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Semi-implicit Euler with implicit viscous and tanh-Coulomb friction."""
-        model, data, aba, tanh = self.model, self.data, pin.aba, np.tanh
+        """Semi-implicit Euler with implicit viscous and tanh-Coulomb friction (module
+        docstring). Each sub-step, with y = tanh(v / eps), s = h fc / eps:
+            a  = ABA(q, v, tau - fv v - fc y)
+            v += h (M + h D)^-1 M a,  h D = diag(h fv) + s - s y y
+            q += h v
+        Every expression is evaluated with the same operations in the same order as written
+        here, on the work arrays (_tanh_work). M + h D is written into the Cholesky data's
+        diagonal only: decompose reads data.M and leaves it as it is, so the rest stays
+        M + diag(h fv). Returns new arrays; q, v and M are not modified."""
+        model, data, aba = self.model, self.data, pin.aba
         decompose, solve = pin.cholesky.decompose, pin.cholesky.solve
-        fv, fc, inv_eps = self.fv, self.fc, 1.0 / self.eps
-        chol, B, diag = self._chol, self._chol_M, self._chol_diag
-        A = M + np.diag(h * fv)     # M + h D without the Coulomb slope
-        s = h * fc * inv_eps        # h * Coulomb slope at dq = 0
-        for _ in range(substeps):
-            y = tanh(v * inv_eps)
-            a = aba(model, data, q, v, tau - fv * v - fc * y)
-            B[:, :] = A
-            diag += s - s * y * y   # M + h D
+        multiply, subtract, add, tanh = np.multiply, np.subtract, np.add, np.tanh
+        chol, diag = self._chol, self._chol_diag
+        qk, vk, y, y2 = self._q, self._v, self._y, self._y2
+        C, W, P, P01, P1, P2 = self._C, self._W, self._P, self._P01, self._P1, self._P2
+        L, S, S0, S1, t, A_diag, inv_eps = self._L, self._S, self._S0, self._S1, self._t, self._A_diag, self._inv_eps
+        if h != self._h_rows:
+            multiply(h * self.fc, inv_eps, out=C[1])    # s = h fc / eps, the Coulomb slope at 0
+            L[1] = C[1]
+            self._hh.fill(h)
+            np.fill_diagonal(self._h_fv, h * self.fv)
+            self._h_rows = h
+        add(M, self._h_fv, out=self._chol_M)            # M + h D without the Coulomb slope
+        A_diag[:] = diag
+        L[0] = tau
+        hh = self._hh
+        qk[:] = q
+        vk[:] = v
+        for _ in range(substeps):  # (the last argument of each ufunc is its out=, positional: cheaper)
+            tanh(multiply(vk, inv_eps, y), y)            # y = tanh(v / eps)
+            y2[:] = y
+            multiply(C, W, P)                            # fv v, s y, fc y
+            multiply(P1, y, P1)                          # s y y
+            subtract(L, P01, S)                          # tau - fv v, s - s y y
+            a = aba(model, data, qk, vk, subtract(S0, P2, t))   # tau - fv v - fc y
+            add(A_diag, S1, diag)                        # M + h D
             decompose(model, chol)
-            v = v + h * solve(model, chol, M @ a)
-            q = q + h * v
-        return q, v
+            dv = solve(model, chol, M.dot(a))
+            add(vk, multiply(hh, dv, dv), vk)            # v + h (M + h D)^-1 M a
+            add(qk, multiply(hh, vk, t), qk)             # q + h v
+        return qk.copy(), vk.copy()
 
     def karnopp(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, substeps: int, h: float,
                 M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

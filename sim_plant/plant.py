@@ -272,6 +272,7 @@ class ArmPlant:
                                "karnopp": self._integrator.karnopp}[
                 "rk4" if self.integrator == "rk4" else self.coulomb_model]
             self._limit_array = np.array(self._limit)
+            self._negative_limit_array = -self._limit_array
             self._resolution_array = np.array(self._resolution)
         self.reset()
 
@@ -413,10 +414,10 @@ class ArmPlant:
         """tau as an array clipped to the effort limits; ValueError if not n finite values."""
         if len(tau) != self.n:
             raise ValueError(f"tau = {tau!r}: must have {self.n} values (one per joint)")
-        values = np.asarray(tau, dtype=float)
-        if not math.isfinite(float(values.sum())):  # NaN and inf propagate through the sum
+        values = np.array(tau, dtype=float)
+        if not math.isfinite(sum(values.tolist())):  # NaN and inf propagate through the sum
             raise ValueError(f"tau = {tau!r}: must be finite")
-        return np.minimum(np.maximum(values, -self._limit_array), self._limit_array)
+        return np.minimum(np.maximum(values, self._negative_limit_array, out=values), self._limit_array, out=values)
 
     def _clip(self, tau: Sequence[float]) -> tuple[float, float]:
         """tau as two floats clipped to the effort limits; ValueError if not two finite values."""

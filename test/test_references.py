@@ -9,6 +9,7 @@ from neural_block_control.core.references import (
     ChirpReference,
     ConstantReference,
     PaperReference,
+    PreviewWindow,
     SinusoidReference,
     SmoothStepReference,
     TableReference,
@@ -42,6 +43,17 @@ def test_preview_is_indexed_by_sample_and_consistent_across_windows():
     window_before = SHOULDER.preview(999, T, 4)
     assert window_k == window_before[1:]  # bit-identical values
     assert window_k[2] == SHOULDER.position(1002 * T)
+
+
+@pytest.mark.parametrize("n", [3, 5])
+def test_preview_window_gives_the_previews_bit_for_bit(n):
+    """The in-process loop's sliding window: consecutive samples reuse the points they share,
+    any other k (a restart, a skip) is evaluated afresh; every window is preview's."""
+    window = PreviewWindow(ELBOW, T, n)
+    for k in [*range(0, 40), 7, 8, 100, 102, 103, *range(5000, 5010)]:
+        points = window(k)
+        assert points == ELBOW.preview(k, T, n) and len(points) == n
+        points[-1] = math.nan  # the caller's copy: the next window is not affected
 
 
 @pytest.mark.parametrize("ref", [

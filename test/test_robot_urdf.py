@@ -125,7 +125,7 @@ def test_array_path_equals_the_float_path(arm: ArmParams, coulomb_model: str, in
     fast, generic = ArmPlant(arm, **kw), ArmPlant(arm, fast_path=False, **kw)
     assert fast._fast and not generic._fast
     worst = speed = 0.0
-    for k in range(800):
+    for k in range(400):  # 1 s: a whole period of both torques
         tau = [9.0 * math.sin(0.02 * k), 2.2 * math.sin(0.031 * k)]  # below and above fc
         if k % 5 == 2:
             segments = [(0.0, tau), (0.9e-3, [0.3 * x for x in tau])]  # off the sub-step grid
@@ -214,3 +214,27 @@ def test_wrongly_sized_state_and_torque_name_the_joints() -> None:
     with pytest.raises(ValueError, match="closed_form"):
         ArmPlant(load_robot(overlay("ur5")), sample_time=T, dynamics="closed_form")
     np.testing.assert_array_equal(plant.step([1e6] * 6), [150.0] * 3 + [28.0] * 3)
+
+
+def test_a_realtime_plants_switch_times_do_not_grow_its_memory() -> None:
+    """In realtime each command acts from its arrival, so the partial sub-steps of every
+    sample have lengths of their own: 500 samples with a switch at a fresh time each keep
+    the N-joint plant's memory flat (what it keeps per sub-step length is bounded)."""
+    import tracemalloc
+
+    robot = load_robot({"urdf_path": UR5, "locked_joints": ["wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]})
+    plant = ArmPlant(robot, sample_time=T)
+    hold = ArmModel.from_robot(robot).gravity(plant.q).tolist()
+    rng = np.random.default_rng(5)
+
+    def run(samples: int) -> None:
+        for _ in range(samples):
+            plant.step_piecewise([(0.0, hold), (float(rng.uniform(0.05, 0.95)) * T, hold)])
+
+    run(100)  # every lazily made array exists
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    run(500)
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert grown < 50_000, f"{grown} bytes kept by 500 samples"

@@ -11,6 +11,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from neural_block_control.core.controllers import JointController
+from neural_block_control.core.references import PreviewWindow
 from neural_block_control.loop import series
 from neural_block_control.loop.series import RunSeries
 from neural_block_control.params import factory
@@ -112,13 +113,14 @@ def _signals(joints: Sequence[str], rows: dict[str, list[Any]], names: Sequence[
 
 def _decentralized_step(controllers: list[JointController], refs: list[Any], T: float,
                         rows: dict[str, list[Any]], signal_rows: list[list[tuple[float, ...]]]):
-    pairs = list(zip(controllers, refs, signal_rows))
+    windows = [PreviewWindow(r, T, c.preview_points) for c, r in zip(controllers, refs)]
+    pairs = list(zip(controllers, windows, signal_rows))
     reference, saturated, refused = rows["reference"], rows["saturated"], rows["refused"]
 
     def step(k: int, q: Sequence[float], dq: Sequence[float], applied: list[float]) -> list[float]:
         tau, xd, sat, ref = [], [], [], []
-        for i, (c, r, sig) in enumerate(pairs):
-            preview = r.preview(k, T, c.preview_points)
+        for i, (c, window, sig) in enumerate(pairs):
+            preview = window(k)    # = the reference's preview(k, T, c.preview_points)
             command = c.step(q[i], dq[i], preview, applied[i], k)
             xd.append(preview[0])
             sat.append(command.saturated)

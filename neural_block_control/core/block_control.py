@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 from neural_block_control.core.delay import CommandHistory, preview_at
 from neural_block_control.core.identifier import RHONNIdentifier
@@ -44,8 +44,9 @@ class BlockGains:
             raise ValueError(f"tau_max: {self.tau_max!r} must be a finite number > 0")
 
 
-@dataclass(frozen=True)
-class BlockControlOutput:
+class BlockControlOutput(NamedTuple):
+    """One sample of the law (a named tuple: the loop makes one a joint a sample)."""
+
     u: float          # applied (bounded) torque, (24)
     u_eq: float       # equivalent control, (23)/(25)
     z1: float         # (19)
@@ -53,6 +54,8 @@ class BlockControlOutput:
     x2d: float        # desired velocity, (21)
     x1_next: float    # identifier's x1(k+1) used for the causal x2d(k+1)
     saturated: bool
+    f1: float = math.nan   # the blocks w1 . z1, w2 . z2 at the state the law ran at, which
+    f2: float = math.nan   # the prediction (18) reuses when that is chi(k)
 
 
 def block_control(
@@ -85,7 +88,7 @@ def block_control(
         u, saturated = u_eq, False
     else:
         u, saturated = math.copysign(tau_max, u_eq), True
-    return BlockControlOutput(u, u_eq, z1, z2, x2d, x1_next, saturated)
+    return BlockControlOutput(u, u_eq, z1, z2, x2d, x1_next, saturated, f1, f2)
 
 
 def state_at_actuation(ident: RHONNIdentifier, chi1: float, chi2: float, history: CommandHistory,

@@ -36,10 +36,11 @@ from neural_block_control.core.identifier import IdentifierSettings, RHONNIdenti
 from neural_block_control.core.velocity import VelocityEstimator, observed_velocity, trapezoid_velocity
 
 
-@dataclass
+@dataclass(slots=True)
 class JointCommand:
     """One sample's output: the effort and the internal signals the paper plots, as a tuple
-    in the order of the controller's `signal_names` (empty when refused)."""
+    in the order of the controller's `signal_names` (empty when refused). Slotted: every
+    joint makes one every sample."""
 
     effort: float
     saturated: bool = False
@@ -399,7 +400,7 @@ class NeuralBlockController(JointController):
         if monitor is not None:
             signals = command.signals
             cause, why = monitor.observe(signals[self._index_e1], signals[self._index_e2], law_saturated,
-                                         ident.w1, ident.w2)
+                                         ident.ekf1.weights, ident.ekf2.weights)
         if cause:
             self.divergence_resets += 1
             name = guards.DIVERGENCE_NAMES[cause]
@@ -458,9 +459,9 @@ class NeuralBlockController(JointController):
         out = block_control(ident, self.gains, q, chi2, preview[0], preview[1], preview[2], regressors)
         if not math.isfinite(out.u_eq):
             return JointCommand(effort=math.nan)
-        ident.predict(q, chi2, out.u, regressors[1:])       # (18) for k+1
-        signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.w1, *ident.w2)
-        return JointCommand(effort=out.u, saturated=out.saturated, signals=signals)
+        ident.predict(q, chi2, out.u, regressors[1:], (out.f1, out.f2))   # (18) for k+1
+        signals = (x1, x2, e1, e2, out.z1, out.z2, out.x2d, out.u_eq, chi2, *ident.ekf1.weights, *ident.ekf2.weights)
+        return JointCommand(out.u, out.saturated, False, signals)
 
     def _step_delayed(self, q: float, dq_measured: float, preview: Sequence[float],
                       applied_effort: float, skipped: int, history: CommandHistory) -> JointCommand:

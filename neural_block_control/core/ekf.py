@@ -61,6 +61,8 @@ class EKFTrainer:
         n = len(self.weights)
         p0 = self.settings.p0
         self.P = [[p0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+        # (4)-(5) for this many weights (fixed for the filter's life: P is n x n)
+        self._update_n = self._update_scalar if n == 1 else self._update_pair if n == 2 else self._update_vector
 
     def restart(self, weights: Sequence[float]) -> None:
         """Back to the given weights and P(0) (a divergence reset); the counts are kept."""
@@ -104,15 +106,11 @@ class EKFTrainer:
         if not math.isfinite(e + sum(H)):
             self.rejected += 1
             return False
-        n = len(self.weights)
-        if n == 1:
-            return self._update_scalar(H[0], e)
-        if n == 2:
-            return self._update_pair(H[0], H[1], e)
-        return self._update_vector(H, e)
+        return self._update_n(H, e)
 
-    def _update_scalar(self, h: float, e: float) -> bool:
+    def _update_scalar(self, H: Sequence[float], e: float) -> bool:
         """(4)-(5) for one weight: the same equations with scalars (the common case)."""
+        h = H[0]
         p = self.P[0][0]
         ph = p * h
         innovation_var = self.settings.r + h * ph
@@ -128,8 +126,9 @@ class EKFTrainer:
         self.P[0][0] = p - k * ph + self.settings.q               # P - K H' P + Q
         return True
 
-    def _update_pair(self, h0: float, h1: float, e: float) -> bool:
+    def _update_pair(self, H: Sequence[float], e: float) -> bool:
         """(4)-(5) for two weights, written out (the paper's x2 block)."""
+        h0, h1 = H
         P = self.P
         p00, p01, p11 = P[0][0], P[0][1], P[1][1]
         ph0 = p00 * h0 + p01 * h1                                # P H

@@ -103,10 +103,6 @@ class TorqueExcitation:
             self._table = [0.0]
         self._fade = max(1, int(round(settings.fade_time / sample_time)))
 
-    @property
-    def enabled(self) -> bool:
-        return self.amplitude > 0.0
-
     def __call__(self, k: int) -> float:
         """The torque of sample k (N m); |e(k)| <= amplitude, and 0 before the first sample."""
         if k < 0 or not self.amplitude:

@@ -146,7 +146,7 @@ class Plausibility:
                     and -step <= x1 - x0 <= step and -step <= x2 - x1 <= step
                     and (self._k is None or (-allowed <= q - self._q <= allowed
                                              and -allowed <= x0 - self._xd <= allowed))):
-                self.accept(q, preview[0], k)
+                self.accept(q, x0, k)
                 return None
         refusal = self.state(q, dq, check_velocity, k) or self.reference(preview, k, points)
         if refusal is None:
@@ -322,7 +322,8 @@ class DivergenceMonitor:
         if e2 == e2:
             self._e2 = self._e2 + 1 if abs(e2) > s.velocity_error_max else 0
         # a break cancels four times its length: a swing between the bounds is no break
-        self._saturated = self._saturated + 1 if saturated else max(0, self._saturated - 4)
+        count = self._saturated
+        self._saturated = count + 1 if saturated else (count - 4 if count > 4 else 0)
         if self._e1 >= self.error_samples:
             return IDENTIFICATION_ERROR, (f"identification error above {s.position_error_max:g} rad for "
                                           f"{self._e1} samples (now {e1:.6g})")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 from neural_block_control.core.activation import make_activation
 from neural_block_control.core.ekf import EKFSettings, EKFTrainer
@@ -52,6 +52,8 @@ class RHONNIdentifier:
         self.S = make_activation(settings.activation, settings.beta)
         self.z1 = Regressor.parse(settings.block1_terms, block=1)
         self.z2 = Regressor.parse(settings.block2_terms, block=2)
+        self._z1, self._z2 = self.z1.evaluate, self.z2.evaluate   # called every sample
+        self._dot1, self._dot2 = _dot_of(len(self.z1)), _dot_of(len(self.z2))
         self.w1_prime = settings.w1_prime
         self.w2_prime = settings.w2_prime
         self.ekf1 = EKFTrainer(settings.ekf1, _initial(settings.w1_initial, len(self.z1), "w1"))
@@ -105,11 +107,11 @@ class RHONNIdentifier:
     # -- the network ------------------------------------------------------------------------
     def block1(self, s: Sequence[float]) -> float:
         """w1 . z1(s): block 1 without its fixed-weight term."""
-        return _dot(self.ekf1.weights, self.z1(s))
+        return self._dot1(self.ekf1.weights, self._z1(s))
 
     def weighted(self, H1: Sequence[float], H2: Sequence[float]) -> tuple[float, float]:
         """(w1 . H1, w2 . H2) for regressors already evaluated."""
-        return _dot(self.ekf1.weights, H1), _dot(self.ekf2.weights, H2)
+        return self._dot1(self.ekf1.weights, H1), self._dot2(self.ekf2.weights, H2)
 
     # -- per sample -------------------------------------------------------------------------
     def resync(self, chi1: float, chi2: float) -> None:
@@ -141,26 +143,45 @@ class RHONNIdentifier:
 
     def regressors(self, chi1: float, chi2: float) -> tuple[tuple[float, float], list[float], list[float]]:
         """(S(chi), z1, z2) at the plant state: shared by the control law and `predict`."""
-        s = (self.S(chi1), self.S(chi2))
-        return s, self.z1(s), self.z2(s)
+        S = self.S
+        s = (S(chi1), S(chi2))
+        return s, self._z1(s), self._z2(s)
 
     def predict(self, chi1: float, chi2: float, u: float,
-                H: tuple[list[float], list[float]] | None = None) -> tuple[float, float]:
+                H: tuple[list[float], list[float]] | None = None,
+                blocks: tuple[float, float] | None = None) -> tuple[float, float]:
         """x(k+1) from the plant state chi(k) and the applied input u(k), eq. (18).
-        `H` = (z1, z2) at chi(k) when the caller already has them."""
+        `H` = (z1, z2) at chi(k) when the caller already has them, and `blocks` = (w1 . z1,
+        w2 . z2) there with the present weights (the control law's f1, f2: the same products)."""
         H1, H2 = H if H is not None else self.regressors(chi1, chi2)[1:]
         self._H1, self._H2 = H1, H2
-        self.x1 = _dot(self.ekf1.weights, H1) + self.w1_prime * chi2
-        self.x2 = _dot(self.ekf2.weights, H2) + self.w2_prime * u
+        f1, f2 = blocks if blocks is not None else (self._dot1(self.ekf1.weights, H1), self._dot2(self.ekf2.weights, H2))
+        self.x1 = f1 + self.w1_prime * chi2
+        self.x2 = f2 + self.w2_prime * u
         self._u = u
         return self.x1, self.x2
 
 
 def _dot(a: Sequence[float], b: Sequence[float]) -> float:
+    """a . b summed left to right from 0.0."""
     total = 0.0
     for x, y in zip(a, b):
         total += x * y
     return total
+
+
+def _dot_1(a: Sequence[float], b: Sequence[float]) -> float:
+    return 0.0 + a[0] * b[0]
+
+
+def _dot_2(a: Sequence[float], b: Sequence[float]) -> float:
+    return 0.0 + a[0] * b[0] + a[1] * b[1]
+
+
+def _dot_of(n: int) -> Callable[[Sequence[float], Sequence[float]], float]:
+    """_dot for n entries; the paper's blocks (1 and 2 weights) written out, with the same
+    additions in the same order (0.0 + x is x bit for bit, but for x = -0.0: as _dot)."""
+    return _dot_1 if n == 1 else _dot_2 if n == 2 else _dot
 
 
 def _initial(values: Sequence[float], n: int, name: str) -> list[float]:

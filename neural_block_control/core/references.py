@@ -36,6 +36,30 @@ class Reference(ABC):
         return [self.position((k + i) * sample_time) for i in range(n)]
 
 
+class PreviewWindow:
+    """`reference.preview(k, sample_time, n)` for a loop that asks for one sample after the
+    other: the window at k + 1 shares n - 1 points with the one at k, so only its last point
+    is evaluated. Each point is position((k + i) T) of the same integer k + i, so the windows
+    are bit-identical to preview's (any other k is evaluated afresh)."""
+
+    def __init__(self, reference: Reference, sample_time: float, n: int = 3) -> None:
+        self.reference = reference
+        self.sample_time = sample_time
+        self.n = n
+        self._k: int | None = None
+        self._points: list[float] = []
+
+    def __call__(self, k: int) -> list[float]:
+        """x_d(k), ..., x_d(k + n - 1), a list of the caller's (to keep or change)."""
+        if k - 1 == self._k:
+            points = self._points[1:]
+            points.append(self.reference.position((k + self.n - 1) * self.sample_time))
+        else:
+            points = self.reference.preview(k, self.sample_time, self.n)
+        self._k, self._points = k, points
+        return points[:]
+
+
 @dataclass(frozen=True)
 class PaperReference(Reference):
     """Section V.C: x_d = (1 - e^{d t^3})(b + c sin(omega t)); d < 0 for a smooth rise.

@@ -14,8 +14,9 @@ that the block control law inverts needs that triangular structure.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
-from typing import Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Callable, Sequence
 
 _FACTOR = re.compile(r"^S\(chi([12])\)(?:\^([1-9]))?$")
 
@@ -36,6 +37,35 @@ class Term:
         for index, power in self.factors:
             value *= s[index] ** power if power != 1 else s[index]
         return value
+
+
+def _first(s: Sequence[float]) -> list[float]:
+    return [s[0]]
+
+
+def _both(s: Sequence[float]) -> list[float]:
+    return [s[0], s[1]]
+
+
+def _picked(picks: tuple[int, ...], s: Sequence[float]) -> list[float]:
+    return [s[i] for i in picks]
+
+
+def _products(terms: tuple[Term, ...], s: Sequence[float]) -> list[float]:
+    return [term(s) for term in terms]
+
+
+def _evaluator(terms: tuple[Term, ...], picks: tuple[int, ...] | None) -> Callable[[Sequence[float]], list[float]]:
+    """z(s) for these terms; the paper's (18) regressors, [S(chi1)] and [S(chi1), S(chi2)]
+    picked from s = (S(chi1), S(chi2)), as literals: the loop evaluates three regressors a
+    joint a sample. Module-level functions, so a Regressor pickles."""
+    if picks == (0,):
+        return _first
+    if picks == (0, 1):
+        return _both
+    if picks is not None:
+        return partial(_picked, picks)
+    return partial(_products, terms)
 
 
 def parse_term(text: str, block: int) -> Term:
@@ -70,7 +100,8 @@ class Regressor:
     def __post_init__(self) -> None:
         # first-order terms only (the paper's (18)): pick the activations, no products
         simple = all(len(t.factors) == 1 and t.factors[0][1] == 1 for t in self.terms)
-        object.__setattr__(self, "_picks", tuple(t.factors[0][0] for t in self.terms) if simple else None)
+        picks = tuple(t.factors[0][0] for t in self.terms) if simple else None
+        object.__setattr__(self, "evaluate", _evaluator(self.terms, picks))
 
     @classmethod
     def parse(cls, texts: Sequence[str], block: int) -> "Regressor":
@@ -85,11 +116,11 @@ class Regressor:
     def __len__(self) -> int:
         return len(self.terms)
 
+    #: z(s) as a plain function (set by __post_init__): what the loop calls every sample
+    evaluate: Callable[[Sequence[float]], list[float]] = field(init=False, repr=False, compare=False)
+
     def __call__(self, s: Sequence[float]) -> list[float]:
-        picks = self._picks  # type: ignore[attr-defined]
-        if picks is not None:
-            return [s[i] for i in picks]
-        return [term(s) for term in self.terms]
+        return self.evaluate(s)
 
     @property
     def names(self) -> list[str]:

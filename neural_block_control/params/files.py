@@ -17,9 +17,11 @@ WILDCARD = "/**"
 Params = dict[str, dict[str, Any]]
 
 
-class _Loader(yaml.SafeLoader):
+class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
     """YAML 1.1 (PyYAML) reads 1e-6 or 9.0e5 as strings; rcl's parameter parser reads them
-    as doubles. This loader does as rcl does, so a file means the same to both."""
+    as doubles. This loader does as rcl does, so a file means the same to both. It parses with
+    libyaml where PyYAML has it (the PyPI wheels do): an experiment reads a dozen files, and
+    the pure-Python parser took ~20 ms for each."""
 
 
 _Loader.add_implicit_resolver(

@@ -159,6 +159,7 @@ def _bisect(ok: Any, low: float, high: float) -> float:
 #: largest_wn's results by their inputs' bytes: composing an experiment for a URDF arm derives
 #: its PID, and the same arm is composed again and again (nbc tune, compare, the tests)
 _WN_CACHE: dict[tuple, np.ndarray] = {}
+_WN_CACHE_MAX = 1000
 
 
 def largest_wn(masses: Sequence[np.ndarray], inertia: np.ndarray, T: float,
@@ -173,6 +174,8 @@ def largest_wn(masses: Sequence[np.ndarray], inertia: np.ndarray, T: float,
     key = (tuple((M.shape, M.tobytes()) for M in masses), inertia.tobytes(), float(T), float(margin),
            bool(per_joint), float(delay))
     if key not in _WN_CACHE:
+        if len(_WN_CACHE) >= _WN_CACHE_MAX:  # a long-lived process tuning many arms
+            _WN_CACHE.clear()
         _WN_CACHE[key] = _largest_wn(masses, inertia, T, margin, per_joint, delay)
     return _WN_CACHE[key].copy()
 
