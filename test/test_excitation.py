@@ -3,6 +3,8 @@ sample index alone, the joints on different frequencies, and the estimate it mak
 (bag/estimate.py) on an arm without a model."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -106,11 +108,56 @@ def test_the_excitation_scenario_gives_every_joint_its_own_share() -> None:
     assert [b.amplitude for b in built] == pytest.approx([0.1 * exp.effort_limits[j] for j in exp.joints])
 
 
+def test_the_estimate_of_a_coupled_arm_with_friction_is_its_inverse_mass_matrix() -> None:
+    """A strongly coupled arm of constant M (the double pendulum's at its home, m12^2 / (m11 m22)
+    = 0.83) with viscous and Coulomb friction under a PD and the excitation: T M^-1 within 1 %
+    and each joint's Coulomb friction within 3 %. Each joint's friction accelerates the other
+    through (M^-1)_12: with only the joint's own sign in its equation, M_22 came out 2.4 % high
+    and the Coulomb friction 10 % low (what the PD's torque against friction shares with the
+    residual)."""
+    from neural_block_control.bag.estimate import estimate_samples
+
+    steps, substeps = 8000, 10
+    M = np.array([[0.0145, 0.0074], [0.0074, 0.00456]])
+    Minv = np.linalg.inv(M)
+    viscous, coulomb = [0.05, 0.05], [0.02, 0.02]
+    excitation = [TorqueExcitation(ExcitationSettings(fraction=0.1, index=i, joints=2), 4.1, T) for i in range(2)]
+    kp, kd = np.array([2.0, 0.7]), np.array([0.08, 0.025])
+    q, v, h = np.zeros(2), np.zeros(2), T / substeps
+    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    for k in range(steps):
+        t = k * T
+        r = np.array([0.6 * np.sin(2.0 * t), 0.5 * np.sin(3.1 * t + 1.0)])
+        dr = np.array([1.2 * np.cos(2.0 * t), 1.55 * np.cos(3.1 * t + 1.0)])
+        u = kp * (r - q) + kd * (dr - v) + np.array([e(k) for e in excitation])
+        rows.append((q.copy(), v.copy(), u))
+        # the torque held over the sample, as a plant applies it: v += h M^-1 (u - fv v - fc
+        # tanh(v / 0.01)), q += h v, on floats (the 2 x 2 arithmetic, 80,000 sub-steps)
+        (a11, a12), (a21, a22) = Minv.tolist()
+        q1, q2, v1, v2 = (*q.tolist(), *v.tolist())
+        u1, u2 = u.tolist()
+        for _ in range(substeps):
+            f1 = u1 - viscous[0] * v1 - coulomb[0] * math.tanh(v1 / 0.01)
+            f2 = u2 - viscous[1] * v2 - coulomb[1] * math.tanh(v2 / 0.01)
+            v1, v2 = v1 + h * (a11 * f1 + a12 * f2), v2 + h * (a21 * f1 + a22 * f2)
+            q1, q2 = q1 + h * v1, q2 + h * v2
+        q, v = np.array([q1, q2]), np.array([v1, v2])
+    Q, V, U = (np.array([row[i] for row in rows]) for i in range(3))
+    found = estimate_samples(["a", "b"], T, np.arange(steps), Q, V, U)
+    estimated = np.median([T * np.linalg.inv(B) for B in found.gains], axis=0)
+    assert estimated == pytest.approx(M, rel=0.01)
+    assert found.coulomb == pytest.approx(coulomb, rel=0.03)
+    assert found.viscous == pytest.approx(viscous, rel=0.1)
+
+
 @pytest.mark.slow
 def test_the_estimate_on_the_double_pendulum_is_the_models(tmp_path) -> None:
     """An excitation run of the double pendulum (12 s, in process): each joint's input gain
-    (median and 90 % quantile over the windows) and inertia within 20 % of the model's, and
-    so w2' and the PID's kd; its friction that of the arm."""
+    (median and 90 % quantile) within 20 % of the model's, and so w2'; its inertia within 3 %
+    (7-11 % low before every joint's Coulomb sign and the velocity products were in the fit);
+    the PID's kp, kd and ki within 20 % (kp +31 %, ki +55 % on joint 1 from the windows' own
+    postures: the coupled margin needs the brief postures where the coupling peaks, which the
+    posture model gives); its friction that of the arm."""
     from neural_block_control.app.simulate import run_in_process
     from neural_block_control.app.tune import from_estimate, from_model
     from neural_block_control.bag.estimate import estimate_samples
@@ -125,7 +172,68 @@ def test_the_estimate_on_the_double_pendulum_is_the_models(tmp_path) -> None:
     modelled = from_model(compose("paper", "neural", plant="double_pendulum"))
     for eb, em in zip(found.estimates(limits), modelled.estimates):
         assert eb.input_gain[1] == pytest.approx(em.input_gain[1], rel=0.2), eb.joint
-        assert eb.inertia == pytest.approx(em.inertia, rel=0.2), eb.joint
-        assert eb.coulomb_friction == pytest.approx(0.02, rel=0.2), eb.joint
+        assert eb.inertia == pytest.approx(em.inertia, rel=0.03), eb.joint
+        assert eb.coulomb_friction == pytest.approx(0.02, rel=0.05), eb.joint
+        assert eb.viscous_friction == pytest.approx(0.05, rel=0.2), eb.joint
         assert bagged.neural[eb.joint]["w2_prime"] == pytest.approx(modelled.neural[eb.joint]["w2_prime"], rel=0.2)
-        assert bagged.pid[eb.joint]["pid"]["kd"] == pytest.approx(modelled.pid[eb.joint]["pid"]["kd"], rel=0.2)
+        for key in ("kp", "kd", "ki"):
+            assert bagged.pid[eb.joint]["pid"][key] == pytest.approx(modelled.pid[eb.joint]["pid"][key], rel=0.2), key
+    assert found.posture_model() is not None
+
+
+@pytest.mark.slow   # composing the UR5's experiment derives its PID; a 12 s run of 6 joints
+def test_the_estimate_on_the_ur5_is_the_models() -> None:
+    """An excitation run of the UR5 (12 s, in process): each joint's median input gain within
+    5 % and inertia within 10 % of the model's (the shoulder lift's was 24 % high while the
+    Coriolis torques and the other joints' friction were left to the linear terms), its
+    Coulomb friction within 10 % of the arm's."""
+    from neural_block_control.app.simulate import run_in_process
+    from neural_block_control.app.tune import from_model
+    from neural_block_control.bag.estimate import estimate_samples
+
+    exp = compose("paper", "pid", plant="ur5", scenarios=["excitation"], overrides=["plant_sim.duration=12.0"])
+    log, metrics = run_in_process(exp)
+    assert all(m["saturated_fraction"] <= 0.01 for m in metrics["joints"].values())
+    found = estimate_samples(exp.joints, exp.sample_time, log.k, log.position, log.velocity, log.effort)
+    modelled = from_model(compose("paper", "neural", plant="ur5"))
+    robot = factory.robot(exp.plant)
+    for eb, em, joint in zip(found.estimates([exp.effort_limits[j] for j in exp.joints]), modelled.estimates,
+                             robot.joints):
+        assert eb.input_gain[1] == pytest.approx(em.input_gain[1], rel=0.05), eb.joint
+        assert eb.inertia == pytest.approx(em.inertia, rel=0.1), eb.joint
+        assert eb.coulomb_friction == pytest.approx(joint.coulomb_friction, rel=0.1), eb.joint
+
+
+def test_the_posture_model_takes_the_windows_smear_out_and_stands_down_where_it_predicts_nothing() -> None:
+    """Windows whose B is the mean of a B(q) in the basis over their postures (+-0.4 rad): the
+    posture model gives B(q) itself at the run's postures, where B at each window's mean posture
+    is off by more than 0.02. Windows whose B scatters independently of the posture: no
+    posture model."""
+    from neural_block_control.bag.estimate import BagEstimate, posture_features
+
+    rng = np.random.default_rng(3)
+    theta = np.array([[2.0, -0.9, 1.0], [0.0, 0.6, -0.3], [0.0, 0.1, 0.2]])   # on 1, cos q2, sin q2
+
+    def B_of(features: np.ndarray) -> np.ndarray:
+        (a, b, c) = features @ theta
+        return np.array([[a, b], [b, c]])
+
+    centres = rng.uniform(-1.0, 1.0, size=(60, 2))
+    windows = [c + 0.4 * np.sin(np.linspace(0.0, 6.0, 200))[:, None] * np.array([1.0, -1.0]) for c in centres]
+    features = np.array([posture_features(w).mean(axis=0) for w in windows])
+    gains = np.array([B_of(f) for f in features])
+    postures = np.concatenate(windows)[::37]
+    found = BagEstimate(joints=["a", "b"], sample_time=T, gains=gains, viscous=np.zeros(2), coulomb=np.zeros(2),
+                        windows=len(gains), fit_rms=np.zeros(2), features=features, postures=postures)
+    posed = found.posture_model()
+    assert posed is not None and len(posed) == len(postures)
+    truth = np.array([B_of(posture_features(q[None])[0]) for q in postures])
+    assert posed == pytest.approx(truth, rel=1e-6, abs=1e-9)
+    # what the windows alone give: B at a window's mean posture is not its mean over the window
+    smear = max(np.max(np.abs(B_of(f) - B_of(posture_features(w.mean(axis=0)[None])[0])))
+                for f, w in zip(features, windows))
+    assert smear > 0.02
+    scattered = BagEstimate(joints=["a", "b"], sample_time=T, gains=gains[rng.permutation(len(gains))],
+                            viscous=np.zeros(2), coulomb=np.zeros(2), windows=len(gains), fit_rms=np.zeros(2),
+                            features=features, postures=postures)
+    assert scattered.posture_model() is None

@@ -42,6 +42,7 @@ def three_joints(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+@pytest.mark.slow   # a whole experiment in process (4 s of 3 joints)
 def test_a_three_joint_arm_runs_the_paper_like_experiment_in_process(three_joints: Path) -> None:
     """UR5 with its wrists locked: 3 controllers, 3 generated references about the home
     posture, gains derived from the model; it tracks every joint without saturating."""
@@ -135,8 +136,7 @@ def test_tune_a_second_two_joint_arm(tmp_path: Path) -> None:
 def test_tune_from_a_bag_agrees_with_the_model(tmp_path: Path) -> None:
     """An excitation run of the ITL arm (the paper's references with a chirp on top, under the
     tuned PID), written to a bag: the gains tuned from it are those tuned from the model
-    (w2', the EKF's q, kp and kd within 20 %, ki within 25 %: it goes with wn^3), and the
-    friction it estimates is the arm's."""
+    (w2', the EKF's q, kp, kd and ki within 20 %), and the friction it estimates is the arm's."""
     exp = compose("paper", "pid", scenarios=["excitation"])
     log, _ = run_in_process(exp)
     refs = {j: factory.reference(exp.references[j]) for j in exp.joints}
@@ -151,8 +151,8 @@ def test_tune_from_a_bag_agrees_with_the_model(tmp_path: Path) -> None:
         assert nb["w2_prime"] == pytest.approx(nm["w2_prime"], rel=0.2)
         assert nb["ekf2"]["q"] == pytest.approx(nm["ekf2"]["q"], rel=0.2)
         pb, pm = bagged.pid[joint]["pid"], modelled.pid[joint]["pid"]
-        for key, tolerance in (("kp", 0.2), ("kd", 0.2), ("ki", 0.25)):
-            assert pb[key] == pytest.approx(pm[key], rel=tolerance), (joint, key)
+        for key in ("kp", "kd", "ki"):
+            assert pb[key] == pytest.approx(pm[key], rel=0.2), (joint, key)
     est = {e.joint: e for e in bagged.estimates}
     assert est["shoulder"].coulomb_friction == pytest.approx(7.17, rel=0.1)
     assert est["elbow"].coulomb_friction == pytest.approx(1.734, rel=0.1)
