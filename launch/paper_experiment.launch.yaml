@@ -14,7 +14,7 @@ launch:
 - arg: {name: experiment, default: paper, description: "config/experiments/<experiment>.yaml"}
 - arg: {name: scenario, default: nominal, description: "config/scenarios/<scenario>.yaml"}
 - arg: {name: controllers_use_sim_time, default: "true", description: "false: the joint controllers (which read no clock: they stamp with the state's stamp) do not subscribe to /clock; their logs are then stamped in system time"}
-- arg: {name: background_nice, default: "10", description: "niceness of the reference generators (they publish ahead, so they can yield the CPU to the loop)"}
+- arg: {name: background_nice, default: "10", description: "niceness of the reference generators in lockstep (they publish ahead, so they can yield the CPU to the loop; in realtime they run at SCHED_FIFO thread_priority, as the loop does)"}
 - arg: {name: robot_file, default: "$(find-pkg-share neural_block_control)/config/robots/$(var robot).yaml"}
 - arg: {name: controller_file, default: "$(find-pkg-share neural_block_control)/config/controllers/$(var controller).yaml"}
 - arg: {name: experiment_file, default: "$(find-pkg-share neural_block_control)/config/experiments/$(var experiment).yaml"}
@@ -36,14 +36,14 @@ launch:
     exec: reference_generator
     name: shoulder_reference
     launch-prefix: "nice -n $(var background_nice)"
-    param: [*robot, *controller, *experiment, *scenario, {name: use_sim_time, value: true}]
+    param: [*robot, *controller, *experiment, *scenario, {name: mode, value: "$(var mode)"}, {name: use_sim_time, value: true}]
 
 - node:
     pkg: neural_block_control
     exec: reference_generator
     name: elbow_reference
     launch-prefix: "nice -n $(var background_nice)"
-    param: [*robot, *controller, *experiment, *scenario, {name: use_sim_time, value: true}]
+    param: [*robot, *controller, *experiment, *scenario, {name: mode, value: "$(var mode)"}, {name: use_sim_time, value: true}]
 
 - node:
     pkg: neural_block_control

@@ -33,9 +33,8 @@ def test_the_node_list_follows_the_controller_argument(controller, nodes, tmp_pa
         generated = {k: v for f in files[4:] for k, v in yaml.safe_load(f.read_text())["/**"]["ros__parameters"].items()}
         if spec.name != "plant_sim":
             assert generated["use_sim_time"] is True
-        if "controller" in spec.name or spec.name == "plant_sim":
-            assert generated["mode"] == "realtime"
-        # the reference generators publish ahead: niced (launch-prefix), the loop is not
+        assert generated["mode"] == "realtime"   # the generators too: their FIFO priority is realtime's
+        # the reference generators publish ahead: niced (launch-prefix; in lockstep), the loop is not
         assert spec.prefix == (["nice", "-n", "10"] if spec.executable == "reference_generator" else [])
         assert spec.command == [*spec.prefix, *spec.argv]
 
@@ -44,6 +43,17 @@ def test_the_files_are_layered_as_compose_does(tmp_path):
     exp = compose_run(RunOptions(experiment="paper", controller="neural", scenarios=["payload_2kg", "quantized"]))
     specs = lf.load(LAUNCH, launch_arguments(exp, "lockstep"), params_dir=tmp_path)
     assert [Path(f) for f in specs[0].param_files[:4]] == exp.files[:4]
+
+
+@pytest.mark.parametrize("rt_priority, loop, generators", [(None, None, None), (30, 30, 20), (5, 5, 1), (0, 0, 0)])
+def test_the_generators_run_below_the_loop_priority(rt_priority, loop, generators):
+    """--rt-priority N: the loop's nodes at N, the reference generators at N - 10 (at least
+    1; 0 stays off), so a generator's wake-up never takes a core from the loop; unset, each
+    keeps its schema default (50 and 40)."""
+    exp = compose_run(RunOptions(experiment="paper", controller="neural", mode="realtime", rt_priority=rt_priority))
+    assert exp.params["/**"].get("thread_priority") == loop
+    for joint in exp.joints:
+        assert exp.params[f"{joint}_reference"].get("thread_priority") == generators
 
 
 def test_substitutions_and_conditions():

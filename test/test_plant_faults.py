@@ -255,15 +255,26 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
     override = plant_file(tmp_path, mode="realtime", duration=6.0,
                           wait_for_subscribers=["/plant_sim/step_timing"])
     files = [*PAPER_FILES, override]
-    plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
     controllers = {}
     for joint in JOINTS:
-        procs.start(node_argv("reference_generator", f"{joint}_reference", "use_sim_time:=true", files=files),
+        procs.start(node_argv("reference_generator", f"{joint}_reference", "use_sim_time:=true", "mode:=realtime",
+                              files=files),
                     env, f"{joint}_reference")
         controllers[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime",
                                                    files=files), env, f"{joint}_controller")
     try:
+        # the arm goes last, once the others are up and their discovery has settled, as
+        # docs/hardware_bridge.md asks of a real arm: a process that joins while the loop runs
+        # stalls it for 58-134 ms, and the watchdog rightly latches damping then
+        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/{topic}")
+                                       for j in JOINTS for topic in ("effort_command", "reference")), timeout=60)
+        watcher.spin_for(1.0)
+        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
         watcher.spin_until(lambda: rec.newest >= 600, timeout=60)   # 1.5 s into the run
+        armed = min(k for k, r in rec.rows.items() if r["safety_state"] == ACTIVE)
+        early = sorted(k for k, r in rec.rows.items() if k > armed and r["safety_state"] != ACTIVE)
+        assert not early, (f"the loop left active before the kill, at sample {early[0]}: "
+                           + "; ".join(line for line in procs.output(plant).splitlines() if "watchdog" in line))
         os.kill(controllers["elbow"].pid, signal.SIGKILL)
         killed_at = rec.newest
         watcher.spin_until(lambda: plant.poll() is not None, timeout=30)

@@ -116,17 +116,20 @@ def _policies(pid: int) -> set[int]:
     return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
 
 
+@pytest.mark.parametrize("executable, name, ready", [("joint_controller", "shoulder_controller", "controller of joint"),
+                                                     ("reference_generator", "shoulder_reference", "reference of joint")])
 @pytest.mark.parametrize("mode, priority", [("realtime", 10), ("realtime", 0), ("lockstep", 10)])
-def test_a_realtime_controller_runs_every_thread_at_its_thread_priority(procs, mode, priority):
-    """SCHED_FIFO for every thread (rclpy's and Fast DDS's) in realtime only; where the
+def test_a_realtime_loop_node_runs_every_thread_at_its_thread_priority(procs, executable, name, ready, mode, priority):
+    """SCHED_FIFO for every thread (rclpy's and Fast DDS's) in realtime only, of a controller
+    and of a reference generator (its windows are in the realtime loop's chain); where the
     machine does not permit it the node says so and keeps the default scheduler."""
     import os
 
-    proc = procs.start(node_argv("joint_controller", "shoulder_controller", f"mode:={mode}",
-                                 f"thread_priority:={priority}"), ros_env(), f"prio_{mode}_{priority}")
+    proc = procs.start(node_argv(executable, name, f"mode:={mode}", f"thread_priority:={priority}"),
+                       ros_env(), f"prio_{executable}_{mode}_{priority}")
     deadline = time.monotonic() + 30
     text = ""
-    while time.monotonic() < deadline and "controller of joint" not in text:
+    while time.monotonic() < deadline and ready not in text:
         time.sleep(0.1)
         text = procs.output(proc)
     time.sleep(0.5)

@@ -201,7 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="an argument of the launch file, e.g. controllers_use_sim_time=false (repeatable)")
     ros.add_argument("--rt-priority", type=int, default=None, metavar="N",
                      help="realtime: SCHED_FIFO priority of the plant and the controllers (their "
-                          "thread_priority parameter, 50 by default; 0: the default scheduler)")
+                          "thread_priority parameter, 50 by default; 0: the default scheduler); the "
+                          "reference generators get N - 10 (40 by default)")
     ros.add_argument("--expected-delay", default=None, metavar="auto|SECONDS",
                      help="the neural controllers' expected_delay: seconds, or auto = plant_sim's "
                           "actuation_delay plus, in realtime, the typical p50 from the sample instant "

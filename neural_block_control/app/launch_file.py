@@ -367,7 +367,7 @@ def generate(joints: list[str] | tuple[str, ...], *, robot: str = "itl_2dof", ex
         f'- arg: {{name: experiment, default: {experiment}, description: "config/experiments/<experiment>.yaml"}}',
         '- arg: {name: scenario, default: nominal, description: "config/scenarios/<scenario>.yaml"}',
         '- arg: {name: controllers_use_sim_time, default: "true", description: "false: the joint controllers do not subscribe to /clock"}',
-        '- arg: {name: background_nice, default: "10", description: "niceness of the reference generators"}',
+        '- arg: {name: background_nice, default: "10", description: "niceness of the reference generators in lockstep (they publish ahead, so they can yield the CPU to the loop; in realtime they run at SCHED_FIFO thread_priority, as the loop does)"}',
         '- arg: {name: robot_file, default: "$(find-pkg-share neural_block_control)/config/robots/$(var robot).yaml"}',
         '- arg: {name: controller_file, default: "$(find-pkg-share neural_block_control)/config/controllers/$(var controller).yaml"}',
         '- arg: {name: experiment_file, default: "$(find-pkg-share neural_block_control)/config/experiments/$(var experiment).yaml"}',
@@ -388,7 +388,7 @@ def generate(joints: list[str] | tuple[str, ...], *, robot: str = "itl_2dof", ex
     for joint in joints:
         lines += ["", "- node:", "    pkg: neural_block_control", "    exec: reference_generator",
                   f"    name: {joint}_reference", '    launch-prefix: "nice -n $(var background_nice)"',
-                  f"    param: [{', '.join(layers)}, {{name: use_sim_time, value: true}}]"]
+                  f"    param: [{', '.join(layers)}, {{name: mode, value: \"$(var mode)\"}}, {{name: use_sim_time, value: true}}]"]
     for joint in joints:
         lines += ["", "- node:", "    pkg: neural_block_control", "    exec: joint_controller",
                   f"    name: {joint}_controller",

@@ -41,7 +41,15 @@ from neural_block_control.app.simulate import write_trajectory_csv
 from neural_block_control.bag import loader
 from neural_block_control.loop.series import Collector, RunSeries
 from neural_block_control.params import files as cfg
-from neural_block_control.params.experiment import CT_NODE, PLANT_NODE, Experiment, compose, controller_node
+from neural_block_control.params.experiment import (
+    CT_NODE,
+    PLANT_NODE,
+    Experiment,
+    compose,
+    controller_node,
+    reference_node,
+)
+from neural_block_control.params.schema import GENERATOR_PRIORITY, LOOP_PRIORITY
 
 MODES = ("lockstep", "realtime")
 #: niceness of the recorder process
@@ -233,10 +241,19 @@ def compose_run(options: RunOptions) -> Experiment:
         raise ValueError(f"--mode {options.mode}: but " + ", ".join(f"{n}.mode is {m!r}" for n, m in wrong.items()))
     if exp.steps == 0:
         raise ValueError("plant_sim.duration is 0 (run until stopped): nbc run needs a finite --duration")
+    if options.rt_priority is not None:  # the generators stay below the loop (params/schema.py)
+        for joint in exp.joints:
+            exp.params.setdefault(reference_node(joint), {})["thread_priority"] = generator_priority(options.rt_priority)
     # the plant starts once the monitor is matched with every publisher it records
     exp.params.setdefault(PLANT_NODE, {})["wait_for_subscribers"] = [READY_TOPIC]
     exp.plant["wait_for_subscribers"] = [READY_TOPIC]
     return exp
+
+
+def generator_priority(loop: int) -> int:
+    """The reference generators' SCHED_FIFO priority for the loop's `loop` (0: off): below it,
+    so a generator's wake-up never takes a core from the plant or a controller."""
+    return max(1, loop - (LOOP_PRIORITY - GENERATOR_PRIORITY)) if loop > 0 else 0
 
 
 def recorder_spec(exp: Experiment, mode: str, out: Path, params_dir: Path) -> tuple[ProcessSpec, Path]:

@@ -17,7 +17,11 @@ path of the loop and the controllers wake once per sample, on their state. The s
 preview_points - M - 3 is how many samples the generator may see the clock late (the plant's
 clock_decimation included) before a controller has to wait (lockstep) or refuse a sample
 (realtime); a tick past the slack is warned about. A repeated tick of the window's own
-sample (the lockstep plant re-publishing sample 0) re-publishes it. A /clock message that
+sample (the lockstep plant re-publishing sample 0) re-publishes it. In realtime it runs at
+SCHED_FIFO `thread_priority` (40), below the plant and the controllers (50): a busy core can
+hold a process of the default scheduler back for longer than the slack (125 ms was seen with
+two CPU-bound jobs beside the loop, against 25 ms of slack in the paper experiment;
+docs/ros_interface.md, "Realtime timing"). A /clock message that
 does not decode (loop/codec.py), or a time before 0, is counted and warned about, never
 answered; a clock that goes back (a restarted plant) gets the window of its sample.
 """
@@ -57,6 +61,8 @@ class ReferenceNode(LoopNode):
         except ValueError as error:
             raise ParameterError(str(error)) from None
         self.joint: str = p["joint"]
+        self.mode: str = p["mode"]
+        self.thread_priority: int = p["thread_priority"]
         self.sample_time: float = p["sample_time"]
         self.t_ns = period_ns(self.sample_time)
         self.points: int = p["preview_points"]

@@ -98,11 +98,15 @@ def _ekf(block: int, p0: float, q: float, r: float) -> list[Param]:
     ]
 
 
+#: the loop's nodes' SCHED_FIFO priority in realtime, and the reference generators' below it
+LOOP_PRIORITY = 50
+GENERATOR_PRIORITY = 40
+
 #: shared by the nodes of the loop (plant, joint and computed-torque controllers): QoS and scheduling
 QOS = [
     Param("qos.reliability", "auto", str, "QoS reliability of the state and command topics; auto: reliable in lockstep, best_effort in realtime (docs/ros_interface.md)", choices=("auto", "reliable", "best_effort")),
     Param("qos.depth", 0, int, "QoS history depth (keep last) of the state and command topics; 0: auto, 10 in lockstep, 1 in realtime", 0, 1000),
-    Param("thread_priority", 50, int, "realtime: SCHED_FIFO priority of this process's threads, as ros2_control's controller_manager (0: the default scheduler); where it is not permitted (needs CAP_SYS_NICE or an rtprio limit) a warning, and the default scheduler", 0, 99),
+    Param("thread_priority", LOOP_PRIORITY, int, "realtime: SCHED_FIFO priority of this process's threads, as ros2_control's controller_manager (0: the default scheduler); where it is not permitted (needs CAP_SYS_NICE or an rtprio limit) a warning, and the default scheduler", 0, 99),
 ]
 
 #: longest watchdog span (s): watchdog_periods * sample_time must not exceed it
@@ -226,6 +230,8 @@ REFERENCE_GENERATOR: tuple[Param, ...] = (
     Param("file", "", str, "table: CSV file (time, position...)"),
     Param("column", "", str, "table: column name (empty: the second)"),
     Param("topic", "", str, "output topic; empty: /<joint>/reference"),
+    _mode("the loop's mode: in realtime the windows are in the loop's chain (a window later than its slack makes the controllers refuse samples), so thread_priority applies"),
+    Param("thread_priority", GENERATOR_PRIORITY, int, "realtime: SCHED_FIFO priority of this process's threads (0: the default scheduler), below the loop's nodes' (50): at the same priority its wake-ups on /clock took cores from the controllers (p99 latency 1.0 -> 1.8 ms); where it is not permitted, a warning and the default scheduler", 0, 99),
 )
 
 PLANT_SIM: tuple[Param, ...] = (
