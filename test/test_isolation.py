@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -191,6 +192,7 @@ def test_only_dead_owners_files_of_the_run_are_removed(tmp_path):
         handle.close()
 
 
+@pytest.mark.slow   # starts processes and waits for them
 def test_the_supervisor_kills_the_children_when_the_runner_is_gone(tmp_path):
     """The pipe closes (the runner died): a child that ignores its parent-death SIGTERM is
     killed with SIGKILL, by its own process group."""
@@ -211,6 +213,77 @@ def test_the_supervisor_kills_the_children_when_the_runner_is_gone(tmp_path):
             child.wait()
 
 
+@pytest.mark.slow   # starts processes and waits for them
+def test_the_supervisor_sees_a_segment_made_after_its_maker_settled(tmp_path, monkeypatch):
+    """A segment mapped later than SETTLED_AFTER_S (a participant that started late on a
+    loaded machine) is seen when the directory's names change, and removed after its maker
+    died, though the supervisor's slow reads would not have come before that death."""
+    monkeypatch.setattr(supervisor, "SNAPSHOT_S", 0.1)
+    monkeypatch.setattr(supervisor, "SETTLED_AFTER_S", 0.2)
+    monkeypatch.setattr(supervisor, "SETTLED_SNAPSHOT_S", 600.0)
+    segment = tmp_path / "fastrtps_0123456789abcdef"
+    child = subprocess.Popen([sys.executable, "-c",
+                              "import mmap,sys,time\nsys.stdin.readline()\n"
+                              f"f = open({str(segment)!r}, 'w+b'); f.write(bytes(4096)); f.flush()\n"
+                              "m = mmap.mmap(f.fileno(), 4096)\nprint('mapped', flush=True)\ntime.sleep(60)\n"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True)
+    read, write = os.pipe()
+    result: dict = {}
+    try:
+        os.write(write, f"{child.pid} {supervisor.start_time(child.pid)}\n".encode())
+        with os.fdopen(read, "rb") as stream:
+            thread = threading.Thread(target=lambda: result.update(
+                supervisor.supervise(os.getpid(), None, stream, shm_dir=tmp_path)))
+            thread.start()
+            time.sleep(0.5)  # settled: the slow reads only
+            child.stdin.write("go\n")
+            child.stdin.flush()
+            assert child.stdout.readline().strip() == "mapped"
+            time.sleep(2 * supervisor.SNAPSHOT_S + 0.2)
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait(5)
+            os.close(write)
+            write = -1
+            thread.join(30)
+    finally:
+        if write >= 0:
+            os.close(write)
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+    assert segment.name in result["removed"] and not segment.exists()
+
+
+def test_the_supervisor_also_removes_what_was_made_during_the_run_and_nothing_older(tmp_path, monkeypatch):
+    """The fallback: a dead segment made while the run ran, which no read of a child's maps
+    saw, is removed (and reported as unseen); one made before the run, one whose lock a
+    live process holds, and a port (of no domain of the run's) are kept."""
+    monkeypatch.setattr(supervisor, "START_MARGIN_S", 0.0)
+    monkeypatch.setattr(supervisor, "SETTLED_FILE_S", 0.0)
+    older, made, held = "fastrtps_00000000000000aa", "fastrtps_00000000000000bb", "fastrtps_00000000000000cc"
+    handles = [fake_segment(tmp_path, older)]
+    time.sleep(0.05)
+    read, write = os.pipe()
+    result: dict = {}
+    with os.fdopen(read, "rb") as stream:
+        thread = threading.Thread(target=lambda: result.update(
+            supervisor.supervise(os.getpid(), None, stream, shm_dir=tmp_path)))
+        thread.start()
+        time.sleep(0.05)
+        handles += [fake_segment(tmp_path, made), fake_segment(tmp_path, held, lock=True),
+                    fake_segment(tmp_path, "fastrtps_port7777")]
+        time.sleep(0.05)
+        os.close(write)
+        thread.join(30)
+    for handle in handles:
+        handle.close()
+    assert result["unseen"] == [made, held]
+    assert not (tmp_path / made).exists() and f"{made}_el" in result["removed"]
+    assert (tmp_path / older).exists() and (tmp_path / held).exists() and result["left"] == [held]
+    assert (tmp_path / "fastrtps_port7777").exists()
+
+
+@pytest.mark.slow   # starts processes and waits for them
 def test_a_child_dies_with_its_parent_even_on_sigkill():
     """The exec wrapper's parent-death signal: SIGKILL of the parent ends the child at once."""
     parent = subprocess.Popen([sys.executable, "-c",

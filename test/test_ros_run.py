@@ -71,9 +71,11 @@ def test_metrics_json_has_the_design_keys_and_timing(lockstep_runs):
     assert all(p["exit_code"] == 0 and p["stopped_by"] == "SIGINT"
                for name, p in processes.items() if name != "plant_sim"), processes
     assert (lockstep_runs[0] / "parameters.yaml").is_file()
+    # the supervisor says what it did: every child was gone, nothing killed
+    assert "supervisor: killed []; knew " in (lockstep_runs[0] / "logs" / "supervisor.log").read_text()
     assert {p.name for p in (lockstep_runs[0] / "logs").iterdir()} == {
         *(f"{n}.log" for n in ("plant_sim", "shoulder_reference", "elbow_reference", "shoulder_controller",
-                               "elbow_controller", "recorder")), "recorder.ready"}
+                               "elbow_controller", "recorder", "supervisor")), "recorder.ready"}
 
 
 def test_two_lockstep_runs_are_identical(lockstep_runs):
@@ -242,7 +244,9 @@ def test_kill_9_of_the_runner_leaves_no_node_and_no_shared_memory(tmp_path):
         # what is left is in use by another live process (a port shared with other domains'
         # participants): its lock is held; everything of the run's dead processes is gone
         left = sorted(b for b in segments if Path(f"/dev/shm/{b}").exists())
-        assert all(isolation.lock_is_held(Path(f"/dev/shm/{b}_el")) for b in left), left
+        log = tmp_path / "logs" / "supervisor.log"
+        assert all(isolation.lock_is_held(Path(f"/dev/shm/{b}_el")) for b in left), (
+            left, log.read_text() if log.exists() else "no supervisor.log")
         assert len(left) < len(segments), (left, segments)
     finally:
         _stop(proc)

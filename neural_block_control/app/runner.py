@@ -98,14 +98,17 @@ class Supervisor:
     ones left and removes the run's shared-memory files when this process ends its run or
     dies, even by SIGKILL."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, log: Path) -> None:
+        """log: its stderr (what it did, and any error), which outlives a killed runner."""
         from neural_block_control.app.supervisor import start_time
 
         self._start_time = start_time
-        self.popen = subprocess.Popen([sys.executable, "-m", "neural_block_control.app.supervisor",
-                                       "--runner", str(os.getpid()), "--domain", str(domain)],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                      start_new_session=True)
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "wb") as stderr:
+            self.popen = subprocess.Popen([sys.executable, "-m", "neural_block_control.app.supervisor",
+                                           "--runner", str(os.getpid()), "--domain", str(domain)],
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr,
+                                          start_new_session=True)
 
     def watch(self, pid: int) -> None:
         started = self._start_time(pid)
@@ -387,7 +390,7 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
     failure = ""
     t0 = time.monotonic()
     cpu0 = time.process_time()
-    supervisor = Supervisor(domain)
+    supervisor = Supervisor(domain, out / "logs" / "supervisor.log")
     try:
         for spec in specs:
             processes.append(start(spec, env, out / "logs", out))
