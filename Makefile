@@ -30,13 +30,14 @@ simulate: setup
 compare: setup
 	$(PY) -m neural_block_control compare --experiment paper --out results/compare
 
-# Everything: the unit layer, the slow in-process runs and the ROS layer (real nodes over DDS).
+# Everything: the unit layer and the slow in-process runs over all cores, then the ROS layer
+# (real nodes over DDS) one test at a time (tools/run_tests.sh).
 test: setup
 	bash tools/run_tests.sh
 
-# The unit layer only: no rclpy, no processes, seconds.
+# The unit layer only: no rclpy, no processes, seconds (over all cores).
 test-fast: setup
-	bash tools/run_tests.sh -m "not ros and not slow"
+	bash tools/run_tests.sh -n auto -m "not ros and not slow"
 
 bench: setup
 	$(PY) tools/bench.py

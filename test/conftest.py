@@ -5,8 +5,8 @@
 - `ros`: starts nodes as processes over real DDS or uses rclpy in the test process. Each test
   runs in its own ROS_DOMAIN_ID with localhost-only, UDPv4-only discovery (ros_helpers.ros_env)
   and stops what it started by pid.
-- `slow`: no ROS, but whole experiments, reports with figures or the command line in a
-  subprocess (a second or more each).
+- `slow`: no ROS, but whole experiments, reports with figures, the command line or other
+  processes started and waited for (a fresh interpreter, the supervisor's children).
 
 `make test` runs everything. Every test writes under its `tmp_path`, never into the tree.
 """
@@ -28,7 +28,7 @@ ROOT = HERE.parent
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ros: starts ROS nodes or uses rclpy (the ROS layer)")
-    config.addinivalue_line("markers", "slow: a whole experiment, report or CLI run without ROS")
+    config.addinivalue_line("markers", "slow: a whole experiment, report, CLI run or other process, without ROS")
     _hypothesis_outside_the_tree(config)
 
 

@@ -13,9 +13,12 @@ Every import counts, also one inside a function: a lazy import is still a depend
 from __future__ import annotations
 
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("neural_block_control", "sim_plant")
@@ -31,8 +34,9 @@ ROS_MODULES = ("rclpy", "sensor_msgs", "std_msgs", "trajectory_msgs", "rosgraph_
                "builtin_interfaces", "rcl_interfaces", "std_srvs", "diagnostic_msgs")
 
 
+@functools.cache
 def modules() -> dict[str, Path]:
-    """Every module of the two packages, by dotted name."""
+    """Every module of the two packages, by dotted name (read once per session)."""
     out = {}
     for package in PACKAGES:
         for path in sorted((ROOT / package).rglob("*.py")):
@@ -42,8 +46,9 @@ def modules() -> dict[str, Path]:
     return out
 
 
-def imports(name: str, path: Path) -> set[str]:
-    """Absolute names of everything `name` imports (relative imports resolved)."""
+@functools.cache
+def imports(name: str, path: Path) -> frozenset[str]:
+    """Absolute names of everything `name` imports (relative imports resolved; parsed once)."""
     found: set[str] = set()
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
@@ -55,7 +60,7 @@ def imports(name: str, path: Path) -> set[str]:
                 base = ".".join(package.split(".")[:len(package.split(".")) - node.level + 1] + ([base] if base else []))
             found.add(base)
             found.update(f"{base}.{alias.name}" for alias in node.names)
-    return found
+    return frozenset(found)
 
 
 def layer(name: str) -> str | None:
@@ -143,23 +148,34 @@ def test_ros_free_layers_name_no_ros_package() -> None:
     assert not wrong, "\n".join(wrong)
 
 
+@functools.cache
+def fresh_interpreter() -> subprocess.CompletedProcess[str]:
+    """One fresh interpreter for both import checks below (a start costs about a second):
+    first every ROS-free module, then the ROS modules loaded by then are printed, then every
+    tool is imported."""
+    names = [m for m in modules() if layer(m) in ROS_FREE]
+    tools = sorted(str(p) for p in (ROOT / "tools").glob("*.py"))
+    code = ("import importlib.util, sys\n" + "".join(f"import {m}\n" for m in names)
+            + "print(sorted(m for m in sys.modules if m.split('.')[0] in %r), flush=True)\n" % (ROS_MODULES,)
+            + "for path in %r:\n"
+              "    spec = importlib.util.spec_from_file_location('tool', path)\n"
+              "    spec.loader.exec_module(importlib.util.module_from_spec(spec))\n"
+              "print('tools imported')\n" % (tools,))
+    assert tools
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+@pytest.mark.slow   # a fresh interpreter
 def test_importing_the_ros_free_layers_loads_no_rclpy() -> None:
     """Also through third-party imports: a fresh interpreter imports every ROS-free module."""
-    names = [m for m in modules() if layer(m) in ROS_FREE]
-    code = ("import sys\n" + "".join(f"import {m}\n" for m in names)
-            + "bad = sorted(m for m in sys.modules if m.split('.')[0] in %r)\nprint(bad)\n" % (ROS_MODULES,))
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "[]", result.stdout
+    lines = fresh_interpreter().stdout.splitlines()
+    assert lines, fresh_interpreter().stderr
+    assert lines[0] == "[]", lines[0]
 
 
+@pytest.mark.slow   # a fresh interpreter
 def test_every_tool_still_imports() -> None:
     """tools/ (benchmarks, the soak) is not imported by the package or the tests otherwise: a
     module they use that moved must fail here, not when someone runs `make soak`."""
-    tools = sorted((ROOT / "tools").glob("*.py"))
-    code = ("import importlib.util\n"
-            "for path in %r:\n"
-            "    spec = importlib.util.spec_from_file_location('tool', path)\n"
-            "    spec.loader.exec_module(importlib.util.module_from_spec(spec))\n" % ([str(p) for p in tools],))
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
-    assert tools and result.returncode == 0, result.stderr
+    result = fresh_interpreter()
+    assert result.returncode == 0 and result.stdout.splitlines()[-1:] == ["tools imported"], result.stderr

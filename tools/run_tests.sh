@@ -1,11 +1,39 @@
 #!/usr/bin/env bash
-# Runs the whole suite; pytest's "no tests collected" (exit 5) is a failure, not a pass.
+# Runs the test suite; pytest's "no tests collected" (exit 5) is a failure, not a pass.
+#
+#   tools/run_tests.sh            everything, in two phases:
+#                                 1. the tests without ROS (the unit layer and the slow in-process
+#                                    runs), spread over the machine's cores (pytest-xdist);
+#                                 2. the ROS layer, one test at a time: its tests start real
+#                                    processes over DDS, some judge their timing, and two at once
+#                                    on a small machine would measure each other's load.
+#   tools/run_tests.sh ARGS...    one pytest run with ARGS (make test-fast, make soak)
 set -uo pipefail
 cd "$(dirname "$0")/.."
-.venv/bin/python -m pytest -q "$@"
-rc=$?
-if [ "$rc" -eq 5 ]; then
-  echo "error: no test was collected" >&2
-  exit 1
+
+# Bytecode (the package's, and pytest's rewritten test modules) is kept under .venv/pycache,
+# not in the source tree, also where PYTHONDONTWRITEBYTECODE is set: without a cache every
+# test run, every pytest worker and every process a test starts compiles everything again.
+unset PYTHONDONTWRITEBYTECODE
+export PYTHONPYCACHEPREFIX="$PWD/.venv/pycache"
+
+pytest_run() {
+  .venv/bin/python -m pytest -q "$@"
+  local rc=$?
+  if [ "$rc" -eq 5 ]; then
+    echo "error: no test was collected ($*)" >&2
+    return 1
+  fi
+  return "$rc"
+}
+
+if [ "$#" -gt 0 ]; then
+  pytest_run "$@"
+  exit $?
 fi
-exit "$rc"
+
+pytest_run -n auto -m "not ros"
+first=$?
+pytest_run -m ros
+second=$?
+[ "$first" -eq 0 ] && [ "$second" -eq 0 ]
