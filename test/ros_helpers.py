@@ -160,3 +160,18 @@ def read_csv(path: Path) -> dict[str, Any]:
 
 def iter_lines(text: str) -> Iterator[str]:
     yield from text.splitlines()
+
+
+def safety_exits(plant_log: str) -> list[str]:
+    """The lines of a bridge's log where its safety layer left `active` (the reason follows
+    the arrow: "safety: active -> damping: watchdog: ...")."""
+    return [line for line in plant_log.splitlines() if "safety: active -> " in line]
+
+
+def host_stall(exits: list[str], silent: Sequence[str] = ()) -> bool:
+    """Whether a run's first exit from `active` is its watchdog naming a controller that the
+    test never silences (not in `silent`): a stall of the host longer than the watchdog's span
+    (10 periods, 25 ms at 400 Hz) silenced it, and the bridge rightly latched damping."""
+    if not exits or "active -> damping: watchdog: no valid command" not in exits[0]:
+        return False
+    return not any(f"from {joint} " in exits[0] for joint in silent)

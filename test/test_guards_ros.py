@@ -322,14 +322,19 @@ def test_a_latched_controller_hands_the_arm_to_the_plants_damping(tmp_path):
     """The whole chain over DDS, realtime: a divergence guard set to flag short saturations
     (0.05 s) latches the elbow's controller on the 2 kg payload run; its silence trips the
     plant's watchdog, which latches damping (docs/hardware_bridge.md)."""
-    from ros_helpers import nbc
+    from ros_helpers import host_stall, nbc, safety_exits
 
-    out = tmp_path / "run"
-    result = nbc("run", "--mode", "realtime", "--scenario", "payload_2kg", "--duration", "2.0", "--no-bag",
-                 "--set", "elbow_controller.divergence.saturation_time=0.05", "--quiet", "--out", str(out),
-                 env=ros_env(), timeout=120)
-    assert result.returncode == 0, result.stdout + result.stderr
-    elbow = (out / "logs" / "elbow_controller.log").read_text()
-    plant = (out / "logs" / "plant_sim.log").read_text()
+    for attempt in (1, 2):
+        out = tmp_path / f"run{attempt}"
+        result = nbc("run", "--mode", "realtime", "--scenario", "payload_2kg", "--duration", "2.0", "--no-bag",
+                     "--set", "elbow_controller.divergence.saturation_time=0.05", "--quiet", "--out", str(out),
+                     env=ros_env(), timeout=120)
+        assert result.returncode == 0, result.stdout + result.stderr
+        elbow = (out / "logs" / "elbow_controller.log").read_text()
+        plant = (out / "logs" / "plant_sim.log").read_text()
+        # the shoulder's controller never stops here: a watchdog latch that names it is a stall
+        # of the host that silenced the whole loop (seen once, 70 ms into a run), not the rule
+        if not host_stall(safety_exits(plant), silent=("elbow",)):
+            break
     assert "latched after 3 divergence resets within 10 s" in elbow, elbow[-2000:]
     assert "active -> damping: watchdog: no valid command for 10 periods from elbow" in plant, plant[-2000:]

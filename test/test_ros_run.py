@@ -20,7 +20,7 @@ from neural_block_control.app import isolation, supervisor
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
 
-from ros_helpers import ROOT, Probe, in_this_process, nbc, read_csv, ros_env
+from ros_helpers import ROOT, Probe, host_stall, in_this_process, nbc, read_csv, ros_env, safety_exits
 from test_isolation import mount_tmpfs  # noqa: F401  (a fixture)
 
 pytestmark = pytest.mark.ros
@@ -159,15 +159,24 @@ def test_lost_states_are_stepped_across_over_dds(tmp_path):
     best-effort message): each controller steps across every gap, and tracking stays near
     lockstep (taking the next state for the lost one gave 13-17 N m of wrong torque)."""
     duration = 3.0
-    result = nbc("run", "--controller", "neural", "--mode", "realtime", "--duration", str(duration),
-                 "--set", "plant_sim.fault.drop_state_every=40", "--out", str(tmp_path), "--quiet",
-                 env=ros_env())
-    assert result.returncode == 0, result.stdout + result.stderr
+    for attempt in (1, 2):
+        out = tmp_path / f"run{attempt}"
+        result = nbc("run", "--controller", "neural", "--mode", "realtime", "--duration", str(duration),
+                     "--set", "plant_sim.fault.drop_state_every=40", "--out", str(out), "--quiet",
+                     env=ros_env())
+        assert result.returncode == 0, result.stdout + result.stderr
+        exits = safety_exits((out / "logs" / "plant_sim.log").read_text())
+        # a lost state costs one command, never 10 in a row: a watchdog latch is a stall of
+        # the host, tried once more (CI once failed this test on the shoulder's RMS, 0.58 rad,
+        # without saying why: now the bridge's reason is in the message)
+        if not host_stall(exits):
+            break
+    assert not exits, exits  # no safety rule fired: the gaps are stepped across
     exp = compose("paper", "neural", overrides=[f"plant_sim.duration={duration}"])
     _, lockstep = run_in_process(exp)
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    metrics = json.loads((out / "metrics.json").read_text())
     for joint in exp.joints:
-        log = (tmp_path / "logs" / f"{joint}_controller.log").read_text()
+        log = (out / "logs" / f"{joint}_controller.log").read_text()
         gaps = int(log.split("gaps stepped across ")[1].split()[0])
         assert gaps >= 20, log[-500:]
         rms, reference = (m["joints"][joint]["rms_tracking_error_rad"] for m in (metrics, lockstep))
