@@ -320,3 +320,46 @@ def test_a_pid_is_retuned_for_a_delay_not_told_it():
     with pytest.raises(ValueError, match="tune_pid"):
         _exp("pid", "elbow_controller.expected_delay=0.0025")
     assert expected_delay_overrides(_exp("pid"), "auto", "realtime") == []
+
+
+def _transient_delay_tool():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "transient_delay.py"
+    spec = importlib.util.spec_from_file_location("transient_delay", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("width, lag, latched", [(100, 2, (430, 470)), (400, 2, (430, 470)), (100, 3, (430, 480)),
+                                                 (400, 1, None), (40, 2, None), (0, 0, None)])
+def test_the_safety_layer_latches_the_chatter_of_a_transient_delay(width, lag, latched):
+    """The paper's law with its commands acting `lag` samples late for `width` samples from
+    sample 400 (tools/transient_delay.py, in process): its applied torques through the
+    bridges' safety layer with the shipped parameters. It chatters between its torque limits
+    with two samples or more, and the layer latches damping within ~0.1 s (the sample range
+    given); one sample late, a short window or no delay at all it passes untouched."""
+    from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, SafetyLayer
+
+    tool = _transient_delay_tool()
+    exp = compose("paper", "neural", overrides=[f"plant_sim.duration={tool.DURATION_S}"])
+    _, _, torque = tool.run_late(set(range(400, 400 + width)), lag)
+    robot = factory.robot(exp.plant)
+    layer = SafetyLayer(factory.safety_config(exp.plant, exp.joints, robot.array("effort_limit").tolist(), robot))
+    layer.arm()
+    at = None
+    for k, row in enumerate(torque):
+        for i, tau in enumerate(row):
+            layer.apply(i, k, float(tau))
+        layer.on_sample(k + 1, [0.0] * len(row), [0.0] * len(row))
+        if layer.state not in (ACTIVE, ARMED):
+            at = k + 1
+            break
+    if latched is None:
+        assert at is None and layer.state == ACTIVE, layer.reason
+    else:
+        assert layer.state == DAMPING and layer.reason.startswith("chatter: "), layer.reason
+        assert latched[0] <= at <= latched[1], (at, layer.reason)

@@ -183,6 +183,24 @@ def test_lost_states_are_stepped_across_over_dds(tmp_path):
         assert rms <= 1.5 * reference, (joint, rms, reference)
 
 
+def test_the_paper_laws_chatter_under_a_delay_latches_the_bridges_damping(tmp_path):
+    """Lockstep, the paper's law with every command acting one sample late
+    (plant_sim.actuation_delay 2.5 ms): it chatters between its torque limits (docs/delay.md)
+    and the bridge's safety layer latches damping on it, then zero torque; with
+    safety.chatter_window 0 the same run stays active to its end."""
+    logs = {}
+    for window in (40, 0):
+        out = tmp_path / f"window_{window}"
+        result = nbc("run", "--controller", "neural", "--mode", "lockstep", "--duration", "2",
+                     "--set", "plant_sim.actuation_delay=0.0025", "--set", f"plant_sim.safety.chatter_window={window}",
+                     "--no-bag", "--out", str(out), "--quiet", env=ros_env())
+        assert result.returncode == 0, result.stdout + result.stderr
+        logs[window] = (out / "logs" / "plant_sim.log").read_text()
+    assert "safety: active -> damping: chatter: " in logs[40], logs[40][-2000:]
+    assert "chatter 1," in logs[40] and "to_stopped 1" in logs[40], logs[40][-1000:]
+    assert "chatter" not in logs[0] and "to_damping" not in logs[0], logs[0][-1000:]
+
+
 def test_dropping_states_in_lockstep_is_refused(tmp_path):
     result = nbc("run", "--controller", "pid", "--mode", "lockstep", "--set", "plant_sim.fault.drop_state_every=40",
                  "--out", str(tmp_path / "never"), env=ros_env(), timeout=60)

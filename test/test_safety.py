@@ -196,6 +196,63 @@ def test_one_stall_of_the_bridge_does_not_trip_the_hard_bound():
     assert s.state == ACTIVE
 
 
+def drive(s: SafetyLayer, torques, start: int = 1) -> int | None:
+    """Command each joint's torque of `torques` (rows: samples) and close the samples; the
+    sample at which the layer left active, or None."""
+    for k, row in enumerate(torques, start):
+        for i, tau in enumerate(row):
+            s.apply(i, k - 1, tau)
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+        if s.state != ACTIVE:
+            return k
+    return None
+
+
+def limit_cycle(period: int, samples: int, joint: int = 0, level: float = 1.0):
+    """joint saturated (level x its limit) in a square wave of `period` samples, the other at 0."""
+    rows = []
+    for k in range(samples):
+        tau = [0.0, 0.0]
+        tau[joint] = (1.0 if (k // (period // 2)) % 2 == 0 else -1.0) * level * LIMITS[joint]
+        rows.append(tau)
+    return rows
+
+
+CHATTER = [  # torques (rows: samples), the sample damping latches at (None: stays active)
+    (limit_cycle(12, 200), 40),                  # 40 of the last 80 saturated; reversed 6 times
+    (limit_cycle(12, 200, joint=1), 40),
+    (limit_cycle(12, 200, level=3.0), 40),        # over the limit: clamped to it, the same
+    (limit_cycle(12, 200, level=0.95), None),     # below 98 % of the limit: not saturated
+    ([[150.0, 0.0]] * 200, None),                  # saturated one way (an infeasible reference)
+    ([[150.0, 0.0]] * 30 + [[-150.0, 0.0]] * 30 + [[0.0, 0.0]] * 100, None),   # one reversal
+    ([[150.0, 0.0], [0.0, 0.0]] * 100, None),      # 50 % saturated, never reversing
+    (limit_cycle(12, 30) + [[0.0, 0.0]] * 50 + limit_cycle(12, 30), None),   # bursts of 30, 80 apart
+]
+
+
+@pytest.mark.parametrize("torques, latched", CHATTER)
+def test_chatter_at_the_torque_limits_latches_damping(torques, latched):
+    """Saturated on half of the last 80 samples, reversing twice."""
+    s = active(chatter_window=80, chatter_share=0.5, chatter_reversals=2)
+    at = drive(s, torques)
+    assert at == latched
+    if latched is not None:
+        assert s.state == DAMPING and s.count("chatter") == 1 and s.reason.startswith("chatter: ")
+
+
+def test_chatter_is_off_with_a_window_of_zero_and_counts_from_each_arming():
+    s = active(chatter_window=0)
+    assert drive(s, limit_cycle(12, 400)) is None
+    s = active(chatter_window=80)
+    assert drive(s, limit_cycle(12, 39)) is None   # 39 saturated so far: one short
+    s.disarm()
+    assert s.arm()[0]
+    s.apply(0, 39, 0.0)
+    s.apply(1, 39, 0.0)
+    assert s.state == ACTIVE
+    assert drive(s, limit_cycle(12, 39), start=41) is None   # the window starts again
+
+
 @pytest.mark.parametrize("periods", [1, 2, 4, 8])
 def test_damping_latches_within_the_configured_periods(periods):
     s = active(watchdog_periods=periods)
@@ -285,6 +342,10 @@ BAD_CONFIGS = [
     dict(watchdog_periods=0),
     dict(effort_limit=(150.0,)),
     dict(joints=("shoulder", "")),
+    dict(chatter_window=-1),
+    dict(chatter_share=0.0),
+    dict(chatter_share=1.5),
+    dict(chatter_reversals=0),
 ]
 
 

@@ -17,7 +17,9 @@ others through the dynamics, so the whole arm goes to the safe state):
               torque acts; one stall, after which the controllers answer, does not trip it).
     damping   latched: tau = -Kd dq per joint, |tau| <= damping_limit; commands refused.
               Once every joint has been still (|dq| < still_velocity) for still_periods
-              samples: stopped.
+              samples: stopped. Latched also from active when a joint chatters at its
+              torque limit: saturated on chatter_share of the last chatter_window samples,
+              its sign reversing chatter_reversals times (ChatterWatch).
     stopped   latched: zero torque. Re-armed only on request.
 
 What a command must be, in this order (the first failure is the one counted): bytes that
@@ -33,6 +35,7 @@ refusal of each kind is an event too, later ones are summed up by `refusal_summa
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -53,6 +56,8 @@ DAMPING_SHARE = 0.5
 #: joint's newest command this many samples old latches damping at the next published sample
 #: left unanswered, even if the bridge's stalls kept most of those states from going out
 WATCHDOG_HARD_FACTOR = 4
+#: a torque at this share of the effort limit or more counts as saturated (ChatterWatch)
+SATURATED_SHARE = 0.98
 
 
 def _per_joint(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
@@ -82,6 +87,9 @@ class SafetyConfig:
     position_max: Sequence[float] = (INF,)
     velocity_max: Sequence[float] = (INF,)         # rad/s
     torque_rate_limit: float = 0.0                 # N m/s, 0: off
+    chatter_window: int = 40                       # samples, 0: off (ChatterWatch)
+    chatter_share: float = 0.5                     # of them saturated ...
+    chatter_reversals: int = 2                     # ... with this many sign reversals: damping
     inertia: Sequence[float] = ()                  # kg m^2 per joint (empty: unknown), caps Kd
     per_joint: dict[str, tuple[float, ...]] = field(init=False, repr=False, compare=False)
 
@@ -97,6 +105,9 @@ class SafetyConfig:
             raise ValueError("watchdog_periods and still_periods must be >= 1")
         if not self.still_velocity > 0.0 or not self.torque_rate_limit >= 0.0:
             raise ValueError("still_velocity must be > 0 and torque_rate_limit >= 0")
+        if self.chatter_window < 0 or not 0.0 < self.chatter_share <= 1.0 or self.chatter_reversals < 1:
+            raise ValueError("chatter_window must be >= 0 (0: off), chatter_share in (0, 1] and "
+                             "chatter_reversals >= 1")
         table = {name: _per_joint(name, getattr(self, name), n)
                  for name in ("damping", "damping_limit", "position_min", "position_max", "velocity_max")}
         if any(x < 0.0 for x in table["damping"]) or any(not x > 0.0 for x in table["damping_limit"]):
@@ -115,8 +126,46 @@ class SafetyConfig:
         object.__setattr__(self, "per_joint", table)
 
 
+class ChatterWatch:
+    """A joint in a limit cycle between its torque limits: saturated (|tau| at SATURATED_SHARE
+    of the limit or more) on at least `share` of the last `window` samples, the sign of its
+    saturated torque reversing `reversals` times among them. A delay of two samples or more
+    for a while makes the paper's law do so, full torque one way then the other (docs/delay.md,
+    "Limits"); a torque saturated one way (a reference the arm cannot follow) does not count."""
+
+    def __init__(self, window: int, share: float, reversals: int, limits: Sequence[float]) -> None:
+        self.window, self.reversals = window, reversals
+        self.need = max(1, math.ceil(share * window))
+        self.at = [SATURATED_SHARE * x for x in limits]   # |tau| from which a joint is saturated
+        self.reset()
+
+    def reset(self) -> None:
+        n = len(self.at)
+        self.saturated: list[deque[tuple[int, bool]]] = [deque() for _ in range(n)]   # (k, reversed)
+        self._reversed = [0] * n
+        self._sign = [0] * n
+
+    def observe(self, joint: int, k: int, tau: float) -> str:
+        """The torque in force over sample k; '' or why the joint chatters."""
+        ring = self.saturated[joint]
+        while ring and ring[0][0] <= k - self.window:
+            self._reversed[joint] -= ring.popleft()[1]
+        if abs(tau) < self.at[joint]:
+            return ""
+        sign = 1 if tau > 0.0 else -1
+        reversed_ = self._sign[joint] == -sign
+        self._sign[joint] = sign
+        ring.append((k, reversed_))
+        self._reversed[joint] += reversed_
+        if len(ring) >= self.need and self._reversed[joint] >= self.reversals:
+            return (f"at its torque limit on {len(ring)} of the last {self.window} samples, "
+                    f"reversing {self._reversed[joint]} times")
+        return ""
+
+
 class SafetyLayer:
-    """Arming, command checks, clamping, soft limits, watchdog to damping, E-stop; counts."""
+    """Arming, command checks, clamping, soft limits, watchdog and chatter to damping, E-stop;
+    counts."""
 
     def __init__(self, config: SafetyConfig) -> None:
         self.config = config
@@ -126,6 +175,8 @@ class SafetyLayer:
         self._qmin, self._qmax, self._vmax = t["position_min"], t["position_max"], t["velocity_max"]
         self._limit = config.effort_limit
         self._rate_step = config.torque_rate_limit * config.sample_time
+        self._chatter = (ChatterWatch(config.chatter_window, config.chatter_share, config.chatter_reversals,
+                                      config.effort_limit) if config.chatter_window else None)
         self.state = DISARMED
         self.reason = "start"
         self.estop_engaged = False
@@ -272,6 +323,8 @@ class SafetyLayer:
             self.last_k = [first[0] for first in self._first]  # type: ignore[index]
             self.output = [first[1] for first in self._first]  # type: ignore[index]
             self.silent = [0] * len(self.silent)   # the watchdog counts from here
+            if self._chatter is not None:
+                self._chatter.reset()
             return writes
         self.last_k[joint] = k
         self.silent[joint] = 0
@@ -331,6 +384,17 @@ class SafetyLayer:
                        f"the newest command {hard} samples old (the hard bound; the bridge stalled)")
                 self._transition(DAMPING, f"watchdog: {why} from {who}")
                 self._still = 0
+            elif self._chatter is not None:
+                chatter = self._chatter
+                for i, tau in enumerate(self.output):   # the torque in force over sample k - 1
+                    if not chatter.saturated[i] and -chatter.at[i] < tau < chatter.at[i]:
+                        continue   # nothing to age out, nothing to add: the common case
+                    why = chatter.observe(i, k - 1, tau)
+                    if why:
+                        self.tally("chatter")
+                        self._transition(DAMPING, f"chatter: {self.config.joints[i]} {why}")
+                        self._still = 0
+                        break
         if self.state == DAMPING:
             return self._damp()
         if self.state == ACTIVE:

@@ -339,7 +339,8 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         position_min=limits("safety.position_min", "position_lower", -math.inf),
         position_max=limits("safety.position_max", "position_upper", math.inf),
         velocity_max=limits("safety.velocity_max", "velocity_limit", math.inf),
-        torque_rate_limit=p["safety.torque_rate_limit"], inertia=inertia)
+        torque_rate_limit=p["safety.torque_rate_limit"], chatter_window=p["safety.chatter_window"],
+        chatter_share=p["safety.chatter_share"], chatter_reversals=p["safety.chatter_reversals"], inertia=inertia)
 
 
 def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, SimulatedArm, SafetyConfig]:

@@ -126,6 +126,9 @@ BRIDGE = [
     Param("safety.position_max", [], "float[]", "soft upper position limit per joint (rad; empty: the robot's, <limit upper>): no torque that pushes further up"),
     Param("safety.velocity_max", [], "float[]", "soft velocity limit per joint (rad/s; empty: the robot's, <limit velocity>): beyond it no torque that accelerates further", 0.0, open_low=True),
     Param("safety.torque_rate_limit", 0.0, float, "largest change of a joint's commanded torque per second (N m/s; 0: off)", 0.0),
+    Param("safety.chatter_window", 40, int, "chatter at the torque limits latches damping: a joint saturated on safety.chatter_share of the last this many samples, its sign reversing safety.chatter_reversals times (0: off; docs/hardware_bridge.md, \"Safety layer\")", 0, 100000),
+    Param("safety.chatter_share", 0.5, float, "share of safety.chatter_window a joint must be saturated (|tau| >= 98 % of its effort limit) for chatter", 0.0, 1.0, open_low=True),
+    Param("safety.chatter_reversals", 2, int, "sign reversals of the saturated torque within safety.chatter_window for chatter", 1, 100000),
 ]
 
 
