@@ -17,7 +17,7 @@ from neural_block_control.nodes.common import main_for  # noqa: E402
 from neural_block_control.nodes.plant_node import PlantNode  # noqa: E402
 
 BROKEN = ("disarmed_at_start", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
-          "future", "estop", "watchdog", "stamps")
+          "future", "estop", "estop_torque", "chatter", "watchdog", "stamps")
 
 
 class Republish:
@@ -67,6 +67,10 @@ class BrokenBridge(PlantNode):
             core.gate.classify = accept
         elif rule == "estop":
             core.emergency_stop = lambda engaged, now: None
+        elif rule == "estop_torque":  # disarms and says so, but the torque in force stays
+            core.emergency_stop = lambda engaged, now: core.safety.emergency_stop(engaged) and None
+        elif rule == "chatter":
+            safety._chatter = None   # the guard off, whatever safety.chatter_window says
         elif rule == "watchdog":
             safety.config = dataclasses.replace(safety.config, watchdog_periods=10**6)
         elif rule == "stamps":

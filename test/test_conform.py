@@ -3,10 +3,20 @@ the UDP bridge with its drive emulator and the ros2_control adapter with its sta
 stand-in reproduces ros2_control's documented behaviours; ros2_control itself is not
 installable here) pass every rule; a deliberately broken bridge (test/broken_bridge.py) fails
 with the broken rule named. Each test: the bridge (realtime, starting disarmed) as processes,
-the kit as `python -m neural_block_control conform` (SCHED_FIFO as the loop's controllers)."""
+the kit as `python -m neural_block_control conform` (SCHED_FIFO as the loop's controllers).
+
+The good bridges' latency is reported, not judged (`--report-only latency`): its p99 is the
+host's stalls as much as the bridge's, and a timing is a benchmark here, not an assertion;
+the broken bridge that adds 8 ms is still judged and must fail it."""
 from __future__ import annotations
 
+import os
+import re
+import signal
+import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -37,12 +47,19 @@ def procs(tmp_path):
         processes.stop_all()
 
 
+KIT = ("conform", "--node", "plant_sim", "--start-timeout", "30")
+
+
+def rule_lines(stdout: str) -> dict[str, str]:
+    """rule -> its PASS / FAIL / INFO line."""
+    return {line.split()[1].rstrip(":"): line for line in stdout.splitlines()
+            if line.startswith(("PASS ", "FAIL ", "INFO "))}
+
+
 def conform(env, *args: str) -> tuple[int, dict[str, str], str]:
-    """Run the kit; (exit code, rule -> its PASS/FAIL line, the whole output)."""
-    result = nbc("conform", "--node", "plant_sim", "--start-timeout", "30", *args, env=env, timeout=120)
-    lines = {line.split()[1].rstrip(":"): line for line in result.stdout.splitlines()
-             if line.startswith(("PASS ", "FAIL "))}
-    return result.returncode, lines, result.stdout + result.stderr
+    """Run the kit; (exit code, rule -> its line, the whole output)."""
+    result = nbc(*KIT, *args, env=env, timeout=120)
+    return result.returncode, rule_lines(result.stdout), result.stdout + result.stderr
 
 
 def start(procs, tmp_path, executable: str, *params: str, env=None, script: Path | None = None):
@@ -55,15 +72,71 @@ def start(procs, tmp_path, executable: str, *params: str, env=None, script: Path
     return env, files
 
 
-def assert_all_pass(code: int, lines: dict[str, str], output: str) -> None:
+def assert_all_pass(code: int, lines: dict[str, str], output: str, rules=RULES) -> None:
+    """Every rule judged passes; latency is reported with its figures."""
     assert code == 0, output
-    assert set(lines) == set(RULES), output
-    assert all(line.startswith("PASS") for line in lines.values()), output
+    assert set(lines) == set(rules), output
+    assert all(line.startswith("PASS") for rule, line in lines.items() if rule != "latency"), output
+    assert lines["latency"].startswith("INFO latency: state to applied torque p50 "), output
+    assert "p99" in lines["latency"] and "reported, not judged: latency" in output, output
 
 
 def test_plant_sim_conforms(procs, tmp_path):
     env, _ = start(procs, tmp_path, "plant_sim")
-    assert_all_pass(*conform(env))
+    assert_all_pass(*conform(env, "--report-only", "latency"))
+
+
+#: the phases the host pauses the probe in, once each (the bridge is active throughout them)
+PAUSED = ("steps", "clamp", "refusals", "estop")
+
+
+def test_the_kit_judges_every_rule_although_the_host_pauses_the_probe(procs, tmp_path):
+    """The host pauses the probe (SIGSTOP by its pid) for 60 ms, longer than the bridge's
+    watchdog (10 periods, 25 ms), once as each of PAUSED begins: the bridge latches damping,
+    as it must; the kit names why, re-arms it and judges the rule on another try. (Before,
+    one such pause failed every rule after it, as a stall of the CI host did.)"""
+    env, _ = start(procs, tmp_path, "plant_sim")
+    kit = subprocess.Popen([sys.executable, "-m", "neural_block_control", *KIT, "--report-only", "latency"],
+                           env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    paused: list[str] = []
+    errors: list[str] = []
+
+    def pause_at_phases() -> None:
+        for line in kit.stderr:
+            errors.append(line)
+            phase = line.strip().removeprefix("conform: ")
+            if phase in PAUSED:
+                os.kill(kit.pid, signal.SIGSTOP)
+                try:
+                    time.sleep(0.06)
+                finally:
+                    os.kill(kit.pid, signal.SIGCONT)
+                paused.append(phase)
+
+    reader = threading.Thread(target=pause_at_phases, daemon=True)
+    reader.start()
+    overrun = threading.Timer(120.0, lambda: os.killpg(kit.pid, signal.SIGKILL))
+    overrun.start()
+    try:
+        stdout = kit.stdout.read()
+        kit.wait(10)
+    finally:
+        overrun.cancel()
+        if kit.poll() is None:
+            os.killpg(kit.pid, signal.SIGKILL)
+            kit.wait()
+    reader.join(5)
+    output = stdout + "".join(errors)
+    assert paused == list(PAUSED), output
+    assert_all_pass(kit.returncode, rule_lines(stdout), output)
+    # the pauses were seen as what they were (the bridge's watchdog latched, or the probe's
+    # commands came late) and the tries repeated; a pause that comes as a short phase ends
+    # lands in the next one, or after the E-stop went out, where it changes nothing
+    lines = rule_lines(stdout)
+    tried_again = {phase for phase, rule in (("steps", "effort_echo"), ("clamp", "clamp"), ("refusals", "stale"),
+                                             ("estop", "estop")) if re.search(r"\(try \d of|rounds interrupted", lines[rule])}
+    assert len(tried_again) >= 2, output
+    assert "(safety: active -> damping: watchdog: no valid command for 10 periods" in output, output
 
 
 def test_the_udp_bridge_over_the_drive_emulator_conforms(procs, tmp_path):
@@ -75,7 +148,7 @@ def test_the_udp_bridge_over_the_drive_emulator_conforms(procs, tmp_path):
         drive += ["--params-file", str(f)]
     procs.start(drive, env, "drive_emulator")
     start(procs, tmp_path, "udp_bridge", f"drive.port:={port}", env=env)
-    code, lines, output = conform(env)
+    code, lines, output = conform(env, "--report-only", "latency")
     assert_all_pass(code, lines, output)
     # the bridge carried the drive's mean torque (impulses): the echo is the command exactly
     assert "to 0.0e+00" in lines["effort_echo"] or "e-1" in lines["effort_echo"]
@@ -89,10 +162,8 @@ def test_the_ros2_control_adapter_over_the_stand_in_conforms(procs, tmp_path, in
     procs.start(standin, env, "controller_manager")
     start(procs, tmp_path, "ros2_control_bridge", f"ros2_control.interface:={interface}", env=env)
     rules = RULES if interface == "forward_command_controller" else [r for r in RULES if r != "watchdog_kill"]
-    # the stand-in is a Python process at 1 kHz beside the bridge: its update cycle and its
-    # reported efforts add about one sample (docs/hardware_bridge.md, "ros2_control"): 3 T
-    code, lines, output = conform(env, "--rules", ",".join(rules), "--max-latency", "0.0075")
-    assert code == 0 and set(lines) == set(rules), output
+    code, lines, output = conform(env, "--rules", ",".join(rules), "--report-only", "latency")
+    assert_all_pass(code, lines, output, rules)
 
 
 # the broken rule, the rules the kit is asked for (the broken one and what it needs), the rule that must fail
@@ -106,6 +177,8 @@ BROKEN = [
     ("stale", "stale", "stale"),
     ("future", "future", "future"),
     ("estop", "estop", "estop"),
+    ("estop_torque", "estop", "estop"),   # every try of the E-stop rule sees the torque kept
+    ("chatter", "chatter", "chatter"),
     ("watchdog", "watchdog_silence", "watchdog_silence"),
     ("stamps", "stamps,effort_echo", "stamps"),
 ]

@@ -13,12 +13,15 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
     latency            state to applied torque: from sample k's instant to when a new command
                        is in force, from the echoed mean torques of torque steps; p50/p99
                        (fails above --max-latency)
-    clamp              an over-limit command is applied at the limit and counted clamped
+    clamp              an over-limit command is applied at the limit and counted clamped (a
+                       pulse of 3 x the limit, each sign until it acted over a whole sample)
     non_finite         NaN and Inf commands are refused (counted), nothing non-finite applied
     stale              a command older than the newest accepted one is refused
     future             a command stamped ahead of the newest published sample is refused
-    estop              the E-stop topic disarms at once (zero torque echoed from the second
-                       sample after) and blocks arming
+    estop              with 3 % of each limit in force, the E-stop topic disarms at once (zero
+                       torque echoed from the second published sample after) and blocks arming
+    chatter            the first joint commanded at + and - its limit in turn, every 6 samples:
+                       damping latches within safety.chatter_window samples (40 by default)
     watchdog_silence   commands stop: damping latches within watchdog_periods (+ 1) samples
                        whose state went out (a bridge's own stalls are not counted)
     watchdog_kill      a controller process is killed (SIGKILL): likewise
@@ -26,8 +29,18 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
                        consecutive (checked over everything received; a best-effort state the
                        probe did not receive is counted, not failed)
 
+A rule is judged on a try in which the bridge stayed active until the rule's own trigger and
+the commands the rule's judgement rests on came in time. If the bridge leaves active before
+(its watchdog latched because the host paused the probe, a drive link timed out), or those
+commands came late (the clamp pulse, the last command before a watchdog rule's silence), the
+kit names why (the bridge's own line from /rosout), re-arms it and tries the phase again, up
+to PHASE_ATTEMPTS times; a bridge that leaves active on every try fails.
+`--report-only latency` measures and prints a rule without judging it (INFO), for a host
+whose own stalls, not the bridge, set the latency's tail.
+
 The probe commands small torques (a few % of each limit), one clamp pulse of 3 x the limit
-for 3 samples, and the bridge's own damping: run it on a simulated arm, a drive emulator or
+(3 samples of each sign, up to PULSE_SAMPLES where its commands come late), and the bridge's
+own damping: run it on a simulated arm, a drive emulator or
 a stand-in, or on hardware with its limits set low. It ends with ~/disarm.
 """
 from __future__ import annotations
@@ -44,10 +57,10 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from neural_block_control.loop import codec as wire
-from neural_block_control.loop.safety import STATE_CODES, WATCHDOG_HARD_FACTOR
+from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR
 
 RULES = ("disarmed_at_start", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
-         "future", "estop", "watchdog_silence", "watchdog_kill", "stamps")
+         "future", "estop", "chatter", "watchdog_silence", "watchdog_kill", "stamps")
 DISARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "active", "damping", "stopped"))
 #: torques the probe commands, as fractions of each joint's limit
 STEP_FRACTION = 0.03
@@ -58,12 +71,23 @@ STEP_SAMPLES = 8
 STEPS = 12
 MAX_ROUNDS = 4
 MIN_JUDGED = 8
-#: std_msgs/Bool: true tells the controller process of watchdog_kill to start answering
+#: std_msgs/Bool: true tells the controller process of watchdog_kill to start answering (the
+#: n-th process started listens on CHILD_TOPIC_<n>)
 CHILD_TOPIC = "/conform_probe/child_go"
-#: tries of each refusal case before it fails
+#: tries of each refusal case (and of the E-stop's echo) before it fails
 REFUSAL_ATTEMPTS = 3
 #: s to let the discovery of that process settle before the probe starts judging
 CHILD_SETTLE_S = 1.0
+#: the most samples each sign of the clamp pulse lasts while its commands come late
+PULSE_SAMPLES = 12
+#: samples the chatter rule's torque keeps one sign
+CHATTER_HALF_PERIOD = 6
+#: tries of a phase whose precondition (the bridge active) a stall or a fault broke
+PHASE_ATTEMPTS = 4
+
+
+class Interrupted(Exception):
+    """The bridge left active before the rule's trigger: this try cannot judge the rule."""
 
 
 @dataclass
@@ -71,9 +95,11 @@ class Result:
     rule: str
     ok: bool
     message: str
+    judged: bool = True   # False: measured and reported only (--report-only)
 
     def line(self) -> str:
-        return f"{'PASS' if self.ok else 'FAIL'} {self.rule}: {self.message}"
+        verdict = ("PASS" if self.ok else "FAIL") if self.judged else "INFO"
+        return f"{verdict} {self.rule}: {self.message}"
 
 
 @dataclass
@@ -85,6 +111,7 @@ class Options:
     max_latency: float = 0.0    # s; 0: 2 T
     rt_priority: int = 50       # of the killed controller process (as the loop's controllers)
     domain_id: int | None = None
+    report_only: list[str] = field(default_factory=list)   # measured, printed, not judged
 
 
 class ConformanceError(RuntimeError):
@@ -111,6 +138,13 @@ class Probe:
         self.executor = LeanExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.intruder)
+        # the service clients live on a node of their own for the whole probe (see call())
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.client_node = rclpy.create_node("conform_client", context=self.context, start_parameter_services=False)
+        self.client_executor = SingleThreadedExecutor(context=self.context)
+        self.client_executor.add_node(self.client_node)
+        self.clients: dict[str, Any] = {}
         self.policy: Callable[[int, int, float, float], float | None] = lambda i, k, q, dq: 0.0
         self.rows: dict[int, dict[str, float]] = {}
         self.echo: dict[int, list[float]] = {}       # sample k -> mean torque applied over it
@@ -119,6 +153,8 @@ class Probe:
         self.names_seen: dict[str, set[tuple[str, ...]]] = {}
         self.k = -1
         self.other_commands: dict[int, int] = {}     # joint -> newest stamp k another node commanded
+        self.events: list[tuple[int, str]] = []      # the bridge's safety and backend log lines (k then)
+        self.received: dict[int, float] = {}         # sample k -> when its first state came (perf_counter)
 
     # ---------------------------------------------------------------------------- set-up
     def parameters(self, names: Sequence[str]) -> dict[str, Any]:
@@ -136,7 +172,8 @@ class Probe:
         return out
 
     def configure(self) -> None:
-        p = self.parameters(["joints", "sample_time", "watchdog_periods", "emergency_stop_topic"])
+        p = self.parameters(["joints", "sample_time", "watchdog_periods", "emergency_stop_topic",
+                             "safety.chatter_window"])
         self.joints = list(self.options.joints or p.get("joints") or [])
         if not self.joints:
             raise ConformanceError(f"/{self.options.node} has no `joints` parameter: give --joints")
@@ -144,12 +181,18 @@ class Probe:
         self.t_ns = int(round(self.T * 1e9))
         self.periods = int(p.get("watchdog_periods", 4))
         self.estop_topic = p.get("emergency_stop_topic", "/emergency_stop")
+        self.chatter_window = int(p.get("safety.chatter_window", 40))   # a bridge without it: the default
         limits = self.parameters([f"{j}.effort_limit" for j in self.joints])
         missing = [j for j in self.joints if f"{j}.effort_limit" not in limits]
         if missing:
             raise ConformanceError(f"/{self.options.node} declares no effort_limit for {missing}")
         self.limits = [float(limits[f"{j}.effort_limit"]) for j in self.joints]
         self._create_endpoints()
+        from std_srvs.srv import Trigger
+
+        for what in ("arm", "disarm"):   # now, not while a rule runs (see call())
+            name = f"/{self.options.node}/{what}"
+            self.clients[name] = self.client_node.create_client(Trigger, name)
 
     def _create_endpoints(self) -> None:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -179,6 +222,10 @@ class Probe:
         node.create_subscription(Clock, "/clock", lambda _d: None, CLOCK_QOS, raw=True)
         node.create_subscription(JointState, f"/{self.options.node}/step_timing", self._on_timing, RECORD_QOS, raw=True)
         node.create_subscription(JointState, "/joint_states", self._on_joint_states, JOINT_STATES_QOS, raw=True)
+        from rcl_interfaces.msg import Log
+
+        log_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        node.create_subscription(Log, "/rosout", self._on_log, log_qos)   # why the bridge left active
 
     # ---------------------------------------------------------------------------- callbacks
     def _on_state(self, i: int, data: bytes) -> None:
@@ -187,6 +234,7 @@ class Probe:
         self.names_seen.setdefault(f"/{self.joints[i]}/state", set()).add(tuple(names))
         k = ns // self.t_ns
         self.k = max(self.k, k)
+        self.received.setdefault(k, time.perf_counter())
         value = self.policy(i, k, q[0] if q else math.nan, dq[0] if dq else math.nan)
         if value is not None:
             self.sent[(i, k)] = value
@@ -201,6 +249,10 @@ class Probe:
         ns, names, values, _, _ = wire.decode_joint_state(data)
         self.rows[ns // self.t_ns] = dict(zip(names, values))
         self.rows[ns // self.t_ns]["_ns"] = ns
+
+    def _on_log(self, msg: Any) -> None:
+        if msg.name == self.options.node and msg.msg.startswith(("safety:", "backend:")):
+            self.events.append((self.k, msg.msg))
 
     def _on_joint_states(self, data: bytes) -> None:
         ns, names, _, _, effort = wire.decode_joint_state(data)
@@ -232,35 +284,36 @@ class Probe:
         """Wait until step_timing has reached sample k (its rows come after the states)."""
         self.spin_until(lambda: bool(self.rows) and max(self.rows) >= k, 2.0, f"step_timing of sample {k}")
 
+    def fresh(self, joint: str, k: int) -> bool:
+        """Whether step_timing has sample k and joint's command for it came in time (a
+        finite `<joint>_arrival_s`; a row without the field: not known to be late)."""
+        row = self.rows.get(k)
+        return row is not None and math.isfinite(row.get(f"{joint}_arrival_s", 0.0))
+
     def newest_row(self) -> dict[str, float]:
         return self.rows[max(self.rows)] if self.rows else {}
 
     def call(self, srv_type: Any, name: str, request: Any, timeout: float = 5.0) -> Any:
-        """A service call on a node of its own; the loop goes on answering meanwhile."""
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        node = rclpy.create_node("conform_client", context=self.context, start_parameter_services=False)
-        try:
-            client = node.create_client(srv_type, name)
-            executor = SingleThreadedExecutor(context=self.context)
-            executor.add_node(node)
-            deadline = time.monotonic() + timeout
-            while not client.service_is_ready():
-                if time.monotonic() > deadline:
-                    raise ConformanceError(f"service {name} is not available")
-                executor.spin_once(0.002)
-                self.executor.spin_once(0.0)
-            future = client.call_async(request)
-            while not future.done() and time.monotonic() < deadline:
-                executor.spin_once(0.002)
-                self.executor.spin_once(0.0)
-            executor.shutdown()
-            if not future.done():
-                raise ConformanceError(f"service {name} did not answer within {timeout} s")
-            return future.result()
-        finally:
-            node.destroy_node()
+        """A service call; the loop goes on answering meanwhile. The clients live on a node of
+        their own for the whole probe: a client made and destroyed per call is discovered by
+        every process of the loop each time, a stall of the loop just when a rule begins."""
+        client = self.clients.get(name)
+        if client is None:
+            client = self.clients[name] = self.client_node.create_client(srv_type, name)
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise ConformanceError(f"service {name} is not available")
+            self.client_executor.spin_once(0.002)
+            self.executor.spin_once(0.0)
+        future = client.call_async(request)
+        while not future.done() and time.monotonic() < deadline:
+            self.client_executor.spin_once(0.002)
+            self.executor.spin_once(0.0)
+        if not future.done():
+            client.remove_pending_request(future)
+            raise ConformanceError(f"service {name} did not answer within {timeout} s")
+        return future.result()
 
     def trigger(self, what: str) -> tuple[bool, str]:
         from std_srvs.srv import Trigger
@@ -278,6 +331,8 @@ class Probe:
     def close(self) -> None:
         import rclpy
 
+        self.client_executor.shutdown(timeout_sec=0.5)
+        self.client_node.destroy_node()
         self.executor.shutdown(timeout_sec=0.5)
         self.node.destroy_node()
         self.intruder.destroy_node()
@@ -295,7 +350,66 @@ class Kit:
 
     def record(self, rule: str, ok: bool, message: str) -> None:
         if rule in self.options.rules:
-            self.results.append(Result(rule, ok, message))
+            self.results.append(Result(rule, ok, message, judged=rule not in self.options.report_only))
+
+    # ---------------------------------------------------------------------------- interruptions
+    def first_not_active(self, start: int, end: int) -> int | None:
+        """The first of samples start..end whose step_timing row is not active (a missing
+        row: not known to be), or None."""
+        rows = self.p.rows
+        return next((k for k in range(start, end + 1) if rows.get(k, {}).get("safety_state", ACTIVE) != ACTIVE), None)
+
+    def left_active(self, start: int, end: int) -> str:
+        """'' if the bridge was active over samples start..end (their step_timing rows), else
+        where it left and why (its safety or backend line on /rosout nearest that sample)."""
+        p = self.p
+        k = self.first_not_active(start, end)
+        if k is None:
+            return ""
+        state = p.rows[k]["safety_state"]
+        name = STATES[int(state)] if math.isfinite(state) and 0 <= state < len(STATES) else str(state)
+        near = [(abs(at - k), e) for at, e in p.events if "-> " + name in e]
+        return f"the bridge left active at sample {k} ({min(near)[1] if near else name})"
+
+    def check_active(self, end: int) -> None:
+        """Raise Interrupted unless the bridge has been active from its arming up to sample end."""
+        self.p.settle_rows(end)
+        why = self.left_active(self.active_since, end)
+        if why:
+            raise Interrupted(why)
+
+    def recover(self) -> None:
+        """Active again after an interruption: still first if it was damping, then ~/arm (a
+        latch the rows had not shown yet refuses it: then again, once still)."""
+        p = self.p
+        p.policy = self.hold()
+        message = ""
+        for _ in range(PHASE_ATTEMPTS):
+            p.spin_samples(2)
+            if p.newest_row().get("safety_state") == DAMPING:
+                self.wait_stopped()
+            ok, message = p.trigger("arm")
+            if ok and self._active_soon():
+                return
+        raise ConformanceError(f"not active again after {PHASE_ATTEMPTS} arm requests (the last: {message})")
+
+    def tried(self, rules: Sequence[str], once: Callable[[], list[tuple[str, bool, str]]]) -> None:
+        """Record once()'s (rule, ok, message) from its first try that was not interrupted
+        (PHASE_ATTEMPTS tries, re-armed in between); the interruptions are named."""
+        notes: list[str] = []
+        for _ in range(PHASE_ATTEMPTS):
+            try:
+                outcome = once()
+            except Interrupted as why:
+                notes.append(str(why))
+                self.recover()
+                continue
+            note = f" (try {len(notes) + 1} of {PHASE_ATTEMPTS}; before: {'; '.join(notes)})" if notes else ""
+            for rule, ok, message in outcome:
+                self.record(rule, ok, message + note)
+            return
+        for rule in rules:
+            self.record(rule, False, f"not judged: interrupted on every try ({'; '.join(notes)})")
 
     def hold(self) -> Callable[[int, int, float, float], float]:
         """A gentle PD about where each joint is now (a few % of the limit per 0.1 rad)."""
@@ -314,12 +428,19 @@ class Kit:
         ok, message = p.trigger("arm")
         if not ok:
             raise ConformanceError(f"~/arm refused: {message}")
-        k = p.spin_samples(2)
+        return self._active_soon()
+
+    def _active_soon(self) -> bool:
+        """Whether the bridge is active within 2 s (every joint commanding); it is active
+        since the newest row then."""
+        p = self.p
+        p.spin_samples(2)
         try:
             p.spin_until(lambda: p.newest_row().get("safety_state") == ACTIVE, 2.0, "the bridge to become active")
         except ConformanceError:
             return False
-        return k >= 0
+        self.active_since = max(p.rows)
+        return True
 
     # ---------------------------------------------------------------------------- phases
     def start(self) -> None:
@@ -363,12 +484,23 @@ class Kit:
         delays: list[float] = []
         unjudged = rounds = 0
         windows: list[tuple[int, int]] = []
+        notes: list[str] = []
         while rounds < MAX_ROUNDS and (len(errors) < MIN_JUDGED or len(delays) < MIN_JUDGED):
-            start, end, e, d, u = self._step_round()
+            try:
+                start, end, e, d, u = self._step_round()
+            except Interrupted as why:   # the round's echo is not the bridge's contract at work
+                notes.append(str(why))
+                if len(notes) >= PHASE_ATTEMPTS:
+                    for rule in ("effort_echo", "latency"):
+                        self.record(rule, False, f"not judged: interrupted {len(notes)} times ({'; '.join(notes)})")
+                    return
+                self.recover()
+                continue
             errors, delays, unjudged, rounds = errors + e, delays + d, unjudged + u, rounds + 1
             windows.append((start, end))
         worst = max(errors, default=math.nan)
         skipped = f"; {unjudged} not judged (a stall: no echo, or a command not sent in time)" if unjudged else ""
+        skipped += f"; {len(notes)} rounds interrupted ({'; '.join(notes)})" if notes else ""
         ok = worst <= 1e-6 and len(errors) >= MIN_JUDGED
         self.record("effort_echo", ok, f"the echoed torque equals the command in force to "
                     f"{worst:.1e} of the limit ({len(errors)} steps{skipped})" if ok else
@@ -410,6 +542,7 @@ class Kit:
         p.spin_until(lambda: p.k >= end + 2, 5.0 + 20 * (end - p.k) * p.T, "the torque steps")
         p.policy = self.hold()
         p.spin_until(lambda: max(p.echo, default=-1) >= end, 2.0, "the echo of the steps")
+        self.check_active(end)
         errors, delays, unjudged = [], [], 0
         for s in range(1, STEPS):
             k0 = start + s * STEP_SAMPLES
@@ -439,34 +572,67 @@ class Kit:
         return True
 
     def clamp(self) -> None:
+        self.tried(("clamp",), self._clamp_once)
+
+    def _clamp_once(self) -> list[tuple[str, bool, str]]:
+        """+3 x the limit, then -3 x, each until the pulse has acted over a whole sample of
+        every joint (two consecutive commands of it in time; at most PULSE_SAMPLES): the echo
+        must show the limit there, and nothing above it anywhere."""
         p = self.p
         n = len(p.joints)
         clamped0 = p.newest_row().get("clamped_commands", 0.0)
-        start = p.k + 2
         hold = p.policy
+        starts = {1: p.k + 2}          # sign -> its first sample (0: the hold after)
+        decided: dict[int, int] = {}   # sample -> the sign commanded (0: the hold)
+        current = [1]
+
+        def sign_at(k: int) -> int:
+            if k < starts[1]:
+                return 0
+            if k not in decided:
+                sign = current[0]
+                # the rows of up to k - 2 are in by the time sample k's state is
+                if sign and (k - starts[sign] >= PULSE_SAMPLES or self._acted(starts[sign], k - 2)):
+                    sign = current[0] = -1 if sign == 1 else 0
+                    starts[sign] = k
+                decided[k] = sign
+            return decided[k]
 
         def policy(i: int, k: int, q: float, dq: float) -> float:
-            if start <= k < start + 3:
-                return 3.0 * p.limits[i]
-            if start + 3 <= k < start + 6:
-                return -3.0 * p.limits[i]
-            return hold(i, k, q, dq)
+            sign = sign_at(k)
+            return sign * 3.0 * p.limits[i] if sign else hold(i, k, q, dq)
 
         p.policy = policy
-        p.spin_until(lambda: p.k >= start + 8, 3.0, "the clamp pulse")
-        p.settle_rows(start + 7)
-        p.spin_until(lambda: max(p.echo, default=-1) >= start + 7, 2.0, "the echo of the clamp pulse")
-        echoed = [p.echo.get(k, [math.nan] * n) for k in range(start, start + 8)]
+        p.spin_until(lambda: 0 in starts, 5.0 + 40 * PULSE_SAMPLES * p.T, "the clamp pulse")
+        first, last = starts[1], starts[0] + 2
+        p.spin_until(lambda: p.k >= last, 2.0, "the clamp pulse's end")
+        p.settle_rows(last)
+        p.spin_until(lambda: max(p.echo, default=-1) >= last, 2.0, "the echo of the clamp pulse")
+        p.policy = hold
+        self.check_active(last)
+        if not (self._acted(starts[1], starts[-1] - 1) and self._acted(starts[-1], starts[0] - 1)):
+            raise Interrupted(f"the clamp pulse (samples {first}..{starts[0] - 1}) never acted over a whole sample "
+                              f"of every joint: its commands came late")
+        echoed = [p.echo.get(k, [math.nan] * n) for k in range(first, last + 1)]
         over = max(abs(e[i]) - p.limits[i] for e in echoed for i in range(n))
         peak = [max(abs(e[i]) for e in echoed) for i in range(n)]
         counted = p.newest_row().get("clamped_commands", 0.0) - clamped0
         at_limit = all(abs(peak[i] - p.limits[i]) <= 1e-6 * p.limits[i] for i in range(n))
         ok = over <= 1e-9 and at_limit and counted >= 2 * n
-        self.record("clamp", ok, f"3 x the limit applied at {[round(x, 6) for x in peak]} N m (limits {p.limits}), "
-                    f"{counted:.0f} counted clamped" + ("" if counted >= 2 * n else " (expected >= %d)" % (2 * n)))
+        return [("clamp", ok, f"3 x the limit applied at {[round(x, 6) for x in peak]} N m (limits {p.limits}), "
+                 f"{counted:.0f} counted clamped" + ("" if counted >= 2 * n else " (expected >= %d)" % (2 * n)))]
+
+    def _acted(self, first: int, last: int) -> bool:
+        """Whether every joint had two consecutive commands of samples first..last in time
+        (fresh: the torque over the second sample was the command throughout)."""
+        fresh = self.p.fresh
+        return all(any(fresh(j, k) and fresh(j, k + 1) for k in range(first, last)) for j in self.p.joints)
 
     def refusals(self) -> None:
         """NaN, Inf, stale and future commands from a second publisher."""
+        self.tried(("non_finite", "stale", "future"), self._refusals_once)
+
+    def _refusals_once(self) -> list[tuple[str, bool, str]]:
         p = self.p
         n = len(p.joints)
         cases = [("non_finite", lambda k: (k, math.nan)), ("non_finite", lambda k: (k, math.inf)),
@@ -489,65 +655,190 @@ class Kit:
                     text = (f"FAILED: {value!r} stamped {k - sent_at:+d} samples was not refused within 0.5 s "
                             f"({REFUSAL_ATTEMPTS} tries)")
             outcome.setdefault(rule, []).append(text)
-        p.spin_samples(4)
+        end = p.spin_samples(4)
         finite = all(math.isfinite(e) for efforts in p.echo.values() for e in efforts)
-        state = p.newest_row().get("safety_state")
+        if finite:   # a bridge that applied a non-finite torque fails, wherever it went then
+            self.check_active(end - 1)
+        results = []
         for rule, texts in outcome.items():
-            ok = not any(t.startswith("FAILED") for t in texts) and finite and state == ACTIVE
+            ok = not any(t.startswith("FAILED") for t in texts) and finite
             extra = "" if finite else "; a non-finite torque was echoed"
-            extra += "" if state == ACTIVE else f"; the bridge left active (state {state})"
-            self.record(rule, ok, ", ".join(t.replace("FAILED: ", "") for t in texts) + extra)
+            results.append((rule, ok, ", ".join(t.replace("FAILED: ", "") for t in texts) + extra))
+        return results
 
     def estop(self) -> None:
+        """The E-stop rule, tried up to REFUSAL_ATTEMPTS times where only the echo of the torque
+        lagged (a stalled update of a stand-in's echo, seen on a loaded machine): a bridge that
+        keeps its torque fails every try, and one that arms while the E-stop is engaged, or
+        does not disarm, fails at once."""
+        def once() -> list[tuple[str, bool, str]]:
+            for attempt in range(1, REFUSAL_ATTEMPTS + 1):
+                ok, text, lagged = self._estop_once()
+                self.recover()
+                if ok or not lagged:
+                    break
+            if attempt > 1:
+                text += f" (try {attempt} of {REFUSAL_ATTEMPTS}: the echo lagged before)" if ok else \
+                    f" ({REFUSAL_ATTEMPTS} tries)"
+            return [("estop", ok, text)]
+        self.tried(("estop",), once)
+
+    def _estop_once(self) -> tuple[bool, str, bool]:
+        """One E-stop, then its release: (ok, the rule's text, whether only the echo's zero
+        torque was missing)."""
         from std_msgs.msg import Bool
 
         p = self.p
         n = len(p.joints)
-        k0 = p.k
+        # a known torque in force first, or a bridge that keeps its torque would pass on a hold
+        # torque that happens to be zero
+        hold = p.policy
+        p.policy = lambda i, k, q, dq: STEP_FRACTION * p.limits[i]
+        try:
+            p.spin_samples(6)
+            k0 = p.k
+            self.check_active(k0 - 1)
+        except Interrupted:
+            p.policy = hold
+            raise
+        lagged = False
+        if not any(e != 0.0 for j in range(k0 - 3, k0) for e in p.echo.get(j, ())):
+            p.policy = hold
+            return False, f"no torque echoed in force before the E-stop (samples {k0 - 3}..{k0 - 1})", False
         p.estop.publish(Bool(data=True))
         try:
             p.spin_until(lambda: p.newest_row().get("safety_state") == DISARMED, 1.0, "disarmed after the E-stop")
             latched_at = max(p.rows)
             p.spin_samples(4)
             p.spin_until(lambda: max(p.echo, default=-1) >= latched_at + 3, 1.0, "the echo")
-            # from the second sample after: an echo of reported torques (ros2_control) may show
-            # the torque of before the E-stop in the sample after it
-            zero = all(p.echo[k][i] == 0.0 for k in p.echo if k >= latched_at + 2 for i in range(n))
+            # from the second published sample after: an echo of reported torques (ros2_control)
+            # may show the torque of before the E-stop in the sample after it, and samples a
+            # stalled bridge integrated at once (never published) cannot show anything sooner
+            start = self._published_after(latched_at, 2)
+            p.spin_until(lambda: max(p.echo, default=-1) >= start + 1, 1.0, "the echo")
+            torqued = [k for k in sorted(p.echo) if k >= start and any(p.echo[k][i] != 0.0 for i in range(n))]
+            zero = not torqued
             armed, message = p.trigger("arm")
             ok = zero and not armed
+            lagged = not zero and not armed
+            where = f" (non-zero echo at samples {torqued[:3]}, disarmed at {latched_at})" if torqued else ""
             text = (f"disarmed {latched_at - k0} samples after the E-stop, zero torque after; arming refused while "
-                    f"engaged" if ok else f"zero torque after: {zero}; arming while engaged: {armed} ({message})")
+                    f"engaged" if ok else f"zero torque after: {zero}{where}; arming while engaged: {armed} ({message})")
         except ConformanceError as error:
             ok, text = False, f"not disarmed by {p.estop_topic}: {error}"
         p.estop.publish(Bool(data=False))
+        p.policy = hold
         p.spin_samples(4)
-        self.record("estop", ok, text)
-        if not self.arm():
-            raise ConformanceError("not active again after the E-stop was released")
+        return ok, text, lagged
 
-    def _damping_after(self, last: int, rule: str, how: str) -> None:
-        """Damping must latch within watchdog_periods + 1 answerable samples after `last`, the
-        newest sample commanded (the hard bound, WATCHDOG_HARD_FACTOR x the periods on the
-        arm's clock, may latch it sooner). A sample is answerable when its state went out:
-        the first of the samples one tick of the bridge integrated (its step_timing rows
-        share one wall_time_s)."""
+    def chatter(self) -> None:
+        self.tried(("chatter",), self._chatter_once)
+        if self.p.newest_row().get("safety_state") != ACTIVE:
+            self.wait_stopped()
+            self.recover()
+
+    def _chatter_once(self) -> list[tuple[str, bool, str]]:
+        """The first joint at + and - its limit in turn (CHATTER_HALF_PERIOD samples each), the
+        others held: damping must latch within safety.chatter_window samples, after the second
+        reversal. Interrupted when the bridge left active before, or otherwise than to
+        damping, or the probe did not answer every sample in time before the latch (then the
+        watchdog may have latched it)."""
         p = self.p
-        wait = max(2.0, 40 * WATCHDOG_HARD_FACTOR * p.periods * p.T)
+        window, joint = p.chatter_window, p.joints[0]
+        if window <= 0:
+            return [("chatter", False, f"the bridge's chatter guard is off (safety.chatter_window {window})")]
+        hold = self.hold()
+        start = p.k + 2
+        end = start + window + 4
+
+        def policy(i: int, k: int, q: float, dq: float) -> float:
+            if i == 0 and k >= start:
+                return p.limits[0] * (1.0 if ((k - start) // CHATTER_HALF_PERIOD) % 2 == 0 else -1.0)
+            return hold(i, k, q, dq)
+
+        def left() -> bool:   # the rows of the rule's samples only (a few dozen)
+            return self.first_not_active(start, max(p.rows, default=start)) is not None
+
+        p.policy = policy
         try:
-            p.spin_until(lambda: any(row.get("safety_state") == DAMPING for k, row in p.rows.items() if k > last),
-                         wait, "damping")
+            p.spin_until(lambda: p.k >= end or (p.k > start and left()), 5.0 + 20 * (end - p.k) * p.T,
+                         "the chatter rule's torques")
+        finally:
+            p.policy = hold
+        p.settle_rows(min(p.k, end) - 1)
+        self.check_active(start - 1)
+        gone = self.first_not_active(start, max(p.rows))   # the sample the bridge left active in
+        until = end if gone is None else gone
+        # the watchdog cannot have latched it if the probe answered every sample without a gap of
+        # half its span: every joint's command for each sample sent, each state taken in time
+        # (a command that merely came late still answers; one a paused probe never sent does not)
+        unanswered = [k for k in range(start, until) if any((i, k) not in p.sent for i in range(len(p.joints)))]
+        t0 = p.received.get(start, math.nan)
+        lag = max((p.received.get(k, math.inf) - t0 - (k - start) * p.T for k in range(start, until)), default=0.0)
+        if unanswered or not lag <= 0.5 * p.periods * p.T:
+            if gone is not None:
+                self.wait_stopped()
+            raise Interrupted(f"the probe did not answer in time (samples unanswered {unanswered[:3]}, its states up "
+                              f"to {1e3 * lag:.1f} ms behind)")
+        if gone is not None and p.rows[gone]["safety_state"] != DAMPING:
+            raise Interrupted(self.left_active(gone, gone))
+        how = f"{joint} at + and - its limit in turn, every {CHATTER_HALF_PERIOD} samples"
+        if gone is None:
+            return [("chatter", False, f"{how}: no damping within {end - start} samples "
+                                       f"(safety.chatter_window {window})")]
+        self.wait_stopped()
+        # not before two reversals (a bridge that latches on any saturated torque fails the
+        # clamp rule, whose pulse must leave it active), not after the window
+        ok = 2 * CHATTER_HALF_PERIOD <= gone - start <= window
+        return [("chatter", ok, f"{how}: damping latched {gone - start} samples after it began (between "
+                 f"{2 * CHATTER_HALF_PERIOD} and safety.chatter_window {window})")]
+
+    def _damping_after(self, newest: dict[int, int], rule: str, how: str) -> list[tuple[str, bool, str]]:
+        """Damping must latch within watchdog_periods + 1 answerable samples after the first
+        silent joint's newest sample commanded (`newest`: joint -> sample; the hard bound,
+        WATCHDOG_HARD_FACTOR x the periods on the arm's clock, may latch it sooner). A sample
+        is answerable when its state went out: the first of the samples one tick of the
+        bridge integrated (its step_timing rows share one wall_time_s). Interrupted when the
+        bridge left active before those commands, or one of them arrived late: a late
+        command still answers, so the watchdog counts from its arrival, which no row shows."""
+        p = self.p
+        last = min(newest.values())
+        wait = max(2.0, 40 * WATCHDOG_HARD_FACTOR * p.periods * p.T)
+        seen = [last]   # rows up to here looked at (the probe keeps answering other joints meanwhile)
+
+        def damping() -> bool:
+            top = max(p.rows, default=last)
+            found = any(p.rows.get(k, {}).get("safety_state") == DAMPING for k in range(seen[0] + 1, top + 1))
+            seen[0] = top if not found else seen[0]
+            return found
+        try:
+            p.spin_until(damping, wait, "damping")
         except ConformanceError:
-            self.record(rule, False, f"{how}: no damping within {wait:.1f} s (watchdog_periods {p.periods})")
-            return
+            return [(rule, False, f"{how}: no damping within {wait:.1f} s (watchdog_periods {p.periods})")]
+        late = {p.joints[i]: k for i, k in newest.items() if k in p.rows and not p.fresh(p.joints[i], k)}
+        why = self.left_active(self.active_since, max(newest.values()))
+        if why or late:
+            self.wait_stopped()
+            raise Interrupted(why or f"the newest command of {late} arrived late (the watchdog counts from "
+                              f"its arrival, which the probe does not see)")
         latched = min(k for k, row in p.rows.items() if k > last and row.get("safety_state") == DAMPING)
         answerable = sum(1 for k in range(last + 1, latched) if self._published(k))
         hard = WATCHDOG_HARD_FACTOR * p.periods
         within = answerable <= p.periods + 1
         stalls = f", {latched - last - 1 - answerable} of them never published (bridge stalls)" \
             if answerable < latched - last - 1 else ""
-        self.record(rule, within, f"{how}: damping latched at sample {latched}, {latched - last} samples after the "
-                    f"last command{stalls} (watchdog_periods {p.periods}, hard bound {hard}"
-                    f"{')' if within else '): too late'}")
+        self.wait_stopped()
+        return [(rule, within, f"{how}: damping latched at sample {latched}, {latched - last} samples after the "
+                 f"last command{stalls} (watchdog_periods {p.periods}, hard bound {hard}"
+                 f"{')' if within else '): too late'}")]
+
+    def _published_after(self, k: int, count: int) -> int:
+        """The sample `count` published samples after sample k (_published)."""
+        seen = 0
+        while seen < count:
+            k += 1
+            seen += self._published(k)
+        return k
 
     def _published(self, k: int) -> bool:
         """Whether sample k's state went out (unknown: counted as if it did)."""
@@ -561,12 +852,28 @@ class Kit:
         p.spin_until(lambda: p.newest_row().get("safety_state") in (STOPPED, DISARMED), 10.0,
                      "the arm to be still after damping (stopped)")
 
-    def silence(self) -> None:
+    def in_time(self, joints: Sequence[int], samples: int = 3, timeout: float = 1.0) -> None:
+        """Wait (at most `timeout`) for the newest `samples` rows to show the commands of
+        `joints` in time: a rule that stops commanding then likely has its last command in
+        time too, which it needs to be judged."""
         p = self.p
-        p.policy = lambda i, k, q, dq: None
-        last = max(k for (_, k) in p.sent)
-        self._damping_after(last, "watchdog_silence", "every controller silent")
-        self.wait_stopped()
+
+        def in_time() -> bool:
+            top = max(p.rows, default=-1)
+            return top >= 0 and all(p.fresh(p.joints[i], k) for k in range(top - samples + 1, top + 1) for i in joints)
+        try:
+            p.spin_until(in_time, timeout, "commands in time")
+        except ConformanceError:
+            pass   # go on: the rule sees whether its last command came in time
+
+    def silence(self) -> None:
+        def once() -> list[tuple[str, bool, str]]:
+            p = self.p
+            self.in_time(range(len(p.joints)))
+            p.policy = lambda i, k, q, dq: None
+            newest = {i: max((k for (j, k) in p.sent if j == i), default=-1) for i in range(len(p.joints))}
+            return self._damping_after(newest, "watchdog_silence", "every controller silent")
+        self.tried(("watchdog_silence",), once)
 
     def spawn_child(self) -> None:
         """The controller process the watchdog_kill rule kills, started before the loop runs
@@ -577,33 +884,49 @@ class Kit:
         p = self.p
         env = dict(os.environ)
         env["ROS_DOMAIN_ID"] = str(p.context.get_domain_id())
+        # a topic of its own: a killed one's subscription lingers in discovery for a while
+        self.children = getattr(self, "children", 0) + 1
+        topic = f"{CHILD_TOPIC}_{self.children}"
         self.child = subprocess.Popen(
             [sys.executable, "-m", "neural_block_control.app.conform", "--child", p.joints[0],
-             "--child-limit", repr(p.limits[0]), "--rt-priority", str(self.options.rt_priority)],
+             "--child-limit", repr(p.limits[0]), "--child-go", topic, "--rt-priority", str(self.options.rt_priority)],
             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        self.child_go = p.intruder.create_publisher(Bool, CHILD_TOPIC, 10)
+        self.child_go = p.intruder.create_publisher(Bool, topic, 10)
 
     def kill(self) -> None:
+        try:
+            self.tried(("watchdog_kill",), self._kill_once)
+        finally:
+            self.end_child()
+
+    def _kill_once(self) -> list[tuple[str, bool, str]]:
         from std_msgs.msg import Bool
 
         p = self.p
-        child = self.child
         joint = p.joints[0]
+        if self.child.poll() is not None:   # killed by an earlier try: another one, settled first
+            self.spawn_child()
+            p.spin_until(lambda: self.child_go.get_subscription_count() > 0, 30.0, "the controller process")
+            p.spin_for(CHILD_SETTLE_S)
         try:
             hold = self.hold()
             p.policy = lambda i, k, q, dq: None if i == 0 else hold(i, k, q, dq)
+            p.other_commands.pop(0, None)
             self.child_go.publish(Bool(data=True))
             p.spin_until(lambda: p.other_commands.get(0, -1) > p.k - 3, 5.0, f"commands of the {joint} controller process")
             if not self.arm():
-                self.record("watchdog_kill", False, "not active with the controller process")
-                return
+                raise Interrupted("not active within 2 s of ~/arm with the controller process commanding")
             p.spin_samples(20)
-            os.kill(child.pid, signal.SIGKILL)
-            child.wait(5)
-            p.spin_samples(2)
-            last = p.other_commands.get(0, -1)
-            self._damping_after(last, "watchdog_kill", f"the {joint} controller process killed (SIGKILL)")
-            self.wait_stopped()
+            self.in_time([0])
+            os.kill(self.child.pid, signal.SIGKILL)
+            self.child.wait(5)
+            p.spin_samples(6)
+            # its newest command: as this probe saw it go by, or as the bridge took it in time
+            # (the probe's own copy may come in later than the bridge's)
+            arrived = [k for k, row in p.rows.items() if k > p.k - 60
+                       and math.isfinite(row.get(f"{joint}_arrival_s", math.nan))]
+            newest = {0: max([p.other_commands.get(0, -1), *arrived])}
+            return self._damping_after(newest, "watchdog_kill", f"the {joint} controller process killed (SIGKILL)")
         finally:
             self.end_child()
 
@@ -649,7 +972,7 @@ class Kit:
 def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> list[Result]:
     """Probe the bridge `options.node`; one Result per selected rule (a rule the probe could
     not reach fails with the reason)."""
-    unknown = [r for r in options.rules if r not in RULES]
+    unknown = [r for r in [*options.rules, *options.report_only] if r not in RULES]
     if unknown:
         raise ValueError(f"unknown rule(s) {unknown}; the rules: {', '.join(RULES)}")
     probe = Probe(options)
@@ -657,6 +980,7 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
     phases = [("start", kit.start, ()), ("names", kit.names, ("joint_names",)),
               ("steps", kit.steps, ("effort_echo", "latency")), ("clamp", kit.clamp, ("clamp",)),
               ("refusals", kit.refusals, ("non_finite", "stale", "future")), ("estop", kit.estop, ("estop",)),
+              ("chatter", kit.chatter, ("chatter",)),
               ("silence", kit.silence, ("watchdog_silence", "watchdog_kill")),
               ("kill", kit.kill, ("watchdog_kill",))]
     try:
@@ -685,7 +1009,7 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
 
 
 # ------------------------------------------------------------------------------ the child
-def child_controller(joint: str, limit: float, priority: int) -> int:
+def child_controller(joint: str, limit: float, priority: int, go_topic: str = CHILD_TOPIC) -> int:
     """A controller process for one joint (the watchdog_kill rule kills it): a gentle PD."""
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -702,7 +1026,7 @@ def child_controller(joint: str, limit: float, priority: int) -> int:
     def on_go(msg: Bool) -> None:
         go[0] = bool(msg.data)
 
-    node.create_subscription(Bool, CHILD_TOPIC, on_go, 10)
+    node.create_subscription(Bool, go_topic, on_go, 10)
 
     def on_state(data: bytes) -> None:
         ns, _, q, dq, _ = wire.decode_joint_state(data)
@@ -733,17 +1057,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rules", default=",".join(RULES), help="comma-separated rules to probe (default: all)")
     parser.add_argument("--start-timeout", type=float, default=60.0, help="s to wait for the bridge's first state")
     parser.add_argument("--max-latency", type=float, default=0.0, help="latency rule's limit on p99 (s; 0: 2 T)")
+    parser.add_argument("--report-only", default="",
+                        help="comma-separated rules measured and printed (INFO) but not judged, e.g. latency on a "
+                             "host without a realtime kernel")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's)")
     parser.add_argument("--rt-priority", type=int, default=50,
                         help="SCHED_FIFO priority of the probe, as the loop's controllers (0: the default scheduler)")
     parser.add_argument("--child", default="", help=argparse.SUPPRESS)
     parser.add_argument("--child-limit", type=float, default=1.0, help=argparse.SUPPRESS)
+    parser.add_argument("--child-go", default=CHILD_TOPIC, help=argparse.SUPPRESS)
 
 
 def options_from(args: argparse.Namespace) -> Options:
     return Options(node=args.node, joints=[j for j in args.joints.split(",") if j],
                    rules=[r for r in args.rules.split(",") if r], start_timeout=args.start_timeout,
-                   max_latency=args.max_latency, domain_id=args.domain_id, rt_priority=args.rt_priority)
+                   max_latency=args.max_latency, domain_id=args.domain_id, rt_priority=args.rt_priority,
+                   report_only=[r for r in args.report_only.split(",") if r])
 
 
 def realtime_priority(priority: int) -> str:
@@ -761,14 +1090,17 @@ def realtime_priority(priority: int) -> str:
 
 def cmd_conform(args: argparse.Namespace) -> int:
     if args.child:
-        return child_controller(args.child, args.child_limit, args.rt_priority)
+        return child_controller(args.child, args.child_limit, args.rt_priority, args.child_go)
     scheduling = realtime_priority(args.rt_priority)
     print(f"conform: probing /{args.node} ({scheduling})", file=sys.stderr, flush=True)
     results = check(options_from(args), log=lambda text: print(text, file=sys.stderr, flush=True))
     for result in results:
         print(result.line(), flush=True)
-    failed = [r.rule for r in results if not r.ok]
-    print(f"{len(results) - len(failed)} passed, {len(failed)} failed" + (f": {', '.join(failed)}" if failed else ""))
+    failed = [r.rule for r in results if r.judged and not r.ok]
+    reported = [r.rule for r in results if not r.judged]
+    print(f"{len(results) - len(failed) - len(reported)} passed, {len(failed)} failed"
+          + (f": {', '.join(failed)}" if failed else "")
+          + (f"; reported, not judged: {', '.join(reported)}" if reported else ""))
     return 1 if failed else 0
 
 
