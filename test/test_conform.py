@@ -72,6 +72,18 @@ def start(procs, tmp_path, executable: str, *params: str, env=None, script: Path
     return env, files
 
 
+def start_udp(procs, tmp_path) -> tuple[dict[str, str], subprocess.Popen]:
+    """The drive emulator and the UDP bridge on it; (the environment, the bridge's process)."""
+    env = ros_env()
+    port = free_udp_port()
+    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port)]
+    for f in [*PAPER_FILES, bridge_file(tmp_path)]:
+        drive += ["--params-file", str(f)]
+    procs.start(drive, env, "drive_emulator")
+    start(procs, tmp_path, "udp_bridge", f"drive.port:={port}", env=env)
+    return env, procs.procs[-1][0]
+
+
 def assert_all_pass(code: int, lines: dict[str, str], output: str, rules=RULES) -> None:
     """Every rule judged passes; latency is reported with its figures."""
     assert code == 0, output
@@ -140,18 +152,67 @@ def test_the_kit_judges_every_rule_although_the_host_pauses_the_probe(procs, tmp
 
 
 def test_the_udp_bridge_over_the_drive_emulator_conforms(procs, tmp_path):
-    env = ros_env()
-    port = free_udp_port()
-    files = [*PAPER_FILES, bridge_file(tmp_path)]
-    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port)]
-    for f in files:
-        drive += ["--params-file", str(f)]
-    procs.start(drive, env, "drive_emulator")
-    start(procs, tmp_path, "udp_bridge", f"drive.port:={port}", env=env)
+    env, _ = start_udp(procs, tmp_path)
     code, lines, output = conform(env, "--report-only", "latency")
     assert_all_pass(code, lines, output)
     # the bridge carried the drive's mean torque (impulses): the echo is the command exactly
     assert "to 0.0e+00" in lines["effort_echo"] or "e-1" in lines["effort_echo"]
+
+
+def _child_with(pid: int, argument: bytes) -> int | None:
+    """A child of process `pid` with `argument` on its command line (Linux /proc), or None."""
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                parent = int(Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[1])
+                if parent == pid and argument in Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0"):
+                    return int(entry)
+            except OSError:
+                continue
+    return None
+
+
+def test_a_bridge_that_stalls_after_the_kill_is_tried_again_not_failed(procs, tmp_path):
+    """The UDP bridge paused (SIGSTOP by its pid) for 0.3 s as soon as the kit's controller
+    process is killed: the drive's own watchdog (0.1 s) brakes and the bridge reports the
+    backend fault, or its hard bound latches damping first. Either way the kit judges
+    watchdog_kill on a try the bridge did not stall in. (A fresh-clone run of the suite
+    failed it so, "no damping within 4.0 s": the bridge had stalled about 1 s after the kill
+    and left active through the drive's fault, which the kit did not look for.)"""
+    env, bridge = start_udp(procs, tmp_path)
+    kit = subprocess.Popen([sys.executable, "-m", "neural_block_control", *KIT, "--rules", "watchdog_kill"],
+                           env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    stalled = threading.Event()
+
+    def stall_after_the_kill() -> None:
+        deadline = time.monotonic() + 90.0
+        child = None
+        while child is None and kit.poll() is None and time.monotonic() < deadline:
+            child = _child_with(kit.pid, b"--child")
+            time.sleep(0.01)
+        while child is not None and Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
+            time.sleep(0.0005)   # until the kit has killed it (and reaped it)
+        if child is None or kit.poll() is not None:
+            return
+        os.kill(bridge.pid, signal.SIGSTOP)
+        try:
+            time.sleep(0.3)
+        finally:
+            os.kill(bridge.pid, signal.SIGCONT)
+        stalled.set()
+
+    staller = threading.Thread(target=stall_after_the_kill, daemon=True)
+    staller.start()
+    try:
+        stdout, _ = kit.communicate(timeout=120)
+    finally:
+        if kit.poll() is None:
+            os.killpg(kit.pid, signal.SIGKILL)
+            kit.wait()
+    staller.join(5)
+    assert stalled.is_set(), stdout
+    lines = rule_lines(stdout)
+    assert kit.returncode == 0 and lines["watchdog_kill"].startswith("PASS"), stdout + procs.output(bridge)[-3000:]
 
 
 @pytest.mark.parametrize("interface", ["forward_command_controller", "topic_based"])

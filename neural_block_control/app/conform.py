@@ -814,7 +814,15 @@ class Kit:
         try:
             p.spin_until(damping, wait, "damping")
         except ConformanceError:
-            return [(rule, False, f"{how}: no damping within {wait:.1f} s (watchdog_periods {p.periods})")]
+            # left active for another state (a backend fault: the drive's own watchdog, when
+            # the bridge itself stalled): not this rule's case; a bridge that always does so
+            # fails every try
+            top = max(p.rows, default=last)
+            why = self.left_active(last + 1, top)
+            if why:
+                raise Interrupted(why + self.stall_note(last, top)) from None
+            return [(rule, False, f"{how}: no damping within {wait:.1f} s (watchdog_periods {p.periods})"
+                     + self.stall_note(last, top))]
         late = {p.joints[i]: k for i, k in newest.items() if k in p.rows and not p.fresh(p.joints[i], k)}
         why = self.left_active(self.active_since, max(newest.values()))
         if why or late:
@@ -839,6 +847,17 @@ class Kit:
             k += 1
             seen += self._published(k)
         return k
+
+    def stall_note(self, start: int, end: int) -> str:
+        """The bridge's longest stall over samples start..end, from its step_timing rows'
+        wall_time_s (the samples one tick integrated share it), as a clause; '' below 10 T."""
+        rows = self.p.rows
+        walls = [(k, rows[k]["wall_time_s"]) for k in range(start, end + 1)
+                 if k in rows and math.isfinite(rows[k].get("wall_time_s", math.nan))]
+        gap, k = max(((b - a, kb) for (_, a), (kb, b) in zip(walls, walls[1:])), default=(0.0, start))
+        if gap < 10 * self.p.T:
+            return ""
+        return f"; the bridge stalled {1e3 * gap:.0f} ms before sample {k}"
 
     def _published(self, k: int) -> bool:
         """Whether sample k's state went out (unknown: counted as if it did)."""

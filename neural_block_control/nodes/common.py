@@ -14,6 +14,7 @@ ends the process at once.
 """
 from __future__ import annotations
 
+import faulthandler
 import gc
 import math
 import os
@@ -35,6 +36,10 @@ from neural_block_control.params.schema import SCHEMAS, Param, validate
 
 #: exit status of a node started with a parameter it rejects (same as `nbc` on a bad config)
 EXIT_BAD_PARAMETER = 2
+#: s after which a node's teardown (executor, node, rcl context) that has not returned dumps
+#: every thread's traceback into its log: nbc run SIGKILLs a node 5 s after its SIGINT, and a
+#: teardown stuck in the middleware otherwise leaves no trace of where
+TEARDOWN_DUMP_S = 2.0
 NAN = math.nan
 _FLOAT_MAX = sys.float_info.max
 
@@ -342,10 +347,14 @@ def main_for(node_class: type[LoopNode], argv: Sequence[str] | None = None) -> i
     except KeyboardInterrupt:
         code = 0
     finally:
-        executor.shutdown(timeout_sec=0.5)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        faulthandler.dump_traceback_later(TEARDOWN_DUMP_S, exit=False)  # C thread: no GIL needed
+        try:
+            executor.shutdown(timeout_sec=0.5)
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code
