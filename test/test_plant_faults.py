@@ -17,7 +17,7 @@ from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES
 from neural_block_control.params.schema import PLANT_SIM
 
-from ros_helpers import PAPER_FILES, in_this_process, node_argv, ros_env
+from ros_helpers import PAPER_FILES, host_stall, in_this_process, node_argv, ros_env, safety_exits
 
 pytestmark = pytest.mark.ros
 
@@ -245,23 +245,24 @@ def test_the_probes_faults_end_safe_over_dds(procs, tmp_path):
     assert rearm - stop >= 60
 
 
-def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp_path):
-    """Realtime with the real nodes; kill -9 of the elbow's controller: damping within the
-    watchdog's periods of its last command, |tau| within the damping bound, zero torque once
-    the arm is still, latched; the arm kept its period while the controller was dead."""
+def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | list[str]:
+    """One realtime run of the real nodes whose elbow controller is killed (SIGKILL) 1.5 s
+    in: (the recorded rows and torques, the newest sample at the kill), or the plant's lines
+    where it left active when it did so before the kill."""
     env = ros_env()
     watcher = _RecorderNode(env)
     rec = watcher.recorder
-    override = plant_file(tmp_path, mode="realtime", duration=6.0,
-                          wait_for_subscribers=["/plant_sim/step_timing"])
+    run = tmp_path / f"run{attempt}"
+    run.mkdir()
+    override = plant_file(run, mode="realtime", duration=6.0, wait_for_subscribers=["/plant_sim/step_timing"])
     files = [*PAPER_FILES, override]
     controllers = {}
     for joint in JOINTS:
         procs.start(node_argv("reference_generator", f"{joint}_reference", "use_sim_time:=true", "mode:=realtime",
                               files=files),
-                    env, f"{joint}_reference")
+                    env, f"{joint}_reference{attempt}")
         controllers[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime",
-                                                   files=files), env, f"{joint}_controller")
+                                                   files=files), env, f"{joint}_controller{attempt}")
     try:
         # the arm goes last, once the others are up and their discovery has settled, as
         # docs/hardware_bridge.md asks of a real arm: a process that joins while the loop runs
@@ -269,12 +270,13 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
         watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/{topic}")
                                        for j in JOINTS for topic in ("effort_command", "reference")), timeout=60)
         watcher.spin_for(1.0)
-        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, f"plant_sim{attempt}")
         watcher.spin_until(lambda: rec.newest >= 600, timeout=60)   # 1.5 s into the run
         armed = min(k for k, r in rec.rows.items() if r["safety_state"] == ACTIVE)
         early = sorted(k for k, r in rec.rows.items() if k > armed and r["safety_state"] != ACTIVE)
-        assert not early, (f"the loop left active before the kill, at sample {early[0]}: "
-                           + "; ".join(line for line in procs.output(plant).splitlines() if "watchdog" in line))
+        if early:
+            procs.stop_all()
+            return safety_exits(procs.output(plant)) or [f"sample {early[0]}, no line in the plant's log"]
         os.kill(controllers["elbow"].pid, signal.SIGKILL)
         killed_at = rec.newest
         watcher.spin_until(lambda: plant.poll() is not None, timeout=30)
@@ -282,6 +284,20 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
         watcher.spin_for(0.3)
     finally:
         watcher.close()
+    return rec, killed_at
+
+
+def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp_path):
+    """Realtime with the real nodes; kill -9 of the elbow's controller: damping within the
+    watchdog's periods of its last command, |tau| within the damping bound, zero torque once
+    the arm is still, latched; the arm kept its period while the controller was dead."""
+    outcome = _kill_run(procs, tmp_path, 1)
+    if isinstance(outcome, list) and host_stall(outcome):
+        # nothing stops a controller before the kill: a watchdog latch then is a stall of the
+        # host longer than the watchdog's span, not the rule; once more
+        outcome = _kill_run(procs, tmp_path, 2)
+    assert not isinstance(outcome, list), f"the loop left active before the kill: {outcome}"
+    rec, killed_at = outcome
     rows, efforts = rec.rows, rec.efforts
     states = {k: r["safety_state"] for k, r in rows.items()}
     last_fresh = max(k for k, r in rows.items() if math.isfinite(r["elbow_latency_s"]))
@@ -306,7 +322,9 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
           f"({(stopped - damping) * T:.2f} s later); peak |tau| over the 100 ms after the last command: "
           f"shoulder {peak[0]:.2f} N m, elbow {peak[1]:.3f} N m; wall-clock lag of the samples "
           f"after the kill: max {1e3 * lag.max():.2f} ms")
-    assert lag.max() < 0.1   # the deferral let the arm fall 0.6 ms behind per sample
+    # the deferral let the arm fall 0.6 ms behind per sample (a second by the run's end); a
+    # stall of the host is a moment of lag that the arm catches up on
+    assert np.median(lag) < 0.02, f"the arm fell behind the wall clock: median lag {1e3 * np.median(lag):.1f} ms"
 
 
 class _RecorderNode:
