@@ -182,19 +182,22 @@ def test_in_process_a_delay_of_one_sample_applies_each_command_one_sample_later(
 
 
 def test_in_process_a_torque_step_acts_exactly_the_delay_later():
-    """A step of the command at sample k0 under a 1 ms delay: the arm moves as under the old
-    torque until k0 T + 1 ms, then as under the new one (two plants, integrated piecewise by
-    hand: segment boundaries on the plant's exact switch time)."""
-    exp = _exp("pid", "plant_sim.actuation_delay=0.001", duration=0.05)
-    from neural_block_control.app.simulate import _actuation
+    """A step of the command at sample k0 under a 1 ms delay, through the simulated drive the
+    in-process loop and plant_sim share (loop/backend.SimulatedArm): the arm moves as under
+    the old torque until k0 T + 1 ms, then as under the new one (two plants, integrated
+    piecewise by hand: segment boundaries on the plant's exact switch time)."""
+    from neural_block_control.loop.backend import SimulatedArm
 
+    exp = _exp("pid", "plant_sim.actuation_delay=0.001", duration=0.05)
     _, delayed = factory.plant(exp.plant)
     _, by_hand = factory.plant(exp.plant)
-    actuate = _actuation(delayed, 2, T, 1e-3)
+    arm = SimulatedArm(delayed, exp.joints, [150.0, 15.0], actuation_delay=1e-3)
     commands = [[0.0, 0.0]] * 5 + [[30.0, 3.0]] * 5
     applied = []
     for k, u in enumerate(commands):
-        applied.append(actuate(k, u))
+        for j, value in enumerate(u):
+            arm.write(j, value, k * T)
+        applied.append(arm.read(k + 1).effort)
     previous = [0.0, 0.0]
     for k, u in enumerate(commands):
         switch = (k * T + 1e-3) - k * T  # the loop's clock: the command's time minus the sample's
@@ -204,6 +207,24 @@ def test_in_process_a_torque_step_acts_exactly_the_delay_later():
     assert delayed.q.tolist() == by_hand.q.tolist() and delayed.dq.tolist() == by_hand.dq.tolist()
     assert applied[5] == pytest.approx([0.6 * 30.0, 0.6 * 3.0])   # 1.5 ms of the 2.5 ms sample
     assert applied[4] == [0.0, 0.0] and applied[6] == pytest.approx([30.0, 3.0], rel=1e-15)
+
+
+@pytest.mark.parametrize("window", [40, 0])
+def test_in_process_the_safety_layer_latches_the_paper_laws_chatter_under_a_delay(window):
+    """The in-process loop's plant side is the bridges' (loop/bridge.BridgeCore): the paper's
+    law with every command one sample late chatters between its limits, and the safety layer
+    latches damping, then zero torque, as plant_sim does over ROS; with the chatter guard off
+    (window 0) the layer lets it through, and the metrics say nothing of it."""
+    _, metrics = run_in_process(_exp("neural", f"plant_sim.actuation_delay={T}",
+                                     f"plant_sim.safety.chatter_window={window}", duration=2.0))
+    if window:
+        record = metrics["safety"]
+        assert record["state"] == "stopped" and record["counts"]["chatter"] == 1, record
+        assert any(e.startswith("safety: active -> damping: chatter: ") for e in record["events"]), record
+    else:
+        assert "safety" not in metrics, metrics["safety"]
+    _, nominal = run_in_process(_exp("neural", duration=0.5))
+    assert "safety" not in nominal   # a nominal run goes through it untouched
 
 
 # ------------------------------------------------------------------------- the PID's rule

@@ -199,6 +199,16 @@ def test_the_paper_laws_chatter_under_a_delay_latches_the_bridges_damping(tmp_pa
     assert "safety: active -> damping: chatter: " in logs[40], logs[40][-2000:]
     assert "chatter 1," in logs[40] and "to_stopped 1" in logs[40], logs[40][-1000:]
     assert "chatter" not in logs[0] and "to_damping" not in logs[0], logs[0][-1000:]
+    # in process the same safety layer acts on the same torques (app/simulate.py): the same
+    # latch, word for word, and the same trajectory through it (the damping included)
+    exp = compose("paper", "neural", overrides=["plant_sim.duration=2", "plant_sim.actuation_delay=0.0025"])
+    log, metrics = run_in_process(exp)
+    latch = next(line for line in logs[40].splitlines() if "active -> damping: chatter: " in line)
+    assert metrics["safety"]["state"] == "stopped" and metrics["safety"]["counts"]["chatter"] == 1, metrics["safety"]
+    assert latch.split("]: ", 1)[1] in metrics["safety"]["events"], (latch, metrics["safety"]["events"])
+    ros = read_csv(tmp_path / "window_40" / "trajectory.csv")
+    for i, joint in enumerate(exp.joints):
+        np.testing.assert_allclose(ros[f"{joint}_position"], log.position[:, i], rtol=0, atol=1e-9)
 
 
 def test_dropping_states_in_lockstep_is_refused(tmp_path):

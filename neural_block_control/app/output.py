@@ -29,4 +29,9 @@ def metrics_table(metrics: dict[str, Any]) -> str:
     speed = metrics["sim_time_s"] / max(metrics["wall_time_s"], 1e-9)
     rows.append(f"{metrics['steps']} steps, {metrics['sim_time_s']:.2f} s simulated in "
                 f"{metrics['wall_time_s']:.2f} s wall ({speed:.3g}x real time), mode {metrics['mode']}")
+    safety = metrics.get("safety")
+    if safety:   # the in-process run's safety layer acted (app/simulate.py)
+        counts = ", ".join(f"{key} {value}" for key, value in safety["counts"].items())
+        left = next((e for e in safety["events"] if "safety: active -> " in e), "")
+        rows.append(f"safety layer: {safety['state']} at the end; {counts}" + (f"\n  {left}" if left else ""))
     return "\n".join(rows)

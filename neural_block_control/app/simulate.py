@@ -13,10 +13,10 @@ import numpy as np
 from neural_block_control.core.controllers import JointController
 from neural_block_control.core.references import PreviewWindow
 from neural_block_control.loop import series
+from neural_block_control.loop.bridge import BridgeCore
 from neural_block_control.loop.series import RunSeries
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import Experiment, controller_node
-from sim_plant.actuator import DelayLine
 
 
 #: the in-process run's log is the one series model of every run (loop/series.py)
@@ -26,15 +26,20 @@ RunLog = RunSeries
 def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None = None
                    ) -> tuple[RunSeries, dict[str, Any]]:
     """The closed loop in one process, in the order a lockstep ROS run uses: measure state k,
-    each joint's controller answers from its own state and reference, the plant integrates."""
-    robot, plant = factory.plant(exp.plant)
+    each joint's controller answers from its own state and reference, the plant integrates.
+    The plant side is the bridges' own (loop/bridge.BridgeCore over the simulated arm, armed
+    at the start): every command passes the same safety layer, so a rule that fires over
+    ROS (the chatter guard, a soft limit) fires here too, and lockstep equals this run then
+    as well. What the layer did beyond arming is the metrics' `safety` entry."""
+    robot, arm, safety = factory.simulated_bridge(exp.plant)
+    core = BridgeCore(arm, safety, realtime=False)
     T, N, joints = exp.sample_time, exp.steps, exp.joints
     refs = [factory.reference(exp.references[j]) for j in joints]
     n = len(joints)
-    q0 = plant.measured_position()
     publish_velocity = bool(exp.plant["publish_velocity"])
     unmeasured = [math.nan] * n
-    dq0 = plant.dq if publish_velocity else np.full(n, np.nan)
+    sample = core.start(arm=True)
+    q0, dq0 = sample.q, (sample.dq if publish_velocity else unmeasured)
     # rows are appended as Python tuples and turned into arrays once at the end: per-sample
     # numpy item assignment would cost more than the controllers themselves
     rows: dict[str, list[Any]] = {"reference": [], "position": [], "velocity": [], "effort": [],
@@ -43,7 +48,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     signal_names: list[tuple[str, ...]] = [() for _ in joints]
     if exp.centralized:
         ct = factory.computed_torque(exp.computed_torque, robot)  # type: ignore[arg-type]
-        ct.reset(q0)
+        ct.reset(np.array(q0))
         step = _centralized_step(ct, refs, T, rows)
     else:
         controllers = [factory.joint_controller(exp.controllers[j], controller_node(j)) for j in joints]
@@ -52,18 +57,20 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
             signal_names[i] = c.signal_names
         step = _decentralized_step(controllers, refs, T, rows, signal_rows)
     every = max(1, N // 100)
-    actuate = _actuation(plant, n, T, float(exp.plant["actuation_delay"]))
+    names = [(joint,) for joint in joints]
+    t_ns, on_decoded, advance = core.gate.t_ns, core.on_decoded, core.advance
     start = _time.perf_counter()
-    applied = [0.0] * n  # what a state message carries: the torque of the previous sample
     for k in range(N):
-        q, dq = plant.measured()
-        if not publish_velocity:
-            dq = unmeasured
-        tau = step(k, q, dq, applied)
+        q = sample.q
+        dq = sample.dq if publish_velocity else unmeasured
+        tau = step(k, q, dq, sample.effort)   # a state carries the torque of the sample before
         rows["position"].append(q)
         rows["velocity"].append(dq)
         rows["effort"].append(tau)
-        applied = actuate(k, tau)
+        ns, now = k * t_ns, k * T
+        for i, value in enumerate(tau):
+            on_decoded(i, ns, names[i], (value,), now)
+        sample = advance().sample
         if progress is not None and (k % every == 0 or k == N - 1):
             progress(k + 1, N)
     wall = _time.perf_counter() - start
@@ -72,24 +79,25 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     limits = dict(exp.effort_limits)
     metrics = log.metrics(experiment=exp.name, controller=exp.controller, mode="in_process",
                           metrics_from=exp.runner["metrics_from"], effort_limits=limits, wall_time_s=wall)
+    acted = safety_record(core)
+    if acted:
+        metrics["safety"] = acted
     return log, metrics
 
 
-def _actuation(plant: Any, joints: int, T: float, delay: float) -> Callable[[int, list[float]], list[float]]:
-    """How command k reaches the arm: with no delay it is held over sample k (the zero-order
-    hold, `plant.step`); with `delay` (plant_sim's actuation_delay) it acts from k T + delay
-    and the previous torque until then (sim_plant.actuator.DelayLine, `step_piecewise`).
-    Returns the torque applied over the sample (its mean), which the next state reports."""
-    if delay == 0.0:
-        return lambda k, tau: plant.step(tau).tolist()
-    line = DelayLine(joints, T)
+#: what the safety layer counts on every run that starts armed (not worth reporting)
+_ROUTINE = {"to_armed", "to_active"}
 
-    def actuate(k: int, tau: list[float]) -> list[float]:
-        for j, value in enumerate(tau):
-            line.push(j, k * T + delay, value)
-        return plant.step_piecewise(line.segments(k * T)).tolist()
 
-    return actuate
+def safety_record(core: BridgeCore) -> dict[str, Any] | None:
+    """What the safety layer did beyond arming (its state, why, its counts and events), or
+    None: the run went through it untouched."""
+    layer = core.safety
+    counts = {key: value for key, value in sorted(layer.counts.items()) if key not in _ROUTINE}
+    if not counts and layer.state == "active":
+        return None
+    events = [e for e in layer.drain_events() if "-> armed" not in e and "armed -> active" not in e]
+    return {"state": layer.state, "reason": layer.reason, "counts": counts, "events": events}
 
 
 def _signals(joints: Sequence[str], rows: dict[str, list[Any]], names: Sequence[tuple[str, ...]],

@@ -191,8 +191,11 @@ def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str],
                       "saturated_fraction": m["joints"][joint]["saturated_fraction"]}
                for name, m in results.items()}
         row["feasible"] = feasible.get(joint, True)
-        row["no_chattering"] = all(v["saturated_fraction"] <= SATURATION_LIMIT
-                                   for k, v in row.items() if isinstance(v, dict)) or not row["feasible"]
+        # chatter the safety layer latched on counts too (its damping ends the saturation)
+        latched = any(m.get("safety", {}).get("counts", {}).get("chatter", 0) for m in results.values())
+        row["no_chattering"] = (all(v["saturated_fraction"] <= SATURATION_LIMIT
+                                    for k, v in row.items() if isinstance(v, dict)) and not latched) \
+            or not row["feasible"]
         if "neural" in row and "pid" in row:
             row["neural_over_pid"] = (row["neural"]["rms_tracking_error_rad"]
                                       / max(row["pid"]["rms_tracking_error_rad"], 1e-300))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Sequence
 
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.backend import Backend, Sample
@@ -77,12 +78,18 @@ class BridgeCore:
     def on_command(self, joint: int, data: bytes, now: float) -> bool:
         """A command's CDR bytes on `joint`'s topic, received at `now`; True when lockstep's
         current sample is complete. Never raises on bad bytes (refused, counted)."""
-        safety = self.safety
         try:
             ns, names, _, _, efforts = wire.decode_joint_state(data)
         except DECODE_ERRORS as error:
-            safety.refuse("malformed", joint, f"{type(error).__name__}: {error}")
+            self.safety.refuse("malformed", joint, f"{type(error).__name__}: {error}")
             return False
+        return self.on_decoded(joint, ns, names, efforts, now)
+
+    def on_decoded(self, joint: int, ns: int, names: Sequence[str], efforts: Sequence[float], now: float) -> bool:
+        """A decoded command (stamp, names, efforts) on `joint`'s topic, as `on_command`: the
+        in-process loop (app/simulate.py) hands its controllers' torques in here, so its
+        plant side is the bridges' own."""
+        safety = self.safety
         value = safety.check(joint, names, efforts)
         if value is None:
             return False
