@@ -14,6 +14,7 @@ from neural_block_control.core.controllers import JointController
 from neural_block_control.core.references import PreviewWindow
 from neural_block_control.loop import series
 from neural_block_control.loop.bridge import BridgeCore
+from neural_block_control.loop.safety import ACTIVE
 from neural_block_control.loop.series import RunSeries
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import Experiment, controller_node
@@ -94,7 +95,7 @@ def safety_record(core: BridgeCore) -> dict[str, Any] | None:
     None: the run went through it untouched."""
     layer = core.safety
     counts = {key: value for key, value in sorted(layer.counts.items()) if key not in _ROUTINE}
-    if not counts and layer.state == "active":
+    if not counts and layer.state == ACTIVE:
         return None
     events = [e for e in layer.drain_events() if "-> armed" not in e and "armed -> active" not in e]
     return {"state": layer.state, "reason": layer.reason, "counts": counts, "events": events}

@@ -186,13 +186,13 @@ def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str],
         print(metrics_table(metrics))
         results[path.stem] = metrics
     verdicts: dict[str, Any] = {}
+    # chatter the safety layer latched on counts too (its damping ends the saturation)
+    latched = any(m.get("safety", {}).get("counts", {}).get("chatter", 0) for m in results.values())
     for joint in results[files[0].stem]["joints"]:
         row = {name: {"rms_tracking_error_rad": m["joints"][joint]["rms_tracking_error_rad"],
                       "saturated_fraction": m["joints"][joint]["saturated_fraction"]}
                for name, m in results.items()}
         row["feasible"] = feasible.get(joint, True)
-        # chatter the safety layer latched on counts too (its damping ends the saturation)
-        latched = any(m.get("safety", {}).get("counts", {}).get("chatter", 0) for m in results.values())
         row["no_chattering"] = (all(v["saturated_fraction"] <= SATURATION_LIMIT
                                     for k, v in row.items() if isinstance(v, dict)) and not latched) \
             or not row["feasible"]
