@@ -333,6 +333,11 @@ def test_compare_sweeps_the_delay_with_a_table_and_a_figure(tmp_path):
     text = (tmp_path / "compare.md").read_text()
     assert "| 2.5 ms |" in text and "pid@delay" in text
     assert (tmp_path / "delay.png").stat().st_size > 10000
+    # the paper's law chatters one sample late: the safety layer latched it, and the table says so
+    rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}
+    neural_late, pid_late = rows["| 2.5 ms"].split(" | ")[1:3]
+    assert "latched: chatter" in neural_late and "latched" not in pid_late, rows["| 2.5 ms"]
+    assert "latched" not in rows["| 0 ms"], rows["| 0 ms"]
 
 
 def test_a_pid_is_retuned_for_a_delay_not_told_it():

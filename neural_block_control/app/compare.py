@@ -50,7 +50,8 @@ def markdown(document: dict[str, Any]) -> str:
     results, controllers = document["results"], document["controllers"]
     lines = [f"# Comparison: experiment `{document['experiment']}`, gains unchanged across scenarios", "",
              "Tracking error from metrics_from on, RMS / max in mrad; `sat` = saturated fraction "
-             "of the samples (shown when not zero); peak |tau| in N m.", ""]
+             "of the samples (shown when not zero); peak |tau| in N m; `latched: rule` = the "
+             "safety layer took the arm to damping (loop/safety.py), the figures after are the fall's.", ""]
     for joint in _joints(document):
         lines += [f"## {joint}", "", "| scenario | " + " | ".join(controllers) + " |",
                   "|---|" + "---:|" * len(controllers)]
@@ -62,6 +63,7 @@ def markdown(document: dict[str, Any]) -> str:
                         f" ({j['peak_abs_effort_nm']:.1f} N m)")
                 if j["saturated_fraction"] > 0:
                     cell += f" sat {100 * j['saturated_fraction']:.2f} %"
+                cell += latched(results[scenario][controller])
                 cells.append(cell)
             lines.append(f"| {scenario} | " + " | ".join(cells) + " |")
         lines.append("")
@@ -75,6 +77,17 @@ def markdown(document: dict[str, Any]) -> str:
             ratios = [n[j]["rms_tracking_error_rad"] / p[j]["rms_tracking_error_rad"] for j in _joints(document)]
             lines.append(f"| {scenario} | " + " | ".join(f"{r:.3f}" for r in ratios) + " |")
     return "\n".join(lines) + "\n"
+
+
+def latched(metrics: dict[str, Any]) -> str:
+    """', latched: <rule>' when the run's safety layer left active (the arm damped from then
+    on, so its tracking figures are the fall's), else ''."""
+    safety = metrics.get("safety")
+    if not safety or safety["state"] == "active":
+        return ""
+    left = next((e for e in safety["events"] if "safety: active -> " in e), "")
+    rule = left.split(": ", 3)[2] if left.count(": ") >= 2 else safety["state"]
+    return f", latched: {rule}"
 
 
 def _joints(document: dict[str, Any]) -> list[str]:
@@ -146,7 +159,9 @@ def delay_markdown(document: dict[str, Any]) -> str:
     lines = [f"# Comparison under actuation delay: experiment `{document['experiment']}`", "",
              f"RMS tracking error from metrics_from on, {' / '.join(joints)}, in mrad; `sat` = "
              "saturated fraction (shown when not zero). The delay is plant_sim's actuation_delay: "
-             "command k acts from k T + delay, the previous torque until then.", ""]
+             "command k acts from k T + delay, the previous torque until then. `latched: rule` = "
+             "the safety layer took the arm to damping (give `--set plant_sim.safety.chatter_window=0` "
+             "to see a chattering law on its own).", ""]
     for scenario in document["scenarios"]:
         lines += [f"## {scenario}", "", "| delay | " + " | ".join(controllers) + " |",
                   "|---|" + "---:|" * len(controllers)]
@@ -158,6 +173,7 @@ def delay_markdown(document: dict[str, Any]) -> str:
                 sat = [j[n]["saturated_fraction"] for n in joints]
                 if any(s > 0 for s in sat):
                     cell += ", sat " + " / ".join(f"{100 * s:.2g} %" for s in sat)
+                cell += latched(by_delay[_key(d)][scenario][controller])
                 cells.append(cell)
             lines.append(f"| {d * 1e3:g} ms | " + " | ".join(cells) + " |")
         lines.append("")
