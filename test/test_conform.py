@@ -160,15 +160,19 @@ def test_the_udp_bridge_over_the_drive_emulator_conforms(procs, tmp_path):
 
 
 def _child_with(pid: int, argument: bytes) -> int | None:
-    """A child of process `pid` with `argument` on its command line (Linux /proc), or None."""
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                parent = int(Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[1])
-                if parent == pid and argument in Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0"):
-                    return int(entry)
-            except OSError:
-                continue
+    """A child of process `pid` (started by its main thread) with `argument` on its command
+    line, or None: Linux's /proc/PID/task/PID/children, cheap enough to poll (a scan of all
+    of /proc every 10 ms took a core from the loop)."""
+    try:
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return None
+    for child in children:
+        try:
+            if argument in Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0"):
+                return int(child)
+        except OSError:
+            continue
     return None
 
 
