@@ -220,6 +220,7 @@ def test_in_process_the_safety_layer_latches_the_paper_laws_chatter_under_a_dela
     if window:
         record = metrics["safety"]
         assert record["state"] == "stopped" and record["counts"]["chatter"] == 1, record
+        assert 0.25 < record["left_active_at_s"] < 0.5, record   # it chatters from ~0.24 s
         assert any(e.startswith("safety: active -> damping: chatter: ") for e in record["events"]), record
     else:
         assert "safety" not in metrics, metrics["safety"]
@@ -336,7 +337,7 @@ def test_compare_sweeps_the_delay_with_a_table_and_a_figure(tmp_path):
     # the paper's law chatters one sample late: the safety layer latched it, and the table says so
     rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}
     neural_late, pid_late = rows["| 2.5 ms"].split(" | ")[1:3]
-    assert "latched: chatter" in neural_late and "latched" not in pid_late, rows["| 2.5 ms"]
+    assert "latched at 0." in neural_late and "(chatter)" in neural_late and "latched" not in pid_late, rows["| 2.5 ms"]
     assert "latched" not in rows["| 0 ms"], rows["| 0 ms"]
 
 

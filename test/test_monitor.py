@@ -12,7 +12,8 @@ import pytest
 
 from neural_block_control.app.simulate import run_in_process, write_trajectory_csv
 from neural_block_control.bag import loader, synthetic
-from neural_block_control.loop.series import Collector
+from neural_block_control.loop.safety import STATE_CODES
+from neural_block_control.loop.series import Collector, safety_summary
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose
 
@@ -119,6 +120,40 @@ def test_a_late_command_is_summed_from_its_row(run):
     feed(collector, messages(exp, log))
     timing = figures(collector.build(), limits)["timing"]
     assert timing["late_or_missing_commands"] == 1 and timing["fresh_command_fraction"] == pytest.approx(399 / 400)
+
+
+ARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("armed", "active", "damping", "stopped"))
+NAN = math.nan
+
+
+@pytest.mark.parametrize("codes, expected", [
+    ([ARMED, ACTIVE, ACTIVE, ACTIVE], None),                                         # active to the end
+    ([ARMED, ARMED, ACTIVE, DAMPING, STOPPED], {"state": "stopped", "left_active_at_s": 3 * 0.0025}),
+    ([ARMED, ACTIVE, NAN, DAMPING], {"state": "damping", "left_active_at_s": 3 * 0.0025}),  # a row lost
+    ([ARMED, ACTIVE, ACTIVE, NAN], None),                                            # the last row lost
+    ([0.0, 0.0, 0.0], {"state": "disarmed", "left_active_at_s": None}),             # never armed
+    ([NAN, NAN], None),                                                              # no rows at all
+])
+def test_the_safety_summary_says_when_the_bridge_left_active(codes, expected):
+    assert safety_summary(codes, 0.0025) == expected
+
+
+def test_a_run_whose_bridge_latched_says_so_in_its_metrics(run):
+    """step_timing's safety_state column: the metrics of a run whose bridge left active for
+    damping carry `safety` (when, and the state at the end); a run that stayed active has none."""
+    exp, log, _, limits = run
+    timing = [*TIMING, "safety_state"]
+    for latch_at in (None, 300):
+        collector = Collector(exp.joints, exp.sample_time)
+        for k in range(log.steps):
+            state = ACTIVE if latch_at is None or k < latch_at else DAMPING
+            collector.add_step_timing(k * T_NS, timing, [1e-3, 1e-3, 0.0, 0.001 * k, state])
+            collector.add_joint_states(k * T_NS, exp.joints, log.position[k], log.velocity[k], log.effort[k])
+        got = figures(collector.build(), limits)
+        if latch_at is None:
+            assert "safety" not in got
+        else:
+            assert got["safety"] == {"state": "damping", "left_active_at_s": pytest.approx(latch_at * 0.0025)}
 
 
 def test_rows_have_no_gap_when_every_stream_lost_a_sample(run):

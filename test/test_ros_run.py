@@ -209,6 +209,10 @@ def test_the_paper_laws_chatter_under_a_delay_latches_the_bridges_damping(tmp_pa
     ros = read_csv(tmp_path / "window_40" / "trajectory.csv")
     for i, joint in enumerate(exp.joints):
         np.testing.assert_allclose(ros[f"{joint}_position"], log.position[:, i], rtol=0, atol=1e-9)
+    # and both runs' metrics say when it latched, from step_timing over ROS
+    over_ros = {w: json.loads((tmp_path / f"window_{w}" / "metrics.json").read_text()) for w in (40, 0)}
+    assert over_ros[40]["safety"] == {key: metrics["safety"][key] for key in ("state", "left_active_at_s")}
+    assert "safety" not in over_ros[0], over_ros[0]["safety"]
 
 
 def test_dropping_states_in_lockstep_is_refused(tmp_path):

@@ -50,8 +50,8 @@ def markdown(document: dict[str, Any]) -> str:
     results, controllers = document["results"], document["controllers"]
     lines = [f"# Comparison: experiment `{document['experiment']}`, gains unchanged across scenarios", "",
              "Tracking error from metrics_from on, RMS / max in mrad; `sat` = saturated fraction "
-             "of the samples (shown when not zero); peak |tau| in N m; `latched: rule` = the "
-             "safety layer took the arm to damping (loop/safety.py), the figures after are the fall's.", ""]
+             "of the samples (shown when not zero); peak |tau| in N m; `latched at T s (rule)` = "
+             "the safety layer took the arm to damping then (loop/safety.py): the figures after are the fall's.", ""]
     for joint in _joints(document):
         lines += [f"## {joint}", "", "| scenario | " + " | ".join(controllers) + " |",
                   "|---|" + "---:|" * len(controllers)]
@@ -80,14 +80,14 @@ def markdown(document: dict[str, Any]) -> str:
 
 
 def latched(metrics: dict[str, Any]) -> str:
-    """', latched: <rule>' when the run's safety layer left active (the arm damped from then
-    on, so its tracking figures are the fall's), else ''."""
+    """', latched at T s (rule)' when the run's safety layer left active (the arm damped from
+    then on, so its tracking figures are the fall's), else ''."""
     safety = metrics.get("safety")
-    if not safety or safety["state"] == "active":
+    if not safety or safety.get("left_active_at_s") is None:
         return ""
-    left = next((e for e in safety["events"] if "safety: active -> " in e), "")
-    rule = left.split(": ", 3)[2] if left.count(": ") >= 2 else safety["state"]
-    return f", latched: {rule}"
+    left = next((e for e in safety.get("events", []) if "safety: active -> " in e), "")
+    rule = f" ({left.split(': ', 3)[2]})" if left.count(": ") >= 2 else ""
+    return f", latched at {safety['left_active_at_s']:.3g} s{rule}"
 
 
 def _joints(document: dict[str, Any]) -> list[str]:
@@ -159,7 +159,7 @@ def delay_markdown(document: dict[str, Any]) -> str:
     lines = [f"# Comparison under actuation delay: experiment `{document['experiment']}`", "",
              f"RMS tracking error from metrics_from on, {' / '.join(joints)}, in mrad; `sat` = "
              "saturated fraction (shown when not zero). The delay is plant_sim's actuation_delay: "
-             "command k acts from k T + delay, the previous torque until then. `latched: rule` = "
+             "command k acts from k T + delay, the previous torque until then. `latched at T s (rule)` = "
              "the safety layer took the arm to damping (give `--set plant_sim.safety.chatter_window=0` "
              "to see a chattering law on its own).", ""]
     for scenario in document["scenarios"]:

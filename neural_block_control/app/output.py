@@ -30,8 +30,11 @@ def metrics_table(metrics: dict[str, Any]) -> str:
     rows.append(f"{metrics['steps']} steps, {metrics['sim_time_s']:.2f} s simulated in "
                 f"{metrics['wall_time_s']:.2f} s wall ({speed:.3g}x real time), mode {metrics['mode']}")
     safety = metrics.get("safety")
-    if safety:   # the in-process run's safety layer acted (app/simulate.py)
-        counts = ", ".join(f"{key} {value}" for key, value in safety["counts"].items())
-        left = next((e for e in safety["events"] if "safety: active -> " in e), "")
-        rows.append(f"safety layer: {safety['state']} at the end; {counts}" + (f"\n  {left}" if left else ""))
+    if safety:   # the safety layer left active, or (in process) acted otherwise
+        line = f"safety layer: {safety['state']} at the end"
+        if safety.get("left_active_at_s") is not None:
+            line += f", left active at {safety['left_active_at_s']:.4g} s"
+        counts = ", ".join(f"{key} {value}" for key, value in safety.get("counts", {}).items())
+        left = next((e for e in safety.get("events", []) if "safety: active -> " in e), "")
+        rows.append(line + (f"; {counts}" if counts else "") + (f"\n  {left}" if left else ""))
     return "\n".join(rows)

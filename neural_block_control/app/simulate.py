@@ -14,7 +14,6 @@ from neural_block_control.core.controllers import JointController
 from neural_block_control.core.references import PreviewWindow
 from neural_block_control.loop import series
 from neural_block_control.loop.bridge import BridgeCore
-from neural_block_control.loop.safety import ACTIVE
 from neural_block_control.loop.series import RunSeries
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import Experiment, controller_node
@@ -60,6 +59,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     every = max(1, N // 100)
     names = [(joint,) for joint in joints]
     t_ns, on_decoded, advance = core.gate.t_ns, core.on_decoded, core.advance
+    codes: list[float] = []   # the safety state each sample ended in, as step_timing's rows
     start = _time.perf_counter()
     for k in range(N):
         q = sample.q
@@ -71,7 +71,9 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
         ns, now = k * t_ns, k * T
         for i, value in enumerate(tau):
             on_decoded(i, ns, names[i], (value,), now)
-        sample = advance().sample
+        closed = advance()
+        codes.append(closed.safety_state)
+        sample = closed.sample
         if progress is not None and (k % every == 0 or k == N - 1):
             progress(k + 1, N)
     wall = _time.perf_counter() - start
@@ -80,7 +82,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     limits = dict(exp.effort_limits)
     metrics = log.metrics(experiment=exp.name, controller=exp.controller, mode="in_process",
                           metrics_from=exp.runner["metrics_from"], effort_limits=limits, wall_time_s=wall)
-    acted = safety_record(core)
+    acted = safety_record(core, series.safety_summary(codes, T))
     if acted:
         metrics["safety"] = acted
     return log, metrics
@@ -90,15 +92,18 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
 _ROUTINE = {"to_armed", "to_active"}
 
 
-def safety_record(core: BridgeCore) -> dict[str, Any] | None:
-    """What the safety layer did beyond arming (its state, why, its counts and events), or
-    None: the run went through it untouched."""
+def safety_record(core: BridgeCore, summary: dict[str, Any] | None) -> dict[str, Any] | None:
+    """metrics.json's `safety` of an in-process run: what a ROS run's step timing gives
+    (`summary`: the state at the end, when it left active; loop/series.safety_summary), and
+    what only the layer itself knows here (why, its counts and events); None when the run went
+    through it untouched."""
     layer = core.safety
     counts = {key: value for key, value in sorted(layer.counts.items()) if key not in _ROUTINE}
-    if not counts and layer.state == ACTIVE:
+    if summary is None and not counts:
         return None
     events = [e for e in layer.drain_events() if "-> armed" not in e and "armed -> active" not in e]
-    return {"state": layer.state, "reason": layer.reason, "counts": counts, "events": events}
+    return {**(summary or {"state": layer.state, "left_active_at_s": None}), "reason": layer.reason,
+            "counts": counts, "events": events}
 
 
 def _signals(joints: Sequence[str], rows: dict[str, list[Any]], names: Sequence[tuple[str, ...]],

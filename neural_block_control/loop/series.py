@@ -40,6 +40,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from neural_block_control.core.metrics import JointSeries, latency_summary, run_metrics
+from neural_block_control.loop.safety import ACTIVE, STATE_CODES, STATES
 from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.loop.topics import JOINT_STATES, STEP_TIMING
 
@@ -131,6 +132,11 @@ class RunSeries:
         summary["fresh_command_fraction"] = float(np.mean(late == 0)) if late.size else NAN
         return summary
 
+    def safety_summary(self) -> dict[str, Any] | None:
+        """metrics.json's `safety` from step timing's safety_state (safety_summary)."""
+        codes = self.timing.get("safety_state")
+        return None if codes is None else safety_summary(codes, self.sample_time)
+
     def wall_time(self) -> float:
         """Wall time of the run as the plant measured it (its last step-timing row), NaN
         without one."""
@@ -149,12 +155,37 @@ class RunSeries:
         if self.missing is not None:
             document_extra["missing_messages"] = dict(self.missing)
             document_extra["repeated_messages"] = self.repeated
+        safety = self.safety_summary()
+        if safety is not None:
+            document_extra["safety"] = safety
         document_extra.update(extra or {})
         return run_metrics(experiment=experiment, controller=controller, mode=mode,
                            sample_time=self.sample_time, time=self.time,
                            joints={j: self.joint_series(j, effort_limits[j]) for j in self.joints},
                            wall_time_s=self.wall_time() if wall_time_s is None else wall_time_s,
                            metrics_from=metrics_from, timing=self.timing_summary(), extra=document_extra)
+
+
+def safety_summary(codes: Sequence[float] | np.ndarray, sample_time: float) -> dict[str, Any] | None:
+    """metrics.json's `safety` from the safety state each sample ended in (loop/safety.py
+    STATE_CODES; NaN: no row for it): None for a run that became active and stayed so; else
+    the state at the end and when the bridge left active (`left_active_at_s`, None if it
+    never got there, as a bridge nobody armed)."""
+    values = np.asarray(codes, dtype=float)
+    known = np.flatnonzero(np.isfinite(values))
+    if not known.size:
+        return None
+    active = STATE_CODES[ACTIVE]
+    reached = np.flatnonzero(values == active)
+    left = np.zeros(0, dtype=int)
+    if reached.size:
+        after = np.arange(values.size) > reached[0]
+        left = np.flatnonzero(after & np.isfinite(values) & (values != active))
+        if not left.size:
+            return None
+    final = values[known[-1]]
+    name = STATES[int(final)] if 0 <= final < len(STATES) else str(final)
+    return {"state": name, "left_active_at_s": float(left[0] * sample_time) if left.size else None}
 
 
 def from_rows(joints: Sequence[str], sample_time: float, signals: Mapping[str, Mapping[str, np.ndarray]],
