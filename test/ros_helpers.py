@@ -175,3 +175,17 @@ def host_stall(exits: list[str], silent: Sequence[str] = ()) -> bool:
     if not exits or "active -> damping: watchdog: no valid command" not in exits[0]:
         return False
     return not any(f"from {joint} " in exits[0] for joint in silent)
+
+
+def middleware_teardown_hang(log: str) -> bool:
+    """Whether a node's log shows it hung in rclpy's teardown after its work was done: its
+    CPU summary (the last line main_for logs before the teardown), then the traceback that
+    nodes/common.py dumps when the teardown has not returned within TEARDOWN_DUMP_S, whose
+    innermost frame is in rclpy (destroying the node or the context), not in this package."""
+    summary = log.rfind(" samples, CPU ") if " samples, CPU " in log else log.rfind(" windows, CPU ")
+    dump = log.find("Timeout (0:00:0")
+    if summary < 0 or dump < summary:
+        return False
+    frames = [line.strip() for line in log[dump:].splitlines() if line.strip().startswith("File ")]
+    return bool(frames) and "/rclpy/" in frames[0] and frames[0].endswith(("in destroy_node", "in try_shutdown",
+                                                                            "in shutdown", "in destroy"))

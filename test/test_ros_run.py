@@ -20,7 +20,8 @@ from neural_block_control.app import isolation, supervisor
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
 
-from ros_helpers import ROOT, Probe, host_stall, in_this_process, nbc, read_csv, ros_env, safety_exits
+from ros_helpers import (ROOT, Probe, host_stall, in_this_process, middleware_teardown_hang, nbc, read_csv,
+                         ros_env, safety_exits)
 from test_isolation import mount_tmpfs  # noqa: F401  (a fixture)
 
 pytestmark = pytest.mark.ros
@@ -68,8 +69,17 @@ def test_metrics_json_has_the_design_keys_and_timing(lockstep_runs):
     assert 0 < timing["latency_p50_s"] <= timing["latency_p99_s"]
     processes = metrics["processes"]
     assert processes["plant_sim"] == {**processes["plant_sim"], "exit_code": 0, "stopped_by": "itself"}
-    assert all(p["exit_code"] == 0 and p["stopped_by"] == "SIGINT"
-               for name, p in processes.items() if name != "plant_sim"), processes
+    for name, p in processes.items():
+        if name == "plant_sim":
+            continue
+        if p["stopped_by"] == "SIGKILL":
+            # rclpy's node teardown hung after the node's work and summary (seen twice on
+            # 2026-12-23, the second time inside destroy_node: docs/benchmarks.md); nbc run then
+            # kills it, its work written. Anything else needing SIGKILL is this package's fault
+            log = (lockstep_runs[0] / "logs" / f"{name}.log").read_text()
+            assert middleware_teardown_hang(log), (name, p, log[-3000:])
+            continue
+        assert p["exit_code"] == 0 and p["stopped_by"] == "SIGINT", (name, p)
     assert (lockstep_runs[0] / "parameters.yaml").is_file()
     # the supervisor says what it did: every child was gone, nothing killed
     assert "supervisor: killed []; knew " in (lockstep_runs[0] / "logs" / "supervisor.log").read_text()
