@@ -162,4 +162,19 @@ def test_tune_from_a_bag_agrees_with_the_model(tmp_path: Path) -> None:
     check = json.loads((out / "tune.json").read_text())["check"]["joints"]
     for joint, shipped in (("shoulder", 0.0157e-3), ("elbow", 0.0583e-3)):
         assert check[joint]["neural"]["rms_tracking_error_rad"] <= 2.0 * shipped
+    # with the arm's kinematics (bag/rigid_body.py): the model's gains to 1 %, the friction to 2 %
+    kin = tmp_path / "gains_kinematics"
+    assert nbc_main(["tune", "--from-bag", str(bag), "--kinematics", "itl_2dof", "--out", str(kin), "--quiet",
+                     "--no-check"]) == 0
+    derived = json.loads((kin / "tune.json").read_text())["derived"]
+    assert derived["source"] == "bag bag with itl_2dof's kinematics"
+    assert "neural" in (kin / "neural.yaml").read_text() and "base parameters identified" in (kin / "neural.yaml").read_text()
+    for joint, friction in (("shoulder", 7.17), ("elbow", 1.734)):
+        row, pm = derived["joints"][joint], modelled.pid[joint]["pid"]
+        for key in ("kp", "kd", "ki"):
+            assert row[f"pid_{key}"] == pytest.approx(pm[key], rel=0.01), (joint, key)
+        assert row["w2_prime"] == pytest.approx(modelled.neural[joint]["w2_prime"], rel=0.01)
+        assert row["coulomb_friction"] == pytest.approx(friction, rel=0.02)
+    with pytest.raises(ValueError, match="--kinematics goes with --from-bag"):
+        tune(TuneOptions(kinematics="itl_2dof", out=tmp_path / "none"))
     shutil.rmtree(bag)

@@ -124,7 +124,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     options = TuneOptions(plant=args.plant, out=args.out, experiment=args.experiment, duration=args.duration,
                           scenarios=args.scenarios, overrides=args.overrides, from_bag=args.from_bag,
-                          check=not args.no_check)
+                          kinematics=args.kinematics, check=not args.no_check)
     tune(options, None if args.quiet else (lambda label: Progress(f"check {label}")))
     return 0
 
@@ -243,6 +243,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "record it with `nbc run --plant ARM --scenario excitation --controller pid` (a "
                           "chirp on the reference and a known multisine added to each joint's torque, "
                           "excitation.fraction of its limit; docs/robots.md section 5)")
+    tun.add_argument("--kinematics", default=None, metavar="ARM",
+                     help="with --from-bag: the arm (config/robots name or .yaml) whose URDF gives the "
+                          "kinematics; its inertial parameters and friction are identified from the bag "
+                          "(the URDF's are not used) and the gains are for its experiment's references "
+                          "(docs/robots.md section 5)")
     tun.add_argument("--no-check", action="store_true", help="skip the check in simulation")
     tun.add_argument("--quiet", action="store_true", help="no progress bar")
     tun.set_defaults(func=cmd_tune)

@@ -1,5 +1,6 @@
 """`nbc tune --plant X --out DIR`: controller parameter files for an arm, derived from its model
-(or, with --from-bag, from a recorded excitation run: bag/estimate.py), explained in their comments, then
+(or, with --from-bag, from a recorded excitation run: bag/estimate.py, or bag/rigid_body.py with
+--kinematics), explained in their comments, then
 checked in simulation (docs/robots.md, "Tuning").
 
     DIR/neural.yaml   the neural block controller of every joint (params/tuning.py)
@@ -36,6 +37,7 @@ class TuneOptions:
     scenarios: list[str] = field(default_factory=list)
     overrides: list[str] = field(default_factory=list)
     from_bag: Path | None = None
+    kinematics: str | None = None     # with from_bag: the arm whose URDF gives the kinematics
     check: bool = True
 
 
@@ -101,15 +103,53 @@ def from_model(exp: Experiment) -> Tuned:
     return derive(robot.name, estimates, masses, "model")
 
 
-def from_bag(bag: Path | str, robot_name: str = "the recorded arm") -> Tuned:
-    """The gains of an arm without a model, from a recorded excitation run (bag/estimate.py),
-    by the same rules: the estimated T M^-1 of every window stands in for the model's M at
-    the workspace's postures, so the PID's margin is that of the coupled loop here too."""
+def from_bag(bag: Path | str, robot_name: str = "the recorded arm", kinematics: Experiment | None = None) -> Tuned:
+    """The gains of an arm without a model, from a recorded excitation run, by the same rules.
+    Without `kinematics` (bag/estimate.py): the estimated T M^-1 of every window stands in for
+    the model's M at the workspace's postures, so the PID's margin is that of the coupled loop
+    here too. With the experiment of an arm whose kinematics it takes (bag/rigid_body.py): its
+    inertial parameters are identified, and M is theirs at the postures of that experiment's
+    references, where from_model takes the model's."""
     from neural_block_control.bag.estimate import bag_joints, estimate
 
     joints, limits = bag_joints(bag)
+    if kinematics is not None:
+        return _from_bag_kinematics(bag, joints, limits, robot_name, kinematics)
     found = estimate(bag, joints)
     return from_estimate(found, [limits[j] for j in joints], robot_name, f"bag {Path(bag).name}")
+
+
+def _from_bag_kinematics(bag: Path | str, joints: list[str], limits: dict[str, float], robot_name: str,
+                         exp: Experiment) -> Tuned:
+    from neural_block_control.bag.rigid_body import identify
+    from sim_plant.model import ArmModel
+
+    robot = factory.robot(exp.plant)
+    if list(robot.joint_names) != joints:
+        raise ValueError(f"bag {bag}: its joints {joints} are not {robot.name}'s {list(robot.joint_names)}")
+    found = identify(bag, ArmModel.from_robot(robot).model, joints, exp.sample_time)
+    return from_identified(found, [limits[j] for j in joints], robot_name, exp,
+                           f"bag {Path(bag).name} with {robot.name}'s kinematics")
+
+
+def from_identified(found: Any, effort_limits: Sequence[float], robot_name: str, exp: Experiment,
+                    source: str) -> Tuned:
+    """The gains from an arm's identified inertial parameters (bag/rigid_body.RigidBodyEstimate),
+    by the rules from_model follows, with M the identified one at the postures of `exp`'s
+    references; the friction found and the fit go into the comments."""
+    refs = [factory.reference(exp.references[j]) for j in exp.joints]
+    masses = [found.mass_matrix(q) for q in tuning.workspace(refs, float(exp.plant["duration"]) or 20.0)]
+    if not all(np.all(np.linalg.eigvalsh(M) > 0.0) for M in masses):
+        raise ValueError(f"{source}: the identified M(q) is not positive definite at every posture of the "
+                         "references: the run did not excite what they need; excite longer, or over their range")
+    estimates = tuning.from_masses(found.joints, effort_limits, masses, exp.sample_time, found.viscous,
+                                   found.coulomb, source="bag")
+    for est, rms, total in zip(estimates, found.fit_rms, found.torque_rms):
+        est.notes.append(f"{found.rows} samples, {found.rank} base parameters identified; the fit leaves "
+                         f"{rms:.3g} N m RMS of {total:.3g} N m")
+    tuned = derive(robot_name, estimates, masses, source)
+    _note_friction(tuned)
+    return tuned
 
 
 def from_estimate(found: Any, effort_limits: Sequence[float], robot_name: str, source: str) -> Tuned:
@@ -117,6 +157,12 @@ def from_estimate(found: Any, effort_limits: Sequence[float], robot_name: str, s
     rules from_model follows; the friction found goes into the comments."""
     tuned = derive(robot_name, found.estimates(effort_limits), found.masses(),
                    f"{source} ({found.windows} windows)")
+    _note_friction(tuned)
+    return tuned
+
+
+def _note_friction(tuned: Tuned) -> None:
+    """The friction found, and how, in the neural file's comments."""
     for est in tuned.estimates:
         tuned.neural_comments[est.joint].append(
             f"estimated friction: viscous {est.viscous_friction:.3g} N m s/rad, Coulomb "
@@ -206,12 +252,17 @@ def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str],
 def tune(options: TuneOptions, progress: Callable[[str], Any] | None = None) -> dict[str, Any]:
     """Derive, write, check; returns tune.json's document."""
     start = time.perf_counter()
+    overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else [])]
+    if options.kinematics is not None and options.from_bag is None:
+        raise ValueError("nbc tune: --kinematics goes with --from-bag (the bag the parameters are identified from)")
     if options.from_bag is not None:
-        tuned = from_bag(options.from_bag, robot_name=options.plant or "the recorded arm")
+        kinematics = None if options.kinematics is None else compose(
+            options.experiment, "neural", plant=options.kinematics, overrides=overrides)
+        tuned = from_bag(options.from_bag, robot_name=options.plant or options.kinematics or "the recorded arm",
+                         kinematics=kinematics)
     else:
         if options.plant is None:
             raise ValueError("nbc tune: give --plant (a robot of config/robots or a .yaml path) or --from-bag BAG")
-        overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else [])]
         exp = compose(options.experiment, "neural", plant=options.plant, scenarios=options.scenarios,
                       overrides=overrides)
         tuned = from_model(exp)

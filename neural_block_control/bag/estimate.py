@@ -44,7 +44,7 @@ from typing import Sequence
 
 import numpy as np
 
-from neural_block_control.bag.identify import read_samples
+from neural_block_control.bag.identify import read_joints
 from neural_block_control.params.tuning import JointEstimate
 
 WINDOW = 1.0            # s
@@ -165,25 +165,7 @@ class BagEstimate:
 
 def estimate(bag: Path | str, joints: Sequence[str], sample_time: float | None = None) -> BagEstimate:
     """The windows' least squares over the joints' recorded samples (module docstring)."""
-    samples = []
-    for joint in joints:
-        s, sample_time = read_samples(bag, joint, sample_time)
-        samples.append(s)
-    assert sample_time is not None
-    T = sample_time
-    common = set(samples[0].k.tolist())
-    for s in samples[1:]:
-        common &= set(s.k.tolist())
-    k = np.array(sorted(common), dtype=np.int64)
-
-    def column(s: object, name: str) -> np.ndarray:
-        index = {int(x): i for i, x in enumerate(s.k.tolist())}  # type: ignore[attr-defined]
-        values = getattr(s, name)
-        return np.array([values[index[int(x)]] for x in k])
-
-    q = np.column_stack([column(s, "position") for s in samples])
-    v = np.column_stack([column(s, "velocity") for s in samples])
-    u = np.column_stack([column(s, "applied") for s in samples])
+    T, k, q, v, u = read_joints(bag, joints, sample_time)
     return estimate_samples(joints, T, k, q, v, u, source=f"bag {bag}")
 
 

@@ -23,7 +23,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -66,6 +66,29 @@ class Samples:
     applied: np.ndarray           # u(k) applied over sample k (NaN unknown)
     effort_source: str
     online: dict[str, np.ndarray]  # the controller's own signals, when recorded
+
+
+def read_joints(bag: Path | str, joints: Sequence[str], sample_time: float | None = None
+                ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every joint's samples of a run at the sample indices all of them have: T, k (sorted),
+    then position, velocity (NaN: not measured) and the applied torque, (N, n) each."""
+    samples = []
+    for joint in joints:
+        s, sample_time = read_samples(bag, joint, sample_time)
+        samples.append(s)
+    assert sample_time is not None
+    common = set(samples[0].k.tolist())
+    for s in samples[1:]:
+        common &= set(s.k.tolist())
+    k = np.array(sorted(common), dtype=np.int64)
+
+    def column(s: Samples, name: str) -> np.ndarray:
+        index = {int(x): i for i, x in enumerate(s.k.tolist())}
+        values = getattr(s, name)
+        return np.array([values[index[int(x)]] for x in k])
+
+    q, v, u = (np.column_stack([column(s, name) for s in samples]) for name in ("position", "velocity", "applied"))
+    return sample_time, k, q, v, u
 
 
 def read_samples(bag: Path | str, joint: str, sample_time: float | None = None,

@@ -64,17 +64,26 @@ def from_model(robot: Robot, refs: Sequence[Reference], sample_time: float, dura
     model (no payload); also M at each posture, for the coupled PID margin."""
     model = ArmModel.from_robot(robot)
     masses = [model.mass_matrix(q) for q in workspace(refs, duration)]
+    return from_masses(robot.joint_names, [j.effort_limit for j in robot.joints], masses, sample_time,
+                       [j.viscous_friction for j in robot.joints], [j.coulomb_friction for j in robot.joints]), masses
+
+
+def from_masses(joints: Sequence[str], effort_limits: Sequence[float], masses: Sequence[np.ndarray],
+                sample_time: float, viscous: Sequence[float], coulomb: Sequence[float], source: str = "model",
+                notes: Sequence[str] = ()) -> list[JointEstimate]:
+    """Per joint, the input gain T (M^-1)_ii (min, median, max) and the inertia M_ii (median)
+    over M at the workspace's postures, from a model or from an identified one."""
     gains = np.array([np.diag(np.linalg.inv(M)) for M in masses]) * sample_time
     inertia = np.array([np.diag(M) for M in masses])
     out = []
-    for i, joint in enumerate(robot.joints):
+    for i, joint in enumerate(joints):
         b = gains[:, i]
-        out.append(JointEstimate(joint=joint.name, sample_time=sample_time,
+        out.append(JointEstimate(joint=joint, sample_time=sample_time,
                                  input_gain=(float(b.min()), float(np.median(b)), float(b.max())),
-                                 inertia=float(np.median(inertia[:, i])), effort_limit=joint.effort_limit,
-                                 viscous_friction=joint.viscous_friction,
-                                 coulomb_friction=joint.coulomb_friction))
-    return out, masses
+                                 inertia=float(np.median(inertia[:, i])), effort_limit=float(effort_limits[i]),
+                                 viscous_friction=float(viscous[i]), coulomb_friction=float(coulomb[i]),
+                                 source=source, notes=list(notes)))
+    return out
 
 
 # ------------------------------------------------------------------------------ neural
