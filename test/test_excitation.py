@@ -98,6 +98,31 @@ def test_the_excitation_scenario_on_the_paper_arm_gives_each_joint_its_share() -
     assert [b.amplitude for b in built] == pytest.approx([0.1 * exp.effort_limits[j] for j in exp.joints])
 
 
+def test_a_smaller_chirp_given_with_set_is_the_one_that_runs() -> None:
+    """docs/robots.md's advice for a first recording on a real arm, `--set
+    <joint>_reference.amplitude=...`: the scenario's designed chirp does not overwrite it
+    (it did: the full chirp ran whatever was set), and what is not set stays as designed."""
+    designed = compose("paper", "pid", scenarios=["excitation"])
+    smaller = compose("paper", "pid", scenarios=["excitation"],
+                      overrides=["elbow_reference.amplitude=0.002", "elbow_reference.omega0=30.0"])
+    assert (smaller.references["elbow"]["amplitude"], smaller.references["elbow"]["omega0"]) == (0.002, 30.0)
+    assert designed.references["elbow"]["amplitude"] > 0.01 and designed.references["elbow"]["omega0"] == 60.0
+    assert smaller.references["shoulder"] == designed.references["shoulder"]
+    assert smaller.references["elbow"]["type"] == "paper_chirp"
+
+
+def test_set_on_a_generated_reference_goes_on_top_of_it() -> None:
+    """A URDF arm's references are generated (paper-like, scaled to each joint); a --set of one
+    of their parameters changes that parameter only (it used to leave a reference of that one
+    value, refused for its empty joint name)."""
+    generated = compose("paper", "pid", plant="double_pendulum")
+    changed = compose("paper", "pid", plant="double_pendulum", overrides=["joint2_reference.omega=2.0"])
+    assert changed.references["joint2"]["omega"] == 2.0 != generated.references["joint2"]["omega"]
+    assert {k: v for k, v in changed.references["joint2"].items() if k != "omega"} == \
+        {k: v for k, v in generated.references["joint2"].items() if k != "omega"}
+    assert changed.references["joint1"] == generated.references["joint1"]
+
+
 @pytest.mark.slow   # composing the UR5's experiment derives its PID (8 s here)
 def test_the_excitation_scenario_gives_every_joint_its_own_share() -> None:
     exp = compose("paper", "pid", plant="ur5", scenarios=["excitation"])

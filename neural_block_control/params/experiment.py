@@ -125,7 +125,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     joints = list(plant_values["joints"])
     arm = factory.robot(plant_values)
     notes += _generate(params, arm, plant_values, controller_file, centralized,
-                       lambda node, kind: node_values(node, kind), bool(runner["excitation"]))
+                       lambda node, kind: node_values(node, kind), bool(runner["excitation"]), override_layer)
     if runner["excitation"] and not centralized:
         _share_excitation(params, joints, override_layer)
     exp = Experiment(name=runner["name"], controller=controller_file.stem, files=files, params=params,
@@ -246,7 +246,8 @@ def _fit_to_robot(params: cfg.Params, robot_name: str, experiment_layer: cfg.Par
 
 
 def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controller_file: Path,
-              centralized: bool, node_values: Any, excitation: bool = False) -> list[str]:
+              centralized: bool, node_values: Any, excitation: bool = False,
+              override_layer: cfg.Params | None = None) -> list[str]:
     """Per-joint sections the files do not give, derived for this robot (docs/robots.md):
     paper-like references scaled to each joint, then gains from the model along them
     (params/tuning.py: what `nbc tune` writes, without its check in simulation), and the
@@ -257,11 +258,13 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
     notes: list[str] = []
     T, duration = float(plant["sample_time"]), float(plant["duration"]) or 20.0
     joints = list(robot.joint_names)
-    missing = [j for j in joints if reference_node(j) not in params]
+    given = override_layer or {}
+    # a reference no file gives (what --set gives of it goes on top of the generated one)
+    missing = [j for j in joints if set(params.get(reference_node(j), {})) <= set(given.get(reference_node(j), {}))]
     if missing:
         generated = robot_experiment.paper_like(robot, T, duration, coulomb_velocity=float(plant["coulomb_velocity"]))
         for joint in missing:
-            params[reference_node(joint)] = dict(generated[joint])
+            params[reference_node(joint)] = {**generated[joint], **params.get(reference_node(joint), {})}
         notes.append(f"paper-like references generated for {', '.join(missing)} (scaled to each joint's "
                      "range, speed and torque limits)")
     if excitation:
@@ -269,8 +272,12 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
         if any(p["type"] != "paper" for p in papers.values()):
             raise ValueError("nbc.excitation: every joint's reference must be of type paper (the chirp goes on top)")
         for joint, values in robot_experiment.excitation(robot, papers, duration).items():
+            # the chirp's amplitude, band and length as designed, unless --set gives them (a
+            # smaller chirp first on a real arm: docs/robots.md, "Recording safely")
+            chosen = given.get(reference_node(joint), {})
             params[reference_node(joint)].update({k: values[k] for k in
-                                                  ("type", "amplitude", "omega0", "omega1", "duration")})
+                                                  ("type", "amplitude", "omega0", "omega1", "duration")
+                                                  if k == "type" or k not in chosen})
         notes.append("excitation: a chirp on top of every joint's reference (for nbc tune --from-bag)")
     if centralized:
         ct = params.setdefault(CT_NODE, {})
