@@ -175,6 +175,17 @@ def test_tune_from_a_bag_agrees_with_the_model(tmp_path: Path) -> None:
             assert row[f"pid_{key}"] == pytest.approx(pm[key], rel=0.01), (joint, key)
         assert row["w2_prime"] == pytest.approx(modelled.neural[joint]["w2_prime"], rel=0.01)
         assert row["coulomb_friction"] == pytest.approx(friction, rel=0.02)
+    # the same 400 Hz bag, gains for 1 kHz: the arm is identified at the bag's rate, tuned at the experiment's
+    fast = tmp_path / "gains_1khz"
+    assert nbc_main(["tune", "--from-bag", str(bag), "--kinematics", "itl_2dof", "--set", "/**.sample_time=0.001",
+                     "--out", str(fast), "--quiet", "--no-check"]) == 0
+    derived = json.loads((fast / "tune.json").read_text())["derived"]
+    at_1khz = from_model(compose("paper", "neural", overrides=["/**.sample_time=0.001"]))
+    assert derived["sample_time_s"] == 0.001
+    for joint in exp.joints:
+        assert derived["joints"][joint]["pid_kp"] == pytest.approx(at_1khz.pid[joint]["pid"]["kp"], rel=0.01)
+        assert derived["joints"][joint]["w2_prime"] == pytest.approx(at_1khz.neural[joint]["w2_prime"], rel=0.01)
+        assert at_1khz.neural[joint]["w2_prime"] != pytest.approx(modelled.neural[joint]["w2_prime"], rel=0.1)
     with pytest.raises(ValueError, match="--kinematics goes with --from-bag"):
         tune(TuneOptions(kinematics="itl_2dof", out=tmp_path / "none"))
     shutil.rmtree(bag)

@@ -127,7 +127,9 @@ def _from_bag_kinematics(bag: Path | str, joints: list[str], limits: dict[str, f
     robot = factory.robot(exp.plant)
     if list(robot.joint_names) != joints:
         raise ValueError(f"bag {bag}: its joints {joints} are not {robot.name}'s {list(robot.joint_names)}")
-    found = identify(bag, ArmModel.from_robot(robot).model, joints, exp.sample_time)
+    # identified at the bag's own sample time (the arm's M does not depend on it), tuned for
+    # the experiment's: a 400 Hz recording gives 1 kHz gains too
+    found = identify(bag, ArmModel.from_robot(robot).model, joints)
     return from_identified(found, [limits[j] for j in joints], robot_name, exp,
                            f"bag {Path(bag).name} with {robot.name}'s kinematics")
 
