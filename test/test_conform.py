@@ -91,6 +91,9 @@ def assert_all_pass(code: int, lines: dict[str, str], output: str, rules=RULES) 
     assert all(line.startswith("PASS") for rule, line in lines.items() if rule != "latency"), output
     assert lines["latency"].startswith("INFO latency: state to applied torque p50 "), output
     assert "p99" in lines["latency"] and "reported, not judged: latency" in output, output
+    # the p50 (s) as the value a delay-aware controller expects: a sample instant to its torque, under 2 T
+    expected = float(lines["latency"].rsplit("--expected-delay ", 1)[1])
+    assert 0.0 < expected < 0.005, output
 
 
 def test_plant_sim_conforms(procs, tmp_path):

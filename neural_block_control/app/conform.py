@@ -518,8 +518,11 @@ class Kit:
         bridge = (f"; the bridge's state-to-command latency p50 {1e3 * statistics.median(timing):.3f} ms"
                   if timing else "")
         self.latency = (p50, p99)
+        # the p50 from the sample instant to the new torque in force is what the delay-aware law
+        # expects (docs/delay.md, "Choosing expected_delay"): the line says so for a bridge of one's own
         self.record("latency", p99 <= limit, f"state to applied torque p50 {1e3 * p50:.3f} ms, p99 {1e3 * p99:.3f} ms "
-                    f"over {len(delays)} steps (limit {1e3 * limit:.3f} ms){bridge}")
+                    f"over {len(delays)} steps (limit {1e3 * limit:.3f} ms){bridge}; for the delay-aware law "
+                    f"on this bridge: nbc run --expected-delay {p50:.6f}")
 
     def _step_round(self) -> tuple[int, int, list[float], list[float], int]:
         """One round of STEPS steps: (first sample, end, echo errors / limit of the judged
