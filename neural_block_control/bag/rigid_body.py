@@ -10,7 +10,8 @@ moments, the six entries of the rotational inertia; Pinocchio's joint-torque reg
 over each sample k: a_k = (v(k+1) - v(k)) / T, the mean acceleration over the sample, answered
 by u(k), the torque applied over it (what the state's `effort` echoes); v_m = (v(k) + v(k+1)) /
 2 and q_m = q(k) + T/2 v_m, the sample's midpoint, where the mean acceleration is the
-acceleration to second order. Y depends only on the kinematics (joint axes and placements,
+acceleration to second order (without a measured velocity, central differences of the
+positions between two samples: _states). Y depends only on the kinematics (joint axes and placements,
 gravity's direction): the URDF's masses, inertias and friction are not used (the model's
 inertias are set to zero here, so nothing can read them). Least squares over every sample
 where no joint is near a velocity reversal (within its stick band Coulomb friction holds it,
@@ -123,9 +124,8 @@ def identify_samples(model: pin.Model, joints: Sequence[str], T: float, k: np.nd
     if len(qs) == 0:
         raise ValueError(f"{source}: no sample with every joint moving: is it an excitation run "
                          "(nbc run --scenario excitation)?")
-    rows = [_rows(model, data, *state) for state in zip(qs, vs, accels)]
-    rhs = list(us)
-    A, b = np.vstack(rows), np.concatenate(rhs)          # joint-major within each sample
+    A = np.vstack([_rows(model, data, *state) for state in zip(qs, vs, accels)])
+    b = us.reshape(-1)                                # joint-major within each sample, as A's rows
     which = np.tile(np.arange(n), len(qs))            # the joint each equation is of
     available = structural_rank(model)
     weight = np.ones(n)
