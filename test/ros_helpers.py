@@ -180,7 +180,7 @@ def host_stall(exits: list[str], silent: Sequence[str] = ()) -> bool:
 def middleware_teardown_hang(log: str) -> bool:
     """Whether a node's log shows it hung in rclpy's teardown after its work was done: its
     CPU summary (the last line main_for logs before the teardown), then the traceback that
-    nodes/common.py dumps when the teardown has not returned within TEARDOWN_DUMP_S, whose
+    loop/teardown.py dumps when the teardown has not returned within TEARDOWN_DUMP_S, whose
     innermost frame is in rclpy (destroying the node or the context), not in this package."""
     summary = log.rfind(" samples, CPU ") if " samples, CPU " in log else log.rfind(" windows, CPU ")
     dump = log.find("Timeout (0:00:0")

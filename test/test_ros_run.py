@@ -18,6 +18,7 @@ import pytest
 
 from neural_block_control.app import isolation, supervisor
 from neural_block_control.app.simulate import run_in_process
+from neural_block_control.loop.teardown import EXIT_TEARDOWN_HUNG
 from neural_block_control.params.experiment import compose
 
 from ros_helpers import (ROOT, Probe, host_stall, in_this_process, middleware_teardown_hang, nbc, read_csv,
@@ -72,11 +73,12 @@ def test_metrics_json_has_the_design_keys_and_timing(lockstep_runs):
     for name, p in processes.items():
         if name == "plant_sim":
             continue
-        if p["stopped_by"] == "SIGKILL":
-            # rclpy's node teardown hung after the node's work and summary (seen twice on
-            # 2026-12-23, the second time inside destroy_node: docs/benchmarks.md); nbc run then
-            # kills it, its work written. Anything else needing SIGKILL is this package's fault
+        if p["exit_code"] == EXIT_TEARDOWN_HUNG:
+            # rclpy's node teardown hung after the node's work and summary (seen on 2026-12-23
+            # inside destroy_node: docs/benchmarks.md); loop/teardown.py ends the process before
+            # nbc run would escalate. Anything else, and any SIGKILL, is this package's fault
             log = (lockstep_runs[0] / "logs" / f"{name}.log").read_text()
+            assert p["teardown_hung"] and p["stopped_by"] == "SIGINT", (name, p)
             assert middleware_teardown_hang(log), (name, p, log[-3000:])
             continue
         assert p["exit_code"] == 0 and p["stopped_by"] == "SIGINT", (name, p)

@@ -40,6 +40,7 @@ from neural_block_control.app.monitor import READY_TOPIC, Monitor
 from neural_block_control.app.simulate import write_trajectory_csv
 from neural_block_control.bag import loader
 from neural_block_control.loop.series import Collector, RunSeries
+from neural_block_control.loop.teardown import EXIT_TEARDOWN_HUNG
 from neural_block_control.params import files as cfg
 from neural_block_control.params.experiment import (
     CT_NODE,
@@ -408,8 +409,8 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
                 failure = f"interrupted by signal {interrupted['signal']}"
                 break
             code = plant.popen.poll()
-            if code is not None:
-                if code != 0:
+            if code is not None:  # EXIT_TEARDOWN_HUNG: it ended its run, then the middleware hung
+                if code not in (0, EXIT_TEARDOWN_HUNG):  # (whether the run is whole: the record, below)
                     failure = f"{plant.name} exited with status {code}:\n{plant.tail()}"
                 break
             dead = [p for p in processes if p.popen.poll() is not None]
@@ -457,7 +458,13 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
         hosts.close()
     limits = dict(exp.effort_limits)
     stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",
-                      "cpu_s": cpu.get(p.name)} for p in processes}
+                      "cpu_s": cpu.get(p.name),
+                      **({"teardown_hung": True} if p.popen.returncode == EXIT_TEARDOWN_HUNG else {})}
+             for p in processes}
+    hung = [name for name, p in stops.items() if p.get("teardown_hung")]
+    if hung:
+        print(f"nbc run: warning: the middleware's teardown hung in {', '.join(hung)} after the run; "
+              f"ended by its teardown limit (loop/teardown.py), the traceback in logs/", file=sys.stderr)
     extra = {"domain_id": domain, "wall_time_total_s": wall_total, "monitor_cpu_s": monitor_cpu,
              "processes": stops, "shared_memory_files_removed": len(cleanup.get("removed", [])),
              **({"failure": failure} if failure else {}),

@@ -10,17 +10,18 @@ that `duration: 20` is accepted for a float; the schema converts and checks the 
 Shutdown: rclpy's own signal handlers are not installed (SignalHandlerOptions.NO); SIGINT
 and SIGTERM set a flag the executor checks after each wake-up (it wakes at least every
 50 ms), so a node exits within a fraction of a second of either signal. A second signal
-ends the process at once.
+ends the process at once. A teardown that hangs in the middleware after the node's work is
+bounded (loop/teardown.py): its traceback in the log, then exit status EXIT_TEARDOWN_HUNG.
 """
 from __future__ import annotations
 
-import faulthandler
 import gc
 import math
 import os
 import signal
 import sys
 import time
+import traceback
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import rclpy
@@ -31,15 +32,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from neural_block_control.loop import pairing
+from neural_block_control.loop.teardown import bounded_teardown
 from neural_block_control.nodes.executor import LeanExecutor
 from neural_block_control.params.schema import SCHEMAS, Param, validate
 
 #: exit status of a node started with a parameter it rejects (same as `nbc` on a bad config)
 EXIT_BAD_PARAMETER = 2
-#: s after which a node's teardown (executor, node, rcl context) that has not returned dumps
-#: every thread's traceback into its log: nbc run SIGKILLs a node 5 s after its SIGINT, and a
-#: teardown stuck in the middleware otherwise leaves no trace of where
-TEARDOWN_DUMP_S = 2.0
+#: exit status of a node whose run raised (its traceback in the log), as Python's own
+EXIT_FAILED = 1
 NAN = math.nan
 _FLOAT_MAX = sys.float_info.max
 
@@ -306,7 +306,8 @@ def main_for(node_class: type[LoopNode], argv: Sequence[str] | None = None) -> i
     """Run one node: init, signals, the executor, clean teardown; the process exit code.
 
     2 for a parameter the node rejects (logged with node, key, value and what is allowed),
-    0 after SIGINT/SIGTERM or when the node ends its run by itself."""
+    0 after SIGINT/SIGTERM or when the node ends its run by itself. A teardown that hangs
+    ends the process with loop.teardown.EXIT_TEARDOWN_HUNG instead."""
     args = list(sys.argv if argv is None else argv)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -346,15 +347,15 @@ def main_for(node_class: type[LoopNode], argv: Sequence[str] | None = None) -> i
         code = node.exit_code
     except KeyboardInterrupt:
         code = 0
+    except Exception:  # in the log before the teardown, which may not return
+        traceback.print_exc()
+        code = EXIT_FAILED
     finally:
-        faulthandler.dump_traceback_later(TEARDOWN_DUMP_S, exit=False)  # C thread: no GIL needed
-        try:
+        with bounded_teardown():  # a hang in the middleware: traceback, then EXIT_TEARDOWN_HUNG
             executor.shutdown(timeout_sec=0.5)
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
-        finally:
-            faulthandler.cancel_dump_traceback_later()
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code

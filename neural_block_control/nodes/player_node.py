@@ -37,6 +37,7 @@ from rclpy.signals import SignalHandlerOptions
 from neural_block_control.bag import metadata as meta
 from neural_block_control.bag import qos as qos_
 from neural_block_control.bag import reader
+from neural_block_control.loop.teardown import bounded_teardown
 from neural_block_control.loop.topics import CLOCK
 from neural_block_control.nodes.common import declare_from_schema as declare
 from neural_block_control.nodes.common import stop_on_signals
@@ -200,8 +201,9 @@ def run(params: dict[str, Any], args: Sequence[str] | None = None) -> int:
         player.play()
         return 0
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        with bounded_teardown():
+            node.destroy_node()
+            rclpy.try_shutdown()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

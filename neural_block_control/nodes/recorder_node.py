@@ -42,6 +42,7 @@ from rclpy.signals import SignalHandlerOptions
 from neural_block_control.bag import qos as qos_
 from neural_block_control.bag.writer import BagWriter, ThreadedBagWriter
 from neural_block_control.loop import codec
+from neural_block_control.loop.teardown import bounded_teardown
 from neural_block_control.loop.topics import CLOCK, run_topics
 from neural_block_control.nodes.common import declare_from_schema as declare
 from neural_block_control.nodes.common import stop_on_signals
@@ -308,9 +309,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     finally:
         if recorder is not None:
-            recorder.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
+            recorder.close()  # the bag is whole before the middleware's teardown starts
+        with bounded_teardown():
+            node.destroy_node()
+            rclpy.try_shutdown()
 
 
 if __name__ == "__main__":
