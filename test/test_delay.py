@@ -274,7 +274,10 @@ def test_one_sample_of_delay_the_delay_aware_law_does_not_chatter(scenario):
     chatters against its bounds; config/controllers/neural_delay.yaml stays off them
     (saturated <= 1 %) and tracks better than the PID without any delay."""
     sets = ("plant_sim.actuation_delay=0.0025",)
-    _, paper = run_in_process(_exp("neural", *sets, scenario=scenario, duration=5.0))
+    # the law alone, as docs/delay.md measures it: with the chatter guard on, the layer latches
+    # the paper's law within 0.5 s and its controllers are suspended from then on
+    _, paper = run_in_process(_exp("neural", *sets, "plant_sim.safety.chatter_window=0", scenario=scenario,
+                                   duration=5.0))
     _, aware = run_in_process(_exp("neural_delay", *sets, scenario=scenario, duration=5.0))
     assert max(j["saturated_fraction"] for j in paper["joints"].values()) > 0.05
     for joint, pid_rms in (("shoulder", 0.091e-3), ("elbow", 0.215e-3)):

@@ -46,6 +46,7 @@ class Recorder:
 
         self.rows: dict[int, dict[str, float]] = {}
         self.efforts: dict[int, list[float]] = {}   # sample k -> torque applied over it
+        self.velocities: dict[int, list[float]] = {}   # sample k -> velocity at its instant
         self.newest = -1
         node.create_subscription(JointState, "/plant_sim/step_timing", self._on_timing, RECORD_QOS, raw=True)
         node.create_subscription(JointState, "/joint_states", self._on_joint_states, JOINT_STATES_QOS, raw=True)
@@ -56,8 +57,9 @@ class Recorder:
         self.newest = max(self.newest, ns // T_NS)
 
     def _on_joint_states(self, data: bytes) -> None:
-        ns, _, _, _, effort = wire.decode_joint_state(data)   # the state of k + 1 carries sample k's
+        ns, _, _, velocity, effort = wire.decode_joint_state(data)   # the state of k + 1 carries sample k's
         self.efforts[ns // T_NS - 1] = list(effort)
+        self.velocities[ns // T_NS] = list(velocity)
 
     def state(self) -> float:
         """The safety state in the newest step_timing row (NaN before the first)."""
@@ -119,27 +121,7 @@ class ScriptedLoop:
             self.executor.spin_once(0.01)
 
     def call(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
-        """std_srvs/Trigger on a node of its own (the lean executor runs no clients)."""
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from std_srvs.srv import Trigger
-
-        node = rclpy.create_node("arm_client", context=self.context)
-        try:
-            client = node.create_client(Trigger, service)
-            assert client.wait_for_service(timeout_sec=timeout), service
-            future = client.call_async(Trigger.Request())
-            executor = SingleThreadedExecutor(context=self.context)
-            executor.add_node(node)
-            deadline = time.monotonic() + timeout
-            while not future.done() and time.monotonic() < deadline:
-                executor.spin_once(0.01)
-                self.executor.spin_once(0.0)   # the loop goes on answering meanwhile
-            executor.shutdown()
-            assert future.done(), f"{service} did not answer"
-            return future.result().success, future.result().message
-        finally:
-            node.destroy_node()
+        return call_trigger(self.context, self.executor, service, timeout)
 
     def close(self) -> None:
         import rclpy
@@ -148,6 +130,31 @@ class ScriptedLoop:
         self.node.destroy_node()
         self.intruder.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def call_trigger(context, loop_executor, service: str, timeout: float = 5.0) -> tuple[bool, str]:
+    """std_srvs/Trigger on a node of its own (the lean executor runs no clients), spinning
+    `loop_executor` meanwhile so the test's own subscriptions go on."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_srvs.srv import Trigger
+
+    node = rclpy.create_node("arm_client", context=context)
+    try:
+        client = node.create_client(Trigger, service)
+        assert client.wait_for_service(timeout_sec=timeout), service
+        future = client.call_async(Trigger.Request())
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            executor.spin_once(0.01)
+            loop_executor.spin_once(0.0)
+        executor.shutdown()
+        assert future.done(), f"{service} did not answer"
+        return future.result().success, future.result().message
+    finally:
+        node.destroy_node()
 
 
 def counts_in_log(text: str) -> dict[str, int]:
@@ -357,9 +364,71 @@ class _RecorderNode:
         while time.monotonic() < deadline:
             self.executor.spin_once(0.01)
 
+    def call(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
+        return call_trigger(self.context, self.executor, service, timeout)
+
     def close(self) -> None:
         import rclpy
 
         self.executor.shutdown(timeout_sec=0.5)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_path):
+    """The hardware path: the bridge starts disarmed (auto_arm false) while the controllers
+    and the reference generators already run, and is armed 2 s in, then disarmed and armed
+    again. Each time the controllers wait suspended and restart from where the arm is,
+    joining the reference that ran on gently: within the second after each arming the PID
+    stays below half of every effort limit, and below 1.5 rad/s after the first (from rest;
+    disarmed, the unpowered arm swings). Before the controllers followed
+    the bridge's safety state, the PID had wound up against the still arm: 100 % of both
+    limits and 9 rad/s at the elbow (docs/hardware_bridge.md, "Re-arming")."""
+    env = ros_env()
+    watcher = _RecorderNode(env)
+    rec = watcher.recorder
+    override = plant_file(tmp_path, mode="lockstep", duration=7.0, auto_arm=False,
+                          wait_for_subscribers=["/plant_sim/step_timing"])
+    files = [PAPER_FILES[0], PAPER_FILES[0].parents[1] / "controllers" / "pid.yaml", PAPER_FILES[2], override]
+    controllers = {}
+    for joint in JOINTS:
+        procs.start(node_argv("reference_generator", f"{joint}_reference", "use_sim_time:=true", files=files),
+                    env, f"{joint}_reference")
+        controllers[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", files=files),
+                                         env, f"{joint}_controller")
+    plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+    arms = []
+    try:
+        for at, disarm_at in ((800, 1600), (2000, None)):
+            watcher.spin_until(lambda: rec.newest >= at, timeout=60)
+            ok, message = watcher.call("/plant_sim/arm")
+            assert ok, message
+            watcher.spin_until(lambda: any(r["safety_state"] == ACTIVE for k, r in rec.rows.items() if k > at),
+                               timeout=30)
+            arms.append(min(k for k, r in rec.rows.items() if k > at and r["safety_state"] == ACTIVE))
+            if disarm_at is not None:
+                watcher.spin_until(lambda: rec.newest >= disarm_at, timeout=60)
+                assert watcher.call("/plant_sim/disarm")[0]
+        watcher.spin_until(lambda: plant.poll() is not None, timeout=60)
+        watcher.spin_for(0.3)
+    finally:
+        watcher.close()
+    limits = np.array([150.0, 15.0])
+    for n, k0 in enumerate(arms):
+        window = range(k0, k0 + 400)   # the second after arming
+        tau = np.array([rec.efforts[k] for k in window if k in rec.efforts])
+        dq = np.array([rec.velocities[k] for k in window if k in rec.velocities])
+        before = np.array([rec.velocities[k] for k in range(k0 - 80, k0) if k in rec.velocities])
+        assert len(tau) > 390 and len(dq) > 390, (len(tau), len(dq))
+        peak_tau, peak_dq, swing = np.abs(tau).max(axis=0), np.abs(dq).max(axis=0), np.abs(before).max(axis=0)
+        first = np.abs(tau[:40]).max(axis=0)
+        print(f"\narmed at sample {k0}: first 0.1 s peak |tau| {np.round(first, 2)}; peak |tau| {np.round(peak_tau, 2)} N m "
+              f"({np.round(100 * peak_tau / limits, 1)} % of the limits), peak |dq| {np.round(peak_dq, 3)} rad/s "
+              f"(in the 0.2 s before: {np.round(swing, 3)})")
+        assert np.all(peak_tau < 0.5 * limits), (k0, peak_tau)
+        if n == 0:   # from rest; the second time the unpowered arm was swinging when armed
+            assert np.all(peak_dq < 1.5), (k0, peak_dq)
+    procs.stop_all()
+    for joint, proc in controllers.items():   # each arming: suspended before, restarted at it
+        log = procs.output(proc)
+        assert log.count("suspended (every sample refused") == 2 and log.count("the law restarts") == 2, log[-3000:]

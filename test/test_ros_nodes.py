@@ -31,8 +31,10 @@ def test_a_joint_controller_subscribes_only_to_its_own_joint(procs):
             time.sleep(0.05)
         for joint, other in (("shoulder", "elbow"), ("elbow", "shoulder")):
             node = f"{joint}_controller"
-            assert subs[joint] <= {f"/{joint}/state", f"/{joint}/reference", "/clock", "/parameter_events"}
-            assert {f"/{joint}/state", f"/{joint}/reference", "/clock"} <= subs[joint]
+            # beside its own joint's topics only the bridge's safety state (no other joint's data)
+            assert subs[joint] <= {f"/{joint}/state", f"/{joint}/reference", "/clock", "/parameter_events",
+                                   "/plant_sim/safety_state"}
+            assert {f"/{joint}/state", f"/{joint}/reference", "/clock", "/plant_sim/safety_state"} <= subs[joint]
             publications = probe.publications(node)
             assert {f"/{joint}/effort_command", f"/{joint}/controller_signals"} <= publications
             assert not any(other in topic for topic in subs[joint] | publications)

@@ -89,9 +89,12 @@ class JointController(ABC):
         self._restart_pending = False
         self._last_effort = 0.0
         self._recovering = False
+        self._resuming = False
         self._use_dq: bool | None = None  # uses_measured_velocity and preview_points, once known
         self._points = 3
         self.latched = ""             # why the controller refuses every sample until reset
+        self.suspended = ""           # why the arm does not take commands now (suspend())
+        self.suspensions = 0          # times the arm stopped taking commands
         self.divergence_resets = 0    # identifier restarts by the divergence guard
         self.divergences: dict[str, int] = {}    # and by cause (DIVERGENCE_NAMES)
         self.last_divergence = ""     # what the last one saw
@@ -142,8 +145,36 @@ class JointController(ABC):
         if not self._restart_pending:
             self._reset(q0, dq0)
 
+    def suspend(self, why: str) -> None:
+        """The arm no longer takes this controller's commands (its bridge left active: damping,
+        stopped, disarmed). Until resume() every sample is refused (zero effort, code
+        `suspended`): the law neither trains nor integrates on a time in which its torque did
+        not act, so nothing of it is left when the arm takes commands again."""
+        if not self.suspended:
+            self.suspensions += 1
+        self.suspended = why or "suspended"
+
+    def resume(self) -> None:
+        """The arm takes commands again (armed). The law restarts from the next accepted
+        sample as at a start: from its measurement, the identifier with its initial weights,
+        the PID's integral and derivative cleared; its torque ramps from the applied one and,
+        far from the reference, it joins the reference through the blend, over
+        resume_blend_time at least (docs/hardware_bridge.md, "Re-arming"). A latch of the
+        controller's own stays until it is reset."""
+        if not self.suspended:
+            return
+        self.suspended = ""
+        self._restart_pending = True
+        self._last_k = None
+        self._clear_symptoms()
+        self._recover()
+        self._resuming = True   # the blend of this recovery lasts resume_blend_time at least
+
     def _restart_divergence(self) -> None:
         """Clear the divergence guard's counts (a start)."""
+
+    def _clear_symptoms(self) -> None:
+        """Clear the divergence guard's symptom counts, not its flags toward the latch."""
 
     @abstractmethod
     def _reset(self, q0: float, dq0: float) -> None:
@@ -172,6 +203,13 @@ class JointController(ABC):
         use_dq, n = self._use_dq, self._points
         if self.latched:
             return guards.LATCHED, self.latched
+        if self.suspended:
+            # the joint is still watched, so that the restart knows its motion (the blend
+            # starts from its velocity) and its next jump is measured from where it was
+            plausibility = self._plausibility
+            if plausibility is not None and math.isfinite(q) and len(preview) >= 3 and math.isfinite(sum(preview[:3])):
+                plausibility.sample(q, dq, use_dq, preview, k, 3)
+            return guards.SUSPENDED, self.suspended
         # one finiteness test for the state: NaN and inf propagate through the sum
         if not math.isfinite(q + dq if use_dq else q):
             return guards.NON_FINITE, f"non-finite state q = {q!r}" + (f", dq = {dq!r}" if use_dq else "")
@@ -196,7 +234,7 @@ class JointController(ABC):
         self._k = k
         use_dq, n, plausibility = self._use_dq, self._points, self._plausibility
         # the common case in one test (the messages are made by _check when it fails)
-        if (use_dq is None or self.latched or len(preview) < 3
+        if (use_dq is None or self.latched or self.suspended or len(preview) < 3
                 or not math.isfinite((q + dq_measured if use_dq else q)
                                      + (preview[0] + preview[1] + preview[2] if n == 3 else sum(preview[:n])))
                 or (plausibility is not None
@@ -220,6 +258,7 @@ class JointController(ABC):
             self.recoveries += 1
             self._ramp.arm(applied)
             self._start_blend(q, dq_measured, preview, k)
+            self._resuming = False
         law_preview = self._blend.apply(k, preview) if self._blend.active else preview
         command = self._step(q, dq_measured, law_preview, applied_effort, skipped)
         u_law, law_saturated = command.effort, command.saturated
@@ -284,7 +323,8 @@ class JointController(ABC):
             velocity = (q - q_last) / ((k - k_last) * T)
         else:
             velocity = 0.0
-        self._blend.start(k, q - preview[0], velocity - (preview[1] - preview[0]) / T)
+        shortest = self.guards.resume_blend_time if self._resuming else 0.0
+        self._blend.start(k, q - preview[0], velocity - (preview[1] - preview[0]) / T, shortest)
 
     def _watch(self, q: float, command: JointCommand, law_saturated: bool, k: int) -> int:
         """The divergence guard after the law's step (0: nothing wrong); a law with an
@@ -380,6 +420,10 @@ class NeuralBlockController(JointController):
     def _restart_divergence(self) -> None:
         if self.divergence is not None:
             self.divergence.restart()
+
+    def _clear_symptoms(self) -> None:
+        if self.divergence is not None:
+            self.divergence.clear()
 
     def _watch(self, q: float, command: JointCommand, law_saturated: bool, k: int) -> int:
         """Cap P, then look for a symptom; on a flag the identifier restarts (in `_commanded`,

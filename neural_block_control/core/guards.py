@@ -36,10 +36,11 @@ REFUSAL_NAMES = {
     9: "reference_jump",        # x_d(k) moved more than the limit allows since the last window
     10: "law",                  # the law's output is not finite
     11: "latched",              # divergence flagged too often: refused until a restart
+    12: "suspended",            # the arm does not take commands (its bridge left active)
 }
 NON_FINITE, POSITION, VELOCITY, JUMP = 1, 2, 3, 4
 REFERENCE_SHORT, REFERENCE_NON_FINITE, REFERENCE_POSITION, REFERENCE_VELOCITY, REFERENCE_JUMP = 5, 6, 7, 8, 9
-LAW, LATCHED = 10, 11
+LAW, LATCHED, SUSPENDED = 10, 11, 12
 
 #: divergence causes (signal `divergence`; 0: none)
 DIVERGENCE_NAMES = {1: "weights", 2: "identification_error", 3: "velocity_identification_error",
@@ -223,11 +224,12 @@ class ReferenceBlend:
         self._n = 1
         self._dq = self._dv_span = 0.0
 
-    def start(self, k: int, position_error: float, velocity_error: float) -> None:
-        """position_error, velocity_error = the joint's minus the reference's, at sample k."""
+    def start(self, k: int, position_error: float, velocity_error: float, shortest: float = 0.0) -> None:
+        """position_error, velocity_error = the joint's minus the reference's, at sample k;
+        `shortest`: a longer least duration than blend_time (a resume: the arm from rest)."""
         self.active = self.blend_time > 0.0 and abs(position_error) > self.threshold
         if self.active:
-            duration = max(self.blend_time, 4.0 * abs(position_error) / self.velocity_limit)
+            duration = max(self.blend_time, shortest, 4.0 * abs(position_error) / self.velocity_limit)
             self._k0, self._n = k, max(1, round(duration / self.T))
             self._dq, self._dv_span = position_error, velocity_error * self._n * self.T
 
@@ -346,3 +348,4 @@ class GuardSettings:
     blend_time: float = 0.0
     blend_error: float = 0.01
     divergence: DivergenceSettings | None = None
+    resume_blend_time: float = 0.0   # the blend's shortest time when the arm takes commands again

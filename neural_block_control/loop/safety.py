@@ -37,13 +37,18 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Protocol, Sequence
 
 INF = math.inf
 DISARMED, ARMED, ACTIVE, DAMPING, STOPPED = "disarmed", "armed", "active", "damping", "stopped"
 STATES = (DISARMED, ARMED, ACTIVE, DAMPING, STOPPED)
 #: the number a state has on /plant_sim/step_timing (`safety_state`)
 STATE_CODES = {state: float(code) for code, state in enumerate(STATES)}
+#: the states in which the arm takes the controllers' commands (armed: is about to). In any
+#: other a controller is suspended (core.controllers.JointController.suspend): a law that
+#: ran on against an arm that did not follow would meet it, when armed, with a wound-up
+#: state and a reference that moved on (docs/hardware_bridge.md, "Re-arming")
+TAKES_COMMANDS = (ARMED, ACTIVE)
 #: refusal reasons of the command's content and the arm's state (the stamp's are gate's)
 CONTENT_REASONS = ("malformed", "wrong_joint", "no_effort", "non_finite")
 STATE_REASONS = ("while_disarmed", "while_latched")
@@ -58,6 +63,32 @@ DAMPING_SHARE = 0.5
 WATCHDOG_HARD_FACTOR = 4
 #: a torque at this share of the effort limit or more counts as saturated (ChatterWatch)
 SATURATED_SHARE = 0.98
+
+
+class Suspendable(Protocol):
+    """What follow_arm needs of a controller (core.controllers.JointController)."""
+
+    suspended: str
+
+    def suspend(self, why: str) -> None: ...
+
+    def resume(self) -> None: ...
+
+
+def follow_arm(controller: Suspendable, state: str) -> bool:
+    """Suspend `controller` while the arm is in a state that does not take commands, resume
+    it when the arm does again (TAKES_COMMANDS); True when this changed whether it is
+    suspended. A state that is not one of STATES is no news."""
+    if state in TAKES_COMMANDS:
+        if controller.suspended:
+            controller.resume()
+            return True
+        return False
+    if state not in STATES:
+        return False
+    changed = not controller.suspended
+    controller.suspend(f"the arm is {state}: its bridge does not take commands")
+    return changed
 
 
 def _per_joint(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:

@@ -6,6 +6,9 @@ from typing import Iterable
 CLOCK = "/clock"
 JOINT_STATES = "/joint_states"
 STEP_TIMING = "/plant_sim/step_timing"
+#: the bridge's safety state (std_msgs/String, latched; every bridge runs as plant_sim): the
+#: joint controllers' default arm_state_topic
+SAFETY_STATE = "/plant_sim/safety_state"
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"

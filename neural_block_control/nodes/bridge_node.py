@@ -4,8 +4,9 @@ services, the E-stop topic and diagnostics (docs/hardware_bridge.md). The rules 
 loop/bridge.py's BridgeCore; a bridge is this node with a backend (loop/backend.py):
 `plant_sim` is the simulated arm, a drive or a ros2_control adapter brings its own.
 
-Publishes /clock, `/<joint>/state` per joint, /joint_states, /<node>/step_timing and
-/diagnostics; subscribes to `/<joint>/effort_command` (raw CDR: a malformed message is
+Publishes /clock, `/<joint>/state` per joint, /joint_states, /<node>/step_timing,
+/<node>/safety_state (std_msgs/String, latched, on every change: the controllers follow it)
+and /diagnostics; subscribes to `/<joint>/effort_command` (raw CDR: a malformed message is
 refused and counted, never a crash) and to the E-stop topic; serves ~/arm and ~/disarm
 (std_srvs/Trigger).
 
@@ -45,7 +46,7 @@ from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
+from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
 from neural_block_control.loop import codec as wire
@@ -55,6 +56,7 @@ from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, SafetyConfi
 from neural_block_control.nodes.common import (
     CLOCK_QOS,
     JOINT_STATES_QOS,
+    LATCHED_QOS,
     RECORD_QOS,
     LoopNode,
     loop_qos,
@@ -100,6 +102,9 @@ class BridgeNode(LoopNode):
         self._joint_states_pub = self.create_publisher(JointState, "/joint_states", JOINT_STATES_QOS)
         self._timing_pub = self.create_publisher(JointState, f"/{name}/step_timing", RECORD_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", EVENT_QOS)
+        # what the controllers follow: suspended while the arm does not take commands
+        self._safety_state_pub = self.create_publisher(String, f"/{name}/safety_state", LATCHED_QOS)
+        self._safety_state_sent = ""
         # messages travel as CDR bytes (loop/codec.py): a third of the CPU per message
         self._command_subs = [self.create_subscription(JointState, t, partial(self._on_command, i), qos, raw=True)
                               for i, t in enumerate(self._command_topics)]
@@ -192,6 +197,7 @@ class BridgeNode(LoopNode):
         else:
             steady = RosClock(clock_type=ClockType.STEADY_TIME)
             self._tick_timer = self.create_timer(self.sample_time, self._tick, clock=steady)
+        self._publish_safety_state()   # disarmed too: the controllers wait suspended for ~/arm
         self._publish_sample()
         self._after()
         if self.core.safety.state != ARMED:
@@ -246,6 +252,7 @@ class BridgeNode(LoopNode):
         timing rows; the end of the run once `duration` is reached."""
         for _ in steps:
             self.count_sample()
+        self._publish_safety_state()   # before the next state: a controller hears of it first
         self.counts["steps"] += len(steps)
         done = self._done()
         wall = self.now()
@@ -335,7 +342,15 @@ class BridgeNode(LoopNode):
         for event in events:
             self.get_logger().warn(event)
         if events:
+            self._publish_safety_state()
             self._publish_diagnostics()
+
+    def _publish_safety_state(self) -> None:
+        """The safety state on ~/safety_state when it changed (the controllers follow it)."""
+        state = self.core.safety.state
+        if state != self._safety_state_sent:
+            self._safety_state_sent = state
+            self._safety_state_pub.publish(String(data=state))
 
     def _on_diagnostics_timer(self) -> None:
         summary = self.core.safety.refusal_summary()

@@ -156,6 +156,10 @@ CLOCK_QOS = REFERENCE_QOS
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: the bridge's safety state: reliable, keep last 1, transient local (latched, as
+#: robot_description): a controller that starts or matches late gets the state in force
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: /joint_states: reliable keep-last 1000, volatile (RViz-style consumers expect no replay)
 JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                               reliability=ReliabilityPolicy.RELIABLE)

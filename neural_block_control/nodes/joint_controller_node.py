@@ -7,6 +7,10 @@ A thin adapter between topics and core.controllers (docs/ros_interface.md):
 - subscribes only to its own joint: `/<joint>/state` (sensor_msgs/JointState) and
   `/<joint>/reference` (trajectory_msgs/JointTrajectory, a preview window); with
   use_sim_time it also has rclpy's /clock subscription, and /parameter_events as every node;
+- follows the bridge's safety state (`arm_state_topic`, std_msgs/String, latched): while the
+  arm does not take commands (disarmed, damping, stopped) every sample is refused (zero
+  effort, nothing trained); armed again, the law restarts from the joint's state and joins
+  its reference through the blend (docs/hardware_bridge.md, "Re-arming");
 - publishes `/<joint>/effort_command` (JointState, effort, stamped with the state it
   answers) and `/<joint>/controller_signals` (JointState as a named vector: names =
   controller.signal_names, position = JointCommand.signals);
@@ -34,13 +38,16 @@ import time
 from typing import Any, Sequence
 
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from neural_block_control.loop import codec
 from neural_block_control.loop.pairing import Answer, Event, Pairing, Refuse, Repeat, Sample, max_gap
+from neural_block_control.loop.safety import STATES, follow_arm
 from neural_block_control.loop.stamps import period_ns
 from neural_block_control.nodes.common import (
     EXIT_BAD_PARAMETER,
+    LATCHED_QOS,
     RECORD_QOS,
     REFERENCE_QOS,
     LoopNode,
@@ -92,6 +99,9 @@ class JointControllerNode(LoopNode):
         self.create_subscription(JointState, self.state_topic, self._on_state, qos, raw=True)
         self.create_subscription(JointTrajectory, reference_topic, self._on_reference, REFERENCE_QOS, raw=True)
         self._command_pub = self.create_publisher(JointState, command_topic, qos)
+        self.arm_state_topic: str = p["arm_state_topic"]
+        if self.arm_state_topic:
+            self.create_subscription(String, self.arm_state_topic, self._on_arm_state, LATCHED_QOS)
         self._signals_pub = self.create_publisher(JointState, signals_topic, RECORD_QOS)
         self._command = b""
         self._signals = codec.JointStateTemplate(self.controller.signal_names)
@@ -116,6 +126,23 @@ class JointControllerNode(LoopNode):
                                    throttle_duration_sec=THROTTLE_S)
             return
         self._handle(self.pairing.reference(0, window.stamp_ns, window.positions, window.time_from_start_ns))
+
+    def _on_arm_state(self, msg: String) -> None:
+        """The bridge's safety state: suspend while the arm does not take commands, restart
+        the law from the joint's state when it does again (loop/safety.follow_arm)."""
+        state, c = msg.data, self.controller
+        if state not in STATES:
+            self.get_logger().warn(f"ignoring an unknown safety state {state!r} on {self.arm_state_topic}",
+                                   throttle_duration_sec=THROTTLE_S)
+            return
+        if not follow_arm(c, state):
+            return
+        if c.suspended:
+            self.get_logger().warn(f"the arm is {state}: suspended (every sample refused, nothing trained) "
+                                   "until it is armed again")
+        else:
+            self.get_logger().info(f"the arm is {state}: the law restarts from the joint's state, joining "
+                                   f"its reference over {c.guards.resume_blend_time:g} s or more")
 
     def _on_state(self, data: bytes) -> None:
         try:

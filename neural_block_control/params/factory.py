@@ -117,7 +117,8 @@ def guard_settings(p: Mapping[str, Any], node: str = "joint_controller") -> Guar
     except ValueError as error:
         raise ValueError(f"{node}: {error}") from None
     return GuardSettings(inputs=inputs, ramp_time=p["recovery.ramp_time"], blend_time=p["recovery.blend_time"],
-                         blend_error=p["recovery.blend_error"], divergence=divergence)
+                         blend_error=p["recovery.blend_error"], divergence=divergence,
+                         resume_blend_time=p["recovery.resume_blend_time"])
 
 
 def joint_limits(p: Mapping[str, Any], node: str = "joint_controller") -> JointLimits:

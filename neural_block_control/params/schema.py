@@ -16,6 +16,7 @@ from neural_block_control.core.activation import ACTIVATIONS
 from neural_block_control.core.references import REFERENCE_TYPES
 from neural_block_control.core.velocity import VELOCITY_SOURCES
 from neural_block_control.loop.gate import MODES
+from neural_block_control.loop.topics import SAFETY_STATE
 
 INF = math.inf
 
@@ -162,6 +163,7 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("reference_topic", "", str, "JointTrajectory preview input; empty: /<joint>/reference"),
     Param("command_topic", "", str, "JointState effort output; empty: /<joint>/effort_command"),
     Param("signals_topic", "", str, "internal signals output; empty: /<joint>/controller_signals"),
+    Param("arm_state_topic", SAFETY_STATE, str, "std_msgs/String, the bridge's safety state (latched): while it is not armed or active the controller is suspended (every sample refused, nothing trained) and it restarts from the joint's state when the arm is armed again (docs/hardware_bridge.md, \"Re-arming\"); empty: not followed"),
     _mode("loop of the run: lockstep buffers a state until its reference window arrives; realtime refuses the sample (zero effort) when none arrives before the next state"),
     *QOS,
     Param("expected_delay", 0.0, float, "neural: seconds from a sample instant until its command acts on the arm (computation, transport, the drive; plant_sim's actuation_delay in simulation); > 0 selects the delay-aware law, 0 is the paper's law (docs/delay.md)", 0.0, 1.0),
@@ -176,6 +178,7 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("guard.jump_margin", 0.01, float, "a position (or reference) jump between samples is allowed this much (rad) beyond what the velocity allows (noise, quantization)", 0.0),
     Param("recovery.ramp_time", 0.02, float, "after a refused stretch, a gap, a restart or a divergence reset the torque moves to the law's output by at most tau_max per this time (s); 0: at once", 0.0, 10.0),
     Param("recovery.blend_time", 0.5, float, "and when such a recovery finds the joint further than recovery.blend_error from its reference, the law re-engages from the joint's position and velocity, joining the reference over this time (s; longer for a large error); 0: the law pulls the error back at once", 0.0, 60.0),
+    Param("recovery.resume_blend_time", 2.0, float, "when the arm takes commands again after its bridge left active (armed after damping, stopped, disarmed or the E-stop; also the first arm of a bridge that starts disarmed), the law restarts from the joint's state and the blend lasts at least this long (s): the arm joins a reference that ran on from rest, gently (docs/hardware_bridge.md, \"Re-arming\")", 0.0, 60.0),
     Param("recovery.blend_error", 0.01, float, "the tracking error (rad) above which a recovery re-engages through recovery.blend_time", 0.0),
     Param("divergence.weight_max", 1.0e5, float, "neural: a flag when an adjustable weight leaves +-this", 0.0, open_low=True),
     Param("divergence.covariance_time", 60.0, float, "neural: every diagonal entry of an EKF's P is capped at p0 + q (this / T): the P this many seconds without any excitation make (the fault-free runs stay below 17 s of it)", 0.0, open_low=True),
