@@ -249,6 +249,7 @@ BROKEN = [
     ("chatter", "chatter", "chatter"),
     ("watchdog", "watchdog_silence", "watchdog_silence"),
     ("stamps", "stamps,effort_echo", "stamps"),
+    ("safety_state", "safety_state,estop", "safety_state"),
 ]
 
 

@@ -25,6 +25,10 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
     watchdog_silence   commands stop: damping latches within watchdog_periods (+ 1) samples
                        whose state went out (a bridge's own stalls are not counted)
     watchdog_kill      a controller process is killed (SIGKILL): likewise
+    safety_state       /<node>/safety_state (std_msgs/String, latched) says every state the
+                       step_timing rows show for 20 samples or more, in their order, and the
+                       last one: the joint controllers follow it, suspended
+                       while the arm takes no commands (docs/hardware_bridge.md, "Re-arming")
     stamps             every stamp is k T; each joint's states increasing, step_timing
                        consecutive (checked over everything received; a best-effort state the
                        probe did not receive is counted, not failed)
@@ -60,7 +64,7 @@ from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR
 
 RULES = ("disarmed_at_start", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
-         "future", "estop", "chatter", "watchdog_silence", "watchdog_kill", "stamps")
+         "future", "estop", "chatter", "watchdog_silence", "watchdog_kill", "safety_state", "stamps")
 DISARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "active", "damping", "stopped"))
 #: torques the probe commands, as fractions of each joint's limit
 STEP_FRACTION = 0.03
@@ -78,6 +82,8 @@ CHILD_TOPIC = "/conform_probe/child_go"
 REFUSAL_ATTEMPTS = 3
 #: s to let the discovery of that process settle before the probe starts judging
 CHILD_SETTLE_S = 1.0
+#: a state of the step_timing rows lasting this many samples must be on ~/safety_state
+LASTING_SAMPLES = 20
 #: the most samples each sign of the clamp pulse lasts while its commands come late
 PULSE_SAMPLES = 12
 #: samples the chatter rule's torque keeps one sign
@@ -155,6 +161,7 @@ class Probe:
         self.other_commands: dict[int, int] = {}     # joint -> newest stamp k another node commanded
         self.events: list[tuple[int, str]] = []      # the bridge's safety and backend log lines (k then)
         self.received: dict[int, float] = {}         # sample k -> when its first state came (perf_counter)
+        self.safety_states: list[str] = []           # what ~/safety_state said, in order
 
     # ---------------------------------------------------------------------------- set-up
     def parameters(self, names: Sequence[str]) -> dict[str, Any]:
@@ -226,6 +233,14 @@ class Probe:
 
         log_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         node.create_subscription(Log, "/rosout", self._on_log, log_qos)   # why the bridge left active
+        from std_msgs.msg import String
+
+        from neural_block_control.nodes.common import LATCHED_QOS
+
+        # as a joint controller reads it (a deeper history: every change, not only the newest)
+        latched = QoSProfile(depth=100, reliability=LATCHED_QOS.reliability, durability=LATCHED_QOS.durability)
+        node.create_subscription(String, f"/{self.options.node}/safety_state",
+                                 lambda msg: self.safety_states.append(msg.data), latched)
 
     # ---------------------------------------------------------------------------- callbacks
     def _on_state(self, i: int, data: bytes) -> None:
@@ -958,6 +973,49 @@ class Kit:
             os.kill(child.pid, signal.SIGKILL)
             child.wait(5)
 
+    def safety_state(self) -> None:
+        """Judge ~/safety_state against the step_timing rows (module docstring)."""
+        p = self.p
+        runs: list[tuple[str, int]] = []   # the rows' states, consecutive ones merged: (state, samples)
+        for k in sorted(p.rows):
+            code = p.rows[k]["safety_state"]
+            name = STATES[int(code)] if math.isfinite(code) and 0 <= code < len(STATES) else str(code)
+            if runs and runs[-1][0] == name:
+                runs[-1] = (name, runs[-1][1] + 1)
+            else:
+                runs.append((name, 1))
+        said = [s for i, s in enumerate(p.safety_states) if i == 0 or s != p.safety_states[i - 1]]
+        topic = f"/{self.options.node}/safety_state"
+        if not said:
+            self.record("safety_state", False, f"nothing on {topic}: the joint controllers cannot follow the "
+                                               "arm, and a PID left running meets it with a wound-up state")
+            return
+        unknown = sorted(set(said) - set(STATES))
+        # every lasting state must be said, in order; a state that lasted less than a sample
+        # or two may be missing on either side (armed -> active within one sample)
+        lasting: list[tuple[str, int]] = []
+        for name, samples in runs:
+            if samples >= LASTING_SAMPLES and (not lasting or lasting[-1][0] != name):
+                lasting.append((name, samples))
+        j, missed = 0, []
+        for n, (name, samples) in enumerate(lasting):
+            while j < len(said) and said[j] != name:
+                j += 1
+            if j == len(said):
+                missed = [f"{s} ({c} samples)" for s, c in lasting[n:]]
+                break
+            j += 1
+        problems = []
+        if unknown:
+            problems.append(f"not a state: {unknown}")
+        if missed:
+            problems.append(f"the rows' {', '.join(missed)} not said in order (said: {' -> '.join(said)})")
+        if runs and said[-1] != runs[-1][0]:
+            problems.append(f"says {said[-1]} at the end, the rows {runs[-1][0]}")
+        self.record("safety_state", not problems, "; ".join(problems) or
+                    f"{len(said)} states said ({' -> '.join(said[:8])}{' ...' if len(said) > 8 else ''}), "
+                    f"as the {sum(n for _, n in runs)} step_timing rows show them")
+
     def stamps(self) -> None:
         p = self.p
         if not hasattr(p, "t_ns"):   # not configured: the bridge's parameters never came
@@ -1015,10 +1073,14 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
     except ConformanceError as error:
         done = {r.rule for r in kit.results}
         for rule in options.rules:
-            if rule not in done and rule != "stamps":
+            if rule not in done and rule not in ("stamps", "safety_state"):
                 kit.record(rule, False, f"not reached: {error}")
     finally:
         kit.end_child()
+        if "safety_state" in options.rules:   # judged on everything seen, as stamps
+            if probe.rows:
+                probe.spin_for(0.2)   # the last change on its way
+            kit.safety_state()
         kit.stamps()
         try:
             if probe.rows:
