@@ -66,7 +66,28 @@ class Recorder:
         return self.rows[self.newest]["safety_state"] if self.newest >= 0 else math.nan
 
 
-class ScriptedLoop:
+class _Spinning:
+    """What the test's own nodes share: waiting on their executor, and calling a service."""
+
+    context: object
+    executor: object
+
+    def spin_until(self, condition, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, "timed out"
+            self.executor.spin_once(0.01)
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(0.01)
+
+    def call(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
+        return call_trigger(self.context, self.executor, service, timeout)
+
+
+class ScriptedLoop(_Spinning):
     """Both joints' 'controllers' and 'reference generators' as far as the plant's start
     check sees them, answering each state with `policy(joint, k)`, plus a second publisher
     of the elbow's command topic (present before the start) for the probe's faults."""
@@ -113,15 +134,6 @@ class ScriptedLoop:
         effort = self.policy(JOINTS[i], ns // T_NS)
         if effort is not None:
             self.commands[i].publish(wire.encode_joint_state(ns, (JOINTS[i],), (), (), (effort,)))
-
-    def spin_until(self, condition, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        while not condition():
-            assert time.monotonic() < deadline, "timed out"
-            self.executor.spin_once(0.01)
-
-    def call(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
-        return call_trigger(self.context, self.executor, service, timeout)
 
     def close(self) -> None:
         import rclpy
@@ -334,7 +346,7 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
     assert np.median(lag) < 0.02, f"the arm fell behind the wall clock: median lag {1e3 * np.median(lag):.1f} ms"
 
 
-class _RecorderNode:
+class _RecorderNode(_Spinning):
     """Only the recorder in this process (the loop is real)."""
 
     def __init__(self, env: dict[str, str]) -> None:
@@ -352,20 +364,6 @@ class _RecorderNode:
         self.recorder = Recorder(self.node)
         self.executor = LeanExecutor(context=self.context, take_limit=100)
         self.executor.add_node(self.node)
-
-    def spin_until(self, condition, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        while not condition():
-            assert time.monotonic() < deadline, "timed out"
-            self.executor.spin_once(0.01)
-
-    def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(0.01)
-
-    def call(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
-        return call_trigger(self.context, self.executor, service, timeout)
 
     def close(self) -> None:
         import rclpy
