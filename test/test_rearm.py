@@ -154,3 +154,21 @@ def test_in_process_a_latch_suspends_the_controllers_from_the_next_sample():
         assert np.all(reason[k + 1:] == guards.SUSPENDED) and np.all(reason[:k] != guards.SUSPENDED), (
             joint, k, reason[k - 2:k + 3])
     assert math.isfinite(latched_at)
+
+
+def test_armed_again_an_excitation_fades_in_anew():
+    """The excitation run's known torque e(k) (core/excitation.py) restarts its fade at the
+    sample the law restarts: armed late, it does not come in at full amplitude at once."""
+    exp = compose("paper", "pid", scenarios=["excitation"])
+    c = factory.joint_controller(exp.controllers["elbow"], controller_node("elbow"))
+    c.reset(0.0, 0.0)
+    full = [c.excitation(k) for k in range(2000, 2400)]      # faded in since sample 0
+    assert c.excitation.amplitude > 0.0 and max(map(abs, full)) > 0.5 * c.excitation.amplitude
+    follow_arm(c, "stopped")
+    c.step(0.0, 0.0, [0.0, 0.0, 0.0], 0.0, 1999)
+    follow_arm(c, "armed")
+    c.step(0.0, 0.0, [0.0, 0.0, 0.0], 0.0, 2000)             # the restart: the fade begins here
+    fade = round(exp.controllers["elbow"]["excitation.fade_time"] / T)
+    anew = [c.excitation(k) for k in range(2000, 2400)]
+    assert anew == pytest.approx([e * min(1.0, (n + 1) / fade) for n, e in enumerate(full)], abs=1e-12)
+    assert c.excitation(1999) == 0.0

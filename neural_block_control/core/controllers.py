@@ -258,6 +258,8 @@ class JointController(ABC):
             self.recoveries += 1
             self._ramp.arm(applied)
             self._start_blend(q, dq_measured, preview, k)
+            if self._resuming:   # armed again: an excitation fades in anew, as at the start
+                self.excitation.fade_in_from(k)
             self._resuming = False
         law_preview = self._blend.apply(k, preview) if self._blend.active else preview
         command = self._step(q, dq_measured, law_preview, applied_effort, skipped)

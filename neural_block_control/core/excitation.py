@@ -102,12 +102,19 @@ class TorqueExcitation:
         else:
             self._table = [0.0]
         self._fade = max(1, int(round(settings.fade_time / sample_time)))
+        self._k0 = 0
+
+    def fade_in_from(self, k0: int) -> None:
+        """Fade in again from sample k0, 0 before it (the law restarted there, armed again:
+        docs/hardware_bridge.md, "Re-arming"); the signal itself stays a function of k."""
+        self._k0 = k0
 
     def __call__(self, k: int) -> float:
         """The torque of sample k (N m); |e(k)| <= amplitude, and 0 before the first sample."""
-        if k < 0 or not self.amplitude:
+        n = k - self._k0
+        if n < 0 or not self.amplitude:
             return 0.0
-        envelope = 1.0 if k >= self._fade else (k + 1) / self._fade
+        envelope = 1.0 if n >= self._fade else (n + 1) / self._fade
         return self.amplitude * envelope * self._table[k % len(self._table)]
 
 
