@@ -14,7 +14,7 @@ from neural_block_control.core.controllers import JointController
 from neural_block_control.core.references import PreviewWindow
 from neural_block_control.loop import series
 from neural_block_control.loop.bridge import BridgeCore
-from neural_block_control.loop.safety import TAKES_COMMANDS, follow_arm
+from neural_block_control.loop.safety import follow_arm
 from neural_block_control.loop.series import RunSeries
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import Experiment, controller_node
@@ -47,7 +47,8 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
                                   "saturated": [], "refused": []}
     signal_rows: list[list[tuple[float, ...]]] = [[] for _ in joints]
     signal_names: list[tuple[str, ...]] = [() for _ in joints]
-    followers: list[JointController] = []
+    followers: list[JointController] = []   # suspended while the arm takes no commands, as over ROS
+    followed = core.safety.state
     if exp.centralized:
         ct = factory.computed_torque(exp.computed_torque, robot)  # type: ignore[arg-type]
         ct.reset(np.array(q0))
@@ -58,7 +59,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
             c.reset(float(q0[i]), float(dq0[i]))
             signal_names[i] = c.signal_names
         step = _decentralized_step(controllers, refs, T, rows, signal_rows)
-        followers = controllers   # suspended while the arm does not take commands, as over ROS
+        followers = controllers
     every = max(1, N // 100)
     names = [(joint,) for joint in joints]
     t_ns, on_decoded, advance = core.gate.t_ns, core.on_decoded, core.advance
@@ -76,9 +77,10 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
             on_decoded(i, ns, names[i], (value,), now)
         closed = advance()
         codes.append(closed.safety_state)
-        if followers and (core.safety.state in TAKES_COMMANDS) == bool(followers[0].suspended):
-            for c in followers:   # the arm's state changed whether it takes commands
-                follow_arm(c, core.safety.state)
+        if followers and core.safety.state != followed:   # as a bridge says each change
+            followed = core.safety.state
+            for c in followers:
+                follow_arm(c, followed)
         sample = closed.sample
         if progress is not None and (k % every == 0 or k == N - 1):
             progress(k + 1, N)
