@@ -13,6 +13,7 @@ import pytest
 from neural_block_control.app.simulate import run_in_process, write_trajectory_csv
 from neural_block_control.bag import loader, synthetic
 from neural_block_control.loop.safety import STATE_CODES
+from neural_block_control.loop import series
 from neural_block_control.loop.series import Collector, safety_summary
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose
@@ -133,9 +134,34 @@ NAN = math.nan
     ([ARMED, ACTIVE, ACTIVE, NAN], None),                                            # the last row lost
     ([0.0, 0.0, 0.0], {"state": "disarmed", "left_active_at_s": None}),             # never armed
     ([NAN, NAN], None),                                                              # no rows at all
+    # a bridge to an arm starts disarmed and is armed later: when, and the metrics count from there
+    ([0.0, 0.0, ARMED, ACTIVE, ACTIVE], {"state": "active", "left_active_at_s": None, "active_from_s": 3 * 0.0025}),
+    ([0.0, ACTIVE, DAMPING], {"state": "damping", "left_active_at_s": 2 * 0.0025, "active_from_s": 0.0025}),
 ])
 def test_the_safety_summary_says_when_the_bridge_left_active(codes, expected):
     assert safety_summary(codes, 0.0025) == expected
+
+
+def test_a_run_armed_late_is_measured_from_its_arming():
+    """metrics_from counts from the first active sample of a run whose bridge started
+    disarmed: its disarmed seconds (the arm still, the reference away) are not tracking."""
+    T, n = 0.0025, 1200
+    position = np.zeros(n)
+    position[400:] = 1.0                       # armed at sample 400, then on its reference
+    reference = np.ones(n)
+    signals = {"j": {"reference": reference, "position": position, "tracking_error": reference - position,
+                     "effort": np.zeros(n), "saturated": np.zeros(n), "refused": np.zeros(n)}}
+    codes = np.r_[np.zeros(399), STATE_CODES["armed"], np.full(n - 400, ACTIVE)]
+    armed_late = series.from_rows(["j"], T, signals, np.zeros((n, 1)))
+    armed_late.timing["safety_state"] = codes
+    m = armed_late.metrics(experiment="x", controller="pid", mode="realtime", metrics_from=0.5,
+                           effort_limits={"j": 1.0})
+    assert m["metrics_from_s"] == pytest.approx(1.5) and m["joints"]["j"]["rms_tracking_error_rad"] == 0.0
+    assert m["safety"] == {"state": "active", "left_active_at_s": None, "active_from_s": 1.0}
+    armed_late.timing["safety_state"] = np.full(n, ACTIVE)   # armed at the start: from 0.5 s as before
+    m = armed_late.metrics(experiment="x", controller="pid", mode="realtime", metrics_from=0.5,
+                           effort_limits={"j": 1.0})
+    assert m["metrics_from_s"] == 0.5 and m["joints"]["j"]["rms_tracking_error_rad"] == pytest.approx(0.2 ** 0.5) and "safety" not in m
 
 
 def test_a_run_whose_bridge_latched_says_so_in_its_metrics(run):

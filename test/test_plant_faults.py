@@ -376,12 +376,14 @@ class _RecorderNode(_Spinning):
 def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_path):
     """The hardware path: the bridge starts disarmed (auto_arm false) while the controllers
     and the reference generators already run, and is armed 2 s in, then disarmed and armed
-    again. Each time the controllers wait suspended and restart from where the arm is,
-    joining the reference that ran on gently: within the second after each arming the PID
-    stays below half of every effort limit, and below 1.5 rad/s after the first (from rest;
-    disarmed, the unpowered arm swings). Before the controllers followed
-    the bridge's safety state, the PID had wound up against the still arm: 100 % of both
-    limits and 9 rad/s at the elbow (docs/hardware_bridge.md, "Re-arming")."""
+    again. Meanwhile the controllers wait suspended and the trajectory stands; armed, they
+    restart from where the arm is and the trajectory goes on from where it stood. The first
+    arming starts the experiment as a start would: the second after it takes the torques
+    and velocities of the in-process run's first second (within 10 %). The second arming,
+    on the unpowered arm that swung meanwhile, stays below half of every effort limit.
+    Before the controllers and generators followed the bridge's safety state, the PID had
+    wound up against the still arm: 100 % of both limits and 9 rad/s at the elbow
+    (docs/hardware_bridge.md, "Re-arming")."""
     env = ros_env()
     watcher = _RecorderNode(env)
     rec = watcher.recorder
@@ -412,6 +414,14 @@ def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_
     finally:
         watcher.close()
     limits = np.array([150.0, 15.0])
+    from neural_block_control.app.simulate import run_in_process
+    from neural_block_control.params.experiment import compose
+
+    start, _ = run_in_process(compose("paper", "pid", overrides=["plant_sim.duration=1.1"]))
+    nominal_tau = np.abs(start.effort[:440]).max(axis=0)
+    nominal_dq = np.abs(start.velocity[:440]).max(axis=0)
+    print(f"\nin process, the first 1.1 s: peak |tau| {np.round(nominal_tau, 2)} N m, peak |dq| "
+          f"{np.round(nominal_dq, 3)} rad/s")
     for n, k0 in enumerate(arms):
         window = range(k0, k0 + 400)   # the second after arming
         tau = np.array([rec.efforts[k] for k in window if k in rec.efforts])
@@ -424,8 +434,9 @@ def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_
               f"({np.round(100 * peak_tau / limits, 1)} % of the limits), peak |dq| {np.round(peak_dq, 3)} rad/s "
               f"(in the 0.2 s before: {np.round(swing, 3)})")
         assert np.all(peak_tau < 0.5 * limits), (k0, peak_tau)
-        if n == 0:   # from rest; the second time the unpowered arm was swinging when armed
-            assert np.all(peak_dq < 1.5), (k0, peak_dq)
+        if n == 0:   # the experiment starts at the arming
+            assert np.all(np.abs(peak_tau - nominal_tau) < 0.1 * nominal_tau), (peak_tau, nominal_tau)
+            assert np.all(np.abs(peak_dq - nominal_dq) < 0.1 * nominal_dq), (peak_dq, nominal_dq)
     procs.stop_all()
     for joint, proc in controllers.items():   # each arming: suspended before, restarted at it
         log = procs.output(proc)

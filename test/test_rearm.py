@@ -11,7 +11,7 @@ import pytest
 
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.core import guards
-from neural_block_control.core.references import PreviewWindow
+from neural_block_control.core.references import PreviewWindow, TrajectoryClock
 from neural_block_control.loop.bridge import BridgeCore
 from neural_block_control.loop.safety import STATES, follow_arm
 from neural_block_control.params import factory
@@ -172,3 +172,51 @@ def test_armed_again_an_excitation_fades_in_anew():
     anew = [c.excitation(k) for k in range(2000, 2400)]
     assert anew == pytest.approx([e * min(1.0, (n + 1) / fade) for n, e in enumerate(full)], abs=1e-12)
     assert c.excitation(1999) == 0.0
+
+
+# ------------------------------------------------------------------------ the trajectory's clock
+def test_the_trajectory_clock_is_the_sample_index_until_it_holds():
+    clock = TrajectoryClock(resume_samples=400)
+    assert clock.identity and [clock(k) for k in (0, 7, 1000)] == [0.0, 7.0, 1000.0]
+    clock.hold(100)
+    assert not clock.identity and clock(99) == 99.0 and clock(100) == clock(5000) == 100.0
+    assert clock.standing(100) and not clock.standing(99)
+    clock.run(300)                                   # goes on from 100, from rest
+    j = [clock(k) for k in range(300, 800)]
+    rates = np.diff(j)
+    assert j[0] == 100.0 and rates[0] < 1e-4 and np.all(np.diff(rates) > -1e-12)   # the pace rises
+    assert rates[-1] == pytest.approx(1.0) and j[-1] == pytest.approx(100.0 + 200.0 + 99.0)
+    clock.hold(900)
+    clock.hold(950)                                  # already held: from 900 still
+    assert clock(1000) == clock(900)
+
+
+def test_held_at_its_start_the_trajectory_starts_as_designed():
+    clock = TrajectoryClock(resume_samples=400)
+    clock.hold(0)
+    clock.run(840)
+    assert [clock(k) for k in (840, 841, 1000)] == [0.0, 1.0, 160.0]   # no slow start: a start
+
+
+def test_the_clock_scales_the_derivatives_of_the_reference():
+    """velocity and acceleration by the chain rule, against central differences."""
+    ref = factory.reference(compose("paper", "pid").references["shoulder"])
+    clock = TrajectoryClock(resume_samples=400)
+    clock.hold(800)
+    clock.run(1000)
+    for k in (1100, 1300, 1500, 1700):
+        _, v, a = clock.evaluate(ref, k, T)
+        x = [clock.evaluate(ref, k + d, T)[0] for d in (-1, 0, 1)]
+        assert v == pytest.approx((x[2] - x[0]) / (2 * T), rel=1e-3, abs=1e-6)
+        assert a == pytest.approx((x[2] - 2 * x[1] + x[0]) / T ** 2, rel=2e-2, abs=1e-3)
+    assert clock.evaluate(ref, 900, T)[1:] == (0.0, 0.0)
+    assert clock.evaluate(ref, 700, T) == ref.evaluate(700 * T)
+
+
+def test_in_process_the_trajectory_stands_from_a_latch_on():
+    exp = compose("paper", "neural", overrides=["plant_sim.duration=1.0", f"plant_sim.actuation_delay={T}"])
+    log, metrics = run_in_process(exp)
+    k = int(round(metrics["safety"]["left_active_at_s"] / T))
+    for joint in exp.joints:
+        reference = log.signals[joint]["reference"]
+        assert np.all(reference[k + 1:] == reference[k + 1]) and reference[k - 1] != reference[k - 2]

@@ -11,10 +11,10 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from neural_block_control.core.controllers import JointController
-from neural_block_control.core.references import PreviewWindow
+from neural_block_control.core.references import PreviewWindow, TrajectoryClock
 from neural_block_control.loop import series
 from neural_block_control.loop.bridge import BridgeCore
-from neural_block_control.loop.safety import follow_arm
+from neural_block_control.loop.safety import follow_arm, hold_trajectory
 from neural_block_control.loop.series import RunSeries
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import Experiment, controller_node
@@ -47,18 +47,20 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
                                   "saturated": [], "refused": []}
     signal_rows: list[list[tuple[float, ...]]] = [[] for _ in joints]
     signal_names: list[tuple[str, ...]] = [() for _ in joints]
-    followers: list[JointController] = []   # suspended while the arm takes no commands, as over ROS
+    # while the arm takes no commands, as over ROS: the controllers suspended, the trajectory held
+    followers: list[JointController] = []
     followed = core.safety.state
+    clock = TrajectoryClock(max(round(exp.references[j]["resume_time"] / T) for j in joints))
     if exp.centralized:
         ct = factory.computed_torque(exp.computed_torque, robot)  # type: ignore[arg-type]
         ct.reset(np.array(q0))
-        step = _centralized_step(ct, refs, T, rows)
+        step = _centralized_step(ct, refs, T, rows, clock)
     else:
         controllers = [factory.joint_controller(exp.controllers[j], controller_node(j)) for j in joints]
         for i, c in enumerate(controllers):
             c.reset(float(q0[i]), float(dq0[i]))
             signal_names[i] = c.signal_names
-        step = _decentralized_step(controllers, refs, T, rows, signal_rows)
+        step = _decentralized_step(controllers, refs, T, rows, signal_rows, clock)
         followers = controllers
     every = max(1, N // 100)
     names = [(joint,) for joint in joints]
@@ -77,8 +79,9 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
             on_decoded(i, ns, names[i], (value,), now)
         closed = advance()
         codes.append(closed.safety_state)
-        if followers and core.safety.state != followed:   # as a bridge says each change
+        if core.safety.state != followed:   # as a bridge says each change
             followed = core.safety.state
+            hold_trajectory(clock, followed, k + 1)
             for c in followers:
                 follow_arm(c, followed)
         sample = closed.sample
@@ -134,8 +137,9 @@ def _signals(joints: Sequence[str], rows: dict[str, list[Any]], names: Sequence[
 
 
 def _decentralized_step(controllers: list[JointController], refs: list[Any], T: float,
-                        rows: dict[str, list[Any]], signal_rows: list[list[tuple[float, ...]]]):
-    windows = [PreviewWindow(r, T, c.preview_points) for c, r in zip(controllers, refs)]
+                        rows: dict[str, list[Any]], signal_rows: list[list[tuple[float, ...]]],
+                        clock: TrajectoryClock):
+    windows = [PreviewWindow(r, T, c.preview_points, clock) for c, r in zip(controllers, refs)]
     pairs = list(zip(controllers, windows, signal_rows))
     reference, saturated, refused = rows["reference"], rows["saturated"], rows["refused"]
 
@@ -157,9 +161,9 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
     return step
 
 
-def _centralized_step(ct: Any, refs: list[Any], T: float, rows: dict[str, list[Any]]):
+def _centralized_step(ct: Any, refs: list[Any], T: float, rows: dict[str, list[Any]], clock: TrajectoryClock):
     def step(k: int, q: Sequence[float], dq: Sequence[float], applied: list[float]) -> list[float]:
-        samples = [r.evaluate(k * T) for r in refs]
+        samples = [clock.evaluate(r, k, T) for r in refs]
         tau, saturated = ct.step(q, dq, samples)
         rows["reference"].append([s[0] for s in samples])
         rows["saturated"].append(saturated)

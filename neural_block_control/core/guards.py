@@ -226,8 +226,9 @@ class ReferenceBlend:
 
     def start(self, k: int, position_error: float, velocity_error: float, shortest: float = 0.0) -> None:
         """position_error, velocity_error = the joint's minus the reference's, at sample k;
-        `shortest`: a longer least duration than blend_time (a resume: the arm from rest)."""
-        self.active = self.blend_time > 0.0 and abs(position_error) > self.threshold
+        `shortest` > 0: a resume (the arm armed again), which blends whatever the error, over
+        that long at least: a law restarted from rest pulls no error back at once."""
+        self.active = self.blend_time > 0.0 and (shortest > 0.0 or abs(position_error) > self.threshold)
         if self.active:
             duration = max(self.blend_time, shortest, 4.0 * abs(position_error) / self.velocity_limit)
             self._k0, self._n = k, max(1, round(duration / self.T))

@@ -36,21 +36,111 @@ class Reference(ABC):
         return [self.position((k + i) * sample_time) for i in range(n)]
 
 
+class TrajectoryClock:
+    """The trajectory's own sample index j (a float) for the loop's sample k: j = k until the
+    first hold. A hold stands j still from its sample on; a run lets it go on from there,
+    its rate rising smoothly from 0 to 1 over `resume_samples` (s(u) = 3u^2 - 2u^3 of
+    u = (k - k_run) / resume_samples), so the reference starts again from rest instead of
+    at the speed it had when it stopped; held at j = 0 it starts as designed, at once. A reference generator holds while its arm takes no
+    commands (docs/hardware_bridge.md, "Re-arming"): an arm armed late meets its trajectory
+    where it was left, at its start when the bridge started disarmed."""
+
+    HELD, RUNNING, RESUMING = "held", "running", "resuming"
+
+    def __init__(self, resume_samples: int = 0) -> None:
+        if resume_samples < 0:
+            raise ValueError(f"resume_samples = {resume_samples!r}: must be >= 0")
+        self.resume_samples = resume_samples
+        self.identity = True                        # j = k everywhere (never held)
+        self._segments = [(0, 0.0, self.RUNNING)]   # (from loop sample, j there, mode), in order
+
+    @property
+    def held_at(self) -> int | None:
+        """The loop's sample from which the trajectory stands, if it does."""
+        k0, _, mode = self._segments[-1]
+        return k0 if mode == self.HELD else None
+
+    def _segment(self, k: int) -> tuple[int, float, str]:
+        for segment in reversed(self._segments):
+            if k >= segment[0]:
+                return segment
+        return self._segments[0]
+
+    def _rate(self, k: int) -> tuple[float, float, float]:
+        """(j, dj/dk, d2j/dk2) at the loop's sample k."""
+        k0, j0, mode = self._segment(k)
+        n = k - k0
+        if mode == self.HELD:
+            return j0, 0.0, 0.0
+        R = self.resume_samples
+        if mode == self.RESUMING and n < R:
+            u = n / R
+            return j0 + R * (u ** 3 - 0.5 * u ** 4), 3.0 * u * u - 2.0 * u ** 3, (6.0 * u - 6.0 * u * u) / R
+        if mode == self.RESUMING:
+            return j0 + 0.5 * R + (n - R), 1.0, 0.0
+        return j0 + n, 1.0, 0.0
+
+    def _add(self, segment: tuple[int, float, str]) -> None:
+        """A new segment from its sample on (the oldest beyond 64 are dropped: a window asks
+        for samples a little before the newest change at most)."""
+        self._segments = [*self._segments[-63:], segment]
+
+    def hold(self, k: int) -> None:
+        """From sample k on, j stays at j(k) (already held: no change)."""
+        if self.held_at is None:
+            self.identity = False
+            self._add((k, self._rate(k)[0], self.HELD))
+
+    def run(self, k: int) -> None:
+        """From sample k on, j goes on from where it stood (running: no change)."""
+        held_at = self.held_at
+        if held_at is not None:
+            j = self._segments[-1][1]   # held at its very start (j = 0): a start, as designed
+            mode = self.RESUMING if self.resume_samples and j > 0.0 else self.RUNNING
+            self._add((max(k, held_at), j, mode))
+
+    def __call__(self, k: int) -> float:
+        return float(k) if self.identity else self._rate(k)[0]
+
+    def standing(self, k: int) -> bool:
+        """The trajectory stands still at sample k (its velocity and acceleration are 0)."""
+        return not self.identity and self._segment(k)[2] == self.HELD
+
+    def evaluate(self, reference: Reference, k: int, sample_time: float) -> tuple[float, float, float]:
+        """(position, velocity, acceleration) of `reference` at the loop's sample k: the
+        trajectory's own, scaled by the clock's rate (chain rule)."""
+        if self.identity:
+            return reference.evaluate(k * sample_time)
+        j, rate, rate_change = self._rate(k)
+        if rate == 0.0 and rate_change == 0.0:
+            return reference.position(j * sample_time), 0.0, 0.0
+        position, velocity, acceleration = reference.evaluate(j * sample_time)
+        return position, velocity * rate, acceleration * rate * rate + velocity * rate_change / sample_time
+
+
 class PreviewWindow:
     """`reference.preview(k, sample_time, n)` for a loop that asks for one sample after the
     other: the window at k + 1 shares n - 1 points with the one at k, so only its last point
     is evaluated. Each point is position((k + i) T) of the same integer k + i, so the windows
-    are bit-identical to preview's (any other k is evaluated afresh)."""
+    are bit-identical to preview's (any other k is evaluated afresh). With a TrajectoryClock
+    that has held, point i is position(j(k + i) T) instead."""
 
-    def __init__(self, reference: Reference, sample_time: float, n: int = 3) -> None:
+    def __init__(self, reference: Reference, sample_time: float, n: int = 3,
+                 clock: TrajectoryClock | None = None) -> None:
         self.reference = reference
         self.sample_time = sample_time
         self.n = n
+        self.clock = clock
         self._k: int | None = None
         self._points: list[float] = []
 
     def __call__(self, k: int) -> list[float]:
         """x_d(k), ..., x_d(k + n - 1), a list of the caller's (to keep or change)."""
+        clock = self.clock
+        if clock is not None and not clock.identity:
+            self._k = None
+            T, position = self.sample_time, self.reference.position
+            return [position(clock(k + i) * T) for i in range(self.n)]
         if k - 1 == self._k:
             points = self._points[1:]
             points.append(self.reference.position((k + self.n - 1) * self.sample_time))

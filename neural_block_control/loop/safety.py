@@ -91,6 +91,23 @@ def follow_arm(controller: Suspendable, state: str) -> bool:
     return changed
 
 
+class Holdable(Protocol):
+    """What hold_trajectory needs (core.references.TrajectoryClock)."""
+
+    def hold(self, k: int) -> None: ...
+
+    def run(self, k: int) -> None: ...
+
+
+def hold_trajectory(clock: Holdable, state: str, k: int) -> None:
+    """A reference generator's trajectory stands from sample k on while the arm takes no
+    commands and goes on when it does again (as follow_arm suspends the controllers)."""
+    if state in TAKES_COMMANDS:
+        clock.run(k)
+    elif state in STATES:
+        clock.hold(k)
+
+
 def _per_joint(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
     """One value for every joint, or one per joint."""
     values = tuple(float(v) for v in values)

@@ -40,7 +40,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from neural_block_control.core.metrics import JointSeries, latency_summary, run_metrics
-from neural_block_control.loop.safety import ACTIVE, STATE_CODES, STATES
+from neural_block_control.loop.safety import ACTIVE, DISARMED, STATE_CODES, STATES
 from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.loop.topics import JOINT_STATES, STEP_TIMING
 
@@ -137,6 +137,11 @@ class RunSeries:
         codes = self.timing.get("safety_state")
         return None if codes is None else safety_summary(codes, self.sample_time)
 
+    def active_from(self) -> float:
+        """When a bridge that started disarmed was first active (s), else 0 (loop.series.active_from)."""
+        codes = self.timing.get("safety_state")
+        return 0.0 if codes is None else active_from(codes, self.sample_time)
+
     def wall_time(self) -> float:
         """Wall time of the run as the plant measured it (its last step-timing row), NaN
         without one."""
@@ -159,6 +164,8 @@ class RunSeries:
         if safety is not None:
             document_extra["safety"] = safety
         document_extra.update(extra or {})
+        # a run armed late (a bridge to an arm starts disarmed) is measured from its arming on
+        metrics_from = metrics_from + self.active_from()
         return run_metrics(experiment=experiment, controller=controller, mode=mode,
                            sample_time=self.sample_time, time=self.time,
                            joints={j: self.joint_series(j, effort_limits[j]) for j in self.joints},
@@ -166,26 +173,43 @@ class RunSeries:
                            metrics_from=metrics_from, timing=self.timing_summary(), extra=document_extra)
 
 
+def active_from(codes: Sequence[float] | np.ndarray, sample_time: float) -> float:
+    """When the bridge was first active (s) if its first row is disarmed (it was armed by a
+    request, later), else 0: a run armed at its start (auto_arm, in process) counts from 0."""
+    values = np.asarray(codes, dtype=float)
+    known = np.flatnonzero(np.isfinite(values))
+    if not known.size or values[known[0]] != STATE_CODES[DISARMED]:
+        return 0.0
+    reached = np.flatnonzero(values == STATE_CODES[ACTIVE])
+    return float(reached[0] * sample_time) if reached.size else 0.0
+
+
 def safety_summary(codes: Sequence[float] | np.ndarray, sample_time: float) -> dict[str, Any] | None:
     """metrics.json's `safety` from the safety state each sample ended in (loop/safety.py
-    STATE_CODES; NaN: no row for it): None for a run that became active and stayed so; else
-    the state at the end and when the bridge left active (`left_active_at_s`, None if it
-    never got there, as a bridge nobody armed)."""
+    STATE_CODES; NaN: no row for it): None for a run that became active at its start and
+    stayed so; else the state at the end, when the bridge left active (`left_active_at_s`,
+    None if it never did or never got there, as a bridge nobody armed) and, for a bridge armed
+    later than its start, when it first was (`active_from_s`: the metrics count from
+    there)."""
     values = np.asarray(codes, dtype=float)
     known = np.flatnonzero(np.isfinite(values))
     if not known.size:
         return None
     active = STATE_CODES[ACTIVE]
     reached = np.flatnonzero(values == active)
+    armed_late = active_from(values, sample_time)
     left = np.zeros(0, dtype=int)
     if reached.size:
         after = np.arange(values.size) > reached[0]
         left = np.flatnonzero(after & np.isfinite(values) & (values != active))
-        if not left.size:
+        if not left.size and not armed_late:
             return None
     final = values[known[-1]]
     name = STATES[int(final)] if 0 <= final < len(STATES) else str(final)
-    return {"state": name, "left_active_at_s": float(left[0] * sample_time) if left.size else None}
+    summary: dict[str, Any] = {"state": name, "left_active_at_s": float(left[0] * sample_time) if left.size else None}
+    if armed_late:
+        summary["active_from_s"] = armed_late
+    return summary
 
 
 def from_rows(joints: Sequence[str], sample_time: float, signals: Mapping[str, Mapping[str, np.ndarray]],

@@ -24,18 +24,28 @@ two CPU-bound jobs beside the loop, against 25 ms of slack in the paper experime
 docs/ros_interface.md, "Realtime timing"). A /clock message that
 does not decode (loop/codec.py), or a time before 0, is counted and warned about, never
 answered; a clock that goes back (a restarted plant) gets the window of its sample.
+
+The trajectory follows the bridge's safety state (`arm_state_topic`, latched): from the next
+window on it stands while the arm takes no commands (disarmed, damping, stopped) and goes on
+from where it stood when the arm is armed again (core.references.TrajectoryClock; in process
+the same rule, app/simulate.py). A bridge that starts disarmed thus starts the trajectory
+at its arming; one armed at the start (auto_arm) never holds it: every window is as before.
 """
 from __future__ import annotations
 
 from typing import Any
 
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
+from neural_block_control.core.references import TrajectoryClock
 from neural_block_control.loop import codec
+from neural_block_control.loop.safety import STATES, TAKES_COMMANDS, hold_trajectory
 from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.nodes.common import (
     CLOCK_QOS,
+    LATCHED_QOS,
     REFERENCE_QOS,
     LoopNode,
     ParameterError,
@@ -82,6 +92,11 @@ class ReferenceNode(LoopNode):
             every = (f"every {self.publish_period} samples, ahead (slack "
                      f"{self.points - self.publish_period - 3} samples)")
         self._pub = self.create_publisher(JointTrajectory, topic, REFERENCE_QOS)
+        self.clock = TrajectoryClock(round(p["resume_time"] / self.sample_time))
+        self._armed_once = False
+        self.arm_state_topic: str = p["arm_state_topic"]
+        if self.arm_state_topic:
+            self.create_subscription(String, self.arm_state_topic, self._on_arm_state, LATCHED_QOS)
         self.get_logger().info(f"{p['type']} reference of joint {self.joint!r}: {self.points} points "
                                f"{every} on {topic}")
 
@@ -93,10 +108,36 @@ class ReferenceNode(LoopNode):
             cached = self._derivatives[sample] = (velocity, acceleration)
         return cached
 
+    def _on_arm_state(self, msg: String) -> None:
+        """The bridge's safety state: the trajectory stands from the next window on while the
+        arm takes no commands, and goes on from there when it does again."""
+        if msg.data not in STATES:
+            self.get_logger().warn(f"ignoring an unknown safety state {msg.data!r} on {self.arm_state_topic}",
+                                   throttle_duration_sec=1.0)
+            return
+        standing = self.clock.held_at is not None
+        taking = msg.data in TAKES_COMMANDS
+        k = self._last[0] + self.publish_period if self._last is not None else 0   # the next window
+        if not taking and not self._armed_once:
+            # never armed yet: the trajectory stands at its start, whichever window went out
+            # first (the windows of a disarmed arm act on nothing: its controllers wait)
+            k = 0
+        self._armed_once = self._armed_once or taking
+        hold_trajectory(self.clock, msg.data, k)
+        if (self.clock.held_at is not None) != standing:
+            self.get_logger().info(f"the arm is {msg.data}: the trajectory " + (
+                f"stands from sample {k} on" if not standing else f"goes on from sample {k}"))
+
     def window(self, k: int) -> bytes:
         """The (serialized) message of the window starting at sample k."""
-        positions = self.reference.preview(k, self.sample_time, self.points)
-        derivatives = [self._derivative(k + i) for i in range(self.points)]
+        clock = self.clock
+        if clock.identity:   # never held: bit-identical to the in-process run's
+            positions = self.reference.preview(k, self.sample_time, self.points)
+            derivatives = [self._derivative(k + i) for i in range(self.points)]
+        else:                # as core.references.PreviewWindow with the clock
+            T, position = self.sample_time, self.reference.position
+            positions = [position(clock(k + i) * T) for i in range(self.points)]
+            derivatives = [clock.evaluate(self.reference, k + i, T)[1:] for i in range(self.points)]
         if len(self._derivatives) > 4 * self.points:
             self._derivatives = {s: v for s, v in self._derivatives.items() if s >= k}
         return codec.encode_trajectory(k * self.t_ns, self.joint, positions, [d[0] for d in derivatives],

@@ -236,6 +236,8 @@ REFERENCE_GENERATOR: tuple[Param, ...] = (
     Param("file", "", str, "table: CSV file (time, position...)"),
     Param("column", "", str, "table: column name (empty: the second)"),
     Param("topic", "", str, "output topic; empty: /<joint>/reference"),
+    Param("arm_state_topic", SAFETY_STATE, str, "std_msgs/String, the bridge's safety state (latched): the trajectory stands while the arm takes no commands and goes on from there when it does again, so an arm armed late starts it where it was left (docs/hardware_bridge.md, \"Re-arming\"); empty: the trajectory follows the clock alone"),
+    Param("resume_time", 1.0, float, "when the trajectory goes on after standing, its pace rises smoothly from 0 to 1 over this time (s), so it starts again from rest, not at the speed it had when it stopped; 0: at once", 0.0, 60.0),
     _mode("the loop's mode: in realtime the windows are in the loop's chain (a window later than its slack makes the controllers refuse samples), so thread_priority applies"),
     Param("thread_priority", GENERATOR_PRIORITY, int, "realtime: SCHED_FIFO priority of this process's threads (0: the default scheduler), below the loop's nodes' (50): at the same priority its wake-ups on /clock took cores from the controllers (p99 latency 1.0 -> 1.8 ms); where it is not permitted, a warning and the default scheduler", 0, 99),
 )
