@@ -207,3 +207,20 @@ def test_the_bag_loader_and_the_live_feed_are_one_decoder(run):
     got = figures(series, limits)
     assert got["joints"] == metrics["joints"] and got["timing"]["latency_p50_s"] == pytest.approx(1e-3)
     np.testing.assert_array_equal(series.velocity, log.velocity)
+
+
+@pytest.mark.parametrize("safety, says", [
+    ({"state": "disarmed", "left_active_at_s": None}, "never active: nothing was tracked"),
+    ({"state": "active", "left_active_at_s": None, "active_from_s": 2.0}, "armed at 2 s (the figures count from 2.5 s)"),
+    ({"state": "stopped", "left_active_at_s": 0.3}, "left active at 0.3 s"),
+])
+def test_the_metrics_table_says_what_the_safety_layer_did(safety, says):
+    from neural_block_control.app.output import metrics_table
+
+    joint = {"rms_tracking_error_rad": 0.0, "max_abs_tracking_error_rad": 0.0, "rms_identification_error_rad": math.nan,
+             "peak_abs_effort_nm": 0.0, "effort_limit_nm": 1.0, "saturated_fraction": 0.0}
+    metrics = {"joints": {"j": joint}, "steps": 10, "sim_time_s": 1.0, "wall_time_s": 1.0, "mode": "realtime",
+               "metrics_from_s": 0.5 + safety.get("active_from_s", 0.0), "safety": safety}
+    table = metrics_table(metrics)
+    assert says in table, table
+    assert ("never active" in table) == (safety["state"] == "disarmed")

@@ -32,6 +32,9 @@ def metrics_table(metrics: dict[str, Any]) -> str:
     safety = metrics.get("safety")
     if safety:   # the safety layer left active, or (in process) acted otherwise
         line = f"safety layer: {safety['state']} at the end"
+        if safety.get("left_active_at_s") is None and safety.get("active_from_s") is None \
+                and safety["state"] in ("disarmed", "armed"):
+            line += ", never active: nothing was tracked (a bridge that starts disarmed waits for ~/arm)"
         if safety.get("active_from_s") is not None:
             line += (f", armed at {safety['active_from_s']:.4g} s (the figures count from "
                      f"{metrics['metrics_from_s']:.4g} s)")
