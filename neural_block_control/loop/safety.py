@@ -45,9 +45,9 @@ STATES = (DISARMED, ARMED, ACTIVE, DAMPING, STOPPED)
 #: the number a state has on /plant_sim/step_timing (`safety_state`)
 STATE_CODES = {state: float(code) for code, state in enumerate(STATES)}
 #: the states in which the arm takes the controllers' commands (armed: is about to). In any
-#: other a controller is suspended (core.controllers.JointController.suspend): a law that
-#: ran on against an arm that did not follow would meet it, when armed, with a wound-up
-#: state and a reference that moved on (docs/hardware_bridge.md, "Re-arming")
+#: other a controller is suspended (follow_arm) and a trajectory stands (hold_trajectory): a
+#: law that ran on against an arm that did not follow would meet it, when armed, with a
+#: wound-up state and a reference that moved on (docs/hardware_bridge.md, "Re-arming")
 TAKES_COMMANDS = (ARMED, ACTIVE)
 #: refusal reasons of the command's content and the arm's state (the stamp's are gate's)
 CONTENT_REASONS = ("malformed", "wrong_joint", "no_effort", "non_finite")
