@@ -373,7 +373,8 @@ class _RecorderNode(_Spinning):
         rclpy.try_shutdown(context=self.context)
 
 
-def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_path):
+@pytest.mark.parametrize("controller", ["pid", "computed_torque"])
+def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_path, controller):
     """The hardware path: the bridge starts disarmed (auto_arm false) while the controllers
     and the reference generators already run, and is armed 2 s in, then disarmed and armed
     again. Meanwhile the controllers wait suspended and the trajectory stands; armed, they
@@ -383,19 +384,25 @@ def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_
     on the unpowered arm that swung meanwhile, stays below half of every effort limit.
     Before the controllers and generators followed the bridge's safety state, the PID had
     wound up against the still arm: 100 % of both limits and 9 rad/s at the elbow
-    (docs/hardware_bridge.md, "Re-arming")."""
+    (docs/hardware_bridge.md, "Re-arming"). The centralized baseline is suspended and joins
+    from the arm the same way."""
     env = ros_env()
     watcher = _RecorderNode(env)
     rec = watcher.recorder
     override = plant_file(tmp_path, mode="lockstep", duration=7.0, auto_arm=False,
                           wait_for_subscribers=["/plant_sim/step_timing"])
-    files = [PAPER_FILES[0], PAPER_FILES[0].parents[1] / "controllers" / "pid.yaml", PAPER_FILES[2], override]
+    files = [PAPER_FILES[0], PAPER_FILES[0].parents[1] / "controllers" / f"{controller}.yaml", PAPER_FILES[2],
+             override]
     controllers = {}
     for joint in JOINTS:
         procs.start(node_argv("reference_generator", f"{joint}_reference", "use_sim_time:=true", files=files),
                     env, f"{joint}_reference")
-        controllers[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", files=files),
-                                         env, f"{joint}_controller")
+        if controller == "pid":
+            controllers[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", files=files),
+                                             env, f"{joint}_controller")
+    if controller == "computed_torque":
+        controllers["both"] = procs.start(node_argv("computed_torque_controller", "computed_torque_controller",
+                                                    files=files), env, "computed_torque_controller")
     plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
     arms = []
     try:
@@ -417,7 +424,7 @@ def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_
     from neural_block_control.app.simulate import run_in_process
     from neural_block_control.params.experiment import compose
 
-    start, _ = run_in_process(compose("paper", "pid", overrides=["plant_sim.duration=1.1"]))
+    start, _ = run_in_process(compose("paper", controller, overrides=["plant_sim.duration=1.1"]))
     nominal_tau = np.abs(start.effort[:440]).max(axis=0)
     nominal_dq = np.abs(start.velocity[:440]).max(axis=0)
     print(f"\nin process, the first 1.1 s: peak |tau| {np.round(nominal_tau, 2)} N m, peak |dq| "
@@ -438,6 +445,8 @@ def test_arming_a_running_loop_restarts_the_controllers_from_the_arm(procs, tmp_
             assert np.all(np.abs(peak_tau - nominal_tau) < 0.1 * nominal_tau), (peak_tau, nominal_tau)
             assert np.all(np.abs(peak_dq - nominal_dq) < 0.1 * nominal_dq), (peak_dq, nominal_dq)
     procs.stop_all()
-    for joint, proc in controllers.items():   # each arming: suspended before, restarted at it
+    suspended, restarted = (("suspended (every sample refused", "the law restarts") if controller == "pid" else
+                            ("suspended (zero torque)", "joining the reference from where the arm is"))
+    for proc in controllers.values():   # each arming: suspended before, restarted at it
         log = procs.output(proc)
-        assert log.count("suspended (every sample refused") == 2 and log.count("the law restarts") == 2, log[-3000:]
+        assert log.count(suspended) == 2 and log.count(restarted) == 2, log[-3000:]

@@ -220,3 +220,33 @@ def test_in_process_the_trajectory_stands_from_a_latch_on():
     for joint in exp.joints:
         reference = log.signals[joint]["reference"]
         assert np.all(reference[k + 1:] == reference[k + 1]) and reference[k - 1] != reference[k - 2]
+
+
+# ------------------------------------------------------------------------ the computed-torque baseline
+def _ct():
+    exp = compose("paper", "computed_torque")
+    robot, _, _ = factory.simulated_bridge(exp.plant)
+    ct = factory.computed_torque(exp.computed_torque, robot)
+    ct.reset([0.0, 0.0])
+    return ct
+
+
+def test_the_computed_torque_baseline_is_suspended_and_joins_from_the_arm():
+    """Suspended: zero torque; armed again, the first step's reference is the arm's own state
+    (so only gravity and friction are asked for), and the offset is gone after
+    resume_blend_time (2 s): the baseline pulls no error back at once."""
+    ct = _ct()
+    far = [[0.5, 0.0, 0.0], [-0.3, 0.0, 0.0]]                 # the reference 0.5 / 0.3 rad away
+    follow_arm(ct, "stopped")
+    tau, _ = ct.step([0.0, 0.0], [0.0, 0.0], far)
+    assert list(tau) == [0.0, 0.0] and ct.suspended_samples == 1 and ct.refused == 0
+    follow_arm(ct, "armed")
+    joined, _ = ct.step([0.0, 0.0], [0.0, 0.0], far)
+    at_rest, _ = _ct().step([0.0, 0.0], [0.0, 0.0], [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    assert np.allclose(joined, at_rest, atol=1e-9)            # the reference where the arm is
+    pulled, _ = _ct().step([0.0, 0.0], [0.0, 0.0], far)
+    assert np.all(np.abs(pulled) > 10 * np.abs(joined) + 1.0)  # without the join: pulled at once
+    for _ in range(799):
+        ct.step([0.0, 0.0], [0.0, 0.0], far)
+    after, _ = ct.step([0.0, 0.0], [0.0, 0.0], far)
+    assert np.allclose(after, pulled)                         # joined: the baseline's own law again

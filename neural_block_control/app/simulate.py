@@ -48,13 +48,14 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     signal_rows: list[list[tuple[float, ...]]] = [[] for _ in joints]
     signal_names: list[tuple[str, ...]] = [() for _ in joints]
     # while the arm takes no commands, as over ROS: the controllers suspended, the trajectory held
-    followers: list[JointController] = []
+    followers: list[Any] = []   # the joint controllers, or the computed-torque baseline
     followed = core.safety.state
     clock = TrajectoryClock(max(round(exp.references[j]["resume_time"] / T) for j in joints))
     if exp.centralized:
         ct = factory.computed_torque(exp.computed_torque, robot)  # type: ignore[arg-type]
         ct.reset(np.array(q0))
         step = _centralized_step(ct, refs, T, rows, clock)
+        followers = [ct]
     else:
         controllers = [factory.joint_controller(exp.controllers[j], controller_node(j)) for j in joints]
         for i, c in enumerate(controllers):

@@ -2,7 +2,9 @@
 
     computed_torque_controller --ros-args --params-file config/controllers/computed_torque.yaml
 
-Subscribes to /joint_states (all joints) and each joint's `/<joint>/reference`; publishes
+Subscribes to /joint_states (all joints), each joint's `/<joint>/reference` and the bridge's
+safety state (`arm_state_topic`: suspended while the arm takes no commands, joining the
+reference from the arm when armed again, core/computed_torque.py); publishes
 each joint's `/<joint>/effort_command` and `/<joint>/controller_signals` with the common
 signals (reference, position, tracking_error, effort, saturated, refused). Its nominal model
 comes from the URDF (`urdf_file`, `gravity`), as on a robot where the controller knows the
@@ -22,14 +24,17 @@ import math
 from typing import Any
 
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from neural_block_control.core.controllers import COMMON_SIGNALS
 from neural_block_control.loop import codec
 from neural_block_control.loop.pairing import Answer, Event, Pairing, Refuse, Repeat, Sample, max_gap
+from neural_block_control.loop.safety import STATES, follow_arm
 from neural_block_control.loop.stamps import period_ns
 from neural_block_control.nodes.common import (
     EXIT_BAD_PARAMETER,
+    LATCHED_QOS,
     RECORD_QOS,
     REFERENCE_QOS,
     LoopNode,
@@ -79,7 +84,22 @@ class ComputedTorqueNode(LoopNode):
                              for j in self.joints]
         self._commands: list[bytes] = [b""] * n
         self._signals = codec.JointStateTemplate(COMMON_SIGNALS)
+        self.arm_state_topic: str = p["arm_state_topic"]
+        if self.arm_state_topic:
+            self.create_subscription(String, self.arm_state_topic, self._on_arm_state, LATCHED_QOS)
         self.get_logger().info(f"computed torque on {self.joints} from {p['urdf_file']}, {self.mode}")
+
+    def _on_arm_state(self, msg: String) -> None:
+        """The bridge's safety state: suspended while the arm takes no commands, joining the
+        reference from the arm when it does again (loop/safety.follow_arm)."""
+        if msg.data not in STATES:
+            self.get_logger().warn(f"ignoring an unknown safety state {msg.data!r} on {self.arm_state_topic}",
+                                   throttle_duration_sec=THROTTLE_S)
+            return
+        if follow_arm(self.controller, msg.data):
+            self.get_logger().info(f"the arm is {msg.data}: " + (
+                "suspended (zero torque) until it is armed again" if self.controller.suspended
+                else "joining the reference from where the arm is"))
 
     def _on_reference(self, i: int, data: bytes) -> None:
         try:
@@ -150,8 +170,9 @@ class ComputedTorqueNode(LoopNode):
             before = ct.refused
             tau_array, saturated_array = ct.step(q, dq, samples)
             tau, saturated = tau_array.tolist(), saturated_array.tolist()
-            refused = ct.refused > before
-            if refused:
+            bad_input = ct.refused > before
+            refused = bad_input or bool(ct.suspended)   # suspended: zero torque, said once on the change
+            if bad_input:
                 self.counts["refused_input"] += 1
                 self.get_logger().warn(f"sample {sample.k}: the controller refused its input (zero effort)",
                                        throttle_duration_sec=THROTTLE_S)

@@ -275,7 +275,8 @@ def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> Compute
     fc = nominal.array("coulomb_friction").tolist() if p["friction_compensation"] else [0.0] * n
     return ComputedTorqueController(model, kp=p["kp"], kd=p["kd"], tau_max=p["tau_max"],
                                     viscous=fv, coulomb=fc, coulomb_velocity=p["coulomb_velocity"],
-                                    velocity_source=p["velocity_source"], sample_time=p["sample_time"])
+                                    velocity_source=p["velocity_source"], sample_time=p["sample_time"],
+                                    resume_blend_time=p["resume_blend_time"])
 
 
 def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[str, Any]:

@@ -209,6 +209,8 @@ COMPUTED_TORQUE: tuple[Param, ...] = (
     Param("tau_max", [150.0, 15.0], "float[]", "torque bound per joint (N m)", 0.0, open_low=True),
     Param("urdf_file", "itl_2dof.urdf", str, "the nominal model, in urdf/"),
     Param("gravity", 9.81, float, "gravity of the nominal model (m/s^2; the URDF does not hold it)", 0.0),
+    Param("arm_state_topic", SAFETY_STATE, str, "std_msgs/String, the bridge's safety state (latched): while the arm takes no commands the controller is suspended (zero torque), and armed again it joins the reference from where the arm is over resume_blend_time (docs/hardware_bridge.md, \"Re-arming\"); empty: not followed"),
+    Param("resume_blend_time", 2.0, float, "armed again, the reference is joined from the arm's position and velocity over this time (s); 0: at once", 0.0, 60.0),
     _mode("loop of the run: lockstep buffers /joint_states until every reference window arrives; realtime refuses the sample when none arrives before the next one"),
     *QOS,
 )
