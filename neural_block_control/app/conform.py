@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from neural_block_control.loop import codec as wire
-from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR
+from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR, state_name
 
 RULES = ("disarmed_at_start", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
          "future", "estop", "chatter", "watchdog_silence", "watchdog_kill", "safety_state", "stamps")
@@ -381,8 +381,7 @@ class Kit:
         k = self.first_not_active(start, end)
         if k is None:
             return ""
-        state = p.rows[k]["safety_state"]
-        name = STATES[int(state)] if math.isfinite(state) and 0 <= state < len(STATES) else str(state)
+        name = state_name(p.rows[k]["safety_state"])
         near = [(abs(at - k), e) for at, e in p.events if "-> " + name in e]
         return f"the bridge left active at sample {k} ({min(near)[1] if near else name})"
 
@@ -978,8 +977,7 @@ class Kit:
         p = self.p
         runs: list[tuple[str, int]] = []   # the rows' states, consecutive ones merged: (state, samples)
         for k in sorted(p.rows):
-            code = p.rows[k]["safety_state"]
-            name = STATES[int(code)] if math.isfinite(code) and 0 <= code < len(STATES) else str(code)
+            name = state_name(p.rows[k]["safety_state"])
             if runs and runs[-1][0] == name:
                 runs[-1] = (name, runs[-1][1] + 1)
             else:

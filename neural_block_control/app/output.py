@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from neural_block_control.core.metrics import to_json_safe
+from neural_block_control.loop.safety import ARMED, DISARMED
 
 
 def write_json(path: Path, document: Any) -> None:
@@ -33,7 +34,7 @@ def metrics_table(metrics: dict[str, Any]) -> str:
     if safety:   # the safety layer left active, or (in process) acted otherwise
         line = f"safety layer: {safety['state']} at the end"
         if safety.get("left_active_at_s") is None and safety.get("active_from_s") is None \
-                and safety["state"] in ("disarmed", "armed"):
+                and safety["state"] in (DISARMED, ARMED):
             line += ", never active: nothing was tracked (a bridge that starts disarmed waits for ~/arm)"
         if safety.get("active_from_s") is not None:
             line += (f", armed at {safety['active_from_s']:.4g} s (the figures count from "

@@ -44,6 +44,14 @@ DISARMED, ARMED, ACTIVE, DAMPING, STOPPED = "disarmed", "armed", "active", "damp
 STATES = (DISARMED, ARMED, ACTIVE, DAMPING, STOPPED)
 #: the number a state has on /plant_sim/step_timing (`safety_state`)
 STATE_CODES = {state: float(code) for code, state in enumerate(STATES)}
+
+
+def state_name(code: float) -> str:
+    """The state a step_timing `safety_state` code stands for (the code itself as text when it
+    is none: NaN, out of range)."""
+    return STATES[int(code)] if math.isfinite(code) and 0 <= code < len(STATES) else str(code)
+
+
 #: the states in which the arm takes the controllers' commands (armed: is about to). In any
 #: other a controller is suspended (follow_arm) and a trajectory stands (hold_trajectory): a
 #: law that ran on against an arm that did not follow would meet it, when armed, with a

@@ -40,7 +40,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from neural_block_control.core.metrics import JointSeries, latency_summary, run_metrics
-from neural_block_control.loop.safety import ACTIVE, DISARMED, STATE_CODES, STATES
+from neural_block_control.loop.safety import ACTIVE, DISARMED, STATE_CODES, state_name
 from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.loop.topics import JOINT_STATES, STEP_TIMING
 
@@ -137,11 +137,6 @@ class RunSeries:
         codes = self.timing.get("safety_state")
         return None if codes is None else safety_summary(codes, self.sample_time)
 
-    def active_from(self) -> float:
-        """When a bridge that started disarmed was first active (s), else 0 (loop.series.active_from)."""
-        codes = self.timing.get("safety_state")
-        return 0.0 if codes is None else active_from(codes, self.sample_time)
-
     def wall_time(self) -> float:
         """Wall time of the run as the plant measured it (its last step-timing row), NaN
         without one."""
@@ -165,7 +160,7 @@ class RunSeries:
             document_extra["safety"] = safety
         document_extra.update(extra or {})
         # a run armed late (a bridge to an arm starts disarmed) is measured from its arming on
-        metrics_from = metrics_from + self.active_from()
+        metrics_from = metrics_from + (safety or {}).get("active_from_s", 0.0)
         return run_metrics(experiment=experiment, controller=controller, mode=mode,
                            sample_time=self.sample_time, time=self.time,
                            joints={j: self.joint_series(j, effort_limits[j]) for j in self.joints},
@@ -204,9 +199,7 @@ def safety_summary(codes: Sequence[float] | np.ndarray, sample_time: float) -> d
         left = np.flatnonzero(after & np.isfinite(values) & (values != active))
         if not left.size and not armed_late:
             return None
-    final = values[known[-1]]
-    name = STATES[int(final)] if 0 <= final < len(STATES) else str(final)
-    summary: dict[str, Any] = {"state": name, "left_active_at_s": float(left[0] * sample_time) if left.size else None}
+    summary: dict[str, Any] = {"state": state_name(values[known[-1]]), "left_active_at_s": float(left[0] * sample_time) if left.size else None}
     if armed_late:
         summary["active_from_s"] = armed_late
     return summary

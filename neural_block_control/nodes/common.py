@@ -30,8 +30,10 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import String
 
 from neural_block_control.loop import pairing
+from neural_block_control.loop.safety import STATES
 from neural_block_control.loop.teardown import bounded_teardown
 from neural_block_control.nodes.executor import LeanExecutor
 from neural_block_control.params.schema import SCHEMAS, Param, validate
@@ -163,6 +165,23 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
 #: /joint_states: reliable keep-last 1000, volatile (RViz-style consumers expect no replay)
 JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                               reliability=ReliabilityPolicy.RELIABLE)
+
+
+def follow_safety_state(node: Node, topic: str, on_state: Callable[[str], None]) -> None:
+    """Subscribe `node` to the bridge's safety state on `topic` (std_msgs/String, LATCHED_QOS;
+    '' subscribes to nothing) and hand each state of loop/safety.STATES to `on_state`; any
+    other text is warned about (at most once a second) and ignored."""
+    if not topic:
+        return
+
+    def on_message(msg: String) -> None:
+        if msg.data not in STATES:
+            node.get_logger().warn(f"ignoring an unknown safety state {msg.data!r} on {topic}",
+                                   throttle_duration_sec=1.0)
+            return
+        on_state(msg.data)
+
+    node.create_subscription(String, topic, on_message, LATCHED_QOS)
 
 
 def stop_on_signals(target: Any) -> None:

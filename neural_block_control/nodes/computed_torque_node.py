@@ -24,22 +24,21 @@ import math
 from typing import Any
 
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from neural_block_control.core.controllers import COMMON_SIGNALS
 from neural_block_control.loop import codec
 from neural_block_control.loop.pairing import Answer, Event, Pairing, Refuse, Repeat, Sample, max_gap
-from neural_block_control.loop.safety import STATES, follow_arm
+from neural_block_control.loop.safety import follow_arm
 from neural_block_control.loop.stamps import period_ns
 from neural_block_control.nodes.common import (
     EXIT_BAD_PARAMETER,
-    LATCHED_QOS,
     RECORD_QOS,
     REFERENCE_QOS,
     LoopNode,
     ParameterError,
     declare_from_schema,
+    follow_safety_state,
     log_pairing_event,
     loop_qos,
     main_for,
@@ -84,20 +83,14 @@ class ComputedTorqueNode(LoopNode):
                              for j in self.joints]
         self._commands: list[bytes] = [b""] * n
         self._signals = codec.JointStateTemplate(COMMON_SIGNALS)
-        self.arm_state_topic: str = p["arm_state_topic"]
-        if self.arm_state_topic:
-            self.create_subscription(String, self.arm_state_topic, self._on_arm_state, LATCHED_QOS)
+        follow_safety_state(self, p["arm_state_topic"], self._on_arm_state)
         self.get_logger().info(f"computed torque on {self.joints} from {p['urdf_file']}, {self.mode}")
 
-    def _on_arm_state(self, msg: String) -> None:
+    def _on_arm_state(self, state: str) -> None:
         """The bridge's safety state: suspended while the arm takes no commands, joining the
         reference from the arm when it does again (loop/safety.follow_arm)."""
-        if msg.data not in STATES:
-            self.get_logger().warn(f"ignoring an unknown safety state {msg.data!r} on {self.arm_state_topic}",
-                                   throttle_duration_sec=THROTTLE_S)
-            return
-        if follow_arm(self.controller, msg.data):
-            self.get_logger().info(f"the arm is {msg.data}: " + (
+        if follow_arm(self.controller, state):
+            self.get_logger().info(f"the arm is {state}: " + (
                 "suspended (zero torque) until it is armed again" if self.controller.suspended
                 else "joining the reference from where the arm is"))
 

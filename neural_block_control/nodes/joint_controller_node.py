@@ -38,21 +38,20 @@ import time
 from typing import Any, Sequence
 
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from neural_block_control.loop import codec
 from neural_block_control.loop.pairing import Answer, Event, Pairing, Refuse, Repeat, Sample, max_gap
-from neural_block_control.loop.safety import STATES, follow_arm
+from neural_block_control.loop.safety import follow_arm
 from neural_block_control.loop.stamps import period_ns
 from neural_block_control.nodes.common import (
     EXIT_BAD_PARAMETER,
-    LATCHED_QOS,
     RECORD_QOS,
     REFERENCE_QOS,
     LoopNode,
     ParameterError,
     declare_from_schema,
+    follow_safety_state,
     log_pairing_event,
     loop_qos,
     main_for,
@@ -99,9 +98,7 @@ class JointControllerNode(LoopNode):
         self.create_subscription(JointState, self.state_topic, self._on_state, qos, raw=True)
         self.create_subscription(JointTrajectory, reference_topic, self._on_reference, REFERENCE_QOS, raw=True)
         self._command_pub = self.create_publisher(JointState, command_topic, qos)
-        self.arm_state_topic: str = p["arm_state_topic"]
-        if self.arm_state_topic:
-            self.create_subscription(String, self.arm_state_topic, self._on_arm_state, LATCHED_QOS)
+        follow_safety_state(self, p["arm_state_topic"], self._on_arm_state)
         self._signals_pub = self.create_publisher(JointState, signals_topic, RECORD_QOS)
         self._command = b""
         self._signals = codec.JointStateTemplate(self.controller.signal_names)
@@ -127,14 +124,10 @@ class JointControllerNode(LoopNode):
             return
         self._handle(self.pairing.reference(0, window.stamp_ns, window.positions, window.time_from_start_ns))
 
-    def _on_arm_state(self, msg: String) -> None:
+    def _on_arm_state(self, state: str) -> None:
         """The bridge's safety state: suspend while the arm does not take commands, restart
         the law from the joint's state when it does again (loop/safety.follow_arm)."""
-        state, c = msg.data, self.controller
-        if state not in STATES:
-            self.get_logger().warn(f"ignoring an unknown safety state {state!r} on {self.arm_state_topic}",
-                                   throttle_duration_sec=THROTTLE_S)
-            return
+        c = self.controller
         if not follow_arm(c, state):
             return
         if c.suspended:

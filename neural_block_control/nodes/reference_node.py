@@ -36,20 +36,19 @@ from __future__ import annotations
 from typing import Any
 
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from neural_block_control.core.references import TrajectoryClock
 from neural_block_control.loop import codec
-from neural_block_control.loop.safety import STATES, TAKES_COMMANDS, hold_trajectory
+from neural_block_control.loop.safety import TAKES_COMMANDS, hold_trajectory
 from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.nodes.common import (
     CLOCK_QOS,
-    LATCHED_QOS,
     REFERENCE_QOS,
     LoopNode,
     ParameterError,
     declare_from_schema,
+    follow_safety_state,
     main_for,
     warn_malformed,
 )
@@ -94,9 +93,7 @@ class ReferenceNode(LoopNode):
         self._pub = self.create_publisher(JointTrajectory, topic, REFERENCE_QOS)
         self.clock = TrajectoryClock(round(p["resume_time"] / self.sample_time))
         self._armed_once = False
-        self.arm_state_topic: str = p["arm_state_topic"]
-        if self.arm_state_topic:
-            self.create_subscription(String, self.arm_state_topic, self._on_arm_state, LATCHED_QOS)
+        follow_safety_state(self, p["arm_state_topic"], self._on_arm_state)
         self.get_logger().info(f"{p['type']} reference of joint {self.joint!r}: {self.points} points "
                                f"{every} on {topic}")
 
@@ -108,24 +105,20 @@ class ReferenceNode(LoopNode):
             cached = self._derivatives[sample] = (velocity, acceleration)
         return cached
 
-    def _on_arm_state(self, msg: String) -> None:
+    def _on_arm_state(self, state: str) -> None:
         """The bridge's safety state: the trajectory stands from the next window on while the
         arm takes no commands, and goes on from there when it does again."""
-        if msg.data not in STATES:
-            self.get_logger().warn(f"ignoring an unknown safety state {msg.data!r} on {self.arm_state_topic}",
-                                   throttle_duration_sec=1.0)
-            return
         standing = self.clock.held_at is not None
-        taking = msg.data in TAKES_COMMANDS
+        taking = state in TAKES_COMMANDS
         k = self._last[0] + self.publish_period if self._last is not None else 0   # the next window
         if not taking and not self._armed_once:
             # never armed yet: the trajectory stands at its start, whichever window went out
             # first (the windows of a disarmed arm act on nothing: its controllers wait)
             k = 0
         self._armed_once = self._armed_once or taking
-        hold_trajectory(self.clock, msg.data, k)
+        hold_trajectory(self.clock, state, k)
         if (self.clock.held_at is not None) != standing:
-            self.get_logger().info(f"the arm is {msg.data}: the trajectory " + (
+            self.get_logger().info(f"the arm is {state}: the trajectory " + (
                 f"stands from sample {k} on" if not standing else f"goes on from sample {k}"))
 
     def window(self, k: int) -> bytes:
