@@ -248,6 +248,7 @@ BROKEN = [
     ("estop_torque", "estop", "estop"),   # every try of the E-stop rule sees the torque kept
     ("chatter", "chatter", "chatter"),
     ("watchdog", "watchdog_silence", "watchdog_silence"),
+    ("watchdog_lag", "watchdog_lag", "watchdog_lag"),
     ("stamps", "stamps,effort_echo", "stamps"),
     ("safety_state", "safety_state,estop", "safety_state"),
 ]

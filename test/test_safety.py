@@ -196,6 +196,56 @@ def test_one_stall_of_the_bridge_does_not_trip_the_hard_bound():
     assert s.state == ACTIVE
 
 
+LAG_CASES = [  # lag of every command (samples after its sample's instant), watchdog_max_lag, latched at
+    (0, 1, None),          # fresh: before its sample ended
+    (1, 1, None),          # after the end of its sample, during the next one
+    (2, 1, 5),             # as a controller dead after sample 0: 4 periods (watchdog_periods)
+    (3, 1, 5),             # of states whose answers all came later than watchdog_max_lag
+    (2, 2, None),
+    (3, 3, None),          # a controller behind a slow link, the bridge told how slow
+    (1, 0, 5),             # watchdog_max_lag 0: only a command before its sample's end feeds it
+]
+
+
+@pytest.mark.parametrize("lag, max_lag, latched", LAG_CASES)
+def test_a_controller_steadily_later_than_watchdog_max_lag_latches_damping(lag, max_lag, latched):
+    """Every command of the elbow answers the state `lag` samples before the current one (the
+    shoulder answers at once): each still acts, but beyond watchdog_max_lag none feeds the
+    watchdog, so a controller that is always that late latches damping after
+    watchdog_periods, as a dead one would; within it, the arm stays active."""
+    s = active(watchdog_max_lag=max_lag)   # watchdog_periods 4; both commands for sample 0
+    for k in range(1, 40):
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+        if s.state != ACTIVE:
+            break
+        assert s.apply(0, k, 1.0) == [(0, 1.0)]
+        if k - lag >= 1:
+            assert s.apply(1, k - lag, 0.5) == [(1, 0.5)]   # it acts: the newest torque there is
+    if latched is None:
+        assert s.state == ACTIVE and s.count("lagging") == 0
+        return
+    assert (s.state, k) == (DAMPING, latched)
+    assert "elbow" in s.reason and "shoulder" not in s.reason and "watchdog_max_lag" in s.reason
+    assert s.count("lagging") >= 1 and s.count("watchdog") == 1
+    assert any("watchdog_max_lag" in e and "elbow" in e for e in s.drain_events())
+
+
+def test_one_late_command_after_a_stall_acts_and_the_next_in_time_feeds_the_watchdog():
+    """A controller that stalled 3 samples answers its old state, then the newest: the old
+    answer is applied (lagging), and the watchdog counts the stall's samples only."""
+    s = active()                                          # watchdog_periods 4, watchdog_max_lag 1
+    for k in range(1, 4):
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+        s.apply(0, k, 1.0)
+    assert s.apply(1, 1, 0.7) == [(1, 0.7)] and s.count("lagging") == 1
+    s.apply(1, 3, 0.6)                                   # in time: the watchdog starts again
+    for k in range(4, 7):
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0])
+        s.apply(0, k, 1.0)
+        s.apply(1, k, 0.5)
+    assert s.state == ACTIVE and s.count("lagging") == 1
+
+
 def drive(s: SafetyLayer, torques, start: int = 1) -> int | None:
     """Command each joint's torque of `torques` (rows: samples) and close the samples; the
     sample at which the layer left active, or None."""
@@ -346,6 +396,8 @@ BAD_CONFIGS = [
     dict(chatter_share=0.0),
     dict(chatter_share=1.5),
     dict(chatter_reversals=0),
+    dict(watchdog_max_lag=-1),
+    dict(watchdog_max_lag=5),       # beyond watchdog_periods 4: such commands are too_old
 ]
 
 
@@ -361,6 +413,9 @@ PLANT_PARAMETERS = [  # overrides of the paper experiment, the error's words (No
     (["/**.sample_time=0.001", "plant_sim.watchdog_periods=100"], None),
     (["/**.sample_time=0.001", "plant_sim.watchdog_periods=101"], "at most 0.1 s"),
     (["plant_sim.command_timeout=10.5"], "command_timeout"),
+    (["plant_sim.watchdog_max_lag=10"], None),
+    (["plant_sim.watchdog_max_lag=11"], "must not exceed watchdog_periods"),
+    (["plant_sim.watchdog_max_lag=-1"], "watchdog_max_lag"),
     (["plant_sim.safety.damping=[1.0, 2.0, 3.0]"], "damping"),
     (["plant_sim.safety.position_min=[2.0]", "plant_sim.safety.position_max=[1.0]"], "position_min"),
     (["plant_sim.safety.damping_effort_fraction=0.0"], "damping_effort_fraction"),

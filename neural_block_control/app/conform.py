@@ -24,6 +24,9 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
                        damping latches within safety.chatter_window samples (40 by default)
     watchdog_silence   commands stop: damping latches within watchdog_periods (+ 1) samples
                        whose state went out (a bridge's own stalls are not counted)
+    watchdog_lag       the first joint's commands all come watchdog_max_lag + 1 samples after
+                       their samples (each answers an old state): they act, but damping latches
+                       within watchdog_periods (+ 1) published samples, as for a silent one
     watchdog_kill      a controller process is killed (SIGKILL): likewise
     safety_state       /<node>/safety_state (std_msgs/String, latched) says every state the
                        step_timing rows show for 20 samples or more, in their order, and the
@@ -64,7 +67,7 @@ from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR, state_name
 
 RULES = ("disarmed_at_start", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
-         "future", "estop", "chatter", "watchdog_silence", "watchdog_kill", "safety_state", "stamps")
+         "future", "estop", "chatter", "watchdog_silence", "watchdog_lag", "watchdog_kill", "safety_state", "stamps")
 DISARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "active", "damping", "stopped"))
 #: torques the probe commands, as fractions of each joint's limit
 STEP_FRACTION = 0.03
@@ -179,14 +182,15 @@ class Probe:
         return out
 
     def configure(self) -> None:
-        p = self.parameters(["joints", "sample_time", "watchdog_periods", "emergency_stop_topic",
-                             "safety.chatter_window"])
+        p = self.parameters(["joints", "sample_time", "watchdog_periods", "watchdog_max_lag",
+                             "emergency_stop_topic", "safety.chatter_window"])
         self.joints = list(self.options.joints or p.get("joints") or [])
         if not self.joints:
             raise ConformanceError(f"/{self.options.node} has no `joints` parameter: give --joints")
         self.T = float(p.get("sample_time", 0.0025))
         self.t_ns = int(round(self.T * 1e9))
         self.periods = int(p.get("watchdog_periods", 4))
+        self.max_lag = int(p.get("watchdog_max_lag", 1))   # a bridge without it: the default
         self.estop_topic = p.get("emergency_stop_topic", "/emergency_stop")
         self.chatter_window = int(p.get("safety.chatter_window", 40))   # a bridge without it: the default
         limits = self.parameters([f"{j}.effort_limit" for j in self.joints])
@@ -853,8 +857,9 @@ class Kit:
         stalls = f", {latched - last - 1 - answerable} of them never published (bridge stalls)" \
             if answerable < latched - last - 1 else ""
         self.wait_stopped()
+        last_one = "last command in time" if rule == "watchdog_lag" else "last command"
         return [(rule, within, f"{how}: damping latched at sample {latched}, {latched - last} samples after the "
-                 f"last command{stalls} (watchdog_periods {p.periods}, hard bound {hard}"
+                 f"{last_one}{stalls} (watchdog_periods {p.periods}, hard bound {hard}"
                  f"{')' if within else '): too late'}")]
 
     def _published_after(self, k: int, count: int) -> int:
@@ -910,6 +915,32 @@ class Kit:
             newest = {i: max((k for (j, k) in p.sent if j == i), default=-1) for i in range(len(p.joints))}
             return self._damping_after(newest, "watchdog_silence", "every controller silent")
         self.tried(("watchdog_silence",), once)
+
+    def lag(self) -> None:
+        """watchdog_lag, from active again after the silence."""
+        self.recover()
+        self.tried(("watchdog_lag",), self._lag_once)
+
+    def _lag_once(self) -> list[tuple[str, bool, str]]:
+        """The first joint answers each state with the gentle hold's torque stamped
+        watchdog_max_lag + 1 samples before it (a controller that late every sample), the
+        others in time: judged as watchdog_silence, from its last command in time."""
+        p = self.p
+        self.in_time(range(len(p.joints)))
+        hold, lag = self.hold(), p.max_lag + 1
+        newest = {0: max((k for (j, k) in p.sent if j == 0), default=-1)}
+
+        def policy(i: int, k: int, q: float, dq: float) -> float | None:
+            if i != 0:
+                return hold(i, k, q, dq)
+            if k - lag > newest[0]:   # (older ones would be refused as stale: not this rule's case)
+                value = hold(i, k, q, dq)
+                p.sent[(0, k - lag)] = value
+                p.commands[0].publish(wire.encode_joint_state((k - lag) * p.t_ns, (p.joints[0],), (), (), (value,)))
+            return None
+        p.policy = policy
+        return self._damping_after(newest, "watchdog_lag",
+                                   f"{p.joints[0]} answering every state {lag} samples late (watchdog_max_lag {p.max_lag})")
 
     def spawn_child(self) -> None:
         """The controller process the watchdog_kill rule kills, started before the loop runs
@@ -1059,7 +1090,8 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
               ("steps", kit.steps, ("effort_echo", "latency")), ("clamp", kit.clamp, ("clamp",)),
               ("refusals", kit.refusals, ("non_finite", "stale", "future")), ("estop", kit.estop, ("estop",)),
               ("chatter", kit.chatter, ("chatter",)),
-              ("silence", kit.silence, ("watchdog_silence", "watchdog_kill")),
+              ("silence", kit.silence, ("watchdog_silence", "watchdog_lag", "watchdog_kill")),
+              ("lag", kit.lag, ("watchdog_lag",)),
               ("kill", kit.kill, ("watchdog_kill",))]
     try:
         probe.configure()

@@ -10,9 +10,13 @@ others through the dynamics, so the whole arm goes to the safe state):
               is kept), then all of them act at once: active.
     active    valid commands are applied (clamped, soft limits, optional rate limit). The
               watchdog runs: a joint without a valid command for `watchdog_periods` whole
-              periods (samples whose state went out) latches damping; so does one whose
-              newest command is WATCHDOG_HARD_FACTOR x watchdog_periods samples old on the
-              arm's clock once two published states went unanswered (a bridge that stalls
+              periods (samples whose state went out) latches damping. Only a command at most
+              `watchdog_max_lag` samples old when it arrives feeds it: an older one still
+              acts (counted `lagging`), but a controller steadily later than that is taken
+              for a dead one, since its torques answer states that are gone. The hard bound
+              latches damping too for a joint whose newest command is WATCHDOG_HARD_FACTOR
+              x watchdog_periods samples old on the arm's clock once two published states
+              went unanswered (a bridge that stalls
               and catches up again and again must not stretch the time a dead controller's
               torque acts; one stall, after which the controllers answer, does not trip it).
     damping   latched: tau = -Kd dq per joint, |tau| <= damping_limit; commands refused.
@@ -135,6 +139,7 @@ class SafetyConfig:
     effort_limit: tuple[float, ...]
     sample_time: float
     watchdog_periods: int = 10
+    watchdog_max_lag: int = 1                      # samples: older commands act, unwatched
     damping: Sequence[float] = (10.0,)             # Kd, N m s/rad
     damping_limit: Sequence[float] = (INF,)        # |tau| in damping, N m (also <= effort_limit)
     still_velocity: float = 0.05                   # rad/s
@@ -159,6 +164,9 @@ class SafetyConfig:
             raise ValueError(f"sample_time = {self.sample_time!r}: must be > 0")
         if self.watchdog_periods < 1 or self.still_periods < 1:
             raise ValueError("watchdog_periods and still_periods must be >= 1")
+        if not 0 <= self.watchdog_max_lag <= self.watchdog_periods:
+            raise ValueError(f"watchdog_max_lag = {self.watchdog_max_lag!r}: must be in 0..watchdog_periods "
+                             f"({self.watchdog_periods}); older commands are refused as too_old anyway")
         if not self.still_velocity > 0.0 or not self.torque_rate_limit >= 0.0:
             raise ValueError("still_velocity must be > 0 and torque_rate_limit >= 0")
         if self.chatter_window < 0 or not 0.0 < self.chatter_share <= 1.0 or self.chatter_reversals < 1:
@@ -239,6 +247,7 @@ class SafetyLayer:
         self.output = [0.0] * n              # the torque last written per joint
         self.last_k = [-1] * n               # sample answered by the newest applied command
         self.silent = [0] * n                # published samples closed since then (watchdog)
+        self._k = 0                          # the current sample (on_sample's)
         self._first: list[tuple[int, float] | None] = [None] * n   # armed: each joint's first command
         self._q: list[float] | None = None   # the newest sample's measurement
         self._dq: list[float] = [0.0] * n
@@ -383,9 +392,21 @@ class SafetyLayer:
                 self._chatter.reset()
             return writes
         self.last_k[joint] = k
-        self.silent[joint] = 0
+        lag = self._k - k
+        if lag <= self.config.watchdog_max_lag:
+            self.silent[joint] = 0
+        else:   # it acts (the newest torque there is), but does not count as an answer
+            self._lagging(joint, k, lag)
         self.output[joint] = tau
         return [(joint, tau)]
+
+    def _lagging(self, joint: int, k: int, lag: int) -> None:
+        """Count a command that came `lag` samples after its sample's; the first is an event."""
+        if "lagging" not in self.counts:
+            self.events.append(f"a command for {self.config.joints[joint]} arrived {lag} samples after its "
+                               f"sample {k} (watchdog_max_lag {self.config.watchdog_max_lag}): applied, "
+                               "not counted as an answer by the watchdog; further ones are counted")
+        self.tally("lagging")
 
     def _pushes_out(self, joint: int, tau: float) -> bool:
         """tau drives the joint further beyond a soft position or velocity limit."""
@@ -412,6 +433,7 @@ class SafetyLayer:
         counts only those: a sample the bridge itself never published (it stalled and
         caught up) could not be answered; its own stalls are counted as overruns."""
         T = self.config.sample_time
+        self._k = k
         q = [float(x) for x in q]
         previous = self._q
         velocity = []
@@ -436,7 +458,11 @@ class SafetyLayer:
             if silent or stalled:
                 who = ", ".join(f"{self.config.joints[i]} (last sample {self.last_k[i]})" for i in silent + stalled)
                 self.tally("watchdog")
-                why = (f"no valid command for {periods} periods" if silent else
+                lag = self.config.watchdog_max_lag
+                lagging = silent and all(k - 1 - self.last_k[i] < periods for i in silent)
+                why = (f"every command for {periods} periods more than {lag} sample{'s' if lag != 1 else ''} "
+                       "late (watchdog_max_lag)" if lagging else
+                       f"no valid command for {periods} periods" if silent else
                        f"the newest command {hard} samples old (the hard bound; the bridge stalled)")
                 self._transition(DAMPING, f"watchdog: {why} from {who}")
                 self._still = 0

@@ -116,6 +116,7 @@ MAX_WATCHDOG_S = 0.1
 #: the plant side of every bridge (loop/gate.py, loop/safety.py; docs/hardware_bridge.md)
 BRIDGE = [
     Param("watchdog_periods", 10, int, "a joint without a valid command for this many whole periods latches damping (25 ms at 400 Hz; at most 0.1 s worth: watchdog_periods * sample_time <= 0.1; docs/hardware_bridge.md, \"Choosing watchdog_periods\")", 1, 1000),
+    Param("watchdog_max_lag", 1, int, "only a command at most this many samples old when it arrives feeds the watchdog; an older one acts but is no answer, so a controller steadily later than this latches damping after watchdog_periods (1: the current sample's or, arrived after its end, the one before; raise it for controllers behind a slow link, with their expected_delay; docs/hardware_bridge.md, \"Choosing watchdog_periods\")", 0, 1000),
     Param("command_timeout", 2.0, float, "lockstep: seconds to wait for the commands of a sample before re-publishing it", 0.0, 10.0, open_low=True),
     Param("auto_arm", False, bool, "arm at the start without an ~/arm request; for simulation (config/experiments set it): a bridge to hardware starts disarmed"),
     Param("emergency_stop_topic", "/emergency_stop", str, "std_msgs/Bool: true disarms at once (zero torque) and blocks arming until false"),
@@ -450,6 +451,15 @@ def _watchdog_span(p: Mapping[str, Any]) -> str | None:
         return (f"parameter watchdog_periods = {p['watchdog_periods']}: with sample_time {p['sample_time']} s "
                 f"that is {span:g} s without a command before damping; it must be at most {MAX_WATCHDOG_S} s "
                 f"({int(MAX_WATCHDOG_S / p['sample_time'] + 1e-9)} periods)")
+    return None
+
+
+@rule("plant_sim", "udp_bridge", "ros2_control_bridge")
+def _watchdog_lag(p: Mapping[str, Any]) -> str | None:
+    """A lag beyond the watchdog's span means nothing: such commands are refused (too_old)."""
+    if p["watchdog_max_lag"] > p["watchdog_periods"]:
+        return (f"parameter watchdog_max_lag = {p['watchdog_max_lag']}: must not exceed watchdog_periods "
+                f"({p['watchdog_periods']}); commands older than that are refused as too_old")
     return None
 
 
