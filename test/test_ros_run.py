@@ -136,6 +136,25 @@ def test_every_run_is_recorded_and_its_bag_report_equals_the_live_metrics(lockst
         assert offline["timing"][key] == pytest.approx(live["timing"][key], abs=1e-9)
 
 
+def test_the_bag_holds_the_safety_state_the_controllers_followed(lockstep_runs):
+    """/plant_sim/safety_state is recorded (std_msgs/String, latched), so a replay into
+    controllers suspends and re-arms them where the run's arm did: the states it says are
+    the bridge's, in order, ending in the one the step_timing rows end in (active)."""
+    from neural_block_control.bag import reader
+    from neural_block_control.loop.topics import SAFETY_STATE
+
+    bag = lockstep_runs[0] / "bag"
+    assert reader.channels(bag)[SAFETY_STATE][0] == "std_msgs/msg/String"
+    said = []
+    for message in reader.iter_messages(bag, [SAFETY_STATE]):
+        data = message.data   # CDR: 4-byte encapsulation, uint32 length (with the NUL), the text
+        n = int.from_bytes(data[4:8], "little" if data[1] == 1 else "big")
+        said.append(data[8:8 + n - 1].decode())
+    assert said and said[-1] == "active", said
+    order = ["disarmed", "armed", "active"]
+    assert said == order[order.index(said[0]):], said   # a late reader gets the latched one first
+
+
 def test_a_run_into_the_same_folder_keeps_the_previous_bag(tmp_path):
     for _ in range(2):
         result = nbc("run", "--controller", "pid", "--duration", "0.25", "--out", str(tmp_path), "--quiet",

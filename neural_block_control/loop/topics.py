@@ -12,6 +12,7 @@ SAFETY_STATE = "/plant_sim/safety_state"
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+STRING_TYPE = "std_msgs/msg/String"
 PER_JOINT = {"state": JOINT_STATE_TYPE, "effort_command": JOINT_STATE_TYPE,
              "reference": TRAJECTORY_TYPE, "controller_signals": JOINT_STATE_TYPE}
 
@@ -21,8 +22,11 @@ def joint_topic(joint: str, what: str) -> str:
 
 
 def run_topics(joints: Iterable[str]) -> dict[str, str]:
-    """Every topic a run publishes: name -> type, in a stable order."""
-    topics = {CLOCK: CLOCK_TYPE, JOINT_STATES: JOINT_STATE_TYPE, STEP_TIMING: JOINT_STATE_TYPE}
+    """Every topic a run publishes: name -> type, in a stable order. The safety state is
+    among them, so that a bag replayed into controllers suspends and re-arms them as the run
+    did (the step_timing rows carry the state as a code, for analysis)."""
+    topics = {CLOCK: CLOCK_TYPE, JOINT_STATES: JOINT_STATE_TYPE, STEP_TIMING: JOINT_STATE_TYPE,
+              SAFETY_STATE: STRING_TYPE}
     for joint in joints:
         for what, msgtype in PER_JOINT.items():
             topics[joint_topic(joint, what)] = msgtype

@@ -326,7 +326,7 @@ RUNNER: tuple[Param, ...] = (
 RECORDER: tuple[Param, ...] = (
     Param("output", "", str, "bag directory to create (must not exist); empty: rosbag2_<date>-<time> in the working directory"),
     Param("joints", ["shoulder", "elbow"], "str[]", "joints whose topics belong to the run"),
-    Param("run_topics", True, bool, "record every topic of a run: /clock, /joint_states, /plant_sim/step_timing and, per joint, state, effort_command, reference, controller_signals"),
+    Param("run_topics", True, bool, "record every topic of a run: /clock, /joint_states, /plant_sim/step_timing, /plant_sim/safety_state and, per joint, state, effort_command, reference, controller_signals"),
     Param("topics", [], "str[]", "more topics, as name or name:type (e.g. /imu:sensor_msgs/msg/Imu); the type is otherwise taken from discovery"),
     Param("discover", False, bool, "also record every other topic that appears (except those matching exclude)"),
     Param("exclude", ["/rosout", "/parameter_events", ".*/_action/.*"], "str[]", "regular expressions (full match) of topics discovery skips"),
