@@ -314,11 +314,13 @@ def test_kill_9_of_the_runner_leaves_no_node_and_no_shared_memory(tmp_path):
             time.sleep(0.05)
         assert supervisor.start_time(sup[0]) is None, "the supervisor did not end"
         # what is left is in use by another live process (a port shared with other domains'
-        # participants): its lock is held; everything of the run's dead processes is gone
+        # participants): its lock is held, or was when the supervisor looked (that process
+        # may have ended since: seen once in CI); everything of the run's dead processes is gone
         left = sorted(b for b in segments if Path(f"/dev/shm/{b}").exists())
         log = tmp_path / "logs" / "supervisor.log"
-        assert all(isolation.lock_is_held(Path(f"/dev/shm/{b}_el")) for b in left), (
-            left, log.read_text() if log.exists() else "no supervisor.log")
+        text = log.read_text() if log.exists() else "no supervisor.log"
+        in_use = set(text.rsplit("left (in use) ", 1)[-1].split()) if "left (in use) " in text else set()
+        assert all(b in in_use or isolation.lock_is_held(Path(f"/dev/shm/{b}_el")) for b in left), (left, text)
         assert len(left) < len(segments), (left, segments)
     finally:
         _stop(proc)
