@@ -109,6 +109,13 @@ def test_clock_against_rosbags():
     assert codec.decode_stamp(codec.encode_joint_state(42, ["a"])) == 42
 
 
+def test_string_against_rosbags():
+    for text in ("active", "", "dämpfung"):
+        msg = T["std_msgs/msg/String"](data=text)
+        for little in (True, False):
+            assert codec.decode_string(bytes(STORE.serialize_cdr(msg, "std_msgs/msg/String", little_endian=little))) == text
+
+
 @pytest.mark.parametrize("names", [n for n in NAMES if n])
 def test_template_equals_encoder(names):
     template = codec.JointStateTemplate(names)
@@ -126,6 +133,7 @@ GOOD = {
     "signals": (codec.decode_joint_state, codec.JointStateTemplate(["a", "bc", "def"]).encode(5, [1.0, 2.0, 3.0])),
     "trajectory": (codec.decode_trajectory, codec.encode_trajectory(0, "shoulder", [1.0] * 3, [0.0] * 3, [0.0] * 3, 10)),
     "clock": (codec.decode_clock, codec.encode_clock(2_500_000)),
+    "string": (codec.decode_string, bytes(STORE.serialize_cdr(T["std_msgs/msg/String"](data="armed"), "std_msgs/msg/String"))),
 }
 
 

@@ -141,15 +141,12 @@ def test_the_bag_holds_the_safety_state_the_controllers_followed(lockstep_runs):
     controllers suspends and re-arms them where the run's arm did: the states it says are
     the bridge's, in order, ending in the one the step_timing rows end in (active)."""
     from neural_block_control.bag import reader
+    from neural_block_control.loop import codec
     from neural_block_control.loop.topics import SAFETY_STATE
 
     bag = lockstep_runs[0] / "bag"
     assert reader.channels(bag)[SAFETY_STATE][0] == "std_msgs/msg/String"
-    said = []
-    for message in reader.iter_messages(bag, [SAFETY_STATE]):
-        data = message.data   # CDR: 4-byte encapsulation, uint32 length (with the NUL), the text
-        n = int.from_bytes(data[4:8], "little" if data[1] == 1 else "big")
-        said.append(data[8:8 + n - 1].decode())
+    said = [codec.decode_string(message.data) for message in reader.iter_messages(bag, [SAFETY_STATE])]
     assert said and said[-1] == "active", said
     order = ["disarmed", "armed", "active"]
     assert said == order[order.index(said[0]):], said   # a late reader gets the latched one first

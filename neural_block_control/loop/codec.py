@@ -9,6 +9,7 @@ decode here. Only the types and fields of docs/ros_interface.md are covered:
                                     JointStateDecoder -> JointStateData
     trajectory_msgs/JointTrajectory encode_trajectory / decode_trajectory -> TrajectoryData
     rosgraph_msgs/Clock             encode_clock / decode_clock -> stamp (ns)
+    std_msgs/String                 decode_string -> text (a bag's /plant_sim/safety_state)
 
 Why hand-written: about 2 us a JointState against 5-20 us for rosbags' deserializer and
 14-16 us for rclpy's, 30 us a 23-point window against 106 and 153 us (measured on this
@@ -372,6 +373,12 @@ def decode_clock(data: bytes) -> int:
     """A rosgraph_msgs/Clock's time in nanoseconds; CodecError when the bytes are not one."""
     data = _bytes(data)
     return _time(_order(data, "Clock"), data, 4, "Clock")
+
+
+def decode_string(data: bytes) -> str:
+    """A std_msgs/String's text; CodecError when the bytes are not one."""
+    data = _bytes(data)
+    return _read_string(_order(data, "String"), data, 4, "String")[0]
 
 
 def decode_stamp(data: bytes) -> int:
