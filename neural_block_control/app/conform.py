@@ -256,8 +256,12 @@ class Probe:
         self.received.setdefault(k, time.perf_counter())
         value = self.policy(i, k, q[0] if q else math.nan, dq[0] if dq else math.nan)
         if value is not None:
-            self.sent[(i, k)] = value
-            self.commands[i].publish(wire.encode_joint_state(ns, (self.joints[i],), (), (), (value,)))
+            self.send(i, ns, value)
+
+    def send(self, i: int, stamp_ns: int, value: float) -> None:
+        """Joint i's command stamped `stamp_ns`, as the loop's controller would send it."""
+        self.sent[(i, stamp_ns // self.t_ns)] = value
+        self.commands[i].publish(wire.encode_joint_state(stamp_ns, (self.joints[i],), (), (), (value,)))
 
     def _on_other_command(self, i: int, data: bytes) -> None:
         ns = wire.decode_joint_state(data)[0]
@@ -934,9 +938,7 @@ class Kit:
             if i != 0:
                 return hold(i, k, q, dq)
             if k - lag > newest[0]:   # (older ones would be refused as stale: not this rule's case)
-                value = hold(i, k, q, dq)
-                p.sent[(0, k - lag)] = value
-                p.commands[0].publish(wire.encode_joint_state((k - lag) * p.t_ns, (p.joints[0],), (), (), (value,)))
+                p.send(0, (k - lag) * p.t_ns, hold(i, k, q, dq))
             return None
         p.policy = policy
         return self._damping_after(newest, "watchdog_lag",

@@ -168,17 +168,6 @@ class RunSeries:
                            metrics_from=metrics_from, timing=self.timing_summary(), extra=document_extra)
 
 
-def active_from(codes: Sequence[float] | np.ndarray, sample_time: float) -> float:
-    """When the bridge was first active (s) if its first row is disarmed (it was armed by a
-    request, later), else 0: a run armed at its start (auto_arm, in process) counts from 0."""
-    values = np.asarray(codes, dtype=float)
-    known = np.flatnonzero(np.isfinite(values))
-    if not known.size or values[known[0]] != STATE_CODES[DISARMED]:
-        return 0.0
-    reached = np.flatnonzero(values == STATE_CODES[ACTIVE])
-    return float(reached[0] * sample_time) if reached.size else 0.0
-
-
 def safety_summary(codes: Sequence[float] | np.ndarray, sample_time: float) -> dict[str, Any] | None:
     """metrics.json's `safety` from the safety state each sample ended in (loop/safety.py
     STATE_CODES; NaN: no row for it): None for a run that became active at its start and
@@ -192,7 +181,10 @@ def safety_summary(codes: Sequence[float] | np.ndarray, sample_time: float) -> d
         return None
     active = STATE_CODES[ACTIVE]
     reached = np.flatnonzero(values == active)
-    armed_late = active_from(values, sample_time)
+    # first active (s) when the first row is disarmed (armed by a request, later); 0 for a run
+    # armed at its start (auto_arm, in process), which counts from 0
+    armed_late = float(reached[0] * sample_time) \
+        if reached.size and values[known[0]] == STATE_CODES[DISARMED] else 0.0
     left = np.zeros(0, dtype=int)
     if reached.size:
         after = np.arange(values.size) > reached[0]

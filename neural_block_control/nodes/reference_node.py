@@ -38,7 +38,7 @@ from typing import Any
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
-from neural_block_control.core.references import TrajectoryClock
+from neural_block_control.core.references import PreviewWindow, TrajectoryClock
 from neural_block_control.loop import codec
 from neural_block_control.loop.safety import TAKES_COMMANDS, hold_trajectory
 from neural_block_control.loop.stamps import period_ns, sample_index
@@ -92,6 +92,7 @@ class ReferenceNode(LoopNode):
                      f"{self.points - self.publish_period - 3} samples)")
         self._pub = self.create_publisher(JointTrajectory, topic, REFERENCE_QOS)
         self.clock = TrajectoryClock(round(p["resume_time"] / self.sample_time))
+        self._preview = PreviewWindow(self.reference, self.sample_time, self.points, self.clock)
         self._armed_once = False
         follow_safety_state(self, p["arm_state_topic"], self._on_arm_state)
         self.get_logger().info(f"{p['type']} reference of joint {self.joint!r}: {self.points} points "
@@ -124,13 +125,11 @@ class ReferenceNode(LoopNode):
     def window(self, k: int) -> bytes:
         """The (serialized) message of the window starting at sample k."""
         clock = self.clock
-        if clock.identity:   # never held: bit-identical to the in-process run's
-            positions = self.reference.preview(k, self.sample_time, self.points)
+        positions = self._preview(k)   # the in-process run's windows, bit for bit
+        if clock.identity:   # never held
             derivatives = [self._derivative(k + i) for i in range(self.points)]
-        else:                # as core.references.PreviewWindow with the clock
-            T, position = self.sample_time, self.reference.position
-            positions = [position(clock(k + i) * T) for i in range(self.points)]
-            derivatives = [clock.evaluate(self.reference, k + i, T)[1:] for i in range(self.points)]
+        else:
+            derivatives = [clock.evaluate(self.reference, k + i, self.sample_time)[1:] for i in range(self.points)]
         if len(self._derivatives) > 4 * self.points:
             self._derivatives = {s: v for s, v in self._derivatives.items() if s >= k}
         return codec.encode_trajectory(k * self.t_ns, self.joint, positions, [d[0] for d in derivatives],
