@@ -104,3 +104,21 @@ def test_a_throttled_subscription_gets_every_message_in_batches(executor_env, tm
     # and nothing else did: no spinning on waits that return with nothing ready
     assert MESSAGES * 0.5 <= started <= MESSAGES * 3, started
     assert idle_s >= 0.5, idle_s
+
+
+def test_a_loop_node_says_a_repeated_warning_once_a_period(executor_env):
+    """LoopNode.log_due: the first of a kind goes out, the same kind again within the period
+    does not, another kind does, and the kind goes out again once its period is over."""
+    from neural_block_control.nodes.common import LoopNode
+
+    _, context = executor_env
+    node = LoopNode("log_due_test", context=context, start_parameter_services=False)
+    try:
+        assert node.log_due("gap", period_s=0.2)
+        assert not node.log_due("gap", period_s=0.2)
+        assert node.log_due(("refused", "jump"), period_s=0.2)
+        assert not node.log_due(("refused", "jump"), period_s=0.2)
+        time.sleep(0.25)
+        assert node.log_due("gap", period_s=0.2)
+    finally:
+        node.destroy_node()

@@ -9,6 +9,9 @@ no import circle between modules, and the ROS-free layers stay free of rclpy.
     rank 5  neural_block_control.app               command line, runner, in-process loop
 
 Every import counts, also one inside a function: a lazy import is still a dependency.
+
+One convention of the nodes is checked here as well, as it is read from the code the same
+way: no log call passes rclpy's throttle_duration_sec (LoopNode.log_due instead).
 """
 from __future__ import annotations
 
@@ -47,11 +50,17 @@ def modules() -> dict[str, Path]:
 
 
 @functools.cache
+def tree(path: Path) -> ast.Module:
+    """A module's syntax tree (parsed once per session, for every rule below)."""
+    return ast.parse(path.read_text(), str(path))
+
+
+@functools.cache
 def imports(name: str, path: Path) -> frozenset[str]:
     """Absolute names of everything `name` imports (relative imports resolved; parsed once)."""
     found: set[str] = set()
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(tree(path)):
         if isinstance(node, ast.Import):
             found.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -136,6 +145,19 @@ def test_no_import_circle() -> None:
         if v not in index:
             visit(v)
     assert not circles, f"import circles: {circles}"
+
+
+def test_no_node_logs_through_rclpys_throttle() -> None:
+    """rclpy's throttle_duration_sec finds its call site from the caller's frame and source on
+    every call, suppressed or not (0.47 ms a call on this machine): on a fault that repeats
+    every sample that was more than a controller's whole sample. The nodes throttle with
+    LoopNode.log_due, which decides before anything is formatted."""
+    found = []
+    for name, path in modules().items():
+        for node in ast.walk(tree(path)):
+            if isinstance(node, ast.Call) and any(k.arg == "throttle_duration_sec" for k in node.keywords):
+                found.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not found, found
 
 
 def test_ros_free_layers_name_no_ros_package() -> None:

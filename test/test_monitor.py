@@ -210,7 +210,8 @@ def test_the_bag_loader_and_the_live_feed_are_one_decoder(run):
 
 
 @pytest.mark.parametrize("safety, says", [
-    ({"state": "disarmed", "left_active_at_s": None}, "never active: nothing was tracked"),
+    ({"state": "disarmed", "left_active_at_s": None}, "never active: nothing was tracked (a bridge that starts disarmed"),
+    ({"state": "armed", "left_active_at_s": None}, "never active: nothing was tracked (armed, a bridge goes active"),
     ({"state": "active", "left_active_at_s": None, "active_from_s": 2.0}, "armed at 2 s (the figures count from 2.5 s)"),
     ({"state": "stopped", "left_active_at_s": 0.3}, "left active at 0.3 s"),
 ])
@@ -223,4 +224,31 @@ def test_the_metrics_table_says_what_the_safety_layer_did(safety, says):
                "metrics_from_s": 0.5 + safety.get("active_from_s", 0.0), "safety": safety}
     table = metrics_table(metrics)
     assert says in table, table
-    assert ("never active" in table) == (safety["state"] == "disarmed")
+    assert ("never active" in table) == (safety["state"] in ("disarmed", "armed"))
+
+
+def test_the_metrics_and_the_table_say_which_guard_refused_which_samples():
+    """A run whose controllers refused samples counts them per joint and guard (from the
+    guard_reason signal), and the table names them, worst joint first: how a run that never
+    went active (its reference generators starved on an overloaded host) says why."""
+    from neural_block_control.app.output import metrics_table
+    from neural_block_control.loop.series import from_rows
+
+    n = 6
+    ones, zeros = np.ones(n), np.zeros(n)
+    reason = {"a": np.array([0, 5, 5, 12, 0, math.nan]), "b": zeros, "c": np.array([5, 5, 5, 5, 0, 0])}
+    signals = {j: {"reference": zeros, "position": zeros, "tracking_error": zeros, "effort": zeros,
+                   "saturated": zeros, "refused": (r > 0).astype(float), "guard_reason": r} for j, r in reason.items()}
+    signals["ct"] = {"reference": zeros, "position": zeros, "tracking_error": zeros, "effort": zeros,
+                     "saturated": zeros, "refused": ones}   # a controller that reports no reason
+    series = from_rows(list(signals), 0.5, signals, np.zeros((n, 4)))
+    assert series.refusal_reasons() == {"a": {"reference_short": 2, "suspended": 1}, "c": {"reference_short": 4}}
+    metrics = series.metrics(experiment="x", controller="y", mode="realtime", metrics_from=0.0,
+                             effort_limits=dict.fromkeys(signals, 1.0))
+    assert metrics["refusals"] == series.refusal_reasons() and metrics["refused_samples"] == 3 + 4 + n
+    table = metrics_table(metrics)
+    assert table.endswith("samples refused by the controllers: c reference_short 4; "
+                          "a reference_short 2, suspended 1"), table
+    clean = from_rows(["b"], 0.5, {"b": signals["b"]}, np.zeros((n, 1)))
+    assert "refusals" not in clean.metrics(experiment="x", controller="y", mode="realtime", metrics_from=0.0,
+                                           effort_limits={"b": 1.0})

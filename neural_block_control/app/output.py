@@ -33,9 +33,12 @@ def metrics_table(metrics: dict[str, Any]) -> str:
     safety = metrics.get("safety")
     if safety:   # the safety layer left active, or (in process) acted otherwise
         line = f"safety layer: {safety['state']} at the end"
-        if safety.get("left_active_at_s") is None and safety.get("active_from_s") is None \
-                and safety["state"] in (DISARMED, ARMED):
-            line += ", never active: nothing was tracked (a bridge that starts disarmed waits for ~/arm)"
+        if safety.get("left_active_at_s") is None and safety.get("active_from_s") is None:
+            if safety["state"] == DISARMED:
+                line += ", never active: nothing was tracked (a bridge that starts disarmed waits for ~/arm)"
+            elif safety["state"] == ARMED:
+                line += (", never active: nothing was tracked (armed, a bridge goes active on the first valid "
+                         "command of every joint; see the refusals below and the nodes' logs)")
         if safety.get("active_from_s") is not None:
             line += (f", armed at {safety['active_from_s']:.4g} s (the figures count from "
                      f"{metrics['metrics_from_s']:.4g} s)")
@@ -44,4 +47,10 @@ def metrics_table(metrics: dict[str, Any]) -> str:
         counts = ", ".join(f"{key} {value}" for key, value in safety.get("counts", {}).items())
         left = next((e for e in safety.get("events", []) if "safety: active -> " in e), "")
         rows.append(line + (f"; {counts}" if counts else "") + (f"\n  {left}" if left else ""))
+    refusals = metrics.get("refusals")
+    if refusals:   # the controllers' guards (docs/robustness.md), worst joint first
+        worst = sorted(refusals.items(), key=lambda item: -sum(item[1].values()))
+        rows.append("samples refused by the controllers: " + "; ".join(
+            f"{joint} " + ", ".join(f"{name} {n}" for name, n in sorted(reasons.items(), key=lambda r: -r[1]))
+            for joint, reasons in worst))
     return "\n".join(rows)

@@ -39,6 +39,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from neural_block_control.core.guards import REFUSAL_NAMES
 from neural_block_control.core.metrics import JointSeries, latency_summary, run_metrics
 from neural_block_control.loop.safety import ACTIVE, DISARMED, STATE_CODES, state_name
 from neural_block_control.loop.stamps import period_ns, sample_index
@@ -106,6 +107,20 @@ class RunSeries:
                            effort=s.get("effort", nan), identification_error=s.get("identification_error", nan),
                            saturated=saturated, effort_limit=effort_limit)
 
+    def refusal_reasons(self) -> dict[str, dict[str, int]]:
+        """metrics.json's `refusals`: per joint, its refused samples counted by the guard
+        that refused them (the controller's `guard_reason`, core.guards.REFUSAL_NAMES); only
+        joints with any, and only controllers that report a reason."""
+        out: dict[str, dict[str, int]] = {}
+        for joint in self.joints:
+            reason = self.signals[joint].get("guard_reason")
+            if reason is None:
+                continue
+            codes, counts = np.unique(reason[np.isfinite(reason) & (reason > 0)], return_counts=True)
+            if codes.size:
+                out[joint] = {REFUSAL_NAMES.get(int(c), f"reason_{int(c)}"): int(n) for c, n in zip(codes, counts)}
+        return out
+
     # ---------------------------------------------------------------------------- timing
     def latencies(self) -> np.ndarray:
         """Every finite state-to-command latency of step timing (s), all joints pooled."""
@@ -152,6 +167,9 @@ class RunSeries:
                 extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """The metrics.json document of the run (core.metrics.run_metrics on these series)."""
         document_extra: dict[str, Any] = {"refused_samples": int(self.refused.sum())}
+        refusals = self.refusal_reasons()
+        if refusals:
+            document_extra["refusals"] = refusals
         if self.missing is not None:
             document_extra["missing_messages"] = dict(self.missing)
             document_extra["repeated_messages"] = self.repeated

@@ -301,10 +301,10 @@ class BridgeNode(LoopNode):
         self.counts["republished"] += 1
         if gate.k == 0:
             self.get_logger().info(f"no command from {waiting} for sample 0 yet: re-publishing it")
-        else:
+        elif self.log_due("republished"):
             self.get_logger().warn(
                 f"no command from {waiting} for sample {gate.k} within {self.p['command_timeout']} s: "
-                f"re-publishing it ({self.counts['republished']} times so far)", throttle_duration_sec=1.0)
+                f"re-publishing it ({self.counts['republished']} times so far)")
         self._publish_sample(republish=True)
 
     # ---------------------------------------------------------------------------- realtime

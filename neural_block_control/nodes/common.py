@@ -22,7 +22,7 @@ import signal
 import sys
 import time
 import traceback
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Hashable, Iterable, Mapping, Sequence
 
 import rclpy
 import rclpy.logging
@@ -167,7 +167,7 @@ JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                               reliability=ReliabilityPolicy.RELIABLE)
 
 
-def follow_safety_state(node: Node, topic: str, on_state: Callable[[str], None]) -> None:
+def follow_safety_state(node: "LoopNode", topic: str, on_state: Callable[[str], None]) -> None:
     """Subscribe `node` to the bridge's safety state on `topic` (std_msgs/String, LATCHED_QOS;
     '' subscribes to nothing) and hand each state of loop/safety.STATES to `on_state`; any
     other text is warned about (at most once a second) and ignored."""
@@ -176,8 +176,8 @@ def follow_safety_state(node: Node, topic: str, on_state: Callable[[str], None])
 
     def on_message(msg: String) -> None:
         if msg.data not in STATES:
-            node.get_logger().warn(f"ignoring an unknown safety state {msg.data!r} on {topic}",
-                                   throttle_duration_sec=1.0)
+            if node.log_due("unknown safety state"):
+                node.get_logger().warn(f"ignoring an unknown safety state {msg.data!r} on {topic}")
             return
         on_state(msg.data)
 
@@ -230,27 +230,27 @@ def warn_malformed(node: "LoopNode", what: str, error: Exception) -> None:
     """Bytes on the `what` subscription that are not a message (loop/codec.CodecError):
     counted in node.malformed, warned about at most once a second per `what`, never answered."""
     node.malformed += 1
-    now = time.monotonic()
-    if now - node.malformed_warned.get(what, -math.inf) >= THROTTLE_S:
-        node.malformed_warned[what] = now
+    if node.log_due(("malformed", what)):
         node.get_logger().warn(f"ignoring a malformed {what} message: {error} ({node.malformed} so far)")
 
 
-def log_pairing_event(node: Node, event: Any, counts: Mapping[str, int]) -> None:
+def log_pairing_event(node: "LoopNode", event: Any, counts: Mapping[str, int]) -> None:
     """The log line of a loop/pairing event that is not a plain answer (each kind at most
     once a second; `counts`, Pairing.counts, counts them all)."""
+    kind = type(event)
+    if not node.log_due(kind):
+        return
     log = node.get_logger()
-    if isinstance(event, pairing.Refuse):
+    if kind is pairing.Refuse:
         log.warn(f"refused {event.reason} (zero effort, no command); "
-                 f"{counts['no_reference']} refused so far", throttle_duration_sec=THROTTLE_S)
-    elif isinstance(event, pairing.Dropped):
+                 f"{counts['no_reference']} refused so far")
+    elif kind is pairing.Dropped:
         log.warn(f"not answering the state of sample {event.k}: {event.reason}; "
-                 f"{counts['stale_states']} so far", throttle_duration_sec=THROTTLE_S)
-    elif isinstance(event, pairing.Resync):
-        log.warn(str(event), throttle_duration_sec=THROTTLE_S)
-    elif isinstance(event, pairing.WindowRefused):
-        log.warn(f"{event.reason}; {counts['refused_windows']} so far",
-                 throttle_duration_sec=THROTTLE_S)
+                 f"{counts['stale_states']} so far")
+    elif kind is pairing.Resync:
+        log.warn(str(event))
+    elif kind is pairing.WindowRefused:
+        log.warn(f"{event.reason}; {counts['refused_windows']} so far")
 
 
 # ------------------------------------------------------------------------------ main
@@ -276,7 +276,7 @@ class LoopNode(Node):
         self.executor_: LeanExecutor | None = None
         self.samples = 0
         self.malformed = 0  # messages that did not decode (warn_malformed)
-        self.malformed_warned: dict[str, float] = {}
+        self._logged: dict[Hashable, float] = {}   # when each kind of warning last went out
         self._cpu0: float | None = None
         self.throttled: dict[Any, float] = {}
         clock_sub = getattr(self._time_source, "_clock_sub", None)  # rclpy 7.1 (Jazzy)
@@ -294,6 +294,21 @@ class LoopNode(Node):
                 warn_malformed(self, "/clock (ROS time)", error)
 
         return guarded
+
+    def log_due(self, kind: Hashable, period_s: float = THROTTLE_S) -> bool:
+        """Whether a log line of `kind` may go out now: at most one per `period_s`, decided
+        before the line is formatted; the caller counts every occurrence and says how many
+        in the line. Not rclpy's throttle_duration_sec: rclpy finds a log call's site from the
+        caller's frame and source line on every call, suppressed or not (0.44 ms for a line
+        that goes out, 0.47 ms for one its throttle suppresses, here: more than a controller's
+        whole sample), so its throttle is paid on every sample of a fault that repeats
+        (a reference generator starved on an overloaded host made the controllers' CPU per
+        sample more than double) just when the host has least to spare."""
+        now = time.monotonic()
+        if now - self._logged.get(kind, -math.inf) < period_s:
+            return False
+        self._logged[kind] = now
+        return True
 
     def count_sample(self) -> None:
         """One sample handled; CPU time is accounted from the first one (start-up excluded)."""

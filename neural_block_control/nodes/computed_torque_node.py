@@ -46,7 +46,6 @@ from neural_block_control.nodes.common import (
 )
 from neural_block_control.params import factory
 
-THROTTLE_S = 1.0
 NAN = math.nan
 
 
@@ -102,8 +101,9 @@ class ComputedTorqueNode(LoopNode):
             return
         if window.joint_names != (self.joints[i],):
             self.counts["other_joint_references"] += 1
-            self.get_logger().warn(f"ignoring a reference for {list(window.joint_names)} on "
-                                   f"/{self.joints[i]}/reference", throttle_duration_sec=THROTTLE_S)
+            if self.log_due("other joint's reference"):
+                self.get_logger().warn(f"ignoring a reference for {list(window.joint_names)} on "
+                                       f"/{self.joints[i]}/reference ({self.counts['other_joint_references']} so far)")
             return
         points = tuple(zip(window.positions, window.velocities, window.accelerations))
         self._handle(self.pairing.reference(i, window.stamp_ns, points, window.time_from_start_ns))
@@ -117,8 +117,9 @@ class ComputedTorqueNode(LoopNode):
         names = js.name
         if not all(j in names for j in self.joints):
             self.counts["incomplete_states"] += 1
-            self.get_logger().warn(f"/joint_states {list(names)} lacks one of {self.joints}",
-                                   throttle_duration_sec=THROTTLE_S)
+            if self.log_due("incomplete state"):
+                self.get_logger().warn(f"/joint_states {list(names)} lacks one of {self.joints} "
+                                       f"({self.counts['incomplete_states']} so far)")
             return
         index = [names.index(j) for j in self.joints]
         if not self._checked_velocity:
@@ -167,8 +168,9 @@ class ComputedTorqueNode(LoopNode):
             refused = bad_input or bool(ct.suspended)   # suspended: zero torque, said once on the change
             if bad_input:
                 self.counts["refused_input"] += 1
-                self.get_logger().warn(f"sample {sample.k}: the controller refused its input (zero effort)",
-                                       throttle_duration_sec=THROTTLE_S)
+                if self.log_due("refused input"):
+                    self.get_logger().warn(f"sample {sample.k}: the controller refused its input (zero effort; "
+                                           f"{self.counts['refused_input']} so far)")
             reference = [s[0] for s in samples]
         ns = sample.stamp_ns
         if samples is not None:

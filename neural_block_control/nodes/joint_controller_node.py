@@ -34,7 +34,6 @@ the plant's, as in the in-process run), and again when the stamps restart (Pairi
 from __future__ import annotations
 
 import math
-import time
 from typing import Any, Sequence
 
 from sensor_msgs.msg import JointState
@@ -59,7 +58,6 @@ from neural_block_control.nodes.common import (
 )
 from neural_block_control.params import factory
 
-THROTTLE_S = 1.0
 NAN = math.nan
 
 
@@ -103,7 +101,6 @@ class JointControllerNode(LoopNode):
         self._command = b""
         self._signals = codec.JointStateTemplate(self.controller.signal_names)
         self._refusing: tuple[int, str] | None = None  # first sample and kind of a refused stretch
-        self._logged: dict[str, float] = {}             # when each kind was last logged
         limits = self.controller.guards.inputs.limits  # type: ignore[union-attr]
         self.get_logger().info(
             f"{self.controller.kind} controller of joint {joint!r}, T = {p['sample_time']} s, "
@@ -119,8 +116,9 @@ class JointControllerNode(LoopNode):
             return
         if window.joint_names != (self.joint,):
             self.counts["other_joint_references"] += 1
-            self.get_logger().warn(f"ignoring a reference for {list(window.joint_names)}, not [{self.joint!r}]",
-                                   throttle_duration_sec=THROTTLE_S)
+            if self.log_due("other joint's reference"):
+                self.get_logger().warn(f"ignoring a reference for {list(window.joint_names)}, not [{self.joint!r}] "
+                                       f"({self.counts['other_joint_references']} so far)")
             return
         self._handle(self.pairing.reference(0, window.stamp_ns, window.positions, window.time_from_start_ns))
 
@@ -147,8 +145,9 @@ class JointControllerNode(LoopNode):
         i = 0 if names == (self.joint,) else names.index(self.joint) if self.joint in names else -1
         if i < 0:  # another joint's state, or no name at all
             self.counts["other_joint"] += 1
-            self.get_logger().warn(f"ignoring a state of {list(names)} on {self.joint!r}'s topic "
-                                   f"({self.counts['other_joint']} so far)", throttle_duration_sec=THROTTLE_S)
+            if self.log_due("other joint's state"):
+                self.get_logger().warn(f"ignoring a state of {list(names)} on {self.joint!r}'s topic "
+                                       f"({self.counts['other_joint']} so far)")
             return
         if not self._checked_velocity and not self._velocity_usable(js.velocity, i):
             return
@@ -193,9 +192,9 @@ class JointControllerNode(LoopNode):
             controller.reset(q, dq)
         gaps, resets = controller.gaps, controller.divergence_resets
         command = controller.step(q, dq, preview, applied, k)
-        if controller.gaps > gaps:
+        if controller.gaps > gaps and self.log_due("gap"):
             self.get_logger().warn(f"sample {k}: samples since the last one were lost; stepping across "
-                                   f"the gap ({controller.gaps} gaps so far)", throttle_duration_sec=THROTTLE_S)
+                                   f"the gap ({controller.gaps} gaps so far)")
         answered = send  # False: the pairing refused the sample (and logged why)
         if controller.latched and self.mode == "realtime":
             # no command: the plant's watchdog latches damping (docs/hardware_bridge.md), the
@@ -221,9 +220,7 @@ class JointControllerNode(LoopNode):
             kind = c.last_refusal_kind
             if answered and (self._refusing is None or self._refusing[1] != kind):
                 self._refusing = (k, kind)
-                now = time.monotonic()
-                if now - self._logged.get(kind, -THROTTLE_S) >= THROTTLE_S:
-                    self._logged[kind] = now
+                if self.log_due(("refused", kind)):
                     if c.latched:
                         log.error(f"sample {k}: {c.latched}; " + (
                             "no more commands: the plant's watchdog takes the joint to its damped state"
@@ -233,9 +230,9 @@ class JointControllerNode(LoopNode):
         elif self._refusing is not None:
             log.info(f"sample {k} accepted after {k - self._refusing[0]} refused; the torque ramps back")
             self._refusing = None
-        if c.divergence_resets > resets:
+        if c.divergence_resets > resets and self.log_due("divergence"):
             log.warn(f"sample {k}: divergence ({c.last_divergence}): the identifier restarts from its "
-                     f"initial weights ({c.divergence_resets} resets so far)", throttle_duration_sec=THROTTLE_S)
+                     f"initial weights ({c.divergence_resets} resets so far)")
 
     def on_shutdown(self) -> None:
         everything = {**self.pairing.counts, **self.counts, "malformed": self.malformed}

@@ -153,11 +153,12 @@ class ReferenceNode(LoopNode):
                 return  # the last window still covers this sample's successors
             if self.publish_period > 1 and k + 2 > last[0] + self.points - 1:
                 self.late_ticks += 1
-                self.get_logger().warn(
-                    f"/clock at sample {k} is past the cover of the last window ({last[0]} .. "
-                    f"{last[0] + self.points - 1}): the controllers waited for this one; raise "
-                    f"preview_points above publish_period + 3 + the plant's clock_decimation "
-                    f"({self.late_ticks} so far)", throttle_duration_sec=1.0)
+                if self.log_due("late tick"):
+                    self.get_logger().warn(
+                        f"/clock at sample {k} is past the cover of the last window ({last[0]} .. "
+                        f"{last[0] + self.points - 1}): the controllers waited for this one; raise "
+                        f"preview_points above publish_period + 3 + the plant's clock_decimation "
+                        f"({self.late_ticks} so far)")
         self.count_sample()
         window = self.window(k)
         self._pub.publish(window)

@@ -109,7 +109,8 @@ class StandIn(LoopNode):
         data = list(msg.data)
         if not all(math.isfinite(v) for v in data):   # forward_controllers_base.cpp: dropped
             self.counts["dropped_non_finite"] += 1
-            self.get_logger().warn("Non-finite value received. Dropping message", throttle_duration_sec=1.0)
+            if self.log_due("non-finite"):   # RCLCPP_WARN_THROTTLE, 1 s
+                self.get_logger().warn("Non-finite value received. Dropping message")
             return
         self.newest = data
 
