@@ -82,6 +82,13 @@ def test_metrics_json_has_the_design_keys_and_timing(lockstep_runs):
             assert middleware_teardown_hang(log), (name, p, log[-3000:])
             continue
         assert p["exit_code"] == 0 and p["stopped_by"] == "SIGINT", (name, p)
+    # the CPU per sample (app/cpu.py): every process read from its first sample on, the plant
+    # (which ends by itself) from its last reading; the total with nbc run's own
+    cpu = metrics["cpu"]
+    assert cpu["cores"] == os.cpu_count() and cpu["load"] == pytest.approx(cpu["per_sample_s"] / (0.0025 * cpu["cores"]))
+    per = {name: p["cpu_per_sample_s"] for name, p in processes.items()}
+    assert all(v is not None and v > 0 for v in per.values()), per
+    assert sum(per.values()) < cpu["per_sample_s"] and processes["plant_sim"]["cpu_s"] > 0
     assert (lockstep_runs[0] / "parameters.yaml").is_file()
     # the supervisor says what it did: every child was gone, nothing killed
     assert "supervisor: killed []; knew " in (lockstep_runs[0] / "logs" / "supervisor.log").read_text()

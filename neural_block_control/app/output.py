@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from neural_block_control.app.cpu import describe
 from neural_block_control.core.metrics import to_json_safe
 from neural_block_control.loop.safety import ARMED, DISARMED
 
@@ -47,6 +48,9 @@ def metrics_table(metrics: dict[str, Any]) -> str:
         counts = ", ".join(f"{key} {value}" for key, value in safety.get("counts", {}).items())
         left = next((e for e in safety.get("events", []) if "safety: active -> " in e), "")
         rows.append(line + (f"; {counts}" if counts else "") + (f"\n  {left}" if left else ""))
+    if metrics.get("cpu"):   # nbc run: the CPU its processes took (app/cpu.py)
+        wall = metrics["wall_time_s"] / metrics["steps"] if metrics["steps"] else None
+        rows.append(describe(metrics["cpu"], metrics["sample_time_s"], metrics["mode"], wall))
     refusals = metrics.get("refusals")
     if refusals:   # the controllers' guards (docs/robustness.md), worst joint first
         worst = sorted(refusals.items(), key=lambda item: -sum(item[1].values()))

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from neural_block_control.app import bridges, isolation
+from neural_block_control.app.cpu import CpuMeter, cpu_seconds
 from neural_block_control.app.isolation import free_domain_id  # noqa: F401  (the tests' domains)
 from neural_block_control.app.launch_file import ProcessSpec, find_executable, load
 from neural_block_control.app.monitor import READY_TOPIC, Monitor
@@ -153,15 +154,6 @@ def stop_all(processes: Sequence[Process], *, interrupt_timeout: float = 3.0,
                 p.popen.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
-
-
-def cpu_seconds(pid: int) -> float | None:
-    """User + system CPU time of a running process (Linux /proc), None when unknown."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return None
 
 
 # ------------------------------------------------------------------------------ the run
@@ -392,6 +384,7 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
     t0 = time.monotonic()
     cpu0 = time.process_time()
     supervisor = Supervisor(domain, out / "logs" / "supervisor.log")
+    meter = CpuMeter()   # the CPU per sample of every process, from the first sample on
     try:
         for spec in specs:
             processes.append(start(spec, env, out / "logs", out))
@@ -402,6 +395,8 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
             monitor.spin_for(0.1)
             monitor.check_ready()
             done = monitor.samples(T)
+            meter.read({p.name: p.popen.pid for p in processes if p.popen.poll() is None}, done,
+                       time.process_time())
             if progress is not None and done != shown:
                 progress(min(done, steps), steps)
                 shown = done
@@ -457,16 +452,22 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
     if hosts is not None:
         hosts.close()
     limits = dict(exp.effort_limits)
+    per_sample = meter.per_sample()
     stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",
-                      "cpu_s": cpu.get(p.name),
+                      # (one that ended by itself, as the plant, is gone: its last reading)
+                      "cpu_s": cpu.get(p.name) if cpu.get(p.name) is not None
+                      else meter.last.get(p.name, (0, None))[1],
+                      "cpu_per_sample_s": per_sample.get(p.name),
                       **({"teardown_hung": True} if p.popen.returncode == EXIT_TEARDOWN_HUNG else {})}
              for p in processes}
     hung = [name for name, p in stops.items() if p.get("teardown_hung")]
     if hung:
         print(f"nbc run: warning: the middleware's teardown hung in {', '.join(hung)} after the run; "
               f"ended by its teardown limit (loop/teardown.py), the traceback in logs/", file=sys.stderr)
+    load = meter.summary(T)
     extra = {"domain_id": domain, "wall_time_total_s": wall_total, "monitor_cpu_s": monitor_cpu,
-             "processes": stops, "shared_memory_files_removed": len(cleanup.get("removed", [])),
+             "processes": stops, **({"cpu": load} if load else {}),
+             "shared_memory_files_removed": len(cleanup.get("removed", [])),
              **({"failure": failure} if failure else {}),
              **({"malformed_messages": malformed} if malformed else {})}
     from neural_block_control.app.output import write_json
