@@ -8,6 +8,7 @@ a NaN stretch, a restart of the controller. The node must do what the core does 
 from __future__ import annotations
 
 import math
+import re
 import signal
 import time
 from typing import Callable
@@ -338,3 +339,9 @@ def test_a_latched_controller_hands_the_arm_to_the_plants_damping(tmp_path):
             break
     assert "latched after 3 divergence resets within 10 s" in elbow, elbow[-2000:]
     assert "active -> damping: watchdog: no valid command for 10 periods from elbow" in plant, plant[-2000:]
+    # suspended in realtime, the shoulder's controller sends nothing the damped bridge would
+    # refuse (before, each of its zero commands was refused and counted: ~550 in this run)
+    refused = re.search(r"refused_while_latched (\d+)", plant)
+    assert refused is None or int(refused.group(1)) <= 3, plant[-2000:]   # (in flight at the latch)
+    shoulder = (out / "logs" / "shoulder_controller.log").read_text()
+    assert int(re.search(r"suspended (\d+),", shoulder).group(1)) > 100, shoulder[-2000:]

@@ -173,7 +173,8 @@ class ComputedTorqueNode(LoopNode):
                                            f"{self.counts['refused_input']} so far)")
             reference = [s[0] for s in samples]
         ns = sample.stamp_ns
-        if samples is not None:
+        # suspended in realtime: no command, as joint_controller (the bridge takes none now)
+        if samples is not None and not (ct.suspended and self.mode == "realtime"):
             for i, (pub, joint) in enumerate(zip(self._command_pubs, self.joints)):
                 self._commands[i] = codec.encode_joint_state(ns, (joint,), (), (), (float(tau[i]),))
                 pub.publish(self._commands[i])

@@ -9,8 +9,10 @@ A thin adapter between topics and core.controllers (docs/ros_interface.md):
   use_sim_time it also has rclpy's /clock subscription, and /parameter_events as every node;
 - follows the bridge's safety state (`arm_state_topic`, std_msgs/String, latched): while the
   arm does not take commands (disarmed, damping, stopped) every sample is refused (zero
-  effort, nothing trained); armed again, the law restarts from the joint's state and joins
-  its reference through the blend (docs/hardware_bridge.md, "Re-arming");
+  effort, nothing trained) and, in realtime, no command is sent (the bridge would refuse it;
+  lockstep's plant waits for an answer to every sample, so there the zero is sent); armed
+  again, the law restarts from the joint's state and joins its reference through the blend
+  (docs/hardware_bridge.md, "Re-arming");
 - publishes `/<joint>/effort_command` (JointState, effort, stamped with the state it
   answers) and `/<joint>/controller_signals` (JointState as a named vector: names =
   controller.signal_names, position = JointCommand.signals);
@@ -87,7 +89,8 @@ class JointControllerNode(LoopNode):
         command_topic = p["command_topic"] or f"/{joint}/effort_command"
         signals_topic = p["signals_topic"] or f"/{joint}/controller_signals"
         qos = loop_qos(self.mode, p["qos.reliability"], p["qos.depth"])
-        self.counts = {"other_joint": 0, "other_joint_references": 0, "refused_input": 0, "latched": 0}
+        self.counts = {"other_joint": 0, "other_joint_references": 0, "refused_input": 0, "latched": 0,
+                       "suspended": 0}
         self._decode_state = codec.JointStateDecoder()
         self._checked_velocity = False
         # subscriptions first: the plant starts when it sees the command publisher, by then
@@ -196,10 +199,12 @@ class JointControllerNode(LoopNode):
             self.get_logger().warn(f"sample {k}: samples since the last one were lost; stepping across "
                                    f"the gap ({controller.gaps} gaps so far)")
         answered = send  # False: the pairing refused the sample (and logged why)
-        if controller.latched and self.mode == "realtime":
-            # no command: the plant's watchdog latches damping (docs/hardware_bridge.md), the
-            # damped state a controller cannot command itself (lockstep waits for a command)
-            self.counts["latched"] += 1
+        if self.mode == "realtime" and (controller.latched or controller.suspended):
+            # latched, no command: the plant's watchdog latches damping (docs/hardware_bridge.md),
+            # the damped state a controller cannot command itself. Suspended, none either: the
+            # bridge takes no commands now, and would refuse and count each. (Lockstep's plant
+            # waits for an answer to every sample: there the zero is sent.)
+            self.counts["latched" if controller.latched else "suspended"] += 1
             send = False
         if send:
             self._command = codec.encode_joint_state(ns, (self.joint,), (), (), (command.effort,))
