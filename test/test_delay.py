@@ -314,6 +314,37 @@ def test_the_delays_are_validated_and_nbc_run_sets_the_expected_one():
         expected_delay_overrides(exp, "soon", "realtime")
 
 
+def test_nbc_run_warns_when_the_expected_delay_outruns_the_watchdogs_lag():
+    """A realtime run whose controllers expect their commands to reach the bridge more samples
+    late than watchdog_max_lag lets count is warned about (it would latch damping), naming the
+    value to set; the arm's and the bridge's declared delays act after the arrival and do not
+    count; lockstep has no such lag."""
+    from neural_block_control.app.bridges import BridgeOptions, declared_delay
+    from neural_block_control.app.runner import RunOptions, compose_run, watchdog_lag_warning
+
+    assert watchdog_lag_warning(_exp("neural_delay", "elbow_controller.expected_delay=0.0049"), "realtime") is None
+    late = _exp("neural_delay", "elbow_controller.expected_delay=0.006")
+    says = watchdog_lag_warning(late, "realtime")
+    assert says is not None and says.startswith("elbow_controller: ") and "6 ms (2 samples)" in says
+    assert "raise plant_sim.watchdog_max_lag to 2," in says and "watchdog_periods" not in says.split("(docs")[0]
+    assert watchdog_lag_warning(late, "lockstep") is None
+    assert watchdog_lag_warning(_exp("neural_delay", "elbow_controller.expected_delay=0.006",
+                                     "plant_sim.watchdog_max_lag=2"), "realtime") is None
+    assert watchdog_lag_warning(_exp("neural_delay", "elbow_controller.expected_delay=0.006",
+                                     "plant_sim.actuation_delay=0.0025"), "realtime") is None
+    r2c = declared_delay(BridgeOptions("ros2_control"))
+    assert watchdog_lag_warning(_exp("neural_delay", f"elbow_controller.expected_delay={0.0048 + r2c}"),
+                                "realtime", r2c) is None
+    assert watchdog_lag_warning(_exp("neural_delay", f"elbow_controller.expected_delay={0.0052 + r2c}"),
+                                "realtime", r2c) is not None
+    far = watchdog_lag_warning(_exp("neural_delay", "elbow_controller.expected_delay=0.04"), "realtime")
+    assert "raise plant_sim.watchdog_max_lag to 16 and watchdog_periods to 16 or more" in far
+    # nbc run says it before anything starts, among compose's notes
+    exp = compose_run(RunOptions(controller="neural_delay", mode="realtime", duration=1.0,
+                                 overrides=["elbow_controller.expected_delay=0.006"]))
+    assert [n for n in exp.notes if n.startswith("warning: elbow_controller: expected_delay")]
+
+
 def test_a_controller_asks_for_the_reference_points_its_law_needs():
     exp = _exp("neural_delay")
     c = factory.joint_controller(exp.controllers["elbow"], controller_node("elbow"))

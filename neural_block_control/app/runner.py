@@ -205,6 +205,33 @@ def expected_delay_overrides(exp: Experiment, value: str, mode: str, bridge_dela
             if values["controller_type"] == "neural"]
 
 
+def watchdog_lag_warning(exp: Experiment, mode: str, bridge_delay: float = 0.0) -> str | None:
+    """In realtime: the neural controllers whose expected_delay, less the arm's and the
+    bridge's declared delays (what acts after a command has reached the bridge), puts their
+    commands' arrival more samples after the instant than the bridge's watchdog_max_lag lets
+    count as answers. If the delay is right, every command of theirs comes too late to feed
+    the watchdog, which then latches damping watchdog_periods in (docs/hardware_bridge.md,
+    "Choosing watchdog_periods"). None when every controller is within it. A warning, not an
+    error: a bridge this package does not know may act later than it declares."""
+    if mode != "realtime":
+        return None
+    T, max_lag = exp.sample_time, int(exp.plant["watchdog_max_lag"])
+    after_arrival = float(exp.plant["actuation_delay"]) + bridge_delay
+    late = {j: v["expected_delay"] - after_arrival for j, v in exp.controllers.items()
+            if v["controller_type"] == "neural" and v["expected_delay"] - after_arrival >= (max_lag + 1) * T}
+    if not late:
+        return None
+    worst = max(late.values())
+    lag = int(worst // T)   # the bridge's current sample when such a command arrives, less its own
+    raise_too = "" if lag <= int(exp.plant["watchdog_periods"]) else f" and watchdog_periods to {lag} or more"
+    return (f"{', '.join(controller_node(j) for j in late)}: expected_delay puts the arrival of "
+            f"{'their' if len(late) > 1 else 'its'} commands at "
+            f"the bridge up to {1e3 * worst:.3g} ms ({lag} samples) after the sample instant, later than "
+            f"watchdog_max_lag {max_lag} lets the watchdog count: it would latch damping; raise "
+            f"{PLANT_NODE}.watchdog_max_lag to {lag}{raise_too}, or check the delay (docs/hardware_bridge.md, "
+            f"\"Choosing watchdog_periods\")")
+
+
 def compose_run(options: RunOptions) -> Experiment:
     """compose() with the run's mode and what the monitor needs; checks every node agrees
     on the mode."""
@@ -240,6 +267,9 @@ def compose_run(options: RunOptions) -> Experiment:
     if options.rt_priority is not None:  # the generators stay below the loop (params/schema.py)
         for joint in exp.joints:
             exp.params.setdefault(reference_node(joint), {})["thread_priority"] = generator_priority(options.rt_priority)
+    lagging = watchdog_lag_warning(exp, options.mode, bridges.declared_delay(options.bridge))
+    if lagging:
+        exp.notes.append(f"warning: {lagging}")
     # the plant starts once the monitor is matched with every publisher it records
     exp.params.setdefault(PLANT_NODE, {})["wait_for_subscribers"] = [READY_TOPIC]
     exp.plant["wait_for_subscribers"] = [READY_TOPIC]
