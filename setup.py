@@ -24,6 +24,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         *tree("config", "*.yaml"),
+        *tree("config", "*.xml"),
         *tree("launch", "*.yaml"),
         *tree("urdf", "*.urdf"),
     ],

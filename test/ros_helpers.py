@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from neural_block_control.app.launch_file import find_executable
+from neural_block_control.app.isolation import loop_profile
 from neural_block_control.app.runner import free_domain_id
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,12 +42,13 @@ def in_this_process(env: dict[str, str]) -> Iterator[None]:
 
 
 def ros_env() -> dict[str, str]:
-    """A fresh environment: its own free domain (1..101), localhost only, UDPv4 only."""
+    """A fresh environment: its own free domain (1..101), localhost only, UDPv4 only, and the
+    Fast DDS profile `nbc run` gives its processes (app/isolation.py)."""
     _seed[0] += 17
     env = dict(os.environ)
     env.update({"ROS_DOMAIN_ID": str(free_domain_id(_seed[0])), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
                 "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "PYTHONUNBUFFERED": "1",
-                "RCUTILS_COLORIZED_OUTPUT": "0"})
+                "RCUTILS_COLORIZED_OUTPUT": "0", "FASTRTPS_DEFAULT_PROFILES_FILE": str(loop_profile())})
     env.pop("ROS_LOCALHOST_ONLY", None)
     return env
 

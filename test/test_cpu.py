@@ -21,14 +21,16 @@ def test_the_meter_gives_cpu_per_sample_from_the_first_sample_on():
     gives none."""
     meter = CpuMeter()
     me = {"this": os.getpid()}
-    meter.read(me, 0)                     # before the first sample: start-up, not counted
+    meter.read(me, 0, now=0.0)            # before the first sample: start-up, not counted
     _burn(0.03)
-    meter.read(me, 1)
+    meter.read({**me, "brief": os.getpid()}, 1, now=0.0)
     start = cpu_seconds(os.getpid())
     _burn(0.1)
-    meter.read(me, 201)
+    meter.read({**me, "brief": os.getpid()}, 201, now=0.4)   # "brief": read over 0.4 s only
+    meter.read(me, 201, now=1.0)
     spent = cpu_seconds(os.getpid()) - start
-    meter.read({"short": os.getpid()}, 205)          # 4 samples: too few for a figure
+    meter.read({"short": os.getpid()}, 205, now=1.0)          # 4 samples: too few for a figure
+    meter.read({"short": os.getpid()}, 209, now=3.0)
     per = meter.per_sample()
     assert set(per) == {"this"}
     assert per["this"] == pytest.approx(spent / 200, abs=0.02 / 200)   # /proc counts 10 ms ticks
@@ -39,9 +41,9 @@ def test_the_meter_gives_cpu_per_sample_from_the_first_sample_on():
 
 def test_a_process_that_ended_keeps_its_last_reading():
     meter = CpuMeter()
-    meter.read({"plant": os.getpid(), "other": os.getpid()}, 1, own=1.0)
-    meter.read({"other": os.getpid()}, 100, own=1.5)   # the plant has exited
-    meter.read({"other": os.getpid()}, 200, own=2.0)
+    meter.read({"plant": os.getpid(), "other": os.getpid()}, 1, own=1.0, now=0.0)
+    meter.read({"other": os.getpid()}, 100, own=1.5, now=1.0)   # the plant has exited
+    meter.read({"other": os.getpid()}, 200, own=2.0, now=2.0)
     assert meter.last["plant"][0] == 1 and meter.last["other"][0] == 200
     assert meter.per_sample()["nbc run"] == pytest.approx(1.0 / 199)
     assert cpu_seconds(2 ** 22 + 12345) is None   # no such process

@@ -32,15 +32,22 @@ ROUTING = {"ROS_DISCOVERY_SERVER": "127.0.0.1:11811", "ROS_STATIC_PEERS": "192.0
 def test_every_variable_that_routes_dds_off_the_machine_is_removed():
     env, removed = isolation.isolated_env(7, {**ROUTING, "PATH": "/bin", "HOME": "/root"})
     assert removed == sorted(ROUTING)
-    assert not set(ROUTING) - {"ROS_AUTOMATIC_DISCOVERY_RANGE"} & set(env)
+    assert not set(ROUTING) - {"ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE"} & set(env)
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "7"
     assert env["SKIP_DEFAULT_XML_FILE"] == "1"  # no DEFAULT_FASTRTPS_PROFILES.xml from OUT
+    # the package's own profile instead of the one given (a heartbeat every 0.1 s)
+    profile = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert profile == isolation.loop_profile() and profile.is_file()
+    assert "<heartbeatPeriod>" in profile.read_text() and "<nanosec>100000000</nanosec>" in profile.read_text()
     assert env["PATH"] == "/bin" and env["HOME"] == "/root"
 
 
 def test_a_variable_is_kept_when_asked_for_and_the_network_when_allowed():
     env, removed = isolation.isolated_env(7, dict(ROUTING), keep=["FASTDDS_DEFAULT_PROFILES_FILE"])
     assert env["FASTDDS_DEFAULT_PROFILES_FILE"] == "/x.xml" and "FASTDDS_DEFAULT_PROFILES_FILE" not in removed
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in env   # one's own profile kept: not ours beside it
+    env, _ = isolation.isolated_env(7, {"PATH": "/bin"}, keep=["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(isolation.loop_profile())   # nothing to keep: ours
     env, removed = isolation.isolated_env(7, dict(ROUTING), allow_network=True)
     for name in isolation.DISCOVERY_VARIABLES:
         assert env[name] == ROUTING[name] and name not in removed

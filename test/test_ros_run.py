@@ -87,7 +87,8 @@ def test_metrics_json_has_the_design_keys_and_timing(lockstep_runs):
     cpu = metrics["cpu"]
     assert cpu["cores"] == os.cpu_count() and cpu["load"] == pytest.approx(cpu["per_sample_s"] / (0.0025 * cpu["cores"]))
     per = {name: p["cpu_per_sample_s"] for name, p in processes.items()}
-    assert all(v is not None and v > 0 for v in per.values()), per
+    assert all(v is not None and v >= 0 for v in per.values()), per
+    assert all(per[name] > 0 for name in ("plant_sim", "shoulder_controller", "elbow_controller")), per
     assert sum(per.values()) < cpu["per_sample_s"] and processes["plant_sim"]["cpu_s"] > 0
     assert (lockstep_runs[0] / "parameters.yaml").is_file()
     # the supervisor says what it did: every child was gone, nothing killed

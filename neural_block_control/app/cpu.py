@@ -10,13 +10,16 @@ last, and prints it under the metrics table.
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 from typing import Any, Mapping
 
 #: a run whose processes take more than this share of the cores has no headroom for realtime
 REALTIME_HEADROOM = 0.8
-#: samples between the first and the last reading below which no figure is given
+#: samples and wall time between the first and the last reading below which no figure is
+#: given (/proc counts CPU in 10 ms ticks: half a second gives a process's share to 2 %)
 MIN_SAMPLES = 10
+MIN_SPAN_S = 0.5
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -33,30 +36,35 @@ class CpuMeter:
     while it still ran (a process that ends by itself, as the plant does, keeps its last)."""
 
     def __init__(self) -> None:
-        self.first: dict[str, tuple[int, float]] = {}   # name -> (sample, CPU s)
-        self.last: dict[str, tuple[int, float]] = {}
+        self.first: dict[str, tuple[int, float, float]] = {}   # name -> (sample, CPU s, wall s)
+        self.last: dict[str, tuple[int, float, float]] = {}
 
-    def read(self, running: Mapping[str, int], sample: int, own: float | None = None) -> None:
+    def read(self, running: Mapping[str, int], sample: int, own: float | None = None,
+             now: float | None = None) -> None:
         """Readings of the processes still running (name -> pid) at `sample`, the samples
-        done so far (none before the first); `own`: the CPU time of the reading process
-        itself (the runner's monitor), counted as `nbc run`."""
+        done so far (none before the first; the caller stops reading once the run's last is
+        done: what comes after, the flush and the teardown, is no sample's); `own`: the CPU
+        time of the reading process itself (the runner's monitor), counted as `nbc run`;
+        `now`: the monotonic time of the reading."""
         if sample <= 0:
             return
+        now = time.monotonic() if now is None else now
         readings: dict[str, float | None] = {name: cpu_seconds(pid) for name, pid in running.items()}
         if own is not None:
             readings["nbc run"] = own
         for name, value in readings.items():
             if value is None:
                 continue
-            self.first.setdefault(name, (sample, value))
-            self.last[name] = (sample, value)
+            self.first.setdefault(name, (sample, value, now))
+            self.last[name] = (sample, value, now)
 
     def per_sample(self) -> dict[str, float]:
-        """CPU seconds per sample of every process read over at least MIN_SAMPLES samples."""
+        """CPU seconds per sample of every process read over at least MIN_SAMPLES samples
+        and MIN_SPAN_S seconds."""
         out = {}
-        for name, (k0, c0) in self.first.items():
-            k1, c1 = self.last[name]
-            if k1 - k0 >= MIN_SAMPLES:
+        for name, (k0, c0, t0) in self.first.items():
+            k1, c1, t1 = self.last[name]
+            if k1 - k0 >= MIN_SAMPLES and t1 - t0 >= MIN_SPAN_S:
                 out[name] = (c1 - c0) / (k1 - k0)
         return out
 

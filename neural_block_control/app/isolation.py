@@ -10,7 +10,9 @@ folder, and children that die with the runner.
   the lock for its whole length, so two runs never share a domain.
 - Environment: every variable that can route DDS off the machine (a discovery server,
   static peers, XML profiles) or move the run to another middleware is removed, unless
-  kept by name (keep) or, for the discovery ones, allow_network.
+  kept by name (keep) or, for the discovery ones, allow_network. Every process gets the
+  package's own Fast DDS profile instead (config/fastdds/loop_profile.xml: a heartbeat every
+  0.1 s), unless one's own profile variable is kept.
 - Output folder: created and proven writable before anything starts; each failure is one
   line (OutputError).
 - Children: started through a tiny exec wrapper that sets the parent-death signal
@@ -49,6 +51,16 @@ MIDDLEWARE_PREFIXES = ("CYCLONEDDS_", "ZENOH_", "RMW_ZENOH_", "NDDS_", "CONNEXTD
 #: working directory (OUT), unbuffered output, no colours in the logs
 RUN_VARIABLES = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "SKIP_DEFAULT_XML_FILE": "1",
                  "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"}
+#: the profile variables (Fast DDS 2.14 reads the FASTRTPS_ one) and the package's profile
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+LOOP_PROFILE = Path("fastdds") / "loop_profile.xml"
+
+
+def loop_profile() -> Path:
+    """The package's Fast DDS profile (config/fastdds/loop_profile.xml: why, in the file)."""
+    from neural_block_control.params.files import config_dir
+
+    return config_dir() / LOOP_PROFILE
 
 
 class OutputError(ValueError):
@@ -206,6 +218,8 @@ def isolated_env(domain: int, base: Mapping[str, str] | None = None, *, keep: It
     source = dict(os.environ if base is None else base)
     ours = {k: v for k, v in RUN_VARIABLES.items()
             if k not in keep and not (allow_network and k == "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    if not any(k in keep and k in source for k in PROFILE_VARIABLES):   # one's own profile wins
+        ours[PROFILE_VARIABLES[0]] = str(loop_profile())
     env = {k: v for k, v in source.items() if not scrubbed(k, keep, allow_network)}
     env.update(ours)
     env["ROS_DOMAIN_ID"] = str(domain)

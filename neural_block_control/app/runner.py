@@ -415,6 +415,7 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
     cpu0 = time.process_time()
     supervisor = Supervisor(domain, out / "logs" / "supervisor.log")
     meter = CpuMeter()   # the CPU per sample of every process, from the first sample on
+    metering = True
     try:
         for spec in specs:
             processes.append(start(spec, env, out / "logs", out))
@@ -425,8 +426,10 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
             monitor.spin_for(0.1)
             monitor.check_ready()
             done = monitor.samples(T)
-            meter.read({p.name: p.popen.pid for p in processes if p.popen.poll() is None}, done,
-                       time.process_time())
+            if metering:   # up to the run's last sample (then the flush and teardown: no sample's)
+                meter.read({p.name: p.popen.pid for p in processes if p.popen.poll() is None}, done,
+                           time.process_time())
+                metering = done < steps
             if progress is not None and done != shown:
                 progress(min(done, steps), steps)
                 shown = done
@@ -486,7 +489,7 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
     stops = {p.name: {"exit_code": p.popen.returncode, "stopped_by": p.stop_signal or "itself",
                       # (one that ended by itself, as the plant, is gone: its last reading)
                       "cpu_s": cpu.get(p.name) if cpu.get(p.name) is not None
-                      else meter.last.get(p.name, (0, None))[1],
+                      else meter.last.get(p.name, (0, None, 0.0))[1],
                       "cpu_per_sample_s": per_sample.get(p.name),
                       **({"teardown_hung": True} if p.popen.returncode == EXIT_TEARDOWN_HUNG else {})}
              for p in processes}
