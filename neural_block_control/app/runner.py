@@ -222,7 +222,7 @@ def watchdog_lag_warning(exp: Experiment, mode: str, bridge_delay: float = 0.0) 
     if not late:
         return None
     worst = max(late.values())
-    lag = int(worst // T)   # the bridge's current sample when such a command arrives, less its own
+    lag = int(worst // T)   # samples from the command's own to the one the bridge is in at its arrival
     raise_too = "" if lag <= int(exp.plant["watchdog_periods"]) else f" and watchdog_periods to {lag} or more"
     return (f"{', '.join(controller_node(j) for j in late)}: expected_delay puts the arrival of "
             f"{'their' if len(late) > 1 else 'its'} commands at "
