@@ -26,7 +26,7 @@ def test_the_meter_gives_cpu_per_sample_from_the_first_sample_on():
     meter.read({**me, "brief": os.getpid()}, 1, now=0.0)
     start = cpu_seconds(os.getpid())
     _burn(0.1)
-    meter.read({**me, "brief": os.getpid()}, 201, now=0.4)   # "brief": read over 0.4 s only
+    meter.read({**me, "brief": os.getpid()}, 201, now=0.05)   # "brief": read over 0.05 s only
     meter.read(me, 201, now=1.0)
     spent = cpu_seconds(os.getpid()) - start
     meter.read({"short": os.getpid()}, 205, now=1.0)          # 4 samples: too few for a figure

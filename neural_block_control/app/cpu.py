@@ -17,9 +17,10 @@ from typing import Any, Mapping
 #: a run whose processes take more than this share of the cores has no headroom for realtime
 REALTIME_HEADROOM = 0.8
 #: samples and wall time between the first and the last reading below which no figure is
-#: given (/proc counts CPU in 10 ms ticks: half a second gives a process's share to 2 %)
+#: given: two readings of the runner's polls (0.1 s apart). /proc counts CPU in 10 ms ticks,
+#: so a run under a second gives coarse figures (a second gives a process's share to 1 %)
 MIN_SAMPLES = 10
-MIN_SPAN_S = 0.5
+MIN_SPAN_S = 0.1
 
 
 def cpu_seconds(pid: int) -> float | None:
