@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -135,26 +135,33 @@ def pid(est: JointEstimate, wn: float) -> dict[str, Any]:
                     "antiwindup_time": math.sqrt(3.0) / wn}}
 
 
+def _radii(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float, T: float,
+           scale: float, delay: float) -> Iterator[float]:
+    """The sampled closed loop's largest |eigenvalue| at each posture, one by one (see pid_loop)."""
+    n = inertia.size
+    wn = np.broadcast_to(np.asarray(wn, dtype=float), (n,))
+    kp, ki, kd = scale * 3.0 * inertia * wn**2, scale * inertia * wn**3, scale * 3.0 * inertia * wn
+    filters = np.full(n, FILTER_SHARE * T)
+    for M in masses:
+        yield float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(M, kp, ki, kd, filters, T, delay)))))
+
+
 def pid_loop(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float, T: float,
              scale: float, delay: float = 0.0) -> float:
     """The largest |eigenvalue| over the postures of the sampled closed loop: the arm M q'' =
     u (frozen M, friction left out: it only damps) under the PIDs of core.controllers (derivative
     filtered on the position difference), joint i placed at wn_i, with every gain times
     `scale`, each command acting `delay` after its sample instant (core/pid_loop.py)."""
-    n = inertia.size
-    wn = np.broadcast_to(np.asarray(wn, dtype=float), (n,))
-    kp, ki, kd = scale * 3.0 * inertia * wn**2, scale * inertia * wn**3, scale * 3.0 * inertia * wn
-    filters = np.full(n, FILTER_SHARE * T)
-    return max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(M, kp, ki, kd, filters, T, delay)))))
-               for M in masses)
+    return max(_radii(masses, inertia, wn, T, scale, delay))
 
 
 def stable_with_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float,
                        T: float, margin: float = GAIN_MARGIN, delay: float = 0.0) -> bool:
     """Stable for every gain scale in [1 / margin, margin] (checked at 0.5, 1, 1.5 and margin):
     a (s + wn)^3 PID is only conditionally stable, a plant 9x heavier than J destabilizes it,
-    so a gain margin downwards is checked too."""
-    return all(pid_loop(masses, inertia, wn, T, s, delay) < 1.0 for s in (margin, 1.0, 1.5, 1.0 / margin))
+    so a gain margin downwards is checked too. Stops at the first posture and scale that is
+    not: pid_loop(...) < 1 for every scale, without computing the rest."""
+    return all(r < 1.0 for s in (margin, 1.0, 1.5, 1.0 / margin) for r in _radii(masses, inertia, wn, T, s, delay))
 
 
 def _bisect(ok: Any, low: float, high: float) -> float:
