@@ -35,9 +35,10 @@ compare: setup
 test: setup
 	bash tools/run_tests.sh
 
-# The unit layer only: no rclpy, no processes, seconds (over all cores).
+# The unit layer only: no rclpy, no processes, seconds (over all cores). The fuzz module's tests
+# are all slow: it is not collected, and hypothesis's plugin not loaded (0.25 s a process).
 test-fast: setup
-	bash tools/run_tests.sh -n auto -m "not ros and not slow"
+	bash tools/run_tests.sh -n auto -m "not ros and not slow" -p no:hypothesispytest --ignore=test/test_codec_fuzz.py
 
 bench: setup
 	$(PY) tools/bench.py

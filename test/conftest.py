@@ -1,7 +1,8 @@
 """Shared set-up of the test suite: its two layers, and the helpers' folder on sys.path.
 
 - The unit layer (no marker): no rclpy, no processes, milliseconds per test. `make
-  test-fast` runs it: `pytest -m "not ros and not slow"`.
+  test-fast` runs it: `pytest -m "not ros and not slow"`, without collecting
+  test_codec_fuzz.py (all slow) or loading hypothesis's plugin.
 - `ros`: starts nodes as processes over real DDS or uses rclpy in the test process. Each test
   runs in its own ROS_DOMAIN_ID with localhost-only, UDPv4-only discovery (ros_helpers.ros_env)
   and stops what it started by pid.
@@ -12,9 +13,7 @@
 """
 from __future__ import annotations
 
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -29,19 +28,6 @@ ROOT = HERE.parent
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ros: starts ROS nodes or uses rclpy (the ROS layer)")
     config.addinivalue_line("markers", "slow: a whole experiment, report, CLI run or other process, without ROS")
-    _hypothesis_outside_the_tree(config)
-
-
-def _hypothesis_outside_the_tree(config: pytest.Config) -> None:
-    """hypothesis (test_codec_fuzz.py) keeps files in ./.hypothesis by default: a temporary
-    directory instead, removed at the end of the session."""
-    try:
-        from hypothesis.configuration import set_hypothesis_home_dir
-    except ImportError:
-        return
-    home = tempfile.mkdtemp(prefix="nbc-hypothesis-")
-    set_hypothesis_home_dir(home)
-    config.add_cleanup(lambda: shutil.rmtree(home, ignore_errors=True))
 
 
 @pytest.fixture(scope="session")

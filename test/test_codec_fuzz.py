@@ -11,19 +11,32 @@ plus half as many of random bytes; for the soak, 20000 a kind is 100 000 mutated
     NBC_FUZZ_MESSAGES=20000 .venv/bin/python -m pytest -q -s test/test_codec_fuzz.py
 
 Each test prints its counts, refusals and time (with -s). The examples database is off and
-hypothesis keeps its other files in a temporary directory (test/conftest.py), not in the tree.
+hypothesis keeps its other files in a temporary directory (below), not in the tree.
+
+Every test here is slow (in `make test` and `make soak`): `make test-fast` does not even
+collect this module, nor load hypothesis's pytest plugin (importing hypothesis costs about a
+quarter of a second in every process of the unit layer).
 """
 from __future__ import annotations
 
+import atexit
 import math
 import os
+import shutil
 import struct
+import tempfile
 import time
 from typing import Any, Callable
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from hypothesis.configuration import set_hypothesis_home_dir
+
+# hypothesis keeps files in ./.hypothesis by default: a temporary directory instead
+_HOME = tempfile.mkdtemp(prefix="nbc-hypothesis-")
+set_hypothesis_home_dir(_HOME)
+atexit.register(shutil.rmtree, _HOME, True)
 
 from neural_block_control.loop import codec
 

@@ -10,8 +10,9 @@ no import circle between modules, and the ROS-free layers stay free of rclpy.
 
 Every import counts, also one inside a function: a lazy import is still a dependency.
 
-One convention of the nodes is checked here as well, as it is read from the code the same
-way: no log call passes rclpy's throttle_duration_sec (LoopNode.log_due instead).
+Two conventions are checked here as well, as they are read from the code the same way: no
+log call of the nodes passes rclpy's throttle_duration_sec (LoopNode.log_due instead), and
+the one test module the unit layer does not collect has only slow tests.
 """
 from __future__ import annotations
 
@@ -158,6 +159,16 @@ def test_no_node_logs_through_rclpys_throttle() -> None:
             if isinstance(node, ast.Call) and any(k.arg == "throttle_duration_sec" for k in node.keywords):
                 found.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert not found, found
+
+
+def test_the_module_the_unit_layer_does_not_collect_has_only_slow_tests() -> None:
+    """`make test-fast` does not collect test_codec_fuzz.py (hypothesis costs 0.25 s a process
+    to import): a test there that is not marked slow would be left out of the unit layer."""
+    path = Path(__file__).with_name("test_codec_fuzz.py")
+    tests = [node for node in tree(path).body if isinstance(node, ast.FunctionDef) and node.name.startswith("test")]
+    unmarked = [t.name for t in tests if not any(ast.unparse(d) == "pytest.mark.slow" for d in t.decorator_list)]
+    assert len(tests) >= 2 and not unmarked, ([t.name for t in tests], unmarked)
+    assert "--ignore=test/test_codec_fuzz.py" in (ROOT / "Makefile").read_text()
 
 
 def test_ros_free_layers_name_no_ros_package() -> None:
