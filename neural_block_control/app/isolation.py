@@ -218,8 +218,9 @@ def isolated_env(domain: int, base: Mapping[str, str] | None = None, *, keep: It
     source = dict(os.environ if base is None else base)
     ours = {k: v for k, v in RUN_VARIABLES.items()
             if k not in keep and not (allow_network and k == "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    if not any(k in keep and k in source for k in PROFILE_VARIABLES):   # one's own profile wins
-        ours[PROFILE_VARIABLES[0]] = str(loop_profile())
+    profile = loop_profile()
+    if profile.is_file() and not any(k in keep and k in source for k in PROFILE_VARIABLES):  # one's own wins
+        ours[PROFILE_VARIABLES[0]] = str(profile)
     env = {k: v for k, v in source.items() if not scrubbed(k, keep, allow_network)}
     env.update(ours)
     env["ROS_DOMAIN_ID"] = str(domain)
