@@ -196,3 +196,8 @@ class ArmParams:
         inertia = link.inertia + link.mass * (link.com - lc2) ** 2 + mp * (link.length - lc2) ** 2
         heavier = dataclasses.replace(link, mass=m2, com=min(lc2, link.length), inertia=inertia)
         return dataclasses.replace(self, links=(self.links[0], heavier))
+
+
+def is_urdf_overlay(params: Mapping[str, Any]) -> bool:
+    """Whether plant parameters describe a robot by URDF (else: the 2-DOF parameter table)."""
+    return bool(params.get("urdf_path") or params.get("robot_description"))

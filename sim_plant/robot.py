@@ -347,6 +347,3 @@ def load_robot(overlay: Mapping[str, Any], *, base_dir: Path | None = None) -> R
                  source=source)
 
 
-def is_urdf_overlay(params: Mapping[str, Any]) -> bool:
-    """Whether plant parameters describe a robot by URDF (else: the 2-DOF parameter table)."""
-    return bool(params.get("urdf_path") or params.get("robot_description"))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
@@ -23,15 +23,17 @@ from neural_block_control.core.identifier import IdentifierSettings
 from neural_block_control.core.references import Reference, make_reference
 from neural_block_control.core.regressor import Regressor
 from neural_block_control.core.velocity import VelocityEstimator
-from neural_block_control.loop.backend import SimulatedArm
 from neural_block_control.loop.safety import SafetyConfig
 from neural_block_control.params import files as cfg
 from neural_block_control.params.files import package_share
 from neural_block_control.params.schema import (JOINT_OVERLAY, ROBOT_TABLE, SCHEMAS, Param, check_rules,
                                                 per_joint, validate)
-from sim_plant.params import ArmParams
-from sim_plant.plant import ArmPlant
-from sim_plant.robot import Robot, is_urdf_overlay, load_robot
+from sim_plant.params import ArmParams, is_urdf_overlay
+
+if TYPE_CHECKING:   # imported where used: they load Pinocchio, which a controller's process never needs
+    from neural_block_control.loop.backend import SimulatedArm
+    from sim_plant.plant import ArmPlant
+    from sim_plant.robot import Robot
 
 
 def _weights(values: list[float], n: int, name: str) -> tuple[float, ...]:
@@ -194,6 +196,8 @@ def arm(p: Mapping[str, Any], node: str = "plant_sim") -> ArmParams:
 def robot(p: Mapping[str, Any], node: str = "plant_sim") -> Robot:
     """The arm of plant_sim parameters: a URDF with its overlay (urdf_path or
     robot_description, docs/robots.md), else the 2-DOF parameter table through its URDF."""
+    from sim_plant.robot import Robot, load_robot
+
     try:
         if is_urdf_overlay(p):
             return load_robot(p, base_dir=package_share())
@@ -234,6 +238,8 @@ def plant_extra_keys(values: Mapping[str, Any]) -> dict[str, Param]:
 
 def plant(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, ArmPlant]:
     """The simulated arm from validated plant_sim parameters (robot table or URDF)."""
+    from sim_plant.plant import ArmPlant
+
     params = robot(p, node)
     try:
         sim = ArmPlant(params, sample_time=p["sample_time"], substeps=p["substeps"],
@@ -264,6 +270,7 @@ def plant_from_files(files: Sequence[str | Path], period: float, node: str
 def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> ComputedTorqueController:
     """The centralized baseline on the nominal model (no payload, nominal friction)."""
     from sim_plant.model import ArmModel
+    from sim_plant.robot import Robot
 
     nominal = Robot.from_arm(nominal) if isinstance(nominal, ArmParams) else nominal
     n = nominal.n
@@ -348,6 +355,8 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
 def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, SimulatedArm, SafetyConfig]:
     """plant_sim's backend (the simulated arm behind its delay line, loop/backend.py) and
     its safety layer's settings."""
+    from neural_block_control.loop.backend import SimulatedArm
+
     robot_, sim = plant(p, node)
     backend = SimulatedArm(sim, robot_.joint_names, robot_.array("effort_limit").tolist(),
                            actuation_delay=p["actuation_delay"])
