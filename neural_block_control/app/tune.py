@@ -71,12 +71,12 @@ class Tuned:
 def gain_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray, T: float) -> float:
     """The gain scale at which the coupled sampled PID loop first goes unstable (bisection
     above 1; MAX_MARGIN_SCALE if it does not up to there)."""
-    if tuning.pid_loop(masses, inertia, wn, T, MAX_MARGIN_SCALE) < 1.0:
+    if tuning.stable(masses, inertia, wn, T, MAX_MARGIN_SCALE):
         return MAX_MARGIN_SCALE
     low, high = 1.0, MAX_MARGIN_SCALE
     while high / low > 1.002:
         mid = math.sqrt(low * high)
-        low, high = (mid, high) if tuning.pid_loop(masses, inertia, wn, T, mid) < 1.0 else (low, mid)
+        low, high = (mid, high) if tuning.stable(masses, inertia, wn, T, mid) else (low, mid)
     return high
 
 

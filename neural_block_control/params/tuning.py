@@ -155,13 +155,19 @@ def pid_loop(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray |
     return max(_radii(masses, inertia, wn, T, scale, delay))
 
 
+def stable(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float, T: float,
+           scale: float, delay: float = 0.0) -> bool:
+    """pid_loop(...) < 1, stopping at the first posture that is not."""
+    return all(r < 1.0 for r in _radii(masses, inertia, wn, T, scale, delay))
+
+
 def stable_with_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float,
                        T: float, margin: float = GAIN_MARGIN, delay: float = 0.0) -> bool:
     """Stable for every gain scale in [1 / margin, margin] (checked at 0.5, 1, 1.5 and margin):
     a (s + wn)^3 PID is only conditionally stable, a plant 9x heavier than J destabilizes it,
     so a gain margin downwards is checked too. Stops at the first posture and scale that is
-    not: pid_loop(...) < 1 for every scale, without computing the rest."""
-    return all(r < 1.0 for s in (margin, 1.0, 1.5, 1.0 / margin) for r in _radii(masses, inertia, wn, T, s, delay))
+    not."""
+    return all(stable(masses, inertia, wn, T, s, delay) for s in (margin, 1.0, 1.5, 1.0 / margin))
 
 
 def _bisect(ok: Any, low: float, high: float) -> float:
