@@ -42,17 +42,18 @@ LOCK_DIR = Path(tempfile.gettempdir()) / "neural_block_control-domains"
 #: allow_network, any of them by name with keep
 DISCOVERY_VARIABLES = ("ROS_DISCOVERY_SERVER", "ROS_SUPER_CLIENT", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY",
                        "ROS_AUTOMATIC_DISCOVERY_RANGE")
-MIDDLEWARE_VARIABLES = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                        "FASTDDS_ENVIRONMENT_FILE", "SKIP_DEFAULT_XML_FILE", "RMW_FASTRTPS_USE_QOS_FROM_XML",
-                        "FASTDDS_STATISTICS", "RMW_IMPLEMENTATION", "RCL_ASSERT_RMW_ID_MATCHES")
+#: the XML profile variables (Fast DDS 2.14 reads the FASTRTPS_ one)
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+MIDDLEWARE_VARIABLES = (*PROFILE_VARIABLES, "FASTDDS_ENVIRONMENT_FILE", "SKIP_DEFAULT_XML_FILE",
+                        "RMW_FASTRTPS_USE_QOS_FROM_XML", "FASTDDS_STATISTICS", "RMW_IMPLEMENTATION",
+                        "RCL_ASSERT_RMW_ID_MATCHES")
 #: other middlewares' configuration (Cyclone DDS, Zenoh, Connext, GurumDDS, OpenDDS)
 MIDDLEWARE_PREFIXES = ("CYCLONEDDS_", "ZENOH_", "RMW_ZENOH_", "NDDS_", "CONNEXTDDS_", "GURUMDDS_", "OPENDDS_")
 #: what every process of a run gets: localhost-only discovery, no XML profile from the
 #: working directory (OUT), unbuffered output, no colours in the logs
 RUN_VARIABLES = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "SKIP_DEFAULT_XML_FILE": "1",
                  "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"}
-#: the profile variables (Fast DDS 2.14 reads the FASTRTPS_ one) and the package's profile
-PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+#: the package's profile, in config/
 LOOP_PROFILE = Path("fastdds") / "loop_profile.xml"
 
 

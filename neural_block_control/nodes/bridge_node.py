@@ -64,8 +64,9 @@ from neural_block_control.nodes.common import (
 
 START_RETRY_S = 0.2
 #: the longest wait at the end for the readers of step_timing to acknowledge every row: a
-#: row lost on the way is repaired only after the writer's next periodic heartbeat (Fast
-#: DDS's default period: 3 s), and a writer that left before it lost the run's last rows
+#: reader acknowledges, and a lost row is repaired, on the writer's next periodic heartbeat
+#: (Fast DDS's default period: 3 s; 0.1 s with config/fastdds/loop_profile.xml, which `nbc
+#: run` gives every process), and a writer that left before it lost the run's last rows
 #: (seen once in CI: 10 rows, with 0.5 s here); the wait ends as soon as all are acknowledged
 FLUSH_S = 3.5
 DIAGNOSTICS_PERIOD_S = 1.0
