@@ -159,9 +159,9 @@ def call_trigger(context, loop_executor, service: str, timeout: float = 5.0) -> 
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
-            executor.spin_once(0.01)
-            loop_executor.spin_once(0.0)
+        while not future.done() and time.monotonic() < deadline:   # the loop's answers go on meanwhile
+            executor.spin_once(0.0)
+            loop_executor.spin_once(0.001)
         executor.shutdown()
         assert future.done(), f"{service} did not answer"
         return future.result().success, future.result().message
@@ -262,6 +262,84 @@ def test_the_probes_faults_end_safe_over_dds(procs, tmp_path):
     rearm = min(k for k, r in rows.items() if k > stop and r["safety_state"] == ACTIVE)
     assert all(efforts[k] == [0.0, 0.0] for k in range(stop + 1, rearm) if k in efforts)
     assert rearm - stop >= 60
+
+
+#: the drive's clock (s since it started) at which its elbow encoder fails
+ENCODER_FAULT_S = 8.0   # the bridge was active 0.5-4.6 s after the drive started (discovery)
+
+
+def _encoder_fault_run(procs, tmp_path: Path, attempt: int) -> tuple[Recorder, str]:
+    """The UDP bridge over the drive emulator, whose elbow encoder fails at ENCODER_FAULT_S,
+    commanded by the scripted loop; (what was recorded, the bridge's log)."""
+    from neural_block_control.app.bridges import free_udp_port
+
+    env = ros_env()
+    run = tmp_path / f"run{attempt}"
+    run.mkdir()
+    # realtime, disarmed, no end; reliable as the scripted loop's topics; at the default
+    # scheduler, as the scripted loop in this process is. That loop (Python, at the default
+    # scheduler, beside a drive at SCHED_FIFO 60) answers 2-3 samples late now and then, which
+    # the watchdog rightly takes for a dead controller after 10 such periods (in 2 of 4 runs):
+    # here every command up to the watchdog's span counts as an answer
+    override = plant_file(run, mode="realtime", duration=0.0, auto_arm=False, thread_priority=0,
+                          watchdog_max_lag=10,
+                          wait_for_subscribers=["/plant_sim/step_timing"],
+                          **{"qos.reliability": "reliable", "qos.depth": 10})
+    files = [*PAPER_FILES, override]
+    loop = ScriptedLoop(env, lambda joint, k: 5.0 if joint == "shoulder" else 0.5)
+    rec = loop.recorder
+    port = free_udp_port()
+    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port),
+             "--encoder-fault", "elbow", repr(ENCODER_FAULT_S)]
+    for f in files:
+        drive += ["--params-file", str(f)]
+    try:
+        started = time.monotonic()   # before the drive's clock starts
+        procs.start(drive, env, f"drive_emulator{attempt}")
+        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env,
+                             f"udp_bridge{attempt}")
+        loop.spin_until(lambda: rec.newest >= 200, timeout=40)   # past the start's first messages
+        assert loop.call("/plant_sim/arm")[0]
+        loop.spin_until(lambda: rec.state() == ACTIVE, timeout=5)
+        assert time.monotonic() - started < ENCODER_FAULT_S - 0.5, "the loop went active too late for the fault"
+        loop.spin_until(lambda: rec.newest >= 0 and rec.state() not in (ACTIVE, math.nan), timeout=ENCODER_FAULT_S + 10)
+        loop.spin_for(0.5)
+    finally:
+        loop.close()
+    return rec, procs.output(bridge)
+
+
+def test_a_drive_whose_encoder_fails_ends_in_damping_not_in_torque(procs, tmp_path):
+    """The drive reports the elbow's position and velocity as NaN from 8 s on; the scripted
+    controllers answer every state, the NaN ones too (no guard of a controller's helps here).
+    The bridge latches damping at the first such state and names the elbow; the elbow's torque
+    is zero from then on (before, the layer passed the sample, and its damper would have
+    written the damping bound for -Kd NaN); the shoulder is damped within its bound; the arm
+    stays in damping, latched (an arm that cannot be seen is not still)."""
+    rec, log = _encoder_fault_run(procs, tmp_path, 1)
+    exits = safety_exits(log)
+    if exits and "active -> damping: watchdog: " in exits[0]:
+        # the watchdog before the fault: a stall of the host or of this process (which answers
+        # the states) longer than its span; once more
+        rec, log = _encoder_fault_run(procs, tmp_path, 2)
+    exits = safety_exits(log)
+    assert exits and "active -> damping: measurement: no finite position and velocity" in exits[0], exits or log
+    assert "from elbow (q = nan, dq = nan)" in exits[0], exits
+    rows, efforts = rec.rows, rec.efforts
+    first_active = min(k for k, r in rows.items() if r["safety_state"] == ACTIVE)
+    unseen = min(k for k, v in rec.velocities.items() if math.isnan(v[1]))
+    assert unseen > first_active + 40
+    assert all(math.isfinite(v[1]) for k, v in rec.velocities.items() if k < unseen)
+    assert all(r["safety_state"] == ACTIVE for k, r in rows.items() if first_active <= k < unseen)
+    assert all(r["safety_state"] == DAMPING for k, r in rows.items() if k >= unseen)   # latched, not stopped
+    assert max(rows) > unseen + 100
+    for k in range(first_active + 4, unseen):
+        if k in efforts:
+            assert efforts[k] == [pytest.approx(5.0, abs=1e-9), pytest.approx(0.5, abs=1e-9)], (k, efforts[k])
+    after = [efforts[k] for k in range(unseen + 2, max(efforts) + 1) if k in efforts]
+    assert len(after) > 100 and all(e[1] == 0.0 for e in after), after[:5]
+    assert all(abs(e[0]) <= 0.3 * 150.0 + 1e-9 for e in after)
+    print(f"\nencoder fault: first NaN state at sample {unseen}, {exits[0].split('safety: ', 1)[1]}")
 
 
 def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | list[str]:

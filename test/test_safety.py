@@ -322,6 +322,59 @@ def test_damping_differences_the_position_without_a_measured_velocity():
     assert writes == [(0, pytest.approx(-8.0)), (1, pytest.approx(2.0))]
 
 
+UNMEASURED = [  # the elbow's (q, dq) at sample 1: no finite position and velocity
+    (math.nan, 0.0),
+    (math.nan, math.nan),
+    (math.inf, 0.0),
+    (0.0, math.inf),
+    (0.0, -math.inf),
+]
+
+
+@pytest.mark.parametrize("q, dq", UNMEASURED)
+def test_an_unmeasured_joint_latches_damping_at_once_and_is_counted(q, dq):
+    """A drive or encoder that reports NaN or inf: the arm's state is unknown, so are the
+    controllers' answers to it; the layer latches damping at that sample, names the joint,
+    counts it. (Before, the sample passed: the soft limits compare False with NaN.)"""
+    s = active()
+    s.on_sample(1, [0.0, q], [0.0, dq])
+    assert s.state == DAMPING and s.reason.startswith("measurement: ") and "elbow" in s.reason
+    assert s.count("unmeasured") == 1
+    assert any("no finite measurement of elbow at sample 1" in e for e in s.drain_events())
+    assert s.apply(0, 1, 10.0) is None and s.count("refused_while_latched") == 1
+
+
+def test_damping_gives_an_unmeasured_joint_zero_torque_not_its_bound():
+    """In damping, -Kd dq with dq NaN is no torque to apply: the joint gets zero, the measured
+    joint is damped as before, and the arm is not still while a joint cannot be seen. (Before,
+    min(bound, max(-bound, NaN)) wrote -bound on every joint and held it: 30 % of the effort
+    limits one way, for as long as the encoder failed.)"""
+    s = active()
+    s.on_sample(1, [0.0, 0.0], [0.5, 1.0])
+    s.on_sample(2, [0.0, 0.0], [0.5, 1.0])
+    for k in range(3, 6):
+        s.on_sample(k, [0.0, 0.0], [0.5, 1.0])
+    assert s.state == DAMPING and s.output == [-10.0, -2.0]   # -Kd dq (20, 2 N m s/rad)
+    writes = s.on_sample(6, [0.0, math.nan], [0.5, math.nan])
+    assert writes == [(1, 0.0)] and s.output == [-10.0, 0.0]
+    for k in range(7, 7 + 3 * 3):   # still_periods = 3: never stopped while unseen
+        s.on_sample(k, [0.0, math.nan], [0.0, math.nan])
+        assert s.state == DAMPING and s.output[1] == 0.0 and abs(s.output[0]) < 1e-12
+    assert s.count("unmeasured") == 1 + 9
+    s.on_sample(16, [0.0, 0.2], [0.0, 0.0])   # the encoder is back: damping as before
+    s.on_sample(17, [0.0, 0.2], [0.0, 0.0])
+    assert s.output == [0.0, 0.0]   # (-0.0: still, damped to nothing)
+
+
+def test_an_armed_layer_does_not_go_active_on_an_arm_it_cannot_see():
+    s = layer()
+    s.arm()
+    s.on_sample(0, [0.0, math.nan], [0.0, math.nan])
+    assert s.apply(0, 0, 1.0) == [] and s.apply(1, 0, 0.5) == [] and s.state == ARMED
+    s.on_sample(1, [0.0, 0.0], [0.0, 0.0])
+    assert s.apply(1, 1, 0.5) == [(0, 1.0), (1, 0.5)] and s.state == ACTIVE
+
+
 SOFT = [  # q, dq, commanded, applied (limits: shoulder q in [-1.5, 1.5], |dq| <= 3)
     (0.0, 0.0, 10.0, 10.0),
     (1.5, 0.0, 10.0, 0.0),       # at the upper limit: no torque further out

@@ -142,6 +142,35 @@ def test_the_servo_cycle_integrates_like_the_plant_at_the_servo_period():
     assert d.plant.measured() == reference.measured()
 
 
+def test_an_encoder_fault_reports_nan_for_its_joint_from_its_time_on():
+    """The drive reports the joint's position and velocity as NaN from the fault's time on its
+    own clock; the other joint, the arm and the applied torques go on as before."""
+    healthy, failing = drive(), drive(encoder_fault=(1, 10 * P))
+    for d in (healthy, failing):
+        d.receive(command(1, (2.0, -1.0)))
+    for cycle in range(1, 21):
+        good, bad = proto.decode_state(healthy.cycle()), proto.decode_state(failing.cycle())
+        assert bad.q[0] == good.q[0] and bad.tau == good.tau and bad.impulse == good.impulse
+        if cycle < 10:
+            assert (bad.q, bad.dq) == (good.q, good.dq)
+        else:
+            assert math.isnan(bad.q[1]) and math.isnan(bad.dq[1]) and math.isfinite(good.q[1])
+    assert failing.plant.measured() == healthy.plant.measured()
+    with pytest.raises(ValueError, match="encoder_fault"):
+        drive(encoder_fault=(2, 0.0))
+
+
+def test_the_emulators_encoder_fault_option_names_the_joint():
+    from neural_block_control.app.drive_emulator import encoder_fault
+
+    assert encoder_fault(None, ("shoulder", "elbow")) is None
+    assert encoder_fault(["elbow", "1.5"], ("shoulder", "elbow")) == (1, 1.5)
+    for bad, error in ((["wrist", "1"], "not a joint of this arm"), (["elbow", "soon"], "number of seconds"),
+                       (["elbow", "-1"], ">= 0"), (["elbow", "nan"], ">= 0")):
+        with pytest.raises(ValueError, match=error):
+            encoder_fault(bad, ("shoulder", "elbow"))
+
+
 def test_the_link_loses_and_delays_as_configured():
     link = Link(LinkFaults(loss=0.25, delay=0.001), random.Random(3))
     for i in range(4000):

@@ -11,6 +11,7 @@ until SIGINT/SIGTERM (or --duration s of its own clock) and prints its counts at
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import socket
@@ -48,8 +49,27 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rt-priority", type=int, default=60, metavar="N",
                         help="SCHED_FIFO priority of the drive (0: the default scheduler); above the bridge's "
                              "50, as a drive is hardware of its own that the host's load does not stall")
+    parser.add_argument("--encoder-fault", nargs=2, metavar=("JOINT", "SECONDS"), default=None,
+                        help="from this time on the drive's clock, report the joint's position and velocity "
+                             "as NaN (a failed encoder; the host's safety layer must latch damping)")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this long (s; 0: until signalled)")
     return parser
+
+
+def encoder_fault(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[int, float] | None:
+    """--encoder-fault JOINT SECONDS as (the joint's index, the time); ValueError naming the joints."""
+    if value is None:
+        return None
+    joint, seconds = value
+    if joint not in joints:
+        raise ValueError(f"--encoder-fault {joint!r}: not a joint of this arm ({', '.join(joints)})")
+    try:
+        at = float(seconds)
+    except ValueError:
+        raise ValueError(f"--encoder-fault time {seconds!r}: must be a number of seconds") from None
+    if not (math.isfinite(at) and at >= 0.0):
+        raise ValueError(f"--encoder-fault time {seconds!r}: must be a finite number >= 0")
+    return list(joints).index(joint), at
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -58,7 +78,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.servo_rate > 0 or args.state_every < 1:
             raise ValueError("--servo-rate must be > 0 and --state-every >= 1")
         _, plant, limits = plant_parameters(args.files, 1.0 / args.servo_rate)
-        drive = DriveEmulator(plant, limits, watchdog_s=args.watchdog, brake=args.brake)
+        drive = DriveEmulator(plant, limits, watchdog_s=args.watchdog, brake=args.brake,
+                              encoder_fault=encoder_fault(args.encoder_fault, plant.joints))
         faults = LinkFaults(args.loss, args.delay, args.jitter)
     except ValueError as error:
         print(f"drive_emulator: error: {error}", file=sys.stderr)
@@ -79,7 +100,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((args.host, args.port))
     print(f"drive_emulator: {len(limits)} joints, servo {args.servo_rate:g} Hz, watchdog {args.watchdog} s, "
-          f"loss {args.loss}, delay {args.delay} s, jitter {args.jitter} s, on {args.host}:{args.port}", flush=True)
+          f"loss {args.loss}, delay {args.delay} s, jitter {args.jitter} s, on {args.host}:{args.port}"
+          + (f", encoder fault of {args.encoder_fault[0]} at {args.encoder_fault[1]} s" if args.encoder_fault else ""),
+          flush=True)
     counts = serve(drive, sock, faults=faults, seed=args.seed, state_every=args.state_every,
                    duration=args.duration, stop=lambda: stop["flag"],
                    log=lambda text: print(text, flush=True))

@@ -12,6 +12,9 @@ braking) until a command with the RESET flag. A command without ENABLE: zero tor
 The link injects what tc netem would on a real network (not available here): each packet, in
 either direction, is lost with probability `loss` and otherwise delayed by `delay` plus a
 uniform `jitter` (so packets may be reordered; the sequence numbers take care of that).
+An encoder fault (`encoder_fault`: a joint and a time on the drive's clock) makes the drive
+report that joint's position and velocity as NaN from then on, as a drive whose encoder
+failed does; the arm itself, and the drive's own braking, go on as before.
 """
 from __future__ import annotations
 
@@ -82,9 +85,12 @@ class DriveEmulator:
     """The drive's rules without a socket: receive(command bytes), cycle() -> state bytes."""
 
     def __init__(self, plant: Plant, effort_limits: Sequence[float], *, watchdog_s: float = 0.05,
-                 brake: Sequence[float] = (10.0,)) -> None:
+                 brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None) -> None:
         self.plant = plant
         self.n = len(effort_limits)
+        if encoder_fault is not None and not (0 <= encoder_fault[0] < self.n and encoder_fault[1] >= 0.0):
+            raise ValueError(f"encoder_fault = {encoder_fault!r}: must be (a joint index below {self.n}, a time >= 0)")
+        self.encoder_fault = encoder_fault
         self.limits = tuple(float(x) for x in effort_limits)
         self.period = plant.sample_time
         self.period_ns = period_ns(self.period)
@@ -167,6 +173,10 @@ class DriveEmulator:
         self.cycles += 1
         self.state_seq = (self.state_seq + 1) % proto.SEQ_MOD
         q, dq = self.plant.measured()
+        fault = self.encoder_fault
+        if fault is not None and self.time >= fault[1]:
+            q, dq = list(q), list(dq)
+            q[fault[0]] = dq[fault[0]] = math.nan
         return proto.encode_state(proto.State(
             self.status, self.session, self.state_seq, self.newest_seq or 0,
             self.counts["watchdog_trips"], self.cycles * self.period_ns, self.echo_ns,

@@ -37,7 +37,9 @@ Rules. A packet of another magic, version, type or size is refused (ProtocolErro
 counted; so is a command with the wrong n or a non-finite torque. Sequence numbers: a
 packet whose seq is not newer than the newest accepted one of its session is a duplicate
 or arrived out of order and is ignored (counted); a command of another session starts that
-session (a restarted host). The drive's watchdog: no accepted command for `watchdog_s`
+session (a restarted host). A state's values are not judged here: a non-finite position or
+velocity (a failed encoder) is the host's safety layer's to judge (loop/safety.py: damping).
+The drive's watchdog: no accepted command for `watchdog_s`
 latches FAULT (the drive brakes: tau = -Kd dq, within its limits) until a command with
 RESET. The host sends a command at least once per sample (its keep-alive), so the
 watchdog trips only when the host or the link is gone.

@@ -26,6 +26,14 @@ others through the dynamics, so the whole arm goes to the safe state):
               its sign reversing chatter_reversals times (ChatterWatch).
     stopped   latched: zero torque. Re-armed only on request.
 
+What a measurement must be: a finite position, and a finite velocity or NaN (not measured:
+differenced from the positions). A joint without both (an encoder or a drive that reports
+NaN or inf) is `unmeasured` for that sample, counted per joint: active, it latches damping
+at once (the arm's state is unknown, so are the controllers' answers to it, and no soft
+limit can be judged); armed, the arm does not go active; in damping that joint gets zero
+torque (a damper with no velocity has nothing to act on: -Kd NaN must not become the
+damping bound) and the arm is not still.
+
 What a command must be, in this order (the first failure is the one counted): bytes that
 decode (`malformed`), name = [this joint] (`wrong_joint`: an empty or missing name is no
 joint), exactly one effort (`no_effort`), a finite one (`non_finite`); then the stamp rules of
@@ -250,7 +258,8 @@ class SafetyLayer:
         self._k = 0                          # the current sample (on_sample's)
         self._first: list[tuple[int, float] | None] = [None] * n   # armed: each joint's first command
         self._q: list[float] | None = None   # the newest sample's measurement
-        self._dq: list[float] = [0.0] * n
+        self._dq: list[float] = [0.0] * n    # its velocity (NaN: unmeasured)
+        self._unmeasured: list[int] = []     # joints without a finite position and velocity
         self._still = 0
         self.counts: dict[str, int] = {}
         self.events: list[str] = []          # transitions and first refusals, for the log
@@ -380,7 +389,7 @@ class SafetyLayer:
         if state == ARMED:
             self._first[joint] = (k, tau)
             waiting = [j for j, first in zip(self.config.joints, self._first) if first is None]
-            if waiting:
+            if waiting or self._unmeasured:   # not active on an arm that cannot be seen
                 return []
             self._transition(ACTIVE, f"every joint's first valid command is in (the last: "
                                      f"{self.config.joints[joint]}, sample {k})")
@@ -437,12 +446,22 @@ class SafetyLayer:
         q = [float(x) for x in q]
         previous = self._q
         velocity = []
+        unmeasured = []
         for i, v in enumerate(dq):
             v = float(v)
-            if not math.isfinite(v):
+            if v != v:   # NaN: not measured, differenced
                 v = (q[i] - previous[i]) / T if previous is not None else 0.0
+            if not math.isfinite(q[i] + v):   # NaN and inf propagate through the sum
+                unmeasured.append(i)
+                v = math.nan
             velocity.append(v)
-        self._q, self._dq = q, velocity
+        self._q, self._dq, self._unmeasured = q, velocity, unmeasured
+        if unmeasured:
+            self._count_unmeasured(k, unmeasured, dq)
+            if self.state == ACTIVE:
+                who = ", ".join(f"{self.config.joints[i]} (q = {q[i]!r}, dq = {float(dq[i])!r})" for i in unmeasured)
+                self._transition(DAMPING, f"measurement: no finite position and velocity at sample {k} from {who}")
+                self._still = 0
         if self.state == ACTIVE:
             periods = self.config.watchdog_periods
             if published:
@@ -489,8 +508,18 @@ class SafetyLayer:
             return writes
         return []
 
+    def _count_unmeasured(self, k: int, joints: Sequence[int], dq: Sequence[float]) -> None:
+        """Count each unmeasured joint of sample k; the first is an event."""
+        if "unmeasured" not in self.counts:
+            i = joints[0]
+            self.events.append(f"no finite measurement of {self.config.joints[i]} at sample {k} (q = "
+                               f"{self._q[i]!r}, dq = {float(dq[i])!r}); further ones are counted")  # type: ignore[index]
+        for _ in joints:
+            self.tally("unmeasured")
+
     def _damp(self) -> Writes:
-        """tau = -Kd dq, bounded; zero torque (stopped) once the arm has been still."""
+        """tau = -Kd dq, bounded; zero torque (stopped) once the arm has been still. An
+        unmeasured joint (dq NaN) gets zero torque and is not still."""
         still = all(abs(v) < self.config.still_velocity for v in self._dq)
         self._still = self._still + 1 if still else 0
         if self._still >= self.config.still_periods:
@@ -499,7 +528,7 @@ class SafetyLayer:
         writes = []
         for i, v in enumerate(self._dq):
             bound = self._damp_max[i]
-            tau = min(bound, max(-bound, -self._kd[i] * v))
+            tau = min(bound, max(-bound, -self._kd[i] * v)) if v == v else 0.0
             if tau != self.output[i]:
                 self.output[i] = tau
                 writes.append((i, tau))
