@@ -509,3 +509,81 @@ def test_soft_limits_default_to_the_robots_and_the_damping_to_a_stable_gain(robo
     else:                  # config/robots/itl_2dof.yaml gives its own, around the paper's trajectories
         assert t["position_max"] == (1.5, 3.6) and t["damping"] == (20.0, 2.0)
     assert all(kd * T / j <= 0.5 + 1e-12 for kd, j in zip(t["damping"], config.inertia))
+
+
+# ------------------------------------------------------------------------------ random walks
+def _random_value(rng, scale: float) -> float:
+    """A measurement or command: mostly ordinary, sometimes huge, NaN or infinite."""
+    r = rng.random()
+    if r < 0.04:
+        return math.nan
+    if r < 0.06:
+        return rng.choice((math.inf, -math.inf))
+    if r < 0.10:
+        return rng.choice((1e300, -1e300, 1e6, -1e6))
+    return rng.uniform(-scale, scale)
+
+
+def test_any_sequence_of_messages_leaves_the_amplifier_bounded_and_told():
+    """Seeded random walks of everything that reaches the layer (samples with NaN, infinite
+    and far-out measurements, commands of any value through check() and apply() as BridgeCore
+    calls them, arm, disarm, E-stop) against an amplifier that holds each joint's last write.
+    After every call: what the amplifier holds is what the layer says it output (no torque
+    changed without a write), finite and within the effort limits; zero unless active or
+    damping; in damping within the damping bound, against the joint's motion, and zero for a
+    joint that cannot be seen; with the E-stop engaged, disarmed; and a latched arm goes
+    active again only through a granted arm request."""
+    import random
+
+    bound = (45.0, 4.5)   # layer()'s damping_limit
+    visited = set()
+    for seed in range(60):
+        rng = random.Random(seed)
+        s = layer(torque_rate_limit=rng.choice((0.0, 2000.0)), chatter_window=rng.choice((0, 8)))
+        amplifier = [0.0, 0.0]
+        k, granted = 0, False
+        q = [0.0, 0.0]
+        velocity = [0.0, 0.0]   # what the arm's motion was at the newest sample (NaN: unseen)
+        for _ in range(250):
+            before = s.state
+            granted = False
+            op = rng.random()
+            if op < 0.35:
+                k += rng.choice((1, 1, 1, 2))
+                previous = q
+                if rng.random() < 0.4:   # the arm at rest
+                    q, dq = [x if math.isfinite(x) else 0.0 for x in q], [0.0, 0.0]
+                else:
+                    q = [_random_value(rng, 2.5) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0) for _ in JOINTS]
+                    dq = [_random_value(rng, 10.0) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0) for _ in JOINTS]
+                # the documented rule: NaN is not measured (differenced), anything else non-finite unseen
+                velocity = [(x - p) / T if v != v else v for x, p, v in zip(q, previous, dq)]
+                velocity = [v if math.isfinite(x + v) else math.nan for x, v in zip(q, velocity)]
+                writes = s.on_sample(k, q, dq, published=rng.random() < 0.95)
+            elif op < 0.85:
+                joint = rng.randrange(2)
+                value = s.check(joint, [JOINTS[joint]], [_random_value(rng, 200.0)])
+                writes = (s.apply(joint, k - rng.choice((0, 0, 0, 1, 3)), value) or []) if value is not None else []
+            elif op < 0.92:
+                granted, _ = s.arm()
+                writes = []
+            elif op < 0.96:
+                writes = s.disarm()
+            else:
+                writes = s.emergency_stop(rng.random() < 0.6)
+            for i, tau in writes:
+                amplifier[i] = tau
+            where = f"seed {seed}, sample {k}, {before} -> {s.state}"
+            assert amplifier == s.output, where
+            assert all(math.isfinite(t) and abs(t) <= lim for t, lim in zip(amplifier, LIMITS)), where
+            if s.state in (DISARMED, ARMED, STOPPED):
+                assert amplifier == [0.0, 0.0], where
+            if s.state == DAMPING:
+                assert all(abs(t) <= b for t, b in zip(amplifier, bound)), where
+                assert all(t == 0.0 if v != v else t * v <= 0.0 for t, v in zip(amplifier, velocity)), where
+            visited.add(s.state)
+            if s.estop_engaged:
+                assert s.state == DISARMED, where
+            if before in (DAMPING, STOPPED):
+                assert s.state in (before, STOPPED, DISARMED) or (s.state == ARMED and granted), where
+    assert visited == {DISARMED, ARMED, ACTIVE, DAMPING, STOPPED}
