@@ -114,9 +114,10 @@ def test_a_smaller_chirp_given_with_set_is_the_one_that_runs() -> None:
 def test_set_on_a_generated_reference_goes_on_top_of_it() -> None:
     """A URDF arm's references are generated (paper-like, scaled to each joint); a --set of one
     of their parameters changes that parameter only (it used to leave a reference of that one
-    value, refused for its empty joint name)."""
-    generated = compose("paper", "pid", plant="double_pendulum")
-    changed = compose("paper", "pid", plant="double_pendulum", overrides=["joint2_reference.omega=2.0"])
+    value, refused for its empty joint name). (The neural controller: composing the PID derives
+    its gains along the reference, 0.5 s each, and the references do not depend on the law.)"""
+    generated = compose("paper", "neural", plant="double_pendulum")
+    changed = compose("paper", "neural", plant="double_pendulum", overrides=["joint2_reference.omega=2.0"])
     assert changed.references["joint2"]["omega"] == 2.0 != generated.references["joint2"]["omega"]
     assert {k: v for k, v in changed.references["joint2"].items() if k != "omega"} == \
         {k: v for k, v in generated.references["joint2"].items() if k != "omega"}
