@@ -199,6 +199,83 @@ def test_an_implausible_sample_is_refused_counted_and_never_trained_on(q, dq, pr
     assert not good.refused and c.gaps == 1
 
 
+def _after_a_refused_sample(controller: str, applied_after: float) -> tuple[list[float], int]:
+    """The elbow's commands on a slow sine, each state reporting the previous command as
+    applied (as a plant echoes it), a NaN state at sample 50 (refused: a recovery follows),
+    and `applied_after` reported with the state after it; (the commands, applied_ignored)."""
+    exp = compose("paper", controller)
+    c = factory.joint_controller(exp.controllers["elbow"], controller_node("elbow"))
+    c.reset(0.0, 0.0)
+    efforts, last = [], 0.0
+    for k in range(120):
+        q, dq = 0.05 * math.sin(2.0 * math.pi * k * T), 0.1 * math.pi * math.cos(2.0 * math.pi * k * T)
+        preview = [0.05 * math.sin(2.0 * math.pi * (k + i) * T) + 0.001 for i in range(c.preview_points)]
+        applied = applied_after if k == 51 else last
+        command = c.step(math.nan if k == 50 else q, dq, preview, applied, k)
+        efforts.append(command.effort)
+        last = command.effort
+    return efforts, c.applied_ignored
+
+
+@pytest.mark.parametrize("controller", ["neural", "pid"])
+@pytest.mark.parametrize("garbled", [1e300, -1e6, 20.0])
+def test_an_applied_effort_beyond_tau_max_is_taken_as_unknown(controller, garbled):
+    """A state whose applied effort is beyond +-tau_max (15 N m at the elbow), at the start of
+    a recovery: the commands are those of a state that reports none (NaN), every one within
+    +-tau_max, and it is counted. (Before, the recovery ramp started from it: the first command
+    was the garbled value itself, 1e300, which the plant clamps to full torque.)"""
+    unknown, ignored = _after_a_refused_sample(controller, math.nan)
+    got, counted = _after_a_refused_sample(controller, garbled)
+    assert got == unknown and (ignored, counted) == (0, 1)
+    assert all(abs(e) <= 15.0 for e in got) and got[50] == 0.0 and any(e != 0.0 for e in got[51:])
+
+
+def test_any_sequence_of_inputs_gives_a_bounded_command_and_never_raises():
+    """Seeded random walks of a joint controller's inputs (states with NaN, infinite and
+    far-out values, jumps, short or garbled reference windows, applied efforts of any value,
+    sample indices that repeat, go back or skip, suspend, resume and reset): every command is
+    finite and within +-tau_max, zero when refused, and no call raises. (Before: commands of
+    1e300 from a garbled applied effort, and a ZeroDivisionError when a recovery met a sample
+    index that had not advanced.)"""
+    import random
+
+    from neural_block_control.core.references import PreviewWindow
+
+    def value(rng, scale):
+        r = rng.random()
+        return (math.nan if r < 0.03 else rng.choice((math.inf, -math.inf)) if r < 0.05 else
+                rng.choice((1e300, -1e300, 1e6, -1e6)) if r < 0.08 else rng.uniform(-scale, scale))
+
+    for controller in ("neural", "pid"):
+        exp = compose("paper", controller)
+        for joint in exp.joints:
+            for seed in range(6):
+                rng = random.Random(seed)
+                c = factory.joint_controller(exp.controllers[joint], controller_node(joint))
+                window = PreviewWindow(factory.reference(exp.references[joint]), T, c.preview_points)
+                c.reset(0.0, 0.0)
+                q, k = 0.0, 0
+                for _ in range(300):
+                    op = rng.random()
+                    if op < 0.01:
+                        c.suspend("a random walk")
+                    elif op < 0.03:
+                        c.resume()
+                    elif op < 0.035:
+                        c.reset(value(rng, 1.0), value(rng, 1.0))
+                    else:
+                        k += rng.choice((1, 1, 1, 1, 2, 0, -1, 50))
+                        preview = list(window(max(k, 0))) if rng.random() < 0.9 else \
+                            [value(rng, 2.0) for _ in range(rng.randrange(0, 6))]
+                        q = q + rng.uniform(-0.01, 0.01) if rng.random() < 0.9 else 0.0
+                        measured = q if rng.random() < 0.9 else value(rng, 3.0)
+                        applied = value(rng, 200.0) if rng.random() < 0.3 else rng.uniform(-c.tau_max, c.tau_max)
+                        command = c.step(measured, value(rng, 1.0), preview, applied, k)
+                        where = f"{controller} {joint} seed {seed} sample {k}: {command.effort!r}"
+                        assert math.isfinite(command.effort) and abs(command.effort) <= c.tau_max, where
+                        assert command.effort == 0.0 or not command.refused, where
+
+
 def test_a_glitch_in_the_first_state_is_not_started_from():
     c = _elbow()
     c.reset(100.0, 0.0)  # the first state the node receives is the glitch

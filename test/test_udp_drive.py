@@ -8,6 +8,7 @@ import random
 import socket
 import struct
 import threading
+import time
 
 import pytest
 
@@ -233,6 +234,43 @@ def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
         assert d.status == proto.ENABLED and backend.fault() == ""
     finally:
         backend.close()
+
+
+def test_an_impulse_counter_that_jumps_gives_the_last_servo_cycles_torque():
+    """States from a socket of the test's own (a drive as the backend sees it): a mean torque
+    from the impulses beyond a joint's effort limit (the counter jumped by 1 N m s over one
+    servo cycle: 4000 N m) is not the sample's effort; the state's own torque is, counted."""
+    params = arm_params()
+    limits = [l.effort_limit for l in params.links]
+    drive_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    drive_sock.bind(("127.0.0.1", 0))
+    backend = UdpDrive(params.joints, limits, 0.0025, drive_sock.getsockname(), state_timeout=2.0)
+    seq = 0
+
+    def send(cycle: int, impulse: tuple[float, float]) -> None:
+        nonlocal seq
+        seq += 1
+        drive_sock.sendto(proto.encode_state(proto.State(
+            proto.ENABLED, backend.session, seq, 0, 0, cycle * 250_000, 0, (0.1, 0.2), (0.0, 0.0),
+            (2.0, -1.0), impulse)), backend.sock.getsockname())
+
+    def read(k: int):
+        deadline = time.monotonic() + 5.0
+        while backend.counts["states"] < seq and time.monotonic() < deadline:
+            time.sleep(0.001)
+            backend.poll()
+        return backend.read(k)
+
+    try:
+        send(10, (0.0, 0.0))
+        read(0)
+        send(20, (2.0 * 10 * P, -1.0 * 10 * P))        # 2 and -1 N m over ten cycles
+        assert read(1).effort == [pytest.approx(2.0), pytest.approx(-1.0)]
+        send(21, (2.0 * 10 * P + 1.0, -1.0 * 11 * P))   # +1 N m s in one cycle: 4000 N m
+        assert read(2).effort == [2.0, -1.0] and backend.counts["efforts_implausible"] == 1
+    finally:
+        backend.close()
+        drive_sock.close()
 
 
 def test_a_silent_drive_is_a_fault_of_the_backend():

@@ -52,6 +52,9 @@ class JointCommand:
 
 
 #: signals every joint controller reports first, whatever its law (docs/ros_interface.md)
+#: an applied effort up to tau_max times this is within the limit (the rounding of a mean)
+APPLIED_TOLERANCE = 1.0 + 1e-9
+
 COMMON_SIGNALS = ("reference", "position", "tracking_error", "effort", "saturated", "refused")
 #: signals of the guards every joint controller reports last (docs/ros_interface.md): the
 #: refusal code of the sample (core.guards.REFUSAL_NAMES; 0 accepted), the refused samples so
@@ -84,6 +87,7 @@ class JointController(ABC):
         self.last_refusal = ""        # what was wrong with the last refused sample
         self.last_refusal_kind = ""   # and its name (REFUSAL_NAMES)
         self.recoveries = 0           # recoveries (refused stretches, gaps, restarts, resets)
+        self.applied_ignored = 0      # applied efforts beyond +-tau_max, taken as unknown
         self._last_k: int | None = None
         self._k = -1                  # index of the last sample seen (when no k is given)
         self._restart_pending = False
@@ -228,8 +232,12 @@ class JointController(ABC):
              applied_effort: float = math.nan, k: int | None = None) -> JointCommand:
         """u(k) for this joint; refuses (zero effort, counted) a non-finite, implausible or
         short sample. `applied_effort`: the torque the actuator applied over the last
-        sample, when the state reports it (NaN: unknown, taken to be the last command). `k`:
-        the sample index (None: the sample after the previous one, refused ones included)."""
+        sample, when the state reports it (NaN: unknown, taken to be the last command). One
+        beyond +-tau_max is unknown too (counted `applied_ignored`): this controller never
+        commands more, so it is a misreport (a drive's impulse counter, a garbled field), and
+        taken as it is it became the torque held on a divergence, the start of every recovery
+        ramp and the identifier's input. `k`: the sample index (None: the sample after the
+        previous one, refused ones included)."""
         k = self._k + 1 if k is None else k
         self._k = k
         use_dq, n, plausibility = self._use_dq, self._points, self._plausibility
@@ -252,7 +260,12 @@ class JointController(ABC):
             self.gaps += 1
             self._recover()
         self._last_k = k
-        applied = applied_effort if math.isfinite(applied_effort) else self._last_effort
+        # (a mean of held torques at the limit may round a hair above it; NaN fails the test too)
+        if not abs(applied_effort) <= self.tau_max * APPLIED_TOLERANCE:
+            if math.isfinite(applied_effort):
+                self.applied_ignored += 1
+            applied_effort = math.nan
+        applied = self._last_effort if applied_effort != applied_effort else applied_effort
         if self._recovering:  # the first sample of a recovery: ramp from the applied torque
             self._recovering = False
             self.recoveries += 1
@@ -320,10 +333,10 @@ class JointController(ABC):
         T = self._T
         if self.uses_measured_velocity:
             velocity = dq
-        elif plausibility.previous is not None:   # (this sample is the last accepted)
+        elif plausibility.previous is not None and plausibility.previous[0] < k:   # (this sample is the last accepted)
             k_last, q_last = plausibility.previous
             velocity = (q - q_last) / ((k - k_last) * T)
-        else:
+        else:   # nothing before it (a start), or a sample index that did not advance
             velocity = 0.0
         shortest = self.guards.resume_blend_time if self._resuming else 0.0
         self._blend.start(k, q - preview[0], velocity - (preview[1] - preview[0]) / T, shortest)

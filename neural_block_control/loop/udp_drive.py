@@ -9,7 +9,9 @@ bridge node, its gate and its safety layer stay as they are; only this class kno
 
 The measurement at k is the newest state the drive has sent; the effort is the mean applied
 torque between the states read at k - 1 and k (from the impulses the drive integrates), so a
-torque that switched inside the sample shows as its mean, as on the simulated arm. The drive
+torque that switched inside the sample shows as its mean, as on the simulated arm. A mean
+beyond an effort limit (an impulse counter that jumped) is not passed on: the state's own
+torque of its last servo cycle is, counted `efforts_implausible`. The drive
 runs on its own clock (steps_on_demand False: realtime only).
 
 Health (`fault()`): no state for `state_timeout` s, or the drive reports FAULT (its own
@@ -30,6 +32,8 @@ from neural_block_control.loop.backend import Sample
 NAN = math.nan
 #: after reset(), a FAULT the drive still reports is the one being reset, for this long (s)
 RESET_GRACE_S = 0.2
+#: a mean torque up to the effort limit times this is within it (the rounding of the impulses)
+LIMIT_TOLERANCE = 1.0 + 1e-9
 
 
 class DriveUnavailable(RuntimeError):
@@ -61,7 +65,7 @@ class UdpDrive:
         self.state_at = 0.0                          # perf_counter of the newest state
         self._used: proto.State | None = None        # the state the previous read returned
         self.counts = {"commands_sent": 0, "states": 0, "states_out_of_order": 0, "states_refused": 0,
-                       "reads_without_new_state": 0, "send_errors": 0}
+                       "reads_without_new_state": 0, "send_errors": 0, "efforts_implausible": 0}
 
     # ---------------------------------------------------------------------------- wire
     def _send(self) -> None:
@@ -133,6 +137,11 @@ class UdpDrive:
         else:
             dt = (s.drive_time_ns - used.drive_time_ns) * 1e-9
             effort = [(b - a) / dt for a, b in zip(used.impulse, s.impulse)]
+            # a drive clamps its torque, so a mean beyond a limit is a counter that jumped (or
+            # was reset): the torque of the last servo cycle is what is known then
+            if not all(abs(e) <= lim * LIMIT_TOLERANCE for e, lim in zip(effort, self.effort_limits)):
+                self.counts["efforts_implausible"] += 1
+                effort = list(s.tau)
         self._used = s
         return Sample(list(s.q), list(s.dq), effort)
 

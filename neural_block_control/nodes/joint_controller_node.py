@@ -245,7 +245,9 @@ class JointControllerNode(LoopNode):
         c = self.controller
         self.get_logger().info(f"{self.joint}: {counts}; refused by the controller {c.refused} {c.refusals}; "
                                f"divergence resets {c.divergence_resets} {c.divergences}"
-                               + (f"; {c.latched}" if c.latched else "") + f"; gaps stepped across {c.gaps}")
+                               + (f"; {c.latched}" if c.latched else "") + f"; gaps stepped across {c.gaps}"
+                               + (f"; applied efforts beyond tau_max ignored {c.applied_ignored}"
+                                  if c.applied_ignored else ""))
 
 
 def main(args: Any = None) -> int:
