@@ -129,3 +129,44 @@ def test_a_lost_state_is_stepped_across_not_taken_for_the_next_one(controller):
         u_blind, e_blind = _run_with_a_lost_state(lost, False, controller)
         assert np.abs(u_blind[lost + 1] - clean_u[lost + 1]).max() > 5.0
         assert np.abs(e_blind[lost:lost + 200] - clean_e[lost:lost + 200]).max() > 1e-3
+
+
+def _computed_torque_on(states, velocity_source: str = "measured"):
+    """The paper's computed-torque baseline on the nominal arm, stepped on `states`, a list of
+    (q, dq) of both joints against a slow sine reference; its torques, per sample."""
+    exp = compose("paper", "computed_torque", overrides=[f"computed_torque_controller.velocity_source={velocity_source}"])
+    robot, _, _ = factory.simulated_bridge(exp.plant)
+    ct = factory.computed_torque(exp.computed_torque, robot)
+    ct.reset(states[0][0])
+    out = []
+    for k, (q, dq) in enumerate(states):
+        ref = [(0.1 * math.sin(k * 0.01), 0.0, 0.0), (0.05, 0.0, 0.0)]
+        out.append(ct.step(q, dq, ref, k)[0].tolist())
+    return out, ct
+
+
+@pytest.mark.parametrize("glitch", [(100.0, 0.0), (0.0, 1e4), (0.3, 0.0), (1e300, 0.0)])
+def test_the_computed_torque_baseline_refuses_an_implausible_state(glitch):
+    """A state at q = 100 rad, a velocity of 1e4 rad/s, a jump of 0.3 rad in a sample, or
+    1e300 at sample 5 (the shoulder): zero torque, counted with the reason, and every other
+    sample's torque is the run's without it. (Before, the model's torque for that error,
+    clipped: full torque on both joints.)"""
+    states = [((0.01 * k, 0.02), (0.4, 0.0)) for k in range(12)]
+    clean, _ = _computed_torque_on(states)
+    states[5] = ((glitch[0], 0.02), (glitch[1], 0.0))
+    got, ct = _computed_torque_on(states)
+    assert got[5] == [0.0, 0.0] and ct.refused == 1 and "joint 0:" in ct.last_refusal
+    assert got[:5] == clean[:5] and got[6:] == clean[6:]
+    assert max(abs(t) for t in clean[5]) > 0.0
+
+
+def test_a_differenced_velocity_spans_a_refused_sample():
+    """velocity_source difference: the glitch is not fed to the difference, and the next
+    sample's difference spans the two periods since the last good one (the arm moving at
+    constant speed: the same torque as without the glitch)."""
+    states = [((0.001 * k, 0.02), (math.nan, math.nan)) for k in range(12)]
+    clean, _ = _computed_torque_on(states, "difference")
+    states[5] = ((100.0, 0.02), (math.nan, math.nan))
+    got, ct = _computed_torque_on(states, "difference")
+    assert got[5] == [0.0, 0.0] and ct.refused == 1
+    np.testing.assert_allclose(got[6:], clean[6:], rtol=1e-12, atol=1e-12)

@@ -165,7 +165,7 @@ def _decentralized_step(controllers: list[JointController], refs: list[Any], T: 
 def _centralized_step(ct: Any, refs: list[Any], T: float, rows: dict[str, list[Any]], clock: TrajectoryClock):
     def step(k: int, q: Sequence[float], dq: Sequence[float], applied: list[float]) -> list[float]:
         samples = [clock.evaluate(r, k, T) for r in refs]
-        tau, saturated = ct.step(q, dq, samples)
+        tau, saturated = ct.step(q, dq, samples, k)
         rows["reference"].append([s[0] for s in samples])
         rows["saturated"].append(saturated)
         rows["refused"].append([False] * len(samples))

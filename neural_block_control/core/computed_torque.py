@@ -7,7 +7,12 @@ Like the joint controllers it is suspended while its arm takes no commands (zero
 joints still watched) and, armed again, joins the reference from where the arm is: the
 reference plus an offset that starts at the arm's position and velocity errors and vanishes
 after `resume_blend_time` (a quintic Hermite, its derivatives in the feedforward;
-docs/hardware_bridge.md, "Re-arming"). It has none of their other guards.
+docs/hardware_bridge.md, "Re-arming"). Given `inputs` (each joint's InputLimits, the joint
+controllers' plausibility rules: core/guards.py), it refuses a sample in which any joint's
+position, measured velocity or jump, or any reference position, is implausible, as it
+refuses a non-finite one: zero torque, counted, the velocity estimate not fed with it. (A
+state at q = 100 rad gave full torque on every joint: the model's torque for a 100 rad error,
+clipped.) It has none of their other guards (no recovery ramp, no blend after a refusal).
 """
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from neural_block_control.core.guards import InputLimits, Plausibility
 from neural_block_control.core.velocity import VelocityEstimator
 
 
@@ -30,7 +36,7 @@ class ComputedTorqueController:
                  tau_max: Sequence[float], viscous: Sequence[float] = (0.0, 0.0),
                  coulomb: Sequence[float] = (0.0, 0.0), coulomb_velocity: float = 0.01,
                  velocity_source: str = "measured", sample_time: float = 0.0025,
-                 resume_blend_time: float = 0.0) -> None:
+                 resume_blend_time: float = 0.0, inputs: Sequence[InputLimits] = ()) -> None:
         if not (math.isfinite(resume_blend_time) and resume_blend_time >= 0.0):
             raise ValueError(f"resume_blend_time: {resume_blend_time!r} must be a finite number >= 0")
         self.model = model
@@ -45,7 +51,13 @@ class ComputedTorqueController:
         for name, arr in (("kd", self.kd), ("tau_max", self.tau_max), ("viscous", self.fv), ("coulomb", self.fc)):
             if arr.size != n:
                 raise ValueError(f"{name}: {arr.tolist()} must have {n} entries (one per joint)")
+        if inputs and len(inputs) != n:
+            raise ValueError(f"inputs: {len(inputs)} joints' limits, expected {n} (one per joint)")
         self.refused = 0
+        self.last_refusal = ""         # what was wrong with the last refused sample
+        self.plausibility = [Plausibility(limits, float(sample_time)) for limits in inputs]
+        self._k = -1                   # the sample of the last step
+        self._velocity_k: int | None = None   # the sample the velocity estimate last saw
         self.suspended = ""            # why the arm does not take commands now (suspend())
         self.suspended_samples = 0
         self.T = float(sample_time)
@@ -56,6 +68,9 @@ class ComputedTorqueController:
     def reset(self, q0: Sequence[float]) -> None:
         for estimator, q in zip(self.velocity, q0):
             estimator.reset(float(q))
+        for plausibility in self.plausibility:
+            plausibility.forget()
+        self._k, self._velocity_k = -1, None
 
     def suspend(self, why: str) -> None:
         """The arm does not take commands: zero torque until resume(), the joints watched."""
@@ -78,18 +93,52 @@ class ComputedTorqueController:
         s0, s1 = -60 * u + 180 * u2 - 120 * u3, -36 * u + 96 * u2 - 60 * u3
         return e0 * h0 + v0 * D * h1, (e0 * d0 + v0 * D * d1) / D, (e0 * s0 + v0 * D * s1) / (D * D)
 
+    def _velocity(self, q: np.ndarray, dq: Sequence[float], k: int) -> np.ndarray:
+        """The velocity estimate at sample k (a difference spans the samples since the last one
+        it saw)."""
+        samples = max(1, k - self._velocity_k) if self._velocity_k is not None else 1
+        self._velocity_k = k
+        return np.array([v(float(qi), float(dqi), samples) for v, qi, dqi in zip(self.velocity, q, dq)])
+
+    def _implausible(self, q: np.ndarray, dq: Sequence[float], ref: np.ndarray, k: int) -> str:
+        """What is wrong with a finite sample ('' if nothing); a plausible one is accepted."""
+        measured = self.velocity[0].source == "measured"
+        for i, plausibility in enumerate(self.plausibility):
+            refusal = plausibility.state(float(q[i]), float(dq[i]), measured, k)
+            why = refusal[1] if refusal is not None else plausibility.position(float(ref[i, 0]))
+            if why:
+                return f"joint {i}: {why}" if refusal is not None else f"joint {i}: reference {why}"
+        for i, plausibility in enumerate(self.plausibility):
+            plausibility.accept(float(q[i]), float(ref[i, 0]), k)
+        return ""
+
+    def _refuse(self, why: str) -> tuple[np.ndarray, np.ndarray]:
+        self.refused += 1
+        self.last_refusal = why
+        return np.zeros_like(self.tau_max), np.zeros(self.tau_max.shape, dtype=bool)
+
     def step(self, q: Sequence[float], dq: Sequence[float],
-             reference: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
-        """(tau, saturated) for joint positions, velocities and per-joint (q_d, dq_d, ddq_d)."""
+             reference: Sequence[Sequence[float]], k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(tau, saturated) for joint positions, velocities and per-joint (q_d, dq_d, ddq_d)
+        at sample k (None: the one after the previous step)."""
+        k = self._k + 1 if k is None else k
+        self._k = k
         q = np.asarray(q, dtype=float)
-        dq = np.array([v(float(qi), float(dqi)) for v, qi, dqi in zip(self.velocity, q, dq)])
         ref = np.asarray(reference, dtype=float)
-        if self.suspended:
+        if self.suspended:   # the joints still watched
+            self._velocity(q, dq, k)
             self.suspended_samples += 1
             return np.zeros_like(self.tau_max), np.zeros(self.tau_max.shape, dtype=bool)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(ref))):
-            self.refused += 1
-            return np.zeros_like(self.tau_max), np.zeros(self.tau_max.shape, dtype=bool)
+        measured = self.velocity[0].source == "measured"
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(ref))
+                and (not measured or all(math.isfinite(float(x)) for x in dq))):
+            return self._refuse("a non-finite state or reference")
+        why = self._implausible(q, dq, ref, k) if self.plausibility else ""
+        if why:
+            return self._refuse(why)
+        dq = self._velocity(q, dq, k)
+        if not np.all(np.isfinite(dq)):
+            return self._refuse("a non-finite velocity")
         if self._joining:   # the first step after a resume: the offset starts at the arm's errors
             self._joining = False
             self._join = (0, q - ref[:, 0], dq - ref[:, 1])

@@ -162,15 +162,15 @@ class ComputedTorqueNode(LoopNode):
             reference = [NAN] * n
         else:
             before = ct.refused
-            tau_array, saturated_array = ct.step(q, dq, samples)
+            tau_array, saturated_array = ct.step(q, dq, samples, sample.k)
             tau, saturated = tau_array.tolist(), saturated_array.tolist()
             bad_input = ct.refused > before
             refused = bad_input or bool(ct.suspended)   # suspended: zero torque, said once on the change
             if bad_input:
                 self.counts["refused_input"] += 1
                 if self.log_due("refused input"):
-                    self.get_logger().warn(f"sample {sample.k}: the controller refused its input (zero effort; "
-                                           f"{self.counts['refused_input']} so far)")
+                    self.get_logger().warn(f"sample {sample.k}: the controller refused its input, {ct.last_refusal} "
+                                           f"(zero effort; {self.counts['refused_input']} so far)")
             reference = [s[0] for s in samples]
         ns = sample.stamp_ns
         # suspended in realtime: no command, as joint_controller (the bridge takes none now)

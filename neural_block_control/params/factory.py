@@ -280,10 +280,15 @@ def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> Compute
     model = ArmModel.from_robot(nominal)
     fv = nominal.array("viscous_friction").tolist() if p["friction_compensation"] else [0.0] * n
     fc = nominal.array("coulomb_friction").tolist() if p["friction_compensation"] else [0.0] * n
+    # the joint controllers' plausibility rules on the nominal robot's limits, with their margins
+    margins = {param.name.split(".", 1)[1]: param.default for param in SCHEMAS["joint_controller"]
+               if param.name in ("guard.position_margin", "guard.velocity_margin", "guard.jump_margin")}
+    inputs = [InputLimits(JointLimits(j.position_lower, j.position_upper, j.velocity_limit), **margins)
+              for j in nominal.joints]
     return ComputedTorqueController(model, kp=p["kp"], kd=p["kd"], tau_max=p["tau_max"],
                                     viscous=fv, coulomb=fc, coulomb_velocity=p["coulomb_velocity"],
                                     velocity_source=p["velocity_source"], sample_time=p["sample_time"],
-                                    resume_blend_time=p["resume_blend_time"])
+                                    resume_blend_time=p["resume_blend_time"], inputs=inputs)
 
 
 def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[str, Any]:
