@@ -273,6 +273,36 @@ def test_a_latched_realtime_controller_stops_commanding_so_the_plant_damps(tmp_p
         procs.stop_all()
 
 
+def test_a_realtime_controller_that_refuses_its_input_sends_no_command(tmp_path):
+    """In realtime a refused sample sends no command: the bridge holds the torque it applies
+    and, after watchdog_periods of them, latches damping. A zero would be a valid command the
+    watchdog is fed with, and on a vertical arm the joint falls under it for as long as the
+    input stays bad. States at q = 100 rad for samples 200-229 (at rest at a standing
+    reference otherwise): no command for any of them, each refused with its reason in the
+    signals; commanded before, and again after."""
+    env = ros_env()
+    procs = Processes(tmp_path)
+    bench = Bench(env, realtime=True)
+    try:
+        proc = start_controller(procs, env, bench, "elbow_controller", "mode:=realtime", "thread_priority:=0")
+        for k in range(300):
+            bench.exchange(k, 100.0 if 200 <= k < 230 else 0.0, 0.0, 0.0, [0.0, 0.0, 0.0], command=False)
+        time.sleep(0.2)
+        bench.executor.spin_once(timeout_sec=0.1)
+        assert [k for k in bench.commands if 200 <= k < 230] == []
+        assert all(bench.signals[k]["guard_reason"] == guards.POSITION for k in range(200, 230))
+        assert len([k for k in bench.commands if k < 200]) > 0.9 * 200
+        assert len([k for k in bench.commands if k >= 230]) > 0.9 * 70
+        procs.stop_all()
+        log = procs.output(proc)
+        assert "refused sample 200 (no command: the bridge holds its torque): position 100.0 rad outside" in log, \
+            log[-2000:]
+        assert "refused_input 30" in log, log[-2000:]
+    finally:
+        bench.close()
+        procs.stop_all()
+
+
 def nan_stretch(k: int, q: float, dq: float):
     return (math.nan, math.nan) if 200 <= k < 400 else None
 

@@ -169,12 +169,14 @@ class ComputedTorqueNode(LoopNode):
             if bad_input:
                 self.counts["refused_input"] += 1
                 if self.log_due("refused input"):
+                    what = "no command" if self.mode == "realtime" else "zero effort"
                     self.get_logger().warn(f"sample {sample.k}: the controller refused its input, {ct.last_refusal} "
-                                           f"(zero effort; {self.counts['refused_input']} so far)")
+                                           f"({what}; {self.counts['refused_input']} so far)")
             reference = [s[0] for s in samples]
         ns = sample.stamp_ns
-        # suspended in realtime: no command, as joint_controller (the bridge takes none now)
-        if samples is not None and not (ct.suspended and self.mode == "realtime"):
+        # in realtime, suspended or refused: no command, as joint_controller (the bridge takes
+        # none now; or it holds its torque, and its watchdog damps a stretch of refusals)
+        if samples is not None and not ((ct.suspended or refused) and self.mode == "realtime"):
             for i, (pub, joint) in enumerate(zip(self._command_pubs, self.joints)):
                 self._commands[i] = codec.encode_joint_state(ns, (joint,), (), (), (float(tau[i]),))
                 pub.publish(self._commands[i])

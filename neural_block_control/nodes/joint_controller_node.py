@@ -28,7 +28,9 @@ A thin adapter between topics and core.controllers (docs/ros_interface.md):
 - the controller refuses non-finite or implausible input (zero effort, counted; the guards of
   docs/robustness.md, with the joint's limits from the parameters or urdf_file): the node
   logs a refused stretch once, with what was wrong, and its end; divergence resets and the
-  latch too.
+  latch too. In realtime a refused sample sends no command: the bridge holds the torque it
+  applies, and its watchdog latches damping after watchdog_periods of them (lockstep's
+  plant waits for every answer: there the zero is sent).
 
 The controller is reset from the first state it receives (the identifier's initial state is
 the plant's, as in the in-process run), and again when the stamps restart (Pairing).
@@ -199,6 +201,8 @@ class JointControllerNode(LoopNode):
             self.get_logger().warn(f"sample {k}: samples since the last one were lost; stepping across "
                                    f"the gap ({controller.gaps} gaps so far)")
         answered = send  # False: the pairing refused the sample (and logged why)
+        if command.refused and send and not (controller.latched or controller.suspended):
+            self.counts["refused_input"] += 1
         if self.mode == "realtime" and (controller.latched or controller.suspended):
             # latched, no command: the plant's watchdog latches damping (docs/hardware_bridge.md),
             # the damped state a controller cannot command itself. Suspended, none either: the
@@ -206,11 +210,15 @@ class JointControllerNode(LoopNode):
             # waits for an answer to every sample: there the zero is sent.)
             self.counts["latched" if controller.latched else "suspended"] += 1
             send = False
+        elif self.mode == "realtime" and command.refused:
+            # refused input, no command either: the bridge holds the torque it applies, and
+            # after watchdog_periods of refusals its watchdog latches damping. A controller
+            # that cannot see its joint hands the arm to the plant's damped state; its zero
+            # would be taken as a valid command, and on a vertical arm the joint falls under it
+            send = False
         if send:
             self._command = codec.encode_joint_state(ns, (self.joint,), (), (), (command.effort,))
             self._command_pub.publish(self._command)  # the latency-critical message first
-            if command.refused:
-                self.counts["refused_input"] += 1
         self._log_guards(k, command.refused, answered, resets)
         self._signals_pub.publish(self._signals.encode(ns, command.signals))
 
@@ -231,7 +239,8 @@ class JointControllerNode(LoopNode):
                             "no more commands: the plant's watchdog takes the joint to its damped state"
                             if self.mode == "realtime" else "zero effort from now on"))
                     else:
-                        log.warn(f"refused sample {k} (zero effort): {c.last_refusal}; {c.refused} refused so far")
+                        what = "no command: the bridge holds its torque" if self.mode == "realtime" else "zero effort"
+                        log.warn(f"refused sample {k} ({what}): {c.last_refusal}; {c.refused} refused so far")
         elif self._refusing is not None:
             log.info(f"sample {k} accepted after {k - self._refusing[0]} refused; the torque ramps back")
             self._refusing = None
