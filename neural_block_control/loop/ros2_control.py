@@ -8,6 +8,11 @@ bridge's sample k is the newest joint state at k T on its own clock, re-ordered 
 bridge's joints; its effort is the mean of the reported efforts over the time between the
 states read at k - 1 and k (each reported effort held over the update period before its
 stamp), so a torque that switched within the sample shows as its mean.
+
+A joint state not newer than the newest is refused (a duplicate, or one that came late),
+unless it is RESYNC_S or more older: that is a new timeline (a controller_manager restarted
+on sim time, a clock stepped back), which would otherwise be refused for ever and leave the
+bridge without states; the stream starts again from it, counted `resyncs`.
 """
 from __future__ import annotations
 
@@ -17,6 +22,8 @@ from typing import Sequence
 from neural_block_control.loop.backend import Sample
 
 NAN = math.nan
+#: a joint state at least this much older than the newest starts a new timeline (s)
+RESYNC_S = 0.1
 
 
 class JointOrder:
@@ -48,6 +55,7 @@ class StateStream:
         self.impulse = [0.0] * n         # N m s since the first state
         self.received = 0
         self.refused = 0
+        self.resyncs = 0
         self._orders: dict[tuple[str, ...], list[int] | None] = {}
         self._used: tuple[int, list[float]] | None = None
 
@@ -63,11 +71,18 @@ class StateStream:
     def add(self, stamp_ns: int, names: Sequence[str], q: Sequence[float], dq: Sequence[float],
             effort: Sequence[float]) -> bool:
         """A joint state; False (counted) if it lacks one of our joints, its positions, or is
-        not newer than the previous one."""
+        not newer than the previous one (by less than RESYNC_S: a new timeline otherwise)."""
         order = self._order(names)
-        if order is None or len(q) != len(names) or (self.stamp_ns is not None and stamp_ns <= self.stamp_ns):
+        if order is None or len(q) != len(names):
             self.refused += 1
             return False
+        if self.stamp_ns is not None and stamp_ns <= self.stamp_ns:
+            if self.stamp_ns - stamp_ns < RESYNC_S * 1e9:
+                self.refused += 1
+                return False
+            self.resyncs += 1   # a new timeline: start again from this state
+            self.stamp_ns, self._used = None, None
+            self.impulse = [0.0] * len(self.joints)
         has_dq, has_effort = len(dq) == len(names), len(effort) == len(names)
         new_effort = [float(effort[i]) if has_effort else 0.0 for i in order]
         new_effort = [e if math.isfinite(e) else 0.0 for e in new_effort]

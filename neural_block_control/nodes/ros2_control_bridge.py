@@ -92,7 +92,9 @@ class Ros2ControlBackend:
             return f"no joint state on {self.states_topic} yet"
         age = time.perf_counter() - self.arrived_at
         if age > self.state_timeout:
-            return f"no joint state on {self.states_topic} for {1e3 * age:.1f} ms (limit {1e3 * self.state_timeout:.1f} ms)"
+            return (f"no joint state accepted on {self.states_topic} for {1e3 * age:.1f} ms (limit "
+                    f"{1e3 * self.state_timeout:.1f} ms; {self.stream.received} accepted, {self.stream.refused} "
+                    "refused so far: without one of our joints, or not newer than the newest)")
         return ""
 
     def reset(self) -> None:
@@ -134,8 +136,8 @@ class Ros2ControlBridgeNode(HardwareBridgeNode):
     def on_shutdown(self) -> None:
         super().on_shutdown()
         b = self.backend
-        self.get_logger().info(f"ros2_control: joint states {b.stream.received} (refused {b.stream.refused}), "
-                               f"commands published {b.counts['commands_published']}")
+        self.get_logger().info(f"ros2_control: joint states {b.stream.received} (refused {b.stream.refused}, "
+                               f"resyncs {b.stream.resyncs}), commands published {b.counts['commands_published']}")
 
 
 def main(args: Any = None) -> int:
