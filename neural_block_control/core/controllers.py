@@ -51,10 +51,9 @@ class JointCommand:
         return dict(zip(names, self.signals))
 
 
-#: signals every joint controller reports first, whatever its law (docs/ros_interface.md)
 #: an applied effort up to tau_max times this is within the limit (the rounding of a mean)
 APPLIED_TOLERANCE = 1.0 + 1e-9
-
+#: signals every joint controller reports first, whatever its law (docs/ros_interface.md)
 COMMON_SIGNALS = ("reference", "position", "tracking_error", "effort", "saturated", "refused")
 #: signals of the guards every joint controller reports last (docs/ros_interface.md): the
 #: refusal code of the sample (core.guards.REFUSAL_NAMES; 0 accepted), the refused samples so
