@@ -133,6 +133,13 @@ class JointStateTemplate:
                          self._values.pack(*values), self._tail))
 
 
+#: one JointTrajectoryPoint with one value in each of positions, velocities, accelerations
+#: and no effort (counts 1, 1, 1, 0, then time_from_start), by the payload offset it starts at
+#: mod 8 (a double is 8-aligned): at 0 every count is followed by 4 bytes of padding (60
+#: bytes); at 4 the first is not (56 bytes); either way the next point starts at 4 mod 8
+_POINT = {0: struct.Struct("<I4xdI4xdI4xdIiI"), 4: struct.Struct("<IdI4xdI4xdIiI")}
+
+
 def encode_trajectory(stamp_ns: int, joint: str, positions: Sequence[float], velocities: Sequence[float],
                       accelerations: Sequence[float], period_ns: int) -> bytes:
     """One joint's preview window: point i = (positions[i], velocities[i], accelerations[i]) at
@@ -145,12 +152,7 @@ def encode_trajectory(stamp_ns: int, joint: str, positions: Sequence[float], vel
     out += b"\x00" * _pad(len(out) - 4, 4)
     out += _U32.pack(len(positions))
     for i, (p, v, a) in enumerate(zip(positions, velocities, accelerations)):
-        _doubles(out, (p,))
-        _doubles(out, (v,))
-        _doubles(out, (a,))
-        _doubles(out, ())
-        out += b"\x00" * _pad(len(out) - 4, 4)
-        out += _I32U32.pack(*divmod(i * period_ns, NS))
+        out += _POINT[(len(out) - 4) % 8].pack(1, p, 1, v, 1, a, 0, *divmod(i * period_ns, NS))
     return bytes(out)
 
 
