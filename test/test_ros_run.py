@@ -251,6 +251,34 @@ def test_the_paper_laws_chatter_under_a_delay_latches_the_bridges_damping(tmp_pa
     assert "safety" not in over_ros[0], over_ros[0]["safety"]
 
 
+def test_a_reference_gone_wrong_in_realtime_ends_in_the_bridges_damping(tmp_path):
+    """Realtime, the real nodes: the elbow's reference is a table that stands at the start for
+    1 s, then runs 10 rad away in 0.1 s (faster than the joint's velocity limit, beyond its
+    range). The controller refuses each sample from there and sends no command, so the
+    bridge's watchdog latches damping within watchdog_periods (10) of the last command, and
+    metrics.json says when. (Before, each refusal's zero was a command: the run stayed active
+    to its end with the elbow at zero torque.)"""
+    table = tmp_path / "elbow.csv"
+    table.write_text("time,position\n0.0,0.0\n1.0,0.0\n1.1,10.0\n3.0,10.0\n")
+    for attempt in (1, 2):
+        out = tmp_path / f"run{attempt}"
+        result = nbc("run", "--mode", "realtime", "--duration", "2", "--no-bag", "--out", str(out),
+                     "--set", "elbow_reference.type=table", "--set", f"elbow_reference.file={table}",
+                     env=ros_env())
+        assert result.returncode == 0, result.stdout + result.stderr
+        log = (out / "logs" / "plant_sim.log").read_text()
+        exits = safety_exits(log)
+        if not host_stall(exits, silent=("elbow",)):   # the shoulder's watchdog: a stall of the host
+            break
+    assert exits and "active -> damping: watchdog: no valid command for 10 periods from elbow" in exits[0], \
+        exits or log[-2000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    refusals = metrics["refusals"]["elbow"]
+    assert refusals.get("reference_velocity", 0) + refusals.get("reference_jump", 0) >= 10, refusals
+    assert metrics["safety"]["state"] in ("damping", "stopped")
+    assert 1.0 < metrics["safety"]["left_active_at_s"] < 1.1, metrics["safety"]
+
+
 def test_dropping_states_in_lockstep_is_refused(tmp_path):
     result = nbc("run", "--controller", "pid", "--mode", "lockstep", "--set", "plant_sim.fault.drop_state_every=40",
                  "--out", str(tmp_path / "never"), env=ros_env(), timeout=60)
