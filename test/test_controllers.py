@@ -131,10 +131,11 @@ def test_a_lost_state_is_stepped_across_not_taken_for_the_next_one(controller):
         assert np.abs(e_blind[lost:lost + 200] - clean_e[lost:lost + 200]).max() > 1e-3
 
 
-def _computed_torque_on(states, velocity_source: str = "measured"):
+def _computed_torque_on(states, velocity_source: str = "measured", *overrides: str):
     """The paper's computed-torque baseline on the nominal arm, stepped on `states`, a list of
     (q, dq) of both joints against a slow sine reference; its torques, per sample."""
-    exp = compose("paper", "computed_torque", overrides=[f"computed_torque_controller.velocity_source={velocity_source}"])
+    exp = compose("paper", "computed_torque", overrides=[f"computed_torque_controller.velocity_source={velocity_source}",
+                                                         *(f"computed_torque_controller.{o}" for o in overrides)])
     robot, _, _ = factory.simulated_bridge(exp.plant)
     ct = factory.computed_torque(exp.computed_torque, robot)
     ct.reset(states[0][0])
@@ -170,3 +171,15 @@ def test_a_differenced_velocity_spans_a_refused_sample():
     got, ct = _computed_torque_on(states, "difference")
     assert got[5] == [0.0, 0.0] and ct.refused == 1
     np.testing.assert_allclose(got[6:], clean[6:], rtol=1e-12, atol=1e-12)
+
+
+def test_the_computed_torque_baselines_margins_are_its_parameters():
+    """computed_torque_controller's guard margins widen what it takes: 200 rad beyond the
+    limits and a jump of 200 rad let a state at q = 100 rad through; with the position margin
+    alone widened, the jump check still refuses it."""
+    states = [((0.01 * k, 0.02), (0.4, 0.0)) for k in range(12)]
+    states[5] = ((100.0, 0.02), (0.4, 0.0))
+    got, ct = _computed_torque_on(states, "measured", "guard.position_margin=200.0", "guard.jump_margin=200.0")
+    assert ct.refused == 0 and got[5] != [0.0, 0.0]
+    _, ct = _computed_torque_on(states, "measured", "guard.position_margin=200.0")
+    assert ct.refused == 1 and "jumped" in ct.last_refusal

@@ -280,9 +280,9 @@ def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> Compute
     model = ArmModel.from_robot(nominal)
     fv = nominal.array("viscous_friction").tolist() if p["friction_compensation"] else [0.0] * n
     fc = nominal.array("coulomb_friction").tolist() if p["friction_compensation"] else [0.0] * n
-    # the joint controllers' plausibility rules on the nominal robot's limits, with their margins
-    margins = {param.name.split(".", 1)[1]: param.default for param in SCHEMAS["joint_controller"]
-               if param.name in ("guard.position_margin", "guard.velocity_margin", "guard.jump_margin")}
+    # the joint controllers' plausibility rules, on the nominal robot's limits
+    margins = {key.split(".", 1)[1]: p[key] for key in ("guard.position_margin", "guard.velocity_margin",
+                                                          "guard.jump_margin")}
     inputs = [InputLimits(JointLimits(j.position_lower, j.position_upper, j.velocity_limit), **margins)
               for j in nominal.joints]
     return ComputedTorqueController(model, kp=p["kp"], kd=p["kd"], tau_max=p["tau_max"],

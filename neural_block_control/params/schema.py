@@ -137,6 +137,14 @@ BRIDGE = [
 def _mode(what: str) -> Param:
     return Param("mode", "lockstep", str, what, choices=MODES, read_only=True)
 
+#: what a plausible input is (docs/robustness.md, "Plausibility"): the joint controllers' and
+#: the computed-torque baseline's, around each joint's limits
+GUARD_MARGINS: tuple[Param, ...] = (
+    Param("guard.position_margin", 0.1, float, "a state or reference beyond the joint's position limits by more than this (rad) is refused", 0.0),
+    Param("guard.velocity_margin", 0.5, float, "a measured velocity beyond (1 + this) times the joint's velocity limit is refused, and so is a position or reference that moves faster", 0.0),
+    Param("guard.jump_margin", 0.01, float, "a position (or reference) jump between samples is allowed this much (rad) beyond what the velocity allows (noise, quantization)", 0.0),
+)
+
 JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("joint", "", str, "the joint this controller drives (a name from the URDF)", read_only=True),
     Param("controller_type", "neural", str, "control law", choices=("neural", "pid"), read_only=True),
@@ -174,9 +182,7 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("position_limits", [], "float[]", "[lower, upper] of the joint (rad); empty: from urdf_file (nbc fills it from the experiment's robot)"),
     Param("velocity_limit", 0.0, float, "velocity limit of the joint (rad/s); 0: from urdf_file (nbc fills it from the experiment's robot)", 0.0),
     Param("guard.position_unbounded", False, bool, "the joint has no position limits (a continuous joint): position_limits is not needed, and only the velocity and jump checks apply to positions"),
-    Param("guard.position_margin", 0.1, float, "a state or reference beyond position_limits by more than this (rad) is refused", 0.0),
-    Param("guard.velocity_margin", 0.5, float, "a measured velocity beyond (1 + this) velocity_limit is refused, and so is a position or reference that moves faster", 0.0),
-    Param("guard.jump_margin", 0.01, float, "a position (or reference) jump between samples is allowed this much (rad) beyond what the velocity allows (noise, quantization)", 0.0),
+    *GUARD_MARGINS,
     Param("recovery.ramp_time", 0.02, float, "after a refused stretch, a gap, a restart or a divergence reset the torque moves to the law's output by at most tau_max per this time (s); 0: at once", 0.0, 10.0),
     Param("recovery.blend_time", 0.5, float, "and when such a recovery finds the joint further than recovery.blend_error from its reference, the law re-engages from the joint's position and velocity, joining the reference over this time (s; longer for a large error); 0: the law pulls the error back at once", 0.0, 60.0),
     Param("recovery.resume_blend_time", 2.0, float, "when the arm takes commands again after its bridge left active (armed after damping, stopped, disarmed or the E-stop; also the first arm of a bridge that starts disarmed), the law restarts from the joint's state and the blend lasts at least this long (s): the arm joins a reference that ran on from rest, gently (docs/hardware_bridge.md, \"Re-arming\")", 0.0, 60.0),
@@ -212,6 +218,9 @@ COMPUTED_TORQUE: tuple[Param, ...] = (
     Param("gravity", 9.81, float, "gravity of the nominal model (m/s^2; the URDF does not hold it)", 0.0),
     Param("arm_state_topic", SAFETY_STATE, str, "std_msgs/String, the bridge's safety state (latched): while the arm takes no commands the controller is suspended (zero torque), and armed again it joins the reference from where the arm is over resume_blend_time (docs/hardware_bridge.md, \"Re-arming\"); empty: not followed"),
     Param("resume_blend_time", 2.0, float, "armed again, the reference is joined from the arm's position and velocity over this time (s); 0: at once", 0.0, 60.0),
+    # a sample with any joint's state or reference outside these, around the nominal robot's
+    # limits, is refused: zero torque, no command in realtime (docs/robustness.md)
+    *GUARD_MARGINS,
     _mode("loop of the run: lockstep buffers /joint_states until every reference window arrives; realtime refuses the sample when none arrives before the next one"),
     *QOS,
 )
