@@ -264,13 +264,16 @@ def test_the_probes_faults_end_safe_over_dds(procs, tmp_path):
     assert rearm - stop >= 60
 
 
-#: the drive's clock (s since it started) at which its elbow encoder fails
-ENCODER_FAULT_S = 8.0   # the bridge was active 0.5-4.6 s after the drive started (discovery)
+#: the drive's clock (s since it started) at which its fault begins: the UDP bridge was
+#: active 0.5-4.6 s after the drive started (DDS discovery)
+DRIVE_FAULT_S = 8.0
 
 
-def _encoder_fault_run(procs, tmp_path: Path, attempt: int) -> tuple[Recorder, str]:
-    """The UDP bridge over the drive emulator, whose elbow encoder fails at ENCODER_FAULT_S,
-    commanded by the scripted loop; (what was recorded, the bridge's log)."""
+def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],
+                   ended=lambda rec: rec.state() not in (ACTIVE, math.nan)) -> tuple[Recorder, str, str]:
+    """The UDP bridge over the drive emulator with `fault` (its arguments, starting at
+    DRIVE_FAULT_S), commanded by the scripted loop, until `ended(recorder)`; (what was
+    recorded, the bridge's log, the drive's)."""
     from neural_block_control.app.bridges import free_udp_port
 
     env = ros_env()
@@ -289,24 +292,25 @@ def _encoder_fault_run(procs, tmp_path: Path, attempt: int) -> tuple[Recorder, s
     loop = ScriptedLoop(env, lambda joint, k: 5.0 if joint == "shoulder" else 0.5)
     rec = loop.recorder
     port = free_udp_port()
-    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port),
-             "--encoder-fault", "elbow", repr(ENCODER_FAULT_S)]
+    command = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port),
+               *fault]
     for f in files:
-        drive += ["--params-file", str(f)]
+        command += ["--params-file", str(f)]
     try:
         started = time.monotonic()   # before the drive's clock starts
-        procs.start(drive, env, f"drive_emulator{attempt}")
+        drive = procs.start(command, env, f"drive_emulator{attempt}")
         bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env,
                              f"udp_bridge{attempt}")
         loop.spin_until(lambda: rec.newest >= 200, timeout=40)   # past the start's first messages
         assert loop.call("/plant_sim/arm")[0]
         loop.spin_until(lambda: rec.state() == ACTIVE, timeout=5)
-        assert time.monotonic() - started < ENCODER_FAULT_S - 0.5, "the loop went active too late for the fault"
-        loop.spin_until(lambda: rec.newest >= 0 and rec.state() not in (ACTIVE, math.nan), timeout=ENCODER_FAULT_S + 10)
+        assert time.monotonic() - started < DRIVE_FAULT_S - 0.5, "the loop went active too late for the fault"
+        loop.spin_until(lambda: rec.newest >= 0 and ended(rec), timeout=DRIVE_FAULT_S + 10)
         loop.spin_for(0.5)
     finally:
         loop.close()
-    return rec, procs.output(bridge)
+    procs.stop_all()
+    return rec, procs.output(bridge), procs.output(drive)
 
 
 def test_a_drive_whose_encoder_fails_ends_in_damping_not_in_torque(procs, tmp_path):
@@ -316,12 +320,13 @@ def test_a_drive_whose_encoder_fails_ends_in_damping_not_in_torque(procs, tmp_pa
     is zero from then on (before, the layer passed the sample, and its damper would have
     written the damping bound for -Kd NaN); the shoulder is damped within its bound; the arm
     stays in damping, latched (an arm that cannot be seen is not still)."""
-    rec, log = _encoder_fault_run(procs, tmp_path, 1)
+    fault = ["--encoder-fault", "elbow", repr(DRIVE_FAULT_S)]
+    rec, log, _ = _udp_fault_run(procs, tmp_path, 1, fault)
     exits = safety_exits(log)
     if exits and "active -> damping: watchdog: " in exits[0]:
         # the watchdog before the fault: a stall of the host or of this process (which answers
         # the states) longer than its span; once more
-        rec, log = _encoder_fault_run(procs, tmp_path, 2)
+        rec, log, _ = _udp_fault_run(procs, tmp_path, 2, fault)
     exits = safety_exits(log)
     assert exits and "active -> damping: measurement: no finite position and velocity" in exits[0], exits or log
     assert "from elbow (q = nan, dq = nan)" in exits[0], exits
@@ -340,6 +345,26 @@ def test_a_drive_whose_encoder_fails_ends_in_damping_not_in_torque(procs, tmp_pa
     assert len(after) > 100 and all(e[1] == 0.0 for e in after), after[:5]
     assert all(abs(e[0]) <= 0.3 * 150.0 + 1e-9 for e in after)
     print(f"\nencoder fault: first NaN state at sample {unseen}, {exits[0].split('safety: ', 1)[1]}")
+
+
+def test_a_bridge_that_loses_the_drives_states_falls_silent_so_the_drive_brakes(procs, tmp_path):
+    """The drive's states stop reaching the bridge for 0.3 s from 8 s on, the commands still
+    getting through. The bridge faults (no state for drive.state_timeout), disarms and sends
+    the drive nothing more, so the drive's own watchdog latches FAULT and it brakes from its
+    own encoders; its states, when they come back, say FAULT. (Before, the bridge's zero-torque
+    keep-alives kept the drive enabled: an arm no one could see, undamped.)"""
+    fault = ["--state-outage", repr(DRIVE_FAULT_S), "0.3"]
+    for attempt in (1, 2):
+        rec, log, drive_log = _udp_fault_run(procs, tmp_path, attempt, fault, ended=lambda rec: rec.state() == DISARMED)
+        exits = safety_exits(log)
+        if not (exits and "active -> damping: watchdog: " in exits[0]):   # not a stall of this host first
+            break
+    assert exits and "active -> disarmed: backend fault: no state from the drive for" in exits[0], exits or log[-2000:]
+    assert "drive: watchdog: no command for 0.1 s: braking (latched)" in drive_log, drive_log[-2000:]
+    assert "watchdog_trips 1" in drive_log, drive_log[-1000:]
+    assert "commands_withheld" in log and "commands_withheld 0" not in log, log[-1500:]
+    assert "the drive's watchdog latched" in log, log[-2000:]   # its states, back, say FAULT
+    print(f"\nstate outage: {exits[0].split('safety: ', 1)[1]}")
 
 
 def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | list[str]:

@@ -236,6 +236,42 @@ def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
         backend.close()
 
 
+def test_a_faulted_backend_falls_silent_so_the_drive_brakes_by_itself(served):
+    """After on_fault() (the bridge lost the drive's states, or the drive latched) nothing is
+    sent, not even the keep-alive: the drive's watchdog latches FAULT and it brakes from its
+    own encoders. (Before, zero-torque keep-alives kept it enabled: an arm the bridge could not
+    see was left undamped.) reset() sends again and clears the fault."""
+    d, address, _ = served
+    params = arm_params()
+    backend = UdpDrive(params.joints, [l.effort_limit for l in params.links], 0.0025, address, state_timeout=2.0)
+
+    def wait_for(condition) -> None:   # a loaded machine's sleeps overshoot: no timing asserted
+        deadline = time.monotonic() + 5.0
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.01)
+            backend.poll()
+
+    try:
+        backend.connect(2.0)
+        backend.write(0, 1.0, 0.0)
+        wait_for(lambda: d.status == proto.ENABLED)
+        backend.on_fault()
+        sent = backend.counts["commands_sent"]
+        for k in range(20):
+            backend.read(k)
+            backend.write(0, 0.0, 0.0)
+            time.sleep(0.01)
+        assert backend.counts["commands_sent"] == sent and backend.counts["commands_withheld"] == 40
+        wait_for(lambda: d.status == proto.FAULT)
+        assert d.status == proto.FAULT and d.counts["watchdog_trips"] == 1   # braking
+        backend.reset()
+        backend.read(21)
+        wait_for(lambda: d.status == proto.ENABLED)
+        assert d.status == proto.ENABLED and backend.counts["commands_sent"] > sent
+    finally:
+        backend.close()
+
+
 def test_an_impulse_counter_that_jumps_gives_the_last_servo_cycles_torque():
     """States from a socket of the test's own (a drive as the backend sees it): a mean torque
     from the impulses beyond a joint's effort limit (the counter jumped by 1 N m s over one

@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--encoder-fault", nargs=2, metavar=("JOINT", "SECONDS"), default=None,
                         help="from this time on the drive's clock, report the joint's position and velocity "
                              "as NaN (a failed encoder; the host's safety layer must latch damping)")
+    parser.add_argument("--state-outage", nargs=2, type=float, metavar=("START", "SECONDS"), default=None,
+                        help="lose every state packet from START for SECONDS on the drive's clock, commands "
+                             "still getting through (the bridge must fall silent so that the drive brakes)")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this long (s; 0: until signalled)")
     return parser
 
@@ -77,6 +80,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if not args.servo_rate > 0 or args.state_every < 1:
             raise ValueError("--servo-rate must be > 0 and --state-every >= 1")
+        if args.state_outage is not None and not all(math.isfinite(x) and x >= 0.0 for x in args.state_outage):
+            raise ValueError(f"--state-outage {args.state_outage}: START and SECONDS must be finite numbers >= 0")
         _, plant, limits = plant_parameters(args.files, 1.0 / args.servo_rate)
         drive = DriveEmulator(plant, limits, watchdog_s=args.watchdog, brake=args.brake,
                               encoder_fault=encoder_fault(args.encoder_fault, plant.joints))
@@ -101,10 +106,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     sock.bind((args.host, args.port))
     print(f"drive_emulator: {len(limits)} joints, servo {args.servo_rate:g} Hz, watchdog {args.watchdog} s, "
           f"loss {args.loss}, delay {args.delay} s, jitter {args.jitter} s, on {args.host}:{args.port}"
-          + (f", encoder fault of {args.encoder_fault[0]} at {args.encoder_fault[1]} s" if args.encoder_fault else ""),
+          + (f", encoder fault of {args.encoder_fault[0]} at {args.encoder_fault[1]} s" if args.encoder_fault else "")
+          + (f", no states for {args.state_outage[1]} s from {args.state_outage[0]} s" if args.state_outage else ""),
           flush=True)
     counts = serve(drive, sock, faults=faults, seed=args.seed, state_every=args.state_every,
                    duration=args.duration, stop=lambda: stop["flag"],
+                   state_outage=tuple(args.state_outage) if args.state_outage else None,
                    log=lambda text: print(text, flush=True))
     sock.close()
     print("drive_emulator: " + ", ".join(f"{k} {v}" for k, v in counts.items()), flush=True)

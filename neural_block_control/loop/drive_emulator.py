@@ -14,7 +14,9 @@ either direction, is lost with probability `loss` and otherwise delayed by `dela
 uniform `jitter` (so packets may be reordered; the sequence numbers take care of that).
 An encoder fault (`encoder_fault`: a joint and a time on the drive's clock) makes the drive
 report that joint's position and velocity as NaN from then on, as a drive whose encoder
-failed does; the arm itself, and the drive's own braking, go on as before.
+failed does; the arm itself, and the drive's own braking, go on as before. A state outage
+(`state_outage`: a start and a length on the drive's clock) loses every state packet in that
+span, the commands still getting through: the host cannot see the arm, the drive can.
 """
 from __future__ import annotations
 
@@ -185,18 +187,21 @@ class DriveEmulator:
 
 def serve(drive: DriveEmulator, sock: socket.socket, *, faults: LinkFaults = LinkFaults(),
           seed: int = 0, state_every: int = 1, duration: float = 0.0,
+          state_outage: tuple[float, float] | None = None,
           stop: Callable[[], bool] = lambda: False, log: Callable[[str], None] = print) -> dict[str, int]:
     """Run the drive on `sock` (bound) until `stop()` or `duration` s (0: forever): the servo
     cycles on the steady clock (several back to back after a stall: the arm follows the
     wall clock), each fed with the commands that have arrived through the link. Replies go
-    to the address of the newest command. Returns the counts."""
+    to the address of the newest command; none during `state_outage` (start, length on the
+    drive's clock). Returns the counts."""
     rng = random.Random(seed)
     inbound, outbound = Link(faults, rng), Link(faults, rng)
     sock.setblocking(False)
     peer = None
     P = drive.period
     t0 = time.perf_counter()
-    late = 0
+    late = lost_states = 0
+    outage = (state_outage[0], state_outage[0] + state_outage[1]) if state_outage else None
     while not stop() and not (duration and drive.time >= duration):
         due = t0 + (drive.cycles + 1) * P
         now = time.perf_counter()
@@ -217,7 +222,9 @@ def serve(drive: DriveEmulator, sock: socket.socket, *, faults: LinkFaults = Lin
         for data in inbound.due(now - t0):
             drive.receive(data)
         state = drive.cycle()
-        if drive.cycles % state_every == 0:
+        if outage is not None and outage[0] <= drive.time < outage[1]:
+            lost_states += 1
+        elif drive.cycles % state_every == 0:
             outbound.put(state, now - t0)
         for data in outbound.due(now - t0):
             if peer is not None:
@@ -229,4 +236,4 @@ def serve(drive: DriveEmulator, sock: socket.socket, *, faults: LinkFaults = Lin
             log(f"drive: {event}")
         drive.events.clear()
     return {**drive.counts, "cycles": drive.cycles, "late_cycles": late,
-            "lost_inbound": inbound.lost, "lost_outbound": outbound.lost}
+            "lost_inbound": inbound.lost, "lost_outbound": outbound.lost, "states_in_outage": lost_states}

@@ -15,8 +15,12 @@ torque of its last servo cycle is, counted `efforts_implausible`. The drive
 runs on its own clock (steps_on_demand False: realtime only).
 
 Health (`fault()`): no state for `state_timeout` s, or the drive reports FAULT (its own
-watchdog latched): the bridge node disarms its safety layer and says why. `reset()` sends
-RESET with the next commands (the node calls it on an arm request).
+watchdog latched): the bridge node disarms its safety layer, says why, and calls
+`on_fault()`, after which nothing is sent: the drive's own watchdog then latches FAULT and
+brakes (tau = -Kd dq from its own encoders). The bridge cannot damp an arm it cannot see,
+and zero-torque keep-alives would keep the drive enabled, the arm undamped (on a vertical
+arm, falling). `reset()` sends RESET with the next commands, and sending again (the node
+calls it on an arm request).
 """
 from __future__ import annotations
 
@@ -62,13 +66,18 @@ class UdpDrive:
         self.flags = proto.RESET
         self._reset_at = time.perf_counter()
         self.state: proto.State | None = None
+        self.silent = False                          # after on_fault(): nothing sent until reset()
         self.state_at = 0.0                          # perf_counter of the newest state
         self._used: proto.State | None = None        # the state the previous read returned
         self.counts = {"commands_sent": 0, "states": 0, "states_out_of_order": 0, "states_refused": 0,
-                       "reads_without_new_state": 0, "send_errors": 0, "efforts_implausible": 0}
+                       "reads_without_new_state": 0, "send_errors": 0, "efforts_implausible": 0,
+                       "commands_withheld": 0}
 
     # ---------------------------------------------------------------------------- wire
     def _send(self) -> None:
+        if self.silent:
+            self.counts["commands_withheld"] += 1
+            return
         packet = proto.encode_command(proto.Command(self.session, self.seq, time.perf_counter_ns(),
                                                     tuple(self.tau), self.flags))
         self.seq = (self.seq + 1) % proto.SEQ_MOD
@@ -158,8 +167,14 @@ class UdpDrive:
             return f"the drive's watchdog latched (trips so far: {self.state.watchdog_trips}); arm again to reset it"
         return ""
 
+    def on_fault(self) -> None:
+        """The bridge faulted (fault() said why): send nothing until reset(), so that the
+        drive's watchdog latches FAULT and the drive brakes by itself."""
+        self.silent = True
+
     def reset(self) -> None:
-        """Clear a latched drive fault with the next commands."""
+        """Clear a latched drive fault with the next commands (and send again)."""
+        self.silent = False
         self.flags |= proto.RESET
         self._reset_at = time.perf_counter()
 

@@ -7,12 +7,14 @@ backend differs, and the bridge cannot tell a simulated drive (drive_emulator) f
 
 Realtime only (a drive runs on its own clock). At start-up it waits for the drive's first
 state (drive.connect_timeout). While running, a drive that is silent for drive.state_timeout
-or reports its own watchdog's FAULT disarms the safety layer (zero torque commands; the drive
-brakes by itself): the reason is logged and in /diagnostics. An arm request resets a latched
-drive fault.
+or reports its own watchdog's FAULT disarms the safety layer, and the bridge sends the drive
+nothing more, so that the drive's own watchdog latches FAULT and it brakes by itself (the
+bridge cannot damp an arm it cannot see): the reason is logged and in /diagnostics. An arm
+request resets a latched drive fault and sends again.
 """
 from __future__ import annotations
 
+import re
 from typing import Any
 
 from neural_block_control.loop.udp_drive import DriveUnavailable, UdpDrive
@@ -27,7 +29,9 @@ def joints_of(values: dict[str, Any]) -> list[str]:
 
 
 class HardwareBridgeNode(BridgeNode):
-    """A bridge whose backend reports its health (`fault()`): a fault disarms the safety layer."""
+    """A bridge whose backend reports its health (`fault()`): a fault disarms the safety
+    layer, and a backend with `on_fault()` is told (the UDP drive then falls silent, so that
+    the drive brakes by itself)."""
 
     kind = ""
 
@@ -44,18 +48,25 @@ class HardwareBridgeNode(BridgeNode):
         except ValueError as error:
             raise ParameterError(f"{self.get_name()}: {error}") from None
         self.backend = backend
-        self._fault = ""
+        self._fault = self._fault_kind = ""
         self.setup(p, backend, safety)
 
     def _tick(self) -> None:
         super()._tick()
         why = self.backend.fault()
-        if why and why != self._fault:
+        # said when it begins or becomes another, then at most once a second while it lasts
+        # (its figures change every tick: the age of the newest state), and when it clears
+        kind = re.sub(r"\d+(\.\d+)?", "#", why)
+        if why and (self.log_due("backend fault") or kind != self._fault_kind):
             self.get_logger().error(f"backend: {why}")
-        self._fault = why
+        elif self._fault and not why:
+            self.get_logger().info(f"backend: the fault cleared (it was: {self._fault})")
+        self._fault, self._fault_kind = why, kind
         if why and self.core.safety.state != "disarmed":
             self.core.disarm(self.now(), f"backend fault: {why}")
             self._after()
+        if why and hasattr(self.backend, "on_fault"):
+            self.backend.on_fault()
 
     def _on_arm(self, request: Any, response: Any) -> Any:
         self.backend.reset()
