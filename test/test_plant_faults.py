@@ -264,6 +264,40 @@ def test_the_probes_faults_end_safe_over_dds(procs, tmp_path):
     assert rearm - stop >= 60
 
 
+def test_an_emergency_stop_engaged_before_the_bridge_starts_blocks_arming(procs, tmp_path):
+    """A supervisor's soft E-stop publisher (latched: transient local) engages before plant_sim
+    starts. The bridge, started after, sees it: ~/arm is refused until the supervisor
+    releases it, then granted; each is said once (the bridge reads the topic on two
+    subscriptions, and drops the copies). (Before, it read the topic volatile only: the
+    E-stop was never seen, and the arm request was granted.)"""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Bool
+
+    env = ros_env()
+    loop = ScriptedLoop(env, lambda joint, k: 0.0)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    supervisor = loop.intruder.create_publisher(Bool, "/emergency_stop", latched)
+    supervisor.publish(Bool(data=True))
+    override = plant_file(tmp_path, mode="realtime", duration=0.0, auto_arm=False, thread_priority=0,
+                          watchdog_max_lag=10, wait_for_subscribers=["/plant_sim/step_timing"],
+                          **{"qos.reliability": "reliable", "qos.depth": 10})
+    plant = procs.start(node_argv("plant_sim", "plant_sim", files=[*PAPER_FILES, override]), env, "plant_sim")
+    try:
+        loop.spin_until(lambda: loop.recorder.newest >= 100, timeout=40)
+        refused = loop.call("/plant_sim/arm")
+        supervisor.publish(Bool(data=False))
+        loop.spin_for(0.3)
+        granted = loop.call("/plant_sim/arm")
+        loop.spin_until(lambda: loop.recorder.state() == ACTIVE, timeout=5)
+    finally:
+        loop.close()
+    procs.stop_all()
+    log = procs.output(plant)
+    assert not refused[0] and "the emergency stop is engaged" in refused[1], refused
+    assert granted[0], granted
+    assert log.count("emergency stop engaged") == 1 and log.count("emergency stop released") == 1, log[-2000:]
+
+
 #: the drive's clock (s since it started) at which its fault begins: the UDP bridge was
 #: active 0.5-4.6 s after the drive started (DDS discovery)
 DRIVE_FAULT_S = 8.0

@@ -11,6 +11,7 @@ from neural_block_control.loop.safety import (
     DAMPING,
     DISARMED,
     STOPPED,
+    EmergencyStopFeed,
     SafetyConfig,
     SafetyLayer,
     WATCHDOG_HARD_FACTOR,
@@ -412,6 +413,24 @@ def test_the_emergency_stop_disarms_at_once_and_blocks_arming_until_released():
     assert not ok and "emergency stop" in why and s.state == DISARMED
     assert s.emergency_stop(False) == [] and s.state == DISARMED   # releasing does not arm
     assert s.arm()[0] and s.state == ARMED
+
+
+ESTOP_FEEDS = [  # messages (engaged, source ns, sequence) as they arrive, which are taken
+    ([(True, 100, 1), (True, 100, 1)], [True, False]),                      # its copy on the other subscription
+    ([(True, 100, 1), (False, 200, 2), (True, 100, 1), (False, 200, 2)], [True, True, False, False]),
+    ([(False, 200, 2), (True, 100, 1)], [True, True]),                      # an engagement is never dropped
+    ([(True, 200, 5), (False, 100, 9)], [True, False]),                     # a release older than it is
+    ([(True, 100, 1), (False, 300, 1), (True, 250, 7)], [True, True, True]),  # two publishers
+]
+
+
+@pytest.mark.parametrize("messages, taken", ESTOP_FEEDS)
+def test_the_emergency_stop_feed_drops_copies_and_stale_releases(messages, taken):
+    """A latched E-stop publisher's messages arrive on both of the bridge's subscriptions, not
+    always in order: a copy is dropped, and so is a release older than the newest message
+    taken; an engagement is acted on unless it is a copy."""
+    feed = EmergencyStopFeed()
+    assert [feed.take(*m) for m in messages] == taken
 
 
 def test_arming_during_damping_is_refused_and_disarming_zeroes():

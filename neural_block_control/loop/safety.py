@@ -128,6 +128,35 @@ def hold_trajectory(clock: Holdable, state: str, k: int) -> None:
         clock.hold(k)
 
 
+class EmergencyStopFeed:
+    """Which messages of the E-stop topic count. A bridge reads the topic twice: volatile, so
+    that any publisher matches (`ros2 topic pub`), and transient local, so that a latched
+    publisher's state reaches a bridge started after it was engaged (else a bridge restarted
+    while a supervisor's soft E-stop is engaged could be armed). A latched publisher's
+    messages then arrive on both, and not always in order; a message is known by its
+    publisher's source timestamp and sequence number:
+      - one already taken (its copy on the other subscription) is dropped;
+      - a release older than the newest message taken is dropped (a late copy of an
+        earlier `false` cannot undo a newer `true`);
+      - an engagement is never dropped but as a copy: between publishers with skewed clocks
+        the E-stop errs on the stopped side."""
+
+    def __init__(self, remember: int = 64) -> None:
+        self._seen: deque[tuple[int, int]] = deque(maxlen=remember)
+        self._newest = -1
+
+    def take(self, engaged: bool, source_ns: int, sequence: int) -> bool:
+        """Whether this message (its state, source timestamp and sequence number) is acted on."""
+        identity = (int(source_ns), int(sequence))
+        if identity in self._seen:
+            return False
+        self._seen.append(identity)
+        if not engaged and source_ns < self._newest:
+            return False
+        self._newest = max(self._newest, int(source_ns))
+        return True
+
+
 def _per_joint(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
     """One value for every joint, or one per joint."""
     values = tuple(float(v) for v in values)

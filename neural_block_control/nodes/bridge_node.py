@@ -52,7 +52,7 @@ from std_srvs.srv import Trigger
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.backend import Backend
 from neural_block_control.loop.bridge import BridgeCore, Step
-from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, SafetyConfig
+from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, EmergencyStopFeed, SafetyConfig
 from neural_block_control.nodes.common import (
     CLOCK_QOS,
     JOINT_STATES_QOS,
@@ -113,7 +113,11 @@ class BridgeNode(LoopNode):
         # messages travel as CDR bytes (loop/codec.py): a third of the CPU per message
         self._command_subs = [self.create_subscription(JointState, t, partial(self._on_command, i), qos, raw=True)
                               for i, t in enumerate(self._command_topics)]
-        self.create_subscription(Bool, p["emergency_stop_topic"], self._on_emergency_stop, EVENT_QOS)
+        # the E-stop twice: volatile (any publisher matches) and transient local (a latched
+        # publisher's state, engaged before this bridge started); EmergencyStopFeed drops copies
+        self._estop = EmergencyStopFeed()
+        for estop_qos in (EVENT_QOS, LATCHED_QOS):
+            self.create_subscription(Bool, p["emergency_stop_topic"], self._on_emergency_stop, estop_qos)
         self.create_service(Trigger, "~/arm", self._on_arm)
         self.create_service(Trigger, "~/disarm", self._on_disarm)
 
@@ -323,7 +327,10 @@ class BridgeNode(LoopNode):
         self._publish_steps(steps)
 
     # ---------------------------------------------------------------------------- safety I/O
-    def _on_emergency_stop(self, msg: Bool) -> None:
+    def _on_emergency_stop(self, msg: Bool, info: Mapping[str, Any]) -> None:
+        if not self._estop.take(bool(msg.data), info.get("source_timestamp") or 0,
+                                info.get("publication_sequence_number") or 0):
+            return
         self.core.emergency_stop(bool(msg.data), self.now())
         self.get_logger().warn(f"emergency stop {'engaged' if msg.data else 'released'} "
                                f"({self.p['emergency_stop_topic']})")
