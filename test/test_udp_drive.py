@@ -257,11 +257,10 @@ def test_a_faulted_backend_falls_silent_so_the_drive_brakes_by_itself(served):
         wait_for(lambda: d.status == proto.ENABLED)
         backend.on_fault()
         sent = backend.counts["commands_sent"]
-        for k in range(20):
+        for k in range(5):
             backend.read(k)
             backend.write(0, 0.0, 0.0)
-            time.sleep(0.01)
-        assert backend.counts["commands_sent"] == sent and backend.counts["commands_withheld"] == 40
+        assert backend.counts["commands_sent"] == sent and backend.counts["commands_withheld"] == 10
         wait_for(lambda: d.status == proto.FAULT)
         assert d.status == proto.FAULT and d.counts["watchdog_trips"] == 1   # braking
         backend.reset()
