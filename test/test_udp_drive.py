@@ -200,19 +200,24 @@ def served():
         sock.close()
 
 
-def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
-    import time
-
-    d, address, _ = served
+def _backend(address):
+    """A UdpDrive on the served drive, and a wait for a condition that polls it (a loaded
+    machine's sleeps overshoot: no timing is asserted)."""
     params = arm_params()
     backend = UdpDrive(params.joints, [l.effort_limit for l in params.links], 0.0025, address, state_timeout=2.0)
 
-    def wait_for(condition) -> None:   # a loaded machine's sleeps overshoot: no timing asserted
+    def wait_for(condition) -> None:
         deadline = time.monotonic() + 5.0
         while not condition() and time.monotonic() < deadline:
             time.sleep(0.01)
             backend.poll()
 
+    return backend, wait_for
+
+
+def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
+    d, address, _ = served
+    backend, wait_for = _backend(address)
     try:
         backend.connect(2.0)
         assert d.status == proto.DISABLED            # connecting does not enable the drive
@@ -242,15 +247,7 @@ def test_a_faulted_backend_falls_silent_so_the_drive_brakes_by_itself(served):
     own encoders. (Before, zero-torque keep-alives kept it enabled: an arm the bridge could not
     see was left undamped.) reset() sends again and clears the fault."""
     d, address, _ = served
-    params = arm_params()
-    backend = UdpDrive(params.joints, [l.effort_limit for l in params.links], 0.0025, address, state_timeout=2.0)
-
-    def wait_for(condition) -> None:   # a loaded machine's sleeps overshoot: no timing asserted
-        deadline = time.monotonic() + 5.0
-        while not condition() and time.monotonic() < deadline:
-            time.sleep(0.01)
-            backend.poll()
-
+    backend, wait_for = _backend(address)
     try:
         backend.connect(2.0)
         backend.write(0, 1.0, 0.0)
