@@ -306,8 +306,6 @@ def test_an_impulse_counter_that_jumps_gives_the_last_servo_cycles_torque():
 
 
 def test_a_silent_drive_is_a_fault_of_the_backend():
-    import time
-
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     backend = UdpDrive(("a", "b"), (1.0, 1.0), 0.0025, sink.getsockname(), state_timeout=0.01)
