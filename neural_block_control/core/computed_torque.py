@@ -41,6 +41,7 @@ class ComputedTorqueController:
             raise ValueError(f"resume_blend_time: {resume_blend_time!r} must be a finite number >= 0")
         self.model = model
         self.velocity = [VelocityEstimator(velocity_source, sample_time) for _ in kp]
+        self._measured = velocity_source == "measured"   # dq is the law's (and checked), else differenced
         self.kp = np.asarray(kp, dtype=float)
         self.kd = np.asarray(kd, dtype=float)
         self.tau_max = np.asarray(tau_max, dtype=float)
@@ -102,9 +103,8 @@ class ComputedTorqueController:
 
     def _implausible(self, q: np.ndarray, dq: Sequence[float], ref: np.ndarray, k: int) -> str:
         """What is wrong with a finite sample ('' if nothing); a plausible one is accepted."""
-        measured = self.velocity[0].source == "measured"
         for i, plausibility in enumerate(self.plausibility):
-            refusal = plausibility.state(float(q[i]), float(dq[i]), measured, k)
+            refusal = plausibility.state(float(q[i]), float(dq[i]), self._measured, k)
             why = refusal[1] if refusal is not None else plausibility.position(float(ref[i, 0]))
             if why:
                 return f"joint {i}: {why}" if refusal is not None else f"joint {i}: reference {why}"
@@ -129,9 +129,8 @@ class ComputedTorqueController:
             self._velocity(q, dq, k)
             self.suspended_samples += 1
             return np.zeros_like(self.tau_max), np.zeros(self.tau_max.shape, dtype=bool)
-        measured = self.velocity[0].source == "measured"
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(ref))
-                and (not measured or all(math.isfinite(float(x)) for x in dq))):
+                and (not self._measured or all(math.isfinite(float(x)) for x in dq))):
             return self._refuse("a non-finite state or reference")
         why = self._implausible(q, dq, ref, k) if self.plausibility else ""
         if why:

@@ -288,7 +288,6 @@ class SafetyLayer:
         self._first: list[tuple[int, float] | None] = [None] * n   # armed: each joint's first command
         self._q: list[float] | None = None   # the newest sample's measurement
         self._dq: list[float] = [0.0] * n    # its velocity (NaN: unmeasured)
-        self._unmeasured: list[int] = []     # joints without a finite position and velocity
         self._still = 0
         self.counts: dict[str, int] = {}
         self.events: list[str] = []          # transitions and first refusals, for the log
@@ -418,7 +417,7 @@ class SafetyLayer:
         if state == ARMED:
             self._first[joint] = (k, tau)
             waiting = [j for j, first in zip(self.config.joints, self._first) if first is None]
-            if waiting or self._unmeasured:   # not active on an arm that cannot be seen
+            if waiting or any(v != v for v in self._dq):   # not active on an arm that cannot be seen
                 return []
             self._transition(ACTIVE, f"every joint's first valid command is in (the last: "
                                      f"{self.config.joints[joint]}, sample {k})")
@@ -484,7 +483,7 @@ class SafetyLayer:
                 unmeasured.append(i)
                 v = math.nan
             velocity.append(v)
-        self._q, self._dq, self._unmeasured = q, velocity, unmeasured
+        self._q, self._dq = q, velocity
         if unmeasured:
             self._count_unmeasured(k, unmeasured, dq)
             if self.state == ACTIVE:

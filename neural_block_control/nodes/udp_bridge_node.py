@@ -28,6 +28,11 @@ def joints_of(values: dict[str, Any]) -> list[str]:
     return joints if isinstance(joints, list) and all(isinstance(j, str) and j for j in joints) else []
 
 
+def _kind(fault: str) -> str:
+    """A backend fault without its figures (the age of the newest state changes every tick)."""
+    return re.sub(r"\d+(\.\d+)?", "#", fault)
+
+
 class HardwareBridgeNode(BridgeNode):
     """A bridge whose backend reports its health (`fault()`): a fault disarms the safety
     layer, and a backend with `on_fault()` is told (the UDP drive then falls silent, so that
@@ -48,7 +53,7 @@ class HardwareBridgeNode(BridgeNode):
         except ValueError as error:
             raise ParameterError(f"{self.get_name()}: {error}") from None
         self.backend = backend
-        self._fault = self._fault_kind = ""
+        self._fault = ""
         self.setup(p, backend, safety)
 
     def _tick(self) -> None:
@@ -56,12 +61,11 @@ class HardwareBridgeNode(BridgeNode):
         why = self.backend.fault()
         # said when it begins or becomes another, then at most once a second while it lasts
         # (its figures change every tick: the age of the newest state), and when it clears
-        kind = re.sub(r"\d+(\.\d+)?", "#", why)
-        if why and (self.log_due("backend fault") or kind != self._fault_kind):
+        if why and (self.log_due("backend fault") or _kind(why) != _kind(self._fault)):
             self.get_logger().error(f"backend: {why}")
         elif self._fault and not why:
             self.get_logger().info(f"backend: the fault cleared (it was: {self._fault})")
-        self._fault, self._fault_kind = why, kind
+        self._fault = why
         if why and self.core.safety.state != "disarmed":
             self.core.disarm(self.now(), f"backend fault: {why}")
             self._after()
