@@ -19,6 +19,14 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@ln -sf ../lib/neural_block_control/nbc $(VENV)/bin/nbc
 	@touch $(STAMP)
 
+# The N-joint plant's compiled sub-step (sim_plant/native/substep.cpp on Pinocchio's headers):
+# 1-3 minutes of g++, once per source and Pinocchio version. Without it the plant integrates in
+# Python, the same scheme, about twice as slow on a 6-joint arm.
+setup: native
+.PHONY: native
+native: $(STAMP)
+	@$(PY) tools/build_native.py
+
 # The paper's experiment over ROS 2: plant, reference generators and controllers as processes.
 demo: setup
 	$(PY) -m neural_block_control run --experiment paper --controller neural --mode lockstep --out $(OUT)

@@ -28,7 +28,7 @@ setup(
         *tree("launch", "*.yaml"),
         *tree("urdf", "*.urdf"),
     ],
-    package_data={PACKAGE: ["py.typed"]},
+    package_data={PACKAGE: ["py.typed"], "sim_plant": ["native/*.cpp"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="neural_block_control maintainers",

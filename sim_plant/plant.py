@@ -47,6 +47,7 @@ import pinocchio as pin
 
 from sim_plant.generic import Integrator, friction
 from sim_plant.model import ArmModel
+from sim_plant.native import NativeTanh
 from sim_plant.params import ArmParams
 from sim_plant.robot import Robot
 
@@ -202,6 +203,7 @@ class ArmPlant:
         dynamics: str = "pinocchio",
         integrator: str = "semi_implicit",
         fast_path: bool = True,
+        compiled: bool = True,
     ) -> None:
         if isinstance(arm, ArmParams):
             robot = Robot.from_arm(arm)
@@ -253,6 +255,9 @@ class ArmPlant:
         self._limit = tuple(j.effort_limit for j in robot.joints)
         self._resolution = tuple(2.0 * math.pi / j.encoder_counts for j in robot.joints)
         self._h = self.sample_time / self.substeps
+        self.compiled = False  # the N-joint tanh scheme on the compiled sub-step (sim_plant.native)
+        self.compiled_unavailable = ("two joints: Python floats" if self._fast
+                                     else "only the semi-implicit tanh scheme is compiled")
         if self._fast:
             if self.model is not None:
                 self._accel, self._mass = _pinocchio_dynamics(self.model)
@@ -271,6 +276,17 @@ class ArmPlant:
             self._advance_n = {"rk4": self._integrator.rk4, "tanh": self._integrator.tanh,
                                "karnopp": self._integrator.karnopp}[
                 "rk4" if self.integrator == "rk4" else self.coulomb_model]
+            self._mass_n = self._integrator.mass
+            if self._advance_n == self._integrator.tanh and not compiled:
+                self.compiled_unavailable = "compiled=False"
+            elif self._advance_n == self._integrator.tanh:
+                # the same scheme on Pinocchio's C++, checked against the numpy path (sim_plant.native)
+                native, self.compiled_unavailable = NativeTanh.create(
+                    self.model.model, viscous=np.array(self._fv), coulomb=np.array(self._fc),
+                    coulomb_velocity=self.coulomb_velocity, reference=self._integrator)
+                if native is not None:
+                    self._advance_n, self._mass_n = native.tanh, native.mass
+                    self.compiled = True
             self._limit_array = np.array(self._limit)
             self._negative_limit_array = -self._limit_array
             self._resolution_array = np.array(self._resolution)
@@ -291,6 +307,12 @@ class ArmPlant:
         else:
             self._qn, self._vn = np.array(values[:n]), np.array(values[n:])
         self.steps = 0
+
+    @property
+    def integration(self) -> str:
+        """How the arm is integrated, for a start line: on the compiled sub-step, or in Python
+        and why not compiled."""
+        return "compiled sub-step" if self.compiled else f"Python: {self.compiled_unavailable}"
 
     @property
     def q(self) -> np.ndarray:
@@ -360,7 +382,7 @@ class ArmPlant:
         if not self._fast:
             clipped = self._clip_n(tau)
             self._qn, self._vn = self._advance_n(self._qn, self._vn, clipped, self.substeps, self._h,
-                                                 self._integrator.mass(self._qn))
+                                                 self._mass_n(self._qn))
             self.steps += 1
             return clipped.copy()
         t1, t2 = self._clip(tau)
@@ -390,7 +412,7 @@ class ArmPlant:
         ends = starts[1:] + [T]
         if not self._fast:
             clipped = [self._clip_n(tau) for _, tau in segments]
-            mass_n = self._integrator.mass(self._qn)  # frozen at the sample's start
+            mass_n = self._mass_n(self._qn)  # frozen at the sample's start
             q, v, mean = self._qn, self._vn, np.zeros(self.n)
             for torque, a, b in zip(clipped, starts, ends):
                 mean += torque * (b - a)

@@ -56,7 +56,8 @@ def main() -> None:
     ur5 = compose("paper", "neural", plant="ur5")
     _, arm = factory.plant(ur5.plant)
     hold = [0.0] * arm.n
-    print(f"plant step, UR5 ({ur5.plant['substeps']} substeps, {ur5.plant['dynamics']}, {arm.n}-joint array path): "
+    print(f"plant step, UR5 ({ur5.plant['substeps']} substeps, {ur5.plant['dynamics']}, {arm.n}-joint array path, "
+          f"{arm.integration}): "
           f"{1e6 * per_call(lambda: arm.step(hold), 2000):.1f} us")
     for controller in ("neural", "pid", "computed_torque"):
         run = compose("paper", controller)

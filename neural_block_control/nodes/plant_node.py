@@ -36,7 +36,7 @@ class PlantNode(BridgeNode):
         self.setup(p, backend, safety)
         self.get_logger().info(
             f"{list(backend.joints)} arm, T = {self.sample_time} s, {p['substeps']} substeps, "
-            f"{p['dynamics']} dynamics, actuation delay {p['actuation_delay']} s, {self.mode}, "
+            f"{p['dynamics']} dynamics ({backend.plant.integration}), actuation delay {p['actuation_delay']} s, {self.mode}, "
             + (f"{self.steps} steps ({p['duration']} s)" if self.steps else "until stopped")
             + ("; auto_arm" if p["auto_arm"] else "; starts disarmed"))
 
