@@ -63,3 +63,31 @@ def test_stamps_that_restart_far_back_are_a_new_timeline_not_late_states():
     assert after.q == [0.3, 0.4] and after.effort == [2.0, -2.0]
     assert s.add(4 * MS, ("shoulder", "elbow"), (0.3, 0.4), (), (4.0, -2.0))
     assert s.sample().effort == [pytest.approx(4.0), pytest.approx(-2.0)]
+
+
+def test_an_effort_not_reported_is_unknown_for_its_interval_not_a_torque_of_zero():
+    """A reported effort that is NaN, inf or missing was read as 0 N m: the controllers took
+    it for the torque applied, and the neural identifier was corrected with a torque no one
+    applied. Now the sample whose interval holds it says NaN for that joint (the contract's
+    "not known"), the other joint keeps its mean, and the next interval is known again."""
+    s = StateStream(("shoulder", "elbow"))
+    joints = ("shoulder", "elbow")
+    assert s.add(10 * MS, joints, (0.1, 0.2), (), (1.0, 3.0))
+    s.sample()
+    assert s.add(11 * MS, joints, (0.1, 0.2), (), (1.0, math.nan))
+    assert s.add(12 * MS, joints, (0.1, 0.2), (), (1.0, 3.0))
+    held = s.sample()
+    assert held.effort[0] == pytest.approx(1.0) and math.isnan(held.effort[1])
+    assert s.add(13 * MS, joints, (0.1, 0.2), (), (2.0, 5.0))
+    assert s.sample().effort == [pytest.approx(2.0), pytest.approx(5.0)]   # known again
+    assert s.add(14 * MS, joints, (0.1, 0.2), (), (math.inf, -4.0))
+    assert s.add(15 * MS, joints, (0.1, 0.2), (), ())                     # no efforts at all
+    unknown = s.sample()
+    assert all(math.isnan(e) for e in unknown.effort)
+    assert s.efforts_unknown == 3 and s.received == 6
+    # a state alone, its own effort unknown: NaN too (it was 0.0)
+    fresh = StateStream(joints)
+    assert fresh.add(10 * MS, joints, (0.1, 0.2), (), (math.nan, 3.0))
+    first = fresh.sample()
+    assert math.isnan(first.effort[0]) and first.effort[1] == 3.0
+    assert all(math.isnan(e) for e in StateStream(joints).sample().effort)   # nothing yet

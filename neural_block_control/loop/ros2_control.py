@@ -7,7 +7,10 @@ a sample time, and publishes at the update rate (e.g. 1 kHz), in its own joint o
 bridge's sample k is the newest joint state at k T on its own clock, re-ordered to the
 bridge's joints; its effort is the mean of the reported efforts over the time between the
 states read at k - 1 and k (each reported effort held over the update period before its
-stamp), so a torque that switched within the sample shows as its mean.
+stamp), so a torque that switched within the sample shows as its mean. A reported effort that
+is missing or not finite is unknown: the sample whose interval it falls in reports NaN for that
+joint (the controllers' "not known", never a torque of 0 that would feed the identifier a
+torque that was not applied), counted `efforts_unknown`.
 
 A joint state not newer than the newest is refused (a duplicate, or one that came late),
 unless it is RESYNC_S or more older: that is a new timeline (a controller_manager restarted
@@ -50,14 +53,16 @@ class StateStream:
     def __init__(self, joints: Sequence[str]) -> None:
         self.joints = tuple(joints)
         n = len(self.joints)
-        self.q, self.dq, self.effort = [NAN] * n, [NAN] * n, [0.0] * n
+        self.q, self.dq, self.effort = [NAN] * n, [NAN] * n, [NAN] * n
         self.stamp_ns: int | None = None
-        self.impulse = [0.0] * n         # N m s since the first state
+        self.impulse = [0.0] * n         # N m s since the first state, over the known efforts
+        self.unknown = [0] * n           # intervals whose reported effort was unknown, per joint
         self.received = 0
         self.refused = 0
         self.resyncs = 0
+        self.efforts_unknown = 0         # states with a missing or non-finite effort
         self._orders: dict[tuple[str, ...], list[int] | None] = {}
-        self._used: tuple[int, list[float]] | None = None
+        self._used: tuple[int, list[float], list[int]] | None = None
 
     def _order(self, names: Sequence[str]) -> list[int] | None:
         key = tuple(names)
@@ -84,11 +89,15 @@ class StateStream:
             self.stamp_ns, self._used = None, None
             self.impulse = [0.0] * len(self.joints)
         has_dq, has_effort = len(dq) == len(names), len(effort) == len(names)
-        new_effort = [float(effort[i]) if has_effort else 0.0 for i in order]
-        new_effort = [e if math.isfinite(e) else 0.0 for e in new_effort]
+        new_effort = [float(effort[i]) if has_effort else NAN for i in order]
+        new_effort = [e if math.isfinite(e) else NAN for e in new_effort]
+        known = [e == e for e in new_effort]
+        if not all(known):
+            self.efforts_unknown += 1
         if self.stamp_ns is not None:
             dt = (stamp_ns - self.stamp_ns) * 1e-9
-            self.impulse = [a + e * dt for a, e in zip(self.impulse, new_effort)]
+            self.impulse = [a + e * dt if ok else a for a, e, ok in zip(self.impulse, new_effort, known)]
+            self.unknown = [u if ok else u + 1 for u, ok in zip(self.unknown, known)]
         self.stamp_ns = stamp_ns
         self.q = [float(q[i]) for i in order]
         self.dq = [float(dq[i]) if has_dq else NAN for i in order]
@@ -97,15 +106,17 @@ class StateStream:
         return True
 
     def sample(self) -> Sample:
-        """The sample to publish now: the newest state, the mean effort since the last call."""
+        """The sample to publish now: the newest state, the mean effort since the last call
+        (NaN for a joint whose reported effort was unknown in that time)."""
         if self.stamp_ns is None:
             n = len(self.joints)
-            return Sample([NAN] * n, [NAN] * n, [0.0] * n)
-        used, now = self._used, (self.stamp_ns, list(self.impulse))
+            return Sample([NAN] * n, [NAN] * n, [NAN] * n)
+        used, now = self._used, (self.stamp_ns, list(self.impulse), list(self.unknown))
         self._used = now
         if used is None or now[0] <= used[0]:
             effort = list(self.effort)
         else:
             dt = (now[0] - used[0]) * 1e-9
-            effort = [(b - a) / dt for a, b in zip(used[1], now[1])]
+            effort = [(b - a) / dt if u0 == u1 else NAN
+                      for a, b, u0, u1 in zip(used[1], now[1], used[2], now[2])]
         return Sample(list(self.q), list(self.dq), effort)

@@ -137,7 +137,7 @@ class Ros2ControlBridgeNode(HardwareBridgeNode):
         super().on_shutdown()
         b = self.backend
         self.get_logger().info(f"ros2_control: joint states {b.stream.received} (refused {b.stream.refused}, "
-                               f"resyncs {b.stream.resyncs}), commands published {b.counts['commands_published']}")
+                               f"resyncs {b.stream.resyncs}, efforts unknown {b.stream.efforts_unknown}), commands published {b.counts['commands_published']}")
 
 
 def main(args: Any = None) -> int:
