@@ -432,6 +432,24 @@ class ArmPlant:
         self.steps += 1
         return np.array([mean1 / T, mean2 / T])
 
+    def hold(self, segments: Sequence[tuple[float, Sequence[float]]]) -> np.ndarray:
+        """One sample on the holding brakes: the joints stay where they are, at rest, whatever
+        the torque (an ideal brake: it holds any load). `segments` as step_piecewise; returns
+        the mean torque the motors applied (after clipping), which the next state reports."""
+        if len(segments) == 0 or segments[0][0] != 0.0:
+            raise ValueError(f"segments = {segments!r}: the first must start at t = 0")
+        T = self.sample_time
+        starts = [float(t) for t, _ in segments]
+        ends = starts[1:] + [T]
+        clip = self._clip_n if not self._fast else (lambda tau: np.array(self._clip(tau)))
+        mean = sum((clip(tau) * (b - a) for (_, tau), a, b in zip(segments, starts, ends)), np.zeros(self.n))
+        if self._fast:
+            self._v1 = self._v2 = 0.0
+        else:
+            self._vn = np.zeros(self.n)
+        self.steps += 1
+        return mean / T
+
     def _clip_n(self, tau: Sequence[float]) -> np.ndarray:
         """tau as an array clipped to the effort limits; ValueError if not n finite values."""
         if len(tau) != self.n:

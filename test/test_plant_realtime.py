@@ -252,3 +252,69 @@ def test_a_sample_is_integrated_once_its_commands_are_in_and_again_if_a_write_fo
     twin.step_piecewise([(0.0, [0.0, 0.0]), (0.0001, [10.0, 1.0])])
     twin.step_piecewise([(0.0, [10.0, 1.0]), ((T + 0.0003) - T, [20.0, 2.0]), ((T + 0.001) - T, [0.0, 0.0])])
     assert positions(core) == near(twin.measured()[0]) and core.safety.state == DISARMED
+
+
+def ur5(**overrides):
+    """A realtime core over the simulated UR5 (its overlay: holding brakes), armed and started
+    at its home posture, where gravity loads every joint but the first and last."""
+    sets = [f"plant_sim.{k}={v!r}" for k, v in overrides.items()]
+    exp = compose("paper", "neural", plant="ur5", overrides=sets)
+    robot, backend, safety = factory.simulated_bridge(exp.plant)
+    core = BridgeCore(backend, safety, realtime=True)
+    core.start(arm=True)
+    core.gate.published(0.0)
+    from sim_plant.model import ArmModel
+    return core, ArmModel.from_robot(robot).gravity(np.array(robot.home_positions)), exp
+
+
+def test_an_arm_on_its_brakes_does_not_move_until_the_bridge_is_active():
+    """Realtime, the arm is sampled from t = 0 whether or not the loop is up: armed and waiting
+    for every joint's first command, the UR5 at home fell at zero torque (wrist_1 at 0.3 rad/s
+    in 20 ms), and the controllers, when they came, met an arm already falling; one start in
+    three latched the chatter guard. On its brakes it stays put until the bridge is active,
+    and from then on the physics is the brakeless arm's."""
+    core, gravity, exp = ur5()
+    home = list(core.sample.q)
+    for k in range(1, 9):
+        core.tick(k * T)
+    assert core.safety.state == ARMED and core.backend.braked_samples == 8
+    assert core.sample.q == home and core.sample.dq == [0.0] * 6
+    free, _, _ = ur5(holding_brake=False)
+    for k in range(1, 9):
+        free.tick(k * T)
+    assert free.backend.braked_samples == 0 and max(abs(a - b) for a, b in zip(free.sample.q, home)) > 1e-3
+    # every joint's first command at sample 8 (holding gravity): active, and the physics from then
+    for i, tau in enumerate(gravity):
+        command(core, i, 8, float(tau), 8 * T + 0.0004)
+    assert core.safety.state == ACTIVE
+    core.tick(9 * T)
+    _, twin = factory.plant(exp.plant)
+    twin.step_piecewise([(0.0, [0.0] * 6), (0.0004, gravity.tolist())])
+    assert core.backend.braked_samples == 8
+    assert core.sample.q == near(twin.measured()[0])
+
+
+def test_the_brakes_hold_again_their_engage_time_after_a_disarm():
+    """Disarmed while driving: zero torque at once, and the arm moves at zero torque until the
+    brakes have closed (brake_engage_time, 0.05 s: 20 samples), then it is held where it is."""
+    core, gravity, _ = ur5()
+    for i, tau in enumerate(gravity):
+        command(core, i, 0, float(tau), 0.0001)
+    core.tick(T)
+    core.disarm(T + 0.0002)
+    assert core.safety.state == DISARMED
+    trace = []
+    for k in range(2, 30):
+        core.tick(k * T)
+        trace.append((core.backend.braked_samples, list(core.sample.q), list(core.sample.dq)))
+    # trace[i] ends sample i + 1; samples 1..21 start before 0.0027 + 0.05 s: free (the arm
+    # falls), sample 22 on: held
+    assert [braked for braked, _, _ in trace][:21] == [0] * 21
+    assert trace[20][2][3] != 0.0 and abs(trace[20][1][3] - trace[0][1][3]) > 1e-3   # wrist_1 fell
+    held = trace[21:]
+    assert all(braked >= 1 for braked, _, _ in held)
+    assert all(q == held[0][1] and dq == [0.0] * 6 for _, q, dq in held)
+    # armed again: still on the brakes until every joint's first command
+    assert core.arm()[0]
+    core.tick(31 * T)
+    assert core.sample.q == held[0][1] and core.safety.state == ARMED

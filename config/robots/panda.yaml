@@ -7,6 +7,8 @@
 #   the order of magnitude published identifications of the Panda report; not measured.
 # - encoders: 2^20 counts/rev ASSUMED.
 # - home: Franka's "ready" posture (q4 must stay below -0.0698 rad: 0 is outside its range).
+# - brakes: every Panda joint has a holding brake, on until the arm is driven (holding_brake);
+#   its engagement time is ASSUMED (brake_engage_time, the schema's 0.05 s).
 plant_sim:
   ros__parameters:
     robot_name: panda
@@ -15,6 +17,7 @@ plant_sim:
     locked_joints: [panda_finger_joint1, panda_finger_joint2]
     locked_positions: [0.0, 0.0]
     payload_frame: panda_hand_tcp
+    holding_brake: true
     home_positions: [0.0, -0.7853981633974483, 0.0, -2.356194490192345, 0.0, 1.5707963267948966, 0.7853981633974483]
     panda_joint1: {coulomb_friction: 0.5, encoder_counts: 1048576}
     panda_joint2: {coulomb_friction: 0.5, encoder_counts: 1048576}

@@ -8,12 +8,15 @@
 # - encoders: 2^20 counts/rev ASSUMED (a 20-bit absolute encoder at the joint).
 # - home: the posture experiments start from: upper arm up, forearm horizontal, tool down
 #   (a common UR "home"); the paper-like references move every joint about it.
+# - brakes: every UR joint has a holding brake, on until the arm is driven (holding_brake);
+#   its engagement time is ASSUMED (brake_engage_time, the schema's 0.05 s).
 plant_sim:
   ros__parameters:
     robot_name: ur5
     urdf_path: package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf
     gravity: 9.81
     payload_frame: tool0
+    holding_brake: true
     home_positions: [0.0, -1.5707963267948966, 1.5707963267948966, -1.5707963267948966, -1.5707963267948966, 0.0]
     shoulder_pan_joint:  {coulomb_friction: 4.5, viscous_friction: 0.95, encoder_counts: 1048576}
     shoulder_lift_joint: {coulomb_friction: 4.5, viscous_friction: 0.95, encoder_counts: 1048576}

@@ -13,11 +13,18 @@ bridge sees it:
                          is possible); a drive runs on its own clock (realtime only)
     prepare(k)           optional: get instant k's measurement ready ahead (the simulator
                          integrates early; a write that changes that sample undoes it)
+    brake(engaged, t)    optional: the bridge's holding-brake demand from time t (loop/safety.py
+                         BRAKED: on unless the controllers drive the arm or the layer damps it)
 
 Only the safety layer's output is written: nothing reaches an actuator around it.
 `SimulatedArm` is sim_plant's ArmPlant behind a DelayLine: the simulated drive, whose
 commands act `actuation_delay` after they reach it and which holds the previous torque until
-then. A drive behind a socket or a ros2_control adapter implements the same three members.
+then, and, for an arm with holding brakes (`holding_brake`), its brakes: on from the start,
+released from the first sample integrated after a release, holding again from
+`brake_engage_time` after an engagement (until then the arm moves at the torque written,
+zero: a brake takes time to close; docs/hardware_bridge.md, "Holding brakes"). A drive
+behind a socket or a ros2_control adapter implements the same three members, and its own
+brakes.
 """
 from __future__ import annotations
 
@@ -58,9 +65,17 @@ class SimulatedArm:
     steps_on_demand = True
 
     def __init__(self, plant: ArmPlant, joints: Sequence[str], effort_limits: Sequence[float],
-                 actuation_delay: float = 0.0) -> None:
+                 actuation_delay: float = 0.0, *, holding_brake: bool = False,
+                 brake_engage_time: float = 0.05) -> None:
         if not (math.isfinite(actuation_delay) and actuation_delay >= 0.0):
             raise ValueError(f"actuation_delay = {actuation_delay!r}: must be a finite number >= 0")
+        if not (math.isfinite(brake_engage_time) and brake_engage_time >= 0.0):
+            raise ValueError(f"brake_engage_time = {brake_engage_time!r}: must be a finite number >= 0")
+        self.holding_brake = bool(holding_brake)
+        self.brake_engage_time = float(brake_engage_time)
+        # samples that start at or after this time are held (inf: released); on from the start
+        self._held_from = 0.0 if self.holding_brake else math.inf
+        self.braked_samples = 0            # samples integrated on the brakes
         self.plant = plant
         self.joints = tuple(joints)
         self.effort_limits = tuple(float(x) for x in effort_limits)
@@ -73,6 +88,28 @@ class SimulatedArm:
         self._effort = [0.0] * len(self.joints)
         self._ahead: tuple | None = None   # the state before a prepare(), to return to
         self.undone = 0                    # integrations ahead that a later write undid
+
+    def brake(self, engaged: bool, t: float) -> None:
+        """The bridge asks for the holding brakes at t (its state entered or left BRAKED): a
+        release acts from the next sample integrated, an engagement from t + brake_engage_time
+        (a brake that is closing already keeps its time). Nothing without holding brakes."""
+        if not self.holding_brake:
+            return
+        if not engaged:
+            self._held_from = math.inf
+        elif self._held_from == math.inf:
+            self._held_from = t + self.brake_engage_time
+
+    def _integrate(self) -> None:
+        """Sample self._k with the delay line's torques: on the brakes if it starts when they
+        hold, else the physics."""
+        plant, segments = self.plant, self.delay_line.segments(self._k * self.sample_time)
+        if self._k * self.sample_time >= self._held_from - EPSILON:
+            self._effort = plant.hold(segments).tolist()
+            self.braked_samples += 1
+        else:
+            self._effort = plant.step_piecewise(segments).tolist()
+        self._k += 1
 
     def write(self, joint: int, tau: float, t: float) -> None:
         """The command reaches the drive at t and acts actuation_delay later (a sample
@@ -90,11 +127,9 @@ class SimulatedArm:
         if k < self._k:
             raise ValueError(f"read({k}): the arm is at sample {self._k} already")
         self._ahead = None
-        T, plant, line = self.sample_time, self.plant, self.delay_line
         while self._k < k:
-            self._effort = plant.step_piecewise(line.segments(self._k * T)).tolist()
-            self._k += 1
-        q, dq = plant.measured()
+            self._integrate()
+        q, dq = self.plant.measured()
         return Sample(q, dq, list(self._effort))
 
     def prepare(self, k: int) -> None:
@@ -106,17 +141,15 @@ class SimulatedArm:
             return
         plant = self.plant
         self._ahead = (plant.q.tolist(), plant.dq.tolist(), plant.steps, _clone(self.delay_line),
-                       self._k, self._effort)
-        T, line = self.sample_time, self.delay_line
+                       self._k, self._effort, self.braked_samples)
         while self._k < k:
-            self._effort = plant.step_piecewise(line.segments(self._k * T)).tolist()
-            self._k += 1
+            self._integrate()
 
     def _undo(self) -> None:
-        q, dq, steps, line, k, effort = self._ahead  # type: ignore[misc]
+        q, dq, steps, line, k, effort, braked = self._ahead  # type: ignore[misc]
         self.plant.reset(q, dq)
         self.plant.steps = steps
-        self.delay_line, self._k, self._effort = line, k, effort
+        self.delay_line, self._k, self._effort, self.braked_samples = line, k, effort, braked
         self._ahead = None
         self.undone += 1
 

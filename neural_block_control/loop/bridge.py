@@ -20,7 +20,7 @@ from typing import Sequence
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.backend import Backend, Sample
 from neural_block_control.loop.gate import ACCEPTED, DUPLICATE, Row, StepGate
-from neural_block_control.loop.safety import SafetyConfig, SafetyLayer, Writes
+from neural_block_control.loop.safety import BRAKED, SafetyConfig, SafetyLayer, Writes
 from neural_block_control.loop.stamps import sample_index
 
 #: what a malformed CDR message raises in the decoders (truncated: struct.error or
@@ -55,6 +55,8 @@ class BridgeCore:
         self.safety = SafetyLayer(safety)
         self.sample: Sample | None = None
         self._prepare = getattr(backend, "prepare", None)
+        self._brake = getattr(backend, "brake", None)
+        self._braked: bool | None = None   # what the backend was last told
 
     # ---------------------------------------------------------------------------- time
     def backend_time(self, now: float) -> float:
@@ -64,6 +66,15 @@ class BridgeCore:
     def _write(self, writes: Writes, t: float) -> None:
         for joint, tau in writes:
             self.backend.write(joint, tau, t)
+        self._follow_brakes(t)
+
+    def _follow_brakes(self, t: float) -> None:
+        """Tell a backend with holding brakes when the layer's state enters or leaves BRAKED."""
+        if self._brake is not None:
+            engaged = self.safety.state in BRAKED
+            if engaged != self._braked:
+                self._braked = engaged
+                self._brake(engaged, t)
 
     # ---------------------------------------------------------------------------- start
     def start(self, *, arm: bool = False) -> Sample:
@@ -102,7 +113,7 @@ class BridgeCore:
                 safety.refuse(verdict, joint, f"stamp {ns} ns (sample {k}), current sample {self.gate.k}")
             return False
         writes = safety.apply(joint, sample_index(ns, self.gate.t_ns), value)
-        if writes:
+        if writes:   # (armed -> active writes every joint's first command: the brakes follow)
             self._write(writes, self.backend_time(now))
         if not self.realtime:
             return self.gate.complete()

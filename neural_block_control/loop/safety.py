@@ -69,6 +69,10 @@ def state_name(code: float) -> str:
 #: law that ran on against an arm that did not follow would meet it, when armed, with a
 #: wound-up state and a reference that moved on (docs/hardware_bridge.md, "Re-arming")
 TAKES_COMMANDS = (ARMED, ACTIVE)
+#: the states in which an arm with holding brakes has them on: no controller torque reaches
+#: the joints (disarmed, armed and waiting for every joint's first command, stopped); released
+#: while the controllers drive the arm or the layer damps it
+BRAKED = (DISARMED, ARMED, STOPPED)
 #: refusal reasons of the command's content and the arm's state (the stamp's are gate's)
 CONTENT_REASONS = ("malformed", "wrong_joint", "no_effort", "non_finite")
 STATE_REASONS = ("while_disarmed", "while_latched")

@@ -364,7 +364,8 @@ def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Rob
 
     robot_, sim = plant(p, node)
     backend = SimulatedArm(sim, robot_.joint_names, robot_.array("effort_limit").tolist(),
-                           actuation_delay=p["actuation_delay"])
+                           actuation_delay=p["actuation_delay"], holding_brake=p["holding_brake"],
+                           brake_engage_time=p["brake_engage_time"])
     try:
         safety = safety_config(p, backend.joints, backend.effort_limits, robot_)
     except ValueError as error:

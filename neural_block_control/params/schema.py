@@ -282,6 +282,8 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("clock_decimation", 1, int, "publish /clock on every N-th sample (and on every re-published one); 1: every sample, which reference generators with publish_period 1 need", 1, 100000),
     Param("wait_for_subscribers", [], "str[]", "more topics that need a subscriber before sample 0 is published (e.g. nbc's monitor, a recorder)"),
     Param("fault.drop_state_every", 0, int, "realtime fault injection (0: off): every N-th sample's per-joint states are not published, as lost best-effort messages (there is no netem here; the tests use it)", 0, 1000000),
+    Param("holding_brake", False, bool, "the arm has holding brakes (most geared arms): on while the bridge is disarmed, armed but not yet active, or stopped, so the joints do not move whatever the torque; released while active or damping (docs/hardware_bridge.md, \"Holding brakes\")"),
+    Param("brake_engage_time", 0.05, float, "seconds from the bridge leaving active or damping until the brakes hold (a real brake's engagement time: the arm moves at zero torque until then)", 0.0, 1.0),
     Param("actuation_delay", 0.0, float, "seconds from a sample instant until its command starts to act on the arm (computation, transport, the drive's cycle); the previous torque acts until then. Lockstep and in process: command k acts at k T + actuation_delay; realtime: at its arrival plus actuation_delay (docs/hardware_bridge.md, docs/delay.md)", 0.0, 1.0),
     *QOS,
 )
