@@ -304,10 +304,12 @@ DRIVE_FAULT_S = 8.0
 
 
 def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],
-                   ended=lambda rec: rec.state() not in (ACTIVE, math.nan)) -> tuple[Recorder, str, str]:
+                   ended=lambda rec: rec.state() not in (ACTIVE, math.nan), act=None,
+                   **parameters) -> tuple[Recorder, str, str]:
     """The UDP bridge over the drive emulator with `fault` (its arguments, starting at
-    DRIVE_FAULT_S), commanded by the scripted loop, until `ended(recorder)`; (what was
-    recorded, the bridge's log, the drive's)."""
+    DRIVE_FAULT_S), commanded by the scripted loop, until `ended(recorder)`; `act(loop)` once
+    the loop is active; `parameters` for both (plant_sim's section). Returns what was
+    recorded, the bridge's log, the drive's."""
     from neural_block_control.app.bridges import free_udp_port
 
     env = ros_env()
@@ -321,7 +323,7 @@ def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],
     override = plant_file(run, mode="realtime", duration=0.0, auto_arm=False, thread_priority=0,
                           watchdog_max_lag=10,
                           wait_for_subscribers=["/plant_sim/step_timing"],
-                          **{"qos.reliability": "reliable", "qos.depth": 10})
+                          **{"qos.reliability": "reliable", "qos.depth": 10, **parameters})
     files = [*PAPER_FILES, override]
     loop = ScriptedLoop(env, lambda joint, k: 5.0 if joint == "shoulder" else 0.5)
     rec = loop.recorder
@@ -339,6 +341,8 @@ def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],
         assert loop.call("/plant_sim/arm")[0]
         loop.spin_until(lambda: rec.state() == ACTIVE, timeout=5)
         assert time.monotonic() - started < DRIVE_FAULT_S - 0.5, "the loop went active too late for the fault"
+        if act is not None:
+            act(loop)
         loop.spin_until(lambda: rec.newest >= 0 and ended(rec), timeout=DRIVE_FAULT_S + 10)
         loop.spin_for(0.5)
     finally:
@@ -399,6 +403,40 @@ def test_a_bridge_that_loses_the_drives_states_falls_silent_so_the_drive_brakes(
     assert "commands_withheld" in log and "commands_withheld 0" not in log, log[-1500:]
     assert "the drive's watchdog latched" in log, log[-2000:]   # its states, back, say FAULT
     print(f"\nstate outage: {exits[0].split('safety: ', 1)[1]}")
+
+
+def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_disarmed(procs, tmp_path):
+    """The paper's arm off its hanging rest (q = 0.5, 0.3 rad), with holding brakes on the
+    drive and drive.holding_brake on the bridge. Disarmed at the start, the drive is never
+    enabled: the arm stays on its brakes, velocity exactly 0. Active, it moves. On the E-stop
+    the bridge's commands lose ENABLE, the drive disables and its brakes close within their
+    0.05 s: the arm is held again. (Before, the disarmed bridge's keep-alives kept the drive
+    enabled at zero torque: the arm fell, at the start and after the E-stop.)"""
+    from std_msgs.msg import Bool
+
+    stopped = {}
+
+    def estop(loop) -> None:
+        loop.spin_for(0.5)
+        stopped["k"] = loop.recorder.newest
+        loop.estop.publish(Bool(data=True))
+
+    def ended(rec) -> bool:
+        return "k" in stopped and rec.state() == DISARMED and rec.newest > stopped["k"] + 200
+
+    rec, log, drive_log = _udp_fault_run(procs, tmp_path, 1, [], ended=ended, act=estop,
+                                         initial_positions=[0.5, 0.3], holding_brake=True,
+                                         **{"drive.holding_brake": True})
+    assert "holding brakes (0.05 s to close)" in drive_log, drive_log[:1000]
+    rows, v = rec.rows, rec.velocities
+    first_active = min(k for k, r in rows.items() if r["safety_state"] == ACTIVE)
+    disarmed = min(k for k, r in rows.items() if k > first_active and r["safety_state"] == DISARMED)
+    before = [v[k] for k in range(first_active) if k in v]
+    assert len(before) > 100 and all(dq == [0.0, 0.0] for dq in before)       # on its brakes
+    assert any(abs(dq[0]) > 0.01 for k, dq in v.items() if first_active < k < disarmed)   # driven
+    held = [v[k] for k in range(disarmed + 40, rec.newest) if k in v]   # 0.05 s to close, then 0.05 s
+    assert len(held) > 100 and all(dq == [0.0, 0.0] for dq in held), held[:5]
+    print(f"\nheld from the start to sample {first_active}, disarmed at {disarmed}, held again after")
 
 
 def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | list[str]:

@@ -132,6 +132,36 @@ def test_a_disabled_drive_has_no_watchdog_to_trip():
     assert d.status == proto.DISABLED
 
 
+def test_a_drive_with_holding_brakes_holds_the_arm_while_disabled():
+    """An arm at rest off its hanging equilibrium: on its brakes at power-up, moving once
+    enabled, and, disabled again, moving at zero torque for the brakes' closing time (20
+    servo cycles of 0.25 ms for 5 ms), then held. Without holding brakes a disabled drive's
+    arm falls at zero torque."""
+    d = drive(holding_brake=True, brake_engage_time=0.005)
+    d.plant.reset((0.6, 0.4), (0.0, 0.0))
+    d.receive(command(1, (0.0, 0.0), flags=0))
+    for _ in range(40):
+        d.cycle()
+    assert d.plant.measured()[0] == [0.6, 0.4] and d.braked_cycles == 40
+    assert d.receive(command(2, (0.0, 0.0)))          # enabled: released
+    for _ in range(40):
+        d.cycle()
+    assert d.braked_cycles == 40 and d.plant.measured()[1][0] < -0.01   # the shoulder swings down
+    assert d.receive(command(3, (0.0, 0.0), flags=0))   # disabled: closing for 5 ms
+    trace = []
+    for _ in range(40):
+        d.cycle()
+        trace.append((d.braked_cycles, *d.plant.measured()))
+    assert [braked for braked, _, _ in trace[:20]] == [40] * 20 and trace[19][2][0] != 0.0
+    assert all(q == trace[20][1] and dq == [0.0, 0.0] for _, q, dq in trace[20:])
+    free = drive()
+    free.plant.reset((0.6, 0.4), (0.0, 0.0))
+    free.receive(command(1, (0.0, 0.0), flags=0))
+    for _ in range(40):
+        free.cycle()
+    assert free.braked_cycles == 0 and free.plant.measured()[0] != [0.6, 0.4]
+
+
 def test_the_servo_cycle_integrates_like_the_plant_at_the_servo_period():
     d = drive()
     params = arm_params()
@@ -200,11 +230,12 @@ def served():
         sock.close()
 
 
-def _backend(address):
+def _backend(address, **kw):
     """A UdpDrive on the served drive, and a wait for a condition that polls it (a loaded
     machine's sleeps overshoot: no timing is asserted)."""
     params = arm_params()
-    backend = UdpDrive(params.joints, [l.effort_limit for l in params.links], 0.0025, address, state_timeout=2.0)
+    backend = UdpDrive(params.joints, [l.effort_limit for l in params.links], 0.0025, address, state_timeout=2.0,
+                       **kw)
 
     def wait_for(condition) -> None:
         deadline = time.monotonic() + 5.0
@@ -317,3 +348,38 @@ def test_a_silent_drive_is_a_fault_of_the_backend():
     finally:
         backend.close()
         sink.close()
+
+
+def test_a_backend_for_an_arm_with_brakes_disables_the_drive_while_the_bridge_is_braked(served):
+    """drive.holding_brake: the bridge's brake demand (disarmed, armed and waiting, stopped)
+    takes ENABLE off every command, keep-alives too, so the drive disables and its brakes
+    close; released, the first commands enable it at once. (Before, and still without holding
+    brakes, a disarmed bridge kept the drive enabled at zero torque: a geared vertical arm
+    fell instead of being held.)"""
+    d, address, _ = served
+    backend, wait_for = _backend(address, holding_brake=True)
+    try:
+        backend.connect(2.0)
+        backend.brake(False, 0.0)                     # active
+        backend.write(0, 1.0, 0.0)
+        wait_for(lambda: d.status == proto.ENABLED)
+        backend.brake(True, 0.01)                     # disarmed: zero torque and the brakes
+        backend.write(0, 0.0, 0.01)
+        for k in range(3):
+            backend.read(k)
+        wait_for(lambda: d.status == proto.DISABLED)
+        assert d.status == proto.DISABLED and not backend.flags & proto.ENABLE
+        backend.brake(False, 0.02)                    # active again: enabled at once
+        wait_for(lambda: d.status == proto.ENABLED)
+        assert d.status == proto.ENABLED
+    finally:
+        backend.close()
+    plain, wait_for = _backend(address)               # no holding brakes: brake() changes nothing
+    try:
+        plain.connect(2.0)
+        plain.brake(True, 0.0)
+        plain.read(0)
+        wait_for(lambda: d.status == proto.ENABLED)
+        assert d.status == proto.ENABLED and plain.flags & proto.ENABLE
+    finally:
+        plain.close()

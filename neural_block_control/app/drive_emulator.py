@@ -82,9 +82,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError("--servo-rate must be > 0 and --state-every >= 1")
         if args.state_outage is not None and not all(math.isfinite(x) and x >= 0.0 for x in args.state_outage):
             raise ValueError(f"--state-outage {args.state_outage}: START and SECONDS must be finite numbers >= 0")
-        _, plant, limits = plant_parameters(args.files, 1.0 / args.servo_rate)
+        p, plant, limits = plant_parameters(args.files, 1.0 / args.servo_rate)
         drive = DriveEmulator(plant, limits, watchdog_s=args.watchdog, brake=args.brake,
-                              encoder_fault=encoder_fault(args.encoder_fault, plant.joints))
+                              encoder_fault=encoder_fault(args.encoder_fault, plant.joints),
+                              holding_brake=p["holding_brake"], brake_engage_time=p["brake_engage_time"])
         faults = LinkFaults(args.loss, args.delay, args.jitter)
     except ValueError as error:
         print(f"drive_emulator: error: {error}", file=sys.stderr)
@@ -107,6 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"drive_emulator: {len(limits)} joints, servo {args.servo_rate:g} Hz, watchdog {args.watchdog} s, "
           f"loss {args.loss}, delay {args.delay} s, jitter {args.jitter} s, on {args.host}:{args.port}"
           + (f", encoder fault of {args.encoder_fault[0]} at {args.encoder_fault[1]} s" if args.encoder_fault else "")
+          + (f", holding brakes ({p['brake_engage_time']} s to close)" if p["holding_brake"] else "")
           + (f", no states for {args.state_outage[1]} s from {args.state_outage[0]} s" if args.state_outage else ""),
           flush=True)
     counts = serve(drive, sock, faults=faults, seed=args.seed, state_every=args.state_every,

@@ -7,7 +7,10 @@ the drive takes the newest torque it has accepted, clamps it to its limits and i
 the arm over P with it (zero-order hold over the cycle), then sends a state packet. It runs
 on its own clock: it never waits for a command. Watchdog: with no accepted command for
 `watchdog_s` it latches FAULT and brakes (tau = -Kd dq within its limits: a drive's dynamic
-braking) until a command with the RESET flag. A command without ENABLE: zero torque.
+braking) until a command with the RESET flag. A command without ENABLE: zero torque, and
+for an arm with holding brakes (`holding_brake`) the brakes: on at power-up, released when
+enabled, holding again `brake_engage_time` after the drive is disabled (the arm moves at zero
+torque while they close).
 
 The link injects what tc netem would on a real network (not available here): each packet, in
 either direction, is lost with probability `loss` and otherwise delayed by `delay` plus a
@@ -80,6 +83,8 @@ class Plant:
 
     def step(self, tau: Sequence[float]) -> Sequence[float]: ...
 
+    def hold(self, segments: Sequence[tuple[float, Sequence[float]]]) -> Sequence[float]: ...
+
     def measured(self) -> tuple[list[float], list[float]]: ...
 
 
@@ -87,8 +92,15 @@ class DriveEmulator:
     """The drive's rules without a socket: receive(command bytes), cycle() -> state bytes."""
 
     def __init__(self, plant: Plant, effort_limits: Sequence[float], *, watchdog_s: float = 0.05,
-                 brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None) -> None:
+                 brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None,
+                 holding_brake: bool = False, brake_engage_time: float = 0.05) -> None:
         self.plant = plant
+        if not (math.isfinite(brake_engage_time) and brake_engage_time >= 0.0):
+            raise ValueError(f"brake_engage_time = {brake_engage_time!r}: must be a finite number >= 0")
+        self.holding_brake = bool(holding_brake)
+        self.brake_engage_time = float(brake_engage_time)
+        self._held_from = 0.0 if self.holding_brake else math.inf   # on at power-up
+        self.braked_cycles = 0
         self.n = len(effort_limits)
         if encoder_fault is not None and not (0 <= encoder_fault[0] < self.n and encoder_fault[1] >= 0.0):
             raise ValueError(f"encoder_fault = {encoder_fault!r}: must be (a joint index below {self.n}, a time >= 0)")
@@ -145,11 +157,20 @@ class DriveEmulator:
         if c.flags & proto.RESET and self.status == proto.FAULT:
             self.counts["resets"] += 1
             self.events.append("fault reset by the host")
-            self.status = proto.DISABLED
+            self._set_status(proto.DISABLED)
         if self.status != proto.FAULT:
-            self.status = proto.ENABLED if c.flags & proto.ENABLE else proto.DISABLED
+            self._set_status(proto.ENABLED if c.flags & proto.ENABLE else proto.DISABLED)
         self.command = [min(lim, max(-lim, t)) for t, lim in zip(c.tau, self.limits)]
         return True
+
+    def _set_status(self, status: int) -> None:
+        """Enabled releases the holding brakes; disabled starts closing them."""
+        if self.holding_brake and status != self.status:
+            if status == proto.ENABLED:
+                self._held_from = math.inf
+            elif status == proto.DISABLED and self._held_from == math.inf:
+                self._held_from = self.time + self.brake_engage_time
+        self.status = status
 
     def _torque(self) -> list[float]:
         if self.status == proto.ENABLED:
@@ -169,7 +190,11 @@ class DriveEmulator:
             self.counts["watchdog_trips"] += 1
             self.events.append(f"watchdog: no command for {self.watchdog_s} s: braking (latched)")
         tau = self._torque()
-        self.applied = [float(x) for x in self.plant.step(tau)]
+        if self.status == proto.DISABLED and self.time >= self._held_from - 1e-12:
+            self.applied = [float(x) for x in self.plant.hold([(0.0, tau)])]   # on the brakes
+            self.braked_cycles += 1
+        else:
+            self.applied = [float(x) for x in self.plant.step(tau)]
         for i, t in enumerate(self.applied):
             self.impulse[i] += t * self.period
         self.cycles += 1

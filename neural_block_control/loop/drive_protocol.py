@@ -42,7 +42,9 @@ velocity (a failed encoder) is the host's safety layer's to judge (loop/safety.p
 The drive's watchdog: no accepted command for `watchdog_s`
 latches FAULT (the drive brakes: tau = -Kd dq, within its limits) until a command with
 RESET. The host sends a command at least once per sample (its keep-alive), so the
-watchdog trips only when the host or the link is gone.
+watchdog trips only when the host or the link is gone. A command without ENABLE disables the
+drive: zero torque, and a drive with holding brakes applies them (the host sends such
+commands while its bridge is braked, loop/udp_drive.py).
 """
 from __future__ import annotations
 

@@ -21,6 +21,13 @@ brakes (tau = -Kd dq from its own encoders). The bridge cannot damp an arm it ca
 and zero-torque keep-alives would keep the drive enabled, the arm undamped (on a vertical
 arm, falling). `reset()` sends RESET with the next commands, and sending again (the node
 calls it on an arm request).
+
+Holding brakes (`holding_brake`, the bridge's `drive.holding_brake`): while the bridge's state
+is BRAKED (loop/safety.py: disarmed, armed and waiting, stopped), `brake()` takes ENABLE off
+the commands, so the drive disables and applies its brakes (a disarm, an E-stop, the stop
+after damping); they are released with the first commands once the bridge is active. Without
+it, every command carries ENABLE and a disarmed bridge's keep-alives hold the drive enabled at
+zero torque: what a drive without brakes needs, and on a geared vertical arm a fall.
 """
 from __future__ import annotations
 
@@ -48,7 +55,8 @@ class UdpDrive:
     steps_on_demand = False
 
     def __init__(self, joints: Sequence[str], effort_limits: Sequence[float], sample_time: float,
-                 address: tuple[str, int], *, state_timeout: float = 0.02, session: int | None = None) -> None:
+                 address: tuple[str, int], *, state_timeout: float = 0.02, session: int | None = None,
+                 holding_brake: bool = False) -> None:
         self.joints = tuple(joints)
         self.effort_limits = tuple(float(x) for x in effort_limits)
         self.sample_time = float(sample_time)
@@ -67,6 +75,9 @@ class UdpDrive:
         self._reset_at = time.perf_counter()
         self.state: proto.State | None = None
         self.silent = False                          # after on_fault(): nothing sent until reset()
+        self.holding_brake = bool(holding_brake)
+        # commands carry ENABLE; with holding brakes not until the bridge releases them (brake())
+        self.enable = not self.holding_brake
         self.state_at = 0.0                          # perf_counter of the newest state
         self._used: proto.State | None = None        # the state the previous read returned
         self.counts = {"commands_sent": 0, "states": 0, "states_out_of_order": 0, "states_refused": 0,
@@ -126,13 +137,26 @@ class UdpDrive:
 
     # ---------------------------------------------------------------------------- backend
     def write(self, joint: int, tau: float, t: float) -> None:
-        self.flags |= proto.ENABLE
+        self._enable_flag()
         self.tau[joint] = float(tau)
         self._send()
 
+    def brake(self, engaged: bool, t: float) -> None:
+        """The bridge's brake demand (module docstring); nothing without holding brakes. A
+        release goes out at once, with the torques just written."""
+        if not self.holding_brake or self.enable == (not engaged):
+            return
+        self.enable = not engaged
+        self._enable_flag()
+        if self.enable:
+            self._send()
+
+    def _enable_flag(self) -> None:
+        self.flags = self.flags | proto.ENABLE if self.enable else self.flags & ~proto.ENABLE
+
     def read(self, k: int) -> Sample:
         self.poll()
-        self.flags |= proto.ENABLE
+        self._enable_flag()
         self._send()   # keep-alive: the held command, once per sample
         s = self.state
         if s is None:

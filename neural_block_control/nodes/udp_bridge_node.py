@@ -85,7 +85,8 @@ class UdpBridgeNode(HardwareBridgeNode):
         p = self.declare()
         limits = [p[key] for key in factory.effort_limit_keys(p["joints"])]
         address = (p["drive.host"], p["drive.port"])
-        drive = UdpDrive(p["joints"], limits, p["sample_time"], address, state_timeout=p["drive.state_timeout"])
+        drive = UdpDrive(p["joints"], limits, p["sample_time"], address, state_timeout=p["drive.state_timeout"],
+                         holding_brake=p["drive.holding_brake"])
         try:
             first = drive.connect(p["drive.connect_timeout"])
         except DriveUnavailable as error:

@@ -309,6 +309,7 @@ UDP_BRIDGE: tuple[Param, ...] = (
     Param("drive.port", 47100, int, "the drive's UDP port", 1, 65535),
     Param("drive.connect_timeout", 5.0, float, "seconds to wait for the drive's first state at start-up", 0.0, 60.0, open_low=True),
     Param("drive.state_timeout", 0.02, float, "no state from the drive for this long (s): the bridge disarms (zero torque) and says why", 0.0, 1.0, open_low=True),
+    Param("drive.holding_brake", False, bool, "the arm has holding brakes its drive applies when disabled: while the bridge is disarmed, armed and waiting, or stopped, its commands go out without ENABLE, so the drive disables and brakes (docs/hardware_bridge.md, \"Holding brakes\"); false: enabled zero-torque keep-alives, for a drive without brakes"),
 )
 
 #: ros2_control_bridge: an adapter to ros2_control's topics (nodes/ros2_control_bridge.py; docs/hardware_bridge.md, "ros2_control")
