@@ -73,11 +73,8 @@ def gain_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarra
     above 1; MAX_MARGIN_SCALE if it does not up to there)."""
     if tuning.stable(masses, inertia, wn, T, MAX_MARGIN_SCALE):
         return MAX_MARGIN_SCALE
-    low, high = 1.0, MAX_MARGIN_SCALE
-    while high / low > 1.002:
-        mid = math.sqrt(low * high)
-        low, high = (mid, high) if tuning.stable(masses, inertia, wn, T, mid) else (low, mid)
-    return high
+    return tuning.bracket(lambda scale: tuning.stable(masses, inertia, wn, T, scale), 1.0, MAX_MARGIN_SCALE,
+                          ratio=1.002)[1]
 
 
 def derive(robot_name: str, estimates: list[tuning.JointEstimate], masses: list[np.ndarray],

@@ -170,12 +170,18 @@ def stable_with_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np
     return all(stable(masses, inertia, wn, T, s, delay) for s in (margin, 1.0, 1.5, 1.0 / margin))
 
 
-def _bisect(ok: Any, low: float, high: float) -> float:
-    """The largest x in [low, high] with ok(x) (to 0.5 %), ok(low) assumed."""
-    while high / low > 1.005:
+def bracket(ok: Any, low: float, high: float, ratio: float = 1.005) -> tuple[float, float]:
+    """Where ok(x) stops holding in [low, high], by geometric bisection until high / low <=
+    ratio: (the largest x found ok, the smallest found not ok or high). ok(low) assumed."""
+    while high / low > ratio:
         mid = math.sqrt(low * high)
         low, high = (mid, high) if ok(mid) else (low, mid)
-    return low
+    return low, high
+
+
+def _bisect(ok: Any, low: float, high: float) -> float:
+    """The largest x in [low, high] with ok(x) (to 0.5 %), ok(low) assumed."""
+    return bracket(ok, low, high)[0]
 
 
 #: largest_wn's results by their inputs' bytes: composing an experiment for a URDF arm derives
