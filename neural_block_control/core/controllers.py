@@ -51,8 +51,6 @@ class JointCommand:
         return dict(zip(names, self.signals))
 
 
-#: an applied effort up to tau_max times this is within the limit (the rounding of a mean)
-APPLIED_TOLERANCE = 1.0 + 1e-9
 #: signals every joint controller reports first, whatever its law (docs/ros_interface.md)
 COMMON_SIGNALS = ("reference", "position", "tracking_error", "effort", "saturated", "refused")
 #: signals of the guards every joint controller reports last (docs/ros_interface.md): the
@@ -260,7 +258,7 @@ class JointController(ABC):
             self._recover()
         self._last_k = k
         # (a mean of held torques at the limit may round a hair above it; NaN fails the test too)
-        if not abs(applied_effort) <= self.tau_max * APPLIED_TOLERANCE:
+        if not guards.within_torque_limit(applied_effort, self.tau_max):
             if math.isfinite(applied_effort):
                 self.applied_ignored += 1
             applied_effort = math.nan

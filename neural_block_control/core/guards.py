@@ -48,6 +48,17 @@ DIVERGENCE_NAMES = {1: "weights", 2: "identification_error", 3: "velocity_identi
 WEIGHTS, IDENTIFICATION_ERROR, VELOCITY_IDENTIFICATION_ERROR, SATURATION = 1, 2, 3, 4
 
 
+#: a mean torque (an impulse over a sample) of commands clamped to a limit can exceed that limit
+#: by the rounding of the mean; up to the limit times this it is within the limit
+MEAN_TORQUE_TOLERANCE = 1.0 + 1e-9
+
+
+def within_torque_limit(effort: float, limit: float) -> bool:
+    """A reported (mean) torque that clamped commands could have given: False for one beyond
+    the limit, and for NaN (unknown either way)."""
+    return abs(effort) <= limit * MEAN_TORQUE_TOLERANCE
+
+
 def _positive(name: str, value: float, *, zero: bool = False) -> None:
     ok = value >= 0.0 if zero else value > 0.0
     if not (math.isfinite(value) and ok):

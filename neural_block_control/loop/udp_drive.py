@@ -37,14 +37,13 @@ import socket
 import time
 from typing import Sequence
 
+from neural_block_control.core.guards import within_torque_limit
 from neural_block_control.loop import drive_protocol as proto
 from neural_block_control.loop.backend import Sample
 
 NAN = math.nan
 #: after reset(), a FAULT the drive still reports is the one being reset, for this long (s)
 RESET_GRACE_S = 0.2
-#: a mean torque up to the effort limit times this is within it (the rounding of the impulses)
-LIMIT_TOLERANCE = 1.0 + 1e-9
 
 
 class DriveUnavailable(RuntimeError):
@@ -172,7 +171,7 @@ class UdpDrive:
             effort = [(b - a) / dt for a, b in zip(used.impulse, s.impulse)]
             # a drive clamps its torque, so a mean beyond a limit is a counter that jumped (or
             # was reset): the torque of the last servo cycle is what is known then
-            if not all(abs(e) <= lim * LIMIT_TOLERANCE for e, lim in zip(effort, self.effort_limits)):
+            if not all(within_torque_limit(e, lim) for e, lim in zip(effort, self.effort_limits)):
                 self.counts["efforts_implausible"] += 1
                 effort = list(s.tau)
         self._used = s
