@@ -17,6 +17,7 @@
 #include <cmath>
 #include <cstring>
 #include <exception>
+#include <memory>
 #include <string>
 
 namespace {
@@ -46,7 +47,7 @@ extern "C" {
 void* nbc_create(const char* model, long length, const double* fv, const double* fc, double eps,
                  char* error, long error_length) {
   try {
-    Substep* s = new Substep();
+    std::unique_ptr<Substep> s(new Substep());  // freed if the model does not load
     s->model.loadFromString(std::string(model, static_cast<size_t>(length)));
     s->data = pinocchio::Data(s->model);
     s->chol = pinocchio::Data(s->model);
@@ -64,7 +65,7 @@ void* nbc_create(const char* model, long length, const double* fv, const double*
     s->y = Vector::Zero(n);
     s->t = Vector::Zero(n);
     s->Ma = Vector::Zero(n);
-    return s;
+    return s.release();
   } catch (const std::exception& e) {
     std::strncpy(error, e.what(), static_cast<size_t>(error_length - 1));
     error[error_length - 1] = '\0';
