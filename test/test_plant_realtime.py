@@ -10,7 +10,7 @@ import pytest
 
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.bridge import BridgeCore
-from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, DISARMED
+from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, DISARMED, STOPPED
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose
 from sim_plant.actuator import DelayLine
@@ -292,6 +292,32 @@ def test_an_arm_on_its_brakes_does_not_move_until_the_bridge_is_active():
     twin.step_piecewise([(0.0, [0.0] * 6), (0.0004, gravity.tolist())])
     assert core.backend.braked_samples == 8
     assert core.sample.q == near(twin.measured()[0])
+
+
+@pytest.mark.parametrize("holding_brake", [True, False])
+def test_a_dead_controller_leaves_an_arm_with_brakes_on_them_not_sinking_through_damping(holding_brake):
+    """Damping holds no gravity. The UR5 at home, its controllers silent after one command
+    holding gravity: the watchdog latches damping at 0.0275 s. With brakes, the layer stops it
+    brake_after (0.05 s) later and the brakes hold brake_engage_time after that: its elbow
+    moves 0.06 rad in all. Before, damping lasted until the arm was still, 4.8 s later, with
+    the shoulder fallen 2.9 rad; and so it does still on an arm without brakes."""
+    core, gravity, _ = ur5(holding_brake=holding_brake)
+    home = np.array(core.sample.q)
+    for i, tau in enumerate(gravity):
+        command(core, i, 0, float(tau), 0.0001)
+    states = {}
+    for k in range(1, 401):                       # 1 s
+        core.tick(k * T)
+        states.setdefault(core.safety.state, k)
+    travel = np.abs(np.array(core.sample.q) - home)
+    assert states[DAMPING] == 11                  # watchdog_periods = 10
+    if holding_brake:
+        assert states[STOPPED] == 11 + 20 and "brake_after" in core.safety.reason
+        assert core.backend.braked_samples >= 400 - 31 - 20 and core.sample.dq == [0.0] * 6
+        assert travel.max() < 0.1
+    else:
+        assert STOPPED not in states and core.backend.braked_samples == 0
+        assert travel.max() > 1.0                 # the shoulder, falling through the damping
 
 
 def test_the_brakes_hold_again_their_engage_time_after_a_disarm():

@@ -152,6 +152,36 @@ def test_the_watchdog_latches_damping_after_its_periods_and_then_stops_when_stil
     assert s.arm()[0] and s.state == ARMED
 
 
+@pytest.mark.parametrize("holding_brake", [True, False])
+def test_an_arm_with_holding_brakes_is_stopped_on_them_after_brake_after_still_or_not(holding_brake):
+    """Damping holds no gravity: a loaded arm sinks through it and is never still. With holding
+    brakes the layer stops it after brake_after (0.01 s: 4 samples on the arm's clock, a
+    stall's skipped samples included), so its brakes hold it; without, it damps on."""
+    s = active(holding_brake=holding_brake, brake_after=0.01)
+    for k in range(1, 6):
+        s.on_sample(k, [0.5, 0.5], [0.5, -0.5])          # sinking: never still
+    assert s.state == DAMPING                            # latched at sample 5
+    s.on_sample(6, [0.5, 0.5], [0.5, -0.5])
+    s.on_sample(8, [0.5, 0.5], [0.5, -0.5])              # sample 7 skipped: a stall
+    assert s.state == DAMPING and s.output == [-10.0, 1.0]
+    writes = s.on_sample(9, [0.5, 0.5], [0.5, -0.5])     # 4 samples after the latch
+    if holding_brake:
+        assert s.state == STOPPED and sorted(writes) == [(0, 0.0), (1, 0.0)]
+        assert "safety.brake_after" in s.reason and "holding brakes" in s.reason
+    else:
+        assert s.state == DAMPING and writes == []
+        for k in range(10, 400):
+            s.on_sample(k, [0.5, 0.5], [0.5, -0.5])
+        assert s.state == DAMPING and s.output == [-10.0, 1.0]
+
+
+def test_brake_after_zero_stops_an_arm_with_brakes_at_the_latch():
+    s = active(holding_brake=True, brake_after=0.0)
+    for k in range(1, 6):
+        s.on_sample(k, [0.5, 0.5], [0.5, -0.5])
+    assert s.state == STOPPED and s.output == [0.0, 0.0] and s.count("to_damping") == 1
+
+
 def test_one_silent_joint_latches_the_whole_arm():
     s = active()
     for k in range(1, 6):

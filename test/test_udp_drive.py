@@ -383,3 +383,21 @@ def test_a_backend_for_an_arm_with_brakes_disables_the_drive_while_the_bridge_is
         assert d.status == proto.ENABLED and plain.flags & proto.ENABLE
     finally:
         plain.close()
+
+
+def test_a_bridge_over_a_drive_with_brakes_ends_its_damping_on_them(served):
+    """The layer learns of the brakes from its backend (loop/bridge.py): over a drive with
+    holding brakes, damping ends in stopped after safety.brake_after, so the drive disables and
+    brakes; without, the layer damps until the arm is still."""
+    from neural_block_control.loop.bridge import BridgeCore
+    from neural_block_control.loop.safety import SafetyConfig
+
+    _, address, _ = served
+    for holding_brake in (True, False):
+        backend, _ = _backend(address, holding_brake=holding_brake)
+        try:
+            config = SafetyConfig(joints=backend.joints, effort_limit=backend.effort_limits, sample_time=0.0025)
+            core = BridgeCore(backend, config, realtime=True)
+            assert core.safety.config.holding_brake is holding_brake
+        finally:
+            backend.close()

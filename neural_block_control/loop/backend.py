@@ -15,6 +15,8 @@ bridge sees it:
                          integrates early; a write that changes that sample undoes it)
     brake(engaged, t)    optional: the bridge's holding-brake demand from time t (loop/safety.py
                          BRAKED: on unless the controllers drive the arm or the layer damps it)
+    holding_brake        optional, with brake(): the arm has holding brakes, so the layer's
+                         damping ends on them after safety.brake_after (loop/safety.py)
 
 Only the safety layer's output is written: nothing reaches an actuator around it.
 `SimulatedArm` is sim_plant's ArmPlant behind a DelayLine: the simulated drive, whose

@@ -13,6 +13,7 @@ a stall: the arm never waits), each with the torques written during it, from whe
 """
 from __future__ import annotations
 
+import dataclasses
 import struct
 from dataclasses import dataclass
 from typing import Sequence
@@ -52,10 +53,13 @@ class BridgeCore:
         self.joints = tuple(backend.joints)
         self.gate = StepGate(len(self.joints), backend.sample_time, realtime=realtime,
                              max_age=safety.watchdog_periods)
+        self._brake = getattr(backend, "brake", None)
+        if self._brake is not None and getattr(backend, "holding_brake", False):
+            # the arm's brakes are the backend's to know: its damping ends on them (safety.brake_after)
+            safety = dataclasses.replace(safety, holding_brake=True)
         self.safety = SafetyLayer(safety)
         self.sample: Sample | None = None
         self._prepare = getattr(backend, "prepare", None)
-        self._brake = getattr(backend, "brake", None)
         self._braked: bool | None = None   # what the backend was last told
 
     # ---------------------------------------------------------------------------- time

@@ -21,10 +21,15 @@ others through the dynamics, so the whole arm goes to the safe state):
               torque acts; one stall, after which the controllers answer, does not trip it).
     damping   latched: tau = -Kd dq per joint, |tau| <= damping_limit; commands refused.
               Once every joint has been still (|dq| < still_velocity) for still_periods
-              samples: stopped. Latched also from active when a joint chatters at its
-              torque limit: saturated on chatter_share of the last chatter_window samples,
-              its sign reversing chatter_reversals times (ChatterWatch).
-    stopped   latched: zero torque. Re-armed only on request.
+              samples: stopped. An arm with holding brakes (`holding_brake`, its backend's)
+              is stopped after `brake_after` s of damping too, still or not: damping holds
+              no gravity, and a loaded arm sinks through it (the UR5 at home: its shoulder
+              2.9 rad in the 4.8 s damping took to find it still). Latched also from active
+              when a joint chatters at its torque limit: saturated on chatter_share of the
+              last chatter_window samples, its sign reversing chatter_reversals times
+              (ChatterWatch).
+    stopped   latched: zero torque (an arm with holding brakes on them: BRAKED). Re-armed
+              only on request.
 
 What a measurement must be: a finite position, and a finite velocity or NaN (not measured:
 differenced from the positions). A joint without both (an encoder or a drive that reports
@@ -185,6 +190,8 @@ class SafetyConfig:
     damping_limit: Sequence[float] = (INF,)        # |tau| in damping, N m (also <= effort_limit)
     still_velocity: float = 0.05                   # rad/s
     still_periods: int = 20
+    holding_brake: bool = False                    # the arm has holding brakes (its backend says)
+    brake_after: float = 0.05                      # s of damping before such an arm is stopped
     position_min: Sequence[float] = (-INF,)        # soft limits, rad
     position_max: Sequence[float] = (INF,)
     velocity_max: Sequence[float] = (INF,)         # rad/s
@@ -208,6 +215,8 @@ class SafetyConfig:
         if not 0 <= self.watchdog_max_lag <= self.watchdog_periods:
             raise ValueError(f"watchdog_max_lag = {self.watchdog_max_lag!r}: must be in 0..watchdog_periods "
                              f"({self.watchdog_periods}); older commands are refused as too_old anyway")
+        if not (math.isfinite(self.brake_after) and self.brake_after >= 0.0):
+            raise ValueError(f"brake_after = {self.brake_after!r}: must be a finite number >= 0")
         if not self.still_velocity > 0.0 or not self.torque_rate_limit >= 0.0:
             raise ValueError("still_velocity must be > 0 and torque_rate_limit >= 0")
         if self.chatter_window < 0 or not 0.0 < self.chatter_share <= 1.0 or self.chatter_reversals < 1:
@@ -292,7 +301,11 @@ class SafetyLayer:
         self._first: list[tuple[int, float] | None] = [None] * n   # armed: each joint's first command
         self._q: list[float] | None = None   # the newest sample's measurement
         self._dq: list[float] = [0.0] * n    # its velocity (NaN: unmeasured)
-        self._still = 0
+        self._still = 0                      # damping: samples in a row with the arm still
+        self._damped_from = 0                # damping: the sample it latched at
+        # an arm with holding brakes: the samples of damping after which it is stopped on them
+        self._brake_samples = (math.ceil(config.brake_after / config.sample_time - 1e-9)
+                               if config.holding_brake else None)
         self.counts: dict[str, int] = {}
         self.events: list[str] = []          # transitions and first refusals, for the log
         self._unreported: dict[str, int] = {}
@@ -320,6 +333,8 @@ class SafetyLayer:
         self.events.append(f"safety: {self.state} -> {state}: {why}")
         self.tally(f"to_{state}")
         self.state, self.reason = state, why
+        if state == DAMPING:
+            self._still, self._damped_from = 0, self._k
 
     def refuse(self, reason: str, joint: int | None = None, detail: str = "") -> None:
         """Count a refused command; the first of each reason is an event."""
@@ -493,7 +508,6 @@ class SafetyLayer:
             if self.state == ACTIVE:
                 who = ", ".join(f"{self.config.joints[i]} (q = {q[i]!r}, dq = {float(dq[i])!r})" for i in unmeasured)
                 self._transition(DAMPING, f"measurement: no finite position and velocity at sample {k} from {who}")
-                self._still = 0
         if self.state == ACTIVE:
             periods = self.config.watchdog_periods
             if published:
@@ -516,7 +530,6 @@ class SafetyLayer:
                        f"no valid command for {periods} periods" if silent else
                        f"the newest command {hard} samples old (the hard bound; the bridge stalled)")
                 self._transition(DAMPING, f"watchdog: {why} from {who}")
-                self._still = 0
             elif self._chatter is not None:
                 chatter = self._chatter
                 for i, tau in enumerate(self.output):   # the torque in force over sample k - 1
@@ -526,7 +539,6 @@ class SafetyLayer:
                     if why:
                         self.tally("chatter")
                         self._transition(DAMPING, f"chatter: {self.config.joints[i]} {why}")
-                        self._still = 0
                         break
         if self.state == DAMPING:
             return self._damp()
@@ -550,12 +562,18 @@ class SafetyLayer:
             self.tally("unmeasured")
 
     def _damp(self) -> Writes:
-        """tau = -Kd dq, bounded; zero torque (stopped) once the arm has been still. An
-        unmeasured joint (dq NaN) gets zero torque and is not still."""
+        """tau = -Kd dq, bounded; zero torque (stopped) once the arm has been still, or, on an
+        arm with holding brakes, once it has been damped for brake_after. An unmeasured joint
+        (dq NaN) gets zero torque and is not still."""
         still = all(abs(v) < self.config.still_velocity for v in self._dq)
         self._still = self._still + 1 if still else 0
+        damped = self._k - self._damped_from   # samples on the arm's clock, stalls included
         if self._still >= self.config.still_periods:
             self._transition(STOPPED, f"still for {self._still} samples after damping: zero torque")
+            return self._zero()
+        if self._brake_samples is not None and damped >= self._brake_samples:
+            self._transition(STOPPED, f"damped for {damped} samples ({damped * self.config.sample_time:g} s, "
+                                      "safety.brake_after): stopped on the holding brakes")
             return self._zero()
         writes = []
         for i, v in enumerate(self._dq):

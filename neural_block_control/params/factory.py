@@ -350,7 +350,7 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         watchdog_periods=p["watchdog_periods"], watchdog_max_lag=p["watchdog_max_lag"], damping=p["safety.damping"],
         damping_limit=[fraction * limit for limit in effort_limits],
         still_velocity=p["safety.still_velocity"], still_periods=p["safety.still_periods"],
-        position_min=limits("safety.position_min", "position_lower", -math.inf),
+        brake_after=p["safety.brake_after"], position_min=limits("safety.position_min", "position_lower", -math.inf),
         position_max=limits("safety.position_max", "position_upper", math.inf),
         velocity_max=limits("safety.velocity_max", "velocity_limit", math.inf),
         torque_rate_limit=p["safety.torque_rate_limit"], chatter_window=p["safety.chatter_window"],

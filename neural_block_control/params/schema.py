@@ -124,6 +124,7 @@ BRIDGE = [
     Param("safety.damping_effort_fraction", 0.3, float, "|tau| in damping at most this fraction of each joint's effort limit", 0.0, 1.0, open_low=True),
     Param("safety.still_velocity", 0.05, float, "damping ends in zero torque (stopped) once every joint's |dq| is below this (rad/s) for safety.still_periods samples", 0.0, open_low=True),
     Param("safety.still_periods", 20, int, "samples in a row below safety.still_velocity before damping ends in zero torque", 1, 100000),
+    Param("safety.brake_after", 0.05, float, "an arm with holding brakes (plant_sim's holding_brake, the UDP bridge's drive.holding_brake) is stopped on them after at most this long in damping (s), still or not: damping holds no gravity, and a loaded arm sinks through it; without brakes damping lasts until the arm is still (docs/hardware_bridge.md, \"Holding brakes\")", 0.0, 10.0),
     Param("safety.position_min", [], "float[]", "soft lower position limit per joint (rad; one value: every joint; empty: the robot's, its URDF <limit lower>): no torque that pushes further down"),
     Param("safety.position_max", [], "float[]", "soft upper position limit per joint (rad; empty: the robot's, <limit upper>): no torque that pushes further up"),
     Param("safety.velocity_max", [], "float[]", "soft velocity limit per joint (rad/s; empty: the robot's, <limit velocity>): beyond it no torque that accelerates further", 0.0, open_low=True),
