@@ -98,7 +98,7 @@ def _hardware_path(kind: str, follow: bool, disarm: int | None = None, arm: int 
     """The paper's loop in process over BridgeCore, started disarmed (a bridge to hardware)
     and armed at sample `arm` (disarmed before at `disarm`); the torques and velocities of
     the second after arming."""
-    exp = compose("paper", kind, overrides=[f"/**.duration={seconds}"])
+    exp = compose("paper", kind, overrides=[f"plant_sim.duration={seconds}"])
     _, arm_model, safety = factory.simulated_bridge(exp.plant)
     core = BridgeCore(arm_model, safety, realtime=False)
     joints = exp.joints
