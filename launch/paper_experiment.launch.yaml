@@ -5,7 +5,8 @@
 #   ros2 launch neural_block_control paper_experiment.launch.yaml controller:=pid mode:=realtime
 #
 # Parameter files are layered as experiment.compose does (later wins): robot, controller,
-# experiment, scenario. `nbc run` interprets this same file (neural_block_control/app/launch_file.py)
+# experiment, scenario, after config/wildcards_first.yaml (an empty `/**` section, so that a
+# node's own entries win over `/**` ones in rclpy as in compose: docs/ros_interface.md). `nbc run` interprets this same file (neural_block_control/app/launch_file.py)
 # and appends its merged parameters.yaml to every node.
 launch:
 - arg: {name: controller, default: neural, description: "neural | pid | computed_torque"}
@@ -25,6 +26,7 @@ launch:
     exec: plant_sim
     name: plant_sim
     param:
+    - &order {from: "$(find-pkg-share neural_block_control)/config/wildcards_first.yaml"}
     - &robot {from: "$(var robot_file)"}
     - &controller {from: "$(var controller_file)"}
     - &experiment {from: "$(var experiment_file)"}
@@ -36,14 +38,14 @@ launch:
     exec: reference_generator
     name: shoulder_reference
     launch-prefix: "nice -n $(var background_nice)"
-    param: [*robot, *controller, *experiment, *scenario, {name: mode, value: "$(var mode)"}, {name: use_sim_time, value: true}]
+    param: [*order, *robot, *controller, *experiment, *scenario, {name: mode, value: "$(var mode)"}, {name: use_sim_time, value: true}]
 
 - node:
     pkg: neural_block_control
     exec: reference_generator
     name: elbow_reference
     launch-prefix: "nice -n $(var background_nice)"
-    param: [*robot, *controller, *experiment, *scenario, {name: mode, value: "$(var mode)"}, {name: use_sim_time, value: true}]
+    param: [*order, *robot, *controller, *experiment, *scenario, {name: mode, value: "$(var mode)"}, {name: use_sim_time, value: true}]
 
 - node:
     pkg: neural_block_control
@@ -51,6 +53,7 @@ launch:
     name: shoulder_controller
     unless: "$(eval '\"$(var controller)\" == \"computed_torque\"')"
     param:
+    - *order
     - *robot
     - *controller
     - *experiment
@@ -64,6 +67,7 @@ launch:
     name: elbow_controller
     unless: "$(eval '\"$(var controller)\" == \"computed_torque\"')"
     param:
+    - *order
     - *robot
     - *controller
     - *experiment
@@ -77,6 +81,7 @@ launch:
     name: computed_torque_controller
     if: "$(eval '\"$(var controller)\" == \"computed_torque\"')"
     param:
+    - *order
     - *robot
     - *controller
     - *experiment

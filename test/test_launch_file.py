@@ -27,7 +27,8 @@ def test_the_node_list_follows_the_controller_argument(controller, nodes, tmp_pa
     assert names(specs) == nodes
     for spec in specs:
         assert Path(spec.argv[0]).name == spec.executable and spec.argv[1:4] == ["--ros-args", "-r", f"__node:={spec.name}"]
-        files = [Path(f) for f in spec.param_files]
+        order, *files = [Path(f) for f in spec.param_files]
+        assert order == ROOT / lf.WILDCARDS_FIRST          # once, first: see the next test
         assert [f.parent.name for f in files[:4]] == ["robots", "controllers", "experiments", "scenarios"]
         assert files[1].stem == controller
         generated = {k: v for f in files[4:] for k, v in yaml.safe_load(f.read_text())["/**"]["ros__parameters"].items()}
@@ -42,7 +43,21 @@ def test_the_node_list_follows_the_controller_argument(controller, nodes, tmp_pa
 def test_the_files_are_layered_as_compose_does(tmp_path):
     exp = compose_run(RunOptions(experiment="paper", controller="neural", scenarios=["payload_2kg", "quantized"]))
     specs = lf.load(LAUNCH, launch_arguments(exp, "lockstep"), params_dir=tmp_path)
-    assert [Path(f) for f in specs[0].param_files[:4]] == exp.files[:4]
+    assert [Path(f) for f in specs[0].param_files[1:5]] == exp.files[:4]
+
+
+def test_every_node_takes_an_empty_wildcard_section_first_even_from_a_launch_file_without_it(tmp_path):
+    """rclpy applies the node entries of its parameter files in the order they first appear
+    (test_ros_nodes.py measures it): an empty `/**` first makes a node's own entries win over
+    `/**` ones, as compose layers them. A user's launch file that does not list it gets it."""
+    assert yaml.safe_load((ROOT / lf.WILDCARDS_FIRST).read_text()) == {"/**": {"ros__parameters": {}}}
+    own = tmp_path / "own.launch.yaml"
+    own.write_text("launch:\n- node: {pkg: neural_block_control, exec: plant_sim, name: plant_sim, "
+                   f"param: [{{from: {ROOT / 'config/robots/itl_2dof.yaml'}}}]}}\n")
+    for launch in (own, LAUNCH):
+        for spec in lf.load(launch, {}, params_dir=tmp_path):
+            files = spec.argv[spec.argv.index("--params-file"):][1::2]
+            assert files[0] == str(ROOT / lf.WILDCARDS_FIRST) and files.count(files[0]) == 1, files
 
 
 @pytest.mark.parametrize("rt_priority, loop, generators", [(None, None, None), (30, 30, 20), (5, 5, 1), (0, 0, 0)])

@@ -80,7 +80,7 @@ def test_the_generated_launch_file_starts_a_node_per_joint(tmp_path: Path) -> No
     assert names == ["plant_sim", *(f"{j}_reference" for j in joints), *(f"{j}_controller" for j in joints)]
     ct = load(six, {"robot": "ur5", "controller": "computed_torque"}, params_dir=tmp_path / "d")
     assert [s.name for s in ct][-1] == "computed_torque_controller" and len(ct) == 8
-    assert all(str(tmp_path / "ur5.parameters.yaml") == s.param_files[4] for s in ct)
+    assert all(str(tmp_path / "ur5.parameters.yaml") == s.param_files[5] for s in ct)   # after the order file and four layers
 
 
 def test_infeasible_reference_is_named_with_joint_time_and_torque(capsys: pytest.CaptureFixture[str]) -> None:

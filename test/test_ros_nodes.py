@@ -3,10 +3,15 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 import time
 
 import pytest
 
+from neural_block_control.app import launch_file
+from neural_block_control.app.runner import RunOptions, compose_run, launch_arguments
+from neural_block_control.params import files as cfg
 from ros_helpers import CONFIG, PAPER_FILES, Probe, node_argv, ros_env
 
 pytestmark = pytest.mark.ros
@@ -145,3 +150,62 @@ def test_a_realtime_loop_node_runs_every_thread_at_its_thread_priority(procs, ex
         assert os.sched_getparam(proc.pid).sched_priority == 10
     else:
         assert policies == {os.SCHED_OTHER}, policies
+
+
+_PRECEDENCE = r"""
+import sys
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+
+for files in sys.argv[1:]:
+    context = Context()
+    args = ["probe", "--ros-args"] + [a for f in files.split(",") for a in ("--params-file", f)]
+    rclpy.init(args=args, context=context)
+    node = Node("probe", context=context)
+    print(node.declare_parameter("x", 0).value)
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+"""
+
+
+def test_rclpy_resolves_wildcard_and_node_entries_in_the_order_they_first_appear(tmp_path):
+    """The rule docs/ros_interface.md ("Parameters") states: rclpy lets whichever of a node's
+    own entry and `/**` first appears later win, where compose (and rclcpp) let the node's own
+    win; config/wildcards_first.yaml first, which every launched node takes, makes rclpy do so
+    too. Should rclpy change, the file and its docs must be looked at again."""
+    def write(name: str, text: str) -> str:
+        path = tmp_path / name
+        path.write_text(text)
+        return str(path)
+
+    node = write("node.yaml", "probe:\n  ros__parameters:\n    x: 1\n")
+    wild = write("wild.yaml", "/**:\n  ros__parameters:\n    x: 2\n")
+    node_first = write("node_first.yaml", "probe:\n  ros__parameters:\n    x: 3\n/**:\n  ros__parameters:\n    x: 4\n")
+    wild_first = write("wild_first.yaml", "/**:\n  ros__parameters:\n    x: 5\nprobe:\n  ros__parameters:\n    x: 6\n")
+    order = str(CONFIG.parent / launch_file.WILDCARDS_FIRST)
+    cases = [f"{node},{wild}", f"{wild},{node}", node_first, wild_first,
+             f"{order},{node},{wild}", f"{order},{node_first}"]
+    result = subprocess.run([sys.executable, "-c", _PRECEDENCE, *cases], env=ros_env(), capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["2", "1", "4", "6", "1", "3"]
+
+
+def test_a_launched_plant_takes_its_own_duration_over_a_wildcard_one_as_compose_does(procs, tmp_path):
+    """`--set /**.duration=5` on the paper experiment, whose file sets plant_sim.duration = 20:
+    compose gives the plant 20 s (its own entry wins), and so must the plant started from the
+    launch file with the run's parameters.yaml. It ran 5 s before every node took
+    config/wildcards_first.yaml first, and the run, expecting 8000 samples, failed at its end."""
+    exp = compose_run(RunOptions(experiment="paper", controller="neural", overrides=["/**.duration=5"]))
+    assert exp.steps == 8000 and exp.references["shoulder"]["duration"] == 5   # /** reaches the others
+    parameters = tmp_path / "parameters.yaml"
+    parameters.write_text(cfg.dump(exp.params))
+    plant = next(s for s in launch_file.load(CONFIG.parent / "launch" / "paper_experiment.launch.yaml",
+                                             launch_arguments(exp, "lockstep"), params_dir=tmp_path)
+                 if s.name == "plant_sim")
+    proc = procs.start([*plant.argv, "--params-file", str(parameters)], ros_env(), "plant_sim")
+    deadline = time.monotonic() + 30.0
+    while " steps (" not in procs.output(proc) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert "8000 steps (20.0 s)" in procs.output(proc), procs.output(proc)

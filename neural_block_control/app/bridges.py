@@ -96,11 +96,14 @@ def with_bridge(specs: Sequence[ProcessSpec], options: BridgeOptions, drive_host
                           "--seed", str(options.seed)]
             out.append(ProcessSpec(name="drive_emulator", argv=drive_argv, package=PACKAGE,
                                    executable="drive_emulator", param_files=list(spec.param_files)))
-            executable, extra = "udp_bridge", ["-p", f"drive.host:={drive_host}", "-p", f"drive.port:={port}"]
+            # `-p NODE:NAME:=VALUE`: a `-p` without a node is a `/**` entry, which loses to the
+            # node's own entries after config/wildcards_first.yaml (docs/ros_interface.md, "Parameters")
+            executable, extra = "udp_bridge", ["-p", f"{PLANT}:drive.host:={drive_host}",
+                                               "-p", f"{PLANT}:drive.port:={port}"]
         else:
             standin_argv = [str(find_executable(PACKAGE, "ros2_control_standin")), "--ros-args",
                             "-r", "__node:=controller_manager", *files,
-                            "-p", f"update_rate:={options.update_rate!r}"]
+                            "-p", f"controller_manager:update_rate:={options.update_rate!r}"]
             out.append(ProcessSpec(name="controller_manager", argv=standin_argv, package=PACKAGE,
                                    executable="ros2_control_standin", param_files=list(spec.param_files)))
             executable, extra = "ros2_control_bridge", []
