@@ -72,3 +72,29 @@ class DelayLine:
             out.append((offset, list(held)))
         self.held = held
         return out
+
+
+class HoldingBrake:
+    """An arm's holding brakes, as its drive applies them (docs/hardware_bridge.md, "Holding
+    brakes"): on from power-up when the arm has them, released at once, holding again
+    `engage_time` after an engagement (a brake that is closing keeps its time; until it holds,
+    the arm moves at the torque it is given). Without brakes (`fitted` False) it never holds."""
+
+    def __init__(self, fitted: bool, engage_time: float = 0.05) -> None:
+        if not (math.isfinite(engage_time) and engage_time >= 0.0):
+            raise ValueError(f"brake_engage_time = {engage_time!r}: must be a finite number >= 0")
+        self.fitted = bool(fitted)
+        self.engage_time = float(engage_time)
+        self._held_from = 0.0 if self.fitted else math.inf   # holds from this time on (inf: released)
+
+    def release(self) -> None:
+        self._held_from = math.inf
+
+    def engage(self, t: float) -> None:
+        """Closing from t: holding from t + engage_time, unless it is closing or holding already."""
+        if self.fitted and self._held_from == math.inf:
+            self._held_from = t + self.engage_time
+
+    def holds(self, t: float) -> bool:
+        """Whether the brakes hold at time t (a time within EPSILON of the instant counts)."""
+        return t >= self._held_from - EPSILON

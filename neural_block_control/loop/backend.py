@@ -35,7 +35,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol, Sequence
 
-from sim_plant.actuator import EPSILON, DelayLine
+from sim_plant.actuator import EPSILON, DelayLine, HoldingBrake
 from sim_plant.plant import ArmPlant
 
 
@@ -71,12 +71,7 @@ class SimulatedArm:
                  brake_engage_time: float = 0.05) -> None:
         if not (math.isfinite(actuation_delay) and actuation_delay >= 0.0):
             raise ValueError(f"actuation_delay = {actuation_delay!r}: must be a finite number >= 0")
-        if not (math.isfinite(brake_engage_time) and brake_engage_time >= 0.0):
-            raise ValueError(f"brake_engage_time = {brake_engage_time!r}: must be a finite number >= 0")
-        self.holding_brake = bool(holding_brake)
-        self.brake_engage_time = float(brake_engage_time)
-        # samples that start at or after this time are held (inf: released); on from the start
-        self._held_from = 0.0 if self.holding_brake else math.inf
+        self.holding_brakes = HoldingBrake(holding_brake, brake_engage_time)   # a sample that starts while they hold is held
         self.braked_samples = 0            # samples integrated on the brakes
         self.plant = plant
         self.joints = tuple(joints)
@@ -91,22 +86,25 @@ class SimulatedArm:
         self._ahead: tuple | None = None   # the state before a prepare(), to return to
         self.undone = 0                    # integrations ahead that a later write undid
 
+    @property
+    def holding_brake(self) -> bool:
+        """The arm has holding brakes (BridgeCore ends the layer's damping on them)."""
+        return self.holding_brakes.fitted
+
     def brake(self, engaged: bool, t: float) -> None:
         """The bridge asks for the holding brakes at t (its state entered or left BRAKED): a
         release acts from the next sample integrated, an engagement from t + brake_engage_time
-        (a brake that is closing already keeps its time). Nothing without holding brakes."""
-        if not self.holding_brake:
-            return
-        if not engaged:
-            self._held_from = math.inf
-        elif self._held_from == math.inf:
-            self._held_from = t + self.brake_engage_time
+        (sim_plant.actuator.HoldingBrake). Nothing without holding brakes."""
+        if engaged:
+            self.holding_brakes.engage(t)
+        else:
+            self.holding_brakes.release()
 
     def _integrate(self) -> None:
         """Sample self._k with the delay line's torques: on the brakes if it starts when they
         hold, else the physics."""
         plant, segments = self.plant, self.delay_line.segments(self._k * self.sample_time)
-        if self._k * self.sample_time >= self._held_from - EPSILON:
+        if self.holding_brakes.holds(self._k * self.sample_time):
             self._effort = plant.hold(segments).tolist()
             self.braked_samples += 1
         else:

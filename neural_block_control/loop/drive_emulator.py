@@ -33,6 +33,7 @@ from typing import Callable, Sequence
 
 from neural_block_control.loop import drive_protocol as proto
 from neural_block_control.loop.stamps import period_ns
+from sim_plant.actuator import HoldingBrake
 
 
 @dataclass(frozen=True)
@@ -95,11 +96,7 @@ class DriveEmulator:
                  brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None,
                  holding_brake: bool = False, brake_engage_time: float = 0.05) -> None:
         self.plant = plant
-        if not (math.isfinite(brake_engage_time) and brake_engage_time >= 0.0):
-            raise ValueError(f"brake_engage_time = {brake_engage_time!r}: must be a finite number >= 0")
-        self.holding_brake = bool(holding_brake)
-        self.brake_engage_time = float(brake_engage_time)
-        self._held_from = 0.0 if self.holding_brake else math.inf   # on at power-up
+        self.holding_brakes = HoldingBrake(holding_brake, brake_engage_time)   # on at power-up
         self.braked_cycles = 0
         self.n = len(effort_limits)
         if encoder_fault is not None and not (0 <= encoder_fault[0] < self.n and encoder_fault[1] >= 0.0):
@@ -165,11 +162,11 @@ class DriveEmulator:
 
     def _set_status(self, status: int) -> None:
         """Enabled releases the holding brakes; disabled starts closing them."""
-        if self.holding_brake and status != self.status:
+        if status != self.status:
             if status == proto.ENABLED:
-                self._held_from = math.inf
-            elif status == proto.DISABLED and self._held_from == math.inf:
-                self._held_from = self.time + self.brake_engage_time
+                self.holding_brakes.release()
+            elif status == proto.DISABLED:
+                self.holding_brakes.engage(self.time)
         self.status = status
 
     def _torque(self) -> list[float]:
@@ -190,7 +187,7 @@ class DriveEmulator:
             self.counts["watchdog_trips"] += 1
             self.events.append(f"watchdog: no command for {self.watchdog_s} s: braking (latched)")
         tau = self._torque()
-        if self.status == proto.DISABLED and self.time >= self._held_from - 1e-12:
+        if self.status == proto.DISABLED and self.holding_brakes.holds(self.time):
             self.applied = [float(x) for x in self.plant.hold([(0.0, tau)])]   # on the brakes
             self.braked_cycles += 1
         else:
