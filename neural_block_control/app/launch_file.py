@@ -386,7 +386,7 @@ def generate(joints: list[str] | tuple[str, ...], *, robot: str = "itl_2dof", ex
         "    exec: plant_sim",
         "    name: plant_sim",
         "    param:",
-        '    - &order {from: "$(find-pkg-share neural_block_control)/config/wildcards_first.yaml"}',
+        f'    - &order {{from: "$(find-pkg-share {PACKAGE})/{WILDCARDS_FIRST}"}}',
         '    - &robot {from: "$(var robot_file)"}',
         '    - &controller {from: "$(var controller_file)"}',
         '    - &experiment {from: "$(var experiment_file)"}',
