@@ -26,8 +26,8 @@ from neural_block_control.core.velocity import VelocityEstimator
 from neural_block_control.loop.safety import SafetyConfig
 from neural_block_control.params import files as cfg
 from neural_block_control.params.files import package_share
-from neural_block_control.params.schema import (JOINT_OVERLAY, ROBOT_TABLE, SCHEMAS, Param, check_rules,
-                                                per_joint, validate)
+from neural_block_control.params.schema import (GUARD_MARGINS, JOINT_OVERLAY, ROBOT_TABLE, SCHEMAS, Param,
+                                                check_rules, per_joint, validate)
 from sim_plant.params import ArmParams, is_urdf_overlay
 
 if TYPE_CHECKING:   # imported where used: they load Pinocchio, which a controller's process never needs
@@ -102,14 +102,18 @@ def excitation_settings(p: Mapping[str, Any], node: str = "joint_controller") ->
         raise ValueError(f"{node}: {error}") from None
 
 
+def guard_margins(p: Mapping[str, Any]) -> dict[str, float]:
+    """InputLimits' margins from a node's validated schema.GUARD_MARGINS (both controllers')."""
+    return {param.name.split(".", 1)[1]: p[param.name] for param in GUARD_MARGINS}
+
+
 def guard_settings(p: Mapping[str, Any], node: str = "joint_controller") -> GuardSettings:
     """The guards of a joint_controller (docs/robustness.md): the joint's limits from the
     parameters or, where they are not set, from urdf_file. A controller with neither does not
     start: an unguarded controller is not a default."""
     limits = joint_limits(p, node)
     try:
-        inputs = InputLimits(limits, position_margin=p["guard.position_margin"],
-                             velocity_margin=p["guard.velocity_margin"], jump_margin=p["guard.jump_margin"])
+        inputs = InputLimits(limits, **guard_margins(p))
         divergence = DivergenceSettings(
             weight_max=p["divergence.weight_max"], covariance_time=p["divergence.covariance_time"],
             position_error_max=p["divergence.position_error_max"],
@@ -281,8 +285,7 @@ def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> Compute
     fv = nominal.array("viscous_friction").tolist() if p["friction_compensation"] else [0.0] * n
     fc = nominal.array("coulomb_friction").tolist() if p["friction_compensation"] else [0.0] * n
     # the joint controllers' plausibility rules, on the nominal robot's limits
-    margins = {key.split(".", 1)[1]: p[key] for key in ("guard.position_margin", "guard.velocity_margin",
-                                                          "guard.jump_margin")}
+    margins = guard_margins(p)
     inputs = [InputLimits(JointLimits(j.position_lower, j.position_upper, j.velocity_limit), **margins)
               for j in nominal.joints]
     return ComputedTorqueController(model, kp=p["kp"], kd=p["kd"], tau_max=p["tau_max"],
