@@ -39,7 +39,8 @@ compare: setup
 	$(PY) -m neural_block_control compare --experiment paper --out results/compare
 
 # Everything: the unit layer and the slow in-process runs over all cores, then the ROS layer
-# (real nodes over DDS) one test at a time (tools/run_tests.sh).
+# (real nodes over DDS): two tests at a time, then those judged on their timing one at a time
+# (tools/run_tests.sh).
 test: setup
 	bash tools/run_tests.sh
 

@@ -4,8 +4,13 @@
   test-fast` runs it: `pytest -m "not ros and not slow"`, without collecting
   test_codec_fuzz.py (all slow) or loading hypothesis's plugin.
 - `ros`: starts nodes as processes over real DDS or uses rclpy in the test process. Each test
-  runs in its own ROS_DOMAIN_ID with localhost-only, UDPv4-only discovery (ros_helpers.ros_env)
-  and stops what it started by pid.
+  runs in its own ROS_DOMAIN_ID with localhost-only, UDPv4-only discovery (ros_helpers.ros_env,
+  which holds the domain's lock until the test ends, so tests run side by side never share one)
+  and stops what it started by pid. `make test` runs two of them at a time, a module to a worker.
+- `timing` (with `ros`): the verdict depends on the host keeping up: a realtime loop at its
+  period (SCHED_FIFO, a watchdog, a drive's deadline) or a wall-clock bound. These run one at a
+  time after the others: beside another test they would measure its load, and a SCHED_FIFO
+  loop would take the other test's core.
 - `slow`: no ROS, but whole experiments, reports with figures, the command line or other
   processes started and waited for (a fresh interpreter, the supervisor's children).
 
@@ -27,6 +32,8 @@ ROOT = HERE.parent
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ros: starts ROS nodes or uses rclpy (the ROS layer)")
+    config.addinivalue_line("markers", "timing: a ROS test judged on the host keeping a realtime period or a "
+                                       "wall-clock bound: run one at a time, beside no other test")
     config.addinivalue_line("markers", "slow: a whole experiment, report, CLI run or other process, without ROS")
 
 
@@ -34,6 +41,16 @@ def pytest_configure(config: pytest.Config) -> None:
 def repo_root() -> Path:
     """The source tree (read-only for tests)."""
     return ROOT
+
+
+@pytest.fixture(autouse=True)
+def _release_ros_domains():
+    """The ROS domains a test claimed (ros_helpers.ros_env) are free again after it, once its
+    processes are stopped (this fixture is set up first, so torn down last)."""
+    yield
+    helpers = sys.modules.get("ros_helpers")   # never imported by the unit layer
+    if helpers is not None:
+        helpers.release_domains()
 
 
 @pytest.fixture

@@ -14,14 +14,15 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from neural_block_control.app.launch_file import find_executable
-from neural_block_control.app.isolation import loop_profile
-from neural_block_control.app.runner import free_domain_id
+from neural_block_control.app.isolation import DomainClaim, claim_domain, loop_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
 PAPER_FILES = [CONFIG / "robots" / "itl_2dof.yaml", CONFIG / "controllers" / "neural.yaml",
                CONFIG / "experiments" / "paper.yaml"]
 _seed = [os.getpid() * 31]
+#: the domains this test process holds (ros_env), released after each test (conftest)
+_claims: list[DomainClaim] = []
 
 
 @contextlib.contextmanager
@@ -41,16 +42,31 @@ def in_this_process(env: dict[str, str]) -> Iterator[None]:
                 os.environ[k] = v
 
 
-def ros_env() -> dict[str, str]:
+def ros_env(hold: bool = True) -> dict[str, str]:
     """A fresh environment: its own free domain (1..101), localhost only, UDPv4 only, and the
-    Fast DDS profile `nbc run` gives its processes (app/isolation.py)."""
+    Fast DDS profile `nbc run` gives its processes (app/isolation.py). The domain is locked as
+    `nbc run` locks its own (isolation.claim_domain) until the test ends: a test running beside
+    this one, or a run it starts, takes another, even before this one's processes bind ports.
+    hold=False: free but not locked, for a test that gives it to `nbc run --domain-id` (which
+    refuses a locked domain and locks it itself)."""
     _seed[0] += 17
+    claim = claim_domain(None, seed=_seed[0])
+    if hold:
+        _claims.append(claim)
+    else:
+        claim.release()
     env = dict(os.environ)
-    env.update({"ROS_DOMAIN_ID": str(free_domain_id(_seed[0])), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+    env.update({"ROS_DOMAIN_ID": str(claim.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
                 "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "PYTHONUNBUFFERED": "1",
                 "RCUTILS_COLORIZED_OUTPUT": "0", "FASTRTPS_DEFAULT_PROFILES_FILE": str(loop_profile())})
     env.pop("ROS_LOCALHOST_ONLY", None)
     return env
+
+
+def release_domains() -> None:
+    """Free every domain ros_env claimed (after a test, its processes stopped)."""
+    while _claims:
+        _claims.pop().release()
 
 
 def node_argv(executable: str, name: str, *params: str, files: Sequence[Path] = PAPER_FILES) -> list[str]:

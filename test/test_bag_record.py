@@ -56,6 +56,7 @@ def test_every_published_message_is_recorded(recorded):
     assert info["message_count"] == sum(pub["counts"].values()) == 11 * pub["steps"]
 
 
+@pytest.mark.timing
 def test_recorder_exits_on_sigint_within_2_s_and_logs_its_counts(recorded):
     assert recorded["returncode"] == 0
     assert recorded["exit_s"] < 2.0
@@ -131,6 +132,7 @@ def reader_metadata(bag: Path):
         return list(make_reader(stream).iter_metadata())
 
 
+@pytest.mark.timing
 def test_kill_9_then_repair_loses_at_most_the_last_second(tmp_path):
     env = ros_env()
     procs = Processes()

@@ -26,7 +26,7 @@ from neural_block_control.app.conform import RULES
 
 from ros_helpers import PAPER_FILES, Processes, nbc, node_argv, ros_env
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.timing]
 
 HERE = Path(__file__).resolve().parent
 

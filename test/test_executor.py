@@ -15,7 +15,7 @@ import pytest
 
 from ros_helpers import Processes, in_this_process, ros_env
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.timing]
 
 MESSAGES = 300
 RATE_HZ = 500.0

@@ -242,6 +242,7 @@ def test_states_that_do_not_respond_are_flagged_reset_then_latched(rig):
     assert "latched after 3 divergence resets within 10 s" in log, log[-2000:]
 
 
+@pytest.mark.timing
 def test_a_latched_realtime_controller_stops_commanding_so_the_plant_damps(tmp_path):
     """In realtime the latch sends no command at all: the plant's watchdog then takes the
     joint to its latched damped state (docs/hardware_bridge.md), which zero torque is not."""
@@ -273,6 +274,7 @@ def test_a_latched_realtime_controller_stops_commanding_so_the_plant_damps(tmp_p
         procs.stop_all()
 
 
+@pytest.mark.timing
 def test_a_realtime_controller_that_refuses_its_input_sends_no_command(tmp_path):
     """In realtime a refused sample sends no command: the bridge holds the torque it applies
     and, after watchdog_periods of them, latches damping. A zero would be a valid command the
@@ -349,6 +351,7 @@ def test_a_restarted_controller_ramps_from_the_applied_torque(rig):
     assert tuple(bench.signals[400])[:len(COMMON_SIGNALS)] == COMMON_SIGNALS
 
 
+@pytest.mark.timing
 def test_a_latched_controller_hands_the_arm_to_the_plants_damping(tmp_path):
     """The whole chain over DDS, realtime: a divergence guard set to flag short saturations
     (0.05 s) latches the elbow's controller on the 2 kg payload run; its silence trips the

@@ -10,9 +10,10 @@ no import circle between modules, and the ROS-free layers stay free of rclpy.
 
 Every import counts, also one inside a function: a lazy import is still a dependency.
 
-Two conventions are checked here as well, as they are read from the code the same way: no
-log call of the nodes passes rclpy's throttle_duration_sec (LoopNode.log_due instead), and
-the one test module the unit layer does not collect has only slow tests.
+Three conventions are checked here as well, as they are read from the code the same way: no
+log call of the nodes passes rclpy's throttle_duration_sec (LoopNode.log_due instead), the one
+test module the unit layer does not collect has only slow tests, and every ROS test that runs
+a realtime loop is marked `timing` (`make test` runs the others two at a time).
 """
 from __future__ import annotations
 
@@ -212,3 +213,42 @@ def test_every_tool_still_imports() -> None:
     module they use that moved must fail here, not when someone runs `make soak`."""
     result = fresh_interpreter()
     assert result.returncode == 0 and result.stdout.splitlines()[-1:] == ["tools imported"], result.stderr
+
+
+def _marks(decorators: list[ast.expr]) -> set[str]:
+    """The names of the pytest marks among decorators (or a pytestmark value's elements)."""
+    out = set()
+    for d in decorators:
+        text = ast.unparse(d.func if isinstance(d, ast.Call) else d)
+        if text.startswith("pytest.mark."):
+            out.add(text.split(".")[2])
+    return out
+
+
+def test_every_ros_test_of_a_realtime_loop_is_marked_timing() -> None:
+    """A ROS test that runs anything in realtime (the word in the test or its decorators:
+    `--mode realtime`, `mode:=realtime`, `realtime=True`) runs one at a time: beside another
+    test its SCHED_FIFO loop would take that test's core, and that test's load would make this
+    one's watchdog latch. (A fixture that runs a realtime loop is not seen here.)"""
+    unmarked = []
+    for path in sorted(Path(__file__).parent.glob("test_*.py")):
+        text = path.read_text()
+        if "mark.ros" not in text or "realtime" not in text:
+            continue
+        lines = text.splitlines()
+        module = tree(path)
+        module_marks: set[str] = set()
+        for node in module.body:
+            if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "pytestmark" for t in node.targets):
+                value = node.value
+                module_marks |= _marks(list(value.elts) if isinstance(value, (ast.List, ast.Tuple)) else [value])
+        for node in module.body:
+            if not (isinstance(node, ast.FunctionDef) and node.name.startswith("test_")):
+                continue
+            marks = module_marks | _marks(node.decorator_list)
+            if "ros" not in marks or "timing" in marks:
+                continue
+            first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+            if any("realtime" in line for line in lines[first - 1:node.end_lineno]):
+                unmarked.append(f"{path.name}::{node.name}")
+    assert not unmarked, unmarked

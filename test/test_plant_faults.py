@@ -19,7 +19,7 @@ from neural_block_control.params.schema import PLANT_SIM
 
 from ros_helpers import PAPER_FILES, host_stall, in_this_process, node_argv, ros_env, safety_exits
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.timing]
 
 T = 0.0025
 T_NS = 2_500_000

@@ -156,6 +156,7 @@ def test_malformed_bytes_are_counted_and_good_states_still_answered(procs):
     assert "Traceback" not in text, text
 
 
+@pytest.mark.timing
 def test_a_window_too_short_is_named_and_the_next_good_one_answers(procs):
     env = ros_env()
     proc, h = start_controller(procs, env, "short_window", "mode:=realtime", "thread_priority:=0")

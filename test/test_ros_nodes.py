@@ -93,6 +93,7 @@ NODES = [
 ]
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_every_node_exits_within_2_s_of_the_signal(procs, signum, tmp_path):
     """Each node idles (the plant waits for its controllers), then gets the signal."""
@@ -123,6 +124,7 @@ def _policies(pid: int) -> set[int]:
     return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize("executable, name, ready", [("joint_controller", "shoulder_controller", "controller of joint"),
                                                      ("reference_generator", "shoulder_reference", "reference of joint")])
 @pytest.mark.parametrize("mode, priority", [("realtime", 10), ("realtime", 0), ("lockstep", 10)])

@@ -114,6 +114,7 @@ def test_a_bad_configuration_exits_2_before_any_process_starts(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.timing
 def test_a_short_realtime_run_reports_its_timing(tmp_path):
     """Realtime works end to end (its figures are benchmarks, not asserted here)."""
     result = nbc("run", "--controller", "pid", "--mode", "realtime", "--duration", "0.5",
@@ -190,6 +191,7 @@ def test_a_relative_out_folder_works(tmp_path):
     assert json.loads((tmp_path / "rel/out/metrics.json").read_text())["steps"] == 100
 
 
+@pytest.mark.timing
 def test_lost_states_are_stepped_across_over_dds(tmp_path):
     """Realtime with every 40th state dropped by the plant (fault injection: a lost
     best-effort message): each controller steps across every gap, and tracking stays near
@@ -251,6 +253,7 @@ def test_the_paper_laws_chatter_under_a_delay_latches_the_bridges_damping(tmp_pa
     assert "safety" not in over_ros[0], over_ros[0]["safety"]
 
 
+@pytest.mark.timing
 def test_a_reference_gone_wrong_in_realtime_ends_in_the_bridges_damping(tmp_path):
     """Realtime, the real nodes: the elbow's reference is a table that stands at the start for
     1 s, then runs 10 rad away in 0.1 s (faster than the joint's velocity limit, beyond its
@@ -321,6 +324,7 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.timing
 def test_kill_9_of_the_runner_leaves_no_node_and_no_shared_memory(tmp_path):
     """SIGKILL of `nbc run`: every node ends within 1 s (parent-death signal), the supervisor
     kills what is left and removes the run's Fast DDS shared-memory files (shared memory in
@@ -390,7 +394,7 @@ def test_the_environment_is_scrubbed_of_what_routes_dds_elsewhere(tmp_path):
 def test_a_domain_in_use_is_refused_before_the_start(tmp_path):
     """A participant of another program in the domain, or another nbc run given the same
     --domain-id: a clear error, exit status 2, nothing written."""
-    env = ros_env()
+    env = ros_env(hold=False)   # nbc run --domain-id locks it
     domain = env["ROS_DOMAIN_ID"]
     with in_this_process(env):
         probe = Probe(env)
@@ -413,6 +417,7 @@ def test_a_domain_in_use_is_refused_before_the_start(tmp_path):
         _stop(first)
 
 
+@pytest.mark.timing
 def test_live_and_bag_metrics_agree_with_dropped_and_repeated_samples(tmp_path):
     """Realtime, every 40th state dropped (fault injection) and, from a test publisher, a
     second message for samples already published (controller signals, step timing,
@@ -424,7 +429,7 @@ def test_live_and_bag_metrics_agree_with_dropped_and_repeated_samples(tmp_path):
     from neural_block_control.loop import codec
     from neural_block_control.nodes.common import JOINT_STATES_QOS, RECORD_QOS
 
-    env = ros_env()
+    env = ros_env(hold=False)   # nbc run --domain-id locks it
     domain = env["ROS_DOMAIN_ID"]
     proc = _start_nbc("run", "--controller", "neural", "--mode", "realtime", "--duration", "4", "--domain-id", domain,
                       "--set", "plant_sim.fault.drop_state_every=40", "--live-monitor", "--out", str(tmp_path),

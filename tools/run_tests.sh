@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
 # Runs the test suite; pytest's "no tests collected" (exit 5) is a failure, not a pass.
 #
-#   tools/run_tests.sh            everything, in two phases:
+#   tools/run_tests.sh            everything, in three phases:
 #                                 1. the tests without ROS (the unit layer and the slow in-process
 #                                    runs), spread over the machine's cores (pytest-xdist);
-#                                 2. the ROS layer, one test at a time: its tests start real
-#                                    processes over DDS, some judge their timing, and two at once
-#                                    on a small machine would measure each other's load.
+#                                 2. the ROS tests not marked `timing`, ROS_TEST_WORKERS (2) at a
+#                                    time, a module to a worker (its module fixtures run once):
+#                                    lockstep runs, bags, the command line, each in a domain of
+#                                    its own (test/ros_helpers.py);
+#                                 3. the `timing` ones, one at a time: a realtime loop or a
+#                                    wall-clock bound, which a test beside it would load.
 #   tools/run_tests.sh ARGS...    one pytest run with ARGS (make test-fast, make soak)
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -34,6 +37,8 @@ fi
 
 pytest_run -n auto -m "not ros"
 first=$?
-pytest_run -m ros
+pytest_run -n "${ROS_TEST_WORKERS:-2}" --dist loadfile -m "ros and not timing"
 second=$?
-[ "$first" -eq 0 ] && [ "$second" -eq 0 ]
+pytest_run -m "ros and timing"
+third=$?
+[ "$first" -eq 0 ] && [ "$second" -eq 0 ] && [ "$third" -eq 0 ]
