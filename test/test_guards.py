@@ -22,6 +22,7 @@ from neural_block_control.core.guards import (
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose, controller_node
 from neural_block_control.params.schema import validate
+from walk_helpers import hostile_value
 
 T = 0.0025
 LIMITS = InputLimits(JointLimits(-1.0, 2.0, 10.0), position_margin=0.1, velocity_margin=0.5, jump_margin=0.01)
@@ -241,11 +242,6 @@ def test_any_sequence_of_inputs_gives_a_bounded_command_and_never_raises():
 
     from neural_block_control.core.references import PreviewWindow
 
-    def value(rng, scale):
-        r = rng.random()
-        return (math.nan if r < 0.03 else rng.choice((math.inf, -math.inf)) if r < 0.05 else
-                rng.choice((1e300, -1e300, 1e6, -1e6)) if r < 0.08 else rng.uniform(-scale, scale))
-
     for controller in ("neural", "pid"):
         exp = compose("paper", controller)
         for joint in exp.joints:
@@ -262,15 +258,15 @@ def test_any_sequence_of_inputs_gives_a_bounded_command_and_never_raises():
                     elif op < 0.03:
                         c.resume()
                     elif op < 0.035:
-                        c.reset(value(rng, 1.0), value(rng, 1.0))
+                        c.reset(hostile_value(rng, 1.0), hostile_value(rng, 1.0))
                     else:
                         k += rng.choice((1, 1, 1, 1, 2, 0, -1, 50))
                         preview = list(window(max(k, 0))) if rng.random() < 0.9 else \
-                            [value(rng, 2.0) for _ in range(rng.randrange(0, 6))]
+                            [hostile_value(rng, 2.0) for _ in range(rng.randrange(0, 6))]
                         q = q + rng.uniform(-0.01, 0.01) if rng.random() < 0.9 else 0.0
-                        measured = q if rng.random() < 0.9 else value(rng, 3.0)
-                        applied = value(rng, 200.0) if rng.random() < 0.3 else rng.uniform(-c.tau_max, c.tau_max)
-                        command = c.step(measured, value(rng, 1.0), preview, applied, k)
+                        measured = q if rng.random() < 0.9 else hostile_value(rng, 3.0)
+                        applied = hostile_value(rng, 200.0) if rng.random() < 0.3 else rng.uniform(-c.tau_max, c.tau_max)
+                        command = c.step(measured, hostile_value(rng, 1.0), preview, applied, k)
                         where = f"{controller} {joint} seed {seed} sample {k}: {command.effort!r}"
                         assert math.isfinite(command.effort) and abs(command.effort) <= c.tau_max, where
                         assert command.effort == 0.0 or not command.refused, where

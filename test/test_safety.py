@@ -18,6 +18,7 @@ from neural_block_control.loop.safety import (
 )
 from sim_plant.params import ArmParams
 from sim_plant.plant import ArmPlant
+from walk_helpers import hostile_value
 
 T = 0.0025
 JOINTS = ("shoulder", "elbow")
@@ -561,18 +562,6 @@ def test_soft_limits_default_to_the_robots_and_the_damping_to_a_stable_gain(robo
 
 
 # ------------------------------------------------------------------------------ random walks
-def _random_value(rng, scale: float) -> float:
-    """A measurement or command: mostly ordinary, sometimes huge, NaN or infinite."""
-    r = rng.random()
-    if r < 0.04:
-        return math.nan
-    if r < 0.06:
-        return rng.choice((math.inf, -math.inf))
-    if r < 0.10:
-        return rng.choice((1e300, -1e300, 1e6, -1e6))
-    return rng.uniform(-scale, scale)
-
-
 def test_any_sequence_of_messages_leaves_the_amplifier_bounded_and_told():
     """Seeded random walks of everything that reaches the layer (samples with NaN, infinite
     and far-out measurements, commands of any value through check() and apply() as BridgeCore
@@ -603,15 +592,15 @@ def test_any_sequence_of_messages_leaves_the_amplifier_bounded_and_told():
                 if rng.random() < 0.4:   # the arm at rest
                     q, dq = [x if math.isfinite(x) else 0.0 for x in q], [0.0, 0.0]
                 else:
-                    q = [_random_value(rng, 2.5) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0) for _ in JOINTS]
-                    dq = [_random_value(rng, 10.0) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0) for _ in JOINTS]
+                    q = [hostile_value(rng, 2.5) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0) for _ in JOINTS]
+                    dq = [hostile_value(rng, 10.0) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0) for _ in JOINTS]
                 # the documented rule: NaN is not measured (differenced), anything else non-finite unseen
                 velocity = [(x - p) / T if v != v else v for x, p, v in zip(q, previous, dq)]
                 velocity = [v if math.isfinite(x + v) else math.nan for x, v in zip(q, velocity)]
                 writes = s.on_sample(k, q, dq, published=rng.random() < 0.95)
             elif op < 0.85:
                 joint = rng.randrange(2)
-                value = s.check(joint, [JOINTS[joint]], [_random_value(rng, 200.0)])
+                value = s.check(joint, [JOINTS[joint]], [hostile_value(rng, 200.0)])
                 writes = (s.apply(joint, k - rng.choice((0, 0, 0, 1, 3)), value) or []) if value is not None else []
             elif op < 0.92:
                 granted, _ = s.arm()
