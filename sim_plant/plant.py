@@ -27,6 +27,15 @@ at the start of the sample (a W-method; M changes little over T). Why:
     (RK4 x 10 would be ~70 us); with dynamics="closed_form" ~10 us.
 integrator="rk4" (classical Runge-Kutta, explicit tanh friction) is kept as the reference.
 
+End stops: a joint with a position range (URDF `<limit lower upper>`) has a rigid, inelastic
+stop at each end, as Gazebo enforces a URDF's limits. A joint found past its range at the end
+of a sample is put on the stop and its velocity into the stop is taken away; one that rests
+against it under a torque pushing out stays there. Each strike (a joint reaching its stop) is
+counted and described (`end_stop_strikes`, `drain_end_stop_events`): a real arm would have
+struck its hard stop there (docs/robots.md, "End stops"). The ±2 pi of the paper arm's
+generated URDF and the ranges its references and the shipped robots' references stay in are
+never reached by a run that tracks.
+
 Coulomb friction (section 3 asks for a treatment that does not chatter at dq = 0):
   * "tanh" (default): fc tanh(dq / coulomb_velocity), smooth; taken implicitly as above, so
     dq settles without oscillating. It cannot hold a load exactly: under a net torque |u| < fc at
@@ -290,6 +299,16 @@ class ArmPlant:
             self._limit_array = np.array(self._limit)
             self._negative_limit_array = -self._limit_array
             self._resolution_array = np.array(self._resolution)
+        #: each joint's end stops (lower, upper), rad; +-inf: none
+        self.end_stops = tuple((j.position_lower, j.position_upper) for j in robot.joints)
+        self._stopped_joints = tuple(i for i, (lo, hi) in enumerate(self.end_stops)
+                                     if math.isfinite(lo) or math.isfinite(hi))
+        self._lower_array = np.array([lo for lo, _ in self.end_stops])
+        self._upper_array = np.array([hi for _, hi in self.end_stops])
+        #: strikes per joint so far: samples at whose end the joint reached a stop it was not on
+        self.end_stop_strikes = [0] * self.n
+        self._on_stop = [False] * self.n
+        self._end_stop_events: list[tuple[int, str]] = []   # (step, description)
         self.reset()
 
     # ---------------------------------------------------------------- state and measurement
@@ -307,6 +326,7 @@ class ArmPlant:
         else:
             self._qn, self._vn = np.array(values[:n]), np.array(values[n:])
         self.steps = 0
+        self._on_stop = [False] * n   # a joint set on its stop is on it; one set past it is put on it
 
     @property
     def integration(self) -> str:
@@ -384,10 +404,12 @@ class ArmPlant:
             self._qn, self._vn = self._advance_n(self._qn, self._vn, clipped, self.substeps, self._h,
                                                  self._mass_n(self._qn))
             self.steps += 1
+            self._end_stops()
             return clipped.copy()
         t1, t2 = self._clip(tau)
         self._advance(t1, t2, self.substeps, self._h)
         self.steps += 1
+        self._end_stops()
         return np.array([t1, t2])
 
     def step_piecewise(self, segments: Sequence[tuple[float, Sequence[float]]]) -> np.ndarray:
@@ -420,6 +442,7 @@ class ArmPlant:
                     q, v = self._advance_n(q, v, torque, n, length, mass_n)
             self._qn, self._vn = q, v
             self.steps += 1
+            self._end_stops()
             return mean / T
         torques = [self._clip(tau) for _, tau in segments]
         mass = self._mass(self._q1, self._q2)  # frozen at the sample's start, as in step()
@@ -430,6 +453,7 @@ class ArmPlant:
             for n, length in _substeps(a, b, h):
                 self._advance(t1, t2, n, length, mass)
         self.steps += 1
+        self._end_stops()
         return np.array([mean1 / T, mean2 / T])
 
     def hold(self, segments: Sequence[tuple[float, Sequence[float]]]) -> np.ndarray:
@@ -449,6 +473,67 @@ class ArmPlant:
             self._vn = np.zeros(self.n)
         self.steps += 1
         return mean / T
+
+    # ---------------------------------------------------------------- end stops
+    def _end_stops(self) -> None:
+        """Put a joint that ended the sample past its range on its stop, without its velocity
+        into the stop (rigid, inelastic); count and describe a strike."""
+        if not self._stopped_joints:
+            return
+        if self._fast:
+            q, v = [self._q1, self._q2], [self._v1, self._v2]
+        else:
+            qn = self._qn
+            if not (np.any(qn < self._lower_array) or np.any(qn > self._upper_array) or any(self._on_stop)):
+                return
+            q, v = qn.tolist(), self._vn.tolist()
+        changed = False
+        for i in self._stopped_joints:
+            lo, hi = self.end_stops[i]
+            x = q[i]
+            if lo < x < hi:
+                self._on_stop[i] = False
+                continue
+            if x == lo or x == hi:   # on the stop (put there at the end of the sample before)
+                continue
+            stop = lo if x < lo else hi
+            speed = v[i]
+            q[i] = stop
+            if (speed < 0.0) == (x < lo):   # moving into the stop: stopped dead
+                v[i] = 0.0
+            changed = True
+            if not self._on_stop[i]:
+                self._on_stop[i] = True
+                self.end_stop_strikes[i] += 1
+                side = "lower" if x < lo else "upper"
+                self._end_stop_events.append((self.steps,
+                    f"the simulated arm struck {self.joints[i]}'s {side} end stop ({stop:g} rad) at "
+                    f"{abs(speed):.3g} rad/s, t = {self.time:.4f} s: a real arm would strike its hard "
+                    f"stop there ({self.end_stop_strikes[i]} strike(s) of this joint so far)"))
+        if not changed:
+            return
+        if self._fast:
+            self._q1, self._q2 = q
+            self._v1, self._v2 = v
+        else:
+            self._qn, self._vn = np.array(q), np.array(v)
+
+    def drain_end_stop_events(self, upto: int | None = None) -> list[str]:
+        """The strikes described since the last call, of samples up to step `upto` (all: None;
+        a simulated drive that integrated ahead gives its last sample read)."""
+        events = [text for step, text in self._end_stop_events if upto is None or step <= upto]
+        self._end_stop_events = [(step, text) for step, text in self._end_stop_events
+                                 if upto is not None and step > upto]
+        return events
+
+    def end_stop_state(self) -> tuple[list[int], list[bool]]:
+        """What the end stops remember (to return to when an integration ahead is undone)."""
+        return list(self.end_stop_strikes), list(self._on_stop)
+
+    def restore_end_stop_state(self, state: tuple[list[int], list[bool]]) -> None:
+        """Back to `state` (end_stop_state), the steps after this one's self.steps forgotten."""
+        self.end_stop_strikes, self._on_stop = list(state[0]), list(state[1])
+        self._end_stop_events = [(step, text) for step, text in self._end_stop_events if step <= self.steps]
 
     def _clip_n(self, tau: Sequence[float]) -> np.ndarray:
         """tau as an array clipped to the effort limits; ValueError if not n finite values."""

@@ -97,6 +97,10 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     acted = safety_record(core, series.safety_summary(codes, T))
     if acted:
         metrics["safety"] = acted
+    strikes = arm.plant.end_stop_strikes
+    if any(strikes):   # the simulated arm reached an end stop: a real one would strike its hard stop
+        metrics["end_stops"] = {"strikes": {j: n for j, n in zip(joints, strikes) if n},
+                                "events": core.drain_backend_events()}
     return log, metrics
 
 

@@ -17,6 +17,8 @@ bridge sees it:
                          BRAKED: on unless the controllers drive the arm or the layer damps it)
     holding_brake        optional, with brake(): the arm has holding brakes, so the layer's
                          damping ends on them after safety.brake_after (loop/safety.py)
+    drain_events()       optional: what the arm did that the bridge should say, as lines of
+                         text since the last call (the simulated arm: its end stops' strikes)
 
 Only the safety layer's output is written: nothing reaches an actuator around it.
 `SimulatedArm` is sim_plant's ArmPlant behind a DelayLine: the simulated drive, whose
@@ -24,7 +26,8 @@ commands act `actuation_delay` after they reach it and which holds the previous 
 then, and, for an arm with holding brakes (`holding_brake`), its brakes: on from the start,
 released from the first sample integrated after a release, holding again from
 `brake_engage_time` after an engagement (until then the arm moves at the torque written,
-zero: a brake takes time to close; docs/hardware_bridge.md, "Holding brakes"). A drive
+zero: a brake takes time to close; docs/hardware_bridge.md, "Holding brakes"), and its end
+stops (sim_plant/plant.py: a strike is said through drain_events). A drive
 behind a socket or a ros2_control adapter implements the same three members, and its own
 brakes.
 """
@@ -100,6 +103,11 @@ class SimulatedArm:
         else:
             self.holding_brakes.release()
 
+    def drain_events(self) -> list[str]:
+        """What the simulated arm did that a bridge should say: its end stops' strikes, of the
+        samples read (not of one integrated ahead, which a late command may still undo)."""
+        return self.plant.drain_end_stop_events(None if self._ahead is None else self._ahead[2])
+
     def _integrate(self) -> None:
         """Sample self._k with the delay line's torques: on the brakes if it starts when they
         hold, else the physics."""
@@ -141,14 +149,15 @@ class SimulatedArm:
             return
         plant = self.plant
         self._ahead = (plant.q.tolist(), plant.dq.tolist(), plant.steps, _clone(self.delay_line),
-                       self._k, self._effort, self.braked_samples)
+                       self._k, self._effort, self.braked_samples, plant.end_stop_state())
         while self._k < k:
             self._integrate()
 
     def _undo(self) -> None:
-        q, dq, steps, line, k, effort, braked = self._ahead  # type: ignore[misc]
+        q, dq, steps, line, k, effort, braked, stops = self._ahead  # type: ignore[misc]
         self.plant.reset(q, dq)
         self.plant.steps = steps
+        self.plant.restore_end_stop_state(stops)
         self.delay_line, self._k, self._effort, self.braked_samples = line, k, effort, braked
         self._ahead = None
         self.undone += 1

@@ -60,6 +60,7 @@ class BridgeCore:
         self.safety = SafetyLayer(safety)
         self.sample: Sample | None = None
         self._prepare = getattr(backend, "prepare", None)
+        self._backend_events = getattr(backend, "drain_events", None)
         self._braked: bool | None = None   # what the backend was last told
 
     # ---------------------------------------------------------------------------- time
@@ -148,6 +149,10 @@ class BridgeCore:
         while self.gate.ended(now) and (last is None or self.gate.k < last):
             steps.append(self.advance(published=not steps))
         return steps
+
+    def drain_backend_events(self) -> list[str]:
+        """What the backend said since the last call (the simulated arm's end-stop strikes)."""
+        return self._backend_events() if self._backend_events is not None else []
 
     # ---------------------------------------------------------------------------- arming
     def arm(self, why: str = "arm request") -> tuple[bool, str]:

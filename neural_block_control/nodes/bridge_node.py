@@ -350,6 +350,8 @@ class BridgeNode(LoopNode):
 
     def _after(self) -> None:
         """Log the safety layer's events (each transition once) and publish diagnostics."""
+        for event in self.core.drain_backend_events():   # the simulated arm at an end stop
+            self.get_logger().warn(event)
         events = self.core.safety.drain_events()
         for event in events:
             self.get_logger().warn(event)
