@@ -42,6 +42,22 @@ def three_joints(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+def test_a_reference_that_leaves_its_joints_range_is_named_with_the_time_and_the_stop() -> None:
+    """The paper's elbow reference peaks at 37 pi / 36 rad: against a range cut to 3 rad it
+    leaves the range at 1.235 s, where the simulated arm strikes its end stop (test_end_stops)."""
+    exp = compose("paper", "neural", plant="itl_2dof_urdf",
+                  overrides=["plant_sim.elbow.position_upper=3.0", "plant_sim.duration=3"])
+    needs = {n.joint: n for n in feasibility.needs(exp)}
+    elbow = needs["elbow"]
+    assert needs["shoulder"].feasible and elbow.within_torque and not elbow.within_range and not elbow.feasible
+    assert elbow.first_out_time == pytest.approx(1.235, abs=1e-9) and elbow.farthest_out == pytest.approx(3.226, abs=5e-4)
+    found = feasibility.warnings(exp)
+    assert len(found) == 1 and "leaves the joint's range [-6.283, 3] rad at t = 1.235 s" in found[0], found
+    assert "needs" not in found[0]   # the torque is within the limit
+    assert feasibility.warnings(compose("paper", "neural", plant="itl_2dof_urdf",
+                                        overrides=["plant_sim.duration=3"])) == []
+
+
 @pytest.mark.slow   # a whole experiment in process (4 s of 3 joints)
 def test_a_three_joint_arm_runs_the_paper_like_experiment_in_process(three_joints: Path) -> None:
     """UR5 with its wrists locked: 3 controllers, 3 generated references about the home

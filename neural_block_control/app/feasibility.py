@@ -1,6 +1,7 @@
 """Before a run: what compose generated for the robot, and whether the references can be
-followed at all (inverse dynamics along them against each joint's torque limit, on the plant's
-own model: payload and friction scale included; docs/robots.md, "Feasibility")."""
+followed at all: inverse dynamics along them against each joint's torque limit, on the plant's
+own model (payload and friction scale included), and their positions against each joint's
+range, where the arm has its end stops (docs/robots.md, "Feasibility")."""
 from __future__ import annotations
 
 import sys
@@ -19,7 +20,8 @@ def needs(exp: Experiment) -> list[robot_experiment.Need]:
 
 
 def warnings(exp: Experiment) -> list[str]:
-    """One line per joint whose reference needs more torque than its limit."""
+    """One line per joint whose reference needs more torque than its limit or leaves its
+    range (the simulated arm's end stops, a real arm's hard stops)."""
     return [need.warning() for need in needs(exp) if not need.feasible]
 
 

@@ -50,16 +50,34 @@ class Need:
     first_over_time: float    # s, NaN if never over
     peak_velocity: float      # rad/s
     velocity_limit: float
+    position_range: tuple[float, float] = (-math.inf, math.inf)   # rad: the joint's end stops
+    farthest_out: float = math.nan      # rad: the reference's value farthest beyond them, NaN if never
+    first_out_time: float = math.nan    # s, NaN if never out
+
+    @property
+    def within_torque(self) -> bool:
+        return self.peak_torque <= self.effort_limit
+
+    @property
+    def within_range(self) -> bool:
+        return math.isnan(self.first_out_time)
 
     @property
     def feasible(self) -> bool:
-        return self.peak_torque <= self.effort_limit
+        return self.within_torque and self.within_range
 
     def warning(self) -> str:
-        return (f"joint {self.joint}: the reference needs {self.peak_torque:.3g} N m at t = "
-                f"{self.peak_time:.3f} s against its {self.effort_limit:.3g} N m limit (over it for "
-                f"{100 * self.over_fraction:.2g} % of the run, first at t = {self.first_over_time:.3f} s): "
-                "no controller can track it there")
+        """What the reference asks that the joint cannot give, and when."""
+        parts = []
+        if not self.within_torque:
+            parts.append(f"needs {self.peak_torque:.3g} N m at t = {self.peak_time:.3f} s against its "
+                         f"{self.effort_limit:.3g} N m limit (over it for {100 * self.over_fraction:.2g} % of "
+                         f"the run, first at t = {self.first_over_time:.3f} s)")
+        if not self.within_range:
+            lo, hi = self.position_range
+            parts.append(f"leaves the joint's range [{lo:.4g}, {hi:.4g}] rad at t = {self.first_out_time:.3f} s "
+                         f"(to {self.farthest_out:.4g} rad), where the arm has its end stops")
+        return f"joint {self.joint}: the reference " + " and ".join(parts) + ": no controller can track it there"
 
 
 def _room(robot: Robot, i: int) -> tuple[float, float]:
@@ -98,10 +116,17 @@ def needs(robot: Robot, refs: Sequence[Reference], sample_time: float, duration:
     for i, joint in enumerate(robot.joints):
         over = tau[:, i] > joint.effort_limit
         k = int(np.argmax(tau[:, i]))
+        lo, hi = joint.position_lower, joint.position_upper
+        beyond = np.maximum(q[:, i] - hi, lo - q[:, i])   # > 0 where the reference is past a stop
+        out_of_range = beyond > 0.0
+        far = int(np.argmax(beyond))
         out.append(Need(joint=joint.name, peak_torque=float(tau[k, i]), peak_time=float(times[k]),
                         effort_limit=joint.effort_limit, over_fraction=float(np.mean(over)),
                         first_over_time=float(times[np.argmax(over)]) if over.any() else math.nan,
-                        peak_velocity=float(np.max(np.abs(dq[:, i]))), velocity_limit=joint.velocity_limit))
+                        peak_velocity=float(np.max(np.abs(dq[:, i]))), velocity_limit=joint.velocity_limit,
+                        position_range=(lo, hi),
+                        farthest_out=float(q[far, i]) if out_of_range.any() else math.nan,
+                        first_out_time=float(times[np.argmax(out_of_range)]) if out_of_range.any() else math.nan))
     return out
 
 
