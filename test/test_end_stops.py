@@ -9,6 +9,7 @@ import pytest
 from neural_block_control.app.output import metrics_table
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.loop.backend import SimulatedArm
+from neural_block_control.loop.series import end_stop_summary
 from neural_block_control.params import files as cfg
 from neural_block_control.params.experiment import compose
 from sim_plant.params import ArmParams
@@ -92,9 +93,25 @@ def test_an_in_process_run_that_strikes_a_stop_reports_it():
                   overrides=["plant_sim.elbow.position_upper=3.0", "plant_sim.duration=1.5"])
     _, metrics = run_in_process(exp)
     stops = metrics["end_stops"]
-    assert stops["strikes"] == {"elbow": 1}, stops
+    assert stops["strikes"] == {"elbow": 1} and stops["first_at_s"] == pytest.approx(1.235, abs=1e-12), stops
     assert len(stops["events"]) == 1 and "elbow's upper end stop (3 rad)" in stops["events"][0]
-    assert "end stops struck (a real arm would strike its hard stops): elbow 1" in metrics_table(metrics)
+    assert "end stops struck (a real arm would strike its hard stops): elbow 1, the first at 1.235 s" \
+        in metrics_table(metrics)
     _, untouched = run_in_process(compose("paper", "neural", plant="itl_2dof_urdf",
                                           overrides=["plant_sim.duration=1.5"]))
     assert "end_stops" not in untouched
+
+
+NAN = float("nan")
+
+
+@pytest.mark.parametrize("rows, expected", [
+    ([[0, 0], [0, 0]], None),                                            # never struck
+    ([[0, 0], [0, 1], [0, 1], [1, 1]], {"strikes": {"a": 1, "b": 1}, "first_at_s": 0.005}),
+    ([[0, 0], [NAN, NAN], [2, 0]], {"strikes": {"a": 2}, "first_at_s": 0.0075}),   # a row lost
+    ([[NAN, NAN]], None),                                                # no row at all
+])
+def test_the_summary_of_the_strikes_names_each_joint_that_struck_and_the_first_time(rows, expected):
+    """metrics.json's end_stops from each sample's strikes so far, in process and from step
+    timing alike (loop/series.py): the time is the end of the sample the first came in."""
+    assert end_stop_summary(np.array(rows, dtype=float), ("a", "b"), T) == expected

@@ -282,6 +282,22 @@ def test_a_reference_gone_wrong_in_realtime_ends_in_the_bridges_damping(tmp_path
     assert 1.0 < metrics["safety"]["left_active_at_s"] < 1.1, metrics["safety"]
 
 
+def test_an_end_stop_struck_over_dds_is_reported_as_in_process(tmp_path):
+    """Lockstep, the elbow's range cut to 3 rad (its reference peaks at 3.23): the plant logs
+    the strike word for word as the in-process run describes it, and metrics.json, from the
+    bag's step timing, has the in-process run's end_stops (docs/robots.md, "End stops")."""
+    overrides = ["plant_sim.elbow.position_upper=3.0", "plant_sim.duration=1.5"]
+    result = nbc("run", "--controller", "neural", "--plant", "itl_2dof_urdf", *(a for o in overrides for a in ("--set", o)),
+                 "--out", str(tmp_path), "--quiet", env=ros_env())
+    assert result.returncode == 0, result.stdout + result.stderr
+    _, expected = run_in_process(compose("paper", "neural", plant="itl_2dof_urdf", overrides=overrides))
+    over_ros = json.loads((tmp_path / "metrics.json").read_text())
+    events = expected["end_stops"].pop("events")
+    assert over_ros["end_stops"] == expected["end_stops"] == {"strikes": {"elbow": 1}, "first_at_s": pytest.approx(1.235)}
+    log = (tmp_path / "logs" / "plant_sim.log").read_text()
+    assert [line.split("]: ", 1)[1] for line in log.splitlines() if "end stop" in line] == events, log[-2000:]
+
+
 def test_dropping_states_in_lockstep_is_refused(tmp_path):
     result = nbc("run", "--controller", "pid", "--mode", "lockstep", "--set", "plant_sim.fault.drop_state_every=40",
                  "--out", str(tmp_path / "never"), env=ros_env(), timeout=60)

@@ -49,10 +49,10 @@ def metrics_table(metrics: dict[str, Any]) -> str:
         left = next((e for e in safety.get("events", []) if "safety: active -> " in e), "")
         rows.append(line + (f"; {counts}" if counts else "") + (f"\n  {left}" if left else ""))
     stops = metrics.get("end_stops")
-    if stops:   # in process: the simulated arm reached a joint's end stop (sim_plant/plant.py)
+    if stops:   # the simulated arm reached a joint's end stop (sim_plant/plant.py)
         rows.append("end stops struck (a real arm would strike its hard stops): " + ", ".join(
-            f"{joint} {n}" for joint, n in stops["strikes"].items()) + "".join(
-            f"\n  {event}" for event in stops["events"][:1]))
+            f"{joint} {n}" for joint, n in stops["strikes"].items()) + f", the first at {stops['first_at_s']:.4g} s"
+            + "".join(f"\n  {event}" for event in stops.get("events", [])[:1]))
     if metrics.get("cpu"):   # nbc run: the CPU its processes took (app/cpu.py)
         wall = metrics["wall_time_s"] / metrics["steps"] if metrics["steps"] else None
         rows.append(describe(metrics["cpu"], metrics["sample_time_s"], metrics["mode"], wall))

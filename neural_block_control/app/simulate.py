@@ -67,6 +67,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     names = [(joint,) for joint in joints]
     t_ns, on_decoded, advance = core.gate.t_ns, core.on_decoded, core.advance
     codes: list[float] = []   # the safety state each sample ended in, as step_timing's rows
+    strikes: list[tuple[int, ...]] = []   # each joint's end-stop strikes so far, the same
     start = _time.perf_counter()
     for k in range(N):
         q = sample.q
@@ -80,6 +81,7 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
             on_decoded(i, ns, names[i], (value,), now)
         closed = advance()
         codes.append(closed.safety_state)
+        strikes.append(closed.end_stops)
         if core.safety.state != followed:   # as a bridge says each change
             followed = core.safety.state
             hold_trajectory(clock, followed, k + 1)
@@ -97,10 +99,9 @@ def run_in_process(exp: Experiment, progress: Callable[[int, int], None] | None 
     acted = safety_record(core, series.safety_summary(codes, T))
     if acted:
         metrics["safety"] = acted
-    strikes = arm.plant.end_stop_strikes
-    if any(strikes):   # the simulated arm reached an end stop: a real one would strike its hard stop
-        metrics["end_stops"] = {"strikes": {j: n for j, n in zip(joints, strikes) if n},
-                                "events": core.drain_backend_events()}
+    stops = series.end_stop_summary(np.array(strikes, dtype=float).reshape(N, n), joints, T)
+    if stops is not None:   # the simulated arm reached an end stop: a real one would strike its hard stop
+        metrics["end_stops"] = {**stops, "events": core.drain_backend_events()}
     return log, metrics
 
 

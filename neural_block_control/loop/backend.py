@@ -19,6 +19,8 @@ bridge sees it:
                          damping ends on them after safety.brake_after (loop/safety.py)
     drain_events()       optional: what the arm did that the bridge should say, as lines of
                          text since the last call (the simulated arm: its end stops' strikes)
+    end_stop_strikes     optional: each joint's end-stop strikes so far (the simulated arm;
+                         step_timing's `<joint>_end_stop_strikes`)
 
 Only the safety layer's output is written: nothing reaches an actuator around it.
 `SimulatedArm` is sim_plant's ArmPlant behind a DelayLine: the simulated drive, whose
@@ -102,6 +104,11 @@ class SimulatedArm:
             self.holding_brakes.engage(t)
         else:
             self.holding_brakes.release()
+
+    @property
+    def end_stop_strikes(self) -> list[int]:
+        """Each joint's end-stop strikes in the samples read (not in one integrated ahead)."""
+        return list(self._ahead[7][0] if self._ahead is not None else self.plant.end_stop_strikes)
 
     def drain_events(self) -> list[str]:
         """What the simulated arm did that a bridge should say: its end stops' strikes, of the

@@ -38,6 +38,7 @@ class Step:
     safety_state: float     # the state the sample ended in (loop/safety.py STATE_CODES)
     refused: int            # refused commands so far
     clamped: int            # clamped commands so far
+    end_stops: tuple[int, ...] = ()   # each joint's end-stop strikes so far (a backend with stops)
 
 
 class BridgeCore:
@@ -61,6 +62,8 @@ class BridgeCore:
         self.sample: Sample | None = None
         self._prepare = getattr(backend, "prepare", None)
         self._backend_events = getattr(backend, "drain_events", None)
+        #: the backend counts end-stop strikes (the simulated arm): each Step says them
+        self.has_end_stops = hasattr(backend, "end_stop_strikes")
         self._braked: bool | None = None   # what the backend was last told
 
     # ---------------------------------------------------------------------------- time
@@ -140,7 +143,8 @@ class BridgeCore:
         sample = self.backend.read(k)
         self.sample = sample
         self._write(safety.on_sample(k, sample.q, sample.dq, published), self.gate.instant(k))
-        return Step(row, sample, *ended_in)
+        strikes = tuple(self.backend.end_stop_strikes) if self.has_end_stops else ()  # type: ignore[attr-defined]
+        return Step(row, sample, *ended_in, strikes)
 
     def tick(self, now: float, last: int | None = None) -> list[Step]:
         """Realtime: integrate every sample that has ended by `now` (none if the current one

@@ -152,6 +152,14 @@ class RunSeries:
         codes = self.timing.get("safety_state")
         return None if codes is None else safety_summary(codes, self.sample_time)
 
+    def end_stop_summary(self) -> dict[str, Any] | None:
+        """metrics.json's `end_stops` from step timing's `<joint>_end_stop_strikes`
+        (end_stop_summary); None without them."""
+        columns = [self.timing.get(f"{j}_end_stop_strikes") for j in self.joints]
+        if any(c is None for c in columns):
+            return None
+        return end_stop_summary(np.stack(columns, axis=1), self.joints, self.sample_time)
+
     def wall_time(self) -> float:
         """Wall time of the run as the plant measured it (its last step-timing row), NaN
         without one."""
@@ -176,6 +184,9 @@ class RunSeries:
         safety = self.safety_summary()
         if safety is not None:
             document_extra["safety"] = safety
+        stops = self.end_stop_summary()
+        if stops is not None:
+            document_extra["end_stops"] = stops
         document_extra.update(extra or {})
         # a run armed late (a bridge to an arm starts disarmed) is measured from its arming on
         metrics_from = metrics_from + (safety or {}).get("active_from_s", 0.0)
@@ -213,6 +224,19 @@ def safety_summary(codes: Sequence[float] | np.ndarray, sample_time: float) -> d
     if armed_late:
         summary["active_from_s"] = armed_late
     return summary
+
+
+def end_stop_summary(strikes: np.ndarray, joints: Sequence[str], sample_time: float) -> dict[str, Any] | None:
+    """metrics.json's `end_stops` from each joint's end-stop strikes so far at the end of each
+    sample (N, n; NaN: no row): None when no joint struck one; else the strikes of each joint
+    that did and when the first came (the end of its sample, s)."""
+    values = np.asarray(strikes, dtype=float)
+    finite = np.where(np.isfinite(values), values, 0.0)
+    if not finite.size or not finite.any():
+        return None
+    total = finite.max(axis=0)
+    first = int(np.flatnonzero(finite.any(axis=1))[0])
+    return {"strikes": {j: int(n) for j, n in zip(joints, total) if n}, "first_at_s": (first + 1) * sample_time}
 
 
 def from_rows(joints: Sequence[str], sample_time: float, signals: Mapping[str, Mapping[str, np.ndarray]],

@@ -31,7 +31,8 @@ step_timing (one message per integrated sample k, stamped t_k): `<joint>_latency
 when the command was late or missing), `late_or_missing`, `wall_time_s` (since sample 0),
 `<joint>_arrival_s`... (realtime: from the sample instant to the fresh command's arrival;
 it acts `actuation_delay` later), `safety_state` (loop/safety.py's STATE_CODES), `refused_commands` and `clamped_commands`
-(totals so far).
+(totals so far), and with a backend that has end stops (the simulated arm)
+`<joint>_end_stop_strikes`... (totals so far; sim_plant/plant.py).
 """
 from __future__ import annotations
 
@@ -125,7 +126,8 @@ class BridgeNode(LoopNode):
                        "skipped_states": 0, "dropped_states": 0}
         self._timing = wire.JointStateTemplate([f"{j}_latency_s" for j in self.joints] + [
             "late_or_missing", "wall_time_s", *(f"{j}_arrival_s" for j in self.joints),
-            "safety_state", "refused_commands", "clamped_commands"])
+            "safety_state", "refused_commands", "clamped_commands",
+            *((f"{j}_end_stop_strikes" for j in self.joints) if self.core.has_end_stops else ())])
         self._t_start = 0.0
         self._pending_timing: list[tuple[Step, float]] = []
         self._running = False
@@ -244,7 +246,7 @@ class BridgeNode(LoopNode):
     def _publish_timing(self, step: Step, wall: float) -> None:
         row = step.row
         values = [*row.latency, float(row.late), wall, *row.arrival, step.safety_state,
-                  float(step.refused), float(step.clamped)]
+                  float(step.refused), float(step.clamped), *map(float, step.end_stops)]
         self._timing_pub.publish(self._timing.encode(row.k * self.core.gate.t_ns, values))
         self.counts["late_or_missing"] += row.late
 
