@@ -301,10 +301,8 @@ class ArmPlant:
             self._resolution_array = np.array(self._resolution)
         #: each joint's end stops (lower, upper), rad; +-inf: none
         self.end_stops = tuple((j.position_lower, j.position_upper) for j in robot.joints)
-        self._stopped_joints = tuple(i for i, (lo, hi) in enumerate(self.end_stops)
-                                     if math.isfinite(lo) or math.isfinite(hi))
-        self._lower_array = np.array([lo for lo, _ in self.end_stops])
-        self._upper_array = np.array([hi for _, hi in self.end_stops])
+        self._stop_list = tuple((i, lo, hi) for i, (lo, hi) in enumerate(self.end_stops)
+                                if math.isfinite(lo) or math.isfinite(hi))
         #: strikes per joint so far: samples at whose end the joint reached a stop it was not on
         self.end_stop_strikes = [0] * self.n
         self._on_stop = [False] * self.n
@@ -478,18 +476,19 @@ class ArmPlant:
     def _end_stops(self) -> None:
         """Put a joint that ended the sample past its range on its stop, without its velocity
         into the stop (rigid, inelastic); count and describe a strike."""
-        if not self._stopped_joints:
+        stops = self._stop_list
+        if not stops:
             return
-        if self._fast:
-            q, v = [self._q1, self._q2], [self._v1, self._v2]
+        q = [self._q1, self._q2] if self._fast else self._qn.tolist()
+        on_stop = self._on_stop
+        for i, lo, hi in stops:   # the common case, inside every range: a few float compares
+            if not lo < q[i] < hi or on_stop[i]:
+                break
         else:
-            qn = self._qn
-            if not (np.any(qn < self._lower_array) or np.any(qn > self._upper_array) or any(self._on_stop)):
-                return
-            q, v = qn.tolist(), self._vn.tolist()
+            return
+        v = [self._v1, self._v2] if self._fast else self._vn.tolist()
         changed = False
-        for i in self._stopped_joints:
-            lo, hi = self.end_stops[i]
+        for i, lo, hi in stops:
             x = q[i]
             if lo < x < hi:
                 self._on_stop[i] = False
