@@ -115,3 +115,20 @@ def test_the_summary_of_the_strikes_names_each_joint_that_struck_and_the_first_t
     """metrics.json's end_stops from each sample's strikes so far, in process and from step
     timing alike (loop/series.py): the time is the end of the sample the first came in."""
     assert end_stop_summary(np.array(rows, dtype=float), ("a", "b"), T) == expected
+
+
+def test_the_drive_emulator_says_a_strike_of_its_arm(robot):
+    """The UDP drive emulator's arm (a stand-in for a real one) has the same stops, and its
+    log says each strike among the drive's events."""
+    from neural_block_control.loop import drive_protocol as proto
+    from neural_block_control.loop.drive_emulator import DriveEmulator
+
+    drive = DriveEmulator(ArmPlant(robot, sample_time=T / 4), [150.0, 15.0])
+    events = []
+    for seq in range(1, 1601):   # 1 s of servo cycles, a fresh command into the stop on each
+        assert drive.receive(proto.encode_command(proto.Command(7, seq, 123, (30.0, 3.0), proto.ENABLE)))
+        drive.cycle()
+        events += drive.events
+        drive.events.clear()
+    strikes = [e for e in events if "end stop" in e]
+    assert drive.plant.q[0] == 0.3 and len(strikes) == 1 and "shoulder's upper end stop" in strikes[0], events

@@ -192,6 +192,7 @@ class DriveEmulator:
             self.braked_cycles += 1
         else:
             self.applied = [float(x) for x in self.plant.step(tau)]
+            self.events += self.plant.drain_end_stop_events()   # the emulated arm at its end stops
         for i, t in enumerate(self.applied):
             self.impulse[i] += t * self.period
         self.cycles += 1
