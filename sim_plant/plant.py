@@ -32,9 +32,9 @@ stop at each end, as Gazebo enforces a URDF's limits. A joint found past its ran
 of a sample is put on the stop and its velocity into the stop is taken away; one that rests
 against it under a torque pushing out stays there. Each strike (a joint reaching its stop) is
 counted and described (`end_stop_strikes`, `drain_end_stop_events`): a real arm would have
-struck its hard stop there (docs/robots.md, "End stops"). The ±2 pi of the paper arm's
-generated URDF and the ranges its references and the shipped robots' references stay in are
-never reached by a run that tracks.
+struck its hard stop there (docs/robots.md, "End stops"). No shipped run reaches one: the
+paper arm's generated URDF gives ±2 pi, and the shipped robots' references stay inside their
+ranges.
 
 Coulomb friction (section 3 asks for a treatment that does not chatter at dq = 0):
   * "tanh" (default): fc tanh(dq / coulomb_velocity), smooth; taken implicitly as above, so
@@ -324,7 +324,8 @@ class ArmPlant:
         else:
             self._qn, self._vn = np.array(values[:n]), np.array(values[n:])
         self.steps = 0
-        self._on_stop = [False] * n   # a joint set on its stop is on it; one set past it is put on it
+        # a joint set on (or past) its stop rests there: pushed further out, it strikes nothing
+        self._on_stop = [not lo < x < hi for x, (lo, hi) in zip(values[:n], self.end_stops)]
 
     @property
     def integration(self) -> str:
@@ -498,7 +499,7 @@ class ArmPlant:
             stop = lo if x < lo else hi
             speed = v[i]
             q[i] = stop
-            if (speed < 0.0) == (x < lo):   # moving into the stop: stopped dead
+            if (speed < 0.0) if x < lo else (speed > 0.0):   # moving into the stop: stopped dead
                 v[i] = 0.0
             changed = True
             if not self._on_stop[i]:

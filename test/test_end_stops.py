@@ -132,3 +132,10 @@ def test_the_drive_emulator_says_a_strike_of_its_arm(robot):
         drive.events.clear()
     strikes = [e for e in events if "end stop" in e]
     assert drive.plant.q[0] == 0.3 and len(strikes) == 1 and "shoulder's upper end stop" in strikes[0], events
+
+
+def test_a_joint_started_on_its_stop_rests_there_without_a_strike(robot):
+    plant = ArmPlant(robot, sample_time=T)
+    plant.reset((0.3, 0.0), (0.0, 0.0))
+    q = _push(plant, [30.0, 0.0], 100)
+    assert (q[:, 0] == 0.3).all() and plant.end_stop_strikes == [0, 0] and plant.drain_end_stop_events() == []
