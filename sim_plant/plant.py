@@ -492,7 +492,7 @@ class ArmPlant:
         for i, lo, hi in stops:
             x = q[i]
             if lo < x < hi:
-                self._on_stop[i] = False
+                on_stop[i] = False
                 continue
             if x == lo or x == hi:   # on the stop (put there at the end of the sample before)
                 continue
@@ -502,8 +502,8 @@ class ArmPlant:
             if (speed < 0.0) if x < lo else (speed > 0.0):   # moving into the stop: stopped dead
                 v[i] = 0.0
             changed = True
-            if not self._on_stop[i]:
-                self._on_stop[i] = True
+            if not on_stop[i]:
+                on_stop[i] = True
                 self.end_stop_strikes[i] += 1
                 side = "lower" if x < lo else "upper"
                 self._end_stop_events.append((self.steps,
@@ -521,6 +521,8 @@ class ArmPlant:
     def drain_end_stop_events(self, upto: int | None = None) -> list[str]:
         """The strikes described since the last call, of samples up to step `upto` (all: None;
         a simulated drive that integrated ahead gives its last sample read)."""
+        if not self._end_stop_events:   # every sample of a run without a strike (a bridge asks each)
+            return []
         events = [text for step, text in self._end_stop_events if upto is None or step <= upto]
         self._end_stop_events = [(step, text) for step, text in self._end_stop_events
                                  if upto is not None and step > upto]

@@ -57,6 +57,16 @@ def tree(path: Path) -> ast.Module:
     return ast.parse(path.read_text(), str(path))
 
 
+def _marks(decorators: list[ast.expr]) -> set[str]:
+    """The names of the pytest marks among decorators (or a pytestmark value's elements)."""
+    out = set()
+    for d in decorators:
+        text = ast.unparse(d.func if isinstance(d, ast.Call) else d)
+        if text.startswith("pytest.mark."):
+            out.add(text.split(".")[2])
+    return out
+
+
 @functools.cache
 def imports(name: str, path: Path) -> frozenset[str]:
     """Absolute names of everything `name` imports (relative imports resolved; parsed once)."""
@@ -167,7 +177,7 @@ def test_the_module_the_unit_layer_does_not_collect_has_only_slow_tests() -> Non
     to import): a test there that is not marked slow would be left out of the unit layer."""
     path = Path(__file__).with_name("test_codec_fuzz.py")
     tests = [node for node in tree(path).body if isinstance(node, ast.FunctionDef) and node.name.startswith("test")]
-    unmarked = [t.name for t in tests if not any(ast.unparse(d) == "pytest.mark.slow" for d in t.decorator_list)]
+    unmarked = [t.name for t in tests if "slow" not in _marks(t.decorator_list)]
     assert len(tests) >= 2 and not unmarked, ([t.name for t in tests], unmarked)
     assert "--ignore=test/test_codec_fuzz.py" in (ROOT / "Makefile").read_text()
 
@@ -213,16 +223,6 @@ def test_every_tool_still_imports() -> None:
     module they use that moved must fail here, not when someone runs `make soak`."""
     result = fresh_interpreter()
     assert result.returncode == 0 and result.stdout.splitlines()[-1:] == ["tools imported"], result.stderr
-
-
-def _marks(decorators: list[ast.expr]) -> set[str]:
-    """The names of the pytest marks among decorators (or a pytestmark value's elements)."""
-    out = set()
-    for d in decorators:
-        text = ast.unparse(d.func if isinstance(d, ast.Call) else d)
-        if text.startswith("pytest.mark."):
-            out.add(text.split(".")[2])
-    return out
 
 
 def test_every_ros_test_of_a_realtime_loop_is_marked_timing() -> None:

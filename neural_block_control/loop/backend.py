@@ -38,10 +38,23 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import Protocol, Sequence
+from typing import NamedTuple, Protocol, Sequence
 
 from sim_plant.actuator import EPSILON, DelayLine, HoldingBrake
 from sim_plant.plant import ArmPlant
+
+
+class _Ahead(NamedTuple):
+    """What a SimulatedArm was before a prepare() integrated ahead: what _undo returns to."""
+
+    q: list[float]
+    dq: list[float]
+    steps: int                                 # the plant's samples integrated
+    delay_line: DelayLine
+    k: int
+    effort: list[float]
+    braked_samples: int
+    end_stops: tuple[list[int], list[bool]]    # ArmPlant.end_stop_state()
 
 
 @dataclass(frozen=True)
@@ -88,7 +101,7 @@ class SimulatedArm:
         self.delay_line = DelayLine(len(self.joints), self.sample_time)
         self._k = 0
         self._effort = [0.0] * len(self.joints)
-        self._ahead: tuple | None = None   # the state before a prepare(), to return to
+        self._ahead: _Ahead | None = None   # the state before a prepare(), to return to
         self.undone = 0                    # integrations ahead that a later write undid
 
     @property
@@ -106,14 +119,14 @@ class SimulatedArm:
             self.holding_brakes.release()
 
     @property
-    def end_stop_strikes(self) -> list[int]:
+    def end_stop_strikes(self) -> tuple[int, ...]:
         """Each joint's end-stop strikes in the samples read (not in one integrated ahead)."""
-        return list(self._ahead[7][0] if self._ahead is not None else self.plant.end_stop_strikes)
+        return tuple(self._ahead.end_stops[0] if self._ahead is not None else self.plant.end_stop_strikes)
 
     def drain_events(self) -> list[str]:
         """What the simulated arm did that a bridge should say: its end stops' strikes, of the
         samples read (not of one integrated ahead, which a late command may still undo)."""
-        return self.plant.drain_end_stop_events(None if self._ahead is None else self._ahead[2])
+        return self.plant.drain_end_stop_events(None if self._ahead is None else self._ahead.steps)
 
     def _integrate(self) -> None:
         """Sample self._k with the delay line's torques: on the brakes if it starts when they
@@ -155,17 +168,19 @@ class SimulatedArm:
         if self._ahead is not None or k <= self._k:
             return
         plant = self.plant
-        self._ahead = (plant.q.tolist(), plant.dq.tolist(), plant.steps, _clone(self.delay_line),
-                       self._k, self._effort, self.braked_samples, plant.end_stop_state())
+        self._ahead = _Ahead(plant.q.tolist(), plant.dq.tolist(), plant.steps, _clone(self.delay_line),
+                             self._k, self._effort, self.braked_samples, plant.end_stop_state())
         while self._k < k:
             self._integrate()
 
     def _undo(self) -> None:
-        q, dq, steps, line, k, effort, braked, stops = self._ahead  # type: ignore[misc]
-        self.plant.reset(q, dq)
-        self.plant.steps = steps
-        self.plant.restore_end_stop_state(stops)
-        self.delay_line, self._k, self._effort, self.braked_samples = line, k, effort, braked
+        ahead = self._ahead
+        assert ahead is not None
+        self.plant.reset(ahead.q, ahead.dq)
+        self.plant.steps = ahead.steps
+        self.plant.restore_end_stop_state(ahead.end_stops)
+        self.delay_line, self._k, self._effort = ahead.delay_line, ahead.k, ahead.effort
+        self.braked_samples = ahead.braked_samples
         self._ahead = None
         self.undone += 1
 

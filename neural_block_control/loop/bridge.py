@@ -143,7 +143,7 @@ class BridgeCore:
         sample = self.backend.read(k)
         self.sample = sample
         self._write(safety.on_sample(k, sample.q, sample.dq, published), self.gate.instant(k))
-        strikes = tuple(self.backend.end_stop_strikes) if self.has_end_stops else ()  # type: ignore[attr-defined]
+        strikes = self.backend.end_stop_strikes if self.has_end_stops else ()  # type: ignore[attr-defined]
         return Step(row, sample, *ended_in, strikes)
 
     def tick(self, now: float, last: int | None = None) -> list[Step]:
