@@ -41,6 +41,10 @@ JOINT_KEYS: tuple[str, ...] = (
     "position_lower",     # rad (URDF <limit lower>)
     "position_upper",     # rad (URDF <limit upper>)
     "encoder_counts",     # counts per revolution (not in a URDF)
+    "soft_lower_limit",   # rad (URDF <safety_controller soft_lower_limit>)
+    "soft_upper_limit",   # rad (<safety_controller soft_upper_limit>)
+    "k_position",         # 1/s (<safety_controller k_position>; 0: no soft position limits)
+    "k_velocity",         # N m s/rad (<safety_controller k_velocity>; 0: no safety controller)
 )
 #: robot-wide overlay keys
 OVERLAY_KEYS: tuple[str, ...] = (
@@ -54,7 +58,9 @@ DEFAULT_GRAVITY = 9.81
 @dataclass(frozen=True)
 class JointSpec:
     """One controlled joint: SI units (rad or m), limits as the actuator and the URDF give
-    them (inf where there is none), friction as the plant applies it."""
+    them (inf where there is none), friction as the plant applies it. The last four are the
+    URDF's `<safety_controller>` (the safety layer's soft limits, docs/robots.md, "Soft
+    limits"); a joint without one has k_velocity 0: none."""
 
     name: str
     effort_limit: float
@@ -65,6 +71,10 @@ class JointSpec:
     coulomb_friction: float
     encoder_counts: int
     prismatic: bool = False
+    soft_lower_limit: float = -math.inf
+    soft_upper_limit: float = math.inf
+    k_position: float = 0.0
+    k_velocity: float = 0.0
 
     def __post_init__(self) -> None:
         where = f"joint {self.name!r}: "
@@ -85,6 +95,15 @@ class JointSpec:
         if isinstance(self.encoder_counts, bool) or not isinstance(self.encoder_counts, int) \
                 or self.encoder_counts <= 0:
             raise ValueError(f"{where}encoder_counts = {self.encoder_counts!r}: must be an integer > 0")
+        for key in ("k_position", "k_velocity"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{where}{key} = {value!r}: must be a finite number >= 0 (0: off)")
+        if self.k_position > 0.0 and not self.soft_lower_limit < self.soft_upper_limit:
+            raise ValueError(f"{where}<safety_controller> soft limits [{self.soft_lower_limit!r}, "
+                             f"{self.soft_upper_limit!r}] with k_position {self.k_position!r}: the lower must be "
+                             f"below the upper (give {self.name}.soft_lower_limit and .soft_upper_limit in the "
+                             f"overlay, or {self.name}.k_position: 0)")
 
     @property
     def resolution(self) -> float:
@@ -162,6 +181,35 @@ class Robot:
             for name, link in zip(arm.joints, arm.links))
         return cls(name=Path(arm.urdf_file).stem or "arm", urdf_xml=make_urdf(arm), joints=joints,
                    gravity=arm.gravity, payload_frame="tip_link", source="parameter table", arm=arm)
+
+
+def _safety_controllers(text: str) -> dict[str, dict[str, float]]:
+    """Each joint's `<safety_controller>` of a URDF, with the URDF's defaults for an absent
+    attribute (soft limits and k_position 0; k_velocity is required). Pinocchio does not read
+    it."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError:
+        return {}   # Pinocchio has read it; a URDF it accepts that ElementTree does not has none here
+    found = {}
+    for joint in root.iter("joint"):
+        element = joint.find("safety_controller")
+        name = joint.get("name")
+        if element is None or not name:
+            continue
+        values = {}
+        for key, default in (("soft_lower_limit", "0"), ("soft_upper_limit", "0"), ("k_position", "0"),
+                             ("k_velocity", None)):
+            raw = element.get(key, default)
+            try:
+                values[key] = float(raw)  # type: ignore[arg-type]
+            except (TypeError, ValueError):
+                raise ValueError(f"joint {name!r}: <safety_controller {key}={raw!r}>: must be a number"
+                                 + (" (k_velocity is required)" if raw is None else "")) from None
+        found[name] = values
+    return found
 
 
 def _reduced(model: pin.Model, locked: Mapping[str, float]) -> pin.Model:
@@ -292,6 +340,7 @@ def load_robot(overlay: Mapping[str, Any], *, base_dir: Path | None = None) -> R
             why = "is locked" if head in locked_names else f"unknown key; one of {', '.join(JOINT_KEYS)}"
             raise ValueError(f"{key} = {overlay[key]!r}: {head} {why}")
     joints = []
+    safety = _safety_controllers(text)
     for jid in ids:
         name, joint = full.names[jid], full.joints[jid]
         iv, iq = joint.idx_v, joint.idx_q
@@ -300,21 +349,22 @@ def load_robot(overlay: Mapping[str, Any], *, base_dir: Path | None = None) -> R
             lo, hi = -math.inf, math.inf
         urdf = {"viscous_friction": float(full.damping[iv]), "coulomb_friction": float(full.friction[iv]),
                 "effort_limit": float(full.effortLimit[iv]), "velocity_limit": float(full.velocityLimit[iv]),
-                "position_lower": lo, "position_upper": hi}
+                "position_lower": lo, "position_upper": hi, **safety.get(name, {})}
         if not urdf["velocity_limit"] > 0.0:
             urdf["velocity_limit"] = math.inf
         values: dict[str, Any] = {}
         for key in JOINT_KEYS:
             full_key = f"{name}.{key}"
             if full_key not in overlay:
-                values[key] = urdf.get(key, DEFAULT_ENCODER_COUNTS)
+                if key in urdf or key == "encoder_counts":
+                    values[key] = urdf.get(key, DEFAULT_ENCODER_COUNTS)
                 continue
             value = overlay[full_key]
             if key == "encoder_counts":
                 if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                     raise ValueError(f"{full_key} = {value!r}: must be an integer > 0 (counts per revolution)")
                 values[key] = value
-            elif key.startswith("position_"):
+            elif key.startswith(("position_", "soft_")):
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                     raise ValueError(f"{full_key} = {value!r}: must be a number (rad)")
                 values[key] = float(value)

@@ -8,7 +8,8 @@ others through the dynamics, so the whole arm goes to the safe state):
               E-stop. Left only by an arm request (arm()).
     armed     zero torque until every joint has sent a valid command (each one's newest
               is kept), then all of them act at once: active.
-    active    valid commands are applied (clamped, soft limits, optional rate limit). The
+    active    valid commands are applied (clamped, soft limits, the safety controller's
+              braking toward them, optional rate limit). The
               watchdog runs: a joint without a valid command for `watchdog_periods` whole
               periods (samples whose state went out) latches damping. Only a command at most
               `watchdog_max_lag` samples old when it arrives feeds it: an older one still
@@ -195,12 +196,18 @@ class SafetyConfig:
     position_min: Sequence[float] = (-INF,)        # soft limits, rad
     position_max: Sequence[float] = (INF,)
     velocity_max: Sequence[float] = (INF,)         # rad/s
+    soft_lower_limit: Sequence[float] = (-INF,)    # the safety controller (SafetyLayer.soft_bounds), rad
+    soft_upper_limit: Sequence[float] = (INF,)
+    k_position: Sequence[float] = (0.0,)           # 1/s, 0: no position part
+    k_velocity: Sequence[float] = (0.0,)           # N m s/rad, 0: off
     torque_rate_limit: float = 0.0                 # N m/s, 0: off
     chatter_window: int = 40                       # samples, 0: off (ChatterWatch)
     chatter_share: float = 0.5                     # of them saturated ...
     chatter_reversals: int = 2                     # ... with this many sign reversals: damping
     inertia: Sequence[float] = ()                  # kg m^2 per joint (empty: unknown), caps Kd
     per_joint: dict[str, tuple[float, ...]] = field(init=False, repr=False, compare=False)
+    #: the gains the joints' inertias lowered, one line each, for the log
+    capped: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         n = len(self.joints)
@@ -223,7 +230,8 @@ class SafetyConfig:
             raise ValueError("chatter_window must be >= 0 (0: off), chatter_share in (0, 1] and "
                              "chatter_reversals >= 1")
         table = {name: _per_joint(name, getattr(self, name), n)
-                 for name in ("damping", "damping_limit", "position_min", "position_max", "velocity_max")}
+                 for name in ("damping", "damping_limit", "position_min", "position_max", "velocity_max",
+                              "soft_lower_limit", "soft_upper_limit", "k_position", "k_velocity")}
         if any(x < 0.0 for x in table["damping"]) or any(not x > 0.0 for x in table["damping_limit"]):
             raise ValueError("damping must be >= 0 and damping_limit > 0")
         if any(not lo < hi for lo, hi in zip(table["position_min"], table["position_max"])):
@@ -231,13 +239,48 @@ class SafetyConfig:
                              f"position_max {list(table['position_max'])}")
         if any(not v > 0.0 for v in table["velocity_max"]):
             raise ValueError("velocity_max must be > 0")
+        if any(not (math.isfinite(k) and k >= 0.0) for k in table["k_position"] + table["k_velocity"]):
+            raise ValueError("k_position and k_velocity must be finite and >= 0 (0: off)")
+        if any(kp > 0.0 and not lo < hi for kp, lo, hi in
+               zip(table["k_position"], table["soft_lower_limit"], table["soft_upper_limit"])):
+            raise ValueError(f"soft_lower_limit {list(table['soft_lower_limit'])} must be below "
+                             f"soft_upper_limit {list(table['soft_upper_limit'])} where k_position > 0")
         table["damping_limit"] = tuple(min(a, b) for a, b in zip(table["damping_limit"], self.effort_limit))
+        capped = []
         if self.inertia:
-            # sampled damping alone must not overshoot: Kd T / J <= DAMPING_SHARE
+            # a sampled damper must not overshoot: K T / J <= DAMPING_SHARE, for the watchdog's
+            # damping and for the safety controller's velocity gain alike
             inertia = _per_joint("inertia", self.inertia, n)
-            table["damping"] = tuple(min(kd, DAMPING_SHARE * j / self.sample_time)
-                                     for kd, j in zip(table["damping"], inertia))
+            for key in ("damping", "k_velocity"):
+                gains = []
+                for joint, k, j in zip(self.joints, table[key], inertia):
+                    bound = DAMPING_SHARE * j / self.sample_time
+                    if k > bound:
+                        capped.append(f"{joint}: {key} {k:g} lowered to {bound:.3g} N m s/rad, the most its "
+                                      f"inertia ({j:.3g} kg m^2) takes at T = {self.sample_time:g} s without "
+                                      f"the sampled {'damper' if key == 'damping' else 'safety controller'} "
+                                      "overshooting")
+                    gains.append(min(k, bound))
+                table[key] = tuple(gains)
         object.__setattr__(self, "per_joint", table)
+        object.__setattr__(self, "capped", tuple(capped))
+
+
+    def unguarded(self) -> list[str]:
+        """One line per joint the soft limits do not guard (no finite position range, no
+        velocity limit, no safety controller), for the log: a bridge to hardware has no robot
+        model to take them from, only its parameters."""
+        t, lines = self.per_joint, []
+        for i, joint in enumerate(self.joints):
+            missing = [what for what, absent in (
+                ("position range (safety.position_min/max)",
+                 not (math.isfinite(t["position_min"][i]) and math.isfinite(t["position_max"][i]))),
+                ("velocity limit (safety.velocity_max)", not math.isfinite(t["velocity_max"][i])),
+                ("safety controller (safety.k_velocity, k_position, soft_lower/upper_limit)",
+                 t["k_velocity"][i] == 0.0)) if absent]
+            if missing:
+                lines.append(f"{joint}: no {', no '.join(missing)}")
+        return lines
 
 
 class ChatterWatch:
@@ -287,6 +330,8 @@ class SafetyLayer:
         t = config.per_joint
         self._kd, self._damp_max = t["damping"], t["damping_limit"]
         self._qmin, self._qmax, self._vmax = t["position_min"], t["position_max"], t["velocity_max"]
+        self._soft_lo, self._soft_hi = t["soft_lower_limit"], t["soft_upper_limit"]
+        self._kp, self._kv = t["k_position"], t["k_velocity"]
         self._limit = config.effort_limit
         self._rate_step = config.torque_rate_limit * config.sample_time
         self._chatter = (ChatterWatch(config.chatter_window, config.chatter_share, config.chatter_reversals,
@@ -473,11 +518,43 @@ class SafetyLayer:
             return q >= self._qmax[joint] or dq >= self._vmax[joint]
         return q <= self._qmin[joint] or dq <= -self._vmax[joint]
 
+    def soft_bounds(self, joint: int) -> tuple[float, float]:
+        """The torque interval the safety controller allows `joint` at the newest measurement
+        (the URDF's <safety_controller>; ros_control's effort soft limits, docs/hardware_bridge.md,
+        "Safety layer"): the velocity allowed toward a soft limit falls with the distance to it
+        (k_position), and a torque that would exceed that velocity is bounded to one that brakes
+        the joint toward it (k_velocity). The effort limit where the rule is off (k_velocity 0)
+        or the joint is not measured (its own rule latches damping)."""
+        limit, kv = self._limit[joint], self._kv[joint]
+        if kv == 0.0 or self._q is None:
+            return -limit, limit
+        q, dq, vmax, kp = self._q[joint], self._dq[joint], self._vmax[joint], self._kp[joint]
+        if not math.isfinite(q + dq):
+            return -limit, limit
+        if kp > 0.0:
+            v_lo = min(vmax, max(-vmax, -kp * (q - self._soft_lo[joint])))
+            v_hi = min(vmax, max(-vmax, -kp * (q - self._soft_hi[joint])))
+        else:
+            v_lo, v_hi = -vmax, vmax
+        return (min(limit, max(-limit, -kv * (dq - v_lo))),
+                min(limit, max(-limit, -kv * (dq - v_hi))))
+
     def _soft_limit(self, joint: int, tau: float) -> float:
-        if self._pushes_out(joint, tau):
+        """tau with the soft limits applied: none that pushes further out, then within the
+        safety controller's bounds (soft_bounds); each change counted `soft_limited`, the
+        first one said."""
+        bounded = 0.0 if self._pushes_out(joint, tau) else tau
+        if self._kv[joint] != 0.0:
+            lo, hi = self.soft_bounds(joint)
+            bounded = lo if bounded < lo else (hi if bounded > hi else bounded)
+        if bounded != tau:
+            if "soft_limited" not in self.counts:
+                q, dq = (self._q[joint], self._dq[joint]) if self._q is not None else (math.nan, math.nan)
+                self.events.append(f"soft limit: {self.config.joints[joint]}'s torque {tau:.4g} N m became "
+                                   f"{bounded:.4g} at q = {q:.4g} rad, dq = {dq:.4g} rad/s (safety.position_min/"
+                                   "max, velocity_max, the safety controller); further ones are counted")
             self.tally("soft_limited")
-            return 0.0
-        return tau
+        return bounded
 
     # ---------------------------------------------------------------------------- samples
     def on_sample(self, k: int, q: Sequence[float], dq: Sequence[float], published: bool = True) -> Writes:
@@ -544,11 +621,11 @@ class SafetyLayer:
             return self._damp()
         if self.state == ACTIVE:
             writes = []
-            for i, tau in enumerate(self.output):
-                if self._pushes_out(i, tau):
-                    self.tally("soft_limited")
-                    self.output[i] = 0.0
-                    writes.append((i, 0.0))
+            for i, tau in enumerate(self.output):   # the held torques, against the new measurement
+                bounded = self._soft_limit(i, tau)
+                if bounded != tau:
+                    self.output[i] = bounded
+                    writes.append((i, bounded))
             return writes
         return []
 

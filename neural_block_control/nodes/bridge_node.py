@@ -91,6 +91,14 @@ class BridgeNode(LoopNode):
         self.mode: str = p["mode"]
         self.thread_priority: int = p["thread_priority"]
         self.core = BridgeCore(backend, safety, realtime=self.mode == "realtime")
+        for line in safety.capped:   # gains the joints' inertias lowered
+            self.get_logger().info(f"safety: {line}")
+        unguarded = safety.unguarded()
+        if any("position range" in line or "velocity limit" in line for line in unguarded):
+            self.get_logger().warn("safety: soft limits missing, nothing keeps a torque from driving these "
+                                   "joints on into their hard stops: " + "; ".join(unguarded))
+        elif unguarded:
+            self.get_logger().info("safety: " + "; ".join(unguarded))
         self.joints: list[str] = list(backend.joints)
         self.sample_time: float = backend.sample_time
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None

@@ -333,7 +333,7 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
                   robot: Robot | None = None) -> SafetyConfig:
     """The safety layer's settings from a bridge's validated parameters (schema.BRIDGE) and
     the arm's joints and effort limits; soft limits not given are the robot's (its URDF's
-    <limit> and overlay), none without a robot. With a robot, each joint's damping gain is
+    <limit> and <safety_controller>, and overlay), none without a robot. With a robot, each joint's damping gain is
     capped by its inertia at home (1 / (M^-1)_ii, the others free): SafetyConfig.inertia."""
     fraction = p["safety.damping_effort_fraction"]
     inertia: list[float] = []
@@ -357,6 +357,10 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         position_min=limits("safety.position_min", "position_lower", -math.inf),
         position_max=limits("safety.position_max", "position_upper", math.inf),
         velocity_max=limits("safety.velocity_max", "velocity_limit", math.inf),
+        soft_lower_limit=limits("safety.soft_lower_limit", "soft_lower_limit", -math.inf),
+        soft_upper_limit=limits("safety.soft_upper_limit", "soft_upper_limit", math.inf),
+        k_position=limits("safety.k_position", "k_position", 0.0),
+        k_velocity=limits("safety.k_velocity", "k_velocity", 0.0),
         torque_rate_limit=p["safety.torque_rate_limit"], chatter_window=p["safety.chatter_window"],
         chatter_share=p["safety.chatter_share"], chatter_reversals=p["safety.chatter_reversals"], inertia=inertia)
 

@@ -128,6 +128,10 @@ BRIDGE = [
     Param("safety.position_min", [], "float[]", "soft lower position limit per joint (rad; one value: every joint; empty: the robot's, its URDF <limit lower>): no torque that pushes further down"),
     Param("safety.position_max", [], "float[]", "soft upper position limit per joint (rad; empty: the robot's, <limit upper>): no torque that pushes further up"),
     Param("safety.velocity_max", [], "float[]", "soft velocity limit per joint (rad/s; empty: the robot's, <limit velocity>): beyond it no torque that accelerates further", 0.0, open_low=True),
+    Param("safety.soft_lower_limit", [], "float[]", "where the soft limits begin to brake, per joint (rad; empty: the robot's, its URDF <safety_controller soft_lower_limit>; docs/hardware_bridge.md, \"Safety layer\")"),
+    Param("safety.soft_upper_limit", [], "float[]", "the same above (rad; empty: <safety_controller soft_upper_limit>)"),
+    Param("safety.k_position", [], "float[]", "soft limits: the velocity allowed toward a soft limit is k_position x the distance to it (1/s; empty: <safety_controller k_position>; 0: no position part)", 0.0),
+    Param("safety.k_velocity", [], "float[]", "soft limits: torque at most -k_velocity (dq - the allowed velocity) (N m s/rad; empty: <safety_controller k_velocity>; 0: off; capped as safety.damping is)", 0.0),
     Param("safety.torque_rate_limit", 0.0, float, "largest change of a joint's commanded torque per second (N m/s; 0: off)", 0.0),
     Param("safety.chatter_window", 40, int, "chatter at the torque limits latches damping: a joint saturated on safety.chatter_share of the last this many samples, its sign reversing safety.chatter_reversals times (0: off; docs/hardware_bridge.md, \"Safety layer\")", 0, 100000),
     Param("safety.chatter_share", 0.5, float, "share of safety.chatter_window a joint must be saturated (|tau| >= 98 % of its effort limit) for chatter", 0.0, 1.0, open_low=True),
@@ -403,6 +407,10 @@ JOINT_OVERLAY: tuple[Param, ...] = (
     Param("position_lower", 0.0, float, "lower position limit (rad; the URDF's <limit lower>)"),
     Param("position_upper", 0.0, float, "upper position limit (rad; the URDF's <limit upper>)"),
     Param("encoder_counts", 1, int, "encoder counts per revolution", 1),
+    Param("soft_lower_limit", 0.0, float, "the safety layer's soft lower limit (rad; the URDF's <safety_controller soft_lower_limit>)"),
+    Param("soft_upper_limit", 0.0, float, "soft upper limit (rad; <safety_controller soft_upper_limit>)"),
+    Param("k_position", 0.0, float, "soft limits' position gain (1/s; <safety_controller k_position>; 0: no soft position limits)", 0.0),
+    Param("k_velocity", 0.0, float, "soft limits' velocity gain (N m s/rad; <safety_controller k_velocity>; 0: no safety controller)", 0.0),
 )
 
 
@@ -481,7 +489,8 @@ def _safety_lists_per_joint(p: Mapping[str, Any]) -> str | None:
     """The safety layer's per-joint lists: one value for every joint, or one per joint (the
     soft limits may also be empty: the robot's)."""
     n = len(p["joints"])
-    for key in ("safety.damping", "safety.position_min", "safety.position_max", "safety.velocity_max"):
+    for key in ("safety.damping", "safety.position_min", "safety.position_max", "safety.velocity_max",
+                "safety.soft_lower_limit", "safety.soft_upper_limit", "safety.k_position", "safety.k_velocity"):
         values = p[key]
         if len(values) not in (0 if key != "safety.damping" else 1, 1, n):
             return f"parameter {key} = {list(values)}: one value for every joint, or {n} (one per joint of {p['joints']})"

@@ -1,0 +1,207 @@
+"""The safety controller of the safety layer (loop/safety.py SafetyLayer.soft_bounds; the URDF's
+<safety_controller>, ros_control's effort soft limits; docs/hardware_bridge.md, "Safety
+layer"): the bounds by hand, a held torque against each new measurement, the inertia cap, the
+URDF read, and a runaway joint that struck its end stop at 3 rad/s before and now stops short
+of it."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from neural_block_control.loop.backend import SimulatedArm
+from neural_block_control.loop.bridge import BridgeCore
+from neural_block_control.loop.safety import ACTIVE, SafetyConfig, SafetyLayer
+from neural_block_control.params import files as cfg
+from neural_block_control.params import factory
+from neural_block_control.params.schema import validate
+from sim_plant.model import ArmModel
+from sim_plant.params import ArmParams
+from sim_plant.plant import ArmPlant
+from sim_plant.robot import Robot, load_robot, resolve_package_uri
+
+T = 0.0025
+PANDA = "package://example-robot-data/robots/panda_description/urdf/panda.urdf"
+#: one joint as the Panda's URDF gives its first: 87 N m, 2.175 rad/s, soft limits +-2.8973 rad,
+#: k_position 100 1/s, k_velocity 40 N m s/rad
+JOINT = dict(joints=("j",), effort_limit=(87.0,), sample_time=T, position_min=(-2.8973,), position_max=(2.8973,),
+             velocity_max=(2.175,), soft_lower_limit=(-2.8973,), soft_upper_limit=(2.8973,), k_position=(100.0,),
+             k_velocity=(40.0,), chatter_window=0)
+
+
+def active(**overrides) -> SafetyLayer:
+    s = SafetyLayer(SafetyConfig(**{**JOINT, **overrides}))
+    s.arm()
+    s.on_sample(0, [0.0], [0.0])
+    assert s.apply(0, 0, 0.0) == [(0, 0.0)] and s.state == ACTIVE
+    return s
+
+
+BOUNDS = [  # q, dq, the allowed torque interval (worked by hand from the rule)
+    (0.0, 0.0, (-87.0, 87.0)),             # at rest mid-range: 40 x 2.175 = 87, the whole limit
+    (0.0, 1.0, (-87.0, 47.0)),             # moving up at 1 rad/s: -40 (1 - 2.175) = 47 up at most
+    (0.0, -1.0, (-47.0, 87.0)),
+    (2.8873, 1.5, (-87.0, -20.0)),         # 0.01 rad short of the soft limit: 1 rad/s allowed, so brake
+    (2.8873, 0.5, (-87.0, 20.0)),          # slower than that: still some push
+    (2.9073, 0.0, (-87.0, -40.0)),         # 0.01 rad past it, at rest: pulled back at least 40 N m
+    (-2.9073, 0.0, (40.0, 87.0)),
+    (0.0, 3.0, (-87.0, -33.0)),            # beyond the velocity limit: braked, -40 (3 - 2.175)
+    (0.0, math.nan, (-87.0, 87.0)),        # not measured: the unmeasured rule's to judge
+]
+
+
+@pytest.mark.parametrize("q, dq, bounds", BOUNDS)
+def test_the_bounds_are_the_safety_controllers(q, dq, bounds):
+    s = active()
+    s.on_sample(1, [q], [dq])
+    assert s.soft_bounds(0) == pytest.approx(bounds, abs=1e-9)
+
+
+def test_k_position_zero_keeps_only_the_velocity_part_and_k_velocity_zero_turns_it_off():
+    s = active(k_position=(0.0,))
+    s.on_sample(1, [2.89], [1.5])
+    assert s.soft_bounds(0) == pytest.approx((-87.0, 27.0))   # no braking toward the limit, 0.0073 rad away
+    s = active(k_velocity=(0.0,))
+    s.on_sample(1, [2.89], [2.0])
+    assert s.soft_bounds(0) == (-87.0, 87.0)
+
+
+def test_a_command_beyond_the_bounds_is_bounded_counted_and_said_once():
+    s = active()
+    s.drain_events()
+    assert s.apply(0, 0, 60.0) == [(0, 60.0)]          # at rest mid-range: untouched
+    s.on_sample(1, [2.8873], [1.5])                    # the held 60 N m, braked at the new instant
+    assert s.output == [pytest.approx(-20.0)] and s.count("soft_limited") == 1
+    assert s.apply(0, 1, 60.0) == [(0, pytest.approx(-20.0))]
+    assert s.apply(0, 1, -30.0) == [(0, -30.0)]          # within: untouched
+    assert s.count("soft_limited") == 2
+    events = s.drain_events()
+    assert len(events) == 1 and events[0].startswith("soft limit: j's torque 60 N m became -20 at q = 2.887"), events
+
+
+def test_a_held_torque_is_bounded_against_each_new_measurement():
+    """Realtime: no new command came; the torque held from the last one brakes the joint as
+    soon as a measurement shows it running at its soft limit."""
+    s = active()
+    s.apply(0, 0, 50.0)
+    assert s.on_sample(1, [0.0], [0.5]) == []                       # within (-87, 66.5)
+    assert s.on_sample(2, [2.8873], [1.5]) == [(0, pytest.approx(-20.0))]
+    assert s.output == [pytest.approx(-20.0)] and s.count("soft_limited") == 1
+
+
+def test_a_velocity_gain_the_joints_inertia_cannot_take_is_lowered_and_said():
+    """A sampled bound -k_v dq with k_v T / J above 1/2 overshoots (the Panda's wrist, J = 0.0065
+    kg m^2 at home, with the URDF's 40 N m s/rad: k_v T / J = 15): capped as the damping is."""
+    config = SafetyConfig(**{**JOINT, "inertia": (0.0065,), "damping": (1.0,)})
+    assert config.per_joint["k_velocity"] == pytest.approx((0.5 * 0.0065 / T,))
+    assert len(config.capped) == 1 and config.capped[0].startswith("j: k_velocity 40 lowered to 1.3 N m s/rad")
+    damped = SafetyConfig(**{**JOINT, "inertia": (0.0065,), "k_velocity": (0.0,)})   # the damping's cap, said too
+    assert damped.capped == (config.capped[0].replace("k_velocity 40", "damping 10").replace(
+        "safety controller", "damper"),)
+    assert SafetyConfig(**{**JOINT, "inertia": (2.0,)}).capped == ()
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"k_velocity": (-1.0,)}, "k_position and k_velocity"),
+    ({"k_position": (math.inf,)}, "k_position and k_velocity"),
+    ({"soft_lower_limit": (1.0,), "soft_upper_limit": (1.0,)}, "soft_lower_limit"),
+])
+def test_bad_gains_and_limits_are_refused(change, message):
+    with pytest.raises(ValueError, match=message):
+        SafetyConfig(**{**JOINT, **change})
+
+
+# ------------------------------------------------------------------------------ from the URDF
+def test_the_urdfs_safety_controller_is_read_and_the_overlay_wins():
+    robot = load_robot({"urdf_path": PANDA, "locked_joints": ["panda_finger_joint1", "panda_finger_joint2"],
+                        "panda_joint7.k_velocity": 5.0, "panda_joint6.soft_upper_limit": 3.0})
+    assert robot.array("k_position").tolist() == [100.0] * 7
+    assert robot.array("k_velocity").tolist() == [40.0] * 6 + [5.0]
+    assert robot.array("soft_lower_limit").tolist() == [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973]
+    assert robot.array("soft_upper_limit")[5] == 3.0
+    ur5 = load_robot({"urdf_path": "package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"})
+    assert ur5.array("k_velocity").tolist() == [0.0] * 6      # none in its URDF: off
+
+
+def test_a_safety_controller_without_soft_limits_is_refused_by_name():
+    """The URDF's defaults for absent soft limits are 0 and 0: with k_position > 0 that would
+    pull the joint toward 0 wherever it is."""
+    text = resolve_package_uri(PANDA).read_text().replace(
+        'soft_lower_limit="-2.8973" soft_upper_limit="2.8973"/>', "/>", 1)
+    with pytest.raises(ValueError, match="joint 'panda_joint1': <safety_controller> soft limits"):
+        load_robot({"robot_description": text, "locked_joints": ["panda_finger_joint1", "panda_finger_joint2"]})
+
+
+def test_the_bridge_takes_the_robots_safety_controller_unless_its_parameters_say_otherwise(repo_root):
+    files = [repo_root / "config" / "robots" / "panda.yaml"]
+    p, robot, _ = factory.plant_from_files(files, T, "plant_sim")
+    config = factory.safety_config(p, robot.joint_names, robot.array("effort_limit").tolist(), robot)
+    assert config.per_joint["k_position"] == (100.0,) * 7
+    assert config.per_joint["k_velocity"][:4] == (40.0,) * 4              # heavy joints: as the URDF says
+    assert all(k < 40.0 for k in config.per_joint["k_velocity"][4:])       # the wrist's: capped
+    assert [line.split(":")[0] for line in config.capped if "k_velocity" in line] == \
+        ["panda_joint5", "panda_joint6", "panda_joint7"]
+    off = factory.safety_config({**p, "safety.k_velocity": [0.0]}, robot.joint_names,
+                                robot.array("effort_limit").tolist(), robot)
+    assert off.per_joint["k_velocity"] == (0.0,) * 7
+    with pytest.raises(ValueError, match="safety.k_velocity"):
+        validate("plant_sim", {**p, "safety.k_velocity": [1.0, 2.0]})
+
+
+# ------------------------------------------------------------------------------ a runaway joint
+@pytest.fixture(scope="module")
+def arm(repo_root) -> Robot:
+    """The paper's arm, its shoulder's range (and end stops) cut to +-1 rad."""
+    table = cfg.for_node(cfg.read_parameter_file(repo_root / "config" / "robots" / "itl_2dof.yaml"), "plant_sim")
+    return Robot.from_arm(ArmParams.from_parameters(table)).with_joints(
+        position_lower={"shoulder": -1.0}, position_upper={"shoulder": 1.0})
+
+
+def _runaway(arm: Robot, k_velocity: float, samples: int = 800):
+    """A shoulder commanded its full 150 N m up for 2 s (a controller gone wrong), through the
+    bridges' own plant side (BridgeCore over the simulated arm, lockstep), soft limits at
+    +-0.9 rad: the shoulder's positions and velocities, its strikes, the layer."""
+    plant = ArmPlant(arm, sample_time=T)
+    inertia = 1.0 / np.diag(np.linalg.inv(ArmModel.from_robot(arm).mass_matrix(arm.home_positions)))
+    config = SafetyConfig(joints=arm.joint_names, effort_limit=(150.0, 15.0), sample_time=T,
+                          position_min=tuple(arm.array("position_lower")),
+                          position_max=tuple(arm.array("position_upper")), velocity_max=(3.0, 8.0),
+                          soft_lower_limit=(-0.9, -math.inf), soft_upper_limit=(0.9, math.inf),
+                          k_position=(20.0, 0.0), k_velocity=(k_velocity, 0.0), inertia=tuple(inertia),
+                          chatter_window=0)
+    core = BridgeCore(SimulatedArm(plant, arm.joint_names, [150.0, 15.0]), config, realtime=False)
+    core.start(arm=True)
+    q, dq = [], []
+    for k in range(samples):
+        for i, tau in enumerate((150.0, 0.0)):
+            core.on_decoded(i, k * core.gate.t_ns, (arm.joint_names[i],), (tau,), k * T)
+        sample = core.advance().sample
+        q.append(sample.q[0])
+        dq.append(sample.dq[0])
+    return np.array(q), np.array(dq), plant.end_stop_strikes[0], core.safety
+
+
+def test_a_runaway_joint_is_braked_short_of_its_end_stop(arm):
+    """Without a safety controller the soft limit only cuts the push at the range's end: the
+    shoulder struck its stop at 3 rad/s, then fell back and was pushed onto it again, every few
+    samples. With one it is braked to rest inside its soft limit and never touches the stop."""
+    q, dq, strikes, layer = _runaway(arm, k_velocity=0.0)
+    assert strikes > 100 and q.max() == 1.0
+    assert dq[np.argmax(q >= 1.0) - 1] > 2.9     # the sample before the first strike
+    q, dq, strikes, layer = _runaway(arm, k_velocity=100.0)
+    assert strikes == 0 and 0.85 < q.max() < 0.9
+    assert abs(dq[-1]) < 1e-3 and 0.85 < q[-1] < 0.9   # at rest, held against the runaway torque
+    assert layer.state == ACTIVE and layer.count("soft_limited") > 700
+
+
+def test_a_joint_the_soft_limits_do_not_guard_is_named():
+    """A bridge to hardware has no robot model to take limits from: it says at the start which
+    joint its parameters leave unguarded, and by what."""
+    assert SafetyConfig(**JOINT).unguarded() == []
+    bare = SafetyConfig(joints=("a", "b"), effort_limit=(1.0, 1.0), sample_time=T, position_min=(-1.0, -math.inf),
+                        position_max=(1.0, 1.0), velocity_max=(2.0,))
+    assert bare.unguarded() == [
+        "a: no safety controller (safety.k_velocity, k_position, soft_lower/upper_limit)",
+        "b: no position range (safety.position_min/max), no safety controller (safety.k_velocity, k_position, "
+        "soft_lower/upper_limit)"]
