@@ -122,3 +122,17 @@ def test_a_loop_node_says_a_repeated_warning_once_a_period(executor_env):
         assert node.log_due("gap", period_s=0.2)
     finally:
         node.destroy_node()
+
+
+def test_lines_of_one_kind_differ_only_in_their_figures():
+    """log_kind: a joint pressed on its end stop strikes it every few samples, and plant_sim
+    says such strikes once a second per kind; another joint or stop is another kind."""
+    from neural_block_control.nodes.common import log_kind
+
+    def strike(joint: str, side: str, speed: float, n: int) -> str:
+        return (f"the simulated arm struck {joint}'s {side} end stop (1 rad) at {speed:.3g} rad/s, t = {n * 0.005:.4f} "
+                f"s: a real arm would strike its hard stop there ({n} strike(s) of this joint so far)")
+
+    assert log_kind(strike("shoulder", "upper", 3.03, 1)) == log_kind(strike("shoulder", "upper", 0.0959, 330))
+    assert log_kind(strike("shoulder", "upper", 3.03, 1)) != log_kind(strike("elbow", "upper", 3.03, 1))
+    assert log_kind(strike("shoulder", "upper", 3.03, 1)) != log_kind(strike("shoulder", "lower", 3.03, 1))

@@ -60,6 +60,7 @@ from neural_block_control.nodes.common import (
     LATCHED_QOS,
     RECORD_QOS,
     LoopNode,
+    log_kind,
     loop_qos,
 )
 
@@ -361,7 +362,10 @@ class BridgeNode(LoopNode):
     def _after(self) -> None:
         """Log the safety layer's events (each transition once) and publish diagnostics."""
         for event in self.core.drain_backend_events():   # the simulated arm at an end stop
-            self.get_logger().warn(event)
+            # once a second per kind: a joint pressed on its stop strikes it every few samples;
+            # each line counts the strikes so far, and step_timing has every one
+            if self.log_due(("backend", log_kind(event))):
+                self.get_logger().warn(event)
         events = self.core.safety.drain_events()
         for event in events:
             self.get_logger().warn(event)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import gc
 import math
 import os
+import re
 import signal
 import sys
 import time
@@ -44,6 +45,13 @@ EXIT_BAD_PARAMETER = 2
 EXIT_FAILED = 1
 NAN = math.nan
 _FLOAT_MAX = sys.float_info.max
+
+
+def log_kind(line: str) -> str:
+    """A log line without its figures: lines of one kind differ in them only (the age of a
+    drive's newest state, the speed and count of an end-stop strike), so LoopNode.log_due
+    throttles per kind."""
+    return re.sub(r"\d+(\.\d+)?", "#", line)
 
 
 class ParameterError(ValueError):

@@ -14,23 +14,17 @@ request resets a latched drive fault and sends again.
 """
 from __future__ import annotations
 
-import re
 from typing import Any
 
 from neural_block_control.loop.udp_drive import DriveUnavailable, UdpDrive
 from neural_block_control.nodes.bridge_node import BridgeNode
-from neural_block_control.nodes.common import ParameterError, declare_from_schema, main_for
+from neural_block_control.nodes.common import ParameterError, declare_from_schema, log_kind, main_for
 from neural_block_control.params import factory
 
 
 def joints_of(values: dict[str, Any]) -> list[str]:
     joints = values.get("joints", ["shoulder", "elbow"])
     return joints if isinstance(joints, list) and all(isinstance(j, str) and j for j in joints) else []
-
-
-def _kind(fault: str) -> str:
-    """A backend fault without its figures (the age of the newest state changes every tick)."""
-    return re.sub(r"\d+(\.\d+)?", "#", fault)
 
 
 class HardwareBridgeNode(BridgeNode):
@@ -61,7 +55,7 @@ class HardwareBridgeNode(BridgeNode):
         why = self.backend.fault()
         # said when it begins or becomes another, then at most once a second while it lasts
         # (its figures change every tick: the age of the newest state), and when it clears
-        if why and (self.log_due("backend fault") or _kind(why) != _kind(self._fault)):
+        if why and (self.log_due("backend fault") or log_kind(why) != log_kind(self._fault)):
             self.get_logger().error(f"backend: {why}")
         elif self._fault and not why:
             self.get_logger().info(f"backend: the fault cleared (it was: {self._fault})")
