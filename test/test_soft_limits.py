@@ -96,9 +96,11 @@ def test_a_velocity_gain_the_joints_inertia_cannot_take_is_lowered_and_said():
     config = SafetyConfig(**{**JOINT, "inertia": (0.0065,), "damping": (1.0,)})
     assert config.per_joint["k_velocity"] == pytest.approx((0.5 * 0.0065 / T,))
     assert len(config.capped) == 1 and config.capped[0].startswith("j: k_velocity 40 lowered to 1.3 N m s/rad")
+    assert config.capped[0].endswith("; at rest mid-range it allows 2.83 N m of the 87 N m limit "
+                                     "(k_velocity x velocity_max)")
     damped = SafetyConfig(**{**JOINT, "inertia": (0.0065,), "k_velocity": (0.0,)})   # the damping's cap, said too
     assert damped.capped == (config.capped[0].replace("k_velocity 40", "damping 10").replace(
-        "safety controller", "damper"),)
+        "safety controller", "damper").split(";")[0],)
     assert SafetyConfig(**{**JOINT, "inertia": (2.0,)}).capped == ()
 
 

@@ -253,18 +253,21 @@ class SafetyConfig:
             inertia = _per_joint("inertia", self.inertia, n)
             for key in ("damping", "k_velocity"):
                 gains = []
-                for joint, k, j in zip(self.joints, table[key], inertia):
+                for i, (joint, k, j) in enumerate(zip(self.joints, table[key], inertia)):
                     bound = DAMPING_SHARE * j / self.sample_time
                     if k > bound:
-                        capped.append(f"{joint}: {key} {k:g} lowered to {bound:.3g} N m s/rad, the most its "
-                                      f"inertia ({j:.3g} kg m^2) takes at T = {self.sample_time:g} s without "
-                                      f"the sampled {'damper' if key == 'damping' else 'safety controller'} "
-                                      "overshooting")
+                        line = (f"{joint}: {key} {k:g} lowered to {bound:.3g} N m s/rad, the most its inertia "
+                                f"({j:.3g} kg m^2) takes at T = {self.sample_time:g} s without the sampled "
+                                f"{'damper' if key == 'damping' else 'safety controller'} overshooting")
+                        at_rest = bound * table["velocity_max"][i]
+                        if key == "k_velocity" and at_rest < self.effort_limit[i]:
+                            line += (f"; at rest mid-range it allows {at_rest:.3g} N m of the "
+                                     f"{self.effort_limit[i]:g} N m limit (k_velocity x velocity_max)")
+                        capped.append(line)
                     gains.append(min(k, bound))
                 table[key] = tuple(gains)
         object.__setattr__(self, "per_joint", table)
         object.__setattr__(self, "capped", tuple(capped))
-
 
     def unguarded(self) -> list[str]:
         """One line per joint the soft limits do not guard (no finite position range, no
