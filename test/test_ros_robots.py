@@ -1,6 +1,7 @@
 """N joints over real DDS: the UR5 (6 joints from its URDF) in lockstep, 13 processes (plant, six
 reference generators, six joint controllers) from the launch file generated for its joints,
-equal to the in-process run at every sample (docs/robots.md)."""
+equal to the in-process run at every sample (docs/robots.md); and an arm from its URDF behind
+each bridge to hardware (the UDP drive, ros2_control), which takes its limits from that URDF."""
 from __future__ import annotations
 
 import json
@@ -11,7 +12,7 @@ import pytest
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
 
-from ros_helpers import nbc, read_csv, ros_env
+from ros_helpers import host_stall, nbc, read_csv, ros_env, safety_exits
 
 pytestmark = pytest.mark.ros
 
@@ -41,3 +42,27 @@ def test_six_joint_lockstep_equals_in_process(tmp_path):
     for joint, figures in reference["joints"].items():
         assert metrics["joints"][joint]["rms_tracking_error_rad"] == pytest.approx(
             figures["rms_tracking_error_rad"], abs=1e-12)
+
+
+@pytest.mark.timing
+@pytest.mark.parametrize("bridge", ["udp", "ros2_control"])
+def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge):
+    """The double pendulum (example-robot-data's URDF, config/robots/double_pendulum.yaml)
+    in realtime behind the bridge and its drive or stand-in: the bridge takes the URDF's
+    joints and limits (before, it asked for shoulder.effort_limit and exited), its inertias
+    reach the safety layer (the damping's cap is logged), and the arm tracks to the end."""
+    for attempt in (1, 2):
+        out = tmp_path / f"run{attempt}"
+        result = nbc("run", "--plant", "double_pendulum", "--bridge", bridge, "--mode", "realtime",
+                     "--duration", "2", "--no-bag", "--out", str(out), "--quiet", env=ros_env())
+        assert result.returncode == 0, result.stdout + result.stderr
+        log = (out / "logs" / "plant_sim.log").read_text()
+        if not host_stall(safety_exits(log)):
+            break
+    assert "safety: joint1: damping 10 lowered to 0.322 N m s/rad" in log, log[-2000:]
+    assert "safety: joint2: damping 10 lowered to 0.0958 N m s/rad" in log
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert sorted(metrics["joints"]) == ["joint1", "joint2"]
+    assert "safety" not in metrics, metrics.get("safety")   # active to the end
+    for joint in ("joint1", "joint2"):
+        assert metrics["joints"][joint]["rms_tracking_error_rad"] < 5e-3, metrics["joints"][joint]

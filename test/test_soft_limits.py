@@ -207,3 +207,31 @@ def test_a_joint_the_soft_limits_do_not_guard_is_named():
         "a: no safety controller (safety.k_velocity, k_position, soft_lower/upper_limit)",
         "b: no position range (safety.position_min/max), no safety controller (safety.k_velocity, k_position, "
         "soft_lower/upper_limit)"]
+
+
+# ------------------------------------------------------------------------------ bridges to hardware
+def test_a_bridge_to_hardware_takes_its_limits_from_the_urdf(repo_root):
+    """udp_bridge and ros2_control_bridge with a URDF (the overlay files plant_sim takes): the
+    URDF's joints, effort limits (the overlay's where it has them), ranges, velocity limits,
+    safety controller and inertias. Without one, as before: `<joint>.effort_limit` of `joints`
+    and the safety.* parameters alone."""
+    raw = cfg.for_node(cfg.read_parameter_file(repo_root / "config" / "robots" / "panda.yaml"), "plant_sim")
+    keys = factory.hardware_bridge_keys(raw)
+    assert "panda_joint7.k_velocity" in keys and "panda_joint1.effort_limit" in keys
+    p = factory.validate_hardware_bridge({k: v for k, v in raw.items() if k in keys or k in (
+        "urdf_path", "locked_joints", "locked_positions", "home_positions")} | {"panda_joint1.effort_limit": 60.0},
+        "plant_sim", "udp_bridge")
+    assert p["joints"] == [f"panda_joint{i}" for i in range(1, 8)]
+    assert [p[f"panda_joint{i}.effort_limit"] for i in range(1, 8)] == [60.0] + [87.0] * 3 + [12.0] * 3
+    robot = factory.hardware_robot(p, "plant_sim")
+    config = factory.safety_config(p, p["joints"], [p[f"{j}.effort_limit"] for j in p["joints"]], robot)
+    assert config.per_joint["position_max"][3] == -0.0698 and config.per_joint["velocity_max"][6] == 2.61
+    assert config.per_joint["k_position"] == (100.0,) * 7 and config.unguarded() == []
+    with pytest.raises(ValueError, match="the URDF's controlled joints are"):
+        factory.validate_hardware_bridge({"urdf_path": raw["urdf_path"], "locked_joints": raw["locked_joints"],
+                                          "joints": ["a", "b"]}, "plant_sim", "udp_bridge")
+    table = factory.validate_hardware_bridge({"shoulder.effort_limit": 150.0, "elbow.effort_limit": 15.0},
+                                             "plant_sim", "udp_bridge")
+    assert factory.hardware_robot(table, "plant_sim") is None and table["joints"] == ["shoulder", "elbow"]
+    with pytest.raises(ValueError, match="elbow.effort_limit"):
+        factory.validate_hardware_bridge({"shoulder.effort_limit": 150.0}, "plant_sim", "udp_bridge")

@@ -22,11 +22,6 @@ from neural_block_control.nodes.common import ParameterError, declare_from_schem
 from neural_block_control.params import factory
 
 
-def joints_of(values: dict[str, Any]) -> list[str]:
-    joints = values.get("joints", ["shoulder", "elbow"])
-    return joints if isinstance(joints, list) and all(isinstance(j, str) and j for j in joints) else []
-
-
 class HardwareBridgeNode(BridgeNode):
     """A bridge whose backend reports its health (`fault()`): a fault disarms the safety
     layer, and a backend with `on_fault()` is told (the UDP drive then falls silent, so that
@@ -37,13 +32,13 @@ class HardwareBridgeNode(BridgeNode):
     def declare(self) -> dict[str, Any]:
         """This kind's validated parameters, the joints' effort limits included."""
         return declare_from_schema(
-            self, self.kind, extra=lambda values: factory.effort_limit_keys(joints_of(values)),
+            self, self.kind, extra=factory.hardware_bridge_keys,
             validator=lambda values, node: factory.validate_hardware_bridge(values, node, self.kind))
 
     def start_bridge(self, p: dict[str, Any], backend: Any) -> None:
         limits = [p[key] for key in factory.effort_limit_keys(p["joints"])]
-        try:
-            safety = factory.safety_config(p, backend.joints, limits)
+        try:   # with a URDF its limits, safety controller and inertias, as plant_sim's
+            safety = factory.safety_config(p, backend.joints, limits, factory.hardware_robot(p, self.get_name()))
         except ValueError as error:
             raise ParameterError(f"{self.get_name()}: {error}") from None
         self.backend = backend

@@ -436,12 +436,38 @@ def effort_limit_keys(joints: Sequence[str]) -> dict[str, Param]:
     return per_joint(joints, [p for p in ROBOT_TABLE if p.name == "effort_limit"])
 
 
+def hardware_bridge_keys(values: Mapping[str, Any]) -> dict[str, Param]:
+    """The per-joint keys a bridge to hardware takes besides its schema: with a URDF
+    (urdf_path or robot_description), the overlay's for each of its joints (schema.JOINT_OVERLAY),
+    as plant_sim takes them; else `<joint>.effort_limit` of its `joints`."""
+    if is_urdf_overlay(values):
+        return plant_extra_keys(values)
+    joints = values.get("joints", ["shoulder", "elbow"])
+    return effort_limit_keys(joints if isinstance(joints, (list, tuple)) else [])
+
+
+def hardware_robot(p: Mapping[str, Any], node: str) -> Robot | None:
+    """The robot a bridge to hardware knows from its URDF, for its limits and its safety
+    controller (None without one: its limits are then its parameters alone)."""
+    return robot(p, node) if is_urdf_overlay(p) else None
+
+
 def validate_hardware_bridge(values: Mapping[str, Any], node: str, kind: str) -> dict[str, Any]:
     """A bridge to hardware (schema.UDP_BRIDGE, ROS2_CONTROL_BRIDGE): its schema, the
-    bridge's rules (validate_bridge) and a finite effort limit > 0 for every joint."""
-    joints = values.get("joints", ["shoulder", "elbow"])
-    joints = joints if isinstance(joints, (list, tuple)) else []
-    result = validate(kind, values, node=node, extra_keys=effort_limit_keys(joints))
+    bridge's rules (validate_bridge) and a finite effort limit > 0 for every joint. With a
+    URDF, `joints` becomes its controlled joints and each effort limit its `<limit effort>`
+    (or the overlay's `<joint>.effort_limit`), as for plant_sim."""
+    result = validate(kind, values, node=node, extra_keys=hardware_bridge_keys(values), rules=False)
+    loaded = hardware_robot(result, node)
+    if loaded is not None:
+        names = list(loaded.joint_names)
+        default = next(p.default for p in SCHEMAS[kind] if p.name == "joints")
+        if "joints" in values and list(values["joints"]) not in (names, list(default)):
+            raise ValueError(f"{node}: parameter joints = {list(values['joints'])}: the URDF's controlled "
+                             f"joints are {names} (leave joints out for a URDF robot)")
+        result["joints"] = names
+        result.update({f"{j.name}.effort_limit": j.effort_limit for j in loaded.joints})
+    check_rules(kind, result, node)  # once the joints are the robot's
     for key in effort_limit_keys(result["joints"]):
         value = result.get(key)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < float(value) < math.inf:

@@ -263,7 +263,7 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("robot_name", "itl_2dof", str, "robot name"),
     Param("urdf_file", "itl_2dof.urdf", str, "URDF in urdf/, generated from the parameter table"),
     Param("joints", ["shoulder", "elbow"], "str[]", "joint names, from the URDF", read_only=True),
-    Param("urdf_path", "", str, "a robot by its URDF (docs/robots.md): a file (relative to the package share) or package://PKG/PATH; empty: the 2-DOF parameter table (<joint>.mass, ...); per-joint overlay keys <joint>.coulomb_friction, .viscous_friction, .effort_limit, .velocity_limit, .position_lower, .position_upper, .encoder_counts", read_only=True),
+    Param("urdf_path", "", str, "a robot by its URDF (docs/robots.md): a file (relative to the package share) or package://PKG/PATH; empty: the 2-DOF parameter table (<joint>.mass, ...); per-joint overlay keys <joint>.coulomb_friction, .viscous_friction, .effort_limit, .velocity_limit, .position_lower, .position_upper, .encoder_counts, .soft_lower_limit, .soft_upper_limit, .k_position, .k_velocity", read_only=True),
     Param("robot_description", "", str, "a robot by its URDF text, as ROS nodes take it (instead of urdf_path)", read_only=True),
     Param("locked_joints", [], "str[]", "URDF joints held fixed (grippers, fingers): Pinocchio's reduced model", read_only=True),
     Param("locked_positions", [], "float[]", "positions of the locked joints (rad or m; empty: 0 clipped into each one's limits)", read_only=True),
@@ -300,7 +300,8 @@ def _named(params: tuple[Param, ...], *names: str) -> tuple[Param, ...]:
 
 #: what every bridge to real hardware shares with plant_sim (its robot, sample clock, topics)
 _HARDWARE_BRIDGE = (
-    *_named(PLANT_SIM, "robot_name", "joints", "sample_time", "duration"),
+    *_named(PLANT_SIM, "robot_name", "joints", "urdf_path", "robot_description", "locked_joints",
+            "locked_positions", "home_positions", "sample_time", "duration"),
     Param("mode", "realtime", str, "loop: a drive runs on its own clock, so realtime only", choices=("realtime",), read_only=True),
     *BRIDGE,
     *_named(PLANT_SIM, "publish_velocity", "clock_decimation", "wait_for_subscribers"),
