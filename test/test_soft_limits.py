@@ -204,9 +204,8 @@ def test_a_joint_the_soft_limits_do_not_guard_is_named():
     bare = SafetyConfig(joints=("a", "b"), effort_limit=(1.0, 1.0), sample_time=T, position_min=(-1.0, -math.inf),
                         position_max=(1.0, 1.0), velocity_max=(2.0,))
     assert bare.unguarded() == [
-        "a: no safety controller (safety.k_velocity, k_position, soft_lower/upper_limit)",
-        "b: no position range (safety.position_min/max), no safety controller (safety.k_velocity, k_position, "
-        "soft_lower/upper_limit)"]
+        "no position range (safety.position_min/max): b",
+        "no safety controller (safety.k_velocity, k_position, soft_lower/upper_limit): a, b"]
 
 
 # ------------------------------------------------------------------------------ bridges to hardware

@@ -270,19 +270,21 @@ class SafetyConfig:
         object.__setattr__(self, "capped", tuple(capped))
 
     def unguarded(self) -> list[str]:
-        """One line per joint the soft limits do not guard (no finite position range, no
-        velocity limit, no safety controller), for the log: a bridge to hardware has no robot
-        model to take them from, only its parameters."""
-        t, lines = self.per_joint, []
-        for i, joint in enumerate(self.joints):
-            missing = [what for what, absent in (
-                ("position range (safety.position_min/max)",
-                 not (math.isfinite(t["position_min"][i]) and math.isfinite(t["position_max"][i]))),
-                ("velocity limit (safety.velocity_max)", not math.isfinite(t["velocity_max"][i])),
-                ("safety controller (safety.k_velocity, k_position, soft_lower/upper_limit)",
-                 t["k_velocity"][i] == 0.0)) if absent]
-            if missing:
-                lines.append(f"{joint}: no {', no '.join(missing)}")
+        """What the soft limits leave unguarded, one line per kind (no finite position range,
+        no velocity limit, no safety controller) naming its joints, for the log: a bridge to
+        hardware without the arm's URDF knows only its parameters."""
+        t = self.per_joint
+        kinds = (
+            ("position range (safety.position_min/max)",
+             lambda i: not (math.isfinite(t["position_min"][i]) and math.isfinite(t["position_max"][i]))),
+            ("velocity limit (safety.velocity_max)", lambda i: not math.isfinite(t["velocity_max"][i])),
+            ("safety controller (safety.k_velocity, k_position, soft_lower/upper_limit)",
+             lambda i: t["k_velocity"][i] == 0.0))
+        lines = []
+        for what, absent in kinds:
+            joints = [joint for i, joint in enumerate(self.joints) if absent(i)]
+            if joints:
+                lines.append(f"no {what}: {', '.join(joints)}")
         return lines
 
 

@@ -95,7 +95,7 @@ class BridgeNode(LoopNode):
         for line in safety.capped:   # gains the joints' inertias lowered
             self.get_logger().info(f"safety: {line}")
         unguarded = safety.unguarded()
-        if any("position range" in line or "velocity limit" in line for line in unguarded):
+        if any(line.startswith(("no position range", "no velocity limit")) for line in unguarded):
             self.get_logger().warn("safety: soft limits missing, nothing keeps a torque from driving these "
                                    "joints on into their hard stops: " + "; ".join(unguarded))
         elif unguarded:
