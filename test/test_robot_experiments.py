@@ -58,6 +58,30 @@ def test_a_reference_that_leaves_its_joints_range_is_named_with_the_time_and_the
                                         overrides=["plant_sim.duration=3"])) == []
 
 
+SAFETY_CONTROLLER = ["plant_sim.safety.soft_lower_limit=[-1.5,-2.0]", "plant_sim.safety.soft_upper_limit=[1.5,2.9]",
+                     "plant_sim.safety.k_position=[20.0]", "plant_sim.safety.k_velocity=[60.0,15.0]",
+                     "plant_sim.duration=3"]
+
+
+def test_a_reference_the_safety_controller_would_bound_is_named() -> None:
+    """The elbow's reference runs on to 3.226 rad against a soft limit at 2.9 rad: the safety
+    controller (loop/safety.py) would brake it before, so the check names the joint, the time,
+    the torque needed and the one allowed; the shoulder stays clear of its soft limits."""
+    exp = compose("paper", "neural", plant="itl_2dof_urdf", overrides=SAFETY_CONTROLLER)
+    needs = {n.joint: n for n in feasibility.needs(exp)}
+    elbow = needs["elbow"]
+    assert needs["shoulder"].feasible and elbow.within_torque and elbow.within_range
+    assert not elbow.within_safety_controller and not elbow.feasible
+    assert 1.0 < elbow.first_bounded_time < 1.235   # braked before the reference passes 2.9 rad ...
+    assert elbow.bounded_to < elbow.bounded_torque   # ... by a bound below what it needs
+    assert 0.2 < elbow.bounded_fraction < 0.5
+    found = feasibility.warnings(exp)
+    assert len(found) == 1 and found[0].startswith("joint elbow: the reference needs") \
+        and "where the safety layer's safety controller allows" in found[0], found
+    off = compose("paper", "neural", plant="itl_2dof_urdf", overrides=[*SAFETY_CONTROLLER, "plant_sim.safety.k_velocity=[0.0]"])
+    assert feasibility.warnings(off) == []
+
+
 @pytest.mark.slow   # a whole experiment in process (4 s of 3 joints)
 def test_a_three_joint_arm_runs_the_paper_like_experiment_in_process(three_joints: Path) -> None:
     """UR5 with its wrists locked: 3 controllers, 3 generated references about the home

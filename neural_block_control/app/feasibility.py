@@ -1,7 +1,8 @@
 """Before a run: what compose generated for the robot, and whether the references can be
 followed at all: inverse dynamics along them against each joint's torque limit, on the plant's
-own model (payload and friction scale included), and their positions against each joint's
-range, where the arm has its end stops (docs/robots.md, "Feasibility")."""
+own model (payload and friction scale included), their positions against each joint's range,
+where the arm has its end stops, and the torques against what the safety layer's safety
+controller allows along them (docs/robots.md, "Feasibility")."""
 from __future__ import annotations
 
 import sys
@@ -13,15 +14,18 @@ from neural_block_control.params.experiment import Experiment
 
 
 def needs(exp: Experiment) -> list[robot_experiment.Need]:
-    """Per joint, the torque and speed the experiment's references need of the plant."""
+    """Per joint, the torque and speed the experiment's references need of the plant, and
+    where the plant's safety controller would bound that torque."""
     robot = factory.robot(exp.plant)
     refs = {j: factory.reference(exp.references[j]) for j in exp.joints}
-    return robot_experiment.check(robot, refs, exp.plant)
+    safety = factory.safety_config(exp.plant, robot.joint_names, robot.array("effort_limit").tolist(), robot)
+    return robot_experiment.check(robot, refs, exp.plant, safety)
 
 
 def warnings(exp: Experiment) -> list[str]:
-    """One line per joint whose reference needs more torque than its limit or leaves its
-    range (the simulated arm's end stops, a real arm's hard stops)."""
+    """One line per joint whose reference needs more torque than its limit, leaves its range
+    (the simulated arm's end stops, a real arm's hard stops) or needs a torque the safety
+    layer's safety controller would bound."""
     return [need.warning() for need in needs(exp) if not need.feasible]
 
 

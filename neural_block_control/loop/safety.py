@@ -95,6 +95,26 @@ WATCHDOG_HARD_FACTOR = 4
 SATURATED_SHARE = 0.98
 
 
+def safety_controller_bounds(q: float, dq: float, effort_limit: float, velocity_max: float, k_position: float,
+                             k_velocity: float, soft_lower: float, soft_upper: float) -> tuple[float, float]:
+    """The torque interval the safety controller allows a joint at position q and velocity dq
+    (the URDF's <safety_controller>; ros_control's effort soft limits, docs/hardware_bridge.md,
+    "Safety layer"): the velocity allowed toward a soft limit falls with the distance to it
+    (k_position), and a torque that would exceed that velocity is bounded to one that brakes
+    the joint toward it (k_velocity). The effort limit where the rule is off (k_velocity 0) or
+    the joint is not measured (the unmeasured rule latches damping)."""
+    limit = effort_limit
+    if k_velocity == 0.0 or not math.isfinite(q + dq):
+        return -limit, limit
+    if k_position > 0.0:
+        v_lo = min(velocity_max, max(-velocity_max, -k_position * (q - soft_lower)))
+        v_hi = min(velocity_max, max(-velocity_max, -k_position * (q - soft_upper)))
+    else:
+        v_lo, v_hi = -velocity_max, velocity_max
+    return (min(limit, max(-limit, -k_velocity * (dq - v_lo))),
+            min(limit, max(-limit, -k_velocity * (dq - v_hi))))
+
+
 class Suspendable(Protocol):
     """What follow_arm needs of a controller (core.controllers.JointController)."""
 
@@ -268,6 +288,14 @@ class SafetyConfig:
                 table[key] = tuple(gains)
         object.__setattr__(self, "per_joint", table)
         object.__setattr__(self, "capped", tuple(capped))
+
+    def controller_bounds(self, joint: int, q: float, dq: float) -> tuple[float, float]:
+        """The torque interval the safety controller allows `joint` at q, dq
+        (safety_controller_bounds with this joint's settings, the inertia cap applied)."""
+        t = self.per_joint
+        return safety_controller_bounds(q, dq, self.effort_limit[joint], t["velocity_max"][joint],
+                                        t["k_position"][joint], t["k_velocity"][joint],
+                                        t["soft_lower_limit"][joint], t["soft_upper_limit"][joint])
 
     def unguarded(self) -> list[str]:
         """What the soft limits leave unguarded, one line per kind (no finite position range,
@@ -525,24 +553,12 @@ class SafetyLayer:
 
     def soft_bounds(self, joint: int) -> tuple[float, float]:
         """The torque interval the safety controller allows `joint` at the newest measurement
-        (the URDF's <safety_controller>; ros_control's effort soft limits, docs/hardware_bridge.md,
-        "Safety layer"): the velocity allowed toward a soft limit falls with the distance to it
-        (k_position), and a torque that would exceed that velocity is bounded to one that brakes
-        the joint toward it (k_velocity). The effort limit where the rule is off (k_velocity 0)
-        or the joint is not measured (its own rule latches damping)."""
+        (safety_controller_bounds); the effort limit before the first one."""
         limit, kv = self._limit[joint], self._kv[joint]
         if kv == 0.0 or self._q is None:
             return -limit, limit
-        q, dq, vmax, kp = self._q[joint], self._dq[joint], self._vmax[joint], self._kp[joint]
-        if not math.isfinite(q + dq):
-            return -limit, limit
-        if kp > 0.0:
-            v_lo = min(vmax, max(-vmax, -kp * (q - self._soft_lo[joint])))
-            v_hi = min(vmax, max(-vmax, -kp * (q - self._soft_hi[joint])))
-        else:
-            v_lo, v_hi = -vmax, vmax
-        return (min(limit, max(-limit, -kv * (dq - v_lo))),
-                min(limit, max(-limit, -kv * (dq - v_hi))))
+        return safety_controller_bounds(self._q[joint], self._dq[joint], limit, self._vmax[joint],
+                                        self._kp[joint], kv, self._soft_lo[joint], self._soft_hi[joint])
 
     def _soft_limit(self, joint: int, tau: float) -> float:
         """tau with the soft limits applied: none that pushes further out, then within the

@@ -24,6 +24,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from neural_block_control.core.references import PaperReference, Reference
+from neural_block_control.loop.safety import SafetyConfig
 from sim_plant.model import ArmModel
 from sim_plant.robot import Robot
 
@@ -36,6 +37,7 @@ TORQUE_SHARE = 0.6        # of the effort limit the reference may need (inverse 
 VELOCITY_SHARE = 0.5      # of the velocity limit
 CHECK_STEP = 4            # samples between the points the design checks
 MAX_GAIN_SPREAD = 2.5     # max / min of a joint's input gain T (M^-1)_ii over the motion
+TORQUE_TOLERANCE = 1e-9   # N m: a torque this close to the safety controller's bound is within it
 
 
 @dataclass
@@ -53,6 +55,11 @@ class Need:
     position_range: tuple[float, float] = (-math.inf, math.inf)   # rad: the joint's end stops
     farthest_out: float = math.nan      # rad: the reference's value farthest beyond them, NaN if never
     first_out_time: float = math.nan    # s, NaN if never out
+    # the safety layer's safety controller (loop/safety.py safety_controller_bounds) along the reference:
+    bounded_fraction: float = 0.0       # of the samples whose torque it would bound
+    first_bounded_time: float = math.nan   # s, NaN if never
+    bounded_torque: float = math.nan    # N m needed then ...
+    bounded_to: float = math.nan        # ... and the most it allows there
 
     @property
     def within_torque(self) -> bool:
@@ -63,8 +70,12 @@ class Need:
         return math.isnan(self.first_out_time)
 
     @property
+    def within_safety_controller(self) -> bool:
+        return math.isnan(self.first_bounded_time)
+
+    @property
     def feasible(self) -> bool:
-        return self.within_torque and self.within_range
+        return self.within_torque and self.within_range and self.within_safety_controller
 
     def warning(self) -> str:
         """What the reference asks that the joint cannot give, and when."""
@@ -77,6 +88,10 @@ class Need:
             lo, hi = self.position_range
             parts.append(f"leaves the joint's range [{lo:.4g}, {hi:.4g}] rad at t = {self.first_out_time:.3f} s "
                          f"(to {self.farthest_out:.4g} rad), where the arm has its end stops")
+        if not self.within_safety_controller:
+            parts.append(f"needs {self.bounded_torque:.3g} N m at t = {self.first_bounded_time:.3f} s where the "
+                         f"safety layer's safety controller allows {self.bounded_to:.3g} N m (too fast toward a "
+                         f"soft limit or past it; bounded on {100 * self.bounded_fraction:.2g} % of the run)")
         return f"joint {self.joint}: the reference " + " and ".join(parts) + ": no controller can track it there"
 
 
@@ -101,19 +116,37 @@ def inverse_dynamics(model: ArmModel, q: np.ndarray, dq: np.ndarray, ddq: np.nda
     return tau + viscous * dq + coulomb * np.tanh(dq / coulomb_velocity)
 
 
+def _bounded(safety: SafetyConfig | None, i: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Where the safety controller would bound joint i's torque tau along q, dq (a mask), and
+    the bound it would set there (NaN elsewhere)."""
+    bound = np.full(tau.shape, math.nan)
+    if safety is None or safety.per_joint["k_velocity"][i] == 0.0:
+        return np.zeros(tau.shape, dtype=bool), bound
+    for k, (a, b, t) in enumerate(zip(q.tolist(), dq.tolist(), tau.tolist())):
+        lo, hi = safety.controller_bounds(i, a, b)
+        if t < lo - TORQUE_TOLERANCE or t > hi + TORQUE_TOLERANCE:
+            bound[k] = lo if t < lo else hi
+    return ~np.isnan(bound), bound
+
+
 def needs(robot: Robot, refs: Sequence[Reference], sample_time: float, duration: float, *,
           payload_mass: float = 0.0, friction_scale: float = 1.0, coulomb_velocity: float = 0.01,
-          every: int = 1) -> list[Need]:
+          every: int = 1, safety: SafetyConfig | None = None) -> list[Need]:
     """Per joint, the torque and speed the references need on the plant's own model (payload
-    and friction scale included), every `every`-th sample of the run."""
+    and friction scale included), every `every`-th sample of the run; with the bridge's
+    safety settings, also where its safety controller would bound that torque."""
     steps = max(1, int(round(duration / sample_time)))
     times = np.arange(0, steps, every) * sample_time
     q, dq, ddq = trajectory(refs, times)
     model = ArmModel.from_robot(robot, payload_mass)
-    tau = np.abs(inverse_dynamics(model, q, dq, ddq, friction_scale * robot.array("viscous_friction"),
-                                  friction_scale * robot.array("coulomb_friction"), coulomb_velocity))
+    signed = inverse_dynamics(model, q, dq, ddq, friction_scale * robot.array("viscous_friction"),
+                              friction_scale * robot.array("coulomb_friction"), coulomb_velocity)
+    tau = np.abs(signed)
     out = []
     for i, joint in enumerate(robot.joints):
+        bounded, bound = _bounded(safety, i, q[:, i], dq[:, i], signed[:, i])
+        b = int(np.argmax(bounded))
         over = tau[:, i] > joint.effort_limit
         k = int(np.argmax(tau[:, i]))
         lo, hi = joint.position_lower, joint.position_upper
@@ -126,7 +159,11 @@ def needs(robot: Robot, refs: Sequence[Reference], sample_time: float, duration:
                         peak_velocity=float(np.max(np.abs(dq[:, i]))), velocity_limit=joint.velocity_limit,
                         position_range=(lo, hi),
                         farthest_out=float(q[far, i]) if out_of_range.any() else math.nan,
-                        first_out_time=float(times[np.argmax(out_of_range)]) if out_of_range.any() else math.nan))
+                        first_out_time=float(times[np.argmax(out_of_range)]) if out_of_range.any() else math.nan,
+                        bounded_fraction=float(np.mean(bounded)),
+                        first_bounded_time=float(times[b]) if bounded.any() else math.nan,
+                        bounded_torque=float(signed[b, i]) if bounded.any() else math.nan,
+                        bounded_to=float(bound[b]) if bounded.any() else math.nan))
     return out
 
 
@@ -247,9 +284,10 @@ def excitation(robot: Robot, references: Mapping[str, Mapping[str, Any]], durati
     return out
 
 
-def check(robot: Robot, refs: Mapping[str, Reference], plant: Mapping[str, Any]) -> list[Need]:
+def check(robot: Robot, refs: Mapping[str, Reference], plant: Mapping[str, Any],
+          safety: SafetyConfig | None = None) -> list[Need]:
     """needs() for an experiment's plant parameters and its references, every sample."""
     return needs(robot, [refs[j] for j in robot.joint_names], float(plant["sample_time"]),
                  float(plant["duration"]) or 20.0, payload_mass=float(plant["payload_mass"]),
                  friction_scale=float(plant["friction_scale"]),
-                 coulomb_velocity=float(plant["coulomb_velocity"]))
+                 coulomb_velocity=float(plant["coulomb_velocity"]), safety=safety)
