@@ -216,7 +216,7 @@ class SafetyConfig:
     position_min: Sequence[float] = (-INF,)        # soft limits, rad
     position_max: Sequence[float] = (INF,)
     velocity_max: Sequence[float] = (INF,)         # rad/s
-    soft_lower_limit: Sequence[float] = (-INF,)    # the safety controller (SafetyLayer.soft_bounds), rad
+    soft_lower_limit: Sequence[float] = (-INF,)    # the safety controller (safety_controller_bounds), rad
     soft_upper_limit: Sequence[float] = (INF,)
     k_position: Sequence[float] = (0.0,)           # 1/s, 0: no position part
     k_velocity: Sequence[float] = (0.0,)           # N m s/rad, 0: off
@@ -363,8 +363,7 @@ class SafetyLayer:
         t = config.per_joint
         self._kd, self._damp_max = t["damping"], t["damping_limit"]
         self._qmin, self._qmax, self._vmax = t["position_min"], t["position_max"], t["velocity_max"]
-        self._soft_lo, self._soft_hi = t["soft_lower_limit"], t["soft_upper_limit"]
-        self._kp, self._kv = t["k_position"], t["k_velocity"]
+        self._kv = t["k_velocity"]   # 0: no safety controller (config.controller_bounds)
         self._limit = config.effort_limit
         self._rate_step = config.torque_rate_limit * config.sample_time
         self._chatter = (ChatterWatch(config.chatter_window, config.chatter_share, config.chatter_reversals,
@@ -554,11 +553,10 @@ class SafetyLayer:
     def soft_bounds(self, joint: int) -> tuple[float, float]:
         """The torque interval the safety controller allows `joint` at the newest measurement
         (safety_controller_bounds); the effort limit before the first one."""
-        limit, kv = self._limit[joint], self._kv[joint]
-        if kv == 0.0 or self._q is None:
+        if self._kv[joint] == 0.0 or self._q is None:
+            limit = self._limit[joint]
             return -limit, limit
-        return safety_controller_bounds(self._q[joint], self._dq[joint], limit, self._vmax[joint],
-                                        self._kp[joint], kv, self._soft_lo[joint], self._soft_hi[joint])
+        return self.config.controller_bounds(joint, self._q[joint], self._dq[joint])
 
     def _soft_limit(self, joint: int, tau: float) -> float:
         """tau with the soft limits applied: none that pushes further out, then within the
