@@ -406,12 +406,14 @@ def test_a_bridge_that_loses_the_drives_states_falls_silent_so_the_drive_brakes(
 
 
 def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_disarmed(procs, tmp_path):
-    """The paper's arm off its hanging rest (q = 0.5, 0.3 rad), with holding brakes on the
-    drive and drive.holding_brake on the bridge. Disarmed at the start, the drive is never
+    """The paper's arm off its hanging rest (q = 0.5, 0.3 rad), with holding brakes, as the
+    robot's overlay says them (`holding_brake`, which the drive and the bridge both read; the
+    bridge's own drive.holding_brake not given). Disarmed at the start, the drive is never
     enabled: the arm stays on its brakes, velocity exactly 0. Active, it moves. On the E-stop
     the bridge's commands lose ENABLE, the drive disables and its brakes close within their
-    0.05 s: the arm is held again. (Before, the disarmed bridge's keep-alives kept the drive
-    enabled at zero torque: the arm fell, at the start and after the E-stop.)"""
+    0.05 s: the arm is held again. (Before drive.holding_brake, the disarmed bridge's
+    keep-alives kept the drive enabled at zero torque: the arm fell, at the start and after the
+    E-stop; and until the bridge read the overlay's holding_brake, so it did with only that.)"""
     from std_msgs.msg import Bool
 
     stopped = {}
@@ -425,8 +427,7 @@ def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_d
         return "k" in stopped and rec.state() == DISARMED and rec.newest > stopped["k"] + 200
 
     rec, log, drive_log = _udp_fault_run(procs, tmp_path, 1, [], ended=ended, act=estop,
-                                         initial_positions=[0.5, 0.3], holding_brake=True,
-                                         **{"drive.holding_brake": True})
+                                         initial_positions=[0.5, 0.3], holding_brake=True)
     assert "holding brakes (0.05 s to close)" in drive_log, drive_log[:1000]
     rows, v = rec.rows, rec.velocities
     first_active = min(k for k, r in rows.items() if r["safety_state"] == ACTIVE)

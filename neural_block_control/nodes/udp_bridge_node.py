@@ -78,8 +78,10 @@ class UdpBridgeNode(HardwareBridgeNode):
         p = self.declare()
         limits = [p[key] for key in factory.effort_limit_keys(p["joints"])]
         address = (p["drive.host"], p["drive.port"])
+        # the robot's overlay says whether the arm has brakes (holding_brake, as plant_sim takes
+        # it); a drive that has them applies them when disabled
         drive = UdpDrive(p["joints"], limits, p["sample_time"], address, state_timeout=p["drive.state_timeout"],
-                         holding_brake=p["drive.holding_brake"])
+                         holding_brake=p["drive.holding_brake"] or p["holding_brake"])
         try:
             first = drive.connect(p["drive.connect_timeout"])
         except DriveUnavailable as error:

@@ -304,7 +304,7 @@ _HARDWARE_BRIDGE = (
             "locked_positions", "home_positions", "sample_time", "duration"),
     Param("mode", "realtime", str, "loop: a drive runs on its own clock, so realtime only", choices=("realtime",), read_only=True),
     *BRIDGE,
-    *_named(PLANT_SIM, "publish_velocity", "clock_decimation", "wait_for_subscribers"),
+    *_named(PLANT_SIM, "publish_velocity", "clock_decimation", "wait_for_subscribers", "holding_brake"),
     *QOS,
 )
 
@@ -315,7 +315,7 @@ UDP_BRIDGE: tuple[Param, ...] = (
     Param("drive.port", 47100, int, "the drive's UDP port", 1, 65535),
     Param("drive.connect_timeout", 5.0, float, "seconds to wait for the drive's first state at start-up", 0.0, 60.0, open_low=True),
     Param("drive.state_timeout", 0.02, float, "no state from the drive for this long (s): the bridge disarms (zero torque) and says why", 0.0, 1.0, open_low=True),
-    Param("drive.holding_brake", False, bool, "the arm has holding brakes its drive applies when disabled: while the bridge is disarmed, armed and waiting, or stopped, its commands go out without ENABLE, so the drive disables and brakes (docs/hardware_bridge.md, \"Holding brakes\"); false: enabled zero-torque keep-alives, for a drive without brakes"),
+    Param("drive.holding_brake", False, bool, "the arm has holding brakes its drive applies when disabled (also when the robot's overlay says holding_brake): while the bridge is disarmed, armed and waiting, or stopped, its commands go out without ENABLE, so the drive disables and brakes (docs/hardware_bridge.md, \"Holding brakes\"); false: enabled zero-torque keep-alives, for a drive without brakes"),
 )
 
 #: ros2_control_bridge: an adapter to ros2_control's topics (nodes/ros2_control_bridge.py; docs/hardware_bridge.md, "ros2_control")
