@@ -115,6 +115,10 @@ class Ros2ControlBridgeNode(HardwareBridgeNode):
                  f"/{p['ros2_control.controller']}/commands in the order {list(backend.order.theirs)}")
         self.get_logger().info(f"{list(backend.joints)} through ros2_control: states from {backend.states_topic}, "
                                f"{where}; T = {self.sample_time} s; starts disarmed")
+        if p["holding_brake"]:
+            self.get_logger().warn("holding_brake: ros2_control has no brake interface here; while disarmed or "
+                                   "stopped this bridge commands zero torque, and your hardware interface decides "
+                                   "whether that brakes (docs/hardware_bridge.md, \"Holding brakes\")")
 
     def _wait_for_first_state(self, backend: Ros2ControlBackend, timeout: float) -> None:
         """Spin this node alone until the first joint state is in (before the loop starts)."""
