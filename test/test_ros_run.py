@@ -282,6 +282,26 @@ def test_a_reference_gone_wrong_in_realtime_ends_in_the_bridges_damping(tmp_path
     assert 1.0 < metrics["safety"]["left_active_at_s"] < 1.1, metrics["safety"]
 
 
+def test_the_safety_controller_brakes_over_dds_as_in_process(tmp_path):
+    """Lockstep, the elbow's soft limit at 2.9 rad (its reference runs on to 3.23): the
+    plant_sim's safety layer brakes it there, sample for sample as in the in-process run,
+    and says so once in its log (docs/hardware_bridge.md, "Safety layer")."""
+    overrides = ["plant_sim.safety.soft_lower_limit=[-1.5,-2.0]", "plant_sim.safety.soft_upper_limit=[1.5,2.9]",
+                 "plant_sim.safety.k_position=[20.0]", "plant_sim.safety.k_velocity=[60.0,15.0]",
+                 "plant_sim.duration=1.5"]
+    result = nbc("run", "--controller", "neural", "--plant", "itl_2dof_urdf", "--no-bag",
+                 *(a for o in overrides for a in ("--set", o)), "--out", str(tmp_path), "--quiet", env=ros_env())
+    assert result.returncode == 0, result.stdout + result.stderr
+    log, _ = run_in_process(compose("paper", "neural", plant="itl_2dof_urdf", overrides=overrides))
+    ros = read_csv(tmp_path / "trajectory.csv")
+    np.testing.assert_array_equal(ros["elbow_position"], log.position[:, 1])
+    np.testing.assert_array_equal(ros["elbow_effort"], log.effort[:, 1])
+    assert 2.85 < ros["elbow_position"].max() < 2.91   # braked at its soft limit, short of the reference
+    plant_log = (tmp_path / "logs" / "plant_sim.log").read_text()
+    said = [line for line in plant_log.splitlines() if "soft limit: elbow's torque" in line]
+    assert len(said) == 1, plant_log[-2000:]
+
+
 def test_an_end_stop_struck_over_dds_is_reported_as_in_process(tmp_path):
     """Lockstep, the elbow's range cut to 3 rad (its reference peaks at 3.23): the plant logs
     the strike word for word as the in-process run describes it, and metrics.json, from the
