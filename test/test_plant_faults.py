@@ -17,7 +17,7 @@ from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES
 from neural_block_control.params.schema import PLANT_SIM
 
-from ros_helpers import PAPER_FILES, host_stall, in_this_process, node_argv, ros_env, safety_exits
+from ros_helpers import PAPER_FILES, ROOT, host_stall, in_this_process, node_argv, ros_env, safety_exits
 
 pytestmark = [pytest.mark.ros, pytest.mark.timing]
 
@@ -403,6 +403,41 @@ def test_a_bridge_that_loses_the_drives_states_falls_silent_so_the_drive_brakes(
     assert "commands_withheld" in log and "commands_withheld 0" not in log, log[-1500:]
     assert "the drive's watchdog latched" in log, log[-2000:]   # its states, back, say FAULT
     print(f"\nstate outage: {exits[0].split('safety: ', 1)[1]}")
+
+
+def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(procs, tmp_path):
+    """The UDP bridge over a drive, given the experiment's files (config/experiments/paper.yaml
+    sets auto_arm for the simulated arm) and not simulated_drive: it says auto_arm is ignored
+    and stays disarmed, zero torque, while its 'controllers' answer every state; ~/arm then
+    arms it and it goes active. (Before, it armed at the start with nobody at the arm.)"""
+    from neural_block_control.app.bridges import free_udp_port
+
+    env = ros_env()
+    override = plant_file(tmp_path, mode="realtime", duration=0.0, thread_priority=0, watchdog_max_lag=10,
+                          wait_for_subscribers=["/plant_sim/step_timing"],
+                          **{"qos.reliability": "reliable", "qos.depth": 10})
+    files = [*PAPER_FILES, override]
+    assert "auto_arm: true" in (ROOT / "config" / "experiments" / "paper.yaml").read_text()
+    port = free_udp_port()
+    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port)]
+    for f in files:
+        drive += ["--params-file", str(f)]
+    loop = ScriptedLoop(env, lambda joint, k: 1.0)
+    rec = loop.recorder
+    try:
+        procs.start(drive, env, "drive_emulator")
+        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env, "udp_bridge")
+        loop.spin_until(lambda: rec.newest >= 400, timeout=40)   # 1 s of samples, every one answered
+        assert {r["safety_state"] for r in rec.rows.values()} == {DISARMED}
+        assert all(e == [0.0, 0.0] for e in rec.efforts.values())
+        assert loop.call("/plant_sim/arm")[0]
+        loop.spin_until(lambda: rec.state() == ACTIVE, timeout=5)
+    finally:
+        loop.close()
+    procs.stop_all()
+    log = procs.output(bridge)
+    assert "auto_arm ignored: a bridge to a real arm starts disarmed and arms on ~/arm" in log, log[-2000:]
+    assert "disarmed -> armed: arm request" in log, log[-2000:]
 
 
 def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_disarmed(procs, tmp_path):

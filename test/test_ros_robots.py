@@ -50,8 +50,7 @@ def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge)
     """The double pendulum (example-robot-data's URDF, config/robots/double_pendulum.yaml)
     in realtime behind the bridge and its drive or stand-in: the bridge takes the URDF's
     joints and limits (before, it asked for shoulder.effort_limit and exited), its inertias
-    reach the safety layer (the damping's cap is logged), it warns that the experiment file's
-    auto_arm arms it without an operator, and the arm tracks to the end."""
+    reach the safety layer (the damping's cap is logged), and the arm tracks to the end."""
     for attempt in (1, 2):
         out = tmp_path / f"run{attempt}"
         result = nbc("run", "--plant", "double_pendulum", "--bridge", bridge, "--mode", "realtime",
@@ -62,7 +61,7 @@ def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge)
             break
     assert "safety: joint1: damping 10 lowered to 0.322 N m s/rad" in log, log[-2000:]
     assert "safety: joint2: damping 10 lowered to 0.0958 N m s/rad" in log
-    assert "auto_arm is true: this bridge arms at the start without an operator's ~/arm request" in log
+    assert "auto_arm ignored" not in log   # nbc run's drive is simulated (simulated_drive): armed at the start
     metrics = json.loads((out / "metrics.json").read_text())
     assert sorted(metrics["joints"]) == ["joint1", "joint2"]
     assert "safety" not in metrics, metrics.get("safety")   # active to the end

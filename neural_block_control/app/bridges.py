@@ -110,5 +110,8 @@ def with_bridge(specs: Sequence[ProcessSpec], options: BridgeOptions, drive_host
         argv = [str(find_executable(PACKAGE, executable)), *spec.argv[1:]]
         if "--ros-args" not in argv:
             argv.append("--ros-args")
+        # what is behind it is simulated: the experiment's auto_arm is honoured (a bridge to a
+        # real arm ignores it and waits for ~/arm)
+        extra = [*extra, "-p", f"{PLANT}:simulated_drive:=true"]
         out.append(replace(spec, argv=argv + extra, executable=executable))
     return out

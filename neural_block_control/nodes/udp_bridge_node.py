@@ -43,10 +43,12 @@ class HardwareBridgeNode(BridgeNode):
             raise ParameterError(f"{self.get_name()}: {error}") from None
         self.backend = backend
         self._fault = ""
-        if p["auto_arm"]:   # the experiment files set it for simulation; a real arm waits for its operator
-            self.get_logger().warn("auto_arm is true: this bridge arms at the start without an operator's ~/arm "
-                                   "request. That is for a simulated drive (nbc run --bridge); for a real arm "
-                                   "set auto_arm: false (docs/hardware_bridge.md, \"Arming in simulation\")")
+        if p["auto_arm"] and not p["simulated_drive"]:
+            # the experiment files set auto_arm for simulation; a real arm is armed by its operator
+            self.get_logger().warn("auto_arm ignored: a bridge to a real arm starts disarmed and arms on ~/arm "
+                                   "(std_srvs/Trigger); simulated_drive: true honours it, for a simulated drive "
+                                   "(docs/hardware_bridge.md, \"Arming in simulation\")")
+            p = {**p, "auto_arm": False}
         self.setup(p, backend, safety)
 
     def _tick(self) -> None:

@@ -305,6 +305,7 @@ _HARDWARE_BRIDGE = (
     Param("mode", "realtime", str, "loop: a drive runs on its own clock, so realtime only", choices=("realtime",), read_only=True),
     *BRIDGE,
     *_named(PLANT_SIM, "publish_velocity", "clock_decimation", "wait_for_subscribers", "holding_brake"),
+    Param("simulated_drive", False, bool, "what is behind this bridge is a simulation (drive_emulator, the ros2_control stand-in; nbc run --bridge sets it): only then is auto_arm honoured. A bridge to a real arm starts disarmed whatever auto_arm says (the experiment files set it for simulation) and arms on ~/arm"),
     *QOS,
 )
 
