@@ -3,6 +3,8 @@
 # pid) or the centralized computed-torque baseline.
 #
 #   ros2 launch neural_block_control paper_experiment.launch.yaml controller:=pid mode:=realtime
+#   ros2 launch neural_block_control paper_experiment.launch.yaml plant:=udp_bridge mode:=realtime \
+#       robot_file:=my_arm.yaml    (your arm behind a bridge: it waits, disarmed, for ~/arm)
 #
 # Parameter files are layered as experiment.compose does (later wins): robot, controller,
 # experiment, scenario, after config/wildcards_first.yaml (an empty `/**` section, so that a
@@ -16,6 +18,7 @@ launch:
 - arg: {name: scenario, default: nominal, description: "config/scenarios/<scenario>.yaml"}
 - arg: {name: controllers_use_sim_time, default: "true", description: "false: the joint controllers (which read no clock: they stamp with the state's stamp) do not subscribe to /clock; their logs are then stamped in system time"}
 - arg: {name: background_nice, default: "10", description: "niceness of the reference generators in lockstep (they publish ahead, so they can yield the CPU to the loop; in realtime they run at SCHED_FIFO thread_priority, as the loop does)"}
+- arg: {name: plant, default: plant_sim, description: "the plant side, run as the node plant_sim: plant_sim (the simulated arm), udp_bridge or ros2_control_bridge (your arm: realtime only, mode:=realtime; it starts disarmed, arm it with ~/arm; docs/hardware_bridge.md)"}
 - arg: {name: robot_file, default: "$(find-pkg-share neural_block_control)/config/robots/$(var robot).yaml"}
 - arg: {name: controller_file, default: "$(find-pkg-share neural_block_control)/config/controllers/$(var controller).yaml"}
 - arg: {name: experiment_file, default: "$(find-pkg-share neural_block_control)/config/experiments/$(var experiment).yaml"}
@@ -23,7 +26,7 @@ launch:
 
 - node:
     pkg: neural_block_control
-    exec: plant_sim
+    exec: $(var plant)
     name: plant_sim
     param:
     - &order {from: "$(find-pkg-share neural_block_control)/config/wildcards_first.yaml"}

@@ -107,3 +107,22 @@ def test_executables_resolve_through_the_ament_layout(tmp_path, monkeypatch):
     assert lf.find_executable("neural_block_control", "plant_sim").parent.parent.parent == Path(lf.sys.prefix)
     with pytest.raises(lf.LaunchError, match="not found"):
         lf.find_executable("neural_block_control", "no_such_node")
+
+
+@pytest.mark.parametrize("source", ["committed", "generated"])
+def test_the_plant_argument_swaps_in_a_bridge_to_hardware_as_the_node_plant_sim(source, tmp_path):
+    """`plant:=udp_bridge` (or ros2_control_bridge) starts that bridge in plant_sim's place:
+    the same node name and parameter layers, so the controllers and tools do not change (it
+    ignores the experiment's auto_arm itself: test_plant_faults)."""
+    launch = LAUNCH
+    if source == "generated":
+        launch = tmp_path / "itl_2dof.launch.yaml"
+        launch.write_text(lf.generate(["shoulder", "elbow"]))
+    default = lf.load(launch, {}, params_dir=tmp_path / "sim")
+    assert (default[0].executable, default[0].name) == ("plant_sim", "plant_sim")
+    for bridge in ("udp_bridge", "ros2_control_bridge"):
+        specs = lf.load(launch, {"plant": bridge, "mode": "realtime"}, params_dir=tmp_path / bridge)
+        assert (specs[0].executable, specs[0].name) == (bridge, "plant_sim")
+        assert Path(specs[0].argv[0]).name == bridge
+        assert specs[0].param_files[:5] == default[0].param_files[:5]
+        assert names(specs) == names(default)
