@@ -59,8 +59,8 @@ DEFAULT_GRAVITY = 9.81
 class JointSpec:
     """One controlled joint: SI units (rad or m), limits as the actuator and the URDF give
     them (inf where there is none), friction as the plant applies it. The last four are the
-    URDF's `<safety_controller>` (the safety layer's soft limits, docs/robots.md, "Soft
-    limits"); a joint without one has k_velocity 0: none."""
+    URDF's `<safety_controller>`, which the safety layer applies (docs/hardware_bridge.md,
+    "Safety layer"); a joint without one has k_velocity 0: none."""
 
     name: str
     effort_limit: float
@@ -191,8 +191,8 @@ def _safety_controllers(text: str) -> dict[str, dict[str, float]]:
 
     try:
         root = ET.fromstring(text)
-    except ET.ParseError:
-        return {}   # Pinocchio has read it; a URDF it accepts that ElementTree does not has none here
+    except ET.ParseError as error:   # Pinocchio read it: its soft limits must not be lost unsaid
+        raise ValueError(f"the URDF's <safety_controller> elements cannot be read: {error}") from None
     found = {}
     for joint in root.iter("joint"):
         element = joint.find("safety_controller")

@@ -333,8 +333,9 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
                   robot: Robot | None = None) -> SafetyConfig:
     """The safety layer's settings from a bridge's validated parameters (schema.BRIDGE) and
     the arm's joints and effort limits; soft limits not given are the robot's (its URDF's
-    <limit> and <safety_controller>, and overlay), none without a robot. With a robot, each joint's damping gain is
-    capped by its inertia at home (1 / (M^-1)_ii, the others free): SafetyConfig.inertia."""
+    <limit> and <safety_controller>, and overlay), none without a robot. With a robot, each
+    joint's damping and safety-controller gains are capped by its inertia at home
+    (1 / (M^-1)_ii, the others free): SafetyConfig.inertia."""
     fraction = p["safety.damping_effort_fraction"]
     inertia: list[float] = []
     if robot is not None:
