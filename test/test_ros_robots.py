@@ -5,6 +5,7 @@ each bridge to hardware (the UDP drive, ros2_control), which takes its limits fr
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -44,6 +45,19 @@ def test_six_joint_lockstep_equals_in_process(tmp_path):
             figures["rms_tracking_error_rad"], abs=1e-12)
 
 
+#: samples after arming by which every joint's first command is in on a normal start; once in
+#: CI a controller saw no reference window for its first 345 samples (its generator's first
+#: windows did not reach it: DDS matching under load), and the other joint's trajectory ran on
+#: while the bridge waited armed, so the arm started 0.86 s behind it: tried once more
+LATE_START = 40
+
+
+def _active_from(plant_log: str) -> int:
+    """The sample at which the bridge went active (its log line), or a huge number."""
+    found = re.search(r"armed -> active: .*sample (\d+)\)", plant_log)
+    return int(found.group(1)) if found else 10**9
+
+
 @pytest.mark.timing
 @pytest.mark.parametrize("bridge", ["udp", "ros2_control"])
 def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge):
@@ -57,8 +71,9 @@ def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge)
                      "--duration", "2", "--no-bag", "--out", str(out), "--quiet", env=ros_env())
         assert result.returncode == 0, result.stdout + result.stderr
         log = (out / "logs" / "plant_sim.log").read_text()
-        if not host_stall(safety_exits(log)):
+        if not host_stall(safety_exits(log)) and _active_from(log) <= LATE_START:
             break
+    assert _active_from(log) <= LATE_START, log[-2000:]
     assert "safety: joint1: damping 10 lowered to 0.322 N m s/rad" in log, log[-2000:]
     assert "safety: joint2: damping 10 lowered to 0.0958 N m s/rad" in log
     assert "auto_arm ignored" not in log   # nbc run's drive is simulated (simulated_drive): armed at the start
