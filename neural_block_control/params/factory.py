@@ -294,19 +294,30 @@ def computed_torque(p: Mapping[str, Any], nominal: ArmParams | Robot) -> Compute
                                     resume_blend_time=p["resume_blend_time"], inputs=inputs)
 
 
+def _given(values: Mapping[str, Any], kind: str) -> dict[str, Any]:
+    """The values a node was given: it sees every schema default as given, and those mean
+    "not given" here."""
+    defaults = {p.name: p.default for p in SCHEMAS[kind]}
+    return {k: v for k, v in values.items() if k not in defaults or v != defaults[k]}
+
+
+def _urdf_joints(given: Mapping[str, Any], loaded: Robot, node: str) -> list[str]:
+    """A URDF robot's controlled joints; ValueError if the parameters name other ones."""
+    names = list(loaded.joint_names)
+    if "joints" in given and list(given["joints"]) != names:
+        raise ValueError(f"{node}: parameter joints = {list(given['joints'])}: the URDF's controlled "
+                         f"joints are {names} (leave joints out for a URDF robot)")
+    return names
+
+
 def validate_plant(values: Mapping[str, Any], node: str = "plant_sim") -> dict[str, Any]:
     """The schema with the robot's per-joint keys; for a URDF robot also the robot itself:
     `joints` becomes its controlled joints, and the initial state defaults to its home."""
     result = validate("plant_sim", values, node=node, extra_keys=plant_extra_keys(values), rules=False)
     if is_urdf_overlay(result):
         loaded = robot(result, node)
-        names = list(loaded.joint_names)
-        defaults = {p.name: p.default for p in SCHEMAS["plant_sim"]}
-        # a node sees every schema default as given: those mean "not given" here
-        given = {k: v for k, v in values.items() if k not in defaults or v != defaults[k]}
-        if "joints" in given and list(given["joints"]) != names:
-            raise ValueError(f"{node}: parameter joints = {list(given['joints'])}: the URDF's controlled "
-                             f"joints are {names} (leave joints out for a URDF robot)")
+        given = _given(values, "plant_sim")
+        names = _urdf_joints(given, loaded, node)
         result["joints"] = names
         for key, default in (("initial_positions", list(loaded.home_positions)),
                              ("initial_velocities", [0.0] * loaded.n)):
@@ -461,12 +472,7 @@ def validate_hardware_bridge(values: Mapping[str, Any], node: str, kind: str) ->
     result = validate(kind, values, node=node, extra_keys=hardware_bridge_keys(values), rules=False)
     loaded = hardware_robot(result, node)
     if loaded is not None:
-        names = list(loaded.joint_names)
-        default = next(p.default for p in SCHEMAS[kind] if p.name == "joints")
-        if "joints" in values and list(values["joints"]) not in (names, list(default)):
-            raise ValueError(f"{node}: parameter joints = {list(values['joints'])}: the URDF's controlled "
-                             f"joints are {names} (leave joints out for a URDF robot)")
-        result["joints"] = names
+        result["joints"] = _urdf_joints(_given(values, kind), loaded, node)
         result.update({f"{j.name}.effort_limit": j.effort_limit for j in loaded.joints})
     check_rules(kind, result, node)  # once the joints are the robot's
     for key in effort_limit_keys(result["joints"]):
