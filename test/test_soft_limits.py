@@ -200,12 +200,10 @@ def test_a_runaway_joint_is_braked_short_of_its_end_stop(arm):
 def test_a_joint_the_soft_limits_do_not_guard_is_named():
     """A bridge to hardware has no robot model to take limits from: it says at the start which
     joint its parameters leave unguarded, and by what."""
-    assert SafetyConfig(**JOINT).unguarded() == []
+    assert SafetyConfig(**JOINT).unguarded() == {}
     bare = SafetyConfig(joints=("a", "b"), effort_limit=(1.0, 1.0), sample_time=T, position_min=(-1.0, -math.inf),
                         position_max=(1.0, 1.0), velocity_max=(2.0,))
-    assert bare.unguarded() == [
-        "no position range (safety.position_min/max): b",
-        "no safety controller (safety.k_velocity, k_position, soft_lower/upper_limit): a, b"]
+    assert bare.unguarded() == {"position range": ["b"], "safety controller": ["a", "b"]}
 
 
 # ------------------------------------------------------------------------------ bridges to hardware
@@ -225,7 +223,7 @@ def test_a_bridge_to_hardware_takes_its_limits_from_the_urdf(repo_root):
     robot = factory.hardware_robot(p, "plant_sim")
     config = factory.safety_config(p, p["joints"], [p[f"{j}.effort_limit"] for j in p["joints"]], robot)
     assert config.per_joint["position_max"][3] == -0.0698 and config.per_joint["velocity_max"][6] == 2.61
-    assert config.per_joint["k_position"] == (100.0,) * 7 and config.unguarded() == []
+    assert config.per_joint["k_position"] == (100.0,) * 7 and config.unguarded() == {}
     with pytest.raises(ValueError, match="the URDF's controlled joints are"):
         factory.validate_hardware_bridge({"urdf_path": raw["urdf_path"], "locked_joints": raw["locked_joints"],
                                           "joints": ["a", "b"]}, "plant_sim", "udp_bridge")

@@ -91,6 +91,13 @@ DAMPING_SHARE = 0.5
 #: joint's newest command this many samples old latches damping at the next published sample
 #: left unanswered, even if the bridge's stalls kept most of those states from going out
 WATCHDOG_HARD_FACTOR = 4
+#: what SafetyConfig.unguarded names a joint for lacking, and the parameters that give it; the
+#: first two leave nothing between a torque and the joint's hard stops
+UNGUARDED = {
+    "position range": "safety.position_min/max",
+    "velocity limit": "safety.velocity_max",
+    "safety controller": "safety.k_velocity, k_position, soft_lower/upper_limit",
+}
 #: a torque at this share of the effort limit or more counts as saturated (ChatterWatch)
 SATURATED_SHARE = 0.98
 
@@ -297,23 +304,18 @@ class SafetyConfig:
                                         t["k_position"][joint], t["k_velocity"][joint],
                                         t["soft_lower_limit"][joint], t["soft_upper_limit"][joint])
 
-    def unguarded(self) -> list[str]:
-        """What the soft limits leave unguarded, one line per kind (no finite position range,
-        no velocity limit, no safety controller) naming its joints, for the log: a bridge to
-        hardware without the arm's URDF knows only its parameters."""
+    def unguarded(self) -> dict[str, list[str]]:
+        """What the soft limits leave unguarded: for each kind of UNGUARDED (no finite position
+        range, no velocity limit, no safety controller) the joints without it, kinds with none
+        left out. A bridge to hardware without the arm's URDF knows only its parameters."""
         t = self.per_joint
-        kinds = (
-            ("position range (safety.position_min/max)",
-             lambda i: not (math.isfinite(t["position_min"][i]) and math.isfinite(t["position_max"][i]))),
-            ("velocity limit (safety.velocity_max)", lambda i: not math.isfinite(t["velocity_max"][i])),
-            ("safety controller (safety.k_velocity, k_position, soft_lower/upper_limit)",
-             lambda i: t["k_velocity"][i] == 0.0))
-        lines = []
-        for what, absent in kinds:
-            joints = [joint for i, joint in enumerate(self.joints) if absent(i)]
-            if joints:
-                lines.append(f"no {what}: {', '.join(joints)}")
-        return lines
+        absent = {
+            "position range": lambda i: not (math.isfinite(t["position_min"][i]) and math.isfinite(t["position_max"][i])),
+            "velocity limit": lambda i: not math.isfinite(t["velocity_max"][i]),
+            "safety controller": lambda i: t["k_velocity"][i] == 0.0,
+        }
+        found = {kind: [joint for i, joint in enumerate(self.joints) if absent[kind](i)] for kind in UNGUARDED}
+        return {kind: joints for kind, joints in found.items() if joints}
 
 
 class ChatterWatch:

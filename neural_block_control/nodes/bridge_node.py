@@ -53,7 +53,7 @@ from std_srvs.srv import Trigger
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.backend import Backend
 from neural_block_control.loop.bridge import BridgeCore, Step
-from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, EmergencyStopFeed, SafetyConfig
+from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, UNGUARDED, EmergencyStopFeed, SafetyConfig
 from neural_block_control.nodes.common import (
     CLOCK_QOS,
     JOINT_STATES_QOS,
@@ -95,11 +95,12 @@ class BridgeNode(LoopNode):
         for line in safety.capped:   # gains the joints' inertias lowered
             self.get_logger().info(f"safety: {line}")
         unguarded = safety.unguarded()
-        if any(line.startswith(("no position range", "no velocity limit")) for line in unguarded):
+        said = "; ".join(f"no {kind} ({UNGUARDED[kind]}): {', '.join(joints)}" for kind, joints in unguarded.items())
+        if unguarded.keys() & {"position range", "velocity limit"}:
             self.get_logger().warn("safety: soft limits missing, nothing keeps a torque from driving these "
-                                   "joints on into their hard stops: " + "; ".join(unguarded))
+                                   f"joints on into their hard stops: {said}")
         elif unguarded:
-            self.get_logger().info("safety: " + "; ".join(unguarded))
+            self.get_logger().info(f"safety: {said}")
         self.joints: list[str] = list(backend.joints)
         self.sample_time: float = backend.sample_time
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None
