@@ -16,7 +16,7 @@ from neural_block_control.loop.gate import FUTURE, LATE, STALE  # noqa: E402
 from neural_block_control.nodes.common import main_for  # noqa: E402
 from neural_block_control.nodes.plant_node import PlantNode  # noqa: E402
 
-BROKEN = ("disarmed_at_start", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
+BROKEN = ("disarmed_at_start", "arm_timeout", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
           "future", "estop", "estop_torque", "chatter", "watchdog", "watchdog_lag", "safety_state", "stamps")
 
 
@@ -44,6 +44,8 @@ class BrokenBridge(PlantNode):
         core, safety = self.core, self.core.safety
         if rule == "disarmed_at_start":
             safety.arm("broken: armed at start")
+        elif rule == "arm_timeout":   # waits armed for a silent joint as long as it takes
+            safety.config = dataclasses.replace(safety.config, arm_periods=10**6)
         elif rule == "joint_names":
             self._joint_states_pub = Republish(self._joint_states_pub,
                                                lambda ns, n, q, dq, e: (ns, [x.upper() for x in n], q, dq, e))

@@ -98,7 +98,12 @@ def assert_all_pass(code: int, lines: dict[str, str], output: str, rules=RULES) 
 
 def test_plant_sim_conforms(procs, tmp_path):
     env, _ = start(procs, tmp_path, "plant_sim")
-    assert_all_pass(*conform(env, "--report-only", "latency"))
+    code, lines, output = conform(env, "--report-only", "latency")
+    assert_all_pass(code, lines, output)
+    # armed with the elbow silent: disarmed after safety.arm_periods (40) published samples
+    assert "published samples armed (safety.arm_periods 40)" in lines["arm_timeout"], lines["arm_timeout"]
+    assert "max |echoed torque| 0 N m; safety: armed -> disarmed: armed for 40 samples" in lines["arm_timeout"]
+    print("\n" + lines["arm_timeout"])
 
 
 #: the phases the host pauses the probe in, once each (the bridge is active throughout them)
@@ -237,6 +242,7 @@ def test_the_ros2_control_adapter_over_the_stand_in_conforms(procs, tmp_path, in
 # the broken rule, the rules the kit is asked for (the broken one and what it needs), the rule that must fail
 BROKEN = [
     ("disarmed_at_start", "disarmed_at_start", "disarmed_at_start"),
+    ("arm_timeout", "arm_timeout", "arm_timeout"),
     ("joint_names", "joint_names", "joint_names"),
     ("effort_echo", "effort_echo", "effort_echo"),
     ("latency", "latency", "latency"),

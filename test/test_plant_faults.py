@@ -517,6 +517,58 @@ def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | l
     return rec, killed_at
 
 
+def test_an_armed_bridge_whose_controller_gets_no_reference_disarms_and_says_which(procs, tmp_path):
+    """The real nodes in realtime, armed at the start (auto_arm), but the elbow's reference
+    never reaches its controller (a generator that is on the graph and publishes nothing, as
+    a generator whose first windows DDS did not deliver). The elbow's controller thus sends
+    nothing; the shoulder's runs. The bridge disarms after safety.arm_periods (40) published
+    samples, naming the elbow, with zero torque throughout; the shoulder's controller is
+    suspended and its trajectory stands. (Before, it waited armed as long as it took, the
+    shoulder's law winding up against an arm that did not follow and its trajectory running
+    on, and met the arm with both when the elbow's first window came: 0.56 rad behind.)"""
+    from trajectory_msgs.msg import JointTrajectory
+    from rosgraph_msgs.msg import Clock
+
+    from neural_block_control.nodes.common import CLOCK_QOS, REFERENCE_QOS
+
+    env = ros_env()
+    watcher = _RecorderNode(env)
+    rec = watcher.recorder
+    watcher.node.create_publisher(JointTrajectory, "/elbow/reference", REFERENCE_QOS)   # never publishes
+    watcher.node.create_subscription(Clock, "/clock", lambda _d: None, CLOCK_QOS, raw=True)
+    override = plant_file(tmp_path, mode="realtime", duration=1.0, wait_for_subscribers=["/plant_sim/step_timing"])
+    files = [*PAPER_FILES, override]
+    nodes = {"shoulder_reference": procs.start(node_argv("reference_generator", "shoulder_reference",
+                                                         "use_sim_time:=true", "mode:=realtime", files=files),
+                                               env, "shoulder_reference")}
+    for joint in JOINTS:
+        nodes[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime", files=files),
+                                   env, f"{joint}_controller")
+    try:
+        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
+                           timeout=60)
+        watcher.spin_for(1.0)
+        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+        watcher.spin_until(lambda: plant.poll() is not None, timeout=60)
+        assert plant.wait(timeout=5) == 0, procs.output(plant)
+        watcher.spin_for(0.3)
+    finally:
+        watcher.close()
+    procs.stop_all()
+    log = procs.output(plant)
+    armed, disarmed = STATE_CODES["armed"], STATE_CODES["disarmed"]
+    states = [rec.rows[k]["safety_state"] for k in sorted(rec.rows)]
+    assert states[0] == armed and states[-1] == disarmed and ACTIVE not in states, sorted(set(states))
+    left = states.index(disarmed)
+    print(f"\nno reference for the elbow: disarmed at sample {left}")
+    assert 40 <= left <= 80, left   # 40 published samples after the arming at the start (stalls: more)
+    assert "armed -> disarmed: armed for 40 samples (safety.arm_periods) with no valid command from elbow" in log, \
+        log[-2000:]
+    assert all(e == [0.0, 0.0] for e in rec.efforts.values())
+    assert "suspended" in procs.output(nodes["shoulder"]), procs.output(nodes["shoulder"])[-2000:]
+    assert "the trajectory stands from sample" in procs.output(nodes["shoulder_reference"])
+
+
 def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp_path):
     """Realtime with the real nodes; kill -9 of the elbow's controller: damping within the
     watchdog's periods of its last command, |tau| within the damping bound, zero torque once

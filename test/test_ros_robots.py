@@ -48,7 +48,8 @@ def test_six_joint_lockstep_equals_in_process(tmp_path):
 #: samples after arming by which every joint's first command is in on a normal start; once in
 #: CI a controller saw no reference window for its first 345 samples (its generator's first
 #: windows did not reach it: DDS matching under load), and the other joint's trajectory ran on
-#: while the bridge waited armed, so the arm started 0.86 s behind it: tried once more
+#: while the bridge waited armed, so the arm started 0.86 s behind it; the bridge now disarms
+#: after safety.arm_periods (40) instead: tried once more
 LATE_START = 40
 
 

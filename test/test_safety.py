@@ -407,6 +407,52 @@ def test_an_armed_layer_does_not_go_active_on_an_arm_it_cannot_see():
     assert s.apply(1, 1, 0.5) == [(0, 1.0), (1, 0.5)] and s.state == ACTIVE
 
 
+ARM_WAITS = [  # which joints answer, whether both are measured, the state after arm_periods 5
+    ((0, 1), True, ACTIVE),            # both answer at sample 3: active before the wait ends
+    ((0,), True, DISARMED),            # the elbow's controller never answers: disarmed at sample 5
+    ((), True, DISARMED),
+    ((0, 1), False, DISARMED),         # both answer, the elbow is never measured
+]
+
+
+@pytest.mark.parametrize("answering, measured, state", ARM_WAITS)
+def test_an_armed_wait_for_a_silent_or_unseen_joint_ends_disarmed(answering, measured, state):
+    """Armed, the trajectories run and the laws that are up wind up against an arm at zero
+    torque: a joint that has not commanded (or been measured) within arm_periods published
+    samples disarms the arm, naming it, so the arm never meets a late controller's start."""
+    s = layer(arm_periods=5)
+    s.arm()
+    elbow = (0.0, 0.0) if measured else (math.nan, math.nan)
+    for k in range(6):
+        s.on_sample(k, [0.0, elbow[0]], [0.0, elbow[1]])
+        if k == 3:
+            for joint in answering:
+                s.apply(joint, 3, 1.0)
+        if k < 5 and state == DISARMED:
+            assert s.state == ARMED, k      # samples 0 (the start) .. 4: 4 published, still waiting
+    assert s.state == state
+    assert s.output == ([1.0, 1.0] if state == ACTIVE else [0.0, 0.0])
+    if state == DISARMED:
+        assert s.count("arm_timeout") == 1 and "safety.arm_periods" in s.reason
+        silent = [JOINTS[j] for j in (0, 1) if j not in answering]
+        assert ("no valid command from" in s.reason) == bool(silent)
+        if silent:
+            assert f"no valid command from {', '.join(silent)} (" in s.reason, s.reason
+        assert ("no finite measurement of elbow" in s.reason) == (not measured)
+        assert s.apply(1, 5, 1.0) is None and s.count("refused_while_disarmed") == 1   # a late one acts on nothing
+        assert s.arm()[0] and s.state == ARMED   # and it can be armed again
+
+
+def test_samples_the_bridge_never_published_do_not_count_for_the_armed_wait():
+    s = layer(arm_periods=3)
+    s.arm()
+    for k in range(10):
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], published=k % 4 == 0)   # a bridge stalling
+    assert s.state == ARMED                        # published states closed at 4 and 8 only
+    s.on_sample(10, [0.0, 0.0], [0.0, 0.0])
+    assert s.state == DISARMED and s.count("arm_timeout") == 1
+
+
 SOFT = [  # q, dq, commanded, applied (limits: shoulder q in [-1.5, 1.5], |dq| <= 3)
     (0.0, 0.0, 10.0, 10.0),
     (1.5, 0.0, 10.0, 0.0),       # at the upper limit: no torque further out
@@ -501,6 +547,7 @@ BAD_CONFIGS = [
     dict(chatter_reversals=0),
     dict(watchdog_max_lag=-1),
     dict(watchdog_max_lag=5),       # beyond watchdog_periods 4: such commands are too_old
+    dict(arm_periods=0),
 ]
 
 
@@ -516,6 +563,9 @@ PLANT_PARAMETERS = [  # overrides of the paper experiment, the error's words (No
     (["/**.sample_time=0.001", "plant_sim.watchdog_periods=100"], None),
     (["/**.sample_time=0.001", "plant_sim.watchdog_periods=101"], "at most 0.1 s"),
     (["plant_sim.command_timeout=10.5"], "command_timeout"),
+    (["plant_sim.safety.arm_periods=200"], None),                     # 0.5 s at 400 Hz
+    (["plant_sim.safety.arm_periods=201"], "at most 0.5 s"),
+    (["plant_sim.safety.arm_periods=0"], "arm_periods"),
     (["plant_sim.watchdog_max_lag=10"], None),
     (["plant_sim.watchdog_max_lag=11"], "must not exceed watchdog_periods"),
     (["plant_sim.watchdog_max_lag=-1"], "watchdog_max_lag"),

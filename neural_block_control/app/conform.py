@@ -8,6 +8,9 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
 
     disarmed_at_start  the bridge starts disarmed: commands refused, zero torque echoed; it
                        arms on ~/arm once every joint has commanded
+    arm_timeout        armed while the last joint sends nothing (the others command): the
+                       bridge disarms within safety.arm_periods (+ 1) published samples (40
+                       where it has no such parameter), zero torque echoed throughout
     joint_names        /joint_states and each /<joint>/state carry the declared names
     effort_echo        the effort echoed (/joint_states) equals the applied command
     latency            state to applied torque: from sample k's instant to when a new command
@@ -66,9 +69,9 @@ from typing import Any, Callable, Sequence
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR, state_name
 
-RULES = ("disarmed_at_start", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
+RULES = ("disarmed_at_start", "arm_timeout", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
          "future", "estop", "chatter", "watchdog_silence", "watchdog_lag", "watchdog_kill", "safety_state", "stamps")
-DISARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "active", "damping", "stopped"))
+DISARMED, ARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "armed", "active", "damping", "stopped"))
 #: torques the probe commands, as fractions of each joint's limit
 STEP_FRACTION = 0.03
 #: samples per level of the torque steps (effort_echo and latency)
@@ -183,7 +186,7 @@ class Probe:
 
     def configure(self) -> None:
         p = self.parameters(["joints", "sample_time", "watchdog_periods", "watchdog_max_lag",
-                             "emergency_stop_topic", "safety.chatter_window"])
+                             "emergency_stop_topic", "safety.chatter_window", "safety.arm_periods"])
         self.joints = list(self.options.joints or p.get("joints") or [])
         if not self.joints:
             raise ConformanceError(f"/{self.options.node} has no `joints` parameter: give --joints")
@@ -193,6 +196,7 @@ class Probe:
         self.max_lag = int(p.get("watchdog_max_lag", 1))   # a bridge without it: the default
         self.estop_topic = p.get("emergency_stop_topic", "/emergency_stop")
         self.chatter_window = int(p.get("safety.chatter_window", 40))   # a bridge without it: the default
+        self.arm_periods = int(p.get("safety.arm_periods", 40))         # likewise
         limits = self.parameters([f"{j}.effort_limit" for j in self.joints])
         missing = [j for j in self.joints if f"{j}.effort_limit" not in limits]
         if missing:
@@ -485,10 +489,55 @@ class Kit:
         self.record("disarmed_at_start", ok,
                     f"{len(rows)} samples {'disarmed' if states == {DISARMED} else 'in states ' + str(sorted(states))}, "
                     f"{refused:.0f} commands refused, max |echoed torque| {max(map(abs, echoed), default=0.0):g} N m")
+        if "arm_timeout" in self.options.rules:
+            self.arm_wait()
         p.policy = self.hold()
         if not self.arm():
             self.record("disarmed_at_start", False, "not active within 2 s of ~/arm with every joint commanding")
             raise ConformanceError("the bridge did not become active")
+
+    def arm_wait(self) -> None:
+        """arm_timeout: armed while the last joint's 'controller' sends nothing and the others
+        command, the bridge must disarm within arm_periods (+ 1) published samples and apply
+        no torque meanwhile (the trajectories would run on and the laws that are up wind up
+        against an arm at rest, to meet it when the last controller came)."""
+        p = self.p
+        silent = len(p.joints) - 1
+        hold = self.hold()
+        p.policy = lambda i, k, q, dq: None if i == silent else hold(i, k, q, dq)
+        ok, message = p.trigger("arm")
+        if not ok:
+            self.record("arm_timeout", False, f"~/arm refused: {message}")
+            return
+        k0 = p.k
+        wait = max(2.0, 40 * p.arm_periods * p.T)
+
+        def first(state: float, after: int) -> int | None:
+            return min((k for k, row in p.rows.items() if k > after and row.get("safety_state") == state), default=None)
+
+        def disarmed() -> bool:   # the rows just after k0 may be from before the arming
+            armed_at = first(ARMED, k0)
+            return armed_at is not None and first(DISARMED, armed_at) is not None
+        try:
+            p.spin_until(disarmed, wait, "the armed bridge to disarm")
+        except ConformanceError:
+            state = state_name(p.newest_row().get("safety_state", math.nan))
+            self.record("arm_timeout", False, f"still {state} {p.k - k0} samples after ~/arm with {p.joints[silent]} "
+                        f"silent (safety.arm_periods {p.arm_periods})")
+            p.trigger("disarm")
+            return
+        armed_at = first(ARMED, k0)
+        left = first(DISARMED, armed_at)
+        armed = list(range(armed_at, left))
+        published = sum(1 for k in armed if self._published(k))
+        echoed = [e for k in range(armed_at, left + 1) for e in p.echo.get(k, [])]
+        within = bool(armed) and published <= p.arm_periods + 1 and all(e == 0.0 for e in echoed)
+        near = [e for at, e in p.events if "-> disarmed" in e]
+        self.record("arm_timeout", within,
+                    f"{p.joints[silent]} silent: disarmed at sample {left}, {published} published samples armed "
+                    f"(safety.arm_periods {p.arm_periods}{')' if published <= p.arm_periods + 1 else '): too late'}, "
+                    f"max |echoed torque| {max(map(abs, echoed), default=0.0):g} N m"
+                    + (f"; {near[-1]}" if near else ""))
 
     def names(self) -> None:
         p = self.p

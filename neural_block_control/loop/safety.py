@@ -7,7 +7,10 @@ others through the dynamics, so the whole arm goes to the safe state):
     disarmed  zero torque; commands refused. The start state, and after ~/disarm or the
               E-stop. Left only by an arm request (arm()).
     armed     zero torque until every joint has sent a valid command (each one's newest
-              is kept), then all of them act at once: active.
+              is kept), then all of them act at once: active. A joint that has sent none
+              (or is not measured) after `arm_periods` published samples disarms the arm,
+              naming it: meanwhile the trajectories run on and the laws that are up wind up
+              against an arm that does not follow, and the arm would meet both at once.
     active    valid commands are applied (clamped, soft limits, the safety controller's
               braking toward them, optional rate limit). The
               watchdog runs: a joint without a valid command for `watchdog_periods` whole
@@ -214,6 +217,7 @@ class SafetyConfig:
     sample_time: float
     watchdog_periods: int = 10
     watchdog_max_lag: int = 1                      # samples: older commands act, unwatched
+    arm_periods: int = 40                          # published samples armed before a silent joint disarms
     damping: Sequence[float] = (10.0,)             # Kd, N m s/rad
     damping_limit: Sequence[float] = (INF,)        # |tau| in damping, N m (also <= effort_limit)
     still_velocity: float = 0.05                   # rad/s
@@ -244,8 +248,8 @@ class SafetyConfig:
             raise ValueError(f"effort_limit = {list(self.effort_limit)}: one finite value > 0 per joint")
         if not (math.isfinite(self.sample_time) and self.sample_time > 0.0):
             raise ValueError(f"sample_time = {self.sample_time!r}: must be > 0")
-        if self.watchdog_periods < 1 or self.still_periods < 1:
-            raise ValueError("watchdog_periods and still_periods must be >= 1")
+        if self.watchdog_periods < 1 or self.still_periods < 1 or self.arm_periods < 1:
+            raise ValueError("watchdog_periods, still_periods and arm_periods must be >= 1")
         if not 0 <= self.watchdog_max_lag <= self.watchdog_periods:
             raise ValueError(f"watchdog_max_lag = {self.watchdog_max_lag!r}: must be in 0..watchdog_periods "
                              f"({self.watchdog_periods}); older commands are refused as too_old anyway")
@@ -378,6 +382,7 @@ class SafetyLayer:
         self.silent = [0] * n                # published samples closed since then (watchdog)
         self._k = 0                          # the current sample (on_sample's)
         self._first: list[tuple[int, float] | None] = [None] * n   # armed: each joint's first command
+        self._armed_for = 0                  # armed: published samples since the arming
         self._q: list[float] | None = None   # the newest sample's measurement
         self._dq: list[float] = [0.0] * n    # its velocity (NaN: unmeasured)
         self._still = 0                      # damping: samples in a row with the arm still
@@ -456,6 +461,7 @@ class SafetyLayer:
             return True, f"already {self.state}"
         self._transition(ARMED, why)
         self._first = [None] * len(self.output)
+        self._armed_for = 0
         return True, "armed: torque follows once every joint has sent a valid command"
 
     def disarm(self, why: str = "disarm request") -> Writes:
@@ -638,6 +644,10 @@ class SafetyLayer:
                         self.tally("chatter")
                         self._transition(DAMPING, f"chatter: {self.config.joints[i]} {why}")
                         break
+        elif self.state == ARMED and published and k > 0:   # (k 0: the start, nothing published yet)
+            self._armed_for += 1
+            if self._armed_for >= self.config.arm_periods:
+                return self._arm_timeout()
         if self.state == DAMPING:
             return self._damp()
         if self.state == ACTIVE:
@@ -649,6 +659,25 @@ class SafetyLayer:
                     writes.append((i, bounded))
             return writes
         return []
+
+    def _arm_timeout(self) -> Writes:
+        """Armed for arm_periods published samples and still not every joint's first command
+        (or not every joint measured): disarm, naming them. Waiting on, the trajectories
+        would run on and the other joints' laws wind up against an arm that does not follow,
+        and the arm would meet both at once when the last controller came up."""
+        names = self.config.joints
+        silent = [names[i] for i, first in enumerate(self._first) if first is None]
+        unseen = [names[i] for i, v in enumerate(self._dq) if v != v]
+        what = []
+        if silent:
+            what.append(f"no valid command from {', '.join(silent)} (a controller, or its reference, is "
+                        "not up)")
+        if unseen:
+            what.append(f"no finite measurement of {', '.join(unseen)}")
+        self.tally("arm_timeout")
+        self._transition(DISARMED, f"armed for {self._armed_for} samples (safety.arm_periods) with "
+                                   f"{' and '.join(what)}: arm again once it is")
+        return self._zero()
 
     def _count_unmeasured(self, k: int, joints: Sequence[int], dq: Sequence[float]) -> None:
         """Count each unmeasured joint of sample k; the first is an event."""

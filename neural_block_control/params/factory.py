@@ -362,7 +362,8 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
 
     return SafetyConfig(
         joints=tuple(joints), effort_limit=tuple(effort_limits), sample_time=p["sample_time"],
-        watchdog_periods=p["watchdog_periods"], watchdog_max_lag=p["watchdog_max_lag"], damping=p["safety.damping"],
+        watchdog_periods=p["watchdog_periods"], watchdog_max_lag=p["watchdog_max_lag"],
+        arm_periods=p["safety.arm_periods"], damping=p["safety.damping"],
         damping_limit=[fraction * limit for limit in effort_limits],
         still_velocity=p["safety.still_velocity"], still_periods=p["safety.still_periods"],
         brake_after=p["safety.brake_after"],

@@ -112,6 +112,8 @@ QOS = [
 
 #: longest watchdog span (s): watchdog_periods * sample_time must not exceed it
 MAX_WATCHDOG_S = 0.1
+#: longest armed wait (s): safety.arm_periods * sample_time must not exceed it
+MAX_ARM_WAIT_S = 0.5
 
 #: the plant side of every bridge (loop/gate.py, loop/safety.py; docs/hardware_bridge.md)
 BRIDGE = [
@@ -120,6 +122,7 @@ BRIDGE = [
     Param("command_timeout", 2.0, float, "lockstep: seconds to wait for the commands of a sample before re-publishing it", 0.0, 10.0, open_low=True),
     Param("auto_arm", False, bool, "arm at the start without an ~/arm request; for simulation (config/experiments set it): a bridge to hardware starts disarmed"),
     Param("emergency_stop_topic", "/emergency_stop", str, "std_msgs/Bool: true disarms at once (zero torque) and blocks arming until false"),
+    Param("safety.arm_periods", 40, int, "armed, a joint that has sent no valid command (or is not measured) after this many published periods disarms the arm, naming it: the trajectories would run on meanwhile and the other joints' laws wind up against an arm that does not follow (0.1 s at 400 Hz; at most 0.5 s worth; docs/hardware_bridge.md, \"Safety layer\")", 1, 100000),
     Param("safety.damping", [10.0], "float[]", "watchdog damping Kd per joint (N m s/rad; one value: every joint): tau = -Kd dq; keep Kd T well below the joint's inertia", 0.0),
     Param("safety.damping_effort_fraction", 0.3, float, "|tau| in damping at most this fraction of each joint's effort limit", 0.0, 1.0, open_low=True),
     Param("safety.still_velocity", 0.05, float, "damping ends in zero torque (stopped) once every joint's |dq| is below this (rad/s) for safety.still_periods samples", 0.0, open_low=True),
@@ -474,6 +477,17 @@ def _watchdog_span(p: Mapping[str, Any]) -> str | None:
         return (f"parameter watchdog_periods = {p['watchdog_periods']}: with sample_time {p['sample_time']} s "
                 f"that is {span:g} s without a command before damping; it must be at most {MAX_WATCHDOG_S} s "
                 f"({int(MAX_WATCHDOG_S / p['sample_time'] + 1e-9)} periods)")
+    return None
+
+
+@rule("plant_sim", "udp_bridge", "ros2_control_bridge")
+def _arm_wait(p: Mapping[str, Any]) -> str | None:
+    """An armed wait is bounded: meanwhile the trajectories run and the laws that are up wind up."""
+    span = p["safety.arm_periods"] * p["sample_time"]
+    if span > MAX_ARM_WAIT_S + 1e-12:
+        return (f"parameter safety.arm_periods = {p['safety.arm_periods']}: with sample_time {p['sample_time']} s "
+                f"that is {span:g} s armed before a silent joint disarms; it must be at most {MAX_ARM_WAIT_S} s "
+                f"({int(MAX_ARM_WAIT_S / p['sample_time'] + 1e-9)} periods)")
     return None
 
 
