@@ -239,6 +239,25 @@ def test_the_ros2_control_adapter_over_the_stand_in_conforms(procs, tmp_path, in
     assert_all_pass(code, lines, output, rules)
 
 
+@pytest.mark.parametrize("broken", ["", "estop"])
+def test_a_bridge_with_estop_damping_is_judged_on_a_damped_stop(procs, tmp_path, broken):
+    """safety.estop_damping (stop category 1): the kit expects damping, then zero torque once
+    stopped, instead of zero torque at once; a bridge that ignores the E-stop fails. (One that
+    writes no torque at the E-stop's instant keeps the torque in force for a sample only, as
+    its next sample damps; the kit judges from the second published sample after.)"""
+    env = {**ros_env(), "BROKEN_RULE": broken} if broken else ros_env()
+    start(procs, tmp_path, "plant_sim", "safety.estop_damping:=true", env=env,
+          script=HERE / "broken_bridge.py" if broken else None)
+    code, lines, output = conform(env, "--rules", "estop")
+    if broken:
+        assert code == 1 and lines["estop"].startswith("FAIL estop:"), output
+        assert "not damped to a stop by /emergency_stop" in lines["estop"], output
+    else:
+        assert code == 0 and lines["estop"].startswith("PASS estop: damped "), output
+        assert "(safety.estop_damping), stopped at sample" in lines["estop"], output
+    print("\n" + lines["estop"])
+
+
 # the broken rule, the rules the kit is asked for (the broken one and what it needs), the rule that must fail
 BROKEN = [
     ("disarmed_at_start", "disarmed_at_start", "disarmed_at_start"),

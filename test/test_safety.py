@@ -492,6 +492,34 @@ def test_the_emergency_stop_disarms_at_once_and_blocks_arming_until_released():
     assert s.arm()[0] and s.state == ARMED
 
 
+def test_with_estop_damping_the_emergency_stop_damps_a_moving_arm_then_stops_it():
+    """Category 1: a brakeless arm moving under its controllers is damped (tau = -Kd dq, within
+    the damping bound) instead of dropped, zero torque once still; arming stays blocked until
+    the E-stop is released, and a release does not arm."""
+    s = active(estop_damping=True)
+    s.on_sample(1, [0.5, 0.5], [1.0, -10.0])
+    s.apply(0, 1, 5.0)
+    assert s.emergency_stop(True) == [(0, -20.0), (1, 4.5)]   # -Kd dq, the elbow's at its 4.5 bound
+    assert s.state == DAMPING and "emergency stop (safety.estop_damping)" in s.reason
+    assert s.count("emergency_stops") == 1 and s.apply(0, 1, 5.0) is None
+    assert not s.arm()[0]
+    for k in range(2, 5):
+        s.on_sample(k, [0.5, 0.5], [0.01, 0.0])
+    assert s.state == STOPPED and s.output == [0.0, 0.0]
+    ok, why = s.arm()
+    assert not ok and "emergency stop" in why
+    assert s.emergency_stop(False) == [] and s.state == STOPPED
+    assert s.arm()[0] and s.state == ARMED
+
+
+@pytest.mark.parametrize("how", ["start", "armed", "stopped"])
+def test_with_estop_damping_an_arm_not_driven_is_disarmed_by_the_emergency_stop(how):
+    s = layer(estop_damping=True)
+    bring(s, how)
+    assert s.emergency_stop(True) == [] and s.state == DISARMED
+    assert s.reason == ("start" if how == "start" else "emergency stop")
+
+
 ESTOP_FEEDS = [  # messages (engaged, source ns, sequence) as they arrive, which are taken
     ([(True, 100, 1), (True, 100, 1)], [True, False]),                      # its copy on the other subscription
     ([(True, 100, 1), (False, 200, 2), (True, 100, 1), (False, 200, 2)], [True, True, False, False]),

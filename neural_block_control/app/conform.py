@@ -22,7 +22,9 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
     stale              a command older than the newest accepted one is refused
     future             a command stamped ahead of the newest published sample is refused
     estop              with 3 % of each limit in force, the E-stop topic disarms at once (zero
-                       torque echoed from the second published sample after) and blocks arming
+                       torque echoed from the second published sample after; a bridge with
+                       safety.estop_damping: damps within the damping bound, never the torque
+                       in force, to stopped and zero torque) and blocks arming
     chatter            the first joint commanded at + and - its limit in turn, every 6 samples:
                        damping latches within safety.chatter_window samples (40 by default)
     watchdog_silence   commands stop: damping latches within watchdog_periods (+ 1) samples
@@ -186,7 +188,8 @@ class Probe:
 
     def configure(self) -> None:
         p = self.parameters(["joints", "sample_time", "watchdog_periods", "watchdog_max_lag",
-                             "emergency_stop_topic", "safety.chatter_window", "safety.arm_periods"])
+                             "emergency_stop_topic", "safety.chatter_window", "safety.arm_periods",
+                             "safety.estop_damping", "safety.damping_effort_fraction"])
         self.joints = list(self.options.joints or p.get("joints") or [])
         if not self.joints:
             raise ConformanceError(f"/{self.options.node} has no `joints` parameter: give --joints")
@@ -197,6 +200,8 @@ class Probe:
         self.estop_topic = p.get("emergency_stop_topic", "/emergency_stop")
         self.chatter_window = int(p.get("safety.chatter_window", 40))   # a bridge without it: the default
         self.arm_periods = int(p.get("safety.arm_periods", 40))         # likewise
+        self.estop_damping = bool(p.get("safety.estop_damping", False))  # the E-stop's stop category 1
+        self.damping_fraction = float(p.get("safety.damping_effort_fraction", 0.3))
         limits = self.parameters([f"{j}.effort_limit" for j in self.joints])
         missing = [j for j in self.joints if f"{j}.effort_limit" not in limits]
         if missing:
@@ -780,6 +785,8 @@ class Kit:
             p.policy = hold
             return False, f"no torque echoed in force before the E-stop (samples {k0 - 3}..{k0 - 1})", False
         p.estop.publish(Bool(data=True))
+        if p.estop_damping:
+            return self._damped_estop(k0, hold)
         try:
             p.spin_until(lambda: p.newest_row().get("safety_state") == DISARMED, 1.0, "disarmed after the E-stop")
             latched_at = max(p.rows)
@@ -800,6 +807,45 @@ class Kit:
                     f"engaged" if ok else f"zero torque after: {zero}{where}; arming while engaged: {armed} ({message})")
         except ConformanceError as error:
             ok, text = False, f"not disarmed by {p.estop_topic}: {error}"
+        p.estop.publish(Bool(data=False))
+        p.policy = hold
+        p.spin_samples(4)
+        return ok, text, lagged
+
+    def _damped_estop(self, k0: int, hold: Callable[[int, int, float, float], float]) -> tuple[bool, str, bool]:
+        """The E-stop of a bridge with safety.estop_damping (stop category 1), engaged with
+        STEP_FRACTION of each limit in force: damping within a second, the echoed torque from
+        the second published sample after it within the damping bound and never the torque
+        that was in force, then zero torque once stopped; arming refused while engaged."""
+        from std_msgs.msg import Bool
+
+        p = self.p
+        n = len(p.joints)
+        held = [STEP_FRACTION * lim for lim in p.limits]
+        bound = [p.damping_fraction * lim for lim in p.limits]
+        try:
+            p.spin_until(lambda: p.newest_row().get("safety_state") in (DAMPING, STOPPED), 1.0,
+                         "damping after the E-stop (safety.estop_damping)")
+            latched_at = max(p.rows)
+            self.wait_stopped()
+            stopped_at = max(p.rows)
+            p.spin_samples(4)
+            p.spin_until(lambda: max(p.echo, default=-1) >= stopped_at + 3, 1.0, "the echo")
+            start = self._published_after(latched_at, 2)
+            after = {k: e for k, e in p.echo.items() if k >= start}
+            kept = [k for k, e in sorted(after.items()) if k < stopped_at and any(e[i] == held[i] for i in range(n))]
+            beyond = [k for k, e in sorted(after.items()) if any(abs(e[i]) > bound[i] + 1e-9 for i in range(n))]
+            torqued = [k for k, e in sorted(after.items()) if k > stopped_at + 1 and any(e[i] != 0.0 for i in range(n))]
+            stopped = p.newest_row().get("safety_state") == STOPPED
+            armed, message = p.trigger("arm")
+            ok = stopped and not (kept or beyond or torqued or armed)
+            lagged = bool(kept) and not (beyond or torqued or armed)
+            text = (f"damped {latched_at - k0} samples after the E-stop (safety.estop_damping), stopped at sample "
+                    f"{stopped_at}, zero torque after; arming refused while engaged" if ok else
+                    f"stopped: {stopped}; the torque in force kept at {kept[:3]}; beyond the damping bound at "
+                    f"{beyond[:3]}; torque after stopping at {torqued[:3]}; arming while engaged: {armed} ({message})")
+        except ConformanceError as error:
+            ok, text, lagged = False, f"not damped to a stop by {p.estop_topic}: {error}", False
         p.estop.publish(Bool(data=False))
         p.policy = hold
         p.spin_samples(4)

@@ -5,7 +5,8 @@ States of the arm (one for all joints: a joint that loses its controller is coup
 others through the dynamics, so the whole arm goes to the safe state):
 
     disarmed  zero torque; commands refused. The start state, and after ~/disarm or the
-              E-stop. Left only by an arm request (arm()).
+              E-stop (with estop_damping, the E-stop takes a driven arm to damping
+              instead). Left only by an arm request (arm()).
     armed     zero torque until every joint has sent a valid command (each one's newest
               is kept), then all of them act at once: active. A joint that has sent none
               (or is not measured) after `arm_periods` published samples disarms the arm,
@@ -224,6 +225,7 @@ class SafetyConfig:
     still_periods: int = 20
     holding_brake: bool = False                    # the arm has holding brakes (its backend says)
     brake_after: float = 0.05                      # s of damping before such an arm is stopped
+    estop_damping: bool = False                    # the E-stop damps a moving arm first (category 1)
     position_min: Sequence[float] = (-INF,)        # soft limits, rad
     position_max: Sequence[float] = (INF,)
     velocity_max: Sequence[float] = (INF,)         # rad/s
@@ -456,7 +458,7 @@ class SafetyLayer:
         if self.estop_engaged:
             return False, "the emergency stop is engaged: release it (publish false) first"
         if self.state == DAMPING:
-            return False, "damping after the watchdog: wait until the arm is still (stopped), or disarm"
+            return False, f"damping ({self.reason}): wait until the arm is still (stopped), or disarm"
         if self.state in (ARMED, ACTIVE):
             return True, f"already {self.state}"
         self._transition(ARMED, why)
@@ -470,14 +472,21 @@ class SafetyLayer:
         return self._zero()
 
     def emergency_stop(self, engaged: bool) -> Writes:
-        """The E-stop topic: engaged disarms at once and blocks arming until released."""
+        """The E-stop topic: engaged, it blocks arming until released, and stops the arm: at
+        once to zero torque (disarmed; IEC 60204-1 stop category 0), or, with estop_damping
+        and the arm driven or damped, through damping to zero torque once still (stopped, or
+        on the holding brakes after brake_after; category 1): a brakeless vertical arm is
+        then not dropped from where its controllers held it."""
         if engaged and not self.estop_engaged:
             self.tally("emergency_stops")
         self.estop_engaged = engaged
-        if engaged:
-            self._transition(DISARMED, "emergency stop")
-            return self._zero()
-        return []
+        if not engaged:
+            return []
+        if self.config.estop_damping and self.state in (ACTIVE, DAMPING):
+            self._transition(DAMPING, "emergency stop (safety.estop_damping): damped, then zero torque once still")
+            return self._damping_torques()
+        self._transition(DISARMED, "emergency stop")
+        return self._zero()
 
     # ---------------------------------------------------------------------------- commands
     def check(self, joint: int, names: Sequence[str], efforts: Sequence[float]) -> float | None:
@@ -702,6 +711,11 @@ class SafetyLayer:
             self._transition(STOPPED, f"damped for {damped} samples ({damped * self.config.sample_time:g} s, "
                                       "safety.brake_after): stopped on the holding brakes")
             return self._zero()
+        return self._damping_torques()
+
+    def _damping_torques(self) -> Writes:
+        """tau = -Kd dq per joint at the newest measurement, within its bound (an unmeasured
+        joint: 0); the changed ones."""
         writes = []
         for i, v in enumerate(self._dq):
             bound = self._damp_max[i]

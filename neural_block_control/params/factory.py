@@ -366,7 +366,7 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         arm_periods=p["safety.arm_periods"], damping=p["safety.damping"],
         damping_limit=[fraction * limit for limit in effort_limits],
         still_velocity=p["safety.still_velocity"], still_periods=p["safety.still_periods"],
-        brake_after=p["safety.brake_after"],
+        brake_after=p["safety.brake_after"], estop_damping=p["safety.estop_damping"],
         position_min=limits("safety.position_min", "position_lower", -math.inf),
         position_max=limits("safety.position_max", "position_upper", math.inf),
         velocity_max=limits("safety.velocity_max", "velocity_limit", math.inf),

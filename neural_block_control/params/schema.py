@@ -123,6 +123,7 @@ BRIDGE = [
     Param("auto_arm", False, bool, "arm at the start without an ~/arm request; for simulation (config/experiments set it): a bridge to hardware starts disarmed"),
     Param("emergency_stop_topic", "/emergency_stop", str, "std_msgs/Bool: true disarms at once (zero torque) and blocks arming until false"),
     Param("safety.arm_periods", 40, int, "armed, a joint that has sent no valid command (or is not measured) after this many published periods disarms the arm, naming it: the trajectories would run on meanwhile and the other joints' laws wind up against an arm that does not follow (0.1 s at 400 Hz; at most 0.5 s worth; docs/hardware_bridge.md, \"Safety layer\")", 1, 100000),
+    Param("safety.estop_damping", False, bool, "the E-stop topic damps a driven arm to a stop, then zero torque (IEC 60204-1 stop category 1), instead of zero torque at once (category 0): for an arm without holding brakes that gravity would drop; arming stays blocked until it is released either way (docs/hardware_bridge.md, \"Safety layer\")"),
     Param("safety.damping", [10.0], "float[]", "watchdog damping Kd per joint (N m s/rad; one value: every joint): tau = -Kd dq; keep Kd T well below the joint's inertia", 0.0),
     Param("safety.damping_effort_fraction", 0.3, float, "|tau| in damping at most this fraction of each joint's effort limit", 0.0, 1.0, open_low=True),
     Param("safety.still_velocity", 0.05, float, "damping ends in zero torque (stopped) once every joint's |dq| is below this (rad/s) for safety.still_periods samples", 0.0, open_low=True),
