@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import time
 from pathlib import Path
@@ -517,58 +518,6 @@ def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | l
     return rec, killed_at
 
 
-def test_an_armed_bridge_whose_controller_gets_no_reference_disarms_and_says_which(procs, tmp_path):
-    """The real nodes in realtime, armed at the start (auto_arm), but the elbow's reference
-    never reaches its controller (a generator that is on the graph and publishes nothing, as
-    a generator whose first windows DDS did not deliver). The elbow's controller thus sends
-    nothing; the shoulder's runs. The bridge disarms after safety.arm_periods (40) published
-    samples, naming the elbow, with zero torque throughout; the shoulder's controller is
-    suspended and its trajectory stands. (Before, it waited armed as long as it took, the
-    shoulder's law winding up against an arm that did not follow and its trajectory running
-    on, and met the arm with both when the elbow's first window came: 0.56 rad behind.)"""
-    from trajectory_msgs.msg import JointTrajectory
-    from rosgraph_msgs.msg import Clock
-
-    from neural_block_control.nodes.common import CLOCK_QOS, REFERENCE_QOS
-
-    env = ros_env()
-    watcher = _RecorderNode(env)
-    rec = watcher.recorder
-    watcher.node.create_publisher(JointTrajectory, "/elbow/reference", REFERENCE_QOS)   # never publishes
-    watcher.node.create_subscription(Clock, "/clock", lambda _d: None, CLOCK_QOS, raw=True)
-    override = plant_file(tmp_path, mode="realtime", duration=1.0, wait_for_subscribers=["/plant_sim/step_timing"])
-    files = [*PAPER_FILES, override]
-    nodes = {"shoulder_reference": procs.start(node_argv("reference_generator", "shoulder_reference",
-                                                         "use_sim_time:=true", "mode:=realtime", files=files),
-                                               env, "shoulder_reference")}
-    for joint in JOINTS:
-        nodes[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime", files=files),
-                                   env, f"{joint}_controller")
-    try:
-        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
-                           timeout=60)
-        watcher.spin_for(1.0)
-        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
-        watcher.spin_until(lambda: plant.poll() is not None, timeout=60)
-        assert plant.wait(timeout=5) == 0, procs.output(plant)
-        watcher.spin_for(0.3)
-    finally:
-        watcher.close()
-    procs.stop_all()
-    log = procs.output(plant)
-    armed, disarmed = STATE_CODES["armed"], STATE_CODES["disarmed"]
-    states = [rec.rows[k]["safety_state"] for k in sorted(rec.rows)]
-    assert states[0] == armed and states[-1] == disarmed and ACTIVE not in states, sorted(set(states))
-    left = states.index(disarmed)
-    print(f"\nno reference for the elbow: disarmed at sample {left}")
-    assert 40 <= left <= 80, left   # 40 published samples after the arming at the start (stalls: more)
-    assert "armed -> disarmed: armed for 40 samples (safety.arm_periods) with no valid command from elbow" in log, \
-        log[-2000:]
-    assert all(e == [0.0, 0.0] for e in rec.efforts.values())
-    assert "suspended" in procs.output(nodes["shoulder"]), procs.output(nodes["shoulder"])[-2000:]
-    assert "the trajectory stands from sample" in procs.output(nodes["shoulder_reference"])
-
-
 def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp_path):
     """Realtime with the real nodes; kill -9 of the elbow's controller: damping within the
     watchdog's periods of its last command, |tau| within the damping bound, zero torque once
@@ -634,6 +583,121 @@ class _RecorderNode(_Spinning):
         self.executor.shutdown(timeout_sec=0.5)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+class _SilentGenerator(_RecorderNode):
+    """The recorder, and the elbow's 'reference generator' as far as the bridge's start check
+    sees one (it subscribes to /clock and advertises /elbow/reference) that never publishes:
+    a generator whose windows do not reach the controller."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        from rosgraph_msgs.msg import Clock
+        from trajectory_msgs.msg import JointTrajectory
+
+        from neural_block_control.nodes.common import CLOCK_QOS, REFERENCE_QOS
+
+        super().__init__(env)
+        self.node.create_publisher(JointTrajectory, "/elbow/reference", REFERENCE_QOS)
+        self.node.create_subscription(Clock, "/clock", lambda _d: None, CLOCK_QOS, raw=True)
+
+
+def _loop_without_the_elbows_reference(procs, env, files) -> dict[str, object]:
+    """Both controllers and the shoulder's generator (real nodes); up before the plant."""
+    nodes = {"shoulder_reference": procs.start(node_argv("reference_generator", "shoulder_reference",
+                                                         "use_sim_time:=true", "mode:=realtime", files=files),
+                                               env, "shoulder_reference")}
+    for joint in JOINTS:
+        nodes[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime", files=files),
+                                   env, f"{joint}_controller")
+    return nodes
+
+
+def test_an_armed_bridge_whose_controller_gets_no_reference_disarms_and_says_which(procs, tmp_path):
+    """The hardware path in realtime: plant_sim started disarmed, the real controllers, and
+    the elbow's reference never reaching its controller (_SilentGenerator), so the elbow's
+    controller sends nothing. Armed on ~/arm, the bridge disarms after safety.arm_periods (40)
+    published samples, naming the elbow, with zero torque throughout; the shoulder's
+    controller is suspended again and its trajectory stands. (Before, it waited armed as long
+    as it took, the shoulder's law winding up against an arm that did not follow and its
+    trajectory running on, and met the arm with both when the elbow's first window came.)"""
+    env = ros_env()
+    watcher = _SilentGenerator(env)
+    rec = watcher.recorder
+    override = plant_file(tmp_path, mode="realtime", duration=0.0, auto_arm=False,
+                          wait_for_subscribers=["/plant_sim/step_timing"])
+    files = [*PAPER_FILES, override]
+    nodes = _loop_without_the_elbows_reference(procs, env, files)
+    try:
+        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
+                           timeout=60)
+        watcher.spin_for(1.0)
+        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+        watcher.spin_until(lambda: rec.newest >= 100, timeout=60)
+        assert call_trigger(watcher.context, watcher.executor, "/plant_sim/arm")[0]
+        armed_at = rec.newest
+        watcher.spin_until(lambda: rec.newest >= armed_at + 200, timeout=20)
+    finally:
+        watcher.close()
+    procs.stop_all()
+    log = procs.output(plant)
+    armed, disarmed = STATE_CODES["armed"], STATE_CODES["disarmed"]
+    states = {k: r["safety_state"] for k, r in rec.rows.items()}
+    assert ACTIVE not in states.values()
+    first_armed = min(k for k, s in states.items() if s == armed)
+    left = min(k for k, s in states.items() if k > first_armed and s == disarmed)
+    print(f"\nno reference for the elbow: armed at sample {first_armed}, disarmed at sample {left}")
+    assert 39 <= left - first_armed <= 80, (first_armed, left)   # 40 published samples (stalls: more)
+    assert "armed -> disarmed: armed for 40 samples (safety.arm_periods) with no valid command from elbow" in log, \
+        log[-2000:]
+    assert all(e == [0.0, 0.0] for e in rec.efforts.values())
+    shoulder = procs.output(nodes["shoulder"])
+    assert shoulder.count("suspended (every sample refused") == 2, shoulder[-2000:]   # at the start, and again
+    generator = procs.output(nodes["shoulder_reference"])
+    assert generator.rindex("the trajectory stands from sample") > generator.index("the trajectory goes on"), generator
+
+
+def test_a_start_held_until_every_controller_has_its_reference_starts_as_designed(procs, tmp_path):
+    """Simulation's path: plant_sim armed at the start (auto_arm), realtime, and the elbow's
+    reference generator started 1 s after the plant (as a generator whose first windows DDS
+    did not deliver). The plant holds sample 0, re-publishing it, until every joint's
+    controller has answered it; then the clock starts, active at sample 0, and the run is the
+    paper's start: peak speeds within 10 % of the in-process run's first second (0.91 / 4.51
+    rad/s). Before, the clock ran while the bridge waited armed: a CI run so went active
+    0.86 s late, 0.56 rad behind, and swung to -11.3 rad/s."""
+    env = ros_env()
+    watcher = _SilentGenerator(env)
+    rec = watcher.recorder
+    override = plant_file(tmp_path, mode="realtime", duration=1.0, wait_for_subscribers=["/plant_sim/step_timing"])
+    files = [*PAPER_FILES, override]
+    _loop_without_the_elbows_reference(procs, env, files)
+    try:
+        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
+                           timeout=60)
+        watcher.spin_for(1.0)
+        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+        watcher.spin_until(lambda: "starting" in procs.output(plant), timeout=60)
+        watcher.spin_for(1.0)
+        assert rec.newest < 0, rec.newest   # held: no sample integrated
+        procs.start(node_argv("reference_generator", "elbow_reference", "use_sim_time:=true", "mode:=realtime",
+                              files=files), env, "elbow_reference")
+        watcher.spin_until(lambda: plant.poll() is not None, timeout=60)
+        assert plant.wait(timeout=5) == 0, procs.output(plant)
+        watcher.spin_for(0.3)
+    finally:
+        watcher.close()
+    procs.stop_all()
+    log = procs.output(plant)
+    held = float(re.search(r"the clock starts \(sample 0 held ([0-9.]+) s\)", log).group(1))
+    assert held > 1.0, log[-2000:]
+    assert "no answer from elbow to sample 0 yet: the clock waits" in log, log[-2000:]
+    assert "armed -> active: every joint's first valid command is in (the last: " in log
+    assert re.search(r"armed -> active: .*, sample 0\)", log), log[-2000:]
+    states = {r["safety_state"] for r in rec.rows.values()}
+    assert states == {ACTIVE}, states
+    peak = np.max(np.abs(np.array([v for k, v in rec.velocities.items()])), axis=0)
+    print(f"\nelbow's generator 1 s late: sample 0 held {held:.2f} s, then active at sample 0; "
+          f"peak speeds {peak.round(2)} rad/s")
+    assert peak[0] < 1.1 * 0.91 and peak[1] < 1.1 * 4.51, peak
 
 
 @pytest.mark.parametrize("controller", ["pid", "computed_torque"])

@@ -344,3 +344,33 @@ def test_the_brakes_hold_again_their_engage_time_after_a_disarm():
     assert core.arm()[0]
     core.tick(31 * T)
     assert core.sample.q == held[0][1] and core.safety.state == ARMED
+
+
+HELD = [  # what the joints send while sample 0 is held; whether the clock may start; refusals
+    ([(0, 0, "shoulder", 1.0), (1, 0, "elbow", 0.5)], True, 0),
+    ([(0, 0, "shoulder", 1.0)], False, 0),                                  # the elbow's is not in
+    ([(0, 0, "shoulder", 1.0), (1, 0, "shoulder", 0.5)], False, 1),         # misnamed
+    ([(0, 0, "shoulder", 1.0), (1, 0, "elbow", float("nan"))], False, 1),   # non-finite
+    ([(0, 0, "shoulder", 1.0), (1, 3, "elbow", 0.5)], False, 1),            # ahead of sample 0
+]
+
+
+@pytest.mark.parametrize("sent, starts, refused", HELD)
+def test_a_held_start_waits_for_a_valid_answer_to_sample_0_from_every_joint_and_applies_none(sent, starts, refused):
+    """Realtime over the simulated arm, armed at the start: the start is held until every
+    joint has answered sample 0 (proving its state and reference reach its controller); the
+    answers are checked as any command, refused ones counted, and none acts."""
+    core, _ = make()
+    assert core.holds_start() and core.waiting_at_start() == [0, 1]
+    results = [core.on_start_command(i, wire.encode_joint_state(k * T_NS, (name,), (), (), (value,)))
+               for i, k, name, value in sent]
+    assert results[-1] == starts and not any(results[:-1])
+    assert core.safety.state == ARMED and core.safety.output == [0.0, 0.0] and core.gate.newest == [-1, -1]
+    assert core.safety.refused == refused
+    assert core.on_start_command(0, b"\x00\x01") is False and core.safety.count("refused_malformed") == 1
+
+
+@pytest.mark.parametrize("mode, arm", [("lockstep", True), ("realtime", False)])
+def test_only_a_realtime_simulator_armed_at_the_start_holds_it(mode, arm):
+    core, _ = make(mode, arm=arm)
+    assert not core.holds_start() and core.waiting_at_start() == []

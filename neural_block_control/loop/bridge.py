@@ -10,6 +10,17 @@ lockstep: `on_command` returns True when the current sample's commands are all i
 `advance()` integrates it and measures the next sample.
 realtime: `tick(now)` integrates every sample whose period has ended by `now` (several after
 a stall: the arm never waits), each with the torques written during it, from when they came.
+
+The held start (realtime over a simulator, armed at the start): before its clock runs, the
+bridge holds sample 0 until every joint's controller has answered it (`holds_start`,
+`on_start_command`): an answer proves the whole path, the joint's state to its controller
+and its reference window to it, where the start check on the graph sees only endpoints. A
+controller whose windows did not reach it yet (DDS matching under load) then holds sample 0,
+not the running arm: no trajectory runs on meanwhile and no law winds up. Its answers are
+checked as any command and not applied; the clock starts from a new sample 0, which the
+controllers answer again from their caches. A bridge to hardware starts its clock at once
+(its drive needs the keep-alive); there the safety layer's armed wait is bounded instead
+(safety.arm_periods).
 """
 from __future__ import annotations
 
@@ -21,7 +32,7 @@ from typing import Sequence
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.backend import Backend, Sample
 from neural_block_control.loop.gate import ACCEPTED, DUPLICATE, Row, StepGate
-from neural_block_control.loop.safety import BRAKED, SafetyConfig, SafetyLayer, Writes
+from neural_block_control.loop.safety import ARMED, BRAKED, SafetyConfig, SafetyLayer, Writes
 from neural_block_control.loop.stamps import sample_index
 
 #: what a malformed CDR message raises in the decoders (truncated: struct.error or
@@ -65,6 +76,7 @@ class BridgeCore:
         #: the backend counts end-stop strikes (the simulated arm): each Step says them
         self.has_end_stops = hasattr(backend, "end_stop_strikes")
         self._braked: bool | None = None   # what the backend was last told
+        self._unanswered: set[int] = set()  # the held start: the joints sample 0 waits for
 
     # ---------------------------------------------------------------------------- time
     def backend_time(self, now: float) -> float:
@@ -92,6 +104,34 @@ class BridgeCore:
         self.sample = self.backend.read(0)
         self._write(self.safety.on_sample(0, self.sample.q, self.sample.dq), 0.0)
         return self.sample
+
+    def holds_start(self) -> bool:
+        """Whether the start is held (realtime over a simulator, armed at the start); from
+        the call on, sample 0 waits for every joint's answer (on_start_command)."""
+        held = self.realtime and self.backend.steps_on_demand and self.safety.state == ARMED
+        self._unanswered = set(range(len(self.joints))) if held else set()
+        return held
+
+    def waiting_at_start(self) -> list[int]:
+        """The joints whose answer to sample 0 the held start still waits for."""
+        return sorted(self._unanswered)
+
+    def on_start_command(self, joint: int, data: bytes) -> bool:
+        """A command's bytes while the start is held: a valid one for sample 0 (checked as
+        any command: a bad one is refused and counted) answers it, and is not applied. True
+        once every joint has answered: the clock may start."""
+        try:
+            ns, names, _, _, efforts = wire.decode_joint_state(data)
+        except DECODE_ERRORS as error:
+            self.safety.refuse("malformed", joint, f"{type(error).__name__}: {error}")
+            return False
+        if self.safety.check(joint, names, efforts) is None:
+            return False
+        if ns != 0:
+            self.safety.refuse("future" if ns > 0 else "stale", joint, f"stamp {ns} ns while sample 0 is held")
+            return False
+        self._unanswered.discard(joint)
+        return not self._unanswered
 
     # ---------------------------------------------------------------------------- commands
     def on_command(self, joint: int, data: bytes, now: float) -> bool:

@@ -147,6 +147,7 @@ class BridgeNode(LoopNode):
         self._start_timer = self.create_timer(0.05, self._check_graph)
         self._timeout_timer = None
         self._tick_timer = None
+        self._start_wait_timer = None
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer, clock=steady)
 
@@ -215,9 +216,11 @@ class BridgeNode(LoopNode):
         if self.mode == "lockstep":
             timeout = self.p["command_timeout"]
             self._timeout_timer = self.create_timer(min(timeout / 4.0, START_RETRY_S / 2.0), self._check_timeout)
-        else:
+        elif self.core.holds_start():
             steady = RosClock(clock_type=ClockType.STEADY_TIME)
-            self._tick_timer = self.create_timer(self.sample_time, self._tick, clock=steady)
+            self._start_wait_timer = self.create_timer(START_RETRY_S / 2.0, self._check_start, clock=steady)
+        else:
+            self._start_clock()
         self._publish_safety_state()   # disarmed too: the controllers wait suspended for ~/arm
         self._publish_sample()
         self._after()
@@ -225,8 +228,42 @@ class BridgeNode(LoopNode):
             self.get_logger().warn(f"{self.core.safety.state}: zero torque until {self.get_name()}/arm "
                                    "(std_srvs/Trigger) is called")
 
+    def _start_clock(self) -> None:
+        """Realtime: sample 0's instant is now; a tick every T from here."""
+        self._t_start = time.perf_counter()
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self._tick_timer = self.create_timer(self.sample_time, self._tick, clock=steady)
+
+    def _check_start(self) -> None:
+        """The held start (loop/bridge.py): re-publish sample 0 every START_RETRY_S (a
+        generator's window or a state that did not reach a controller goes out again) until
+        every joint has answered it; the clock starts at once if the arm was disarmed meanwhile."""
+        if self._start_wait_timer is None:
+            return
+        if self.core.safety.state != ARMED:
+            self._end_held_start(f"{self.core.safety.state} while sample 0 was held")
+            return
+        if self.now() - self.core.gate.republished_at < START_RETRY_S:
+            return
+        self.counts["republished"] += 1
+        if self.log_due("held start"):
+            waiting = ", ".join(self.joints[i] for i in self.core.waiting_at_start())
+            self.get_logger().info(f"no answer from {waiting} to sample 0 yet: the clock waits; re-publishing it "
+                                   f"({self.counts['republished']} times so far)")
+        self._publish_sample(republish=True)
+
+    def _end_held_start(self, why: str) -> None:
+        """Start the clock from a new sample 0 (the controllers answer it again, from their
+        caches: the commands act as a start's in time)."""
+        self.destroy_timer(self._start_wait_timer)
+        self._start_wait_timer = None
+        held = self.now()
+        self._start_clock()
+        self.get_logger().info(f"{why}: the clock starts (sample 0 held {held:.3f} s)")
+        self._publish_sample(republish=True, again=False)
+
     # ---------------------------------------------------------------------------- sample k
-    def _publish_sample(self, republish: bool = False) -> None:
+    def _publish_sample(self, republish: bool = False, again: bool | None = None) -> None:
         """Each joint's state, /clock t_k and /joint_states (tools come last).
 
         /clock on every clock_decimation-th sample and whenever a sample is re-published (a
@@ -248,7 +285,7 @@ class BridgeNode(LoopNode):
                 velocity = (dq[i],) if self.publish_velocity else ()
                 self._state_pubs[i].publish(wire.encode_joint_state(ns, (joint,), (q[i],), velocity,
                                                                     (applied[i],)))
-        gate.published(self.now(), again=republish)
+        gate.published(self.now(), again=republish if again is None else again)
         if clock and self.clock_decimation > 1:
             self._clock_pub.publish(wire.encode_clock(ns))
         self._joint_states_pub.publish(wire.encode_joint_state(ns, self.joints, q, dq, applied))
@@ -293,6 +330,12 @@ class BridgeNode(LoopNode):
     # ---------------------------------------------------------------------------- commands
     def _on_command(self, i: int, data: bytes) -> None:
         if not self._running:
+            return
+        if self._start_wait_timer is not None:
+            if self.core.on_start_command(i, data):
+                self._end_held_start("every joint's controller answered sample 0")
+            if self.core.safety.events:
+                self._after()
             return
         if self.core.on_command(i, data, self.now()):
             self._publish_steps([self.core.advance()])  # lockstep: every command of k is in
@@ -404,7 +447,7 @@ class BridgeNode(LoopNode):
         """The run is over: let reliable readers acknowledge, then end spin() with status 0."""
         self._finished = True
         self._running = False
-        for timer in (self._timeout_timer, self._tick_timer):
+        for timer in (self._timeout_timer, self._tick_timer, self._start_wait_timer):
             if timer is not None:
                 timer.cancel()
         wall = self.now()
