@@ -170,6 +170,28 @@ def call_trigger(context, loop_executor, service: str, timeout: float = 5.0) -> 
         node.destroy_node()
 
 
+def get_parameter(context, node: str, name: str, timeout: float = 5.0):
+    """A node's parameter value, over its parameter service (rcl_interfaces/GetParameters)."""
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import parameter_value_to_python
+
+    client_node = rclpy.create_node("parameter_client", context=context)
+    try:
+        client = client_node.create_client(GetParameters, f"/{node}/get_parameters")
+        assert client.wait_for_service(timeout_sec=timeout), node
+        future = client.call_async(GetParameters.Request(names=[name]))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(client_node)
+        executor.spin_until_future_complete(future, timeout_sec=timeout)
+        executor.shutdown()
+        assert future.done(), f"/{node}/get_parameters did not answer"
+        return parameter_value_to_python(future.result().values[0])
+    finally:
+        client_node.destroy_node()
+
+
 def counts_in_log(text: str) -> dict[str, int]:
     """The plant's end-of-run counts line: 'plant_sim: steps 1200, ..., refused_future 1; safety ...'."""
     line = next(line for line in text.splitlines() if "plant_sim: steps " in line)
@@ -431,12 +453,14 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
         loop.spin_until(lambda: rec.newest >= 400, timeout=40)   # 1 s of samples, every one answered
         assert {r["safety_state"] for r in rec.rows.values()} == {DISARMED}
         assert all(e == [0.0, 0.0] for e in rec.efforts.values())
+        auto_arm = get_parameter(loop.context, "plant_sim", "auto_arm")
         assert loop.call("/plant_sim/arm")[0]
         loop.spin_until(lambda: rec.state() == ACTIVE, timeout=5)
     finally:
         loop.close()
     procs.stop_all()
     log = procs.output(bridge)
+    assert auto_arm is False   # what it reads is what it does (before: true, though ignored)
     assert "auto_arm ignored: a bridge to a real arm starts disarmed and arms on ~/arm" in log, log[-2000:]
     assert "disarmed -> armed: arm request" in log, log[-2000:]
 

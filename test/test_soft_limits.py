@@ -80,6 +80,20 @@ def test_a_command_beyond_the_bounds_is_bounded_counted_and_said_once():
     assert len(events) == 1 and events[0].startswith("soft limit: j's torque 60 N m became -20 at q = 2.887"), events
 
 
+def test_a_rate_limit_does_not_hold_a_torque_outside_the_safety_controllers_bounds():
+    """The rate limit (1 N m a sample here) bounds each change from the torque in force; the
+    soft limits come after it. A joint armed while running at its soft limit (bounds -87 ..
+    -20 N m) gets -20 with its first command, not the -1 N m a rate-limited step from the zero
+    torque of armed gives, which would still push it on (before, the bound came first)."""
+    s = SafetyLayer(SafetyConfig(**{**JOINT, "torque_rate_limit": 400.0}))
+    s.arm()
+    s.on_sample(0, [2.8873], [1.5])
+    assert s.apply(0, 0, 5.0) == [(0, pytest.approx(-20.0))] and s.state == ACTIVE
+    assert s.count("rate_limited") == 1 and s.count("soft_limited") == 1
+    s.on_sample(1, [0.0], [0.0])                      # mid-range, at rest: the rate limit alone
+    assert s.apply(0, 1, 5.0) == [(0, pytest.approx(-19.0))]
+
+
 def test_a_held_torque_is_bounded_against_each_new_measurement():
     """Realtime: no new command came; the torque held from the last one brakes the joint as
     soon as a measurement shows it running at its soft limit."""

@@ -12,8 +12,8 @@ others through the dynamics, so the whole arm goes to the safe state):
               (or is not measured) after `arm_periods` published samples disarms the arm,
               naming it: meanwhile the trajectories run on and the laws that are up wind up
               against an arm that does not follow, and the arm would meet both at once.
-    active    valid commands are applied (clamped, soft limits, the safety controller's
-              braking toward them, optional rate limit). The
+    active    valid commands are applied (clamped, the optional rate limit, then the soft
+              limits and the safety controller's braking toward them, last). The
               watchdog runs: a joint without a valid command for `watchdog_periods` whole
               periods (samples whose state went out) latches damping. Only a command at most
               `watchdog_max_lag` samples old when it arrives feeds it: an older one still
@@ -520,13 +520,14 @@ class SafetyLayer:
         tau = limit if value > limit else (-limit if value < -limit else value)  # as ArmPlant clips
         if tau != value:
             self.tally("clamped")
-        tau = self._soft_limit(joint, tau)
         if self._rate_step > 0.0:
             previous = self.output[joint]
             bounded = min(previous + self._rate_step, max(previous - self._rate_step, tau))
             if bounded != tau:
                 self.tally("rate_limited")
             tau = bounded
+        # the soft limits last: a rate limit (an actuator's comfort) must not slow their braking
+        tau = self._soft_limit(joint, tau)
         if state == ARMED:
             self._first[joint] = (k, tau)
             waiting = [j for j, first in zip(self.config.joints, self._first) if first is None]

@@ -29,6 +29,7 @@ import rclpy
 import rclpy.logging
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
@@ -135,10 +136,23 @@ def _warn_unknown(node: Node, declared: set[str]) -> None:
                                f"{node.get_name()} (typo?)")
 
 
+def settle_parameter(node: Node, name: str, value: Any) -> None:
+    """Set a parameter the node overrides for itself (a bridge to hardware ignores auto_arm),
+    so that what it reads (`ros2 param get`) is what the node does."""
+    node._settling = True   # type: ignore[attr-defined]
+    try:
+        result = node.set_parameters([Parameter(name, value=value)])[0]
+    finally:
+        node._settling = False   # type: ignore[attr-defined]
+    if not result.successful:
+        raise RuntimeError(f"{node.get_name()}: could not settle {name} = {value!r}: {result.reason}")
+
+
 def _reject_changes(node: Node, params: Sequence[Any]) -> SetParametersResult:
-    """Parameters are applied at start-up: a change at run time would silently not act."""
+    """Parameters are applied at start-up: a change at run time would silently not act. A
+    node settling one itself (settle_parameter) passes."""
     names = [p.name for p in params if p.name != "use_sim_time"]
-    if not names:
+    if not names or getattr(node, "_settling", False):
         return SetParametersResult(successful=True)
     return SetParametersResult(successful=False, reason=(
         f"{node.get_name()}: {', '.join(names)} take effect at start-up only; restart the node"))

@@ -18,7 +18,7 @@ from typing import Any
 
 from neural_block_control.loop.udp_drive import DriveUnavailable, UdpDrive
 from neural_block_control.nodes.bridge_node import BridgeNode
-from neural_block_control.nodes.common import ParameterError, declare_from_schema, log_kind, main_for
+from neural_block_control.nodes.common import ParameterError, declare_from_schema, log_kind, main_for, settle_parameter
 from neural_block_control.params import factory
 
 
@@ -49,6 +49,7 @@ class HardwareBridgeNode(BridgeNode):
                                    "(std_srvs/Trigger); simulated_drive: true honours it, for a simulated drive "
                                    "(docs/hardware_bridge.md, \"Arming in simulation\")")
             p = {**p, "auto_arm": False}
+            settle_parameter(self, "auto_arm", False)
         self.setup(p, backend, safety)
 
     def _tick(self) -> None:
