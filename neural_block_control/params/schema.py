@@ -470,26 +470,25 @@ def _states_are_dropped_in_realtime_only(p: Mapping[str, Any]) -> str | None:
     return None
 
 
+def _span_at_most(p: Mapping[str, Any], key: str, bound_s: float, what: str) -> str | None:
+    """A count of periods `key` whose span in seconds (x sample_time) must be at most bound_s."""
+    span = p[key] * p["sample_time"]
+    if span > bound_s + 1e-12:
+        return (f"parameter {key} = {p[key]}: with sample_time {p['sample_time']} s that is {span:g} s {what}; "
+                f"it must be at most {bound_s} s ({int(bound_s / p['sample_time'] + 1e-9)} periods)")
+    return None
+
+
 @rule("plant_sim", "udp_bridge", "ros2_control_bridge")
 def _watchdog_span(p: Mapping[str, Any]) -> str | None:
     """The watchdog's span in seconds is bounded: a dead controller's torque must not act long."""
-    span = p["watchdog_periods"] * p["sample_time"]
-    if span > MAX_WATCHDOG_S + 1e-12:
-        return (f"parameter watchdog_periods = {p['watchdog_periods']}: with sample_time {p['sample_time']} s "
-                f"that is {span:g} s without a command before damping; it must be at most {MAX_WATCHDOG_S} s "
-                f"({int(MAX_WATCHDOG_S / p['sample_time'] + 1e-9)} periods)")
-    return None
+    return _span_at_most(p, "watchdog_periods", MAX_WATCHDOG_S, "without a command before damping")
 
 
 @rule("plant_sim", "udp_bridge", "ros2_control_bridge")
 def _arm_wait(p: Mapping[str, Any]) -> str | None:
     """An armed wait is bounded: meanwhile the trajectories run and the laws that are up wind up."""
-    span = p["safety.arm_periods"] * p["sample_time"]
-    if span > MAX_ARM_WAIT_S + 1e-12:
-        return (f"parameter safety.arm_periods = {p['safety.arm_periods']}: with sample_time {p['sample_time']} s "
-                f"that is {span:g} s armed before a silent joint disarms; it must be at most {MAX_ARM_WAIT_S} s "
-                f"({int(MAX_ARM_WAIT_S / p['sample_time'] + 1e-9)} periods)")
-    return None
+    return _span_at_most(p, "safety.arm_periods", MAX_ARM_WAIT_S, "armed before a silent joint disarms")
 
 
 @rule("plant_sim", "udp_bridge", "ros2_control_bridge")
