@@ -680,6 +680,39 @@ def test_an_armed_bridge_whose_controller_gets_no_reference_disarms_and_says_whi
     assert generator.rindex("the trajectory stands from sample") > generator.index("the trajectory goes on"), generator
 
 
+def test_an_emergency_stop_while_sample_0_is_held_starts_the_clock_disarmed(procs, tmp_path):
+    """The held start waits as long as it takes for a controller; an E-stop meanwhile
+    disarms the arm, and the clock starts disarmed (zero torque, ~/arm refused while it is
+    engaged) instead of waiting on."""
+    from std_msgs.msg import Bool
+
+    env = ros_env()
+    watcher = _SilentGenerator(env)
+    estop = watcher.node.create_publisher(Bool, "/emergency_stop", 10)
+    rec = watcher.recorder
+    override = plant_file(tmp_path, mode="realtime", duration=0.5, wait_for_subscribers=["/plant_sim/step_timing"])
+    files = [*PAPER_FILES, override]
+    _loop_without_the_elbows_reference(procs, env, files)
+    try:
+        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
+                           timeout=60)
+        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+        watcher.spin_until(lambda: "starting" in procs.output(plant), timeout=60)
+        watcher.spin_for(0.5)
+        assert rec.newest < 0
+        estop.publish(Bool(data=True))
+        watcher.spin_until(lambda: plant.poll() is not None, timeout=30)
+        assert plant.wait(timeout=5) == 0, procs.output(plant)
+        watcher.spin_for(0.3)
+    finally:
+        watcher.close()
+    procs.stop_all()
+    log = procs.output(plant)
+    assert "disarmed while sample 0 was held: the clock starts" in log, log[-2000:]
+    assert {r["safety_state"] for r in rec.rows.values()} == {STATE_CODES["disarmed"]}
+    assert all(e == [0.0, 0.0] for e in rec.efforts.values()) and max(rec.rows) >= 190
+
+
 def test_a_start_held_until_every_controller_has_its_reference_starts_as_designed(procs, tmp_path):
     """Simulation's path: plant_sim armed at the start (auto_arm), realtime, and the elbow's
     reference generator started 1 s after the plant (as a generator whose first windows DDS

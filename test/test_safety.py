@@ -450,7 +450,21 @@ def test_samples_the_bridge_never_published_do_not_count_for_the_armed_wait():
         s.on_sample(k, [0.0, 0.0], [0.0, 0.0], published=k % 4 == 0)   # a bridge stalling
     assert s.state == ARMED                        # published states closed at 4 and 8 only
     s.on_sample(10, [0.0, 0.0], [0.0, 0.0])
-    assert s.state == DISARMED and s.count("arm_timeout") == 1
+    assert s.state == DISARMED and s.count("arm_timeout") == 1 and "hard bound" not in s.reason
+
+
+def test_an_armed_wait_has_a_hard_bound_on_the_arms_clock():
+    """A bridge that stalls again and again publishes few states: the wait ends anyway once
+    WATCHDOG_HARD_FACTOR x arm_periods samples have passed on the arm's clock."""
+    s = layer(arm_periods=3)
+    s.on_sample(0, [0.0, 0.0], [0.0, 0.0])
+    s.on_sample(5, [0.0, 0.0], [0.0, 0.0])
+    s.arm()                                        # armed at sample 5
+    for k in range(6, 17):
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], published=k == 6)
+    assert s.state == ARMED                        # 11 samples on: below 4 x 3
+    s.on_sample(17, [0.0, 0.0], [0.0, 0.0], published=False)
+    assert s.state == DISARMED and "12 on the arm's clock: the hard bound" in s.reason, s.reason
 
 
 SOFT = [  # q, dq, commanded, applied (limits: shoulder q in [-1.5, 1.5], |dq| <= 3)

@@ -385,6 +385,7 @@ class SafetyLayer:
         self._k = 0                          # the current sample (on_sample's)
         self._first: list[tuple[int, float] | None] = [None] * n   # armed: each joint's first command
         self._armed_for = 0                  # armed: published samples since the arming
+        self._armed_at = 0                   # ... and the sample it came at (the hard bound)
         self._q: list[float] | None = None   # the newest sample's measurement
         self._dq: list[float] = [0.0] * n    # its velocity (NaN: unmeasured)
         self._still = 0                      # damping: samples in a row with the arm still
@@ -463,7 +464,7 @@ class SafetyLayer:
             return True, f"already {self.state}"
         self._transition(ARMED, why)
         self._first = [None] * len(self.output)
-        self._armed_for = 0
+        self._armed_for, self._armed_at = 0, self._k
         return True, "armed: torque follows once every joint has sent a valid command"
 
     def disarm(self, why: str = "disarm request") -> Writes:
@@ -654,9 +655,12 @@ class SafetyLayer:
                         self.tally("chatter")
                         self._transition(DAMPING, f"chatter: {self.config.joints[i]} {why}")
                         break
-        elif self.state == ARMED and published and k > 0:   # (k 0: the start, nothing published yet)
-            self._armed_for += 1
-            if self._armed_for >= self.config.arm_periods:
+        elif self.state == ARMED and k > 0:   # (k 0: the start, nothing published yet)
+            self._armed_for += published
+            # the hard bound, as the watchdog's: a bridge that stalls and catches up again and
+            # again publishes few states, but the arm's clock runs on
+            if (self._armed_for >= self.config.arm_periods
+                    or k - self._armed_at >= WATCHDOG_HARD_FACTOR * self.config.arm_periods):
                 return self._arm_timeout()
         if self.state == DAMPING:
             return self._damp()
@@ -685,7 +689,9 @@ class SafetyLayer:
         if unseen:
             what.append(f"no finite measurement of {', '.join(unseen)}")
         self.tally("arm_timeout")
-        self._transition(DISARMED, f"armed for {self._armed_for} samples (safety.arm_periods) with "
+        stalls = "" if self._armed_for >= self.config.arm_periods else (
+            f" ({self._k - self._armed_at} on the arm's clock: the hard bound, the bridge stalled)")
+        self._transition(DISARMED, f"armed for {self._armed_for} samples{stalls} (safety.arm_periods) with "
                                    f"{' and '.join(what)}: arm again once it is")
         return self._zero()
 
