@@ -625,15 +625,38 @@ class _SilentGenerator(_RecorderNode):
         self.node.create_subscription(Clock, "/clock", lambda _d: None, CLOCK_QOS, raw=True)
 
 
-def _loop_without_the_elbows_reference(procs, env, files) -> dict[str, object]:
-    """Both controllers and the shoulder's generator (real nodes); up before the plant."""
+def _loop_without_the_elbows_reference(procs, env, watcher: _SilentGenerator, tmp_path: Path,
+                                      **plant_values) -> tuple[dict[str, object], object, list[Path]]:
+    """Both controllers and the shoulder's generator (real nodes), then, once they are up and
+    their discovery has settled, plant_sim in realtime with `plant_values`: (the nodes, the
+    plant, the parameter files)."""
+    override = plant_file(tmp_path, mode="realtime", wait_for_subscribers=["/plant_sim/step_timing"], **plant_values)
+    files = [*PAPER_FILES, override]
     nodes = {"shoulder_reference": procs.start(node_argv("reference_generator", "shoulder_reference",
                                                          "use_sim_time:=true", "mode:=realtime", files=files),
                                                env, "shoulder_reference")}
     for joint in JOINTS:
         nodes[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime", files=files),
                                    env, f"{joint}_controller")
-    return nodes
+    watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
+                       timeout=60)
+    watcher.spin_for(1.0)
+    plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+    return nodes, plant, files
+
+
+def _held_for(watcher: _SilentGenerator, procs, plant, seconds: float) -> None:
+    """Wait until plant_sim has started (its clock held), then `seconds` more: still held."""
+    watcher.spin_until(lambda: "starting" in procs.output(plant), timeout=60)
+    watcher.spin_for(seconds)
+    assert watcher.recorder.newest < 0, watcher.recorder.newest   # held: no sample integrated
+
+
+def _to_the_end(watcher: _SilentGenerator, plant) -> None:
+    """Until plant_sim exits (status 0), and its last messages are in."""
+    watcher.spin_until(lambda: plant.poll() is not None, timeout=60)
+    assert plant.wait(timeout=5) == 0
+    watcher.spin_for(0.3)
 
 
 def test_an_armed_bridge_whose_controller_gets_no_reference_disarms_and_says_which(procs, tmp_path):
@@ -647,15 +670,9 @@ def test_an_armed_bridge_whose_controller_gets_no_reference_disarms_and_says_whi
     env = ros_env()
     watcher = _SilentGenerator(env)
     rec = watcher.recorder
-    override = plant_file(tmp_path, mode="realtime", duration=0.0, auto_arm=False,
-                          wait_for_subscribers=["/plant_sim/step_timing"])
-    files = [*PAPER_FILES, override]
-    nodes = _loop_without_the_elbows_reference(procs, env, files)
     try:
-        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
-                           timeout=60)
-        watcher.spin_for(1.0)
-        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
+        nodes, plant, _ = _loop_without_the_elbows_reference(procs, env, watcher, tmp_path, duration=0.0,
+                                                             auto_arm=False)
         watcher.spin_until(lambda: rec.newest >= 100, timeout=60)
         assert call_trigger(watcher.context, watcher.executor, "/plant_sim/arm")[0]
         armed_at = rec.newest
@@ -690,20 +707,11 @@ def test_an_emergency_stop_while_sample_0_is_held_starts_the_clock_disarmed(proc
     watcher = _SilentGenerator(env)
     estop = watcher.node.create_publisher(Bool, "/emergency_stop", 10)
     rec = watcher.recorder
-    override = plant_file(tmp_path, mode="realtime", duration=0.5, wait_for_subscribers=["/plant_sim/step_timing"])
-    files = [*PAPER_FILES, override]
-    _loop_without_the_elbows_reference(procs, env, files)
     try:
-        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
-                           timeout=60)
-        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
-        watcher.spin_until(lambda: "starting" in procs.output(plant), timeout=60)
-        watcher.spin_for(0.5)
-        assert rec.newest < 0
+        _, plant, _ = _loop_without_the_elbows_reference(procs, env, watcher, tmp_path, duration=0.5)
+        _held_for(watcher, procs, plant, 0.5)
         estop.publish(Bool(data=True))
-        watcher.spin_until(lambda: plant.poll() is not None, timeout=30)
-        assert plant.wait(timeout=5) == 0, procs.output(plant)
-        watcher.spin_for(0.3)
+        _to_the_end(watcher, plant)
     finally:
         watcher.close()
     procs.stop_all()
@@ -724,22 +732,12 @@ def test_a_start_held_until_every_controller_has_its_reference_starts_as_designe
     env = ros_env()
     watcher = _SilentGenerator(env)
     rec = watcher.recorder
-    override = plant_file(tmp_path, mode="realtime", duration=1.0, wait_for_subscribers=["/plant_sim/step_timing"])
-    files = [*PAPER_FILES, override]
-    _loop_without_the_elbows_reference(procs, env, files)
     try:
-        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
-                           timeout=60)
-        watcher.spin_for(1.0)
-        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
-        watcher.spin_until(lambda: "starting" in procs.output(plant), timeout=60)
-        watcher.spin_for(1.0)
-        assert rec.newest < 0, rec.newest   # held: no sample integrated
+        _, plant, files = _loop_without_the_elbows_reference(procs, env, watcher, tmp_path, duration=1.0)
+        _held_for(watcher, procs, plant, 1.0)
         procs.start(node_argv("reference_generator", "elbow_reference", "use_sim_time:=true", "mode:=realtime",
                               files=files), env, "elbow_reference")
-        watcher.spin_until(lambda: plant.poll() is not None, timeout=60)
-        assert plant.wait(timeout=5) == 0, procs.output(plant)
-        watcher.spin_for(0.3)
+        _to_the_end(watcher, plant)
     finally:
         watcher.close()
     procs.stop_all()
