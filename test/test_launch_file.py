@@ -126,3 +126,15 @@ def test_the_plant_argument_swaps_in_a_bridge_to_hardware_as_the_node_plant_sim(
         assert Path(specs[0].argv[0]).name == bridge
         assert specs[0].param_files[:5] == default[0].param_files[:5]
         assert names(specs) == names(default)
+
+
+@pytest.mark.parametrize("plant", ["udp_bridge", "ros2_control_bridge"])
+def test_nbc_run_refuses_a_bridge_to_hardware_it_would_start_without_a_drive(tmp_path, plant):
+    """`--launch-arg plant=udp_bridge` alone started the bridge with no drive behind it: it
+    waited for one to the end of the timeout. Refused before anything starts, naming --bridge."""
+    from neural_block_control.app import runner
+
+    options = RunOptions(mode="realtime", duration=1.0, out=tmp_path / "run", launch_arguments={"plant": plant})
+    with pytest.raises(ValueError, match=f"plant={plant}: nbc run starts no drive for it; --bridge udp"):
+        runner.run(options)
+    assert not (tmp_path / "run").exists()

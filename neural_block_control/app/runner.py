@@ -358,6 +358,11 @@ def run(options: RunOptions, progress: Callable[[int, int], None] | None = None)
     fixed = {"controller", "mode"} & set(options.launch_arguments)
     if fixed:
         raise ValueError(f"--launch-arg {', '.join(sorted(fixed))}: given by --controller/--mode")
+    if options.launch_arguments.get("plant", "plant_sim") != "plant_sim" and options.bridge.kind == "sim":
+        # the bridge would wait for a drive (or a controller_manager) that nothing here starts
+        raise ValueError(f"--launch-arg plant={options.launch_arguments['plant']}: nbc run starts no drive for it; "
+                         "--bridge udp or --bridge ros2_control runs the bridge over a simulated one, and "
+                         "`ros2 launch ... plant:=...` runs it against your arm")
     claim = isolation.claim_domain(options.domain_id, allow_zero=options.allow_domain_0)
     try:
         isolation.prepare_out(out)  # before anything is written there
