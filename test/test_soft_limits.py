@@ -6,6 +6,7 @@ of it."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -138,6 +139,22 @@ def test_the_urdfs_safety_controller_is_read_and_the_overlay_wins():
     assert robot.array("soft_upper_limit")[5] == 3.0
     ur5 = load_robot({"urdf_path": "package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"})
     assert ur5.array("k_velocity").tolist() == [0.0] * 6      # none in its URDF: off
+
+
+@pytest.mark.parametrize("text, message", [
+    ("<robot name='r'><joint name='j' type='revolute'><safety_controller k_velocity='x'/></joint></robot>",
+     "joint 'j': <safety_controller k_velocity='x'>: must be a number"),
+    ("<robot name='r'><joint name='j' type='revolute'><safety_controller/></joint></robot>",
+     "k_velocity is required"),
+    ("<robot name='r'><joint name='j'>", "the URDF's <safety_controller> elements cannot be read"),
+])
+def test_a_safety_controller_that_cannot_be_read_is_an_error_not_a_missing_one(text, message):
+    """The element is read apart from Pinocchio (which ignores it): what it cannot read is said,
+    never taken for an arm without a safety controller."""
+    from sim_plant.robot import _safety_controllers
+
+    with pytest.raises(ValueError, match=re.escape(message)):
+        _safety_controllers(text)
 
 
 def test_a_safety_controller_without_soft_limits_is_refused_by_name():
