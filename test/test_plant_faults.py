@@ -721,32 +721,41 @@ def test_an_emergency_stop_while_sample_0_is_held_starts_the_clock_disarmed(proc
     assert all(e == [0.0, 0.0] for e in rec.efforts.values()) and max(rec.rows) >= 190
 
 
-def test_a_start_held_until_every_controller_has_its_reference_starts_as_designed(procs, tmp_path):
-    """Simulation's path: plant_sim armed at the start (auto_arm), realtime, and the elbow's
-    reference generator started 1 s after the plant (as a generator whose first windows DDS
-    did not deliver). The plant holds sample 0, re-publishing it, until every joint's
-    controller has answered it; then the clock starts, active at sample 0, and the run is the
-    paper's start: peak speeds within 10 % of the in-process run's first second (0.91 / 4.51
-    rad/s). Before, the clock ran while the bridge waited armed: a CI run so went active
-    0.86 s late, 0.56 rad behind, and swung to -11.3 rad/s."""
+def _late_generator_run(procs, run: Path) -> tuple[str, "Recorder"]:
+    """plant_sim armed at the start, realtime, 1 s; the elbow's generator started once the
+    plant holds sample 0 for 1 s: (the plant's log, the recorder)."""
+    run.mkdir()
     env = ros_env()
     watcher = _SilentGenerator(env)
-    rec = watcher.recorder
     try:
-        _, plant, files = _loop_without_the_elbows_reference(procs, env, watcher, tmp_path, duration=1.0)
+        _, plant, files = _loop_without_the_elbows_reference(procs, env, watcher, run, duration=1.0)
         _held_for(watcher, procs, plant, 1.0)
         procs.start(node_argv("reference_generator", "elbow_reference", "use_sim_time:=true", "mode:=realtime",
-                              files=files), env, "elbow_reference")
+                              files=files), env, f"elbow_reference_{run.name}")
         _to_the_end(watcher, plant)
     finally:
         watcher.close()
     procs.stop_all()
-    log = procs.output(plant)
+    return procs.output(plant), watcher.recorder
+
+
+def test_a_start_held_until_every_controller_has_its_reference_starts_as_designed(procs, tmp_path):
+    """Simulation's path: plant_sim armed at the start (auto_arm), realtime, and the elbow's
+    reference generator started 1 s after the plant (as a generator whose first windows DDS
+    did not deliver). The plant holds sample 0, re-publishing it, until every joint's
+    controller has answered one publication in time; then the clock starts, active at sample
+    0, and the run is the paper's start: peak speeds within 10 % of the in-process run's first
+    second (0.91 / 4.51 rad/s). Before, the clock ran while the bridge waited armed: a CI run
+    so went active 0.86 s late, 0.56 rad behind, and swung to -11.3 rad/s. A host stall after
+    the clock started (the armed wait then disarms, rightly) is tried once more."""
+    log, rec = _late_generator_run(procs, tmp_path / "run1")
+    if "armed -> disarmed: armed for" in log:
+        log, rec = _late_generator_run(procs, tmp_path / "run2")
     held = float(re.search(r"the clock starts \(sample 0 held ([0-9.]+) s\)", log).group(1))
     assert held > 1.0, log[-2000:]
-    assert "no answer from elbow to sample 0 yet: the clock waits" in log, log[-2000:]
-    assert "armed -> active: every joint's first valid command is in (the last: " in log
-    assert re.search(r"armed -> active: .*, sample 0\)", log), log[-2000:]
+    assert "no answer from elbow to sample 0 in time yet: the clock waits" in log, log[-2000:]
+    assert re.search(r"armed -> active: every joint's first valid command is in \(the last: .*, sample 0\)", log), \
+        log[-2000:]
     states = {r["safety_state"] for r in rec.rows.values()}
     assert states == {ACTIVE}, states
     peak = np.max(np.abs(np.array([v for k, v in rec.velocities.items()])), axis=0)

@@ -362,12 +362,30 @@ def test_a_held_start_waits_for_a_valid_answer_to_sample_0_from_every_joint_and_
     answers are checked as any command, refused ones counted, and none acts."""
     core, _ = make()
     assert core.holds_start() and core.waiting_at_start() == [0, 1]
-    results = [core.on_start_command(i, wire.encode_joint_state(k * T_NS, (name,), (), (), (value,)))
+    results = [core.on_start_command(i, wire.encode_joint_state(k * T_NS, (name,), (), (), (value,)), 0.001)
                for i, k, name, value in sent]
     assert results[-1] == starts and not any(results[:-1])
     assert core.safety.state == ARMED and core.safety.output == [0.0, 0.0] and core.gate.newest == [-1, -1]
     assert core.safety.refused == refused
-    assert core.on_start_command(0, b"\x00\x01") is False and core.safety.count("refused_malformed") == 1
+    assert core.on_start_command(0, b"\x00\x01", 0.001) is False and core.safety.count("refused_malformed") == 1
+
+
+def test_a_held_start_counts_only_answers_in_time_for_the_newest_publication():
+    """An answer later than the watchdog's span (10 samples, 25 ms) after sample 0 went out is
+    a controller that was stalled (a participant joining stalls the others): it does not
+    count; after the next publication, prompt answers from every joint start the clock."""
+    core, _ = make()
+    core.holds_start()
+    answer = [wire.encode_joint_state(0, (name,), (), (), (1.0,)) for name in core.joints]
+    assert not core.on_start_command(0, answer[0], 0.001)
+    assert not core.on_start_command(1, answer[1], 0.030)      # 30 ms after: stalled
+    assert core.waiting_at_start() == [1]
+    core.restart_answers()
+    core.gate.published(0.200, again=True)                      # sample 0 again, 0.2 s on
+    assert not core.on_start_command(1, answer[1], 0.201)
+    assert core.waiting_at_start() == [0]                       # every joint answers each publication
+    assert core.on_start_command(0, answer[0], 0.2249)
+    assert core.safety.state == ARMED and core.safety.output == [0.0, 0.0]
 
 
 @pytest.mark.parametrize("mode, arm", [("lockstep", True), ("realtime", False)])

@@ -12,13 +12,16 @@ realtime: `tick(now)` integrates every sample whose period has ended by `now` (s
 a stall: the arm never waits), each with the torques written during it, from when they came.
 
 The held start (realtime over a simulator, armed at the start): before its clock runs, the
-bridge holds sample 0 until every joint's controller has answered it (`holds_start`,
-`on_start_command`): an answer proves the whole path, the joint's state to its controller
-and its reference window to it, where the start check on the graph sees only endpoints. A
-controller whose windows did not reach it yet (DDS matching under load) then holds sample 0,
-not the running arm: no trajectory runs on meanwhile and no law winds up. Its answers are
-checked as any command and not applied; the clock starts from a new sample 0, which the
-controllers answer again from their caches. A bridge to hardware starts its clock at once
+bridge holds sample 0 until every joint's controller has answered one publication of it
+within the watchdog's span (`holds_start`, `on_start_command`, `restart_answers`): an answer
+proves the whole path, the joint's state to its controller and its reference window to it,
+where the start check on the graph sees only endpoints, and its promptness that the
+controller is not stalled (a participant that joins stalls the others while they discover
+it: one such stall, 0.25 s, began with the clock and disarmed the arm). A controller whose
+windows did not reach it yet (DDS matching under load) then holds sample 0, not the running
+arm: no trajectory runs on meanwhile and no law winds up. Its answers are checked as any
+command and not applied; the clock starts from a new sample 0, which the controllers answer
+again from their caches. A bridge to hardware starts its clock at once
 (its drive needs the keep-alive); there the safety layer's armed wait is bounded instead
 (safety.arm_periods).
 """
@@ -116,10 +119,15 @@ class BridgeCore:
         """The joints whose answer to sample 0 the held start still waits for."""
         return sorted(self._unanswered)
 
-    def on_start_command(self, joint: int, data: bytes) -> bool:
-        """A command's bytes while the start is held: a valid one for sample 0 (checked as
-        any command: a bad one is refused and counted) answers it, and is not applied. True
-        once every joint has answered: the clock may start."""
+    def restart_answers(self) -> None:
+        """Sample 0 goes out again (the held start): every joint is to answer this publication."""
+        self._unanswered = set(range(len(self.joints)))
+
+    def on_start_command(self, joint: int, data: bytes, now: float) -> bool:
+        """A command's bytes at `now` while the start is held: a valid one for sample 0
+        (checked as any command: a bad one is refused and counted) answers the newest
+        publication of it if it came within the watchdog's span of it, and is not applied.
+        True once every joint has answered it: the clock may start."""
         try:
             ns, names, _, _, efforts = wire.decode_joint_state(data)
         except DECODE_ERRORS as error:
@@ -130,7 +138,8 @@ class BridgeCore:
         if ns != 0:
             self.safety.refuse("future" if ns > 0 else "stale", joint, f"stamp {ns} ns while sample 0 is held")
             return False
-        self._unanswered.discard(joint)
+        if now - self.gate.republished_at <= self.safety.config.watchdog_periods * self.gate.sample_time:
+            self._unanswered.discard(joint)
         return not self._unanswered
 
     # ---------------------------------------------------------------------------- commands

@@ -237,7 +237,8 @@ class BridgeNode(LoopNode):
     def _check_start(self) -> None:
         """The held start (loop/bridge.py): re-publish sample 0 every START_RETRY_S (a
         generator's window or a state that did not reach a controller goes out again) until
-        every joint has answered it; the clock starts at once if the arm was disarmed meanwhile."""
+        every joint has answered one publication in time; the clock starts at once if the arm
+        was disarmed meanwhile."""
         if self._start_wait_timer is None:
             return
         if self.core.safety.state != ARMED:
@@ -248,8 +249,9 @@ class BridgeNode(LoopNode):
         self.counts["republished"] += 1
         if self.log_due("held start"):
             waiting = ", ".join(self.joints[i] for i in self.core.waiting_at_start())
-            self.get_logger().info(f"no answer from {waiting} to sample 0 yet: the clock waits; re-publishing it "
-                                   f"({self.counts['republished']} times so far)")
+            self.get_logger().info(f"no answer from {waiting} to sample 0 in time yet: the clock waits; "
+                                   f"re-publishing it ({self.counts['republished']} times so far)")
+        self.core.restart_answers()
         self._publish_sample(republish=True)
 
     def _end_held_start(self, why: str) -> None:
@@ -332,7 +334,7 @@ class BridgeNode(LoopNode):
         if not self._running:
             return
         if self._start_wait_timer is not None:
-            if self.core.on_start_command(i, data):
+            if self.core.on_start_command(i, data, self.now()):
                 self._end_held_start("every joint's controller answered sample 0")
             if self.core.safety.events:
                 self._after()
