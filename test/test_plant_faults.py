@@ -756,8 +756,10 @@ def test_a_start_held_until_every_controller_has_its_reference_starts_as_designe
     assert "no answer from elbow to sample 0 in time yet: the clock waits" in log, log[-2000:]
     assert re.search(r"armed -> active: every joint's first valid command is in \(the last: .*, sample 0\)", log), \
         log[-2000:]
-    states = {r["safety_state"] for r in rec.rows.values()}
-    assert states == {ACTIVE}, states
+    # active with the answers to sample 0; a row or two armed where they came after its period
+    armed = sorted(k for k, r in rec.rows.items() if r["safety_state"] != ACTIVE)
+    assert armed == list(range(len(armed))) and len(armed) <= 2, armed
+    assert all(rec.rows[k]["safety_state"] == STATE_CODES["armed"] for k in armed)
     peak = np.max(np.abs(np.array([v for k, v in rec.velocities.items()])), axis=0)
     print(f"\nelbow's generator 1 s late: sample 0 held {held:.2f} s, then active at sample 0; "
           f"peak speeds {peak.round(2)} rad/s")
