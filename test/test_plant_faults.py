@@ -145,18 +145,17 @@ class ScriptedLoop(_Spinning):
         rclpy.try_shutdown(context=self.context)
 
 
-def call_trigger(context, loop_executor, service: str, timeout: float = 5.0) -> tuple[bool, str]:
-    """std_srvs/Trigger on a node of its own (the lean executor runs no clients), spinning
-    `loop_executor` meanwhile so the test's own subscriptions go on."""
+def call_service(context, loop_executor, srv_type, service: str, request, timeout: float = 5.0):
+    """A service's response, called from a node of its own (the lean executor runs no
+    clients), spinning `loop_executor` meanwhile so the test's own subscriptions go on."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from std_srvs.srv import Trigger
 
-    node = rclpy.create_node("arm_client", context=context)
+    node = rclpy.create_node("service_client", context=context)
     try:
-        client = node.create_client(Trigger, service)
+        client = node.create_client(srv_type, service)
         assert client.wait_for_service(timeout_sec=timeout), service
-        future = client.call_async(Trigger.Request())
+        future = client.call_async(request)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         deadline = time.monotonic() + timeout
@@ -165,31 +164,27 @@ def call_trigger(context, loop_executor, service: str, timeout: float = 5.0) -> 
             loop_executor.spin_once(0.001)
         executor.shutdown()
         assert future.done(), f"{service} did not answer"
-        return future.result().success, future.result().message
+        return future.result()
     finally:
         node.destroy_node()
 
 
-def get_parameter(context, node: str, name: str, timeout: float = 5.0):
+def call_trigger(context, loop_executor, service: str, timeout: float = 5.0) -> tuple[bool, str]:
+    """std_srvs/Trigger: (success, message)."""
+    from std_srvs.srv import Trigger
+
+    response = call_service(context, loop_executor, Trigger, service, Trigger.Request(), timeout)
+    return response.success, response.message
+
+
+def get_parameter(context, loop_executor, node: str, name: str):
     """A node's parameter value, over its parameter service (rcl_interfaces/GetParameters)."""
-    import rclpy
     from rcl_interfaces.srv import GetParameters
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import parameter_value_to_python
 
-    client_node = rclpy.create_node("parameter_client", context=context)
-    try:
-        client = client_node.create_client(GetParameters, f"/{node}/get_parameters")
-        assert client.wait_for_service(timeout_sec=timeout), node
-        future = client.call_async(GetParameters.Request(names=[name]))
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(client_node)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
-        executor.shutdown()
-        assert future.done(), f"/{node}/get_parameters did not answer"
-        return parameter_value_to_python(future.result().values[0])
-    finally:
-        client_node.destroy_node()
+    response = call_service(context, loop_executor, GetParameters, f"/{node}/get_parameters",
+                            GetParameters.Request(names=[name]))
+    return parameter_value_to_python(response.values[0])
 
 
 def counts_in_log(text: str) -> dict[str, int]:
@@ -453,7 +448,7 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
         loop.spin_until(lambda: rec.newest >= 400, timeout=40)   # 1 s of samples, every one answered
         assert {r["safety_state"] for r in rec.rows.values()} == {DISARMED}
         assert all(e == [0.0, 0.0] for e in rec.efforts.values())
-        auto_arm = get_parameter(loop.context, "plant_sim", "auto_arm")
+        auto_arm = get_parameter(loop.context, loop.executor, "plant_sim", "auto_arm")
         assert loop.call("/plant_sim/arm")[0]
         loop.spin_until(lambda: rec.state() == ACTIVE, timeout=5)
     finally:

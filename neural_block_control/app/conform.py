@@ -768,7 +768,6 @@ class Kit:
         from std_msgs.msg import Bool
 
         p = self.p
-        n = len(p.joints)
         # a known torque in force first, or a bridge that keeps its torque would pass on a hold
         # torque that happens to be zero
         hold = p.policy
@@ -780,13 +779,26 @@ class Kit:
         except Interrupted:
             p.policy = hold
             raise
-        lagged = False
         if not any(e != 0.0 for j in range(k0 - 3, k0) for e in p.echo.get(j, ())):
             p.policy = hold
             return False, f"no torque echoed in force before the E-stop (samples {k0 - 3}..{k0 - 1})", False
         p.estop.publish(Bool(data=True))
         if p.estop_damping:
-            return self._damped_estop(k0, hold)
+            ok, text, lagged = self._damped_estop(k0)
+        else:
+            ok, text, lagged = self._disarming_estop(k0)
+        p.estop.publish(Bool(data=False))
+        p.policy = hold
+        p.spin_samples(4)
+        return ok, text, lagged
+
+    def _disarming_estop(self, k0: int) -> tuple[bool, str, bool]:
+        """The E-stop (stop category 0), engaged after sample k0 with STEP_FRACTION of each
+        limit in force: disarmed, zero torque echoed from the second published sample after,
+        arming refused while engaged."""
+        p = self.p
+        n = len(p.joints)
+        lagged = False
         try:
             p.spin_until(lambda: p.newest_row().get("safety_state") == DISARMED, 1.0, "disarmed after the E-stop")
             latched_at = max(p.rows)
@@ -807,18 +819,13 @@ class Kit:
                     f"engaged" if ok else f"zero torque after: {zero}{where}; arming while engaged: {armed} ({message})")
         except ConformanceError as error:
             ok, text = False, f"not disarmed by {p.estop_topic}: {error}"
-        p.estop.publish(Bool(data=False))
-        p.policy = hold
-        p.spin_samples(4)
         return ok, text, lagged
 
-    def _damped_estop(self, k0: int, hold: Callable[[int, int, float, float], float]) -> tuple[bool, str, bool]:
+    def _damped_estop(self, k0: int) -> tuple[bool, str, bool]:
         """The E-stop of a bridge with safety.estop_damping (stop category 1), engaged with
         STEP_FRACTION of each limit in force: damping within a second, the echoed torque from
         the second published sample after it within the damping bound and never the torque
         that was in force, then zero torque once stopped; arming refused while engaged."""
-        from std_msgs.msg import Bool
-
         p = self.p
         n = len(p.joints)
         held = [STEP_FRACTION * lim for lim in p.limits]
@@ -846,9 +853,6 @@ class Kit:
                     f"{beyond[:3]}; torque after stopping at {torqued[:3]}; arming while engaged: {armed} ({message})")
         except ConformanceError as error:
             ok, text, lagged = False, f"not damped to a stop by {p.estop_topic}: {error}", False
-        p.estop.publish(Bool(data=False))
-        p.policy = hold
-        p.spin_samples(4)
         return ok, text, lagged
 
     def chatter(self) -> None:

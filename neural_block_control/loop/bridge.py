@@ -112,7 +112,8 @@ class BridgeCore:
         """Whether the start is held (realtime over a simulator, armed at the start); from
         the call on, sample 0 waits for every joint's answer (on_start_command)."""
         held = self.realtime and self.backend.steps_on_demand and self.safety.state == ARMED
-        self._unanswered = set(range(len(self.joints))) if held else set()
+        if held:
+            self.restart_answers()
         return held
 
     def waiting_at_start(self) -> list[int]:
@@ -128,13 +129,10 @@ class BridgeCore:
         (checked as any command: a bad one is refused and counted) answers the newest
         publication of it if it came within the watchdog's span of it, and is not applied.
         True once every joint has answered it: the clock may start."""
-        try:
-            ns, names, _, _, efforts = wire.decode_joint_state(data)
-        except DECODE_ERRORS as error:
-            self.safety.refuse("malformed", joint, f"{type(error).__name__}: {error}")
+        decoded = self._decode(joint, data)
+        if decoded is None or self.safety.check(joint, decoded[1], decoded[2]) is None:
             return False
-        if self.safety.check(joint, names, efforts) is None:
-            return False
+        ns = decoded[0]
         if ns != 0:
             self.safety.refuse("future" if ns > 0 else "stale", joint, f"stamp {ns} ns while sample 0 is held")
             return False
@@ -143,15 +141,21 @@ class BridgeCore:
         return not self._unanswered
 
     # ---------------------------------------------------------------------------- commands
-    def on_command(self, joint: int, data: bytes, now: float) -> bool:
-        """A command's CDR bytes on `joint`'s topic, received at `now`; True when lockstep's
-        current sample is complete. Never raises on bad bytes (refused, counted)."""
+    def _decode(self, joint: int, data: bytes) -> tuple[int, Sequence[str], Sequence[float]] | None:
+        """A command's (stamp, names, efforts), or None: bytes that are no JointState are
+        refused (`malformed`) and counted, never raised."""
         try:
             ns, names, _, _, efforts = wire.decode_joint_state(data)
         except DECODE_ERRORS as error:
             self.safety.refuse("malformed", joint, f"{type(error).__name__}: {error}")
-            return False
-        return self.on_decoded(joint, ns, names, efforts, now)
+            return None
+        return ns, names, efforts
+
+    def on_command(self, joint: int, data: bytes, now: float) -> bool:
+        """A command's CDR bytes on `joint`'s topic, received at `now`; True when lockstep's
+        current sample is complete. Never raises on bad bytes (refused, counted)."""
+        decoded = self._decode(joint, data)
+        return decoded is not None and self.on_decoded(joint, *decoded, now)
 
     def on_decoded(self, joint: int, ns: int, names: Sequence[str], efforts: Sequence[float], now: float) -> bool:
         """A decoded command (stamp, names, efforts) on `joint`'s topic, as `on_command`: the
