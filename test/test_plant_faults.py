@@ -10,6 +10,7 @@ import re
 import signal
 import time
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import pytest
@@ -495,6 +496,32 @@ def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_d
     print(f"\nheld from the start to sample {first_active}, disarmed at {disarmed}, held again after")
 
 
+def _real_loop(procs, env, watcher, run: Path, generators: Sequence[str] = JOINTS, suffix: str = "",
+               **plant_values) -> tuple[dict[str, object], object, list[Path]]:
+    """The real controllers of both joints and the reference generators of `generators`,
+    then, once every joint has a controller and a reference publisher and their discovery has
+    settled, plant_sim in realtime with `plant_values` (its parameter file in `run`): (the
+    nodes, the controllers by joint and the generators as `<joint>_reference`, the plant, the
+    parameter files). The arm goes last, as
+    docs/hardware_bridge.md asks of a real arm: a process that joins while the loop runs
+    stalls it for 58-134 ms, and the watchdog rightly latches damping then."""
+    override = plant_file(run, mode="realtime", wait_for_subscribers=["/plant_sim/step_timing"], **plant_values)
+    files = [*PAPER_FILES, override]
+    nodes = {}
+    for joint in JOINTS:
+        if joint in generators:
+            nodes[f"{joint}_reference"] = procs.start(node_argv(
+                "reference_generator", f"{joint}_reference", "use_sim_time:=true", "mode:=realtime", files=files),
+                env, f"{joint}_reference{suffix}")
+        nodes[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime",
+                                             files=files), env, f"{joint}_controller{suffix}")
+    watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/{topic}")
+                                   for j in JOINTS for topic in ("effort_command", "reference")), timeout=60)
+    watcher.spin_for(1.0)
+    plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, f"plant_sim{suffix}")
+    return nodes, plant, files
+
+
 def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | list[str]:
     """One realtime run of the real nodes whose elbow controller is killed (SIGKILL) 1.5 s
     in: (the recorded rows and torques, the newest sample at the kill), or the plant's lines
@@ -504,30 +531,15 @@ def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | l
     rec = watcher.recorder
     run = tmp_path / f"run{attempt}"
     run.mkdir()
-    override = plant_file(run, mode="realtime", duration=6.0, wait_for_subscribers=["/plant_sim/step_timing"])
-    files = [*PAPER_FILES, override]
-    controllers = {}
-    for joint in JOINTS:
-        procs.start(node_argv("reference_generator", f"{joint}_reference", "use_sim_time:=true", "mode:=realtime",
-                              files=files),
-                    env, f"{joint}_reference{attempt}")
-        controllers[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime",
-                                                   files=files), env, f"{joint}_controller{attempt}")
     try:
-        # the arm goes last, once the others are up and their discovery has settled, as
-        # docs/hardware_bridge.md asks of a real arm: a process that joins while the loop runs
-        # stalls it for 58-134 ms, and the watchdog rightly latches damping then
-        watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/{topic}")
-                                       for j in JOINTS for topic in ("effort_command", "reference")), timeout=60)
-        watcher.spin_for(1.0)
-        plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, f"plant_sim{attempt}")
+        nodes, plant, _ = _real_loop(procs, env, watcher, run, suffix=str(attempt), duration=6.0)
         watcher.spin_until(lambda: rec.newest >= 600, timeout=60)   # 1.5 s into the run
         armed = min(k for k, r in rec.rows.items() if r["safety_state"] == ACTIVE)
         early = sorted(k for k, r in rec.rows.items() if k > armed and r["safety_state"] != ACTIVE)
         if early:
             procs.stop_all()
             return safety_exits(procs.output(plant)) or [f"sample {early[0]}, no line in the plant's log"]
-        os.kill(controllers["elbow"].pid, signal.SIGKILL)
+        os.kill(nodes["elbow"].pid, signal.SIGKILL)
         killed_at = rec.newest
         watcher.spin_until(lambda: plant.poll() is not None, timeout=30)
         assert plant.wait(timeout=5) == 0, procs.output(plant)
@@ -620,26 +632,6 @@ class _SilentGenerator(_RecorderNode):
         self.node.create_subscription(Clock, "/clock", lambda _d: None, CLOCK_QOS, raw=True)
 
 
-def _loop_without_the_elbows_reference(procs, env, watcher: _SilentGenerator, tmp_path: Path,
-                                      **plant_values) -> tuple[dict[str, object], object, list[Path]]:
-    """Both controllers and the shoulder's generator (real nodes), then, once they are up and
-    their discovery has settled, plant_sim in realtime with `plant_values`: (the nodes, the
-    plant, the parameter files)."""
-    override = plant_file(tmp_path, mode="realtime", wait_for_subscribers=["/plant_sim/step_timing"], **plant_values)
-    files = [*PAPER_FILES, override]
-    nodes = {"shoulder_reference": procs.start(node_argv("reference_generator", "shoulder_reference",
-                                                         "use_sim_time:=true", "mode:=realtime", files=files),
-                                               env, "shoulder_reference")}
-    for joint in JOINTS:
-        nodes[joint] = procs.start(node_argv("joint_controller", f"{joint}_controller", "mode:=realtime", files=files),
-                                   env, f"{joint}_controller")
-    watcher.spin_until(lambda: all(watcher.node.count_publishers(f"/{j}/effort_command") for j in JOINTS),
-                       timeout=60)
-    watcher.spin_for(1.0)
-    plant = procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "plant_sim")
-    return nodes, plant, files
-
-
 def _held_for(watcher: _SilentGenerator, procs, plant, seconds: float) -> None:
     """Wait until plant_sim has started (its clock held), then `seconds` more: still held."""
     watcher.spin_until(lambda: "starting" in procs.output(plant), timeout=60)
@@ -666,8 +658,7 @@ def test_an_armed_bridge_whose_controller_gets_no_reference_disarms_and_says_whi
     watcher = _SilentGenerator(env)
     rec = watcher.recorder
     try:
-        nodes, plant, _ = _loop_without_the_elbows_reference(procs, env, watcher, tmp_path, duration=0.0,
-                                                             auto_arm=False)
+        nodes, plant, _ = _real_loop(procs, env, watcher, tmp_path, ("shoulder",), duration=0.0, auto_arm=False)
         watcher.spin_until(lambda: rec.newest >= 100, timeout=60)
         assert call_trigger(watcher.context, watcher.executor, "/plant_sim/arm")[0]
         armed_at = rec.newest
@@ -703,7 +694,7 @@ def test_an_emergency_stop_while_sample_0_is_held_starts_the_clock_disarmed(proc
     estop = watcher.node.create_publisher(Bool, "/emergency_stop", 10)
     rec = watcher.recorder
     try:
-        _, plant, _ = _loop_without_the_elbows_reference(procs, env, watcher, tmp_path, duration=0.5)
+        _, plant, _ = _real_loop(procs, env, watcher, tmp_path, ("shoulder",), duration=0.5)
         _held_for(watcher, procs, plant, 0.5)
         estop.publish(Bool(data=True))
         _to_the_end(watcher, plant)
@@ -723,7 +714,7 @@ def _late_generator_run(procs, run: Path) -> tuple[str, "Recorder"]:
     env = ros_env()
     watcher = _SilentGenerator(env)
     try:
-        _, plant, files = _loop_without_the_elbows_reference(procs, env, watcher, run, duration=1.0)
+        _, plant, files = _real_loop(procs, env, watcher, run, ("shoulder",), suffix=run.name, duration=1.0)
         _held_for(watcher, procs, plant, 1.0)
         procs.start(node_argv("reference_generator", "elbow_reference", "use_sim_time:=true", "mode:=realtime",
                               files=files), env, f"elbow_reference_{run.name}")
