@@ -84,3 +84,18 @@ class ArmModel:
             self.model, self.data, np.asarray(q, dtype=float), np.asarray(dq, dtype=float),
             np.asarray(tau, dtype=float),
         ).copy()
+
+    def mobility_over(self, lower: Sequence[float], upper: Sequence[float], home: Sequence[float],
+                      count: int = 256, seed: int = 0) -> np.ndarray:
+        """M(q)^-1 at `home` and at `count` postures drawn uniformly (a fixed seed) from the
+        joints' ranges, shape (count + 1, n, n): what a gain that must be stable wherever the
+        arm can be is checked against (loop/safety.py SafetyConfig.mobility). A joint's
+        effective inertia 1 / (M^-1)_ii varies over the workspace (the Panda's third joint
+        0.018-0.54 kg m^2), so one posture says little. M is 2 pi periodic in every angle: a
+        range unbounded or wider than a turn is taken as the turn about home."""
+        home_ = np.asarray(home, dtype=float)
+        lo = np.maximum(np.asarray(lower, dtype=float), home_ - np.pi)
+        hi = np.minimum(np.asarray(upper, dtype=float), home_ + np.pi)
+        rng = np.random.default_rng(seed)
+        postures = [home_, *(rng.uniform(lo, hi) for _ in range(count))]
+        return np.array([_symmetric(pin.computeMinverse(self.model, self.data, q)) for q in postures])

@@ -84,6 +84,26 @@ def test_locked_fingers_are_pinocchios_reduced_model() -> None:
     np.testing.assert_array_equal(ours.gravity(q), pin.computeGeneralizedGravity(reference, data, q))
 
 
+def test_the_mobility_over_the_range_is_m_inverse_at_home_then_at_postures_in_the_range() -> None:
+    """What the safety layer's gains are checked against (SafetyConfig.mobility): M^-1 at home
+    first, then at drawn postures (the same ones each time); the UR5's ranges of 4 pi are taken
+    as the turn about home, M being 2 pi periodic."""
+    ur5 = load_robot(overlay("ur5"))
+    model = ArmModel.from_robot(ur5)
+    lower, upper, home = ur5.array("position_lower"), ur5.array("position_upper"), ur5.home_positions
+    mobility = model.mobility_over(lower, upper, home, count=16)
+    assert mobility.shape == (17, 6, 6)
+    np.testing.assert_allclose(mobility[0], np.linalg.inv(model.mass_matrix(home)), rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(mobility, mobility.transpose(0, 2, 1))
+    np.testing.assert_array_equal(mobility, model.mobility_over(lower, upper, home, count=16))
+    rng = np.random.default_rng(0)   # the draws, as mobility_over makes them
+    turn = np.maximum(lower, np.array(home) - math.pi), np.minimum(upper, np.array(home) + math.pi)
+    q = [rng.uniform(*turn) for _ in range(16)]
+    np.testing.assert_allclose(mobility[5], np.linalg.inv(model.mass_matrix(q[4])), rtol=1e-9, atol=1e-9)
+    assert all(np.all(np.abs(p - home) <= math.pi) for p in q) and upper[0] - lower[0] > 2 * math.pi
+
+
+
 @pytest.mark.parametrize("params, message", [
     ({"urdf_path": PENDULUM + "double_pendulum.urdf"}, "joint1.effort_limit"),
     ({"urdf_path": PENDULUM + "double_pendulum_continuous.urdf", "joint1.effort_limit": 1.0},

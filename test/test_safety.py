@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import pytest
 
 from neural_block_control.loop.safety import (
@@ -630,10 +632,48 @@ def test_the_bridge_parameters_are_validated_before_anything_runs(overrides, err
         compose("paper", "neural", overrides=overrides)
 
 
-def test_the_damping_gain_is_capped_by_the_joints_inertia():
-    """Sampled damping alone must not overshoot: Kd T / J <= 0.5 for each joint."""
-    s = layer(damping=(20.0, 20.0), inertia=(2.0, 0.01))
+def test_the_damping_gain_is_capped_by_each_joints_least_inertia_over_its_range():
+    """Sampled damping alone must not overshoot: Kd T / J <= 0.5 for each joint, J its least
+    inertia 1 / (M^-1)_ii over the postures given, not the first one's (home)."""
+    home, folded = np.diag([1 / 2.0, 1 / 0.5]), np.diag([1 / 3.0, 1 / 0.01])
+    s = layer(damping=(20.0, 20.0), mobility=[home, folded])
+    assert s.config.inertia == (2.0, pytest.approx(0.01))
     assert s.config.per_joint["damping"] == (20.0, pytest.approx(0.5 * 0.01 / T))
+    assert len(s.config.capped) == 1 and s.config.capped[0].startswith("elbow: damping 20 lowered to 2 N m s/rad")
+
+
+def test_a_coupled_arm_whose_mode_the_damper_would_reverse_gets_every_gain_scaled():
+    """Three joints of 1 kg m^2 each alone, strongly coupled: each gain passes the per-joint
+    rule (Kd T / J = 0.5), but the fast mode of M^-1 (eigenvalue 2.8) would lose 1.4 times its
+    velocity per sample. Every gain is scaled alike until no mode reverses."""
+    mobility = np.full((3, 3), 0.9) + 0.1 * np.eye(3)
+    config = SafetyConfig(joints=("a", "b", "c"), effort_limit=(100.0,) * 3, sample_time=T,
+                          damping=(200.0,), mobility=[mobility])
+    kd = np.array(config.per_joint["damping"])
+    assert kd == pytest.approx([200.0 / 1.4] * 3)
+    root = np.sqrt(kd)
+    assert np.linalg.eigvalsh(T * root[:, None] * mobility * root[None, :]).max() == pytest.approx(1.0)
+    assert config.capped[-1].startswith("damping of every joint scaled by 0.714")
+    with pytest.raises(ValueError, match="mobility"):
+        SafetyConfig(joints=("a", "b"), effort_limit=(1.0, 1.0), sample_time=T, mobility=[mobility])
+
+
+def test_the_pandas_damping_is_stable_wherever_the_arm_is_not_only_at_home():
+    """The Panda's third joint weighs 0.54 kg m^2 at home and 0.018 with the arm stretched out
+    (joint 4 near -0.2 rad). Capped at home, the watchdog's damping (10 N m s/rad) gave a mode of
+    the arm 2.28 times its velocity back reversed each sample there: unstable. On postures
+    drawn apart from those the caps were computed on, no mode of the capped damper reverses."""
+    from neural_block_control.params import factory
+    from neural_block_control.params.experiment import compose
+    from sim_plant.model import ArmModel
+
+    robot, _, config = factory.simulated_bridge(compose("paper", "neural", plant="panda").plant)
+    model, rng = ArmModel.from_robot(robot), np.random.default_rng(7)
+    lower, upper = robot.array("position_lower"), robot.array("position_upper")
+    mobility = np.array([np.linalg.inv(model.mass_matrix(rng.uniform(lower, upper))) for _ in range(2000)])
+    root = np.sqrt(config.per_joint["damping"])
+    share = np.linalg.eigvalsh(T * root[:, None] * mobility * root[None, :]).max()
+    assert share <= 1.0, share
 
 
 @pytest.mark.parametrize("robot", ["panda", "itl_2dof"])

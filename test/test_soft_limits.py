@@ -107,16 +107,23 @@ def test_a_held_torque_is_bounded_against_each_new_measurement():
 
 def test_a_velocity_gain_the_joints_inertia_cannot_take_is_lowered_and_said():
     """A sampled bound -k_v dq with k_v T / J above 1/2 overshoots (the Panda's wrist, J = 0.0065
-    kg m^2 at home, with the URDF's 40 N m s/rad: k_v T / J = 15): capped as the damping is."""
-    config = SafetyConfig(**{**JOINT, "inertia": (0.0065,), "damping": (1.0,)})
+    kg m^2 at home, with the URDF's 40 N m s/rad: k_v T / J = 15): capped as the damping is, but
+    on the joint's inertia at home, where the damping's cap takes its least over the range."""
+    config = SafetyConfig(**{**JOINT, "mobility": [[[1 / 0.0065]]], "damping": (1.0,)})
     assert config.per_joint["k_velocity"] == pytest.approx((0.5 * 0.0065 / T,))
     assert len(config.capped) == 1 and config.capped[0].startswith("j: k_velocity 40 lowered to 1.3 N m s/rad")
     assert config.capped[0].endswith("; at rest mid-range it allows 2.83 N m of the 87 N m limit "
                                      "(k_velocity x velocity_max)")
-    damped = SafetyConfig(**{**JOINT, "inertia": (0.0065,), "k_velocity": (0.0,)})   # the damping's cap, said too
+    damped = SafetyConfig(**{**JOINT, "mobility": [[[1 / 0.0065]]], "k_velocity": (0.0,)})   # the damping's cap, said too
     assert damped.capped == (config.capped[0].replace("k_velocity 40", "damping 10").replace(
-        "safety controller", "damper").split(";")[0],)
-    assert SafetyConfig(**{**JOINT, "inertia": (2.0,)}).capped == ()
+        "safety controller", "damper").replace("its inertia at home", "its least inertia over its range")
+        .split(";")[0],)
+    assert SafetyConfig(**{**JOINT, "mobility": [[[0.5]]]}).capped == ()
+    # heavy at home, light elsewhere: the damper (alone, wherever a fault finds the arm) is
+    # capped on the light posture, the bound on a controller's torque at home
+    both = SafetyConfig(**{**JOINT, "mobility": [[[0.5]], [[1 / 0.0065]]]})
+    assert both.per_joint["k_velocity"] == (40.0,)
+    assert both.per_joint["damping"] == pytest.approx((0.5 * 0.0065 / T,))
 
 
 @pytest.mark.parametrize("change, message", [
@@ -172,7 +179,7 @@ def test_the_bridge_takes_the_robots_safety_controller_unless_its_parameters_say
     config = factory.safety_config(p, robot.joint_names, robot.array("effort_limit").tolist(), robot)
     assert config.per_joint["k_position"] == (100.0,) * 7
     assert config.per_joint["k_velocity"][:4] == (40.0,) * 4              # heavy joints: as the URDF says
-    assert all(k < 40.0 for k in config.per_joint["k_velocity"][4:])       # the wrist's: capped
+    assert all(k < 40.0 for k in config.per_joint["k_velocity"][4:])       # the wrist's: capped at home
     assert [line.split(":")[0] for line in config.capped if "k_velocity" in line] == \
         ["panda_joint5", "panda_joint6", "panda_joint7"]
     off = factory.safety_config({**p, "safety.k_velocity": [0.0]}, robot.joint_names,
@@ -196,12 +203,13 @@ def _runaway(arm: Robot, k_velocity: float, samples: int = 800):
     bridges' own plant side (BridgeCore over the simulated arm, lockstep), soft limits at
     +-0.9 rad: the shoulder's positions and velocities, its strikes, the layer."""
     plant = ArmPlant(arm, sample_time=T)
-    inertia = 1.0 / np.diag(np.linalg.inv(ArmModel.from_robot(arm).mass_matrix(arm.home_positions)))
+    mobility = ArmModel.from_robot(arm).mobility_over(arm.array("position_lower"), arm.array("position_upper"),
+                                                      arm.home_positions)
     config = SafetyConfig(joints=arm.joint_names, effort_limit=(150.0, 15.0), sample_time=T,
                           position_min=tuple(arm.array("position_lower")),
                           position_max=tuple(arm.array("position_upper")), velocity_max=(3.0, 8.0),
                           soft_lower_limit=(-0.9, -math.inf), soft_upper_limit=(0.9, math.inf),
-                          k_position=(20.0, 0.0), k_velocity=(k_velocity, 0.0), inertia=tuple(inertia),
+                          k_position=(20.0, 0.0), k_velocity=(k_velocity, 0.0), mobility=mobility,
                           chatter_window=0)
     core = BridgeCore(SimulatedArm(plant, arm.joint_names, [150.0, 15.0]), config, realtime=False)
     core.start(arm=True)

@@ -25,6 +25,8 @@ others through the dynamics, so the whole arm goes to the safe state):
               and catches up again and again must not stretch the time a dead controller's
               torque acts; one stall, after which the controllers answer, does not trip it).
     damping   latched: tau = -Kd dq per joint, |tau| <= damping_limit; commands refused.
+              Kd is capped so that the sampled damper overshoots no joint and reverses no
+              mode of the coupled arm anywhere in its range (SafetyConfig.mobility).
               Once every joint has been still (|dq| < still_velocity) for still_periods
               samples: stopped. An arm with holding brakes (`holding_brake`, its backend's)
               is stopped after `brake_after` s of damping too, still or not: damping holds
@@ -59,7 +61,9 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence
+from typing import Any, Protocol, Sequence
+
+import numpy as np
 
 INF = math.inf
 DISARMED, ARMED, ACTIVE, DAMPING, STOPPED = "disarmed", "armed", "active", "damping", "stopped"
@@ -88,9 +92,13 @@ CONTENT_REASONS = ("malformed", "wrong_joint", "no_effort", "non_finite")
 STATE_REASONS = ("while_disarmed", "while_latched")
 
 Writes = list[tuple[int, float]]
-#: the largest Kd T / J the damping is given (J: the joint's inertia): the sampled damper then
-#: takes at most half the velocity per sample and never reverses it
+#: the largest Kd T / J the damping is given (J: the joint's least inertia over its range): the
+#: sampled damper then takes at most half a joint's velocity per sample and never reverses it
 DAMPING_SHARE = 0.5
+#: the largest share of the coupled arm: lambda_max(T Kd^1/2 M(q)^-1 Kd^1/2) at any posture. At
+#: 1 a mode of the arm loses all its velocity in a sample; above it the sampled damper reverses
+#: the mode each sample, and above 2 it pumps it up against the damping bound
+MODE_SHARE = 1.0
 #: the watchdog's hard bound, in multiples of watchdog_periods, on the arm's own clock: a
 #: joint's newest command this many samples old latches damping at the next published sample
 #: left unanswered, even if the bridge's stalls kept most of those states from going out
@@ -237,8 +245,12 @@ class SafetyConfig:
     chatter_window: int = 40                       # samples, 0: off (ChatterWatch)
     chatter_share: float = 0.5                     # of them saturated ...
     chatter_reversals: int = 2                     # ... with this many sign reversals: damping
-    inertia: Sequence[float] = ()                  # kg m^2 per joint (empty: unknown), caps Kd
+    #: M(q)^-1 over the arm's range (ArmModel.mobility_over; empty: unknown), caps Kd
+    mobility: Sequence[Any] = field(default=(), repr=False, compare=False)
     per_joint: dict[str, tuple[float, ...]] = field(init=False, repr=False, compare=False)
+    #: each joint's least inertia over those postures, 1 / (M^-1)_ii, kg m^2 (empty: unknown): the
+    #: damping's cap (k_velocity's is the first posture's, home)
+    inertia: tuple[float, ...] = field(init=False, repr=False, compare=False)
     #: the gains the joints' inertias lowered, one line each, for the log
     capped: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
@@ -279,28 +291,59 @@ class SafetyConfig:
             raise ValueError(f"soft_lower_limit {list(table['soft_lower_limit'])} must be below "
                              f"soft_upper_limit {list(table['soft_upper_limit'])} where k_position > 0")
         table["damping_limit"] = tuple(min(a, b) for a, b in zip(table["damping_limit"], self.effort_limit))
-        capped = []
-        if self.inertia:
-            # a sampled damper must not overshoot: K T / J <= DAMPING_SHARE, for the watchdog's
-            # damping and for the safety controller's velocity gain alike
-            inertia = _per_joint("inertia", self.inertia, n)
-            for key in ("damping", "k_velocity"):
-                gains = []
-                for i, (joint, k, j) in enumerate(zip(self.joints, table[key], inertia)):
-                    bound = DAMPING_SHARE * j / self.sample_time
-                    if k > bound:
-                        line = (f"{joint}: {key} {k:g} lowered to {bound:.3g} N m s/rad, the most its inertia "
-                                f"({j:.3g} kg m^2) takes at T = {self.sample_time:g} s without the sampled "
-                                f"{'damper' if key == 'damping' else 'safety controller'} overshooting")
-                        at_rest = bound * table["velocity_max"][i]
-                        if key == "k_velocity" and at_rest < self.effort_limit[i]:
-                            line += (f"; at rest mid-range it allows {at_rest:.3g} N m of the "
-                                     f"{self.effort_limit[i]:g} N m limit (k_velocity x velocity_max)")
-                        capped.append(line)
-                    gains.append(min(k, bound))
-                table[key] = tuple(gains)
+        capped: list[str] = []
+        inertia: tuple[float, ...] = ()
+        if len(self.mobility):
+            mobility = np.asarray(self.mobility, dtype=float)
+            if mobility.ndim != 3 or mobility.shape[1:] != (n, n) or not np.all(np.isfinite(mobility)):
+                raise ValueError(f"mobility: finite {n} x {n} matrices M(q)^-1, one per posture")
+            joint_inertia = 1.0 / np.diagonal(mobility, axis1=1, axis2=2)
+            inertia = tuple(joint_inertia.min(axis=0).tolist())
+            # the watchdog's damper acts alone wherever a fault finds the arm: its gains hold over
+            # the whole range, every mode of the coupled arm too. The safety controller's gain
+            # bounds a controller's torque (at rest mid-range +-k_velocity v_max): capped over the
+            # range it would take the torque a run needs (the Panda's joint 3: 8 of 87 N m), so it
+            # keeps the cap at home (the first posture)
+            table["damping"] = self._cap("damping", table["damping"], inertia, mobility, table["velocity_max"],
+                                         capped)
+            table["k_velocity"] = self._cap("k_velocity", table["k_velocity"], tuple(joint_inertia[0].tolist()),
+                                            None, table["velocity_max"], capped)
         object.__setattr__(self, "per_joint", table)
+        object.__setattr__(self, "inertia", inertia)
         object.__setattr__(self, "capped", tuple(capped))
+
+    def _cap(self, key: str, gains: tuple[float, ...], inertia: tuple[float, ...], mobility: np.ndarray | None,
+             velocity_max: tuple[float, ...], lines: list[str]) -> tuple[float, ...]:
+        """Velocity gains a sampled damper takes without overshooting: each joint's K T / J <=
+        DAMPING_SHARE on its inertia J (the least over the range, or at home), then, given M^-1
+        over the range, every mode of the coupled arm within MODE_SHARE (all gains scaled
+        alike); a line for each gain lowered."""
+        T = self.sample_time
+        what = "damper" if key == "damping" else "safety controller"
+        where = "its least inertia over its range" if mobility is not None else "its inertia at home"
+        out = []
+        for i, (joint, k, j) in enumerate(zip(self.joints, gains, inertia)):
+            bound = DAMPING_SHARE * j / T
+            if k > bound:
+                line = (f"{joint}: {key} {k:g} lowered to {bound:.3g} N m s/rad, the most {where} "
+                        f"({j:.3g} kg m^2) takes at T = {T:g} s without the sampled {what} overshooting")
+                at_rest = bound * velocity_max[i]
+                if key == "k_velocity" and at_rest < self.effort_limit[i]:
+                    line += (f"; at rest mid-range it allows {at_rest:.3g} N m of the "
+                             f"{self.effort_limit[i]:g} N m limit (k_velocity x velocity_max)")
+                lines.append(line)
+            out.append(min(k, bound))
+        if mobility is None or not any(out):
+            return tuple(out)
+        root = np.sqrt(np.asarray(out))
+        share = float(np.linalg.eigvalsh(T * root[:, None] * mobility * root[None, :]).max())
+        if share > MODE_SHARE:
+            scale = MODE_SHARE / share
+            lines.append(f"{key} of every joint scaled by {scale:.3g} to {[round(k * scale, 3) for k in out]} "
+                         f"N m s/rad: the coupled arm's sampled {what} reached {share:.3g} of a mode's velocity "
+                         f"per sample (at most {MODE_SHARE:g}: none reverses)")
+            out = [k * scale for k in out]
+        return tuple(out)
 
     def controller_bounds(self, joint: int, q: float, dq: float) -> tuple[float, float]:
         """The torque interval the safety controller allows `joint` at q, dq

@@ -6,8 +6,6 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
-import numpy as np
-
 from neural_block_control.core.block_control import BlockGains
 from neural_block_control.core.computed_torque import ComputedTorqueController
 from neural_block_control.core.controllers import (
@@ -344,16 +342,16 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
                   robot: Robot | None = None) -> SafetyConfig:
     """The safety layer's settings from a bridge's validated parameters (schema.BRIDGE) and
     the arm's joints and effort limits; soft limits not given are the robot's (its URDF's
-    <limit> and <safety_controller>, and overlay), none without a robot. With a robot, each
-    joint's damping and safety-controller gains are capped by its inertia at home
-    (1 / (M^-1)_ii, the others free): SafetyConfig.inertia."""
+    <limit> and <safety_controller>, and overlay), none without a robot. With a robot, the
+    damping and safety-controller gains are capped by M(q)^-1 over the joints' ranges
+    (SafetyConfig.mobility): stable wherever a fault finds the arm, not only at home."""
     fraction = p["safety.damping_effort_fraction"]
-    inertia: list[float] = []
+    mobility: Any = ()
     if robot is not None:
         from sim_plant.model import ArmModel
 
-        mass = ArmModel.from_robot(robot).mass_matrix(robot.home_positions)
-        inertia = (1.0 / np.diag(np.linalg.inv(mass))).tolist()
+        mobility = ArmModel.from_robot(robot).mobility_over(
+            robot.array("position_lower"), robot.array("position_upper"), robot.home_positions)
 
     def limits(key: str, field: str, fallback: float) -> list[float]:
         if p[key]:
@@ -375,7 +373,7 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         k_position=limits("safety.k_position", "k_position", 0.0),
         k_velocity=limits("safety.k_velocity", "k_velocity", 0.0),
         torque_rate_limit=p["safety.torque_rate_limit"], chatter_window=p["safety.chatter_window"],
-        chatter_share=p["safety.chatter_share"], chatter_reversals=p["safety.chatter_reversals"], inertia=inertia)
+        chatter_share=p["safety.chatter_share"], chatter_reversals=p["safety.chatter_reversals"], mobility=mobility)
 
 
 def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, SimulatedArm, SafetyConfig]:
