@@ -85,6 +85,11 @@ class ArmModel:
             np.asarray(tau, dtype=float),
         ).copy()
 
+    def joint_inertia(self, q: Sequence[float]) -> np.ndarray:
+        """Each joint's inertia at posture q with the others free, 1 / (M(q)^-1)_ii (kg m^2):
+        what a torque on that joint alone accelerates."""
+        return 1.0 / np.diag(pin.computeMinverse(self.model, self.data, np.asarray(q, dtype=float)))
+
     def mobility_over(self, lower: Sequence[float], upper: Sequence[float], home: Sequence[float],
                       count: int = 256, seed: int = 0) -> np.ndarray:
         """M(q)^-1 at `home` and at `count` postures drawn uniformly (a fixed seed) from the

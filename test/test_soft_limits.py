@@ -126,6 +126,21 @@ def test_a_velocity_gain_the_joints_inertia_cannot_take_is_lowered_and_said():
     assert both.per_joint["damping"] == pytest.approx((0.5 * 0.0065 / T,))
 
 
+def test_the_velocity_gain_follows_the_inertia_where_the_arm_is():
+    """With the arm's model (inertia_at) the bound is capped at each measurement's posture: a
+    joint heavy at q < 0 and light (the Panda's wrist) at q > 0 keeps the URDF's 40 N m s/rad
+    and its whole 87 N m at rest on one side, and gets 1.3 N m s/rad, 2.83 N m, on the other."""
+    config = SafetyConfig(**{**JOINT, "inertia_at": lambda q: [0.0065 if q[0] > 0.0 else 2.0]})
+    assert config.velocity_gains([-1.0]) == (40.0,)
+    assert config.velocity_gains([1.0]) == pytest.approx((0.5 * 0.0065 / T,))
+    assert config.velocity_gains([math.nan]) == (40.0,)          # unmeasured: the unmeasured rule acts
+    s = SafetyLayer(config)
+    s.on_sample(0, [-1.0], [0.0])
+    assert s.soft_bounds(0) == pytest.approx((-87.0, 87.0))
+    s.on_sample(1, [1.0], [0.0])
+    assert s.soft_bounds(0) == pytest.approx((-2.83, 2.83), abs=0.01)
+
+
 @pytest.mark.parametrize("change, message", [
     ({"k_velocity": (-1.0,)}, "k_position and k_velocity"),
     ({"k_position": (math.inf,)}, "k_position and k_velocity"),
@@ -234,6 +249,33 @@ def test_a_runaway_joint_is_braked_short_of_its_end_stop(arm):
     assert strikes == 0 and 0.85 < q.max() < 0.9
     assert abs(dq[-1]) < 1e-3 and 0.85 < q[-1] < 0.9   # at rest, held against the runaway torque
     assert layer.state == ACTIVE and layer.count("soft_limited") > 700
+
+
+def test_a_runaway_joint_of_the_stretched_out_panda_keeps_to_its_velocity_limit(repo_root):
+    """The Panda stretched out (joint 4 at -0.23 rad), its third joint commanded 30 N m over
+    gravity for 1 s. Its inertia there is 0.019 kg m^2 (0.54 at home): with the URDF's
+    k_velocity of 40 N m s/rad the bound is a sampled velocity loop of gain 5.3, which reversed
+    the torque every sample and ran the joint up to 10 rad/s against its 2.175 rad/s limit,
+    until the chatter guard latched damping. Capped where the arm is (SafetyConfig.inertia_at):
+    the joint runs at its velocity limit and no faster, and the arm stays active."""
+    p, robot, plant = factory.plant_from_files([repo_root / "config" / "robots" / "panda.yaml"], T, "plant_sim")
+    config = factory.safety_config(p, robot.joint_names, robot.array("effort_limit").tolist(), robot)
+    plant.reset([-1.57, 0.13, -0.75, -0.23, 1.48, 2.9, 1.61], [0.0] * 7)
+    core = BridgeCore(SimulatedArm(plant, robot.joint_names, robot.array("effort_limit").tolist()), config,
+                      realtime=False)
+    core.start(arm=True)
+    model = ArmModel.from_robot(robot)
+    dq = []
+    for k in range(400):
+        tau = model.gravity(core.sample.q)
+        tau[2] += 30.0
+        for i, x in enumerate(tau):
+            core.on_decoded(i, k * core.gate.t_ns, (robot.joint_names[i],), (float(x),), k * T)
+        core.advance()
+        dq.append(core.sample.dq[2])
+    assert core.safety.state == ACTIVE, core.safety.reason
+    assert max(np.abs(dq)) <= robot.joints[2].velocity_limit
+    assert max(np.abs(dq[200:])) > 0.9 * robot.joints[2].velocity_limit   # it runs, at the limit
 
 
 def test_a_joint_the_soft_limits_do_not_guard_is_named():

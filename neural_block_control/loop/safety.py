@@ -61,7 +61,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -247,6 +247,10 @@ class SafetyConfig:
     chatter_reversals: int = 2                     # ... with this many sign reversals: damping
     #: M(q)^-1 over the arm's range (ArmModel.mobility_over; empty: unknown), caps Kd
     mobility: Sequence[Any] = field(default=(), repr=False, compare=False)
+    #: each joint's inertia 1 / (M^-1)_ii at a posture (ArmModel.joint_inertia; None: unknown):
+    #: caps k_velocity at every measurement, where the arm is
+    inertia_at: Callable[[Sequence[float]], Sequence[float]] | None = field(default=None, repr=False,
+                                                                            compare=False)
     per_joint: dict[str, tuple[float, ...]] = field(init=False, repr=False, compare=False)
     #: each joint's least inertia over those postures, 1 / (M^-1)_ii, kg m^2 (empty: unknown): the
     #: damping's cap (k_velocity's is the first posture's, home)
@@ -303,7 +307,7 @@ class SafetyConfig:
             # the whole range, every mode of the coupled arm too. The safety controller's gain
             # bounds a controller's torque (at rest mid-range +-k_velocity v_max): capped over the
             # range it would take the torque a run needs (the Panda's joint 3: 8 of 87 N m), so it
-            # keeps the cap at home (the first posture)
+            # is capped at home (the first posture) here, and where the arm is with inertia_at
             table["damping"] = self._cap("damping", table["damping"], inertia, mobility, table["velocity_max"],
                                          capped)
             table["k_velocity"] = self._cap("k_velocity", table["k_velocity"], tuple(joint_inertia[0].tolist()),
@@ -345,13 +349,28 @@ class SafetyConfig:
             out = [k * scale for k in out]
         return tuple(out)
 
-    def controller_bounds(self, joint: int, q: float, dq: float) -> tuple[float, float]:
+    def controller_bounds(self, joint: int, q: float, dq: float, k_velocity: float | None = None
+                          ) -> tuple[float, float]:
         """The torque interval the safety controller allows `joint` at q, dq
-        (safety_controller_bounds with this joint's settings, the inertia cap applied)."""
+        (safety_controller_bounds with this joint's settings, the inertia cap applied; or
+        with `k_velocity`, the posture's: velocity_gains)."""
         t = self.per_joint
+        kv = t["k_velocity"][joint] if k_velocity is None else k_velocity
         return safety_controller_bounds(q, dq, self.effort_limit[joint], t["velocity_max"][joint],
-                                        t["k_position"][joint], t["k_velocity"][joint],
+                                        t["k_position"][joint], kv,
                                         t["soft_lower_limit"][joint], t["soft_upper_limit"][joint])
+
+    def velocity_gains(self, q: Sequence[float]) -> tuple[float, ...]:
+        """The safety controller's k_velocity at posture q: each joint's capped so that K T / J(q)
+        <= DAMPING_SHARE on its inertia there. Where the bound binds it is a sampled velocity
+        loop of gain K T / J: the Panda's joint 3, stretched out (J 0.019 kg m^2), with the
+        URDF's 40 N m s/rad (5.3) ran away to 10 rad/s against a velocity limit of 2.2.
+        Without inertia_at (or off the range of finite postures): the gains as configured."""
+        gains = self.per_joint["k_velocity"]
+        if self.inertia_at is None or not all(math.isfinite(x) for x in q):
+            return gains
+        share = DAMPING_SHARE / self.sample_time
+        return tuple(min(k, share * j) for k, j in zip(gains, self.inertia_at(q)))
 
     def unguarded(self) -> dict[str, list[str]]:
         """What the soft limits leave unguarded: for each kind of UNGUARDED (no finite position
@@ -415,6 +434,8 @@ class SafetyLayer:
         self._kd, self._damp_max = t["damping"], t["damping_limit"]
         self._qmin, self._qmax, self._vmax = t["position_min"], t["position_max"], t["velocity_max"]
         self._kv = t["k_velocity"]   # 0: no safety controller (config.controller_bounds)
+        self._kv_now = self._kv      # ... capped at the newest measurement's posture (velocity_gains)
+        self._posture_gains = config.inertia_at is not None and any(self._kv)
         self._limit = config.effort_limit
         self._rate_step = config.torque_rate_limit * config.sample_time
         self._chatter = (ChatterWatch(config.chatter_window, config.chatter_share, config.chatter_reversals,
@@ -618,7 +639,7 @@ class SafetyLayer:
         if self._kv[joint] == 0.0 or self._q is None:
             limit = self._limit[joint]
             return -limit, limit
-        return self.config.controller_bounds(joint, self._q[joint], self._dq[joint])
+        return self.config.controller_bounds(joint, self._q[joint], self._dq[joint], self._kv_now[joint])
 
     def _soft_limit(self, joint: int, tau: float) -> float:
         """tau with the soft limits applied: none that pushes further out, then within the
@@ -661,6 +682,8 @@ class SafetyLayer:
                 v = math.nan
             velocity.append(v)
         self._q, self._dq = q, velocity
+        if self._posture_gains:
+            self._kv_now = self.config.velocity_gains(q)
         if unmeasured:
             self._count_unmeasured(k, unmeasured, dq)
             if self.state == ACTIVE:

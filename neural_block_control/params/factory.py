@@ -343,15 +343,19 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
     """The safety layer's settings from a bridge's validated parameters (schema.BRIDGE) and
     the arm's joints and effort limits; soft limits not given are the robot's (its URDF's
     <limit> and <safety_controller>, and overlay), none without a robot. With a robot, the
-    damping and safety-controller gains are capped by M(q)^-1 over the joints' ranges
-    (SafetyConfig.mobility): stable wherever a fault finds the arm, not only at home."""
+    damping gains are capped by M(q)^-1 over the joints' ranges (SafetyConfig.mobility): stable
+    wherever a fault finds the arm, not only at home; the safety controller's by the inertias
+    where the arm is, at every measurement (SafetyConfig.inertia_at)."""
     fraction = p["safety.damping_effort_fraction"]
     mobility: Any = ()
+    inertia_at = None
     if robot is not None:
         from sim_plant.model import ArmModel
 
-        mobility = ArmModel.from_robot(robot).mobility_over(
-            robot.array("position_lower"), robot.array("position_upper"), robot.home_positions)
+        model = ArmModel.from_robot(robot)   # the layer's own (its data is not the plant's)
+        mobility = model.mobility_over(robot.array("position_lower"), robot.array("position_upper"),
+                                       robot.home_positions)
+        inertia_at = model.joint_inertia
 
     def limits(key: str, field: str, fallback: float) -> list[float]:
         if p[key]:
@@ -373,7 +377,8 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         k_position=limits("safety.k_position", "k_position", 0.0),
         k_velocity=limits("safety.k_velocity", "k_velocity", 0.0),
         torque_rate_limit=p["safety.torque_rate_limit"], chatter_window=p["safety.chatter_window"],
-        chatter_share=p["safety.chatter_share"], chatter_reversals=p["safety.chatter_reversals"], mobility=mobility)
+        chatter_share=p["safety.chatter_share"], chatter_reversals=p["safety.chatter_reversals"], mobility=mobility,
+        inertia_at=inertia_at)
 
 
 def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, SimulatedArm, SafetyConfig]:

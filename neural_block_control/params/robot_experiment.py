@@ -116,15 +116,16 @@ def inverse_dynamics(model: ArmModel, q: np.ndarray, dq: np.ndarray, ddq: np.nda
     return tau + viscous * dq + coulomb * np.tanh(dq / coulomb_velocity)
 
 
-def _bounded(safety: SafetyConfig | None, i: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """Where the safety controller would bound joint i's torque tau along q, dq (a mask), and
-    the bound it would set there (NaN elsewhere)."""
+def _bounded(safety: SafetyConfig | None, i: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
+             gains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the safety controller would bound joint i's torque tau along q, dq (a mask), with
+    its velocity gain at each row's posture (`gains`), and the bound it would set there (NaN
+    elsewhere)."""
     bound = np.full(tau.shape, math.nan)
     if safety is None or safety.per_joint["k_velocity"][i] == 0.0:
         return np.zeros(tau.shape, dtype=bool), bound
-    for k, (a, b, t) in enumerate(zip(q.tolist(), dq.tolist(), tau.tolist())):
-        lo, hi = safety.controller_bounds(i, a, b)
+    for k, (a, b, t, kv) in enumerate(zip(q.tolist(), dq.tolist(), tau.tolist(), gains.tolist())):
+        lo, hi = safety.controller_bounds(i, a, b, kv)
         if t < lo - TORQUE_TOLERANCE or t > hi + TORQUE_TOLERANCE:
             bound[k] = lo if t < lo else hi
     return ~np.isnan(bound), bound
@@ -143,9 +144,11 @@ def needs(robot: Robot, refs: Sequence[Reference], sample_time: float, duration:
     signed = inverse_dynamics(model, q, dq, ddq, friction_scale * robot.array("viscous_friction"),
                               friction_scale * robot.array("coulomb_friction"), coulomb_velocity)
     tau = np.abs(signed)
+    gains = (np.array([safety.velocity_gains(row) for row in q.tolist()]) if safety is not None
+             and any(safety.per_joint["k_velocity"]) else np.zeros(q.shape))
     out = []
     for i, joint in enumerate(robot.joints):
-        bounded, bound = _bounded(safety, i, q[:, i], dq[:, i], signed[:, i])
+        bounded, bound = _bounded(safety, i, q[:, i], dq[:, i], signed[:, i], gains[:, i])
         b = int(np.argmax(bounded))
         over = tau[:, i] > joint.effort_limit
         k = int(np.argmax(tau[:, i]))
