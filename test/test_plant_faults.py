@@ -459,6 +459,8 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
     assert auto_arm is False   # what it reads is what it does (before: true, though ignored)
     assert "auto_arm ignored: a bridge to a real arm starts disarmed and arms on ~/arm" in log, log[-2000:]
     assert "disarmed -> armed: arm request" in log, log[-2000:]
+    # no URDF given: its damping is checked against no inertia, and it says so
+    assert "safety: no inertias known, the damping [20.0, 2.0] N m s/rad is not checked" in log, log[-2000:]
 
 
 def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_disarmed(procs, tmp_path):

@@ -77,6 +77,7 @@ def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge)
     assert _active_from(log) <= LATE_START, log[-2000:]
     assert "safety: joint1: damping 10 lowered to 0.322 N m s/rad" in log, log[-2000:]
     assert "safety: joint2: damping 10 lowered to 0.0958 N m s/rad" in log
+    assert "no inertias known" not in log   # its URDF's: the gains are checked
     assert "auto_arm ignored" not in log   # nbc run's drive is simulated (simulated_drive): armed at the start
     metrics = json.loads((out / "metrics.json").read_text())
     assert sorted(metrics["joints"]) == ["joint1", "joint2"]

@@ -281,9 +281,10 @@ def test_a_runaway_joint_of_the_stretched_out_panda_keeps_to_its_velocity_limit(
 def test_a_joint_the_soft_limits_do_not_guard_is_named():
     """A bridge to hardware has no robot model to take limits from: it says at the start which
     joint its parameters leave unguarded, and by what."""
-    assert SafetyConfig(**JOINT).unguarded() == {}
+    assert SafetyConfig(**JOINT, mobility=[[[1.0]]]).unguarded() == {}
+    assert SafetyConfig(**JOINT).unguarded() == {"inertias": ["j"]}   # its gains checked against nothing
     bare = SafetyConfig(joints=("a", "b"), effort_limit=(1.0, 1.0), sample_time=T, position_min=(-1.0, -math.inf),
-                        position_max=(1.0, 1.0), velocity_max=(2.0,))
+                        position_max=(1.0, 1.0), velocity_max=(2.0,), damping=(0.0,))
     assert bare.unguarded() == {"position range": ["b"], "safety controller": ["a", "b"]}
 
 

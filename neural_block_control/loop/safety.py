@@ -109,6 +109,8 @@ UNGUARDED = {
     "position range": "safety.position_min/max",
     "velocity limit": "safety.velocity_max",
     "safety controller": "safety.k_velocity, k_position, soft_lower/upper_limit",
+    "inertias": "the arm's URDF (urdf_path or robot_description), whose inertias cap safety.damping "
+                "and k_velocity",
 }
 #: a torque at this share of the effort limit or more counts as saturated (ChatterWatch)
 SATURATED_SHARE = 0.98
@@ -374,13 +376,15 @@ class SafetyConfig:
 
     def unguarded(self) -> dict[str, list[str]]:
         """What the soft limits leave unguarded: for each kind of UNGUARDED (no finite position
-        range, no velocity limit, no safety controller) the joints without it, kinds with none
-        left out. A bridge to hardware without the arm's URDF knows only its parameters."""
+        range, no velocity limit, no safety controller, no inertias to check the velocity gains
+        against) the joints without it, kinds with none left out. A bridge to hardware without
+        the arm's URDF knows only its parameters."""
         t = self.per_joint
         absent = {
             "position range": lambda i: not (math.isfinite(t["position_min"][i]) and math.isfinite(t["position_max"][i])),
             "velocity limit": lambda i: not math.isfinite(t["velocity_max"][i]),
             "safety controller": lambda i: t["k_velocity"][i] == 0.0,
+            "inertias": lambda i: not self.inertia and (t["damping"][i] > 0.0 or t["k_velocity"][i] > 0.0),
         }
         found = {kind: [joint for i, joint in enumerate(self.joints) if absent[kind](i)] for kind in UNGUARDED}
         return {kind: joints for kind, joints in found.items() if joints}

@@ -53,7 +53,15 @@ from std_srvs.srv import Trigger
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.backend import Backend
 from neural_block_control.loop.bridge import BridgeCore, Step
-from neural_block_control.loop.safety import ACTIVE, ARMED, DAMPING, UNGUARDED, EmergencyStopFeed, SafetyConfig
+from neural_block_control.loop.safety import (
+    ACTIVE,
+    ARMED,
+    DAMPING,
+    DAMPING_SHARE,
+    UNGUARDED,
+    EmergencyStopFeed,
+    SafetyConfig,
+)
 from neural_block_control.nodes.common import (
     CLOCK_QOS,
     JOINT_STATES_QOS,
@@ -95,12 +103,20 @@ class BridgeNode(LoopNode):
         for line in safety.capped:   # gains the joints' inertias lowered
             self.get_logger().info(f"safety: {line}")
         unguarded = safety.unguarded()
-        said = "; ".join(f"no {kind} ({UNGUARDED[kind]}): {', '.join(joints)}" for kind, joints in unguarded.items())
+        said = "; ".join(f"no {kind} ({UNGUARDED[kind]}): {', '.join(joints)}" for kind, joints in unguarded.items()
+                         if kind != "inertias")   # said on its own line below
         if unguarded.keys() & {"position range", "velocity limit"}:
             self.get_logger().warn("safety: soft limits missing, nothing keeps a torque from driving these "
                                    f"joints on into their hard stops: {said}")
-        elif unguarded:
+        elif said:
             self.get_logger().info(f"safety: {said}")
+        if "inertias" in unguarded:
+            self.get_logger().warn(
+                f"safety: no inertias known, the damping {list(safety.per_joint['damping'])} N m s/rad is not "
+                f"checked against the arm: a sampled damper overshoots where Kd T / J > {DAMPING_SHARE:g} and "
+                f"shakes the joint where it exceeds 2 (J: the joint's least inertia, kg m^2; at T = "
+                f"{safety.sample_time:g} s keep Kd <= {DAMPING_SHARE / safety.sample_time:g} J); give the bridge "
+                "the arm's URDF")
         self.joints: list[str] = list(backend.joints)
         self.sample_time: float = backend.sample_time
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None
