@@ -278,6 +278,33 @@ def test_a_runaway_joint_of_the_stretched_out_panda_keeps_to_its_velocity_limit(
     assert max(np.abs(dq[200:])) > 0.9 * robot.joints[2].velocity_limit   # it runs, at the limit
 
 
+def test_a_position_gain_too_large_for_the_period_is_lowered_so_the_joint_rests_on_its_soft_limit(repo_root):
+    """The Panda's joint 1 pushed 20 N m over gravity against a soft limit of 1 rad. With
+    k_position 1600 1/s (k_position T = 4) the velocity allowed toward the limit overshot it
+    each sample and the joint buzzed about it, 23 mrad peak to peak; lowered to 1 / T, the
+    most a sample takes, it rests on the limit."""
+    assert SafetyConfig(**{**JOINT, "k_position": (1600.0,)}).per_joint["k_position"] == (400.0,)
+    p, robot, plant = factory.plant_from_files([repo_root / "config" / "robots" / "panda.yaml"], T, "plant_sim")
+    config = factory.safety_config({**p, "safety.k_position": [1600.0], "safety.soft_upper_limit": [1.0]},
+                                   robot.joint_names, robot.array("effort_limit").tolist(), robot)
+    assert config.capped[0] == ("panda_joint1: k_position 1600 lowered to 400 1/s, the most a sample of "
+                                "0.0025 s takes without overshooting its soft limits")
+    core = BridgeCore(SimulatedArm(plant, robot.joint_names, robot.array("effort_limit").tolist()), config,
+                      realtime=False)
+    core.start(arm=True)
+    model = ArmModel.from_robot(robot)
+    q = []
+    for k in range(1000):
+        tau = model.gravity(core.sample.q)
+        tau[0] += 20.0
+        for i, x in enumerate(tau):
+            core.on_decoded(i, k * core.gate.t_ns, (robot.joint_names[i],), (float(x),), k * T)
+        core.advance()
+        q.append(core.sample.q[0])
+    rest = np.array(q[-200:])
+    assert rest.max() - rest.min() < 1e-6 and rest[-1] == pytest.approx(1.0, abs=1e-3)
+
+
 def test_a_joint_the_soft_limits_do_not_guard_is_named():
     """A bridge to hardware has no robot model to take limits from: it says at the start which
     joint its parameters leave unguarded, and by what."""

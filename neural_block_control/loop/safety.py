@@ -99,6 +99,9 @@ DAMPING_SHARE = 0.5
 #: 1 a mode of the arm loses all its velocity in a sample; above it the sampled damper reverses
 #: the mode each sample, and above 2 it pumps it up against the damping bound
 MODE_SHARE = 1.0
+#: the largest k_position T the safety controller is given: the velocity it allows toward a
+#: soft limit then closes at most the distance left in one sample
+POSITION_SHARE = 1.0
 #: the watchdog's hard bound, in multiples of watchdog_periods, on the arm's own clock: a
 #: joint's newest command this many samples old latches damping at the next published sample
 #: left unanswered, even if the bridge's stalls kept most of those states from going out
@@ -298,6 +301,14 @@ class SafetyConfig:
                              f"soft_upper_limit {list(table['soft_upper_limit'])} where k_position > 0")
         table["damping_limit"] = tuple(min(a, b) for a, b in zip(table["damping_limit"], self.effort_limit))
         capped: list[str] = []
+        # the velocity allowed toward a soft limit closes at most the whole distance in a sample:
+        # beyond, the sampled position loop overshoots the limit and buzzes about it
+        bound = POSITION_SHARE / self.sample_time
+        for joint, kp in zip(self.joints, table["k_position"]):
+            if kp > bound:
+                capped.append(f"{joint}: k_position {kp:g} lowered to {bound:.3g} 1/s, the most a sample of "
+                              f"{self.sample_time:g} s takes without overshooting its soft limits")
+        table["k_position"] = tuple(min(kp, bound) for kp in table["k_position"])
         inertia: tuple[float, ...] = ()
         if len(self.mobility):
             mobility = np.asarray(self.mobility, dtype=float)
