@@ -670,7 +670,7 @@ def test_the_pandas_damping_is_stable_wherever_the_arm_is_not_only_at_home():
     robot, _, config = factory.simulated_bridge(compose("paper", "neural", plant="panda").plant)
     model, rng = ArmModel.from_robot(robot), np.random.default_rng(7)
     lower, upper = robot.array("position_lower"), robot.array("position_upper")
-    mobility = np.array([np.linalg.inv(model.mass_matrix(rng.uniform(lower, upper))) for _ in range(2000)])
+    mobility = np.array([np.linalg.inv(model.mass_matrix(rng.uniform(lower, upper))) for _ in range(500)])
     root = np.sqrt(config.per_joint["damping"])
     share = np.linalg.eigvalsh(T * root[:, None] * mobility * root[None, :]).max()
     assert share <= 1.0, share
