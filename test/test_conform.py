@@ -282,7 +282,10 @@ BROKEN = [
 @pytest.mark.parametrize("broken, rules, failing", BROKEN, ids=[b[0] for b in BROKEN])
 def test_a_broken_bridge_fails_with_the_broken_rule_named(procs, tmp_path, broken, rules, failing):
     env = {**ros_env(), "BROKEN_RULE": broken}
-    start(procs, tmp_path, "plant_sim", env=env, script=HERE / "broken_bridge.py")
+    # the torque kept is category 0's fault (zero torque at once); the paper's arm damps to a
+    # stop (category 1), where the damping's own writes follow within the sample anyway
+    extra = ("safety.estop_damping:=false",) if broken == "estop_torque" else ()
+    start(procs, tmp_path, "plant_sim", *extra, env=env, script=HERE / "broken_bridge.py")
     code, lines, output = conform(env, "--rules", rules)
     assert code == 1, output
     assert lines[failing].startswith(f"FAIL {failing}:"), output

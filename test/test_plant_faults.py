@@ -216,9 +216,12 @@ def test_the_probes_faults_end_safe_over_dds(procs, tmp_path):
     rec = loop.recorder
     # reliable, keep last 10: the probe's messages must all reach the plant (with best effort,
     # keep last 1, a command that follows at once would replace one in the reader's history)
+    # the E-stop of category 0 (the paper's arm's overlay damps to a stop, category 1: the
+    # conformance kit's estop rule judges that over DDS, test_conform.py)
     override = plant_file(tmp_path, mode="realtime", duration=3.0, auto_arm=False, thread_priority=0,
                           wait_for_subscribers=["/plant_sim/step_timing"], **{"qos.reliability": "reliable",
-                                                                              "qos.depth": 10})
+                                                                              "qos.depth": 10,
+                                                                              "safety.estop_damping": False})
     plant = procs.start(node_argv("plant_sim", "plant_sim", files=[*PAPER_FILES, override]), env, "plant_sim")
     try:
         t0 = time.monotonic()
@@ -485,7 +488,8 @@ def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_d
         return "k" in stopped and rec.state() == DISARMED and rec.newest > stopped["k"] + 200
 
     rec, log, drive_log = _udp_fault_run(procs, tmp_path, 1, [], ended=ended, act=estop,
-                                         initial_positions=[0.5, 0.3], holding_brake=True)
+                                         initial_positions=[0.5, 0.3], holding_brake=True,
+                                         **{"safety.estop_damping": False})   # an arm on brakes: category 0
     assert "holding brakes (0.05 s to close)" in drive_log, drive_log[:1000]
     rows, v = rec.rows, rec.velocities
     first_active = min(k for k, r in rows.items() if r["safety_state"] == ACTIVE)

@@ -237,8 +237,9 @@ def test_lockstep_needs_a_backend_that_steps_on_demand():
 def test_a_sample_is_integrated_once_its_commands_are_in_and_again_if_a_write_follows():
     """Once every fresh command of a sample is in, the simulated arm integrates it ahead (the
     tick then only measures, as a drive does); a write that acts later in the same sample
-    (here the E-stop) makes it integrate again: the physics is the same either way."""
-    core, twin = make()
+    (here the E-stop, category 0: zero torque at once) makes it integrate again: the physics
+    is the same either way."""
+    core, twin = make(**{"safety.estop_damping": False})
     command(core, 0, 0, 10.0, 0.0001)
     command(core, 1, 0, 1.0, 0.0001)
     assert core.backend._k == 1                     # integrated ahead

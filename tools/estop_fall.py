@@ -1,5 +1,6 @@
 """The soft E-stop on the paper's brakeless arm: stop category 0 (zero torque at once, the
-default) against 1 (`safety.estop_damping`: damped, then zero torque once still).
+schema's default) against 1 (`safety.estop_damping`, the arm's overlay: damped, then zero
+torque once still).
 
     .venv/bin/python tools/estop_fall.py
 

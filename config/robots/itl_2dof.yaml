@@ -34,6 +34,10 @@ plant_sim:
       position_max: [1.5, 3.6]        # rad
       velocity_max: [3.0, 8.0]        # rad/s
       damping: [20.0, 2.0]            # N m s/rad
+      # no holding brakes, gravity-loaded: an E-stop damps it to a stop (IEC 60204-1 category
+      # 1) instead of dropping it at zero torque (held at (0.8, 0.6) rad: 0.83 rad/s at most
+      # and still at 1.76 s, against a swing through the hanging pose at 2.16 rad/s)
+      estop_damping: true
 # The robot description the joint controllers read their joints' position and velocity limits
 # from (<limit lower upper velocity>: the input guards, docs/robustness.md), when started by
 # hand with this file; `nbc` fills them from the robot for any arm.
