@@ -378,7 +378,7 @@ class SafetyConfig:
         <= DAMPING_SHARE on its inertia there. Where the bound binds it is a sampled velocity
         loop of gain K T / J: the Panda's joint 3, stretched out (J 0.019 kg m^2), with the
         URDF's 40 N m s/rad (5.3) ran away to 10 rad/s against a velocity limit of 2.2.
-        Without inertia_at (or off the range of finite postures): the gains as configured."""
+        Without inertia_at, or at a posture not finite: the gains as configured."""
         gains = self.per_joint["k_velocity"]
         if self.inertia_at is None or not all(math.isfinite(x) for x in q):
             return gains
