@@ -251,6 +251,34 @@ def test_a_runaway_joint_is_braked_short_of_its_end_stop(arm):
     assert layer.state == ACTIVE and layer.count("soft_limited") > 700
 
 
+#: the Panda stretched out (joint 4 at -0.23 rad): joint 3's inertia 0.019 kg m^2, 0.54 at home
+STRETCHED = [-1.57, 0.13, -0.75, -0.23, 1.48, 2.9, 1.61]
+
+
+def _panda_runaway(repo_root, joint: int, over: float, samples: int, start=None, **parameters):
+    """The Panda through the bridges' plant side (lockstep), gravity compensated and `joint`
+    pushed `over` N m more (a controller gone wrong), from `start` (home), plant_sim's
+    `parameters` changed: the robot, the core, and the joint's positions and velocities."""
+    p, robot, plant = factory.plant_from_files([repo_root / "config" / "robots" / "panda.yaml"], T, "plant_sim")
+    config = factory.safety_config({**p, **parameters}, robot.joint_names, robot.array("effort_limit").tolist(),
+                                   robot)
+    plant.reset(start or list(robot.home_positions), [0.0] * robot.n)
+    core = BridgeCore(SimulatedArm(plant, robot.joint_names, robot.array("effort_limit").tolist()), config,
+                      realtime=False)
+    core.start(arm=True)
+    model = ArmModel.from_robot(robot)
+    q, dq = [], []
+    for k in range(samples):
+        tau = model.gravity(core.sample.q)
+        tau[joint] += over
+        for i, x in enumerate(tau):
+            core.on_decoded(i, k * core.gate.t_ns, (robot.joint_names[i],), (float(x),), k * T)
+        core.advance()
+        q.append(core.sample.q[joint])
+        dq.append(core.sample.dq[joint])
+    return robot, core, np.array(q), np.array(dq)
+
+
 def test_a_runaway_joint_of_the_stretched_out_panda_keeps_to_its_velocity_limit(repo_root):
     """The Panda stretched out (joint 4 at -0.23 rad), its third joint commanded 30 N m over
     gravity for 1 s. Its inertia there is 0.019 kg m^2 (0.54 at home): with the URDF's
@@ -258,21 +286,7 @@ def test_a_runaway_joint_of_the_stretched_out_panda_keeps_to_its_velocity_limit(
     the torque every sample and ran the joint up to 10 rad/s against its 2.175 rad/s limit,
     until the chatter guard latched damping. Capped where the arm is (SafetyConfig.inertia_at):
     the joint runs at its velocity limit and no faster, and the arm stays active."""
-    p, robot, plant = factory.plant_from_files([repo_root / "config" / "robots" / "panda.yaml"], T, "plant_sim")
-    config = factory.safety_config(p, robot.joint_names, robot.array("effort_limit").tolist(), robot)
-    plant.reset([-1.57, 0.13, -0.75, -0.23, 1.48, 2.9, 1.61], [0.0] * 7)
-    core = BridgeCore(SimulatedArm(plant, robot.joint_names, robot.array("effort_limit").tolist()), config,
-                      realtime=False)
-    core.start(arm=True)
-    model = ArmModel.from_robot(robot)
-    dq = []
-    for k in range(400):
-        tau = model.gravity(core.sample.q)
-        tau[2] += 30.0
-        for i, x in enumerate(tau):
-            core.on_decoded(i, k * core.gate.t_ns, (robot.joint_names[i],), (float(x),), k * T)
-        core.advance()
-        dq.append(core.sample.dq[2])
+    robot, core, q, dq = _panda_runaway(repo_root, 2, 30.0, 400, start=STRETCHED)
     assert core.safety.state == ACTIVE, core.safety.reason
     assert max(np.abs(dq)) <= robot.joints[2].velocity_limit
     assert max(np.abs(dq[200:])) > 0.9 * robot.joints[2].velocity_limit   # it runs, at the limit
@@ -284,24 +298,11 @@ def test_a_position_gain_too_large_for_the_period_is_lowered_so_the_joint_rests_
     each sample and the joint buzzed about it, 23 mrad peak to peak; lowered to 1 / T, the
     most a sample takes, it rests on the limit."""
     assert SafetyConfig(**{**JOINT, "k_position": (1600.0,)}).per_joint["k_position"] == (400.0,)
-    p, robot, plant = factory.plant_from_files([repo_root / "config" / "robots" / "panda.yaml"], T, "plant_sim")
-    config = factory.safety_config({**p, "safety.k_position": [1600.0], "safety.soft_upper_limit": [1.0]},
-                                   robot.joint_names, robot.array("effort_limit").tolist(), robot)
-    assert config.capped[0] == ("panda_joint1: k_position 1600 lowered to 400 1/s, the most a sample of "
-                                "0.0025 s takes without overshooting its soft limits")
-    core = BridgeCore(SimulatedArm(plant, robot.joint_names, robot.array("effort_limit").tolist()), config,
-                      realtime=False)
-    core.start(arm=True)
-    model = ArmModel.from_robot(robot)
-    q = []
-    for k in range(600):
-        tau = model.gravity(core.sample.q)
-        tau[0] += 20.0
-        for i, x in enumerate(tau):
-            core.on_decoded(i, k * core.gate.t_ns, (robot.joint_names[i],), (float(x),), k * T)
-        core.advance()
-        q.append(core.sample.q[0])
-    rest = np.array(q[-200:])
+    _, core, q, _ = _panda_runaway(repo_root, 0, 20.0, 600,
+                                   **{"safety.k_position": [1600.0], "safety.soft_upper_limit": [1.0]})
+    assert core.safety.config.capped[0] == ("panda_joint1: k_position 1600 lowered to 400 1/s, the most a sample "
+                                            "of 0.0025 s takes without overshooting its soft limits")
+    rest = q[-200:]
     assert rest.max() - rest.min() < 1e-4 and rest[-1] == pytest.approx(1.0, abs=1e-3)   # 23 mrad before
 
 
