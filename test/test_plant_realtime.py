@@ -321,7 +321,7 @@ def test_a_dead_controller_leaves_an_arm_with_brakes_on_them_not_sinking_through
         assert travel.max() > 1.0                 # the shoulder, falling through the damping
 
 
-#: the Panda stretched out (joint 4 at -0.23 rad): its third joint's inertia 0.018 kg m^2 of the
+#: the Panda stretched out (joint 4 at -0.23 rad): its third joint's inertia 0.019 kg m^2 of the
 #: 0.54 at home, and its fastest damped mode that of joints 1, 3 and 5 together
 STRETCHED = [-1.57, 0.13, -0.75, -0.23, 1.48, 2.9, 1.61]
 THROUGH = [0.19, 0.0, -0.41, 0.0, 0.35, 0.0, 0.0]    # rad/s, along that mode
@@ -332,7 +332,7 @@ def test_the_damping_of_a_panda_moving_through_its_stretched_posture_slows_it_wi
     posture. With the gains capped at home the damper reversed joints 1, 3, 5 and 7 on 118-119
     of the first 120 samples of damping and shook joint 3 from 0.40 up to 0.98 rad/s, joint 5
     from 0.38 to 1.05: a limit cycle against the damping bound, the arm never still. Capped over
-    the arm's range: at most 3 reversals, and none of them faster than it came in."""
+    the arm's range: at most 3 reversals, and none of those joints faster than it came in."""
     exp = compose("paper", "neural", plant="panda", overrides=["plant_sim.holding_brake=false"])
     robot, backend, safety = factory.simulated_bridge(exp.plant)
     backend.plant.reset(STRETCHED, THROUGH)

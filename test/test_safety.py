@@ -659,10 +659,11 @@ def test_a_coupled_arm_whose_mode_the_damper_would_reverse_gets_every_gain_scale
 
 
 def test_the_pandas_damping_is_stable_wherever_the_arm_is_not_only_at_home():
-    """The Panda's third joint weighs 0.54 kg m^2 at home and 0.018 with the arm stretched out
-    (joint 4 near -0.2 rad). Capped at home, the watchdog's damping (10 N m s/rad) gave a mode of
-    the arm 2.28 times its velocity back reversed each sample there: unstable. On postures
-    drawn apart from those the caps were computed on, no mode of the capped damper reverses."""
+    """The Panda's third joint weighs 0.54 kg m^2 at home and 0.019 with the arm stretched out
+    (joint 4 near -0.2 rad). Capped at home, the watchdog's damping (10 N m s/rad) took 2.28 times
+    a mode's velocity from it per sample there (the largest eigenvalue): reversed, and 1.28 times
+    larger each sample, unstable. On postures drawn apart from those the caps were computed on,
+    no mode of the capped damper reverses."""
     from neural_block_control.params import factory
     from neural_block_control.params.experiment import compose
     from sim_plant.model import ArmModel
