@@ -253,12 +253,13 @@ def test_a_runaway_joint_is_braked_short_of_its_end_stop(arm):
 
 #: the Panda stretched out (joint 4 at -0.23 rad): joint 3's inertia 0.019 kg m^2, 0.54 at home
 STRETCHED = [-1.57, 0.13, -0.75, -0.23, 1.48, 2.9, 1.61]
+PANDA_EFFORT = np.array([87.0] * 4 + [12.0] * 3)   # N m, its URDF's
 
 
-def _panda_runaway(repo_root, joint: int, over: float, samples: int, start=None, **parameters):
-    """The Panda through the bridges' plant side (lockstep), gravity compensated and `joint`
-    pushed `over` N m more (a controller gone wrong), from `start` (home), plant_sim's
-    `parameters` changed: the robot, the core, and the joint's positions and velocities."""
+def _panda_runaway(repo_root, over: np.ndarray, samples: int, start=None, **parameters):
+    """The Panda through the bridges' plant side (lockstep), gravity compensated and pushed
+    `over` N m more per joint (controllers gone wrong), from `start` (home), plant_sim's
+    `parameters` changed: the robot, the core, and the positions and velocities (sample, joint)."""
     p, robot, plant = factory.plant_from_files([repo_root / "config" / "robots" / "panda.yaml"], T, "plant_sim")
     config = factory.safety_config({**p, **parameters}, robot.joint_names, robot.array("effort_limit").tolist(),
                                    robot)
@@ -269,14 +270,19 @@ def _panda_runaway(repo_root, joint: int, over: float, samples: int, start=None,
     model = ArmModel.from_robot(robot)
     q, dq = [], []
     for k in range(samples):
-        tau = model.gravity(core.sample.q)
-        tau[joint] += over
+        tau = model.gravity(core.sample.q) + over
         for i, x in enumerate(tau):
             core.on_decoded(i, k * core.gate.t_ns, (robot.joint_names[i],), (float(x),), k * T)
         core.advance()
-        q.append(core.sample.q[joint])
-        dq.append(core.sample.dq[joint])
+        q.append(core.sample.q)
+        dq.append(core.sample.dq)
     return robot, core, np.array(q), np.array(dq)
+
+
+def _on(joint: int, torque: float) -> np.ndarray:
+    over = np.zeros(7)
+    over[joint] = torque
+    return over
 
 
 def test_a_runaway_joint_of_the_stretched_out_panda_keeps_to_its_velocity_limit(repo_root):
@@ -286,10 +292,28 @@ def test_a_runaway_joint_of_the_stretched_out_panda_keeps_to_its_velocity_limit(
     the torque every sample and ran the joint up to 10 rad/s against its 2.175 rad/s limit,
     until the chatter guard latched damping. Capped where the arm is (SafetyConfig.inertia_at):
     the joint runs at its velocity limit and no faster, and the arm stays active."""
-    robot, core, q, dq = _panda_runaway(repo_root, 2, 30.0, 400, start=STRETCHED)
+    robot, core, _, dq = _panda_runaway(repo_root, _on(2, 30.0), 400, start=STRETCHED)
+    dq = dq[:, 2]
     assert core.safety.state == ACTIVE, core.safety.reason
     assert max(np.abs(dq)) <= robot.joints[2].velocity_limit
     assert max(np.abs(dq[200:])) > 0.9 * robot.joints[2].velocity_limit   # it runs, at the limit
+
+
+@pytest.mark.parametrize("start", ["home", "stretched"])
+def test_a_whole_panda_gone_wrong_is_held_near_its_velocity_limits(repo_root, start):
+    """Every joint of the Panda pushed half its effort limit over gravity for 2 s (every
+    controller gone wrong). Per joint the bound cannot stop the others' torques reaching a
+    joint through the dynamics, so some overshoot their limits; with the velocity gains capped
+    at home only, from home joints 1 and 3 reached about 3 times their limits (the bound
+    chattering: 2.96 / 3.16 and 3.43 / 2.95 in two builds equal to rounding), and stretched
+    out joint 3 5 times before the chatter guard latched. Capped where the arm is: at most 1.7
+    times (1.06-1.48 from home, 1.06-1.65 stretched out), and the arm active."""
+    robot, core, _, dq = _panda_runaway(repo_root, 0.5 * PANDA_EFFORT, 800,
+                                        start=STRETCHED if start == "stretched" else None)
+    assert robot.array("effort_limit").tolist() == PANDA_EFFORT.tolist()
+    assert core.safety.state == ACTIVE, core.safety.reason
+    ratio = np.abs(dq).max(axis=0) / robot.array("velocity_limit")
+    assert ratio.max() <= 1.7, ratio
 
 
 def test_a_position_gain_too_large_for_the_period_is_lowered_so_the_joint_rests_on_its_soft_limit(repo_root):
@@ -298,11 +322,11 @@ def test_a_position_gain_too_large_for_the_period_is_lowered_so_the_joint_rests_
     each sample and the joint buzzed about it, 23 mrad peak to peak; lowered to 1 / T, the
     most a sample takes, it rests on the limit."""
     assert SafetyConfig(**{**JOINT, "k_position": (1600.0,)}).per_joint["k_position"] == (400.0,)
-    _, core, q, _ = _panda_runaway(repo_root, 0, 20.0, 600,
+    _, core, q, _ = _panda_runaway(repo_root, _on(0, 20.0), 600,
                                    **{"safety.k_position": [1600.0], "safety.soft_upper_limit": [1.0]})
     assert core.safety.config.capped[0] == ("panda_joint1: k_position 1600 lowered to 400 1/s, the most a sample "
                                             "of 0.0025 s takes without overshooting its soft limits")
-    rest = q[-200:]
+    rest = q[-200:, 0]
     assert rest.max() - rest.min() < 1e-4 and rest[-1] == pytest.approx(1.0, abs=1e-3)   # 23 mrad before
 
 
