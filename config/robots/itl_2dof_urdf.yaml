@@ -9,3 +9,7 @@ plant_sim:
     gravity: 9.81
     shoulder: {encoder_counts: 1024000}
     elbow: {encoder_counts: 655360}
+    # no holding brakes, gravity-loaded: an E-stop damps it to a stop (stop category 1), as in
+    # config/robots/itl_2dof.yaml (docs/hardware_bridge.md, "Safety layer")
+    safety:
+      estop_damping: true
