@@ -677,6 +677,25 @@ def test_the_pandas_damping_is_stable_wherever_the_arm_is_not_only_at_home():
     assert share <= 1.0, share
 
 
+@pytest.mark.parametrize("plant", ["itl_2dof", "itl_2dof_urdf", "ur5"])
+def test_the_paper_arms_e_stop_damps_it_to_a_stop_and_an_arm_with_brakes_is_disarmed(plant):
+    """The paper's direct-drive arm has no brakes and gravity loads it: its overlays (the
+    table and its URDF) ask for a category-1 E-stop (damped, then zero torque once still);
+    the schema's default, category 0, stays for an arm on brakes (the UR5)."""
+    from neural_block_control.params import factory
+    from neural_block_control.params.experiment import compose
+
+    _, _, config = factory.simulated_bridge(compose("paper", "neural", plant=plant).plant)
+    s = SafetyLayer(config)
+    s.arm()
+    s.on_sample(0, [0.8] * len(config.joints), [0.5] * len(config.joints))
+    for i in range(len(config.joints)):
+        s.apply(i, 0, 1.0)
+    assert s.state == ACTIVE
+    s.emergency_stop(True)
+    assert s.state == (DISARMED if plant == "ur5" else DAMPING), s.reason
+
+
 @pytest.mark.parametrize("robot", ["panda", "itl_2dof"])
 def test_soft_limits_default_to_the_robots_and_the_damping_to_a_stable_gain(robot):
     from neural_block_control.params import factory
