@@ -130,15 +130,25 @@ def test_the_velocity_gain_follows_the_inertia_where_the_arm_is():
     """With the arm's model (inertia_at) the bound is capped at each measurement's posture: a
     joint heavy at q < 0 and light (the Panda's wrist) at q > 0 keeps the URDF's 40 N m s/rad
     and its whole 87 N m at rest on one side, and gets 1.3 N m s/rad, 2.83 N m, on the other."""
-    config = SafetyConfig(**{**JOINT, "inertia_at": lambda q: [0.0065 if q[0] > 0.0 else 2.0]})
+    asked = []
+
+    def inertia_at(q):
+        asked.append(q[0])
+        return [0.0065 if q[0] > 0.0 else 2.0]
+
+    config = SafetyConfig(**{**JOINT, "inertia_at": inertia_at})
     assert config.velocity_gains([-1.0]) == (40.0,)
     assert config.velocity_gains([1.0]) == pytest.approx((0.5 * 0.0065 / T,))
     assert config.velocity_gains([math.nan]) == (40.0,)          # unmeasured: the unmeasured rule acts
     s = SafetyLayer(config)
+    asked.clear()
     s.on_sample(0, [-1.0], [0.0])
+    assert asked == []                                          # disarmed: no bound asked for, no model call
     assert s.soft_bounds(0) == pytest.approx((-87.0, 87.0))
     s.on_sample(1, [1.0], [0.0])
     assert s.soft_bounds(0) == pytest.approx((-2.83, 2.83), abs=0.01)
+    assert s.soft_bounds(0) == pytest.approx((-2.83, 2.83), abs=0.01)
+    assert asked == [-1.0, 1.0]                                 # once a measurement
 
 
 @pytest.mark.parametrize("change, message", [

@@ -449,8 +449,9 @@ class SafetyLayer:
         self._kd, self._damp_max = t["damping"], t["damping_limit"]
         self._qmin, self._qmax, self._vmax = t["position_min"], t["position_max"], t["velocity_max"]
         self._kv = t["k_velocity"]   # 0: no safety controller (config.controller_bounds)
-        self._kv_now = self._kv      # ... capped at the newest measurement's posture (velocity_gains)
-        self._posture_gains = config.inertia_at is not None and any(self._kv)
+        #: ... capped at the newest measurement's posture (velocity_gains), when a bound first
+        #: needs them after it (None: not yet); the configured ones without the arm's model
+        self._kv_now: tuple[float, ...] | None = None if config.inertia_at is not None else self._kv
         self._limit = config.effort_limit
         self._rate_step = config.torque_rate_limit * config.sample_time
         self._chatter = (ChatterWatch(config.chatter_window, config.chatter_share, config.chatter_reversals,
@@ -654,6 +655,8 @@ class SafetyLayer:
         if self._kv[joint] == 0.0 or self._q is None:
             limit = self._limit[joint]
             return -limit, limit
+        if self._kv_now is None:
+            self._kv_now = self.config.velocity_gains(self._q)
         return self.config.controller_bounds(joint, self._q[joint], self._dq[joint], self._kv_now[joint])
 
     def _soft_limit(self, joint: int, tau: float) -> float:
@@ -697,8 +700,8 @@ class SafetyLayer:
                 v = math.nan
             velocity.append(v)
         self._q, self._dq = q, velocity
-        if self._posture_gains:
-            self._kv_now = self.config.velocity_gains(q)
+        if self.config.inertia_at is not None:
+            self._kv_now = None   # this posture's, when a bound needs them (soft_bounds)
         if unmeasured:
             self._count_unmeasured(k, unmeasured, dq)
             if self.state == ACTIVE:
