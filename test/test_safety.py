@@ -696,6 +696,45 @@ def test_the_paper_arms_e_stop_damps_it_to_a_stop_and_an_arm_with_brakes_is_disa
     assert s.state == (DISARMED if plant == "ur5" else DAMPING), s.reason
 
 
+def test_the_paper_arms_two_overlays_give_its_safety_layer_the_same_limits_and_gains():
+    """config/robots/itl_2dof_urdf.yaml, the same arm through its URDF (the path to hardware),
+    gives the layer the table's soft limits around the paper's trajectories and its damping,
+    not the URDF's +-2 pi rad and 10 rad/s (before, a bridge given it let the elbow be driven
+    at up to 10 rad/s anywhere in two turns)."""
+    from neural_block_control.params import factory
+    from neural_block_control.params.experiment import compose
+
+    table, urdf = (factory.simulated_bridge(compose("paper", "neural", plant=plant).plant)[2]
+                   for plant in ("itl_2dof", "itl_2dof_urdf"))
+    assert urdf.per_joint == table.per_joint
+    assert urdf.per_joint["position_min"] == (-1.5, -2.0) and urdf.per_joint["position_max"] == (1.5, 3.6)
+    assert urdf.per_joint["velocity_max"] == (3.0, 8.0) and urdf.per_joint["damping"] == (20.0, 2.0)
+    assert urdf.estop_damping and table.estop_damping and not urdf.tightened
+
+
+def test_a_soft_limit_given_beyond_the_arms_own_range_is_the_arms_and_said():
+    """The elbow's range cut to 3 rad under the overlay's soft limit of 3.6, and a velocity
+    limit of 12 rad/s given over the URDF's 10: the layer takes the arm's own (a controller
+    could otherwise hold the elbow against its hard stop at any torque), with a line for the
+    bridge's log for each value it did not take."""
+    from neural_block_control.params import factory
+    from neural_block_control.params.experiment import compose
+
+    exp = compose("paper", "neural", plant="itl_2dof_urdf",
+                  overrides=["plant_sim.elbow.position_upper=3.0", "plant_sim.safety.velocity_max=[12.0]"])
+    config = factory.simulated_bridge(exp.plant)[2]
+    assert config.per_joint["position_max"] == (1.5, 3.0) and config.per_joint["velocity_max"] == (10.0, 10.0)
+    assert list(config.tightened) == ["elbow: safety.position_max 3.6 is beyond the robot's position_upper 3: 3",
+                                      "shoulder: safety.velocity_max 12 is beyond the robot's velocity_limit 10: 10",
+                                      "elbow: safety.velocity_max 12 is beyond the robot's velocity_limit 10: 10"]
+    s = SafetyLayer(config)
+    s.arm()
+    s.on_sample(0, [0.5, 3.0], [0.0, 0.0])   # the elbow at its stop
+    s.apply(0, 0, 0.0)
+    assert s.apply(1, 0, 1.0) == [(0, 0.0), (1, 0.0)]   # no torque pushing on into it
+    assert s.apply(1, 0, -1.0) == [(1, -1.0)] and s.count("soft_limited") == 1
+
+
 @pytest.mark.parametrize("robot", ["panda", "itl_2dof"])
 def test_soft_limits_default_to_the_robots_and_the_damping_to_a_stable_gain(robot):
     from neural_block_control.params import factory

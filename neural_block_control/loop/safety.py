@@ -256,6 +256,9 @@ class SafetyConfig:
     #: caps k_velocity at every measurement, where the arm is
     inertia_at: Callable[[Sequence[float]], Sequence[float]] | None = field(default=None, repr=False,
                                                                             compare=False)
+    #: the soft limits given beyond the robot's own range or rated velocity and set to its own
+    #: (factory.safety_config), one line each, for the log
+    tightened: Sequence[str] = field(default=(), repr=False, compare=False)
     per_joint: dict[str, tuple[float, ...]] = field(init=False, repr=False, compare=False)
     #: each joint's least inertia over those postures, 1 / (M^-1)_ii, kg m^2 (empty: unknown): the
     #: damping's cap (k_velocity's is the first posture's, home)

@@ -100,6 +100,8 @@ class BridgeNode(LoopNode):
         self.mode: str = p["mode"]
         self.thread_priority: int = p["thread_priority"]
         self.core = BridgeCore(backend, safety, realtime=self.mode == "realtime")
+        for line in safety.tightened:   # soft limits given wider than the arm's own
+            self.get_logger().warn(f"safety: {line}")
         for line in safety.capped:   # gains the joints' inertias lowered
             self.get_logger().info(f"safety: {line}")
         unguarded = safety.unguarded()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 from neural_block_control.core.block_control import BlockGains
 from neural_block_control.core.computed_torque import ComputedTorqueController
@@ -357,10 +357,24 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
                                        robot.home_positions)
         inertia_at = model.joint_inertia
 
-    def limits(key: str, field: str, fallback: float) -> list[float]:
-        if p[key]:
-            return list(p[key])
-        return robot.array(field).tolist() if robot is not None else [fallback]
+    tightened: list[str] = []
+
+    def limits(key: str, field: str, fallback: float, within: Callable[[float, float], float] | None = None
+               ) -> list[float]:
+        """The layer's `key`: given, or the robot's `field` (fallback without a robot). A soft
+        limit given beyond the robot's own (`within` the tighter of the two) is the robot's: the
+        arm's range and rated velocity are not the user's to widen; one line each, for the log."""
+        own = robot.array(field).tolist() if robot is not None else None
+        if not p[key]:
+            return own if own is not None else [fallback]
+        given = list(p[key])
+        if own is None or within is None or len(given) not in (1, len(own)):   # a length SafetyConfig names
+            return given
+        given = given * len(own) if len(given) == 1 else given
+        out = [within(g, o) for g, o in zip(given, own)]
+        tightened.extend(f"{joint}: {key} {g:g} is beyond the robot's {field} {o:g}: {o:g}"
+                         for joint, g, o in zip(joints, given, out) if g != o)
+        return out
 
     return SafetyConfig(
         joints=tuple(joints), effort_limit=tuple(effort_limits), sample_time=p["sample_time"],
@@ -369,16 +383,16 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         damping_limit=[fraction * limit for limit in effort_limits],
         still_velocity=p["safety.still_velocity"], still_periods=p["safety.still_periods"],
         brake_after=p["safety.brake_after"], estop_damping=p["safety.estop_damping"],
-        position_min=limits("safety.position_min", "position_lower", -math.inf),
-        position_max=limits("safety.position_max", "position_upper", math.inf),
-        velocity_max=limits("safety.velocity_max", "velocity_limit", math.inf),
+        position_min=limits("safety.position_min", "position_lower", -math.inf, max),
+        position_max=limits("safety.position_max", "position_upper", math.inf, min),
+        velocity_max=limits("safety.velocity_max", "velocity_limit", math.inf, min),
         soft_lower_limit=limits("safety.soft_lower_limit", "soft_lower_limit", -math.inf),
         soft_upper_limit=limits("safety.soft_upper_limit", "soft_upper_limit", math.inf),
         k_position=limits("safety.k_position", "k_position", 0.0),
         k_velocity=limits("safety.k_velocity", "k_velocity", 0.0),
         torque_rate_limit=p["safety.torque_rate_limit"], chatter_window=p["safety.chatter_window"],
         chatter_share=p["safety.chatter_share"], chatter_reversals=p["safety.chatter_reversals"], mobility=mobility,
-        inertia_at=inertia_at)
+        inertia_at=inertia_at, tightened=tuple(tightened))
 
 
 def simulated_bridge(p: Mapping[str, Any], node: str = "plant_sim") -> tuple[Robot, SimulatedArm, SafetyConfig]:
