@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import pytest
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
 
-from ros_helpers import host_stall, nbc, read_csv, ros_env, safety_exits
+from ros_helpers import PAPER_FILES, host_stall, nbc, node_argv, read_csv, ros_env, safety_exits
 
 pytestmark = pytest.mark.ros
 
@@ -84,3 +85,26 @@ def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge)
     assert "safety" not in metrics, metrics.get("safety")   # active to the end
     for joint in ("joint1", "joint2"):
         assert metrics["joints"][joint]["rms_tracking_error_rad"] < 5e-3, metrics["joints"][joint]
+
+
+def test_a_ros2_control_bridge_on_an_arm_with_brakes_says_it_has_none_to_apply(procs, tmp_path):
+    """The robot's overlay says holding_brake (the UR5's and the Panda's do), but the
+    ros2_control interfaces have no brake here: the bridge says at its start that zero torque
+    is all it commands while disarmed or stopped, and that its damping assumes no brake (it is
+    not cut short after safety.brake_after as on a drive that brakes: Ros2ControlBackend has no
+    brake())."""
+    env = ros_env()
+    override = tmp_path / "bridge.yaml"
+    override.write_text("plant_sim:\n  ros__parameters:\n    mode: realtime\n    auto_arm: false\n"
+                        "    duration: 0.0\n    holding_brake: true\n")
+    files = [*PAPER_FILES, override]
+    procs.start(node_argv("ros2_control_standin", "controller_manager", files=files), env, "controller_manager")
+    bridge = procs.start(node_argv("ros2_control_bridge", "plant_sim", files=files), env, "bridge")
+    deadline = time.monotonic() + 30.0
+    while "holding_brake: " not in procs.output(bridge) and bridge.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)   # the warning follows the start's line
+    log = procs.output(bridge)
+    assert "through ros2_control: states from" in log and "starts disarmed" in log, log[-2000:]
+    assert "holding_brake: ros2_control has no brake interface here; while disarmed or stopped this bridge " \
+           "commands zero torque" in log, log[-2000:]
+    assert "its damping assumes no brake and lasts until the arm is still" in log, log[-2000:]

@@ -118,7 +118,8 @@ class Ros2ControlBridgeNode(HardwareBridgeNode):
         if p["holding_brake"]:
             self.get_logger().warn("holding_brake: ros2_control has no brake interface here; while disarmed or "
                                    "stopped this bridge commands zero torque, and your hardware interface decides "
-                                   "whether that brakes (docs/hardware_bridge.md, \"Holding brakes\")")
+                                   "whether that brakes; its damping assumes no brake and lasts until the arm is "
+                                   "still (docs/hardware_bridge.md, \"Holding brakes\")")
 
     def _wait_for_first_state(self, backend: Ros2ControlBackend, timeout: float) -> None:
         """Spin this node alone until the first joint state is in (before the loop starts)."""
