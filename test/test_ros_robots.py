@@ -87,6 +87,7 @@ def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge)
         assert metrics["joints"][joint]["rms_tracking_error_rad"] < 5e-3, metrics["joints"][joint]
 
 
+@pytest.mark.timing   # the bridge runs its realtime loop
 def test_a_ros2_control_bridge_on_an_arm_with_brakes_says_it_has_none_to_apply(procs, tmp_path):
     """The robot's overlay says holding_brake (the UR5's and the Panda's do), but the
     ros2_control interfaces have no brake here: the bridge says at its start that zero torque
