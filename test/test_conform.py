@@ -160,11 +160,14 @@ def test_the_kit_judges_every_rule_although_the_host_pauses_the_probe(procs, tmp
 
 
 def test_the_udp_bridge_over_the_drive_emulator_conforms(procs, tmp_path):
-    env, _ = start_udp(procs, tmp_path)
+    env, bridge = start_udp(procs, tmp_path)
     code, lines, output = conform(env, "--report-only", "latency")
     assert_all_pass(code, lines, output)
     # the bridge carried the drive's mean torque (impulses): the echo is the command exactly
     assert "to 0.0e+00" in lines["effort_echo"] or "e-1" in lines["effort_echo"]
+    # given the robot's table (config/robots/itl_2dof.yaml), not a URDF: its inertias check the damping
+    log = procs.output(bridge)
+    assert "safety: no inertias known" not in log and "soft limits missing" not in log, log[-2000:]
 
 
 def _child_with(pid: int, argument: bytes) -> int | None:

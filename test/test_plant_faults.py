@@ -439,6 +439,10 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
                           wait_for_subscribers=["/plant_sim/step_timing"],
                           **{"qos.reliability": "reliable", "qos.depth": 10})
     files = [*PAPER_FILES, override]
+    # the bridge knows the arm by its effort limits only (not the robot's table: no inertias)
+    limits_only = tmp_path / "limits.yaml"
+    limits_only.write_text("plant_sim:\n  ros__parameters:\n    shoulder: {effort_limit: 150.0}\n"
+                           "    elbow: {effort_limit: 15.0}\n")
     assert "auto_arm: true" in (ROOT / "config" / "experiments" / "paper.yaml").read_text()
     port = free_udp_port()
     drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port)]
@@ -448,7 +452,8 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
     rec = loop.recorder
     try:
         procs.start(drive, env, "drive_emulator")
-        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env, "udp_bridge")
+        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}",
+                                       files=[limits_only, *PAPER_FILES[1:], override]), env, "udp_bridge")
         loop.spin_until(lambda: rec.newest >= 400, timeout=40)   # 1 s of samples, every one answered
         assert {r["safety_state"] for r in rec.rows.values()} == {DISARMED}
         assert all(e == [0.0, 0.0] for e in rec.efforts.values())
@@ -462,8 +467,8 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
     assert auto_arm is False   # what it reads is what it does (before: true, though ignored)
     assert "auto_arm ignored: a bridge to a real arm starts disarmed and arms on ~/arm" in log, log[-2000:]
     assert "disarmed -> armed: arm request" in log, log[-2000:]
-    # no URDF given: its damping is checked against no inertia, and it says so
-    assert "safety: no inertias known, the damping [20.0, 2.0] N m s/rad is not checked" in log, log[-2000:]
+    # neither a URDF nor the robot's table given: its damping is checked against no inertia, and it says so
+    assert "safety: no inertias known, the damping [10.0, 10.0] N m s/rad is not checked" in log, log[-2000:]
 
 
 def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_disarmed(procs, tmp_path):

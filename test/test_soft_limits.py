@@ -374,5 +374,34 @@ def test_a_bridge_to_hardware_takes_its_limits_from_the_urdf(repo_root):
     table = factory.validate_hardware_bridge({"shoulder.effort_limit": 150.0, "elbow.effort_limit": 15.0},
                                              "plant_sim", "udp_bridge")
     assert factory.hardware_robot(table, "plant_sim") is None and table["joints"] == ["shoulder", "elbow"]
+    assert factory.hardware_safety_config(table, table["joints"], [150.0, 15.0], "plant_sim").unguarded()["inertias"]
+
+
+def test_a_bridge_to_hardware_given_the_robots_table_caps_its_gains_on_the_tables_inertias(repo_root):
+    """udp_bridge and ros2_control_bridge with the whole 2-DOF table (config/robots/itl_2dof.yaml,
+    the files `nbc run --bridge` gives them): its damping is capped on the table's inertias, as
+    plant_sim's (before, checked against none, with a warning); the table's +-2 pi rad and
+    10 rad/s are the simulated arm's, so the limits stay the safety.* parameters'. A table
+    edited for a light elbow (0.005 kg m^2) gets its damping lowered, not a damper that shakes it."""
+    from neural_block_control.params.experiment import compose
+
+    raw = cfg.for_node(cfg.read_parameter_file(repo_root / "config" / "robots" / "itl_2dof.yaml"), "plant_sim")
+    given = {k: v for k, v in raw.items() if k in factory.hardware_bridge_keys(raw) or k.startswith("safety.")}
+
+    def layer(values):
+        p = factory.validate_hardware_bridge(values, "plant_sim", "udp_bridge")
+        return factory.hardware_safety_config(p, p["joints"], [p[f"{j}.effort_limit"] for j in p["joints"]],
+                                              "plant_sim")
+
+    config = layer(given)
+    _, _, simulated = factory.simulated_bridge(compose("paper", "neural").plant)
+    assert config.inertia == pytest.approx(simulated.inertia) and config.per_joint == simulated.per_joint
+    assert "inertias" not in config.unguarded() and not config.capped
+    bare = layer({k: v for k, v in given.items() if not k.startswith("safety.")})
+    assert bare.per_joint["position_max"] == (math.inf, math.inf) and bare.per_joint["velocity_max"] == (math.inf,) * 2
+    assert set(bare.unguarded()) == {"position range", "velocity limit", "safety controller"}
+    light = layer({**given, "elbow.mass": 0.5, "elbow.inertia": 0.005, "safety.damping": [20.0, 10.0]})
+    assert light.per_joint["damping"][1] <= 0.5 * light.inertia[1] / T + 1e-9 and light.per_joint["damping"][1] < 10.0
+    assert light.capped[0].startswith("elbow: damping 10 lowered to ")
     with pytest.raises(ValueError, match="elbow.effort_limit"):
         factory.validate_hardware_bridge({"shoulder.effort_limit": 150.0}, "plant_sim", "udp_bridge")

@@ -118,7 +118,7 @@ class BridgeNode(LoopNode):
                 f"checked against the arm: a sampled damper overshoots where Kd T / J > {DAMPING_SHARE:g} and "
                 f"shakes the joint where it exceeds 2 (J: the joint's least inertia, kg m^2; at T = "
                 f"{safety.sample_time:g} s keep Kd <= {DAMPING_SHARE / safety.sample_time:g} J); give the bridge "
-                "the arm's URDF")
+                "the arm's URDF, or the whole parameter table of a 2-DOF arm")
         self.joints: list[str] = list(backend.joints)
         self.sample_time: float = backend.sample_time
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None

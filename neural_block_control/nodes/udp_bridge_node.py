@@ -37,8 +37,8 @@ class HardwareBridgeNode(BridgeNode):
 
     def start_bridge(self, p: dict[str, Any], backend: Any) -> None:
         limits = [p[key] for key in factory.effort_limit_keys(p["joints"])]
-        try:   # with a URDF its limits, safety controller and inertias, as plant_sim's
-            safety = factory.safety_config(p, backend.joints, limits, factory.hardware_robot(p, self.get_name()))
+        try:   # with a URDF its limits, safety controller and inertias, as plant_sim's; with the table its inertias
+            safety = factory.hardware_safety_config(p, backend.joints, limits, self.get_name())
         except ValueError as error:
             raise ParameterError(f"{self.get_name()}: {error}") from None
         self.backend = backend

@@ -339,10 +339,12 @@ def validate_bridge(p: Mapping[str, Any], node: str) -> None:
 
 
 def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Sequence[float],
-                  robot: Robot | None = None) -> SafetyConfig:
+                  robot: Robot | None = None, *, robot_limits: bool = True) -> SafetyConfig:
     """The safety layer's settings from a bridge's validated parameters (schema.BRIDGE) and
     the arm's joints and effort limits; soft limits not given are the robot's (its URDF's
-    <limit> and <safety_controller>, and overlay), none without a robot. With a robot, the
+    <limit> and <safety_controller>, and overlay), none without a robot or with robot_limits
+    false (a real arm known by the parameter table, whose +-2 pi rad and 10 rad/s are the
+    simulated arm's, not the real one's: its inertias only). With a robot, the
     damping gains are capped by M(q)^-1 over the joints' ranges (SafetyConfig.mobility): stable
     wherever a fault finds the arm, not only at home; the safety controller's by the inertias
     where the arm is, at every measurement (SafetyConfig.inertia_at)."""
@@ -364,7 +366,7 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         """The layer's `key`: given, or the robot's `field` (fallback without a robot). A soft
         limit given beyond the robot's own (`within` the tighter of the two) is the robot's: the
         arm's range and rated velocity are not the user's to widen; one line each, for the log."""
-        own = robot.array(field).tolist() if robot is not None else None
+        own = robot.array(field).tolist() if robot is not None and robot_limits else None
         if not p[key]:
             return own if own is not None else [fallback]
         given = list(p[key])
@@ -466,20 +468,46 @@ def effort_limit_keys(joints: Sequence[str]) -> dict[str, Param]:
     return per_joint(joints, [p for p in ROBOT_TABLE if p.name == "effort_limit"])
 
 
+def _bridge_joints(values: Mapping[str, Any]) -> list[str]:
+    joints = values.get("joints", ["shoulder", "elbow"])
+    return list(joints) if isinstance(joints, (list, tuple)) else []
+
+
+def is_whole_table(values: Mapping[str, Any]) -> bool:
+    """Whether parameters give the 2-DOF parameter table whole: every key of schema.ROBOT_TABLE
+    for each of two joints (config/robots/itl_2dof.yaml), not only the effort limits."""
+    joints = _bridge_joints(values)
+    return len(joints) == 2 and all(f"{j}.{p.name}" in values for j in joints for p in ROBOT_TABLE)
+
+
 def hardware_bridge_keys(values: Mapping[str, Any]) -> dict[str, Param]:
     """The per-joint keys a bridge to hardware takes besides its schema: with a URDF
     (urdf_path or robot_description), the overlay's for each of its joints (schema.JOINT_OVERLAY),
-    as plant_sim takes them; else `<joint>.effort_limit` of its `joints`."""
+    as plant_sim takes them; else the 2-DOF parameter table's of its `joints`, of which it needs
+    `<joint>.effort_limit` (and the rest, if given whole, for the arm's inertias)."""
     if is_urdf_overlay(values):
         return plant_extra_keys(values)
-    joints = values.get("joints", ["shoulder", "elbow"])
-    return effort_limit_keys(joints if isinstance(joints, (list, tuple)) else [])
+    return per_joint(_bridge_joints(values), ROBOT_TABLE)
 
 
 def hardware_robot(p: Mapping[str, Any], node: str) -> Robot | None:
-    """The robot a bridge to hardware knows from its URDF, for its limits and its safety
-    controller (None without one: its limits are then its parameters alone)."""
-    return robot(p, node) if is_urdf_overlay(p) else None
+    """The robot a bridge to hardware knows, for its limits, its safety controller and the
+    inertias its velocity gains are capped on: from its URDF, or from the whole 2-DOF parameter
+    table (its masses and inertias; gravity does not enter the inertias); None with neither,
+    its limits are then its parameters alone."""
+    if is_urdf_overlay(p):
+        return robot(p, node)
+    if is_whole_table(p):
+        return robot({"gravity": 9.81, **p}, node)
+    return None
+
+
+def hardware_safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Sequence[float],
+                           node: str) -> SafetyConfig:
+    """A bridge to hardware's safety layer: with a URDF its limits, safety controller and
+    inertias, as plant_sim's; with the whole parameter table its inertias (its ranges are the
+    simulated arm's); else its parameters alone."""
+    return safety_config(p, joints, effort_limits, hardware_robot(p, node), robot_limits=is_urdf_overlay(p))
 
 
 def validate_hardware_bridge(values: Mapping[str, Any], node: str, kind: str) -> dict[str, Any]:
