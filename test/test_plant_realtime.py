@@ -413,7 +413,7 @@ def test_a_held_start_waits_for_a_valid_answer_to_sample_0_from_every_joint_and_
 
 def test_a_held_start_counts_only_answers_in_time_for_the_newest_publication():
     """An answer later than the watchdog's span (10 samples, 25 ms) after sample 0 went out is
-    a controller that was stalled (a participant joining stalls the others): it does not
+    a controller that was stalled (a participant joining can stall the others): it does not
     count; after the next publication, prompt answers from every joint start the clock."""
     core, _ = make()
     core.holds_start()
