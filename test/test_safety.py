@@ -378,6 +378,32 @@ def test_an_unmeasured_joint_latches_damping_at_once_and_is_counted(q, dq):
     assert s.apply(0, 1, 10.0) is None and s.count("refused_while_latched") == 1
 
 
+def test_a_velocity_no_arm_reaches_is_a_measurement_gone_wrong_not_a_call_for_full_torque():
+    """A drive reports the shoulder at 100 rad/s for one sample, the arm at rest (its
+    velocity_max 3 rad/s: an overflowed counter, a bit error). The safety controller (k_velocity
+    50) answers a velocity with a torque against it: here its whole effort limit, 150 N m,
+    on a joint that is not moving, for as long as the reading lasts. Beyond 4 times velocity_max
+    the layer takes it for what it is: the shoulder unmeasured for that sample, damping latched,
+    zero torque on it, counted `implausible` and said once. At 4 times it is a measurement."""
+    controller = dict(soft_lower_limit=(-1.4, -1.9), soft_upper_limit=(1.4, 3.5), k_position=(20.0,),
+                      k_velocity=(50.0, 5.0))
+    s = active(**controller)
+    assert s.config.controller_bounds(0, 0.0, 100.0) == (-150.0, -150.0)   # what the reading would get
+    writes = s.on_sample(1, [0.0, 0.0], [100.0, 0.0])
+    assert s.state == DAMPING and s.reason.startswith("measurement: no finite position and plausible velocity")
+    assert "shoulder (q = 0.0, dq = 100.0)" in s.reason, s.reason
+    assert dict(writes)[0] == 0.0 and s.output[0] == 0.0
+    assert s.count("implausible") == 1 and s.count("unmeasured") == 1
+    assert any("implausible velocity of shoulder at sample 1: dq = 100.0 rad/s, beyond 4 x its velocity_max 3"
+               in e for e in s.drain_events())
+    edge = active(**controller)
+    edge.on_sample(1, [0.0, 0.0], [12.0, -32.0])   # 4 x (3, 8) rad/s
+    assert edge.state == ACTIVE and edge.count("implausible") == 0
+    unlimited = active(velocity_max=(math.inf,))   # no velocity limit, no plausible bound either
+    unlimited.on_sample(1, [0.0, 0.0], [1e6, 0.0])
+    assert unlimited.state == ACTIVE
+
+
 def test_damping_gives_an_unmeasured_joint_zero_torque_not_its_bound():
     """In damping, -Kd dq with dq NaN is no torque to apply: the joint gets zero, the measured
     joint is damped as before, and the arm is not still while a joint cannot be seen. (Before,

@@ -39,8 +39,10 @@ others through the dynamics, so the whole arm goes to the safe state):
               only on request.
 
 What a measurement must be: a finite position, and a finite velocity or NaN (not measured:
-differenced from the positions). A joint without both (an encoder or a drive that reports
-NaN or inf) is `unmeasured` for that sample, counted per joint: active, it latches damping
+differenced from the positions), a measured one within IMPLAUSIBLE_FACTOR (4) times the
+joint's velocity_max. A joint without both (an encoder or a drive that reports NaN or inf,
+or a velocity no arm reaches: counted `implausible` too) is `unmeasured` for that sample,
+counted per joint: active, it latches damping
 at once (the arm's state is unknown, so are the controllers' answers to it, and no soft
 limit can be judged); armed, the arm does not go active; in damping that joint gets zero
 torque (a damper with no velocity has nothing to act on: -Kd NaN must not become the
@@ -117,6 +119,11 @@ UNGUARDED = {
 }
 #: a torque at this share of the effort limit or more counts as saturated (ChatterWatch)
 SATURATED_SHARE = 0.98
+#: a measured velocity beyond this many times the joint's velocity_max is no motion of the
+#: arm but a drive or an encoder gone wrong (an overflowed counter, a bit error): the joint is
+#: unmeasured for that sample. (The safety controller would answer it with up to k_velocity
+#: times it, its whole effort limit, for as long as it lasts.)
+IMPLAUSIBLE_FACTOR = 4.0
 
 
 def safety_controller_bounds(q: float, dq: float, effort_limit: float, velocity_max: float, k_position: float,
@@ -451,6 +458,7 @@ class SafetyLayer:
         t = config.per_joint
         self._kd, self._damp_max = t["damping"], t["damping_limit"]
         self._qmin, self._qmax, self._vmax = t["position_min"], t["position_max"], t["velocity_max"]
+        self._v_plausible = tuple(IMPLAUSIBLE_FACTOR * v for v in self._vmax)   # inf: no velocity limit
         self._kv = t["k_velocity"]   # 0: no safety controller (config.controller_bounds)
         #: ... capped at the newest measurement's posture (velocity_gains), when a bound first
         #: needs them after it (None: not yet); the configured ones without the arm's model
@@ -694,10 +702,14 @@ class SafetyLayer:
         previous = self._q
         velocity = []
         unmeasured = []
+        implausible = []
         for i, v in enumerate(dq):
             v = float(v)
             if v != v:   # NaN: not measured, differenced
                 v = (q[i] - previous[i]) / T if previous is not None else 0.0
+            elif math.isfinite(v) and abs(v) > self._v_plausible[i]:   # measured: no motion of an arm
+                implausible.append(i)
+                v = math.inf
             if not math.isfinite(q[i] + v):   # NaN and inf propagate through the sum
                 unmeasured.append(i)
                 v = math.nan
@@ -706,10 +718,12 @@ class SafetyLayer:
         if self.config.inertia_at is not None:
             self._kv_now = None   # this posture's, when a bound needs them (soft_bounds)
         if unmeasured:
-            self._count_unmeasured(k, unmeasured, dq)
+            self._count_unmeasured(k, unmeasured, dq, implausible)
             if self.state == ACTIVE:
                 who = ", ".join(f"{self.config.joints[i]} (q = {q[i]!r}, dq = {float(dq[i])!r})" for i in unmeasured)
-                self._transition(DAMPING, f"measurement: no finite position and velocity at sample {k} from {who}")
+                what = ("no finite position and velocity" if not implausible else
+                        f"no finite position and plausible velocity (|dq| <= {IMPLAUSIBLE_FACTOR:g} x velocity_max)")
+                self._transition(DAMPING, f"measurement: {what} at sample {k} from {who}")
         if self.state == ACTIVE:
             periods = self.config.watchdog_periods
             if published:
@@ -782,14 +796,23 @@ class SafetyLayer:
                                    f"{' and '.join(what)}: arm again once it is")
         return self._zero()
 
-    def _count_unmeasured(self, k: int, joints: Sequence[int], dq: Sequence[float]) -> None:
-        """Count each unmeasured joint of sample k; the first is an event."""
+    def _count_unmeasured(self, k: int, joints: Sequence[int], dq: Sequence[float],
+                          implausible: Sequence[int] = ()) -> None:
+        """Count each unmeasured joint of sample k (and each implausible one); the first of
+        each is an event."""
         if "unmeasured" not in self.counts:
             i = joints[0]
             self.events.append(f"no finite measurement of {self.config.joints[i]} at sample {k} (q = "
                                f"{self._q[i]!r}, dq = {float(dq[i])!r}); further ones are counted")  # type: ignore[index]
+        if implausible and "implausible" not in self.counts:
+            i = implausible[0]
+            self.events.append(f"implausible velocity of {self.config.joints[i]} at sample {k}: dq = "
+                               f"{float(dq[i])!r} rad/s, beyond {IMPLAUSIBLE_FACTOR:g} x its velocity_max "
+                               f"{self._vmax[i]:g}; further ones are counted")
         for _ in joints:
             self.tally("unmeasured")
+        for _ in implausible:
+            self.tally("implausible")
 
     def _damp(self) -> Writes:
         """tau = -Kd dq, bounded; zero torque (stopped) once the arm has been still, or, on an
