@@ -317,7 +317,8 @@ def test_an_end_stop_struck_over_dds_is_reported_as_in_process(tmp_path):
     log = (tmp_path / "logs" / "plant_sim.log").read_text()
     assert [line.split("]: ", 1)[1] for line in log.splitlines() if "end stop" in line] == events, log[-2000:]
     # the overlay's soft limit (3.6 rad) is beyond the cut range: the layer's is the range's end, and it says so
-    assert "safety: elbow: safety.position_max 3.6 is beyond the robot's position_upper 3: 3" in log, log[-2000:]
+    said = "safety: elbow: safety.position_max 3.6 is beyond the robot's position_upper; the layer keeps 3"
+    assert said in log, log[-2000:]
 
 
 def test_dropping_states_in_lockstep_is_refused(tmp_path):

@@ -750,9 +750,10 @@ def test_a_soft_limit_given_beyond_the_arms_own_range_is_the_arms_and_said():
                   overrides=["plant_sim.elbow.position_upper=3.0", "plant_sim.safety.velocity_max=[12.0]"])
     config = factory.simulated_bridge(exp.plant)[2]
     assert config.per_joint["position_max"] == (1.5, 3.0) and config.per_joint["velocity_max"] == (10.0, 10.0)
-    assert list(config.tightened) == ["elbow: safety.position_max 3.6 is beyond the robot's position_upper 3: 3",
-                                      "shoulder: safety.velocity_max 12 is beyond the robot's velocity_limit 10: 10",
-                                      "elbow: safety.velocity_max 12 is beyond the robot's velocity_limit 10: 10"]
+    assert list(config.tightened) == [
+        "elbow: safety.position_max 3.6 is beyond the robot's position_upper; the layer keeps 3",
+        "shoulder: safety.velocity_max 12 is beyond the robot's velocity_limit; the layer keeps 10",
+        "elbow: safety.velocity_max 12 is beyond the robot's velocity_limit; the layer keeps 10"]
     s = SafetyLayer(config)
     s.arm()
     s.on_sample(0, [0.5, 3.0], [0.0, 0.0])   # the elbow at its stop

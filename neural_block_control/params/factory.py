@@ -374,7 +374,7 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
             return given
         given = given * len(own) if len(given) == 1 else given
         out = [within(g, o) for g, o in zip(given, own)]
-        tightened.extend(f"{joint}: {key} {g:g} is beyond the robot's {field} {o:g}: {o:g}"
+        tightened.extend(f"{joint}: {key} {g:g} is beyond the robot's {field}; the layer keeps {o:g}"
                          for joint, g, o in zip(joints, given, out) if g != o)
         return out
 
