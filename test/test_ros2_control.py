@@ -35,6 +35,8 @@ def test_a_state_is_read_in_our_order_and_its_effort_is_the_mean_since_the_last_
     second = s.sample()
     assert second.q == [0.15, 0.3] and all(math.isnan(v) for v in second.dq)   # no velocity reported
     assert second.effort == [pytest.approx(3.5), pytest.approx(0.0)]
+    # each sample carries its state's stamp: the layer differences a velocity not reported over it
+    assert (first.time, second.time) == (pytest.approx(0.010), pytest.approx(0.014))
 
 
 def test_a_state_without_our_joints_or_not_newer_is_refused():

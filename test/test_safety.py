@@ -404,6 +404,32 @@ def test_a_velocity_no_arm_reaches_is_a_measurement_gone_wrong_not_a_call_for_fu
     assert unlimited.state == ACTIVE
 
 
+def test_a_velocity_not_measured_is_differenced_over_the_time_between_the_states():
+    """States without a velocity (a ros2_control broadcaster without one), the shoulder moving
+    at 1 rad/s, the layer damping (an E-stop of category 1). The bridge stalls 0.1 s: the first
+    state read after it spans the stall, and the catch-up reads it again. Differenced over a
+    sample, as before, the shoulder read 40 rad/s (the damper at its bound, 45 N m), then 0 (no
+    damping); over the states' stamps (Sample.time), 1 rad/s throughout: -Kd dq = -20 N m."""
+    nan = math.nan
+
+    def damped(times: bool) -> list[float]:
+        s = layer(estop_damping=True)
+        s.arm()
+        s.on_sample(0, [0.0, 0.0], [nan, nan], time=10.0 if times else nan)
+        s.apply(0, 0, 0.0)
+        s.apply(1, 0, 0.0)
+        s.emergency_stop(True)
+        assert s.state == DAMPING
+        out = []
+        for k, q, t in ((1, 0.0025, 10.0025), (2, 0.1025, 10.1025), (3, 0.1025, 10.1025), (4, 0.105, 10.105)):
+            s.on_sample(k, [q, 0.0], [nan, nan], time=t if times else nan)
+            out.append(s.output[0])
+        return out
+
+    assert damped(True) == [pytest.approx(-20.0)] * 4
+    assert damped(False) == [pytest.approx(-20.0), pytest.approx(-45.0), pytest.approx(0.0), pytest.approx(-20.0)]
+
+
 def test_damping_gives_an_unmeasured_joint_zero_torque_not_its_bound():
     """In damping, -Kd dq with dq NaN is no torque to apply: the joint gets zero, the measured
     joint is damped as before, and the arm is not still while a joint cannot be seen. (Before,

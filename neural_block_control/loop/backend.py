@@ -64,6 +64,10 @@ class Sample:
     q: list[float]        # rad (the encoder's reading)
     dq: list[float]       # rad/s; NaN where the backend does not measure it
     effort: list[float]   # N m applied over the previous sample (mean), after clamping
+    #: s on the backend's clock at which q was measured (a state's stamp), NaN where it is the
+    #: sample instant itself: a velocity not measured is differenced over the time between two
+    #: measurements, not over a sample (after a stall the first state read spans the stall)
+    time: float = math.nan
 
 
 class Backend(Protocol):

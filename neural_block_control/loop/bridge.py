@@ -105,7 +105,7 @@ class BridgeCore:
         if arm:
             self.safety.arm("auto_arm (simulation)")
         self.sample = self.backend.read(0)
-        self._write(self.safety.on_sample(0, self.sample.q, self.sample.dq), 0.0)
+        self._write(self.safety.on_sample(0, self.sample.q, self.sample.dq, time=self.sample.time), 0.0)
         return self.sample
 
     def holds_start(self) -> bool:
@@ -195,7 +195,7 @@ class BridgeCore:
         k = self.gate.k
         sample = self.backend.read(k)
         self.sample = sample
-        self._write(safety.on_sample(k, sample.q, sample.dq, published), self.gate.instant(k))
+        self._write(safety.on_sample(k, sample.q, sample.dq, published, sample.time), self.gate.instant(k))
         strikes = self.backend.end_stop_strikes if self.has_end_stops else ()  # type: ignore[attr-defined]
         return Step(row, sample, *ended_in, strikes)
 

@@ -119,4 +119,4 @@ class StateStream:
             dt = (now[0] - used[0]) * 1e-9
             effort = [(b - a) / dt if u0 == u1 else NAN
                       for a, b, u0, u1 in zip(used[1], now[1], used[2], now[2])]
-        return Sample(list(self.q), list(self.dq), effort)
+        return Sample(list(self.q), list(self.dq), effort, time=self.stamp_ns * 1e-9)

@@ -479,6 +479,7 @@ class SafetyLayer:
         self._armed_at = 0                   # ... and the sample it came at (the hard bound)
         self._q: list[float] | None = None   # the newest sample's measurement
         self._dq: list[float] = [0.0] * n    # its velocity (NaN: unmeasured)
+        self._t = math.nan                   # its time on the backend's clock (NaN: not given)
         self._still = 0                      # damping: samples in a row with the arm still
         self._damped_from = 0                # damping: the sample it latched at
         # an arm with holding brakes: the samples of damping after which it is stopped on them
@@ -688,9 +689,11 @@ class SafetyLayer:
         return bounded
 
     # ---------------------------------------------------------------------------- samples
-    def on_sample(self, k: int, q: Sequence[float], dq: Sequence[float], published: bool = True) -> Writes:
-        """Sample instant k with its measurement (dq NaN: not measured, differenced): the
-        watchdog, damping and the soft limits on the held torque. Returns the torques to
+    def on_sample(self, k: int, q: Sequence[float], dq: Sequence[float], published: bool = True,
+                  time: float = math.nan) -> Writes:
+        """Sample instant k with its measurement (dq NaN: not measured, differenced over the
+        time since the previous measurement, `time` on the backend's clock; NaN: a sample):
+        the watchdog, damping and the soft limits on the held torque. Returns the torques to
         write at the instant.
 
         `published`: the sample that just ended (k - 1) had its state sent. The watchdog
@@ -703,10 +706,18 @@ class SafetyLayer:
         velocity = []
         unmeasured = []
         implausible = []
+        since = time - self._t   # NaN unless both measurements have a time
         for i, v in enumerate(dq):
             v = float(v)
             if v != v:   # NaN: not measured, differenced
-                v = (q[i] - previous[i]) / T if previous is not None else 0.0
+                if previous is None:
+                    v = 0.0
+                elif since > 0.0:   # over a stall too, which the first state read after it spans
+                    v = (q[i] - previous[i]) / since
+                elif since == 0.0:   # the same state again (a catch-up): its velocity as it was
+                    v = self._dq[i]
+                else:
+                    v = (q[i] - previous[i]) / T
             elif math.isfinite(v) and abs(v) > self._v_plausible[i]:   # measured: no motion of an arm
                 implausible.append(i)
                 v = math.inf
@@ -714,7 +725,7 @@ class SafetyLayer:
                 unmeasured.append(i)
                 v = math.nan
             velocity.append(v)
-        self._q, self._dq = q, velocity
+        self._q, self._dq, self._t = q, velocity, float(time)
         if self.config.inertia_at is not None:
             self._kv_now = None   # this posture's, when a bound needs them (soft_bounds)
         if unmeasured:
