@@ -390,11 +390,11 @@ def test_a_velocity_no_arm_reaches_is_a_measurement_gone_wrong_not_a_call_for_fu
     s = active(**controller)
     assert s.config.controller_bounds(0, 0.0, 100.0) == (-150.0, -150.0)   # what the reading would get
     writes = s.on_sample(1, [0.0, 0.0], [100.0, 0.0])
-    assert s.state == DAMPING and s.reason.startswith("measurement: no finite position and plausible velocity")
+    assert s.state == DAMPING and s.reason.startswith("measurement: no finite, plausible position and velocity")
     assert "shoulder (q = 0.0, dq = 100.0)" in s.reason, s.reason
     assert dict(writes)[0] == 0.0 and s.output[0] == 0.0
     assert s.count("implausible") == 1 and s.count("unmeasured") == 1
-    assert any("implausible velocity of shoulder at sample 1: dq = 100.0 rad/s, beyond 4 x its velocity_max 3"
+    assert any("implausible velocity of shoulder at sample 1: dq = 100.0 rad/s, beyond 4 x its velocity_max 3;"
                in e for e in s.drain_events())
     edge = active(**controller)
     edge.on_sample(1, [0.0, 0.0], [12.0, -32.0])   # 4 x (3, 8) rad/s
@@ -402,6 +402,40 @@ def test_a_velocity_no_arm_reaches_is_a_measurement_gone_wrong_not_a_call_for_fu
     unlimited = active(velocity_max=(math.inf,))   # no velocity limit, no plausible bound either
     unlimited.on_sample(1, [0.0, 0.0], [1e6, 0.0])
     assert unlimited.state == ACTIVE
+
+
+def test_a_position_step_no_arm_makes_between_stamped_states_is_a_measurement_gone_wrong():
+    """States stamped by the backend (a drive's clock, ros2_control's stamps): the elbow's
+    encoder reads 1 rad on from one state to the next, 2.5 ms apart, the drive's velocity
+    still 0 (its velocity_max 8 rad/s: 400 rad/s is no motion of the arm). The elbow is
+    unmeasured for that sample: damping latched, its torque zero, counted `implausible`. A
+    step over a stall is judged over the time the stall took (0.1 rad in 0.1 s passes); the
+    simulated arm's states, not stamped, are exact and not judged."""
+    def stamped(steps) -> SafetyLayer:
+        s = layer()
+        s.arm()
+        s.on_sample(0, [0.0, 0.0], [0.0, 0.0], time=5.0)
+        s.apply(0, 0, 1.0)
+        s.apply(1, 0, 0.5)
+        for k, (q, t) in enumerate(steps, start=1):
+            s.on_sample(k, [0.0, q], [0.0, 0.0], time=t)
+        return s
+
+    glitch = stamped([(0.0, 5.0025), (1.0, 5.005)])
+    assert glitch.state == DAMPING and "elbow (q = 1.0, dq = 0.0)" in glitch.reason, glitch.reason
+    assert glitch.reason.startswith("measurement: no finite, plausible position and velocity")
+    assert glitch.output[1] == 0.0 and glitch.count("implausible") == 1
+    assert any("implausible position of elbow at sample 2: it moved 1 rad in 0.0025 s (400 rad/s), beyond 4 x "
+               "its velocity_max 8" in e for e in glitch.drain_events())
+    stall = stamped([(0.0, 5.0025), (0.1, 5.1025), (0.1, 5.1025)])   # then the catch-up reads it again
+    assert stall.state == ACTIVE and stall.count("implausible") == 0
+    unstamped = layer()
+    unstamped.arm()
+    unstamped.on_sample(0, [0.0, 0.0], [0.0, 0.0])
+    unstamped.apply(0, 0, 1.0)
+    unstamped.apply(1, 0, 0.5)
+    unstamped.on_sample(1, [0.0, 1.0], [0.0, 0.0])
+    assert unstamped.state == ACTIVE
 
 
 def test_a_velocity_not_measured_is_differenced_over_the_time_between_the_states():

@@ -39,9 +39,11 @@ others through the dynamics, so the whole arm goes to the safe state):
               only on request.
 
 What a measurement must be: a finite position, and a finite velocity or NaN (not measured:
-differenced from the positions), a measured one within IMPLAUSIBLE_FACTOR (4) times the
-joint's velocity_max. A joint without both (an encoder or a drive that reports NaN or inf,
-or a velocity no arm reaches: counted `implausible` too) is `unmeasured` for that sample,
+differenced from the positions, over the time between two stamped states), within
+IMPLAUSIBLE_FACTOR (4) times the joint's velocity_max: the velocity measured, and, between
+states the backend stamps (a drive's, ros2_control's; after a stall the time it took is
+known), the position's step. A joint without both (an encoder or a drive that reports NaN
+or inf, or a motion no arm makes: counted `implausible` too) is `unmeasured` for that sample,
 counted per joint: active, it latches damping
 at once (the arm's state is unknown, so are the controllers' answers to it, and no soft
 limit can be judged); armed, the arm does not go active; in damping that joint gets zero
@@ -718,8 +720,15 @@ class SafetyLayer:
                     v = self._dq[i]
                 else:
                     v = (q[i] - previous[i]) / T
-            elif math.isfinite(v) and abs(v) > self._v_plausible[i]:   # measured: no motion of an arm
-                implausible.append(i)
+            bound = self._v_plausible[i]   # beyond it no motion of an arm: a drive or an encoder gone wrong
+            if math.isfinite(v) and abs(v) > bound and dq[i] == dq[i]:
+                implausible.append((i, f"velocity of {self.config.joints[i]} at sample {k}: dq = {v!r} rad/s"))
+                v = math.inf
+            elif (previous is not None and since > 0.0 and math.isfinite(q[i] - previous[i])
+                  and abs(q[i] - previous[i]) > bound * since):
+                step = q[i] - previous[i]   # between stamped states: the time a stall took is known
+                implausible.append((i, f"position of {self.config.joints[i]} at sample {k}: it moved {step:.4g} rad "
+                                       f"in {since:.4g} s ({step / since:.4g} rad/s)"))
                 v = math.inf
             if not math.isfinite(q[i] + v):   # NaN and inf propagate through the sum
                 unmeasured.append(i)
@@ -733,7 +742,7 @@ class SafetyLayer:
             if self.state == ACTIVE:
                 who = ", ".join(f"{self.config.joints[i]} (q = {q[i]!r}, dq = {float(dq[i])!r})" for i in unmeasured)
                 what = ("no finite position and velocity" if not implausible else
-                        f"no finite position and plausible velocity (|dq| <= {IMPLAUSIBLE_FACTOR:g} x velocity_max)")
+                        f"no finite, plausible position and velocity (within {IMPLAUSIBLE_FACTOR:g} x velocity_max)")
                 self._transition(DAMPING, f"measurement: {what} at sample {k} from {who}")
         if self.state == ACTIVE:
             periods = self.config.watchdog_periods
@@ -808,17 +817,16 @@ class SafetyLayer:
         return self._zero()
 
     def _count_unmeasured(self, k: int, joints: Sequence[int], dq: Sequence[float],
-                          implausible: Sequence[int] = ()) -> None:
-        """Count each unmeasured joint of sample k (and each implausible one); the first of
-        each is an event."""
+                          implausible: Sequence[tuple[int, str]] = ()) -> None:
+        """Count each unmeasured joint of sample k (and each implausible one, with what was
+        implausible); the first of each is an event."""
         if "unmeasured" not in self.counts:
             i = joints[0]
             self.events.append(f"no finite measurement of {self.config.joints[i]} at sample {k} (q = "
                                f"{self._q[i]!r}, dq = {float(dq[i])!r}); further ones are counted")  # type: ignore[index]
         if implausible and "implausible" not in self.counts:
-            i = implausible[0]
-            self.events.append(f"implausible velocity of {self.config.joints[i]} at sample {k}: dq = "
-                               f"{float(dq[i])!r} rad/s, beyond {IMPLAUSIBLE_FACTOR:g} x its velocity_max "
+            i, what = implausible[0]
+            self.events.append(f"implausible {what}, beyond {IMPLAUSIBLE_FACTOR:g} x its velocity_max "
                                f"{self._vmax[i]:g}; further ones are counted")
         for _ in joints:
             self.tally("unmeasured")

@@ -175,7 +175,7 @@ class UdpDrive:
                 self.counts["efforts_implausible"] += 1
                 effort = list(s.tau)
         self._used = s
-        return Sample(list(s.q), list(s.dq), effort)
+        return Sample(list(s.q), list(s.dq), effort, time=s.drive_time_ns * 1e-9)
 
     # ---------------------------------------------------------------------------- health
     def fault(self) -> str:
