@@ -260,6 +260,8 @@ def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
         wait_for(lambda: backend.state.drive_time_ns > t1 + 10**7)
         sample = backend.read(2)                     # 1 N m held over the whole interval
         assert sample.effort[0] == pytest.approx(1.0, abs=1e-9) and sample.effort[1] == pytest.approx(0.0)
+        # stamped with the drive's clock: the layer judges a position's step over the time between states
+        assert sample.time == backend.state.drive_time_ns * 1e-9 and sample.time >= t1 * 1e-9 + 0.01
         assert backend.fault() == ""
         assert d.status == proto.ENABLED
         wait_for(lambda: backend.state.status == proto.FAULT)   # the host went silent: the drive brakes
