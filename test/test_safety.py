@@ -409,8 +409,9 @@ def test_a_position_step_no_arm_makes_between_stamped_states_is_a_measurement_go
     encoder reads 1 rad on from one state to the next, 2.5 ms apart, the drive's velocity
     still 0 (its velocity_max 8 rad/s: 400 rad/s is no motion of the arm). The elbow is
     unmeasured for that sample: damping latched, its torque zero, counted `implausible`. A
-    step over a stall is judged over the time the stall took (0.1 rad in 0.1 s passes); the
-    simulated arm's states, not stamped, are exact and not judged."""
+    step over a stall is judged over the time the stall took (0.1 rad in 0.1 s passes), and
+    each step against the last plausible position (the state after the glitch, back where the
+    arm is, is none); the simulated arm's states, not stamped, are exact and not judged."""
     def stamped(steps) -> SafetyLayer:
         s = layer()
         s.arm()
@@ -421,10 +422,11 @@ def test_a_position_step_no_arm_makes_between_stamped_states_is_a_measurement_go
             s.on_sample(k, [0.0, q], [0.0, 0.0], time=t)
         return s
 
-    glitch = stamped([(0.0, 5.0025), (1.0, 5.005)])
+    glitch = stamped([(0.0, 5.0025), (1.0, 5.005), (0.0, 5.0075)])   # out, and back at the next state
     assert glitch.state == DAMPING and "elbow (q = 1.0, dq = 0.0)" in glitch.reason, glitch.reason
     assert glitch.reason.startswith("measurement: no finite, plausible position and velocity")
-    assert glitch.output[1] == 0.0 and glitch.count("implausible") == 1
+    # judged against the last plausible position: the way back is no second glitch
+    assert glitch.output[1] == 0.0 and glitch.count("implausible") == 1 and glitch.count("unmeasured") == 1
     assert any("implausible position of elbow at sample 2: it moved 1 rad in 0.0025 s (400 rad/s), beyond 4 x "
                "its velocity_max 8" in e for e in glitch.drain_events())
     stall = stamped([(0.0, 5.0025), (0.1, 5.1025), (0.1, 5.1025)])   # then the catch-up reads it again
@@ -860,21 +862,30 @@ def test_any_sequence_of_messages_leaves_the_amplifier_bounded_and_told():
         k, granted = 0, False
         q = [0.0, 0.0]
         velocity = [0.0, 0.0]   # what the arm's motion was at the newest sample (NaN: unseen)
+        seen, seen_k = [math.nan, math.nan], [0, 0]   # each joint's last plausible position, its sample
         for _ in range(250):
             before = s.state
             granted = False
             op = rng.random()
             if op < 0.35:
                 k += rng.choice((1, 1, 1, 2))
-                previous = q
                 if rng.random() < 0.4:   # the arm at rest
                     q, dq = [x if math.isfinite(x) else 0.0 for x in q], [0.0, 0.0]
                 else:
                     q = [hostile_value(rng, 2.5) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0) for _ in JOINTS]
                     dq = [hostile_value(rng, 10.0) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0) for _ in JOINTS]
-                # the documented rule: NaN is not measured (differenced), anything else non-finite unseen
-                velocity = [(x - p) / T if v != v else v for x, p, v in zip(q, previous, dq)]
-                velocity = [v if math.isfinite(x + v) else math.nan for x, v in zip(q, velocity)]
+                # the documented rule: NaN is not measured (differenced from the joint's last plausible
+                # position over the samples since), a measured velocity beyond 4 x velocity_max (3, 8)
+                # or anything else non-finite unseen
+                velocity = []
+                for i, (x, v) in enumerate(zip(q, dq)):
+                    if v != v:
+                        v = 0.0 if seen[i] != seen[i] else (x - seen[i]) / ((k - seen_k[i]) * T)
+                    elif math.isfinite(v) and abs(v) > 4.0 * (3.0, 8.0)[i]:
+                        v = math.nan
+                    if math.isfinite(x + v):
+                        seen[i], seen_k[i] = x, k
+                    velocity.append(v if math.isfinite(x + v) else math.nan)
                 writes = s.on_sample(k, q, dq, published=rng.random() < 0.95)
             elif op < 0.85:
                 joint = rng.randrange(2)

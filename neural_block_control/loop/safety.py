@@ -481,7 +481,9 @@ class SafetyLayer:
         self._armed_at = 0                   # ... and the sample it came at (the hard bound)
         self._q: list[float] | None = None   # the newest sample's measurement
         self._dq: list[float] = [0.0] * n    # its velocity (NaN: unmeasured)
-        self._t = math.nan                   # its time on the backend's clock (NaN: not given)
+        #: each joint's last plausible position, its time on the backend's clock (NaN: not stamped)
+        #: and sample: what the next is differenced and judged against
+        self._seen_q, self._seen_t, self._seen_k = [math.nan] * n, [math.nan] * n, [0] * n
         self._still = 0                      # damping: samples in a row with the arm still
         self._damped_from = 0                # damping: the sample it latched at
         # an arm with holding brakes: the samples of damping after which it is stopped on them
@@ -704,37 +706,42 @@ class SafetyLayer:
         T = self.config.sample_time
         self._k = k
         q = [float(x) for x in q]
-        previous = self._q
         velocity = []
         unmeasured = []
         implausible = []
-        since = time - self._t   # NaN unless both measurements have a time
+        seen_q, seen_t, seen_k = self._seen_q, self._seen_t, self._seen_k
         for i, v in enumerate(dq):
             v = float(v)
+            known = seen_q[i] == seen_q[i]   # a plausible position of this joint before
+            stamped = known and math.isfinite(time) and math.isfinite(seen_t[i])
+            # the time since that one: between stamps (over a stall too, which the first state read
+            # after it spans), else in samples (the simulated arm's, exact)
+            since = time - seen_t[i] if stamped else (k - seen_k[i]) * T
             if v != v:   # NaN: not measured, differenced
-                if previous is None:
+                if not known:
                     v = 0.0
-                elif since > 0.0:   # over a stall too, which the first state read after it spans
-                    v = (q[i] - previous[i]) / since
+                elif since > 0.0:
+                    v = (q[i] - seen_q[i]) / since
                 elif since == 0.0:   # the same state again (a catch-up): its velocity as it was
                     v = self._dq[i]
-                else:
-                    v = (q[i] - previous[i]) / T
+                else:   # a new timeline (the stamps went back)
+                    v = (q[i] - seen_q[i]) / T
             bound = self._v_plausible[i]   # beyond it no motion of an arm: a drive or an encoder gone wrong
             if math.isfinite(v) and abs(v) > bound and dq[i] == dq[i]:
                 implausible.append((i, f"velocity of {self.config.joints[i]} at sample {k}: dq = {v!r} rad/s"))
                 v = math.inf
-            elif (previous is not None and since > 0.0 and math.isfinite(q[i] - previous[i])
-                  and abs(q[i] - previous[i]) > bound * since):
-                step = q[i] - previous[i]   # between stamped states: the time a stall took is known
+            elif stamped and since > 0.0 and math.isfinite(q[i]) and abs(q[i] - seen_q[i]) > bound * since:
+                step = q[i] - seen_q[i]   # from the last plausible position: a glitch is judged once
                 implausible.append((i, f"position of {self.config.joints[i]} at sample {k}: it moved {step:.4g} rad "
                                        f"in {since:.4g} s ({step / since:.4g} rad/s)"))
                 v = math.inf
             if not math.isfinite(q[i] + v):   # NaN and inf propagate through the sum
                 unmeasured.append(i)
                 v = math.nan
+            else:
+                seen_q[i], seen_t[i], seen_k[i] = q[i], float(time), k
             velocity.append(v)
-        self._q, self._dq, self._t = q, velocity, float(time)
+        self._q, self._dq = q, velocity
         if self.config.inertia_at is not None:
             self._kv_now = None   # this posture's, when a bound needs them (soft_bounds)
         if unmeasured:
