@@ -407,6 +407,29 @@ def test_a_drive_whose_encoder_fails_ends_in_damping_not_in_torque(procs, tmp_pa
     print(f"\nencoder fault: first NaN state at sample {unseen}, {exits[0].split('safety: ', 1)[1]}")
 
 
+def test_a_drive_whose_encoder_glitches_ends_in_damping_not_in_a_torque_against_it(procs, tmp_path):
+    """The drive reports the elbow's position 1 rad off for 5 ms at 8 s (a bit error), its
+    velocity as measured. Between the drive's stamped states that is 400 rad/s, no motion of
+    the arm (its velocity_max 8): the UDP bridge latches damping at the first such state and
+    names the elbow; the elbow's torque is zero there, and the glitch is counted `implausible`.
+    (Before, the layer took the reading for where the elbow was.)"""
+    fault = ["--encoder-glitch", "elbow", repr(DRIVE_FAULT_S), "1.0"]
+    rec, log, drive_log = _udp_fault_run(procs, tmp_path, 1, fault)
+    exits = safety_exits(log)
+    if exits and "active -> damping: watchdog: " in exits[0]:   # a stall of the host first; once more
+        rec, log, drive_log = _udp_fault_run(procs, tmp_path, 2, fault)
+        exits = safety_exits(log)
+    assert "encoder glitch of elbow at 8.0 s (1.0 rad)" in drive_log, drive_log[-1000:]
+    assert exits and "active -> damping: measurement: no finite, plausible position and velocity" in exits[0], \
+        exits or log[-2000:]
+    assert "from elbow (q = " in exits[0], exits
+    assert re.search(r"implausible position of elbow at sample \d+: it moved 1(\.0\d*)? rad in", log), log[-2000:]
+    damping = min(k for k, r in rec.rows.items() if r["safety_state"] == DAMPING)
+    # latched: damped (the elbow seen again after the glitch), then stopped once still; never active
+    assert {r["safety_state"] for k, r in rec.rows.items() if k >= damping} <= {DAMPING, STOPPED}
+    print(f"\nencoder glitch: {exits[0].split('safety: ', 1)[1]}")
+
+
 def test_a_bridge_that_loses_the_drives_states_falls_silent_so_the_drive_brakes(procs, tmp_path):
     """The drive's states stop reaching the bridge for 0.3 s from 8 s on, the commands still
     getting through. The bridge faults (no state for drive.state_timeout), disarms and sends

@@ -191,6 +191,27 @@ def test_an_encoder_fault_reports_nan_for_its_joint_from_its_time_on():
         drive(encoder_fault=(2, 0.0))
 
 
+def test_an_encoder_glitch_reports_its_joint_off_for_a_while_then_as_before():
+    """The joint's position reads the offset more from the glitch's time for GLITCH_S (5 ms),
+    its velocity as measured; the arm, and every state before and after, as the healthy drive's."""
+    from neural_block_control.loop.drive_emulator import GLITCH_S
+
+    healthy, glitching = drive(), drive(encoder_glitch=(1, 10 * P, 1.0))
+    for d in (healthy, glitching):
+        d.receive(command(1, (2.0, -1.0)))
+    off = []
+    for cycle in range(1, 10 + round(GLITCH_S / P) + 10):
+        good, bad = proto.decode_state(healthy.cycle()), proto.decode_state(glitching.cycle())
+        assert bad.q[0] == good.q[0] and bad.dq == good.dq and bad.tau == good.tau
+        if bad.q[1] != good.q[1]:
+            assert bad.q[1] == pytest.approx(good.q[1] + 1.0)
+            off.append(cycle)
+    assert off == list(range(10, 10 + round(GLITCH_S / P)))
+    assert glitching.plant.measured() == healthy.plant.measured()
+    with pytest.raises(ValueError, match="encoder_glitch"):
+        drive(encoder_glitch=(0, 0.0, math.inf))
+
+
 def test_the_emulators_encoder_fault_option_names_the_joint():
     from neural_block_control.app.drive_emulator import encoder_fault
 
@@ -200,6 +221,13 @@ def test_the_emulators_encoder_fault_option_names_the_joint():
                        (["elbow", "-1"], ">= 0"), (["elbow", "nan"], ">= 0")):
         with pytest.raises(ValueError, match=error):
             encoder_fault(bad, ("shoulder", "elbow"))
+    from neural_block_control.app.drive_emulator import encoder_glitch
+
+    assert encoder_glitch(["elbow", "1.5", "-0.5"], ("shoulder", "elbow")) == (1, 1.5, -0.5)
+    for bad, error in ((["wrist", "1", "1"], "--encoder-glitch 'wrist': not a joint"),
+                       (["elbow", "1", "far"], "number of radians"), (["elbow", "1", "inf"], "finite")):
+        with pytest.raises(ValueError, match=error):
+            encoder_glitch(bad, ("shoulder", "elbow"))
 
 
 def test_the_link_loses_and_delays_as_configured():

@@ -52,6 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--encoder-fault", nargs=2, metavar=("JOINT", "SECONDS"), default=None,
                         help="from this time on the drive's clock, report the joint's position and velocity "
                              "as NaN (a failed encoder; the host's safety layer must latch damping)")
+    parser.add_argument("--encoder-glitch", nargs=3, metavar=("JOINT", "SECONDS", "RAD"), default=None,
+                        help="at this time on the drive's clock, report the joint's position RAD off for 5 ms, "
+                             "its velocity as measured (a bit error; the host's safety layer must take it for no "
+                             "motion of the arm)")
     parser.add_argument("--state-outage", nargs=2, type=float, metavar=("START", "SECONDS"), default=None,
                         help="lose every state packet from START for SECONDS on the drive's clock, commands "
                              "still getting through (the bridge must fall silent so that the drive brakes)")
@@ -59,20 +63,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def encoder_fault(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[int, float] | None:
+def encoder_fault(value: Sequence[str] | None, joints: Sequence[str], option: str = "--encoder-fault"
+                  ) -> tuple[int, float] | None:
     """--encoder-fault JOINT SECONDS as (the joint's index, the time); ValueError naming the joints."""
     if value is None:
         return None
     joint, seconds = value
     if joint not in joints:
-        raise ValueError(f"--encoder-fault {joint!r}: not a joint of this arm ({', '.join(joints)})")
+        raise ValueError(f"{option} {joint!r}: not a joint of this arm ({', '.join(joints)})")
     try:
         at = float(seconds)
     except ValueError:
-        raise ValueError(f"--encoder-fault time {seconds!r}: must be a number of seconds") from None
+        raise ValueError(f"{option} time {seconds!r}: must be a number of seconds") from None
     if not (math.isfinite(at) and at >= 0.0):
-        raise ValueError(f"--encoder-fault time {seconds!r}: must be a finite number >= 0")
+        raise ValueError(f"{option} time {seconds!r}: must be a finite number >= 0")
     return list(joints).index(joint), at
+
+
+def encoder_glitch(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[int, float, float] | None:
+    """--encoder-glitch JOINT SECONDS RAD as (the joint's index, the time, the offset)."""
+    if value is None:
+        return None
+    index, at = encoder_fault(value[:2], joints, "--encoder-glitch")   # type: ignore[misc]
+    try:
+        offset = float(value[2])
+    except ValueError:
+        raise ValueError(f"--encoder-glitch offset {value[2]!r}: must be a number of radians") from None
+    if not math.isfinite(offset):
+        raise ValueError(f"--encoder-glitch offset {value[2]!r}: must be finite")
+    return index, at, offset
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -85,6 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         p, plant, limits = plant_parameters(args.files, 1.0 / args.servo_rate)
         drive = DriveEmulator(plant, limits, watchdog_s=args.watchdog, brake=args.brake,
                               encoder_fault=encoder_fault(args.encoder_fault, plant.joints),
+                              encoder_glitch=encoder_glitch(args.encoder_glitch, plant.joints),
                               holding_brake=p["holding_brake"], brake_engage_time=p["brake_engage_time"])
         faults = LinkFaults(args.loss, args.delay, args.jitter)
     except ValueError as error:
@@ -108,6 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"drive_emulator: {len(limits)} joints, servo {args.servo_rate:g} Hz, watchdog {args.watchdog} s, "
           f"loss {args.loss}, delay {args.delay} s, jitter {args.jitter} s, on {args.host}:{args.port}"
           + (f", encoder fault of {args.encoder_fault[0]} at {args.encoder_fault[1]} s" if args.encoder_fault else "")
+          + (f", encoder glitch of {args.encoder_glitch[0]} at {args.encoder_glitch[1]} s ({args.encoder_glitch[2]} rad)"
+             if args.encoder_glitch else "")
           + (f", holding brakes ({p['brake_engage_time']} s to close)" if p["holding_brake"] else "")
           + (f", no states for {args.state_outage[1]} s from {args.state_outage[0]} s" if args.state_outage else ""),
           flush=True)

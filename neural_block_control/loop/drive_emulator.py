@@ -19,7 +19,10 @@ An encoder fault (`encoder_fault`: a joint and a time on the drive's clock) make
 report that joint's position and velocity as NaN from then on, as a drive whose encoder
 failed does; the arm itself, and the drive's own braking, go on as before. A state outage
 (`state_outage`: a start and a length on the drive's clock) loses every state packet in that
-span, the commands still getting through: the host cannot see the arm, the drive can.
+span, the commands still getting through: the host cannot see the arm, the drive can. An
+encoder glitch (`encoder_glitch`: a joint, a time and an offset) makes that joint's position
+read the offset more for GLITCH_S from then on, its velocity as measured: a bit error, which
+the host's safety layer must take for no motion of the arm.
 """
 from __future__ import annotations
 
@@ -89,11 +92,17 @@ class Plant:
     def measured(self) -> tuple[list[float], list[float]]: ...
 
 
+#: how long an encoder glitch lasts (s): two of the bridge's samples at 400 Hz, so that the
+#: newest state it reads at one of them shows it, whatever the state's rate
+GLITCH_S = 0.005
+
+
 class DriveEmulator:
     """The drive's rules without a socket: receive(command bytes), cycle() -> state bytes."""
 
     def __init__(self, plant: Plant, effort_limits: Sequence[float], *, watchdog_s: float = 0.05,
                  brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None,
+                 encoder_glitch: tuple[int, float, float] | None = None,
                  holding_brake: bool = False, brake_engage_time: float = 0.05) -> None:
         self.plant = plant
         self.holding_brakes = HoldingBrake(holding_brake, brake_engage_time)   # on at power-up
@@ -102,6 +111,11 @@ class DriveEmulator:
         if encoder_fault is not None and not (0 <= encoder_fault[0] < self.n and encoder_fault[1] >= 0.0):
             raise ValueError(f"encoder_fault = {encoder_fault!r}: must be (a joint index below {self.n}, a time >= 0)")
         self.encoder_fault = encoder_fault
+        if encoder_glitch is not None and not (0 <= encoder_glitch[0] < self.n and encoder_glitch[1] >= 0.0
+                                               and math.isfinite(encoder_glitch[2])):
+            raise ValueError(f"encoder_glitch = {encoder_glitch!r}: must be (a joint index below {self.n}, "
+                             "a time >= 0, a finite offset)")
+        self.encoder_glitch = encoder_glitch
         self.limits = tuple(float(x) for x in effort_limits)
         self.period = plant.sample_time
         self.period_ns = period_ns(self.period)
@@ -202,6 +216,10 @@ class DriveEmulator:
         if fault is not None and self.time >= fault[1]:
             q, dq = list(q), list(dq)
             q[fault[0]] = dq[fault[0]] = math.nan
+        glitch = self.encoder_glitch
+        if glitch is not None and glitch[1] <= self.time < glitch[1] + GLITCH_S:
+            q = list(q)
+            q[glitch[0]] += glitch[2]
         return proto.encode_state(proto.State(
             self.status, self.session, self.state_seq, self.newest_seq or 0,
             self.counts["watchdog_trips"], self.cycles * self.period_ns, self.echo_ns,
