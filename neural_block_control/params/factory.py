@@ -498,8 +498,14 @@ def hardware_robot(p: Mapping[str, Any], node: str) -> Robot | None:
     if is_urdf_overlay(p):
         return robot(p, node)
     if is_whole_table(p):
-        return robot({"gravity": 9.81, **p}, node)
+        return robot(_table(p), node)
     return None
+
+
+def _table(p: Mapping[str, Any]) -> dict[str, Any]:
+    """A bridge's parameters as the 2-DOF table's (sim_plant.params.ArmParams): a bridge has no
+    gravity, which the inertias do not depend on."""
+    return {"gravity": 9.81, **p}
 
 
 def hardware_safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Sequence[float],
@@ -516,10 +522,12 @@ def validate_hardware_bridge(values: Mapping[str, Any], node: str, kind: str) ->
     URDF, `joints` becomes its controlled joints and each effort limit its `<limit effort>`
     (or the overlay's `<joint>.effort_limit`), as for plant_sim."""
     result = validate(kind, values, node=node, extra_keys=hardware_bridge_keys(values), rules=False)
-    loaded = hardware_robot(result, node)
-    if loaded is not None:
+    if is_urdf_overlay(result):
+        loaded = robot(result, node)
         result["joints"] = _urdf_joints(_given(values, kind), loaded, node)
         result.update({f"{j.name}.effort_limit": j.effort_limit for j in loaded.joints})
+    elif is_whole_table(result):
+        arm(_table(result), node)   # the table's own rules, before anything starts (its model: hardware_robot)
     check_rules(kind, result, node)  # once the joints are the robot's
     for key in effort_limit_keys(result["joints"]):
         value = result.get(key)
