@@ -31,6 +31,19 @@ def test_parameter_files_are_in_ros_form_and_flatten_like_rcl(tmp_path):
         cfg.read_parameter_file(bad)
 
 
+def test_a_file_read_again_is_what_it_holds_now_and_the_callers_own_what_they_get(tmp_path):
+    """Files are parsed once for their text: an edit is read, and a value a caller changes is
+    not what the next reader of the file gets."""
+    path = tmp_path / "p.yaml"
+    path.write_text("n:\n  ros__parameters: {limits: [1.0, 2.0], k1: 0.5}\n")
+    first = cfg.read_parameter_file(path)
+    first["n"]["limits"].append(3.0)
+    first["n"]["k1"] = 9.0
+    assert cfg.read_parameter_file(path) == {"n": {"limits": [1.0, 2.0], "k1": 0.5}}
+    path.write_text("n:\n  ros__parameters: {limits: [1.0, 2.0], k1: 0.7}\n")
+    assert cfg.read_parameter_file(path)["n"]["k1"] == 0.7
+
+
 def test_dumped_parameters_read_back_the_same(tmp_path):
     exp = compose("paper", "neural")
     path = tmp_path / "parameters.yaml"

@@ -31,6 +31,10 @@ from typing import Any, Mapping
 
 import yaml
 
+#: PyYAML's safe loader, through libyaml where the wheel has it (the same values, and a
+#: launch file parses in a tenth of the pure-Python parser's ~50 ms)
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 PACKAGE = "neural_block_control"
 #: every node's first parameter file (an empty `/**` section): rclpy applies the node entries of
 #: its files in the order they first appear, so without it a `/**` value in a later file would
@@ -257,7 +261,7 @@ def _yaml_value(value: Any, context: Mapping[str, str]) -> Any:
     if isinstance(value, str):
         text = substitute(value, context)
         try:
-            parsed = yaml.safe_load(text)
+            parsed = yaml.load(text, Loader=_SAFE_LOADER)  # noqa: S506 - a safe loader
         except yaml.YAMLError:
             return text
         return parsed if isinstance(parsed, (bool, int, float, list)) else text
@@ -274,7 +278,7 @@ def load(path: Path | str, arguments: Mapping[str, str] | None = None, *,
     folder of the caller's choosing; launch_ros does the same)."""
     path = Path(path)
     try:
-        document = yaml.safe_load(path.read_text())
+        document = yaml.load(path.read_text(), Loader=_SAFE_LOADER)  # noqa: S506 - a safe loader
     except (OSError, yaml.YAMLError) as error:
         raise LaunchError(f"launch file {path}: {error}") from None
     if not isinstance(document, dict) or not isinstance(document.get("launch"), list):

@@ -36,6 +36,33 @@ def _yaml(text: str) -> Any:
     return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
 
 
+#: parsed parameter files by their text: composing one experiment reads the same dozen files
+#: through several paths, and a session of runs (the tests, `nbc tune`) reads them again for
+#: each. Keyed by the text itself, so an edited file is parsed again.
+_PARSED: dict[str, Any] = {}
+_PARSED_MAX = 256
+
+
+def _parsed(text: str) -> Any:
+    """The document `text` holds, as a fresh copy (callers own what they are given)."""
+    try:
+        document = _PARSED[text]
+    except KeyError:
+        document = _yaml(text)
+        if len(_PARSED) >= _PARSED_MAX:
+            _PARSED.clear()
+        _PARSED[text] = document
+    return _copy(document)
+
+
+def _copy(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _copy(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_copy(v) for v in value]
+    return value
+
+
 def package_share() -> Path:
     """The folder holding config/, launch/ and urdf/: the source tree when run from it, else
     the installed share/neural_block_control (a colcon or pip install)."""
@@ -77,7 +104,7 @@ def read_parameter_file(path: Path | str) -> Params:
     """{node: {dotted_name: value}} from one file; the error names the file and what is wrong."""
     path = Path(path)
     try:
-        document = _yaml(path.read_text())
+        document = _parsed(path.read_text())
     except FileNotFoundError:
         raise ValueError(f"parameter file {path}: does not exist") from None
     except yaml.YAMLError as error:
