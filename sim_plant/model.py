@@ -102,5 +102,6 @@ class ArmModel:
         lo = np.maximum(np.asarray(lower, dtype=float), home_ - np.pi)
         hi = np.minimum(np.asarray(upper, dtype=float), home_ + np.pi)
         rng = np.random.default_rng(seed)
-        postures = [home_, *(rng.uniform(lo, hi) for _ in range(count))]
-        return np.array([_symmetric(pin.computeMinverse(self.model, self.data, q)) for q in postures])
+        postures = [home_, *rng.uniform(lo, hi, size=(count, len(home_)))]  # row by row, as drawn one at a time
+        upper_ = np.array([pin.computeMinverse(self.model, self.data, q) for q in postures])
+        return np.triu(upper_) + np.swapaxes(np.triu(upper_, 1), -1, -2)   # _symmetric, stacked
