@@ -22,6 +22,7 @@ import functools
 import subprocess
 import sys
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -67,12 +68,24 @@ def _marks(decorators: list[ast.expr]) -> set[str]:
     return out
 
 
+def _statements(body: list[ast.stmt]) -> Iterator[ast.stmt]:
+    """Every statement of a block and of the blocks inside it (functions, classes, if, try,
+    with, loops, match). An import is a statement, so expressions, most of a tree's nodes,
+    need not be visited."""
+    for statement in body:
+        yield statement
+        for field in ("body", "orelse", "finalbody"):
+            yield from _statements(getattr(statement, field, None) or [])
+        for block in (getattr(statement, "handlers", None) or []) + (getattr(statement, "cases", None) or []):
+            yield from _statements(block.body)
+
+
 @functools.cache
 def imports(name: str, path: Path) -> frozenset[str]:
     """Absolute names of everything `name` imports (relative imports resolved; parsed once)."""
     found: set[str] = set()
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    for node in ast.walk(tree(path)):
+    for node in _statements(tree(path).body):
         if isinstance(node, ast.Import):
             found.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -166,6 +179,8 @@ def test_no_node_logs_through_rclpys_throttle() -> None:
     LoopNode.log_due, which decides before anything is formatted."""
     found = []
     for name, path in modules().items():
+        if "throttle_duration_sec" not in path.read_text():
+            continue        # the keyword is not named there, so no call passes it
         for node in ast.walk(tree(path)):
             if isinstance(node, ast.Call) and any(k.arg == "throttle_duration_sec" for k in node.keywords):
                 found.append(f"{path.relative_to(ROOT)}:{node.lineno}")

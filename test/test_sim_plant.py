@@ -214,12 +214,13 @@ def test_pinocchio_and_closed_form_plants_agree(arm: ArmParams, coulomb_model: s
 
 
 def test_integrator_accuracy_against_rk4_reference(arm: ArmParams) -> None:
-    """Default scheme (semi-implicit Euler, 10 sub-steps) vs RK4 with 100 sub-steps on the
+    """Default scheme (semi-implicit Euler, 10 sub-steps) vs RK4 with 20 sub-steps on the
     paper's tracking task, same controller in the loop. Over 2 s the difference peaks at 5.8e-5
     (shoulder) and 1.7e-4 rad (elbow), in the start-up transient; the full 20 s has the same
-    maximum and ends at ~5e-5 rad. First order: 20 sub-steps halve it."""
+    maximum and ends at ~5e-5 rad. First order: 20 sub-steps halve it. (The reference is RK4's
+    with 100 sub-steps to 1.5e-9 rad over these 2 s.)"""
     steps = 800
-    ref = track(ArmPlant(arm, sample_time=T, dynamics="closed_form", integrator="rk4", substeps=100), steps)
+    ref = track(ArmPlant(arm, sample_time=T, dynamics="closed_form", integrator="rk4", substeps=20), steps)
     got = track(ArmPlant(arm, sample_time=T, dynamics="closed_form"), steps)
     assert np.abs(got - ref).max() < 3e-4
     assert np.abs(ref[-1]).max() > 0.5  # the arm followed the reference
