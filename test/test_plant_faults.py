@@ -494,6 +494,47 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
     assert "safety: no inertias known, the damping [10.0, 10.0] N m s/rad is not checked" in log, log[-2000:]
 
 
+def test_a_drive_whose_encoder_reads_the_arm_outside_its_range_is_not_armed(procs, tmp_path):
+    """The UDP bridge over a drive whose elbow encoder reads 4 rad more than the arm is (a
+    mis-homed encoder: 4 rad, beyond the elbow's 3.6). ~/arm is refused, naming the elbow,
+    its position and its range; the bridge stays disarmed, zero torque, while its
+    'controllers' answer every state. (Before, it armed, and the elbow's controller would
+    have driven it 4 rad toward its reference.)"""
+    from neural_block_control.app.bridges import free_udp_port
+
+    env = ros_env()
+    override = plant_file(tmp_path, mode="realtime", duration=0.0, thread_priority=0, watchdog_max_lag=10,
+                          wait_for_subscribers=["/plant_sim/step_timing"],
+                          **{"qos.reliability": "reliable", "qos.depth": 10})
+    files = [*PAPER_FILES, override]
+    port = free_udp_port()
+    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port),
+             "--encoder-offset", "elbow", "4.0"]
+    for f in files:
+        drive += ["--params-file", str(f)]
+    loop = ScriptedLoop(env, lambda joint, k: 1.0)
+    rec = loop.recorder
+    try:
+        emulator = procs.start(drive, env, "drive_emulator")
+        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env, "udp_bridge")
+        loop.spin_until(lambda: rec.newest >= 200, timeout=40)
+        answer = loop.call("/plant_sim/arm")
+        armed_at = rec.newest
+        loop.spin_until(lambda: rec.newest >= armed_at + 200, timeout=10)   # half a second more
+    finally:
+        loop.close()
+    procs.stop_all()
+    log = procs.output(bridge)
+    assert answer[0] is False, answer
+    assert "elbow at 4" in answer[1] and "outside its range [-2, 3.6] (safety.position_min/max)" in answer[1], answer
+    assert "shoulder" not in answer[1], answer
+    assert {r["safety_state"] for r in rec.rows.values()} == {DISARMED}
+    assert all(e == [0.0, 0.0] for e in rec.efforts.values())
+    assert "arm request: elbow at 4" in log, log[-2000:]
+    assert "encoder offset of elbow (4.0 rad)" in procs.output(emulator)
+    print(f"\narm refused: {answer[1]}")
+
+
 def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_disarmed(procs, tmp_path):
     """The paper's arm off its hanging rest (q = 0.5, 0.3 rad), with holding brakes, as the
     robot's overlay says them (`holding_brake`, which the drive and the bridge both read; the

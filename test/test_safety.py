@@ -533,6 +533,44 @@ def test_an_armed_wait_for_a_silent_or_unseen_joint_ends_disarmed(answering, mea
         assert s.arm()[0] and s.state == ARMED   # and it can be armed again
 
 
+def test_an_arm_read_outside_its_range_is_not_armed_and_says_which_joint_and_where():
+    """A mis-homed or offset encoder reads the arm anywhere. Armed there, the first commands
+    met an elbow read at 3.7 rad, beyond its 3.6, and its controller and the safety
+    controller drove it back toward the range at up to velocity_max, into whatever was
+    really there. Now arming is refused, with the joint, its position and its range."""
+    s = layer()
+    s.on_sample(0, [0.0, 3.7], [0.0, 0.0])             # disarmed: the bridge samples all the same
+    ok, message = s.arm()
+    assert not ok and s.state == DISARMED
+    assert "elbow at 3.7 rad, outside its range [-2, 3.6] (safety.position_min/max)" in message
+    assert "shoulder" not in message and "encoder" in message
+    assert s.apply(1, 0, 1.0) is None                  # and nothing is applied
+    s.on_sample(1, [-1.6, 0.0], [0.0, 0.0])            # the elbow inside, the shoulder now out
+    ok, message = s.arm()
+    assert not ok and message.startswith("shoulder at -1.6 rad, outside its range [-1.5, 1.5]")
+    s.on_sample(2, [1.5, 3.6], [0.0, 0.0])             # on the range's ends is inside
+    assert s.arm() == (True, "armed: torque follows once every joint has sent a valid command")
+
+
+def test_armed_before_the_arm_is_seen_outside_its_range_it_waits_then_disarms_naming_it():
+    """Armed at the start (auto_arm, or a request before the first state), a joint read
+    outside its range gets no torque: the first commands wait, and arm_periods on the
+    arm is disarmed with the joint named. Inside, the same commands make it active."""
+    s = layer(arm_periods=5)
+    assert s.arm()[0]
+    for k in range(6):
+        s.on_sample(k, [0.0, -2.5], [0.0, 0.0])
+        if k == 1:
+            assert s.apply(0, 1, 10.0) == [] and s.apply(1, 1, 5.0) == []
+        assert s.output == [0.0, 0.0]
+    assert s.state == DISARMED and s.count("arm_timeout") == 1
+    assert "elbow at -2.5 rad, outside its range [-2, 3.6]" in s.reason and "no valid command" not in s.reason
+    inside = layer(arm_periods=5)
+    inside.arm()
+    inside.on_sample(0, [0.0, -1.9], [0.0, 0.0])
+    assert inside.apply(0, 0, 10.0) == [] and inside.apply(1, 0, 5.0) == [(0, 10.0), (1, 5.0)]
+
+
 def test_samples_the_bridge_never_published_do_not_count_for_the_armed_wait():
     s = layer(arm_periods=3)
     s.arm()

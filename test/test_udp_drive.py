@@ -212,6 +212,28 @@ def test_an_encoder_glitch_reports_its_joint_off_for_a_while_then_as_before():
         drive(encoder_glitch=(0, 0.0, math.inf))
 
 
+def test_an_encoder_offset_reports_its_joint_off_all_along():
+    """A mis-homed encoder: the joint reads the offset more in every state, its velocity and
+    the arm itself as the healthy drive's."""
+    healthy, offset = drive(), drive(encoder_offset=(1, 4.0))
+    for d in (healthy, offset):
+        d.receive(command(1, (2.0, -1.0)))
+    for _ in range(20):
+        good, bad = proto.decode_state(healthy.cycle()), proto.decode_state(offset.cycle())
+        assert bad.q[0] == good.q[0] and bad.dq == good.dq and bad.tau == good.tau
+        assert bad.q[1] == pytest.approx(good.q[1] + 4.0, abs=1e-12)
+    assert offset.plant.measured() == healthy.plant.measured()
+    with pytest.raises(ValueError, match="encoder_offset"):
+        drive(encoder_offset=(1, math.nan))
+    from neural_block_control.app.drive_emulator import encoder_offset
+
+    assert encoder_offset(["elbow", "-0.5"], ("shoulder", "elbow")) == (1, -0.5)
+    for bad, error in ((["wrist", "1"], "--encoder-offset 'wrist': not a joint"),
+                       (["elbow", "far"], "number of radians"), (["elbow", "inf"], "finite")):
+        with pytest.raises(ValueError, match=error):
+            encoder_offset(bad, ("shoulder", "elbow"))
+
+
 def test_the_emulators_encoder_fault_option_names_the_joint():
     from neural_block_control.app.drive_emulator import encoder_fault
 

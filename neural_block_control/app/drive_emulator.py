@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="at this time on the drive's clock, report the joint's position RAD off for 5 ms, "
                              "its velocity as measured (a bit error; the host's safety layer must take it for no "
                              "motion of the arm)")
+    parser.add_argument("--encoder-offset", nargs=2, metavar=("JOINT", "RAD"), default=None,
+                        help="report the joint's position RAD off all along, its velocity as measured (a "
+                             "mis-homed encoder; read outside its range, the host's safety layer must not arm)")
     parser.add_argument("--state-outage", nargs=2, type=float, metavar=("START", "SECONDS"), default=None,
                         help="lose every state packet from START for SECONDS on the drive's clock, commands "
                              "still getting through (the bridge must fall silent so that the drive brakes)")
@@ -85,13 +88,25 @@ def encoder_glitch(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[
     if value is None:
         return None
     index, at = encoder_fault(value[:2], joints, "--encoder-glitch")   # type: ignore[misc]
+    return index, at, _radians("--encoder-glitch", value[2])
+
+
+def encoder_offset(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[int, float] | None:
+    """--encoder-offset JOINT RAD as (the joint's index, the offset)."""
+    if value is None:
+        return None
+    index, _ = encoder_fault([value[0], "0"], joints, "--encoder-offset")   # type: ignore[misc]
+    return index, _radians("--encoder-offset", value[1])
+
+
+def _radians(option: str, text: str) -> float:
     try:
-        offset = float(value[2])
+        value = float(text)
     except ValueError:
-        raise ValueError(f"--encoder-glitch offset {value[2]!r}: must be a number of radians") from None
-    if not math.isfinite(offset):
-        raise ValueError(f"--encoder-glitch offset {value[2]!r}: must be finite")
-    return index, at, offset
+        raise ValueError(f"{option} offset {text!r}: must be a number of radians") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{option} offset {text!r}: must be finite")
+    return value
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -105,6 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         drive = DriveEmulator(plant, limits, watchdog_s=args.watchdog, brake=args.brake,
                               encoder_fault=encoder_fault(args.encoder_fault, plant.joints),
                               encoder_glitch=encoder_glitch(args.encoder_glitch, plant.joints),
+                              encoder_offset=encoder_offset(args.encoder_offset, plant.joints),
                               holding_brake=p["holding_brake"], brake_engage_time=p["brake_engage_time"])
         faults = LinkFaults(args.loss, args.delay, args.jitter)
     except ValueError as error:
@@ -130,6 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           + (f", encoder fault of {args.encoder_fault[0]} at {args.encoder_fault[1]} s" if args.encoder_fault else "")
           + (f", encoder glitch of {args.encoder_glitch[0]} at {args.encoder_glitch[1]} s ({args.encoder_glitch[2]} rad)"
              if args.encoder_glitch else "")
+          + (f", encoder offset of {args.encoder_offset[0]} ({args.encoder_offset[1]} rad)" if args.encoder_offset else "")
           + (f", holding brakes ({p['brake_engage_time']} s to close)" if p["holding_brake"] else "")
           + (f", no states for {args.state_outage[1]} s from {args.state_outage[0]} s" if args.state_outage else ""),
           flush=True)

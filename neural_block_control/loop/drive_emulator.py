@@ -22,7 +22,9 @@ failed does; the arm itself, and the drive's own braking, go on as before. A sta
 span, the commands still getting through: the host cannot see the arm, the drive can. An
 encoder glitch (`encoder_glitch`: a joint, a time and an offset) makes that joint's position
 read the offset more for GLITCH_S from then on, its velocity as measured: a bit error, which
-the host's safety layer must take for no motion of the arm.
+the host's safety layer must take for no motion of the arm. An encoder offset
+(`encoder_offset`: a joint and an offset) makes that joint's position read the offset more
+all along: a mis-homed encoder, which reads the arm where it is not.
 """
 from __future__ import annotations
 
@@ -103,6 +105,7 @@ class DriveEmulator:
     def __init__(self, plant: Plant, effort_limits: Sequence[float], *, watchdog_s: float = 0.05,
                  brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None,
                  encoder_glitch: tuple[int, float, float] | None = None,
+                 encoder_offset: tuple[int, float] | None = None,
                  holding_brake: bool = False, brake_engage_time: float = 0.05) -> None:
         self.plant = plant
         self.holding_brakes = HoldingBrake(holding_brake, brake_engage_time)   # on at power-up
@@ -116,6 +119,10 @@ class DriveEmulator:
             raise ValueError(f"encoder_glitch = {encoder_glitch!r}: must be (a joint index below {self.n}, "
                              "a time >= 0, a finite offset)")
         self.encoder_glitch = encoder_glitch
+        if encoder_offset is not None and not (0 <= encoder_offset[0] < self.n and math.isfinite(encoder_offset[1])):
+            raise ValueError(f"encoder_offset = {encoder_offset!r}: must be (a joint index below {self.n}, "
+                             "a finite offset)")
+        self.encoder_offset = encoder_offset
         self.limits = tuple(float(x) for x in effort_limits)
         self.period = plant.sample_time
         self.period_ns = period_ns(self.period)
@@ -220,6 +227,10 @@ class DriveEmulator:
         if glitch is not None and glitch[1] <= self.time < glitch[1] + GLITCH_S:
             q = list(q)
             q[glitch[0]] += glitch[2]
+        offset = self.encoder_offset
+        if offset is not None:
+            q = list(q)
+            q[offset[0]] += offset[1]
         return proto.encode_state(proto.State(
             self.status, self.session, self.state_seq, self.newest_seq or 0,
             self.counts["watchdog_trips"], self.cycles * self.period_ns, self.echo_ns,

@@ -558,10 +558,28 @@ class SafetyLayer:
             return False, f"damping ({self.reason}): wait until the arm is still (stopped), or disarm"
         if self.state in (ARMED, ACTIVE):
             return True, f"already {self.state}"
+        outside = self._outside()
+        if outside:
+            return False, (f"{'; '.join(outside)}: not armed (its controller would drive it from there, and a "
+                           "mis-homed encoder reads the arm where it is not). Move it inside by hand, or check "
+                           "the encoder's offset, then arm")
         self._transition(ARMED, why)
         self._first = [None] * len(self.output)
         self._armed_for, self._armed_at = 0, self._k
         return True, "armed: torque follows once every joint has sent a valid command"
+
+    def _outside(self) -> list[str]:
+        """Each joint the newest measurement puts outside its range (position_min/max), with
+        its position and range. Armed there, the first commands would meet a joint beyond its
+        range, or an encoder that reads one: a mis-homed or offset encoder reads the arm
+        anywhere, and its controller would drive it from there toward its reference, the
+        safety controller letting it return at up to velocity_max, into whatever is really
+        there."""
+        if self._q is None:
+            return []
+        return [f"{name} at {q:.6g} rad, outside its range [{lo:g}, {hi:g}] (safety.position_min/max)"
+                for name, q, lo, hi in zip(self.config.joints, self._q, self._qmin, self._qmax)
+                if q < lo or q > hi]
 
     def disarm(self, why: str = "disarm request") -> Writes:
         """Disarm at once: zero torque, commands refused until armed again."""
@@ -628,7 +646,8 @@ class SafetyLayer:
         if state == ARMED:
             self._first[joint] = (k, tau)
             waiting = [j for j, first in zip(self.config.joints, self._first) if first is None]
-            if waiting or any(v != v for v in self._dq):   # not active on an arm that cannot be seen
+            # not active on an arm that cannot be seen, or that is outside its range
+            if waiting or any(v != v for v in self._dq) or self._outside():
                 return []
             self._transition(ACTIVE, f"every joint's first valid command is in (the last: "
                                      f"{self.config.joints[joint]}, sample {k})")
@@ -804,7 +823,7 @@ class SafetyLayer:
 
     def _arm_timeout(self) -> Writes:
         """Armed for arm_periods published samples and still not every joint's first command
-        (or not every joint measured): disarm, naming them. Waiting on, the trajectories
+        (or not every joint measured, or one outside its range): disarm, naming them. Waiting on, the trajectories
         would run on and the other joints' laws wind up against an arm that does not follow,
         and the arm would meet both at once when the last controller came up."""
         names = self.config.joints
@@ -816,6 +835,9 @@ class SafetyLayer:
                         "not up)")
         if unseen:
             what.append(f"no finite measurement of {', '.join(unseen)}")
+        outside = self._outside()
+        if outside:
+            what.append("; ".join(outside))
         self.tally("arm_timeout")
         stalls = "" if self._armed_for >= self.config.arm_periods else (
             f" ({self._k - self._armed_at} on the arm's clock: the hard bound, the bridge stalled)")
