@@ -72,15 +72,20 @@ def encoder_fault(value: Sequence[str] | None, joints: Sequence[str], option: st
     if value is None:
         return None
     joint, seconds = value
-    if joint not in joints:
-        raise ValueError(f"{option} {joint!r}: not a joint of this arm ({', '.join(joints)})")
+    index = _joint_index(option, joint, joints)
     try:
         at = float(seconds)
     except ValueError:
         raise ValueError(f"{option} time {seconds!r}: must be a number of seconds") from None
     if not (math.isfinite(at) and at >= 0.0):
         raise ValueError(f"{option} time {seconds!r}: must be a finite number >= 0")
-    return list(joints).index(joint), at
+    return index, at
+
+
+def _joint_index(option: str, joint: str, joints: Sequence[str]) -> int:
+    if joint not in joints:
+        raise ValueError(f"{option} {joint!r}: not a joint of this arm ({', '.join(joints)})")
+    return list(joints).index(joint)
 
 
 def encoder_glitch(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[int, float, float] | None:
@@ -95,8 +100,7 @@ def encoder_offset(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[
     """--encoder-offset JOINT RAD as (the joint's index, the offset)."""
     if value is None:
         return None
-    index, _ = encoder_fault([value[0], "0"], joints, "--encoder-offset")   # type: ignore[misc]
-    return index, _radians("--encoder-offset", value[1])
+    return _joint_index("--encoder-offset", value[0], joints), _radians("--encoder-offset", value[1])
 
 
 def _radians(option: str, text: str) -> float:
