@@ -214,6 +214,11 @@ def test_the_bag_loader_and_the_live_feed_are_one_decoder(run):
     ({"state": "armed", "left_active_at_s": None}, "never active: nothing was tracked (armed, a bridge goes active"),
     ({"state": "active", "left_active_at_s": None, "active_from_s": 2.0}, "armed at 2 s (the figures count from 2.5 s)"),
     ({"state": "stopped", "left_active_at_s": 0.3}, "left active at 0.3 s"),
+    ({"state": "disarmed", "left_active_at_s": None,
+      "events": ["safety: disarmed -> armed: auto_arm (simulation)", "safety: armed -> disarmed: armed for 40 "
+                 "samples (safety.arm_periods) with elbow at 3.7 rad, outside its range [-2, 3.6]"]},
+     "(armed, then disarmed again)\n  safety: armed -> disarmed: armed for 40 samples (safety.arm_periods) with "
+     "elbow at 3.7 rad"),
 ])
 def test_the_metrics_table_says_what_the_safety_layer_did(safety, says):
     from neural_block_control.app.output import metrics_table

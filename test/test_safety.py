@@ -565,6 +565,7 @@ def test_armed_before_the_arm_is_seen_outside_its_range_it_waits_then_disarms_na
         assert s.output == [0.0, 0.0]
     assert s.state == DISARMED and s.count("arm_timeout") == 1
     assert "elbow at -2.5 rad, outside its range [-2, 3.6]" in s.reason and "no valid command" not in s.reason
+    assert s.reason.endswith(": move it inside by hand, or check the encoder's offset, then arm"), s.reason
     inside = layer(arm_periods=5)
     inside.arm()
     inside.on_sample(0, [0.0, -1.9], [0.0, 0.0])

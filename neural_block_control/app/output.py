@@ -34,8 +34,14 @@ def metrics_table(metrics: dict[str, Any]) -> str:
     safety = metrics.get("safety")
     if safety:   # the safety layer left active, or (in process) acted otherwise
         line = f"safety layer: {safety['state']} at the end"
-        if safety.get("left_active_at_s") is None and safety.get("active_from_s") is None:
-            if safety["state"] == DISARMED:
+        events = safety.get("events", [])
+        never = safety.get("left_active_at_s") is None and safety.get("active_from_s") is None
+        # armed and disarmed again without going active: the line that says why
+        disarmed = next((e for e in events if "safety: armed -> disarmed" in e), "") if never else ""
+        if never:
+            if safety["state"] == DISARMED and disarmed:
+                line += ", never active: nothing was tracked (armed, then disarmed again)"
+            elif safety["state"] == DISARMED:
                 line += ", never active: nothing was tracked (a bridge that starts disarmed waits for ~/arm)"
             elif safety["state"] == ARMED:
                 line += (", never active: nothing was tracked (armed, a bridge goes active on the first valid "
@@ -46,7 +52,7 @@ def metrics_table(metrics: dict[str, Any]) -> str:
         if safety.get("left_active_at_s") is not None:
             line += f", left active at {safety['left_active_at_s']:.4g} s"
         counts = ", ".join(f"{key} {value}" for key, value in safety.get("counts", {}).items())
-        left = next((e for e in safety.get("events", []) if "safety: active -> " in e), "")
+        left = next((e for e in events if "safety: active -> " in e), disarmed)
         rows.append(line + (f"; {counts}" if counts else "") + (f"\n  {left}" if left else ""))
     stops = metrics.get("end_stops")
     if stops:   # the simulated arm reached a joint's end stop (sim_plant/plant.py)

@@ -841,8 +841,10 @@ class SafetyLayer:
         self.tally("arm_timeout")
         stalls = "" if self._armed_for >= self.config.arm_periods else (
             f" ({self._k - self._armed_at} on the arm's clock: the hard bound, the bridge stalled)")
+        again = ("move it inside by hand, or check the encoder's offset, then arm" if outside and not (silent or unseen)
+                 else "arm again once it is")
         self._transition(DISARMED, f"armed for {self._armed_for} samples{stalls} (safety.arm_periods) with "
-                                   f"{' and '.join(what)}: arm again once it is")
+                                   f"{' and '.join(what)}: {again}")
         return self._zero()
 
     def _count_unmeasured(self, k: int, joints: Sequence[int], dq: Sequence[float],
