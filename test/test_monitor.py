@@ -137,6 +137,10 @@ NAN = math.nan
     # a bridge to an arm starts disarmed and is armed later: when, and the metrics count from there
     ([0.0, 0.0, ARMED, ACTIVE, ACTIVE], {"state": "active", "left_active_at_s": None, "active_from_s": 3 * 0.0025}),
     ([0.0, ACTIVE, DAMPING], {"state": "damping", "left_active_at_s": 2 * 0.0025, "active_from_s": 0.0025}),
+    # armed and disarmed again by the armed wait, never active: when
+    ([ARMED, ARMED, NAN, 0.0, 0.0], {"state": "disarmed", "left_active_at_s": None,
+                                     "disarmed_while_armed_at_s": 3 * 0.0025}),
+    ([0.0, ARMED, ARMED], {"state": "armed", "left_active_at_s": None}),             # still waiting
 ])
 def test_the_safety_summary_says_when_the_bridge_left_active(codes, expected):
     assert safety_summary(codes, 0.0025) == expected
@@ -219,6 +223,8 @@ def test_the_bag_loader_and_the_live_feed_are_one_decoder(run):
                  "samples (safety.arm_periods) with elbow at 3.7 rad, outside its range [-2, 3.6]"]},
      "(armed, then disarmed again)\n  safety: armed -> disarmed: armed for 40 samples (safety.arm_periods) with "
      "elbow at 3.7 rad"),
+    ({"state": "disarmed", "left_active_at_s": None, "disarmed_while_armed_at_s": 0.1},   # over ROS: the rows only
+     "never active: nothing was tracked (armed, then disarmed again at 0.1 s: the bridge's log says why)"),
 ])
 def test_the_metrics_table_says_what_the_safety_layer_did(safety, says):
     from neural_block_control.app.output import metrics_table

@@ -38,9 +38,12 @@ def metrics_table(metrics: dict[str, Any]) -> str:
         never = safety.get("left_active_at_s") is None and safety.get("active_from_s") is None
         # armed and disarmed again without going active: the line that says why
         disarmed = next((e for e in events if "safety: armed -> disarmed" in e), "") if never else ""
+        again = safety.get("disarmed_while_armed_at_s")
         if never:
-            if safety["state"] == DISARMED and disarmed:
-                line += ", never active: nothing was tracked (armed, then disarmed again)"
+            if safety["state"] == DISARMED and (disarmed or again is not None):
+                line += (", never active: nothing was tracked (armed, then disarmed again"
+                         + (f" at {again:.4g} s" if again is not None else "")
+                         + ("" if disarmed else ": the bridge's log says why") + ")")
             elif safety["state"] == DISARMED:
                 line += ", never active: nothing was tracked (a bridge that starts disarmed waits for ~/arm)"
             elif safety["state"] == ARMED:

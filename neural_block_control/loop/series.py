@@ -41,7 +41,7 @@ import numpy as np
 
 from neural_block_control.core.guards import REFUSAL_NAMES
 from neural_block_control.core.metrics import JointSeries, latency_summary, run_metrics
-from neural_block_control.loop.safety import ACTIVE, DISARMED, STATE_CODES, state_name
+from neural_block_control.loop.safety import ACTIVE, ARMED, DISARMED, STATE_CODES, state_name
 from neural_block_control.loop.stamps import period_ns, sample_index
 from neural_block_control.loop.topics import JOINT_STATES, STEP_TIMING
 
@@ -203,7 +203,9 @@ def safety_summary(codes: Sequence[float] | np.ndarray, sample_time: float) -> d
     stayed so; else the state at the end, when the bridge left active (`left_active_at_s`,
     None if it never did or never got there, as a bridge nobody armed) and, for a bridge armed
     later than its start, when it first was (`active_from_s`: the metrics count from
-    there)."""
+    there). A run armed and disarmed again without going active (the armed wait:
+    loop/safety.py SafetyLayer._arm_timeout) says when (`disarmed_while_armed_at_s`): over
+    ROS the rows say only that, the bridge's log says why."""
     values = np.asarray(codes, dtype=float)
     known = np.flatnonzero(np.isfinite(values))
     if not known.size:
@@ -223,6 +225,12 @@ def safety_summary(codes: Sequence[float] | np.ndarray, sample_time: float) -> d
     summary: dict[str, Any] = {"state": state_name(values[known[-1]]), "left_active_at_s": float(left[0] * sample_time) if left.size else None}
     if armed_late:
         summary["active_from_s"] = armed_late
+    if not reached.size:
+        armed = np.flatnonzero(values == STATE_CODES[ARMED])
+        ended = (np.flatnonzero((np.arange(values.size) > armed[0]) & (values == STATE_CODES[DISARMED]))
+                 if armed.size else armed)
+        if ended.size:
+            summary["disarmed_while_armed_at_s"] = float(ended[0] * sample_time)
     return summary
 
 
