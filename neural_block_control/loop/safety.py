@@ -126,6 +126,8 @@ SATURATED_SHARE = 0.98
 #: unmeasured for that sample. (The safety controller would answer it with up to k_velocity
 #: times it, its whole effort limit, for as long as it lasts.)
 IMPLAUSIBLE_FACTOR = 4.0
+#: what to do about a joint measured outside its range (SafetyLayer.arm, the armed wait)
+OUTSIDE_REMEDY = "move it inside by hand, or check the encoder's offset, then arm"
 
 
 def safety_controller_bounds(q: float, dq: float, effort_limit: float, velocity_max: float, k_position: float,
@@ -561,8 +563,7 @@ class SafetyLayer:
         outside = self._outside()
         if outside:
             return False, (f"{'; '.join(outside)}: not armed (its controller would drive it from there, and a "
-                           "mis-homed encoder reads the arm where it is not). Move it inside by hand, or check "
-                           "the encoder's offset, then arm")
+                           f"mis-homed encoder reads the arm where it is not). {OUTSIDE_REMEDY.capitalize()}")
         self._transition(ARMED, why)
         self._first = [None] * len(self.output)
         self._armed_for, self._armed_at = 0, self._k
@@ -841,8 +842,7 @@ class SafetyLayer:
         self.tally("arm_timeout")
         stalls = "" if self._armed_for >= self.config.arm_periods else (
             f" ({self._k - self._armed_at} on the arm's clock: the hard bound, the bridge stalled)")
-        again = ("move it inside by hand, or check the encoder's offset, then arm" if outside and not (silent or unseen)
-                 else "arm again once it is")
+        again = OUTSIDE_REMEDY if outside and not (silent or unseen) else "arm again once it is"
         self._transition(DISARMED, f"armed for {self._armed_for} samples{stalls} (safety.arm_periods) with "
                                    f"{' and '.join(what)}: {again}")
         return self._zero()
