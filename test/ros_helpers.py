@@ -79,6 +79,14 @@ def node_argv(executable: str, name: str, *params: str, files: Sequence[Path] = 
     return argv
 
 
+def drive_argv(port: int, files: Sequence[Path], *options: str) -> list[str]:
+    """argv of the drive emulator on `port` with parameter files and its fault options."""
+    argv = [str(find_executable("neural_block_control", "drive_emulator")), "--port", str(port), *options]
+    for f in files:
+        argv += ["--params-file", str(f)]
+    return argv
+
+
 class Processes:
     """Processes of one test; stop_all() ends those still running, by pid (SIGINT, then
     SIGKILL of their own process group)."""

@@ -24,7 +24,7 @@ import pytest
 from neural_block_control.app.bridges import free_udp_port
 from neural_block_control.app.conform import RULES
 
-from ros_helpers import PAPER_FILES, Processes, nbc, node_argv, ros_env
+from ros_helpers import PAPER_FILES, Processes, drive_argv, nbc, node_argv, ros_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.timing]
 
@@ -76,10 +76,7 @@ def start_udp(procs, tmp_path) -> tuple[dict[str, str], subprocess.Popen]:
     """The drive emulator and the UDP bridge on it; (the environment, the bridge's process)."""
     env = ros_env()
     port = free_udp_port()
-    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port)]
-    for f in [*PAPER_FILES, bridge_file(tmp_path)]:
-        drive += ["--params-file", str(f)]
-    procs.start(drive, env, "drive_emulator")
+    procs.start(drive_argv(port, [*PAPER_FILES, bridge_file(tmp_path)]), env, "drive_emulator")
     start(procs, tmp_path, "udp_bridge", f"drive.port:={port}", env=env)
     return env, procs.procs[-1][0]
 

@@ -19,7 +19,8 @@ from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES
 from neural_block_control.params.schema import PLANT_SIM
 
-from ros_helpers import PAPER_FILES, ROOT, host_stall, in_this_process, node_argv, ros_env, safety_exits
+from ros_helpers import (PAPER_FILES, ROOT, drive_argv, host_stall, in_this_process, node_argv, ros_env,
+                         safety_exits)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timing]
 
@@ -350,10 +351,7 @@ def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],
     loop = ScriptedLoop(env, lambda joint, k: 5.0 if joint == "shoulder" else 0.5)
     rec = loop.recorder
     port = free_udp_port()
-    command = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port),
-               *fault]
-    for f in files:
-        command += ["--params-file", str(f)]
+    command = drive_argv(port, files, *fault)
     try:
         started = time.monotonic()   # before the drive's clock starts
         drive = procs.start(command, env, f"drive_emulator{attempt}")
@@ -468,9 +466,7 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
                            "    elbow: {effort_limit: 15.0}\n")
     assert "auto_arm: true" in (ROOT / "config" / "experiments" / "paper.yaml").read_text()
     port = free_udp_port()
-    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port)]
-    for f in files:
-        drive += ["--params-file", str(f)]
+    drive = drive_argv(port, files)
     loop = ScriptedLoop(env, lambda joint, k: 1.0)
     rec = loop.recorder
     try:
@@ -508,10 +504,7 @@ def test_a_drive_whose_encoder_reads_the_arm_outside_its_range_is_not_armed(proc
                           **{"qos.reliability": "reliable", "qos.depth": 10})
     files = [*PAPER_FILES, override]
     port = free_udp_port()
-    drive = [str(node_argv("plant_sim", "x")[0]).replace("plant_sim", "drive_emulator"), "--port", str(port),
-             "--encoder-offset", "elbow", "4.0"]
-    for f in files:
-        drive += ["--params-file", str(f)]
+    drive = drive_argv(port, files, "--encoder-offset", "elbow", "4.0")
     loop = ScriptedLoop(env, lambda joint, k: 1.0)
     rec = loop.recorder
     try:
