@@ -18,6 +18,7 @@
 """
 from __future__ import annotations
 
+import gc
 import sys
 from pathlib import Path
 
@@ -35,6 +36,13 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "timing: a ROS test judged on the host keeping a realtime period or a "
                                        "wall-clock bound: run one at a time, beside no other test")
     config.addinivalue_line("markers", "slow: a whole experiment, report, CLI run or other process, without ROS")
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """What collection made (the modules, the test items, the parsed parameter files) is kept
+    for the whole run: moved out of the collector's reach, so that its full collections do not
+    walk it again and again (about 0.4 s of the unit layer's 15 s in one process)."""
+    gc.freeze()
 
 
 @pytest.fixture(scope="session")

@@ -55,7 +55,7 @@ def _written(tmp_path, n=600, flush_every=50):
     rng = random.Random(1)
     for i in range(n):
         channel, topic = (a, "/a") if i % 3 else (b, "/b")
-        data = bytes(rng.randrange(256) for _ in range(rng.randrange(8, 80)))
+        data = rng.randbytes(rng.randrange(8, 80))
         w.write(channel, 10_000 + i, data, 5_000 + i)
         sent.append((topic, 10_000 + i, data))
         if i % flush_every == flush_every - 1:

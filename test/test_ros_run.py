@@ -508,8 +508,10 @@ def test_live_and_bag_metrics_agree_with_dropped_and_repeated_samples(tmp_path):
     assert recorded["steps"] == live["steps"] == 1600
     assert recorded["missing_messages"] == live["missing_messages"]
     assert recorded["missing_messages"]["shoulder_controller_signals"] >= 30  # the dropped states
-    # 3 samples repeated on 3 topics; /joint_states is best effort and may lose some of them
-    assert recorded["repeated_messages"] == live["repeated_messages"] >= 6
+    # 3 samples repeated on 3 topics. The 6 on the reliable topics reach both readers; the 3 on
+    # /joint_states (best effort) may be lost, to the recorder and to the monitor each on its own
+    assert recorded["repeated_messages"] >= 6 and live["repeated_messages"] >= 6
+    assert abs(recorded["repeated_messages"] - live["repeated_messages"]) <= 3
     for joint, figures in recorded["joints"].items():
         for key, value in figures.items():
             assert live["joints"][joint][key] == pytest.approx(value, abs=1e-9, nan_ok=True), (joint, key)
