@@ -528,6 +528,65 @@ def test_a_drive_whose_encoder_reads_the_arm_outside_its_range_is_not_armed(proc
     print(f"\narm refused: {answer[1]}")
 
 
+def _wrong_way_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", str, str]:
+    """The UDP bridge over a drive whose elbow encoder is inverted, armed, the elbow's
+    'controller' at its effort limit: what was recorded, the bridge's log, the drive's."""
+    from neural_block_control.app.bridges import free_udp_port
+
+    env = ros_env()
+    run = tmp_path / f"run{attempt}"
+    run.mkdir()
+    override = plant_file(run, mode="realtime", duration=0.0, auto_arm=False, thread_priority=0,
+                          watchdog_max_lag=10, wait_for_subscribers=["/plant_sim/step_timing"],
+                          **{"qos.reliability": "reliable", "qos.depth": 10})
+    files = [*PAPER_FILES, override]
+    port = free_udp_port()
+    loop = ScriptedLoop(env, lambda joint, k: 15.0 if joint == "elbow" else 0.0)
+    rec = loop.recorder
+    try:
+        drive = procs.start(drive_argv(port, files, "--encoder-inverted", "elbow"), env, f"drive_emulator{attempt}")
+        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env,
+                             f"udp_bridge{attempt}")
+        loop.spin_until(lambda: rec.newest >= 200, timeout=40)
+        assert loop.call("/plant_sim/arm")[0]
+        loop.spin_until(lambda: rec.state() not in (ACTIVE, DISARMED, STATE_CODES["armed"]), timeout=5)
+        latched_at = rec.newest
+        loop.spin_until(lambda: rec.newest >= latched_at + 200, timeout=10)   # half a second more
+    finally:
+        loop.close()
+    procs.stop_all()
+    return rec, procs.output(bridge), procs.output(drive)
+
+
+def test_a_drive_whose_encoder_counts_the_wrong_way_is_stopped_before_the_joint_runs_away(procs, tmp_path):
+    """The UDP bridge over a drive whose elbow encoder is wired the other way round; the
+    elbow's 'controller' pushes at its effort limit, +15 N m, as a controller does whose joint
+    runs from its reference. As the bridge sees it the elbow moves negative, braked at the limit
+    and faster at each sample: the bridge stops the arm (zero torque) within 0.15 s of going
+    active, names the elbow and says what to check. (Before, it stayed active: in process the
+    elbow so ran to 15 rad/s and into its end stop in 0.54 s.)"""
+    rec, log, drive_log = _wrong_way_run(procs, tmp_path, 1)
+    exits = safety_exits(log)
+    if exits and "active -> damping: watchdog: " in exits[0]:   # a stall of the host first; once more
+        rec, log, drive_log = _wrong_way_run(procs, tmp_path, 2)
+        exits = safety_exits(log)
+    assert "encoder of elbow inverted" in drive_log, drive_log[-1000:]
+    assert exits and "active -> stopped: wrong way: braked at the effort limit for 8 samples" in exits[0], \
+        exits or log[-2000:]
+    assert ": elbow (to " in exits[0] and "check its encoder's and its motor's directions" in exits[0], exits
+    active = min(k for k, r in rec.rows.items() if r["safety_state"] == ACTIVE)
+    stopped = min(k for k, r in rec.rows.items() if r["safety_state"] == STOPPED)
+    assert (stopped - active) * T < 0.15, (active, stopped)
+    assert {r["safety_state"] for k, r in rec.rows.items() if k >= stopped} == {STOPPED}   # latched
+    # zero torque from the stop on: the drive's mean over the sample the zero reached it in is a part
+    assert all(rec.efforts[k] == [0.0, 0.0] for k in rec.efforts if k > stopped), \
+        [(k, e) for k, e in sorted(rec.efforts.items()) if k > stopped and e != [0.0, 0.0]][:5]
+    peak = max(abs(v[1]) for v in rec.velocities.values())
+    assert peak < 3.5, peak
+    print(f"\nwrong way: stopped {(stopped - active) * T * 1e3:.1f} ms after going active, elbow at most "
+          f"{peak:.2f} rad/s; {exits[0].split('safety: ', 1)[1][:160]}")
+
+
 def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_disarmed(procs, tmp_path):
     """The paper's arm off its hanging rest (q = 0.5, 0.3 rad), with holding brakes, as the
     robot's overlay says them (`holding_brake`, which the drive and the bridge both read; the

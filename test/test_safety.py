@@ -1,6 +1,7 @@
 """The safety layer's rules (loop/safety.py), table-driven, no DDS."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -606,6 +607,103 @@ SOFT = [  # q, dq, commanded, applied (limits: shoulder q in [-1.5, 1.5], |dq| <
     (0.0, 3.5, -10.0, -10.0),
     (0.0, -3.5, -10.0, 0.0),
 ]
+
+
+WRONG_WAY = [  # the torque held over each sample (elbow), the velocity then measured; the sample stopped at
+    ([15.0] * 10, [-0.2 * (k + 1) for k in range(10)], 8),       # braked at the limit, faster each sample
+    ([-15.0] * 10, [0.2 * (k + 1) for k in range(10)], 8),
+    ([14.0] * 10, [-0.2 * (k + 1) for k in range(10)], None),    # below 98 % of the limit: not braked at it
+    ([15.0] * 10, [-2.0 + 0.2 * k for k in range(10)], None),    # braked and slowing: the brake works
+    ([15.0] * 10, [0.2 * (k + 1) for k in range(10)], None),     # sped up the way it is pushed
+    ([15.0] * 15, [-0.2 * (k + 1) for k in range(7)] + [-1.4] + [-0.2 * (k + 8) for k in range(7)], None),  # not in a row
+    ([15.0] * 10, [-0.01 * (k + 1) for k in range(10)], None),   # below 0.1 rad/s: at rest, no direction
+    ([15.0] * 10, [-0.2 * (k + 1) for k in range(4)] + [math.nan] + [-0.2 * (k + 6) for k in range(5)], None),
+]
+
+
+@pytest.mark.parametrize("torques, velocities, stopped", WRONG_WAY)
+def test_a_joint_braked_at_its_limit_that_speeds_up_is_driven_the_wrong_way_and_stopped(torques, velocities,
+                                                                                         stopped):
+    """A joint whose torque has held it braked at its effort limit for 8 samples while it sped up
+    at each: its encoder or motor counts the wrong way round, and every torque that should slow
+    it speeds it up. Zero torque at once (stopped: the damping, -Kd dq, would drive it on too)."""
+    s = active()
+    for k, (tau, v) in enumerate(zip(torques, velocities), 1):
+        s.apply(0, k - 1, 0.0)
+        s.apply(1, k - 1, tau)   # in force over sample k - 1
+        writes = s.on_sample(k, [0.0, 0.0], [0.0, v])
+        if s.state != ACTIVE:
+            break
+    if stopped is None:
+        assert s.state == ACTIVE and s.count("wrong_way") == 0, s.reason
+        return
+    assert (k, s.state, s.count("wrong_way")) == (stopped, STOPPED, 1)
+    assert dict(writes) == {1: 0.0} and s.output == [0.0, 0.0]
+    assert s.reason.startswith("wrong way: braked at the effort limit for 8 samples and faster at each, at sample 8: "
+                               f"elbow (to 1.6 rad/s against {torques[0]:+.3g} N m); zero torque: a positive torque "
+                               "must move the joint positive"), s.reason
+    assert s.arm()[0] and s.state == ARMED   # re-armed on request, as any stop
+
+
+def _paper_loop_with(inverted: str | None, samples: int = 800):
+    """The paper's experiment through the bridges' plant side (BridgeCore over the simulated
+    arm, its safety layer) with the neural controllers, joint `inverted` measured the wrong way
+    (-q, -dq: its encoder counting the other way round): the core and the arm's true
+    positions and speeds (sample, joint)."""
+    from neural_block_control.loop.bridge import BridgeCore
+    from neural_block_control.params import factory
+    from neural_block_control.params.experiment import compose, controller_node
+
+    exp = compose("paper", "neural")
+    _, arm, config = factory.simulated_bridge(exp.plant)
+    flip = [-1.0 if j == inverted else 1.0 for j in exp.joints]
+    read = arm.read
+
+    def wrong_way(k):
+        sample = read(k)
+        return dataclasses.replace(sample, q=[f * x for f, x in zip(flip, sample.q)],
+                                   dq=[f * x for f, x in zip(flip, sample.dq)])
+
+    arm.read = wrong_way
+    core = BridgeCore(arm, config, realtime=False)
+    sample = core.start(arm=True)
+    refs = [factory.reference(exp.references[j]) for j in exp.joints]
+    controllers = [factory.joint_controller(exp.controllers[j], controller_node(j)) for j in exp.joints]
+    for i, c in enumerate(controllers):
+        c.reset(sample.q[i], sample.dq[i])
+    q, speed = [], []
+    for k in range(samples):
+        for i, (c, r, joint) in enumerate(zip(controllers, refs, exp.joints)):
+            command = c.step(sample.q[i], sample.dq[i], r.preview(k, T, c.preview_points), sample.effort[i], k)
+            core.on_decoded(i, k * core.gate.t_ns, (joint,), (command.effort,), k * T)
+        core.advance()
+        sample = core.sample
+        q.append([f * x for f, x in zip(flip, sample.q)])
+        speed.append(np.abs(sample.dq))
+    return core, arm, np.array(q), np.array(speed)
+
+
+@pytest.mark.parametrize("inverted", ["elbow", "shoulder", None])
+def test_a_joint_whose_encoder_counts_the_wrong_way_is_stopped_before_it_runs_away(inverted):
+    """The paper's arm, one joint's encoder wired the other way round (a commissioning error
+    no other rule sees: each assumes a positive torque moves the joint positive). Before, the
+    controller pushed it on at its effort limit and the safety layer stayed active: the elbow
+    ran to 15.1 rad/s and struck its end stop 0.54 s in, the shoulder to 12.1 rad/s and a full
+    turn (its implausible velocity latched damping, which drove it on too). Now it is stopped
+    within 0.15 s, under 3.5 rad/s, having moved less than 0.3 rad, and nothing strikes."""
+    core, arm, q, speed = _paper_loop_with(inverted)
+    if inverted is None:
+        assert core.safety.state == ACTIVE and core.safety.count("wrong_way") == 0
+        return
+    i = ("shoulder", "elbow").index(inverted)
+    assert core.safety.state == STOPPED and core.safety.count("wrong_way") == 1
+    assert core.safety.reason.startswith(f"wrong way: braked at the effort limit for 8 samples and faster at "
+                                         f"each, at sample "), core.safety.reason
+    assert f": {inverted} (to " in core.safety.reason
+    at = int(core.safety.reason.split("at sample ")[1].split(":")[0])
+    assert at * T < 0.15, core.safety.reason
+    assert speed[:, i].max() < 3.5 and np.abs(q[:, i] - q[0, i]).max() < 0.3, (speed[:, i].max(), q[:, i])
+    assert arm.end_stop_strikes == (0, 0)
 
 
 @pytest.mark.parametrize("q, dq, tau, applied", SOFT)

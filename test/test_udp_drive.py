@@ -234,6 +234,21 @@ def test_an_encoder_offset_reports_its_joint_off_all_along():
             encoder_offset(bad, ("shoulder", "elbow"))
 
 
+def test_an_inverted_encoder_reports_its_joint_negated_all_along():
+    """An encoder wired the other way round: the joint's position and velocity negated in every
+    state, the other joint, the torques and the arm itself as the healthy drive's."""
+    healthy, inverted = drive(), drive(encoder_inverted=1)
+    for d in (healthy, inverted):
+        d.receive(command(1, (2.0, -1.0)))
+    for _ in range(20):
+        good, bad = proto.decode_state(healthy.cycle()), proto.decode_state(inverted.cycle())
+        assert bad.q[0] == good.q[0] and bad.dq[0] == good.dq[0] and bad.tau == good.tau
+        assert (bad.q[1], bad.dq[1]) == (-good.q[1], -good.dq[1]) and good.dq[1] != 0.0
+    assert inverted.plant.measured() == healthy.plant.measured()
+    with pytest.raises(ValueError, match="encoder_inverted"):
+        drive(encoder_inverted=2)
+
+
 def test_the_emulators_encoder_fault_option_names_the_joint():
     from neural_block_control.app.drive_emulator import encoder_fault
 

@@ -59,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--encoder-offset", nargs=2, metavar=("JOINT", "RAD"), default=None,
                         help="report the joint's position RAD off all along, its velocity as measured (a "
                              "mis-homed encoder; read outside its range, the host's safety layer must not arm)")
+    parser.add_argument("--encoder-inverted", metavar="JOINT", default=None,
+                        help="report the joint's position and velocity negated (an encoder or a motor wired the "
+                             "other way round; the host's safety layer must stop the joint its torque speeds up)")
     parser.add_argument("--state-outage", nargs=2, type=float, metavar=("START", "SECONDS"), default=None,
                         help="lose every state packet from START for SECONDS on the drive's clock, commands "
                              "still getting through (the bridge must fall silent so that the drive brakes)")
@@ -125,6 +128,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                               encoder_fault=encoder_fault(args.encoder_fault, plant.joints),
                               encoder_glitch=encoder_glitch(args.encoder_glitch, plant.joints),
                               encoder_offset=encoder_offset(args.encoder_offset, plant.joints),
+                              encoder_inverted=(None if args.encoder_inverted is None else
+                                                _joint_index("--encoder-inverted", args.encoder_inverted,
+                                                             plant.joints)),
                               holding_brake=p["holding_brake"], brake_engage_time=p["brake_engage_time"])
         faults = LinkFaults(args.loss, args.delay, args.jitter)
     except ValueError as error:
@@ -151,6 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           + (f", encoder glitch of {args.encoder_glitch[0]} at {args.encoder_glitch[1]} s ({args.encoder_glitch[2]} rad)"
              if args.encoder_glitch else "")
           + (f", encoder offset of {args.encoder_offset[0]} ({args.encoder_offset[1]} rad)" if args.encoder_offset else "")
+          + (f", encoder of {args.encoder_inverted} inverted" if args.encoder_inverted else "")
           + (f", holding brakes ({p['brake_engage_time']} s to close)" if p["holding_brake"] else "")
           + (f", no states for {args.state_outage[1]} s from {args.state_outage[0]} s" if args.state_outage else ""),
           flush=True)

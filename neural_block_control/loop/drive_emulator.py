@@ -24,7 +24,10 @@ encoder glitch (`encoder_glitch`: a joint, a time and an offset) makes that join
 read the offset more for GLITCH_S from then on, its velocity as measured: a bit error, which
 the host's safety layer must take for no motion of the arm. An encoder offset
 (`encoder_offset`: a joint and an offset) makes that joint's position read the offset more
-all along: a mis-homed encoder, which reads the arm where it is not.
+all along: a mis-homed encoder, which reads the arm where it is not. An inverted encoder
+(`encoder_inverted`: a joint index) reports that joint's position and velocity negated: an
+encoder (or a motor) wired the other way round, so that a positive torque moves the joint
+negative as the host sees it.
 """
 from __future__ import annotations
 
@@ -105,7 +108,7 @@ class DriveEmulator:
     def __init__(self, plant: Plant, effort_limits: Sequence[float], *, watchdog_s: float = 0.05,
                  brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None,
                  encoder_glitch: tuple[int, float, float] | None = None,
-                 encoder_offset: tuple[int, float] | None = None,
+                 encoder_offset: tuple[int, float] | None = None, encoder_inverted: int | None = None,
                  holding_brake: bool = False, brake_engage_time: float = 0.05) -> None:
         self.plant = plant
         self.holding_brakes = HoldingBrake(holding_brake, brake_engage_time)   # on at power-up
@@ -123,6 +126,9 @@ class DriveEmulator:
             raise ValueError(f"encoder_offset = {encoder_offset!r}: must be (a joint index below {self.n}, "
                              "a finite offset)")
         self.encoder_offset = encoder_offset
+        if encoder_inverted is not None and not 0 <= encoder_inverted < self.n:
+            raise ValueError(f"encoder_inverted = {encoder_inverted!r}: must be a joint index below {self.n}")
+        self.encoder_inverted = encoder_inverted
         self.limits = tuple(float(x) for x in effort_limits)
         self.period = plant.sample_time
         self.period_ns = period_ns(self.period)
@@ -231,6 +237,10 @@ class DriveEmulator:
         if offset is not None:
             q = list(q)
             q[offset[0]] += offset[1]
+        inverted = self.encoder_inverted
+        if inverted is not None:
+            q, dq = list(q), list(dq)
+            q[inverted], dq[inverted] = -q[inverted], -dq[inverted]
         return proto.encode_state(proto.State(
             self.status, self.session, self.state_seq, self.newest_seq or 0,
             self.counts["watchdog_trips"], self.cycles * self.period_ns, self.echo_ns,

@@ -24,6 +24,9 @@ others through the dynamics, so the whole arm goes to the safe state):
               went unanswered (a bridge that stalls
               and catches up again and again must not stretch the time a dead controller's
               torque acts; one stall, after which the controllers answer, does not trip it).
+              A joint braked at its effort limit that speeds up all the same, WRONG_WAY_SAMPLES
+              samples in a row, is driven the wrong way (its encoder or motor wired the
+              other way round): stopped at once, since damping would drive it on too.
     damping   latched: tau = -Kd dq per joint, |tau| <= damping_limit; commands refused.
               Kd is capped so that the sampled damper overshoots no joint and reverses no
               mode of the coupled arm anywhere in its range (SafetyConfig.mobility).
@@ -126,6 +129,16 @@ SATURATED_SHARE = 0.98
 #: unmeasured for that sample. (The safety controller would answer it with up to k_velocity
 #: times it, its whole effort limit, for as long as it lasts.)
 IMPLAUSIBLE_FACTOR = 4.0
+#: an active joint whose torque has braked it at its effort limit (SATURATED_SHARE) for this
+#: many samples in a row while it sped up each sample, faster than WRONG_WAY_SPEED, is driven
+#: the wrong way: its encoder or its motor counts the other way round, so every torque meant to
+#: slow it (the controllers', the safety controller's, the damping's) speeds it up. The arm is
+#: stopped (zero torque) at once, not damped (SafetyLayer._wrong_way).
+WRONG_WAY_SAMPLES = 8
+WRONG_WAY_SPEED = 0.1   # rad/s
+#: what to check when a joint was driven the wrong way
+WRONG_WAY_REMEDY = ("a positive torque must move the joint positive: check its encoder's and its motor's "
+                    "directions (or a load heavier than its effort limit holds), then arm")
 #: what to do about a joint measured outside its range (SafetyLayer.arm, the armed wait)
 OUTSIDE_REMEDY = "move it inside by hand, or check the encoder's offset, then arm"
 
@@ -463,6 +476,8 @@ class SafetyLayer:
         self._kd, self._damp_max = t["damping"], t["damping_limit"]
         self._qmin, self._qmax, self._vmax = t["position_min"], t["position_max"], t["velocity_max"]
         self._v_plausible = tuple(IMPLAUSIBLE_FACTOR * v for v in self._vmax)   # inf: no velocity limit
+        self._saturated_at = tuple(SATURATED_SHARE * x for x in config.effort_limit)
+        self._wrong = [0] * n                # active: samples in a row braked at the limit yet faster
         self._kv = t["k_velocity"]   # 0: no safety controller (config.controller_bounds)
         #: ... capped at the newest measurement's posture (velocity_gains), when a bound first
         #: needs them after it (None: not yet); the configured ones without the arm's model
@@ -520,6 +535,8 @@ class SafetyLayer:
         self.state, self.reason = state, why
         if state == DAMPING:
             self._still, self._damped_from = 0, self._k
+        elif state == ACTIVE:
+            self._wrong = [0] * len(self._wrong)   # counted afresh from each arming
 
     def refuse(self, reason: str, joint: int | None = None, detail: str = "") -> None:
         """Count a refused command; the first of each reason is an event."""
@@ -761,6 +778,8 @@ class SafetyLayer:
             else:
                 seen_q[i], seen_t[i], seen_k[i] = q[i], float(time), k
             velocity.append(v)
+        if self.state == ACTIVE:
+            self._count_wrong_way(velocity)
         self._q, self._dq = q, velocity
         if self.config.inertia_at is not None:
             self._kv_now = None   # this posture's, when a bound needs them (soft_bounds)
@@ -771,6 +790,8 @@ class SafetyLayer:
                 what = ("no finite position and velocity" if not implausible else
                         f"no finite, plausible position and velocity (within {IMPLAUSIBLE_FACTOR:g} x velocity_max)")
                 self._transition(DAMPING, f"measurement: {what} at sample {k} from {who}")
+        if self.state == ACTIVE and max(self._wrong) >= WRONG_WAY_SAMPLES:
+            return self._wrong_way(k)
         if self.state == ACTIVE:
             periods = self.config.watchdog_periods
             if published:
@@ -821,6 +842,25 @@ class SafetyLayer:
                     writes.append((i, bounded))
             return writes
         return []
+
+    def _count_wrong_way(self, velocity: Sequence[float]) -> None:
+        """Each joint's samples in a row whose torque (the one in force over the sample that
+        just ended) braked it at its effort limit while it sped up (a NaN velocity: not)."""
+        at, before, wrong = self._saturated_at, self._dq, self._wrong
+        for i, v in enumerate(velocity):
+            tau = self.output[i]
+            braking = (tau >= at[i] and v < -WRONG_WAY_SPEED) or (tau <= -at[i] and v > WRONG_WAY_SPEED)
+            wrong[i] = wrong[i] + 1 if braking and abs(v) > abs(before[i]) else 0
+
+    def _wrong_way(self, k: int) -> Writes:
+        """A joint braked at its effort limit for WRONG_WAY_SAMPLES samples while it sped up:
+        zero torque at once (damping, -Kd dq, would drive it on too), naming it."""
+        who = ", ".join(f"{self.config.joints[i]} (to {abs(self._dq[i]):.3g} rad/s against "
+                        f"{self.output[i]:+.3g} N m)" for i, n in enumerate(self._wrong) if n >= WRONG_WAY_SAMPLES)
+        self.tally("wrong_way")
+        self._transition(STOPPED, f"wrong way: braked at the effort limit for {WRONG_WAY_SAMPLES} samples and "
+                                  f"faster at each, at sample {k}: {who}; zero torque: {WRONG_WAY_REMEDY}")
+        return self._zero()
 
     def _arm_timeout(self) -> Writes:
         """Armed for arm_periods published samples and still not every joint's first command

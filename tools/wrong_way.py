@@ -1,0 +1,71 @@
+"""What the loop does to a joint whose encoder counts the wrong way (a commissioning error).
+
+    .venv/bin/python tools/wrong_way.py [--joint elbow] [--controller neural] [--duration 3]
+                                        [--set NODE.PARAM=VALUE ...]
+
+The paper's experiment in one process (app/simulate.py: the bridges' own plant side over the
+simulated arm), with one joint measured as -q and -dq: the encoder or the motor wired the
+other way round, so a positive torque moves the joint negative as the loop sees it. Printed:
+the joint's true peak speed, how far it went, the end-stop strikes and what the safety layer
+did. `--set` gives the commissioning limits to try (docs/hardware_bridge.md, "Before the
+first arming: each joint's direction"), e.g.
+
+    --set plant_sim.elbow.effort_limit=3 --set elbow_controller.tau_max=3 \\
+    --set "plant_sim.safety.velocity_max=[3.0,2.0]"
+
+This is a study of a fault no rule of the safety layer detects (every one of them assumes
+that a positive torque moves the joint positive); it wraps the simulated arm's measurement
+for that, and is not a fault the bridges can inject."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+from neural_block_control.app.simulate import run_in_process
+from neural_block_control.loop import backend as backend_module
+from neural_block_control.params.experiment import compose
+
+
+def wrong_way_run(joint: str, controller: str, duration: float, overrides: list[str]) -> dict:
+    """One in-process run with `joint` measured the wrong way: the figures printed by main()."""
+    exp = compose("paper", controller, overrides=[f"plant_sim.duration={duration}", *overrides])
+    i = exp.joints.index(joint)
+    read = backend_module.SimulatedArm.read
+
+    def inverted(self, k):
+        sample = read(self, k)
+        sample.q[i], sample.dq[i] = -sample.q[i], -sample.dq[i]
+        return sample
+
+    backend_module.SimulatedArm.read = inverted
+    try:
+        log, metrics = run_in_process(exp)
+    finally:
+        backend_module.SimulatedArm.read = read
+    q = -np.asarray(log.position)[:, i]   # the true positions and speeds (the log has the measured)
+    speed = np.abs(np.asarray(log.velocity)[:, i])
+    safety = metrics.get("safety", {})
+    return {"joint": joint, "peak_speed_rad_s": float(np.nanmax(speed)),
+            "peak_speed_at_s": float(np.nanargmax(speed) * exp.sample_time),
+            "travel_rad": float(np.nanmax(np.abs(q - q[0]))),
+            "end_stop_strikes": {k: v for k, v in metrics.get("end_stops", {}).items() if k != "events"},
+            "safety_state": safety.get("state", "active"), "safety_events": safety.get("events", []),
+            "left_active_at_s": safety.get("left_active_at_s")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--joint", default="elbow")
+    ap.add_argument("--controller", default="neural")
+    ap.add_argument("--duration", type=float, default=3.0)
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE")
+    args = ap.parse_args()
+    result = wrong_way_run(args.joint, args.controller, args.duration, args.set)
+    print(json.dumps(result, indent=2, default=lambda x: None if isinstance(x, float) and math.isnan(x) else x))
+
+
+if __name__ == "__main__":
+    main()
