@@ -82,6 +82,19 @@ def test_a_reference_the_safety_controller_would_bound_is_named() -> None:
     assert feasibility.warnings(off) == []
 
 
+def test_a_controller_that_stops_short_of_the_effort_limit_is_named() -> None:
+    """The safety layer stops a joint wired the wrong way when its torque brakes it at the
+    effort limit; a controller whose tau_max is below it (10 of the elbow's 15 N m) never gets
+    there, so the run says so, naming the joint. Equal (every shipped arm), it says nothing."""
+    assert feasibility.below_limit(compose("paper", "neural")) == []
+    found = feasibility.warnings(compose("paper", "pid", overrides=["elbow_controller.tau_max=10.0"]))
+    assert found == ["joint elbow: tau_max 10 N m is below its effort limit 15 N m: the safety layer stops a joint "
+                     "wired the wrong way when its torque brakes it at the effort limit, which this controller "
+                     "never commands; give the bridge the same limit (docs/hardware_bridge.md, \"Before the first "
+                     "arming\")"]
+    assert feasibility.below_limit(compose("paper", "neural", overrides=["elbow_controller.tau_max=14.8"])) == []
+
+
 @pytest.mark.slow   # a whole experiment in process (4 s of 3 joints)
 def test_a_three_joint_arm_runs_the_paper_like_experiment_in_process(three_joints: Path) -> None:
     """UR5 with its wrists locked: 3 controllers, 3 generated references about the home

@@ -8,6 +8,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
+from neural_block_control.loop.safety import SATURATED_SHARE
 from neural_block_control.params import factory
 from neural_block_control.params import robot_experiment
 from neural_block_control.params.experiment import Experiment
@@ -25,8 +26,24 @@ def needs(exp: Experiment) -> list[robot_experiment.Need]:
 def warnings(exp: Experiment) -> list[str]:
     """One line per joint whose reference needs more torque than its limit, leaves its range
     (the simulated arm's end stops, a real arm's hard stops) or needs a torque the safety
-    layer's safety controller would bound."""
-    return [need.warning() for need in needs(exp) if not need.feasible]
+    layer's safety controller would bound; and one per joint whose controller stops short of
+    its effort limit (below_limit)."""
+    return [need.warning() for need in needs(exp) if not need.feasible] + below_limit(exp)
+
+
+def below_limit(exp: Experiment) -> list[str]:
+    """Joints whose controller's tau_max is below the joint's effort limit (SATURATED_SHARE of
+    it): the safety layer takes a joint for one driven the wrong way when its torque brakes it
+    at the effort limit while it speeds up, and such a controller never commands that."""
+    lines = []
+    for joint, values in exp.controllers.items():
+        limit = exp.effort_limits.get(joint)
+        if limit is not None and values["tau_max"] < SATURATED_SHARE * limit:
+            lines.append(f"joint {joint}: tau_max {values['tau_max']:g} N m is below its effort limit {limit:g} N m: "
+                         "the safety layer stops a joint wired the wrong way when its torque brakes it at the "
+                         "effort limit, which this controller never commands; give the bridge the same limit "
+                         "(docs/hardware_bridge.md, \"Before the first arming\")")
+    return lines
 
 
 def announce(exp: Experiment, stream: Any = None) -> list[str]:
