@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -170,3 +171,13 @@ def test_the_centralized_baseline_gets_the_same_figures(tmp_path):
     figures = write_figures(exp, log, metrics, tmp_path)
     assert "fig7_torque" in figures and "fig6_tracking_error" in figures
     assert (tmp_path / "fig7_torque.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("effort", [0.0, -0.1, 1.5, math.nan])
+def test_the_conformance_kits_direction_effort_is_a_fraction_of_the_limit(effort):
+    """`nbc conform --direction-effort`: its directions rule's torque, a fraction of each
+    joint's limit in (0, 1], refused before the probe joins the graph."""
+    from neural_block_control.app.conform import Options, check
+
+    with pytest.raises(ValueError, match="--direction-effort .*: must be > 0 and <= 1"):
+        check(Options(direction_effort=effort))

@@ -72,11 +72,12 @@ def start(procs, tmp_path, executable: str, *params: str, env=None, script: Path
     return env, files
 
 
-def start_udp(procs, tmp_path) -> tuple[dict[str, str], subprocess.Popen]:
-    """The drive emulator and the UDP bridge on it; (the environment, the bridge's process)."""
+def start_udp(procs, tmp_path, *faults: str) -> tuple[dict[str, str], subprocess.Popen]:
+    """The drive emulator (with its fault options) and the UDP bridge on it; (the environment,
+    the bridge's process)."""
     env = ros_env()
     port = free_udp_port()
-    procs.start(drive_argv(port, [*PAPER_FILES, bridge_file(tmp_path)]), env, "drive_emulator")
+    procs.start(drive_argv(port, [*PAPER_FILES, bridge_file(tmp_path)], *faults), env, "drive_emulator")
     start(procs, tmp_path, "udp_bridge", f"drive.port:={port}", env=env)
     return env, procs.procs[-1][0]
 
@@ -100,7 +101,7 @@ def test_plant_sim_conforms(procs, tmp_path):
     # armed with the elbow silent: disarmed after safety.arm_periods (40) published samples
     assert "published samples armed (safety.arm_periods 40)" in lines["arm_timeout"], lines["arm_timeout"]
     assert "max |echoed torque| 0 N m; safety: armed -> disarmed: armed for 40 samples" in lines["arm_timeout"]
-    print("\n" + lines["arm_timeout"])
+    print("\n" + lines["arm_timeout"] + "\n" + lines["directions"])
 
 
 #: the phases the host pauses the probe in, once each (the bridge is active throughout them)
@@ -165,6 +166,25 @@ def test_the_udp_bridge_over_the_drive_emulator_conforms(procs, tmp_path):
     # given the robot's table (config/robots/itl_2dof.yaml), not a URDF: its inertias check the damping
     log = procs.output(bridge)
     assert "safety: no inertias known" not in log and "soft limits missing" not in log, log[-2000:]
+
+
+def test_a_joint_wired_the_wrong_way_fails_directions_and_the_kit_stops(procs, tmp_path):
+    """The UDP bridge over a drive whose elbow encoder is wired the other way round: the
+    directions rule names the elbow as moving against its torque, the shoulder passes, and the
+    kit stops there (every later rule would hold the arm with a PD on the elbow's states,
+    which would push it on) and disarms the bridge. (Before the rule, every rule passed: the
+    kit's torques are a few % of the limits and its hold a weak PD.)"""
+    env, bridge = start_udp(procs, tmp_path, "--encoder-inverted", "elbow")
+    code, lines, output = conform(env, "--report-only", "latency")
+    assert code == 1, output
+    assert lines["directions"].startswith("FAIL directions: moves against its torque: elbow (-"), output
+    assert "shoulder" not in lines["directions"], lines["directions"]
+    assert "its encoder or its motor is wired the other way round" in lines["directions"], output
+    later = [r for r in RULES[RULES.index("directions") + 1:] if r not in ("stamps", "safety_state")]
+    assert all(lines[r].split(": ", 1)[1].startswith("not reached: a joint moves against its torque")
+               for r in later), output   # latency's line is INFO (reported only), the others FAIL
+    assert "safety: active -> disarmed: disarm request" in procs.output(bridge), procs.output(bridge)[-2000:]
+    print("\n" + lines["directions"])
 
 
 def _child_with(pid: int, argument: bytes) -> int | None:

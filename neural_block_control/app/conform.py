@@ -8,6 +8,12 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
 
     disarmed_at_start  the bridge starts disarmed: commands refused, zero torque echoed; it
                        arms on ~/arm once every joint has commanded
+    directions         each joint in turn, the others held: two torque doublets of opposite
+                       sign (DIRECTION_FRACTION of its limit) must move it the way they push
+                       it, as its states say. A joint that moves against them (an encoder or a
+                       motor wired the other way round) fails, and the kit stops there: every
+                       later rule holds the arm with its states. A joint that does not move
+                       (friction, a brake) fails too: raise --direction-effort
     arm_timeout        armed while the last joint sends nothing (the others command): the
                        bridge disarms within safety.arm_periods (+ 1) published samples (40
                        where it has no such parameter), zero torque echoed throughout
@@ -71,11 +77,20 @@ from typing import Any, Callable, Sequence
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR, state_name
 
-RULES = ("disarmed_at_start", "arm_timeout", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
+RULES = ("disarmed_at_start", "arm_timeout", "directions", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
          "future", "estop", "chatter", "watchdog_silence", "watchdog_lag", "watchdog_kill", "safety_state", "stamps")
 DISARMED, ARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "armed", "active", "damping", "stopped"))
 #: torques the probe commands, as fractions of each joint's limit
 STEP_FRACTION = 0.03
+#: the directions rule: its torque (a fraction of each joint's limit; --direction-effort), the
+#: samples of each level of its doublets, the samples its position readings lag their levels by
+#: (the bridge's latency), and the least bump (rad) between the two doublets that judges a way
+DIRECTION_FRACTION = 0.2
+DIRECTION_SAMPLES = 8
+DIRECTION_LAG = 2
+DIRECTION_MIN_BUMP = 2e-3
+#: the levels of the directions rule's two doublets, a block of DIRECTION_SAMPLES each
+DIRECTION_LEVELS = (1, -1, -1, 1, -1, 1, 1, -1)
 #: samples per level of the torque steps (effort_echo and latency)
 STEP_SAMPLES = 8
 #: steps per round; rounds go on (up to MAX_ROUNDS) until MIN_JUDGED steps could be judged:
@@ -126,6 +141,7 @@ class Options:
     rt_priority: int = 50       # of the killed controller process (as the loop's controllers)
     domain_id: int | None = None
     report_only: list[str] = field(default_factory=list)   # measured, printed, not judged
+    direction_effort: float = DIRECTION_FRACTION   # the directions rule's torque, a fraction of each limit
 
 
 class ConformanceError(RuntimeError):
@@ -543,6 +559,61 @@ class Kit:
                     f"(safety.arm_periods {p.arm_periods}{')' if published <= p.arm_periods + 1 else '): too late'}, "
                     f"max |echoed torque| {max(map(abs, echoed), default=0.0):g} N m"
                     + (f"; {near[-1]}" if near else ""))
+
+    def directions(self) -> None:
+        """directions: each joint in turn, the others held, under two torque doublets of
+        opposite sign. A doublet (+, -, -, +) from rest bumps the joint out and back the way
+        it pushes: the bump of the first less that of the second (-, +, +, -) cancels a drift
+        and a constant acceleration (gravity, the hold). Its sign is the joint's direction as
+        its states report it. A joint read the wrong way fails and the kit stops: each later
+        rule holds the arm with a PD on its states, which would push it on."""
+        self.tried(("directions",), self._directions_once)
+        wrong = [r for r in self.results if r.rule == "directions" and not r.ok and "against" in r.message]
+        if wrong:
+            raise ConformanceError("a joint moves against its torque: the kit stops before holding the arm on its "
+                                   "states (check its encoder's and its motor's directions)")
+
+    def _directions_once(self) -> list[tuple[str, bool, str]]:
+        p = self.p
+        D, lag = DIRECTION_SAMPLES, DIRECTION_LAG
+        hold = self.hold()
+        bumps: list[float] = []
+        for i in range(len(p.joints)):
+            start = p.k + 2
+            end = start + len(DIRECTION_LEVELS) * D
+            a = self.options.direction_effort * p.limits[i]
+            q: dict[int, float] = {}
+
+            def policy(j: int, k: int, qj: float, dq: float, i=i, start=start, end=end, a=a, q=q) -> float:
+                if j != i:
+                    return hold(j, k, qj, dq)
+                q[k] = qj
+                if start <= k < end:
+                    return a * DIRECTION_LEVELS[(k - start) // D]
+                return hold(j, k, qj, dq)
+
+            p.policy = policy
+            p.spin_until(lambda: p.k >= end + lag + 1, 5.0 + 20 * (end + lag - p.k) * p.T, "the direction doublets")
+            self.check_active(end + lag)
+            at = [q.get(start + lag + m * D, math.nan) for m in range(len(DIRECTION_LEVELS) + 1)]
+            first = at[2] - 0.5 * (at[0] + at[4])
+            second = at[6] - 0.5 * (at[4] + at[8])
+            bumps.append(first - second)
+        p.policy = self.hold()
+        effort = f"{100 * self.options.direction_effort:g} % of each limit"
+        against = [f"{j} ({b * 1e3:+.3g} mrad)" for j, b in zip(p.joints, bumps) if b <= -DIRECTION_MIN_BUMP]
+        still = [f"{j} ({b * 1e3:+.3g} mrad)" for j, b in zip(p.joints, bumps)
+                 if not abs(b) >= DIRECTION_MIN_BUMP]   # NaN: a state not received
+        said = ", ".join(f"{j} {b * 1e3:+.3g} mrad" for j, b in zip(p.joints, bumps))
+        if against:
+            return [("directions", False, f"moves against its torque: {', '.join(against)} under doublets of {effort}: "
+                                          "its encoder or its motor is wired the other way round")]
+        if still:
+            return [("directions", False, f"not judged: {', '.join(still)} moved less than "
+                                          f"{DIRECTION_MIN_BUMP * 1e3:g} mrad under doublets of {effort} (friction, "
+                                          "a brake, a state not received): raise --direction-effort")]
+        return [("directions", True, f"every joint moves the way its torque pushes it ({said} under doublets of "
+                                     f"{effort})")]
 
     def names(self) -> None:
         p = self.p
@@ -1185,9 +1256,13 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
     unknown = [r for r in [*options.rules, *options.report_only] if r not in RULES]
     if unknown:
         raise ValueError(f"unknown rule(s) {unknown}; the rules: {', '.join(RULES)}")
+    if not 0.0 < options.direction_effort <= 1.0:
+        raise ValueError(f"--direction-effort {options.direction_effort!r}: must be > 0 and <= 1 (a fraction of "
+                         "each joint's limit)")
     probe = Probe(options)
     kit = Kit(probe, options)
-    phases = [("start", kit.start, ()), ("names", kit.names, ("joint_names",)),
+    phases = [("start", kit.start, ()), ("directions", kit.directions, ("directions",)),
+              ("names", kit.names, ("joint_names",)),
               ("steps", kit.steps, ("effort_echo", "latency")), ("clamp", kit.clamp, ("clamp",)),
               ("refusals", kit.refusals, ("non_finite", "stale", "future")), ("estop", kit.estop, ("estop",)),
               ("chatter", kit.chatter, ("chatter",)),
@@ -1276,6 +1351,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated rules measured and printed (INFO) but not judged, e.g. latency on a "
                              "host without a realtime kernel")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's)")
+    parser.add_argument("--direction-effort", type=float, default=DIRECTION_FRACTION,
+                        help="the directions rule's torque, a fraction of each joint's limit (default "
+                             f"{DIRECTION_FRACTION:g}; raise it for a joint whose friction holds it)")
     parser.add_argument("--rt-priority", type=int, default=50,
                         help="SCHED_FIFO priority of the probe, as the loop's controllers (0: the default scheduler)")
     parser.add_argument("--child", default="", help=argparse.SUPPRESS)
@@ -1287,7 +1365,8 @@ def options_from(args: argparse.Namespace) -> Options:
     return Options(node=args.node, joints=[j for j in args.joints.split(",") if j],
                    rules=[r for r in args.rules.split(",") if r], start_timeout=args.start_timeout,
                    max_latency=args.max_latency, domain_id=args.domain_id, rt_priority=args.rt_priority,
-                   report_only=[r for r in args.report_only.split(",") if r])
+                   report_only=[r for r in args.report_only.split(",") if r],
+                   direction_effort=args.direction_effort)
 
 
 def realtime_priority(priority: int) -> str:
