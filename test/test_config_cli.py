@@ -181,3 +181,14 @@ def test_the_conformance_kits_direction_effort_is_a_fraction_of_the_limit(effort
 
     with pytest.raises(ValueError, match="--direction-effort .*: must be > 0 and <= 1"):
         check(Options(direction_effort=effort))
+
+
+def test_the_directions_rule_reads_a_lost_state_between_its_neighbours():
+    """A best-effort state the probe did not receive is interpolated between the nearest
+    received on each side (within 3 samples); further, or on one side only, it is unknown."""
+    from neural_block_control.app.conform import _position_at
+
+    q = {10: 1.0, 13: 1.6, 14: 1.8}
+    assert _position_at(q, 13) == 1.6
+    assert _position_at(q, 11) == pytest.approx(1.2) and _position_at(q, 12) == pytest.approx(1.4)
+    assert math.isnan(_position_at(q, 15)) and math.isnan(_position_at({10: 1.0, 15: 2.0}, 12, reach=1))

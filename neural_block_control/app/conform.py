@@ -388,6 +388,19 @@ class Probe:
 
 
 # ------------------------------------------------------------------------------ the rules
+def _position_at(q: dict[int, float], k: int, reach: int = 3) -> float:
+    """A joint's position at sample k from the states received (sample -> position): its own,
+    else interpolated between the nearest received on each side within `reach` samples (a
+    best-effort state the probe lost), else NaN."""
+    if k in q:
+        return q[k]
+    before = next((j for j in range(k - 1, k - reach - 1, -1) if j in q), None)
+    after = next((j for j in range(k + 1, k + reach + 1) if j in q), None)
+    if before is None or after is None:
+        return math.nan
+    return q[before] + (q[after] - q[before]) * (k - before) / (after - before)
+
+
 class Kit:
     """The probe's phases; each records its Result."""
 
@@ -595,7 +608,7 @@ class Kit:
             p.policy = policy
             p.spin_until(lambda: p.k >= end + lag + 1, 5.0 + 20 * (end + lag - p.k) * p.T, "the direction doublets")
             self.check_active(end + lag)
-            at = [q.get(start + lag + m * D, math.nan) for m in range(len(DIRECTION_LEVELS) + 1)]
+            at = [_position_at(q, start + lag + m * D) for m in range(len(DIRECTION_LEVELS) + 1)]
             first = at[2] - 0.5 * (at[0] + at[4])
             second = at[6] - 0.5 * (at[4] + at[8])
             bumps.append(first - second)
