@@ -860,9 +860,10 @@ def test_a_start_held_until_every_controller_has_its_reference_starts_as_designe
     0, and the run is the paper's start: peak speeds within 10 % of the in-process run's first
     second (0.91 / 4.51 rad/s). Before, the clock ran while the bridge waited armed: a CI run
     so went active 0.86 s late, 0.56 rad behind, and swung to -11.3 rad/s. A host stall after
-    the clock started (the armed wait then disarms, rightly) is tried once more."""
+    the clock started (the armed wait then disarms, rightly; or, active, the watchdog latches
+    damping, rightly) is tried once more."""
     log, rec = _late_generator_run(procs, tmp_path / "run1")
-    if "armed -> disarmed: armed for" in log:
+    if "armed -> disarmed: armed for" in log or "active -> damping: watchdog: " in log:
         log, rec = _late_generator_run(procs, tmp_path / "run2")
     held = float(re.search(r"the clock starts \(sample 0 held ([0-9.]+) s\)", log).group(1))
     assert held > 1.0, log[-2000:]
@@ -871,7 +872,7 @@ def test_a_start_held_until_every_controller_has_its_reference_starts_as_designe
         log[-2000:]
     # active with the answers to sample 0; a row or two armed where they came after its period
     armed = sorted(k for k, r in rec.rows.items() if r["safety_state"] != ACTIVE)
-    assert armed == list(range(len(armed))) and len(armed) <= 2, armed
+    assert armed == list(range(len(armed))) and len(armed) <= 2, (armed[:5], safety_exits(log))
     assert all(rec.rows[k]["safety_state"] == STATE_CODES["armed"] for k in armed)
     peak = np.max(np.abs(np.array([v for k, v in rec.velocities.items()])), axis=0)
     print(f"\nelbow's generator 1 s late: sample 0 held {held:.2f} s, then active at sample 0; "
