@@ -8,19 +8,19 @@ simulated arm), with one joint measured as -q and -dq: the encoder or the motor 
 other way round, so a positive torque moves the joint negative as the loop sees it. Printed:
 the joint's true peak speed, how far it went, the end-stop strikes and what the safety layer
 did. `--set` gives the commissioning limits to try (docs/hardware_bridge.md, "Before the
-first arming: each joint's direction"), e.g.
+first arming"), e.g.
 
     --set plant_sim.elbow.effort_limit=3 --set elbow_controller.tau_max=3 \\
     --set "plant_sim.safety.velocity_max=[3.0,2.0]"
 
-This is a study of a fault no rule of the safety layer detects (every one of them assumes
-that a positive torque moves the joint positive); it wraps the simulated arm's measurement
-for that, and is not a fault the bridges can inject."""
+The safety layer stops such a joint (loop/safety.py, the wrong-way rule: docs/hardware_bridge.md,
+"Safety layer"); this study gives the figures of that. It wraps the simulated arm's
+measurement, which is not a fault the simulated bridge can inject (the drive emulator can:
+`--encoder-inverted JOINT`)."""
 from __future__ import annotations
 
 import argparse
 import json
-import math
 
 import numpy as np
 
@@ -64,7 +64,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE")
     args = ap.parse_args()
     result = wrong_way_run(args.joint, args.controller, args.duration, args.set)
-    print(json.dumps(result, indent=2, default=lambda x: None if isinstance(x, float) and math.isnan(x) else x))
+    print(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

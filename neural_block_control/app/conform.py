@@ -91,6 +91,8 @@ DIRECTION_LAG = 2
 DIRECTION_MIN_BUMP = 2e-3
 #: the levels of the directions rule's two doublets, a block of DIRECTION_SAMPLES each
 DIRECTION_LEVELS = (1, -1, -1, 1, -1, 1, 1, -1)
+#: how the directions rule's message of a joint wired the wrong way begins (the kit stops on it)
+AGAINST = "moves against its torque"
 #: samples per level of the torque steps (effort_echo and latency)
 STEP_SAMPLES = 8
 #: steps per round; rounds go on (up to MAX_ROUNDS) until MIN_JUDGED steps could be judged:
@@ -581,7 +583,7 @@ class Kit:
         its states report it. A joint read the wrong way fails and the kit stops: each later
         rule holds the arm with a PD on its states, which would push it on."""
         self.tried(("directions",), self._directions_once)
-        wrong = [r for r in self.results if r.rule == "directions" and not r.ok and "against" in r.message]
+        wrong = [r for r in self.results if r.rule == "directions" and not r.ok and r.message.startswith(AGAINST)]
         if wrong:
             raise ConformanceError("a joint moves against its torque: the kit stops before holding the arm on its "
                                    "states (check its encoder's and its motor's directions)")
@@ -619,7 +621,7 @@ class Kit:
                  if not abs(b) >= DIRECTION_MIN_BUMP]   # NaN: a state not received
         said = ", ".join(f"{j} {b * 1e3:+.3g} mrad" for j, b in zip(p.joints, bumps))
         if against:
-            return [("directions", False, f"moves against its torque: {', '.join(against)} under doublets of {effort}: "
+            return [("directions", False, f"{AGAINST}: {', '.join(against)} under doublets of {effort}: "
                                           "its encoder or its motor is wired the other way round")]
         if still:
             return [("directions", False, f"not judged: {', '.join(still)} moved less than "

@@ -224,27 +224,27 @@ class DriveEmulator:
             self.impulse[i] += t * self.period
         self.cycles += 1
         self.state_seq = (self.state_seq + 1) % proto.SEQ_MOD
-        q, dq = self.plant.measured()
-        fault = self.encoder_fault
-        if fault is not None and self.time >= fault[1]:
-            q, dq = list(q), list(dq)
-            q[fault[0]] = dq[fault[0]] = math.nan
-        glitch = self.encoder_glitch
-        if glitch is not None and glitch[1] <= self.time < glitch[1] + GLITCH_S:
-            q = list(q)
-            q[glitch[0]] += glitch[2]
-        offset = self.encoder_offset
-        if offset is not None:
-            q = list(q)
-            q[offset[0]] += offset[1]
-        inverted = self.encoder_inverted
-        if inverted is not None:
-            q, dq = list(q), list(dq)
-            q[inverted], dq[inverted] = -q[inverted], -dq[inverted]
+        q, dq = self._encoders(*self.plant.measured())
         return proto.encode_state(proto.State(
             self.status, self.session, self.state_seq, self.newest_seq or 0,
             self.counts["watchdog_trips"], self.cycles * self.period_ns, self.echo_ns,
-            tuple(q), tuple(dq), tuple(self.applied), tuple(self.impulse)))
+            q, dq, tuple(self.applied), tuple(self.impulse)))
+
+    def _encoders(self, q: Sequence[float], dq: Sequence[float]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """What the encoders report of the arm's (q, dq) now, with their faults (module text),
+        in this order: failed (NaN from then on), a glitch, an offset, inverted."""
+        q, dq = list(q), list(dq)
+        fault, glitch, offset, inverted = (self.encoder_fault, self.encoder_glitch, self.encoder_offset,
+                                           self.encoder_inverted)
+        if fault is not None and self.time >= fault[1]:
+            q[fault[0]] = dq[fault[0]] = math.nan
+        if glitch is not None and glitch[1] <= self.time < glitch[1] + GLITCH_S:
+            q[glitch[0]] += glitch[2]
+        if offset is not None:
+            q[offset[0]] += offset[1]
+        if inverted is not None:
+            q[inverted], dq[inverted] = -q[inverted], -dq[inverted]
+        return tuple(q), tuple(dq)
 
 
 def serve(drive: DriveEmulator, sock: socket.socket, *, faults: LinkFaults = LinkFaults(),

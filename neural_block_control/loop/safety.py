@@ -864,9 +864,10 @@ class SafetyLayer:
 
     def _arm_timeout(self) -> Writes:
         """Armed for arm_periods published samples and still not every joint's first command
-        (or not every joint measured, or one outside its range): disarm, naming them. Waiting on, the trajectories
-        would run on and the other joints' laws wind up against an arm that does not follow,
-        and the arm would meet both at once when the last controller came up."""
+        (or not every joint measured, or one outside its range): disarm, naming them. Waiting
+        on, the trajectories would run on and the other joints' laws wind up against an arm
+        that does not follow, and the arm would meet both at once when the last controller
+        came up."""
         names = self.config.joints
         silent = [names[i] for i, first in enumerate(self._first) if first is None]
         unseen = [names[i] for i, v in enumerate(self._dq) if v != v]
