@@ -1,6 +1,7 @@
 """Parameter files, validation errors that name the key, and the nbc command line."""
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from pathlib import Path
@@ -192,3 +193,47 @@ def test_the_directions_rule_reads_a_lost_state_between_its_neighbours():
     assert _position_at(q, 13) == 1.6
     assert _position_at(q, 11) == pytest.approx(1.2) and _position_at(q, 12) == pytest.approx(1.4)
     assert math.isnan(_position_at(q, 15)) and math.isnan(_position_at({10: 1.0, 15: 2.0}, 12, reach=1))
+
+
+#: (simulated, --max-effort, the refusal's text: None where the kit may probe); limits 15, 6 N m
+REAL_ARM = [
+    (True, [], None),                             # a simulation: any limits
+    (False, [], "drives a real arm (it does not say simulated_drive: true)"),
+    (False, [15.0], None),                        # one value for every joint, at the limits
+    (False, [20.0, 6.0], None),                   # one per joint
+    (False, [10.0], "shoulder 15 > 10"),          # the shoulder's limit is above it
+    (False, [15.0, 5.0], "elbow 6 > 5"),
+    (False, [1.0, 1.0, 1.0], "--max-effort has 3 values for 2 joints"),
+]
+
+
+@pytest.mark.parametrize("simulated, max_effort, refusal", REAL_ARM)
+def test_the_kit_probes_a_real_arm_only_within_the_operators_max_effort(simulated, max_effort, refusal):
+    """`nbc conform` on a bridge that does not say it drives a simulation: its clamp and chatter
+    rules drive each joint at the bridge's effort limit, so the operator says the most a joint
+    may apply (--max-effort) and the kit refuses limits above it, naming the joint."""
+    from neural_block_control.app.conform import real_arm_refusal
+
+    text = real_arm_refusal("udp_bridge", ["shoulder", "elbow"], [15.0, 6.0], simulated, max_effort)
+    if refusal is None:
+        assert text is None
+    else:
+        assert text is not None and refusal in text, text
+    if refusal and not max_effort:   # what the kit would apply, per joint
+        assert "(shoulder 15, elbow 6 N m;" in text, text
+
+
+@pytest.mark.parametrize("text", ["0", "-1", "nan", "3,x", ","])
+def test_max_effort_is_torques_above_zero(text):
+    """--max-effort's values are finite torques > 0 (N m), refused by the parser, naming them."""
+    from neural_block_control.app.conform import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--max-effort", text])
+    assert parser.parse_args(["--max-effort", "5,2"]).max_effort == [5.0, 2.0]
+    from neural_block_control.app.conform import Options, check
+
+    with pytest.raises(ValueError, match="--max-effort .*: each must be a finite torque > 0"):
+        check(Options(max_effort=[5.0, 0.0]))   # from pytest: refused before the probe joins the graph

@@ -157,10 +157,17 @@ def test_the_kit_judges_every_rule_although_the_host_pauses_the_probe(procs, tmp
     assert "(safety: active -> damping: watchdog: no valid command for 10 periods" in output, output
 
 
+#: the paper arm's effort limits (config/robots/itl_2dof.yaml), which the operator of a bridge
+#: to a real arm allows the kit to apply (a bridge that does not say simulated_drive: true)
+MAX_EFFORT = ("--max-effort", "150,15")
+
+
 def test_the_udp_bridge_over_the_drive_emulator_conforms(procs, tmp_path):
     env, bridge = start_udp(procs, tmp_path)
-    code, lines, output = conform(env, "--report-only", "latency")
+    code, lines, output = conform(env, "--report-only", "latency", *MAX_EFFORT)
     assert_all_pass(code, lines, output)
+    # the bridge does not say its drive is simulated: probed as a real arm, within --max-effort
+    assert "drives a real arm: effort limits [150.0, 15.0] N m, within --max-effort [150.0, 15.0]" in output, output
     # the bridge carried the drive's mean torque (impulses): the echo is the command exactly
     assert "to 0.0e+00" in lines["effort_echo"] or "e-1" in lines["effort_echo"]
     # given the robot's table (config/robots/itl_2dof.yaml), not a URDF: its inertias check the damping
@@ -175,7 +182,7 @@ def test_a_joint_wired_the_wrong_way_fails_directions_and_the_kit_stops(procs, t
     which would push it on) and disarms the bridge. (Before the rule, every rule passed: the
     kit's torques are a few % of the limits and its hold a weak PD.)"""
     env, bridge = start_udp(procs, tmp_path, "--encoder-inverted", "elbow")
-    code, lines, output = conform(env, "--report-only", "latency")
+    code, lines, output = conform(env, "--report-only", "latency", *MAX_EFFORT)
     assert code == 1, output
     assert lines["directions"].startswith("FAIL directions: moves against its torque: elbow (-"), output
     assert "shoulder" not in lines["directions"], lines["directions"]
@@ -185,6 +192,23 @@ def test_a_joint_wired_the_wrong_way_fails_directions_and_the_kit_stops(procs, t
                for r in later), output   # latency's line is INFO (reported only), the others FAIL
     assert "safety: active -> disarmed: disarm request" in procs.output(bridge), procs.output(bridge)[-2000:]
     print("\n" + lines["directions"])
+
+
+def test_a_bridge_to_a_real_arm_is_probed_only_within_the_operators_max_effort(procs, tmp_path):
+    """The UDP bridge, not told its drive is simulated, is a real arm to the kit: its clamp and
+    chatter rules would drive each joint at the bridge's effort limit, here the arm's full 150
+    and 15 N m. Without --max-effort, or with one below a limit, the kit refuses before it
+    publishes anything, names the limits or the joint, and the bridge is never armed. (Before,
+    the kit ran every rule at the full limits; its docs only said to set them low.)"""
+    env, bridge = start_udp(procs, tmp_path)
+    for args, said in (((), "drives a real arm (it does not say simulated_drive: true): the kit drives each "
+                            "joint at its effort limit (shoulder 150, elbow 15 N m;"),
+                       (("--max-effort", "150,10"), "drives a real arm with effort limits above --max-effort (elbow 15 > 10 N m)")):
+        code, lines, output = conform(env, "--report-only", "latency", *args)
+        assert code == 1 and set(lines) == set(RULES), output
+        assert all(f": not reached: /plant_sim {said}" in line for line in lines.values()), output
+    log = procs.output(bridge)
+    assert "safety: disarmed -> armed" not in log and "refused a command" not in log, log[-2000:]
 
 
 def _child_with(pid: int, argument: bytes) -> int | None:
@@ -212,7 +236,7 @@ def test_a_bridge_that_stalls_after_the_kill_is_tried_again_not_failed(procs, tm
     failed it so, "no damping within 4.0 s": the bridge had stalled about 1 s after the kill
     and left active through the drive's fault, which the kit did not look for.)"""
     env, bridge = start_udp(procs, tmp_path)
-    kit = subprocess.Popen([sys.executable, "-m", "neural_block_control", *KIT, "--rules", "watchdog_kill"],
+    kit = subprocess.Popen([sys.executable, "-m", "neural_block_control", *KIT, "--rules", "watchdog_kill", *MAX_EFFORT],
                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     stalled = threading.Event()
 
@@ -255,7 +279,7 @@ def test_the_ros2_control_adapter_over_the_stand_in_conforms(procs, tmp_path, in
     procs.start(standin, env, "controller_manager")
     start(procs, tmp_path, "ros2_control_bridge", f"ros2_control.interface:={interface}", env=env)
     rules = RULES if interface == "forward_command_controller" else [r for r in RULES if r != "watchdog_kill"]
-    code, lines, output = conform(env, "--rules", ",".join(rules), "--report-only", "latency")
+    code, lines, output = conform(env, "--rules", ",".join(rules), "--report-only", "latency", *MAX_EFFORT)
     assert_all_pass(code, lines, output, rules)
 
 

@@ -57,9 +57,12 @@ to PHASE_ATTEMPTS times; a bridge that leaves active on every try fails.
 whose own stalls, not the bridge, set the latency's tail.
 
 The probe commands small torques (a few % of each limit), one clamp pulse of 3 x the limit
-(3 samples of each sign, up to PULSE_SAMPLES where its commands come late), and the bridge's
-own damping: run it on a simulated arm, a drive emulator or
-a stand-in, or on hardware with its limits set low. It ends with ~/disarm.
+(3 samples of each sign, up to PULSE_SAMPLES where its commands come late), the chatter
+rule's + and - the limit, and the bridge's own damping: run it on a simulated arm, a drive
+emulator or a stand-in, or on hardware with its limits set low. A bridge that does not say
+it drives a simulation (`simulated_drive: true`) is taken to drive a real arm: the kit probes
+it only with --max-effort, the most torque the operator lets a joint apply, at or above each
+of the bridge's effort limits (`real_arm_refusal`). It ends with ~/disarm.
 """
 from __future__ import annotations
 
@@ -144,10 +147,41 @@ class Options:
     domain_id: int | None = None
     report_only: list[str] = field(default_factory=list)   # measured, printed, not judged
     direction_effort: float = DIRECTION_FRACTION   # the directions rule's torque, a fraction of each limit
+    max_effort: list[float] = field(default_factory=list)   # N m: one, or one per joint; empty: not given
 
 
 class ConformanceError(RuntimeError):
     """The probe cannot go on (the bridge stopped, a service does not answer)."""
+
+
+class Refused(ConformanceError):
+    """The kit will not probe this bridge as it is set (a real arm at limits it was not allowed)."""
+
+
+def real_arm_refusal(node: str, joints: Sequence[str], limits: Sequence[float], simulated: bool,
+                     max_effort: Sequence[float]) -> str | None:
+    """Why the kit will not probe this bridge, or None. The clamp and chatter rules drive a
+    joint at its effort limit (the clamp pulse asks for 3 x it, which a bridge that does not
+    clamp applies), so on a real arm the bridge's limits are what the kit does to the arm. A
+    bridge that does not say it drives a simulation (`simulated_drive: true`) is taken to drive
+    a real arm; the operator states the most a joint may apply (--max-effort, N m) and the
+    bridge's limits must not exceed it."""
+    if simulated:
+        return None
+    at = ", ".join(f"{j} {lim:g}" for j, lim in zip(joints, limits))
+    if not max_effort:
+        return (f"/{node} drives a real arm (it does not say simulated_drive: true): the kit drives each "
+                f"joint at its effort limit ({at} N m; the clamp rule asks for 3 x it, the chatter rule "
+                "+ and - it). Set the bridge's <joint>.effort_limit low for the kit and give the most a "
+                "joint may apply with --max-effort N (N m: one value, or one per joint)")
+    if len(max_effort) not in (1, len(joints)):
+        return f"--max-effort has {len(max_effort)} values for {len(joints)} joints ({', '.join(joints)}): give one or one per joint"
+    ceiling = list(max_effort) * len(joints) if len(max_effort) == 1 else list(max_effort)
+    over = [f"{j} {lim:g} > {m:g}" for j, lim, m in zip(joints, limits, ceiling) if lim > m]
+    if over:
+        return (f"/{node} drives a real arm with effort limits above --max-effort ({'; '.join(over)} N m): "
+                "lower the bridge's <joint>.effort_limit, or allow more")
+    return None
 
 
 class Probe:
@@ -207,7 +241,7 @@ class Probe:
     def configure(self) -> None:
         p = self.parameters(["joints", "sample_time", "watchdog_periods", "watchdog_max_lag",
                              "emergency_stop_topic", "safety.chatter_window", "safety.arm_periods",
-                             "safety.estop_damping", "safety.damping_effort_fraction"])
+                             "safety.estop_damping", "safety.damping_effort_fraction", "simulated_drive"])
         self.joints = list(self.options.joints or p.get("joints") or [])
         if not self.joints:
             raise ConformanceError(f"/{self.options.node} has no `joints` parameter: give --joints")
@@ -225,6 +259,10 @@ class Probe:
         if missing:
             raise ConformanceError(f"/{self.options.node} declares no effort_limit for {missing}")
         self.limits = [float(limits[f"{j}.effort_limit"]) for j in self.joints]
+        self.simulated = p.get("simulated_drive") is True   # not declared: a real arm
+        refusal = real_arm_refusal(self.options.node, self.joints, self.limits, self.simulated, self.options.max_effort)
+        if refusal:
+            raise Refused(refusal)   # before the probe publishes or subscribes to anything
         self._create_endpoints()
         from std_srvs.srv import Trigger
 
@@ -1274,6 +1312,8 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
     if not 0.0 < options.direction_effort <= 1.0:
         raise ValueError(f"--direction-effort {options.direction_effort!r}: must be > 0 and <= 1 (a fraction of "
                          "each joint's limit)")
+    if not all(math.isfinite(m) and m > 0.0 for m in options.max_effort):
+        raise ValueError(f"--max-effort {options.max_effort}: each must be a finite torque > 0 (N m)")
     probe = Probe(options)
     kit = Kit(probe, options)
     phases = [("start", kit.start, ()), ("directions", kit.directions, ("directions",)),
@@ -1284,25 +1324,31 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
               ("silence", kit.silence, ("watchdog_silence", "watchdog_lag", "watchdog_kill")),
               ("lag", kit.lag, ("watchdog_lag",)),
               ("kill", kit.kill, ("watchdog_kill",))]
+    refused = False
     try:
         probe.configure()
+        if not probe.simulated:
+            log(f"conform: /{options.node} drives a real arm: effort limits {probe.limits} N m, within "
+                f"--max-effort {options.max_effort}")
         for name, phase, rules in phases:
             if rules and not set(rules) & set(options.rules):
                 continue
             log(f"conform: {name}")
             phase()
     except ConformanceError as error:
+        refused = isinstance(error, Refused)
         done = {r.rule for r in kit.results}
         for rule in options.rules:
-            if rule not in done and rule not in ("stamps", "safety_state"):
+            if rule not in done and (refused or rule not in ("stamps", "safety_state")):
                 kit.record(rule, False, f"not reached: {error}")
     finally:
         kit.end_child()
-        if "safety_state" in options.rules:   # judged on everything seen, as stamps
+        if "safety_state" in options.rules and not refused:   # judged on everything seen, as stamps
             if probe.rows:
                 probe.spin_for(0.2)   # the last change on its way
             kit.safety_state()
-        kit.stamps()
+        if not refused:
+            kit.stamps()
         try:
             if probe.rows:
                 probe.trigger("disarm")
@@ -1369,6 +1415,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--direction-effort", type=float, default=DIRECTION_FRACTION,
                         help="the directions rule's torque, a fraction of each joint's limit (default "
                              f"{DIRECTION_FRACTION:g}; raise it for a joint whose friction holds it)")
+    parser.add_argument("--max-effort", type=_efforts, default=[],
+                        help="N m, one value or one per joint (comma-separated): the most torque the kit may have a "
+                             "joint of a real arm apply. Needed for a bridge that does not say simulated_drive: "
+                             "true; each of its effort limits must be at or below it (the clamp and chatter rules "
+                             "drive a joint at its limit)")
     parser.add_argument("--rt-priority", type=int, default=50,
                         help="SCHED_FIFO priority of the probe, as the loop's controllers (0: the default scheduler)")
     parser.add_argument("--child", default="", help=argparse.SUPPRESS)
@@ -1376,12 +1427,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--child-go", default=CHILD_TOPIC, help=argparse.SUPPRESS)
 
 
+def _efforts(text: str) -> list[float]:
+    """--max-effort's comma-separated torques (N m)."""
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: comma-separated torques in N m, e.g. 3 or 5,2") from None
+    if not values or not all(math.isfinite(v) and v > 0.0 for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: each torque must be finite and > 0 (N m)")
+    return values
+
+
 def options_from(args: argparse.Namespace) -> Options:
     return Options(node=args.node, joints=[j for j in args.joints.split(",") if j],
                    rules=[r for r in args.rules.split(",") if r], start_timeout=args.start_timeout,
                    max_latency=args.max_latency, domain_id=args.domain_id, rt_priority=args.rt_priority,
                    report_only=[r for r in args.report_only.split(",") if r],
-                   direction_effort=args.direction_effort)
+                   direction_effort=args.direction_effort, max_effort=list(args.max_effort))
 
 
 def realtime_priority(priority: int) -> str:

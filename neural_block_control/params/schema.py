@@ -287,6 +287,7 @@ PLANT_SIM: tuple[Param, ...] = (
     Param("dynamics", "pinocchio", str, "forward dynamics", choices=("pinocchio", "closed_form")),
     Param("mode", "lockstep", str, "loop: lockstep (wait for every command) or realtime (wall clock)", choices=MODES, read_only=True),
     *BRIDGE,
+    Param("simulated_drive", True, bool, "what is behind this bridge is a simulation: plant_sim's arm always is. The conformance kit reads it: a bridge that does not say true is probed as a real arm, only within nbc conform --max-effort", read_only=True),
     Param("publish_velocity", True, bool, "include the measured velocity in each joint's state"),
     Param("clock_decimation", 1, int, "publish /clock on every N-th sample (and on every re-published one); 1: every sample, which reference generators with publish_period 1 need", 1, 100000),
     Param("wait_for_subscribers", [], "str[]", "more topics that need a subscriber before sample 0 is published (e.g. nbc's monitor, a recorder)"),
