@@ -6,6 +6,7 @@ names (`ekf1: {q: ..}` is `ekf1.q`), as rcl's YAML parser does; `/**` applies to
 """
 from __future__ import annotations
 
+import functools
 import os
 import re
 from pathlib import Path
@@ -69,13 +70,20 @@ def package_share() -> Path:
     override = os.environ.get("NBC_SHARE_DIR")
     if override:
         return Path(override)
+    import sys
+
+    return _installed_share(sys.prefix, os.environ.get("AMENT_PREFIX_PATH", ""))
+
+
+@functools.lru_cache(maxsize=8)
+def _installed_share(prefix: str, ament_prefix_path: str) -> Path:
+    """package_share() without the override, looked up once per prefix path: every parameter
+    file and URDF a composition reads asks for it (a resolve and three stats each time)."""
     source = Path(__file__).resolve().parents[2]
     if (source / "config").is_dir() and (source / "package.xml").is_file():
         return source
-    import sys
-
-    for prefix in [sys.prefix, *os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)]:
-        candidate = Path(prefix) / "share" / "neural_block_control"
+    for base in [prefix, *ament_prefix_path.split(os.pathsep)]:
+        candidate = Path(base) / "share" / "neural_block_control"
         if (candidate / "config").is_dir():
             return candidate
     raise FileNotFoundError("cannot find share/neural_block_control (config/, urdf/); set NBC_SHARE_DIR")
