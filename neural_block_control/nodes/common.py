@@ -118,6 +118,12 @@ def declare_from_schema(node: Node, kind: str, *,
         result = validator(values, name) if validator else validate(kind, values, node=name)
     except ValueError as error:
         raise ParameterError(str(error)) from None
+    # what validation derived (a URDF robot's joints and home posture) is what the node reads
+    # back (`ros2 param get`, the conformance kit), set while the descriptors are still loose
+    derived = [Parameter(param.name, value=result[param.name]) for param in schema
+               if result.get(param.name) not in (None, []) and result[param.name] != values.get(param.name)]
+    if derived:
+        node.set_parameters(derived)
     for param in schema:
         node.set_descriptor(param.name, descriptor(param))
     _warn_unknown(node, {p.name for p in schema} | set(extra_names))
