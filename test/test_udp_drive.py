@@ -249,6 +249,30 @@ def test_an_inverted_encoder_reports_its_joint_negated_all_along():
         drive(encoder_inverted=2)
 
 
+def test_a_scaled_encoder_reports_its_joint_times_the_factor_all_along():
+    """An encoder at the wrong scale (a gear ratio or a decoding off by 2): the joint's
+    position and velocity times the factor, the rest as the healthy drive's."""
+    healthy, scaled = drive(), drive(encoder_scale=(1, 0.5))
+    for d in (healthy, scaled):
+        d.receive(command(1, (2.0, -1.0)))
+    for _ in range(20):
+        good, bad = proto.decode_state(healthy.cycle()), proto.decode_state(scaled.cycle())
+        assert bad.q[0] == good.q[0] and bad.dq[0] == good.dq[0] and bad.tau == good.tau
+        assert (bad.q[1], bad.dq[1]) == (0.5 * good.q[1], 0.5 * good.dq[1]) and good.dq[1] != 0.0
+    assert scaled.plant.measured() == healthy.plant.measured()
+    for bad in ((1, 0.0), (1, math.inf), (2, 0.5)):
+        with pytest.raises(ValueError, match="encoder_scale"):
+            drive(encoder_scale=bad)
+    from neural_block_control.app.drive_emulator import encoder_scale
+
+    assert encoder_scale(None, ("shoulder", "elbow")) is None
+    assert encoder_scale(["elbow", "0.5"], ("shoulder", "elbow")) == (1, 0.5)
+    for bad, error in ((["wrist", "2"], "not a joint"), (["elbow", "half"], "must be a number"),
+                       (["elbow", "0"], "finite and not 0"), (["elbow", "nan"], "finite and not 0")):
+        with pytest.raises(ValueError, match=error):
+            encoder_scale(bad, ("shoulder", "elbow"))
+
+
 def test_the_emulators_encoder_fault_option_names_the_joint():
     from neural_block_control.app.drive_emulator import encoder_fault
 

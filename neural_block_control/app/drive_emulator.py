@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--encoder-inverted", metavar="JOINT", default=None,
                         help="report the joint's position and velocity negated (an encoder or a motor wired the "
                              "other way round; the host's safety layer must stop the joint its torque speeds up)")
+    parser.add_argument("--encoder-scale", nargs=2, metavar=("JOINT", "FACTOR"), default=None,
+                        help="report the joint's position and velocity times FACTOR (a gear ratio or a decoding "
+                             "off by it: 0.5 reads half the motion; nbc conform's scale rule must name it)")
     parser.add_argument("--state-outage", nargs=2, type=float, metavar=("START", "SECONDS"), default=None,
                         help="lose every state packet from START for SECONDS on the drive's clock, commands "
                              "still getting through (the bridge must fall silent so that the drive brakes)")
@@ -106,6 +109,20 @@ def encoder_offset(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[
     return _joint_index("--encoder-offset", value[0], joints), _radians("--encoder-offset", value[1])
 
 
+def encoder_scale(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[int, float] | None:
+    """--encoder-scale JOINT FACTOR as (the joint's index, the factor: finite, not 0)."""
+    if value is None:
+        return None
+    index = _joint_index("--encoder-scale", value[0], joints)
+    try:
+        factor = float(value[1])
+    except ValueError:
+        raise ValueError(f"--encoder-scale factor {value[1]!r}: must be a number") from None
+    if not math.isfinite(factor) or factor == 0.0:
+        raise ValueError(f"--encoder-scale factor {value[1]!r}: must be finite and not 0")
+    return index, factor
+
+
 def _radians(option: str, text: str) -> float:
     try:
         value = float(text)
@@ -131,6 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               encoder_inverted=(None if args.encoder_inverted is None else
                                                 _joint_index("--encoder-inverted", args.encoder_inverted,
                                                              plant.joints)),
+                              encoder_scale=encoder_scale(args.encoder_scale, plant.joints),
                               holding_brake=p["holding_brake"], brake_engage_time=p["brake_engage_time"])
         faults = LinkFaults(args.loss, args.delay, args.jitter)
     except ValueError as error:
@@ -158,6 +176,7 @@ def main(argv: Sequence[str] | None = None) -> int:
              if args.encoder_glitch else "")
           + (f", encoder offset of {args.encoder_offset[0]} ({args.encoder_offset[1]} rad)" if args.encoder_offset else "")
           + (f", encoder of {args.encoder_inverted} inverted" if args.encoder_inverted else "")
+          + (f", encoder of {args.encoder_scale[0]} scaled by {args.encoder_scale[1]}" if args.encoder_scale else "")
           + (f", holding brakes ({p['brake_engage_time']} s to close)" if p["holding_brake"] else "")
           + (f", no states for {args.state_outage[1]} s from {args.state_outage[0]} s" if args.state_outage else ""),
           flush=True)

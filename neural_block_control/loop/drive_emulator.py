@@ -27,7 +27,9 @@ the host's safety layer must take for no motion of the arm. An encoder offset
 all along: a mis-homed encoder, which reads the arm where it is not. An inverted encoder
 (`encoder_inverted`: a joint index) reports that joint's position and velocity negated: an
 encoder (or a motor) wired the other way round, so that a positive torque moves the joint
-negative as the host sees it.
+negative as the host sees it. A scaled encoder (`encoder_scale`: a joint index and a factor)
+reports that joint's position and velocity times the factor: a gear ratio or a decoding off
+by it, so that the joint moves 1 / factor as far as the host sees.
 """
 from __future__ import annotations
 
@@ -109,6 +111,7 @@ class DriveEmulator:
                  brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None,
                  encoder_glitch: tuple[int, float, float] | None = None,
                  encoder_offset: tuple[int, float] | None = None, encoder_inverted: int | None = None,
+                 encoder_scale: tuple[int, float] | None = None,
                  holding_brake: bool = False, brake_engage_time: float = 0.05) -> None:
         self.plant = plant
         self.holding_brakes = HoldingBrake(holding_brake, brake_engage_time)   # on at power-up
@@ -129,6 +132,11 @@ class DriveEmulator:
         if encoder_inverted is not None and not 0 <= encoder_inverted < self.n:
             raise ValueError(f"encoder_inverted = {encoder_inverted!r}: must be a joint index below {self.n}")
         self.encoder_inverted = encoder_inverted
+        if encoder_scale is not None and not (0 <= encoder_scale[0] < self.n and math.isfinite(encoder_scale[1])
+                                              and encoder_scale[1] != 0.0):
+            raise ValueError(f"encoder_scale = {encoder_scale!r}: must be (a joint index below {self.n}, "
+                             "a finite factor other than 0)")
+        self.encoder_scale = encoder_scale
         self.limits = tuple(float(x) for x in effort_limits)
         self.period = plant.sample_time
         self.period_ns = period_ns(self.period)
@@ -232,7 +240,7 @@ class DriveEmulator:
 
     def _encoders(self, q: Sequence[float], dq: Sequence[float]) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """What the encoders report of the arm's (q, dq) now, with their faults (module text),
-        in this order: failed (NaN from then on), a glitch, an offset, inverted."""
+        in this order: failed (NaN from then on), a glitch, scaled, an offset, inverted."""
         q, dq = list(q), list(dq)
         fault, glitch, offset, inverted = (self.encoder_fault, self.encoder_glitch, self.encoder_offset,
                                            self.encoder_inverted)
@@ -240,6 +248,9 @@ class DriveEmulator:
             q[fault[0]] = dq[fault[0]] = math.nan
         if glitch is not None and glitch[1] <= self.time < glitch[1] + GLITCH_S:
             q[glitch[0]] += glitch[2]
+        if self.encoder_scale is not None:
+            i, factor = self.encoder_scale
+            q[i], dq[i] = factor * q[i], factor * dq[i]
         if offset is not None:
             q[offset[0]] += offset[1]
         if inverted is not None:
