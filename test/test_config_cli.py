@@ -237,3 +237,96 @@ def test_max_effort_is_torques_above_zero(text):
 
     with pytest.raises(ValueError, match="--max-effort .*: each must be a finite torque > 0"):
         check(Options(max_effort=[5.0, 0.0]))   # from pytest: refused before the probe joins the graph
+
+
+def test_the_directions_measure_cancels_a_drift_and_a_constant_acceleration():
+    """The doublets' bump (the first's less the second's, nbc conform's directions and scale
+    rules): positions that only drift or accelerate uniformly (gravity, a hold) bump 0."""
+    from neural_block_control.app.conform import DIRECTION_SAMPLES, doublet_bump
+
+    assert doublet_bump(lambda k: 0.3 + 0.01 * k + 2e-4 * k * k, 7) == pytest.approx(0.0, abs=1e-12)
+    first_only = doublet_bump(lambda k: 1.0 if 7 + DIRECTION_SAMPLES < k < 7 + 3 * DIRECTION_SAMPLES else 0.0, 7)
+    assert first_only == pytest.approx(1.0)   # a bump out and back in the first doublet only
+
+
+#: (ratios of (shoulder, elbow): bump as read over the model's; passes; in the line)
+SCALES = [
+    ((1.0, 1.02), True, "shoulder 1.00, elbow 1.02 x the predicted bump; within 1/1.6..1.6"),
+    ((0.7, 1.5), True, "within"),                        # a model 40 % off
+    ((1.0, 0.51), False, "elbow reads 0.51 x the bump its model predicts (its controller would drive it 2 x"),
+    ((2.0, 1.0), False, "shoulder reads 2.00 x"),
+    ((1.0, math.nan), False, "elbow reads nan x"),
+]
+
+
+@pytest.mark.parametrize("ratios, ok, said", SCALES)
+def test_the_scale_rule_names_a_joint_read_at_the_wrong_scale(ratios, ok, said):
+    from neural_block_control.app.conform import scale_verdict
+
+    passed, message = scale_verdict(["shoulder", "elbow"], ratios)
+    assert passed is ok and said in message, message
+    if ratios[0] == 1.0:
+        assert "shoulder reads" not in message, message   # only the joints outside are named
+
+
+def test_the_scale_rules_model_is_the_bridges_and_predicts_what_a_scaled_reading_halves():
+    """The model the scale rule replays the applied torques on: plant_sim's (its parameter
+    table) steps as plant_sim does; a bridge with only effort limits has none, and the rule
+    is reported, not judged. On that model, the doublets of the directions rule bump a joint
+    as the replay predicts, and a reading at half scale gives half the ratio."""
+    from neural_block_control.app.conform import (DIRECTION_LAG, DIRECTION_LEVELS, DIRECTION_SAMPLES,
+                                                  doublet_bump, model_plant, replayed_bump)
+    from neural_block_control.params import factory
+
+    exp = compose("paper", "neural")
+    values = exp.plant
+    plant, why = model_plant(values, "plant_sim", exp.joints, exp.sample_time)
+    assert plant is not None and why == "", why
+    none, why = model_plant({"joints": ["shoulder", "elbow"], "shoulder.effort_limit": 150.0,
+                             "elbow.effort_limit": 15.0}, "udp_bridge", exp.joints, exp.sample_time)
+    assert none is None and "gives no model of the arm" in why
+    _, arm = factory.plant(values)
+    start, n = 5, len(DIRECTION_LEVELS) * DIRECTION_SAMPLES + DIRECTION_LAG + 1
+    torques = [[0.0, 3.0 * DIRECTION_LEVELS[(k - start) // DIRECTION_SAMPLES]] if start <= k < start + n - 3
+               else [0.0, 0.0] for k in range(n + start)]
+    arm.reset([0.0, 0.0], [0.0, 0.0])
+    q = {0: 0.0}
+    for k, tau in enumerate(torques):
+        arm.step(tau)
+        q[k + 1] = float(arm.q[1])
+    measured = doublet_bump(lambda k: q[k], start + DIRECTION_LAG)
+    predicted = replayed_bump(plant, [0.0, 0.0], [0.0, 0.0], torques, 1, 0, start + DIRECTION_LAG)
+    assert abs(measured) > 2e-3 and measured == pytest.approx(predicted, rel=1e-9)
+    half = doublet_bump(lambda k: 0.5 * q[k], start + DIRECTION_LAG)
+    assert half / predicted == pytest.approx(0.5, rel=1e-9)
+
+
+#: (bumps read, bumps its model predicts or None, (directions' line starts, scale's line starts or None))
+VERDICTS = [
+    # the double pendulum on plant_sim: its elbow still swinging from the shoulder's doublets bumps
+    # against its torque, as its model does (before, failed as wired the wrong way)
+    ((19.5e-3, -28.3e-3), (19.5e-3, -30.5e-3), ("PASS directions: every joint moves", "PASS scale: each joint")),
+    ((6.6e-3, -6.2e-3), (6.6e-3, 6.1e-3), ("FAIL directions: moves against its torque: elbow (-6.2 mrad, its model "
+                                            "+6.1)", None)),
+    ((6.6e-3, -6.2e-3), None, ("FAIL directions: moves against its torque: elbow (-6.2 mrad)", None)),
+    ((6.6e-3, 6.2e-3), None, ("PASS directions", "INFO scale: not judged: no model")),
+    ((6.6e-3, 1.0e-3), (6.6e-3, 6.1e-3), ("FAIL directions: not judged: elbow (+1 mrad) moved less than 2 mrad",
+                                          "FAIL scale: not judged: elbow (+1 mrad)")),
+    ((6.6e-3, 3.0e-3), (6.6e-3, 0.1e-3), ("PASS directions", "FAIL scale: not judged: the model predicts elbow "
+                                                            "+0.1 mrad only")),
+    ((6.6e-3, 3.1e-3), (6.6e-3, 6.1e-3), ("PASS directions", "FAIL scale: elbow reads 0.51 x")),
+]
+
+
+@pytest.mark.parametrize("bumps, predicted, lines", VERDICTS)
+def test_the_directions_rule_judges_a_joint_against_its_models_bump(bumps, predicted, lines):
+    """nbc conform's directions and scale lines from the bumps read and those the bridge's
+    model predicts under the torques it applied."""
+    from neural_block_control.app.conform import Result, directions_verdict
+
+    out = [Result(*r) for r in directions_verdict(["shoulder", "elbow"], bumps, predicted, "no model", 0.2)]
+    assert out[0].line().startswith(lines[0]), out[0].line()
+    if lines[1] is None:
+        assert len(out) == 1   # the kit stops: scale is not reached
+    else:
+        assert out[1].line().startswith(lines[1]), out[1].line()

@@ -24,7 +24,7 @@ import pytest
 from neural_block_control.app.bridges import free_udp_port
 from neural_block_control.app.conform import RULES
 
-from ros_helpers import PAPER_FILES, Processes, drive_argv, nbc, node_argv, ros_env
+from ros_helpers import CONFIG, PAPER_FILES, Processes, drive_argv, nbc, node_argv, ros_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.timing]
 
@@ -192,6 +192,65 @@ def test_a_joint_wired_the_wrong_way_fails_directions_and_the_kit_stops(procs, t
                for r in later), output   # latency's line is INFO (reported only), the others FAIL
     assert "safety: active -> disarmed: disarm request" in procs.output(bridge), procs.output(bridge)[-2000:]
     print("\n" + lines["directions"])
+
+
+def test_an_encoder_that_reads_half_the_motion_fails_scale_naming_the_joint(procs, tmp_path):
+    """The UDP bridge over a drive whose elbow encoder reads half the elbow's motion (a gear
+    ratio or a decoding off by 2): the directions rule passes, as the elbow moves the way its
+    torque pushes it, but the scale rule names it, reading about half the bump the bridge's
+    model of the arm predicts under the torques applied. (Before the rule, nothing caught it:
+    in process, the paper's experiment drove that elbow twice as far as its reference, into its
+    end stop three times at up to 9 rad/s, the safety layer active throughout.)"""
+    env, _ = start_udp(procs, tmp_path, "--encoder-scale", "elbow", "0.5")
+    code, lines, output = conform(env, "--rules", "directions,scale", *MAX_EFFORT)
+    assert code == 1 and lines["directions"].startswith("PASS directions:"), output
+    match = re.search(r"FAIL scale: elbow reads (\d\.\d+) x the bump its model predicts \(its controller would "
+                      r"drive it ([\d.]+) x as far as its reference\)", lines["scale"])
+    assert match and 0.4 < float(match.group(1)) < 0.6 and 1.6 < float(match.group(2)) < 2.5, output
+    assert "shoulder reads" not in lines["scale"], output
+    print("\n" + lines["scale"])
+
+
+def start_robot(procs, tmp_path, robot: str) -> dict[str, str]:
+    """plant_sim on a robot of config/robots/ given its file alone (its URDF and overlay, from
+    its home posture), as a user starts a bridge for an arm: its joints and its limits are its
+    URDF's, not parameters of their own."""
+    env = ros_env()
+    procs.start(node_argv("plant_sim", "plant_sim", files=[CONFIG / "robots" / f"{robot}.yaml", bridge_file(tmp_path)]),
+                env, "bridge")
+    return env
+
+
+def test_a_light_arm_still_swinging_moves_as_its_model_predicts(procs, tmp_path):
+    """The double pendulum (0.6 kg in all, little friction): the second joint is still swinging
+    from the first one's doublets when its own begin, and bumps against its torque; so does the
+    bridge's model of the arm under the same torques, and the rule passes. (Before, it failed
+    "moves against its torque: joint2 (-24.9 mrad)" and the kit stopped: a healthy arm called
+    wired the wrong way. And before that, the kit could not probe it: the bridge's `joints`
+    parameter read shoulder, elbow, not its URDF's joints, and its limits were not parameters.)"""
+    env = start_robot(procs, tmp_path, "double_pendulum")
+    code, lines, output = conform(env, "--rules", "directions,scale")
+    assert code == 0, output
+    match = re.search(r"joint2 (-[\d.]+) mrad under doublets of 20 % of each limit, as its model predicts: "
+                      r"\+[\d.]+, (-[\d.]+)\)", lines["directions"])
+    assert match and float(match.group(1)) < -2.0 and float(match.group(2)) < -2.0, output
+    assert lines["scale"].startswith("PASS scale: each joint reads its motion at its model's scale (joint1 "), output
+    print("\n" + lines["directions"] + "\n" + lines["scale"])
+
+
+def test_an_arm_gravity_would_pull_from_the_kits_hold_is_not_armed(procs, tmp_path):
+    """The Panda at its home posture: its model says gravity needs 22 of joint 4's 87 N m, more
+    than the kit's hold gives (10 % of each limit). The kit says so, naming the joints, and
+    does not arm the bridge. (Before, it armed it, and joint 4 fell onto its lower stop under
+    the hold: the directions rule then found it not moving.)"""
+    env = start_robot(procs, tmp_path, "panda")
+    code, lines, output = conform(env, "--rules", "directions,scale,effort_echo")
+    assert code == 1 and set(lines) == {"directions", "scale", "effort_echo"}, output
+    for line in lines.values():
+        assert ": not reached: not armed: the kit holds each joint with at most 10 % of its limit" in line, output
+        assert "panda_joint4 +22 of its 87 N m" in line and "panda_joint1" not in line, output
+    log = procs.output(procs.procs[-1][0])
+    assert "safety: disarmed -> armed" not in log, log[-2000:]
 
 
 def test_a_bridge_to_a_real_arm_is_probed_only_within_the_operators_max_effort(procs, tmp_path):

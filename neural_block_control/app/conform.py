@@ -10,10 +10,20 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
                        arms on ~/arm once every joint has commanded
     directions         each joint in turn, the others held: two torque doublets of opposite
                        sign (DIRECTION_FRACTION of its limit) must move it the way they push
-                       it, as its states say. A joint that moves against them (an encoder or a
-                       motor wired the other way round) fails, and the kit stops there: every
-                       later rule holds the arm with its states. A joint that does not move
+                       it, as its states say; where the bridge has a model of the arm, the way
+                       the model moves it when the torques the bridge applied are replayed on
+                       it (a joint still swinging from the last one's doublets bumps as its
+                       model does). A joint that moves against them (an encoder or a motor
+                       wired the other way round) fails, and the kit stops there: every later
+                       rule holds the arm with its states. A joint that does not move
                        (friction, a brake) fails too: raise --direction-effort
+    scale              each joint's bump under those doublets, as its states report it, over
+                       the bump the bridge's own model of the arm (its URDF and overlay, or
+                       its parameter table) predicts under the torques it applied: within
+                       1/SCALE_TOLERANCE..SCALE_TOLERANCE. An encoder that reads half the
+                       motion (a gear ratio, a decoding) bumps half as far, and its controller
+                       would drive the joint twice as far as its reference, past soft limits
+                       judged on the readings. Reported, not judged, for a bridge with no model
     arm_timeout        armed while the last joint sends nothing (the others command): the
                        bridge disarms within safety.arm_periods (+ 1) published samples (40
                        where it has no such parameter), zero torque echoed throughout
@@ -46,6 +56,10 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
     stamps             every stamp is k T; each joint's states increasing, step_timing
                        consecutive (checked over everything received; a best-effort state the
                        probe did not receive is counted, not failed)
+
+Before it arms the bridge, the kit asks the bridge's model what gravity needs where the arm
+is: a joint that needs more than the kit's hold gives (HOLD_SHARE of its limit) would fall
+onto its stop, and the kit stops there, naming it.
 
 A rule is judged on a try in which the bridge stayed active until the rule's own trigger and
 the commands the rule's judgement rests on came in time. If the bridge leaves active before
@@ -80,7 +94,7 @@ from typing import Any, Callable, Sequence
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR, state_name
 
-RULES = ("disarmed_at_start", "arm_timeout", "directions", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
+RULES = ("disarmed_at_start", "arm_timeout", "directions", "scale", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
          "future", "estop", "chatter", "watchdog_silence", "watchdog_lag", "watchdog_kill", "safety_state", "stamps")
 DISARMED, ARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "armed", "active", "damping", "stopped"))
 #: torques the probe commands, as fractions of each joint's limit
@@ -96,6 +110,12 @@ DIRECTION_MIN_BUMP = 2e-3
 DIRECTION_LEVELS = (1, -1, -1, 1, -1, 1, 1, -1)
 #: how the directions rule's message of a joint wired the wrong way begins (the kit stops on it)
 AGAINST = "moves against its torque"
+#: the most of each joint's limit the kit's hold (a PD about where the arm was armed) applies
+HOLD_SHARE = 0.1
+#: the scale rule: a joint's bump as its states report it, over the bump its model predicts,
+#: must lie within 1 / SCALE_TOLERANCE .. SCALE_TOLERANCE (an encoder off by 2 is outside; a
+#: model's inertia or friction 40 % off is inside)
+SCALE_TOLERANCE = 1.6
 #: samples per level of the torque steps (effort_echo and latency)
 STEP_SAMPLES = 8
 #: steps per round; rounds go on (up to MAX_ROUNDS) until MIN_JUDGED steps could be judged:
@@ -222,8 +242,21 @@ class Probe:
         self.events: list[tuple[int, str]] = []      # the bridge's safety and backend log lines (k then)
         self.received: dict[int, float] = {}         # sample k -> when its first state came (perf_counter)
         self.safety_states: list[str] = []           # what ~/safety_state said, in order
+        self._model: tuple[Any, str] | None = None   # model(): the bridge's model of the arm, or why none
 
     # ---------------------------------------------------------------------------- set-up
+    def model(self) -> tuple[Any, str]:
+        """The bridge's own model of the arm from all of its parameters (model_plant), built
+        once; or (None, why not)."""
+        if self._model is None:
+            from rcl_interfaces.srv import ListParameters
+
+            listed = self.call(ListParameters, f"/{self.options.node}/list_parameters", ListParameters.Request(),
+                               timeout=self.options.start_timeout)
+            self._model = model_plant(self.parameters(list(listed.result.names)), self.options.node,
+                                      self.joints, self.T)
+        return self._model
+
     def parameters(self, names: Sequence[str]) -> dict[str, Any]:
         """The bridge's parameters (rcl_interfaces GetParameters); missing ones absent."""
         from rcl_interfaces.srv import GetParameters
@@ -256,8 +289,12 @@ class Probe:
         self.damping_fraction = float(p.get("safety.damping_effort_fraction", 0.3))
         limits = self.parameters([f"{j}.effort_limit" for j in self.joints])
         missing = [j for j in self.joints if f"{j}.effort_limit" not in limits]
-        if missing:
-            raise ConformanceError(f"/{self.options.node} declares no effort_limit for {missing}")
+        if missing:   # a URDF robot's limits are its URDF's, as the bridge's own model has them
+            plant, _ = self.model()
+            if plant is None:
+                raise ConformanceError(f"/{self.options.node} declares no effort_limit for {missing}, and gives no "
+                                       "model of the arm that has them")
+            limits = {f"{j.name}.effort_limit": j.effort_limit for j in plant.robot.joints} | limits
         self.limits = [float(limits[f"{j}.effort_limit"]) for j in self.joints]
         self.simulated = p.get("simulated_drive") is True   # not declared: a real arm
         refusal = real_arm_refusal(self.options.node, self.joints, self.limits, self.simulated, self.options.max_effort)
@@ -428,6 +465,101 @@ class Probe:
 
 
 # ------------------------------------------------------------------------------ the rules
+def doublet_bump(position: Callable[[int], float], first: int) -> float:
+    """The directions rule's measure (DIRECTION_LEVELS, DIRECTION_SAMPLES a level): the first
+    doublet's bump, from `first` (its start plus DIRECTION_LAG), less the second's; a drift
+    and a constant acceleration cancel."""
+    D = DIRECTION_SAMPLES
+    at = [position(first + m * D) for m in range(len(DIRECTION_LEVELS) + 1)]
+    return (at[2] - 0.5 * (at[0] + at[4])) - (at[6] - 0.5 * (at[4] + at[8]))
+
+
+def replayed_bump(plant: Any, q0: Sequence[float], dq0: Sequence[float], torques: Sequence[Sequence[float]],
+                  joint: int, k0: int, first: int) -> float:
+    """doublet_bump of `joint` on a model of the arm (sim_plant ArmPlant) that starts at
+    sample k0 in (q0, dq0) and holds each row of `torques` (every joint's) over a sample."""
+    plant.reset(q0, dq0)
+    q = {k0: float(q0[joint])}
+    for k, tau in enumerate(torques, start=k0):
+        plant.step(tau)
+        q[k + 1] = float(plant.q[joint])
+    return doublet_bump(lambda k: q.get(k, math.nan), first)
+
+
+def directions_verdict(joints: Sequence[str], bumps: Sequence[float], predicted: Sequence[float] | None,
+                       why: str, effort: float) -> list[tuple]:
+    """The directions and scale rules' lines from each joint's bump as read (`bumps`) and as
+    the bridge's model predicts it (`predicted`; None, `why`: no prediction). With a model a
+    joint moves the wrong way when its bump has the other sign than the model's, which has the
+    arm's own motion under the hold in it (a light joint still swinging from the last one's
+    doublets may bump against its torque, and does so in the model too); without one, when
+    its bump is negative."""
+    share = f"{100 * effort:g} % of each limit"
+    said = ", ".join(f"{j} {b * 1e3:+.3g} mrad" for j, b in zip(joints, bumps))
+    still = [f"{j} ({b * 1e3:+.3g} mrad)" for j, b in zip(joints, bumps)
+             if not abs(b) >= DIRECTION_MIN_BUMP]   # NaN: a state not received
+    modelled = predicted is not None and all(abs(m) >= 0.5 * DIRECTION_MIN_BUMP for m in predicted)
+    if modelled:
+        against = [f"{j} ({b * 1e3:+.3g} mrad, its model {m * 1e3:+.3g})" for j, b, m in zip(joints, bumps, predicted)
+                   if abs(b) >= DIRECTION_MIN_BUMP and b * m < 0.0]
+    else:
+        against = [f"{j} ({b * 1e3:+.3g} mrad)" for j, b in zip(joints, bumps) if b <= -DIRECTION_MIN_BUMP]
+    if against:
+        return [("directions", False, f"{AGAINST}: {', '.join(against)} under doublets of {share}: its encoder or "
+                                      "its motor is wired the other way round")]
+    if still:
+        reason = (f"{', '.join(still)} moved less than {DIRECTION_MIN_BUMP * 1e3:g} mrad under doublets of {share} "
+                  "(friction, a brake, a state not received): raise --direction-effort")
+        return [("directions", False, f"not judged: {reason}"), ("scale", False, f"not judged: {reason}")]
+    as_model = (", as its model predicts: " + ", ".join(f"{m * 1e3:+.3g}" for m in predicted)) if modelled else ""
+    passed = ("directions", True, f"every joint moves the way its torque pushes it ({said} under doublets of "
+                                  f"{share}{as_model})")
+    if predicted is None:
+        return [passed, ("scale", True, f"not judged: {why}", False)]
+    if not modelled:
+        small = [f"{j} {m * 1e3:+.3g} mrad" for j, m in zip(joints, predicted) if not abs(m) >= 0.5 * DIRECTION_MIN_BUMP]
+        return [passed, ("scale", False, f"not judged: the model predicts {', '.join(small)} only (its friction): "
+                                         "raise --direction-effort")]
+    return [passed, ("scale", *scale_verdict(joints, [b / m for b, m in zip(bumps, predicted)]))]
+
+
+def scale_verdict(joints: Sequence[str], ratios: Sequence[float]) -> tuple[bool, str]:
+    """The scale rule's verdict on each joint's bump as read over its model's (ratios)."""
+    said = ", ".join(f"{j} {r:.2f}" for j, r in zip(joints, ratios))
+    off = [(j, r) for j, r in zip(joints, ratios) if not 1.0 / SCALE_TOLERANCE <= r <= SCALE_TOLERANCE]
+    if off:
+        who = "; ".join(f"{j} reads {r:.2f} x the bump its model predicts (its controller would drive it "
+                        f"{1.0 / r:.2g} x as far as its reference)" for j, r in off)
+        return False, (f"{who}, under the torques the bridge applied: an encoder at the wrong scale (a gear ratio, "
+                       "a decoding), or a model whose inertia or friction is off (check the URDF and the overlay; "
+                       "a larger --direction-effort lessens friction's share)")
+    return True, (f"each joint reads its motion at its model's scale ({said} x the predicted bump; within "
+                  f"1/{SCALE_TOLERANCE:g}..{SCALE_TOLERANCE:g})")
+
+
+def model_plant(values: dict[str, Any], node: str, joints: Sequence[str], T: float) -> tuple[Any, str]:
+    """A bridge's own model of the arm from its parameters (its URDF and overlay, or its whole
+    2-DOF parameter table, as the bridge's safety layer takes them), stepped every T (sim_plant
+    ArmPlant, with plant_sim's friction settings where the bridge has them); or (None, why not)."""
+    from neural_block_control.params import factory
+    from sim_plant.plant import ArmPlant
+
+    try:
+        robot = factory.hardware_robot(values, node)
+        if robot is None:
+            return None, f"/{node} gives no model of the arm (urdf_path, robot_description or the whole parameter table)"
+        if list(robot.joint_names) != list(joints):
+            return None, f"the model's joints {list(robot.joint_names)} are not the bridge's {list(joints)}"
+        plant = ArmPlant(robot, sample_time=T, substeps=int(values.get("substeps", 10)),
+                         payload_mass=float(values.get("payload_mass", 0.0)),
+                         friction_scale=float(values.get("friction_scale", 1.0)),
+                         coulomb_model=str(values.get("coulomb_model", "tanh")),
+                         coulomb_velocity=float(values.get("coulomb_velocity", 0.01)))
+    except (ValueError, OSError, RuntimeError) as error:
+        return None, f"the bridge's model of the arm could not be built: {error}"
+    return plant, ""
+
+
 def _position_at(q: dict[int, float], k: int, reach: int = 3) -> float:
     """A joint's position at sample k from the states received (sample -> position): its own,
     else interpolated between the nearest received on each side within `reach` samples (a
@@ -449,9 +581,10 @@ class Kit:
         self.options = options
         self.results: list[Result] = []
 
-    def record(self, rule: str, ok: bool, message: str) -> None:
+    def record(self, rule: str, ok: bool, message: str, judged: bool = True) -> None:
+        """A rule's line; judged=False: it could only be reported here (INFO), as --report-only."""
         if rule in self.options.rules:
-            self.results.append(Result(rule, ok, message, judged=rule not in self.options.report_only))
+            self.results.append(Result(rule, ok, message, judged=judged and rule not in self.options.report_only))
 
     # ---------------------------------------------------------------------------- interruptions
     def first_not_active(self, start: int, end: int) -> int | None:
@@ -505,8 +638,8 @@ class Kit:
                 self.recover()
                 continue
             note = f" (try {len(notes) + 1} of {PHASE_ATTEMPTS}; before: {'; '.join(notes)})" if notes else ""
-            for rule, ok, message in outcome:
-                self.record(rule, ok, message + note)
+            for rule, ok, message, *judged in outcome:   # (rule, ok, message[, judged])
+                self.record(rule, ok, message + note, *judged)
             return
         for rule in rules:
             self.record(rule, False, f"not judged: interrupted on every try ({'; '.join(notes)})")
@@ -520,7 +653,7 @@ class Kit:
             q0.setdefault(i, q)
             lim = p.limits[i]
             value = -0.3 * lim * (q - q0[i]) - 0.03 * lim * (dq if math.isfinite(dq) else 0.0)
-            return max(-0.1 * lim, min(0.1 * lim, value))
+            return max(-HOLD_SHARE * lim, min(HOLD_SHARE * lim, value))
         return policy
 
     def arm(self) -> bool:
@@ -551,7 +684,13 @@ class Kit:
             # up to ~0.1 s) that must be over before anything is judged
             p.spin_until(lambda: self.child_go.get_subscription_count() > 0, 30.0, "the controller process")
             p.spin_for(CHILD_SETTLE_S)
-        p.policy = lambda i, k, q, dq: STEP_FRACTION * p.limits[i]   # valid commands while disarmed
+        seen: dict[int, float] = {}   # each joint's newest position, where the arm will be armed
+
+        def disarmed(i: int, k: int, q: float, dq: float) -> float:
+            seen[i] = q
+            return STEP_FRACTION * p.limits[i]   # valid commands while disarmed
+
+        p.policy = disarmed
         p.spin_until(lambda: p.k >= 0, self.options.start_timeout, f"the first state of /{self.options.node}")
         k = p.spin_samples(20)
         p.settle_rows(k - 1)
@@ -563,12 +702,32 @@ class Kit:
         self.record("disarmed_at_start", ok,
                     f"{len(rows)} samples {'disarmed' if states == {DISARMED} else 'in states ' + str(sorted(states))}, "
                     f"{refused:.0f} commands refused, max |echoed torque| {max(map(abs, echoed), default=0.0):g} N m")
+        weak = self.too_heavy_to_hold([seen.get(i, math.nan) for i in range(len(p.joints))])
+        if weak:
+            raise ConformanceError(weak)
         if "arm_timeout" in self.options.rules:
             self.arm_wait()
         p.policy = self.hold()
         if not self.arm():
             self.record("disarmed_at_start", False, "not active within 2 s of ~/arm with every joint commanding")
             raise ConformanceError("the bridge did not become active")
+
+    def too_heavy_to_hold(self, q: Sequence[float]) -> str:
+        """Why the kit must not arm the arm where it is ('' where it may): the bridge's model
+        says gravity needs more than the kit's hold gives some joint (HOLD_SHARE of its limit),
+        so that, armed, the joint would fall onto its stop. A bridge with no model: ''."""
+        p = self.p
+        plant, _ = p.model()
+        if plant is None or plant.model is None or not all(math.isfinite(x) for x in q):
+            return ""
+        gravity = plant.model.rnea(q, [0.0] * len(q), [0.0] * len(q))
+        weak = [f"{j} {g:+.3g} of its {lim:g} N m" for j, g, lim in zip(p.joints, gravity.tolist(), p.limits)
+                if abs(g) > HOLD_SHARE * lim]
+        if not weak:
+            return ""
+        return (f"not armed: the kit holds each joint with at most {100 * HOLD_SHARE:g} % of its limit, and where the "
+                f"arm is gravity needs more ({', '.join(weak)}, the bridge's model): armed, it would fall onto its "
+                "stop. Start from a posture where gravity needs less (an arm upright, hanging, or supported)")
 
     def arm_wait(self) -> None:
         """arm_timeout: armed while the last joint's 'controller' sends nothing and the others
@@ -620,17 +779,19 @@ class Kit:
         and a constant acceleration (gravity, the hold). Its sign is the joint's direction as
         its states report it. A joint read the wrong way fails and the kit stops: each later
         rule holds the arm with a PD on its states, which would push it on."""
-        self.tried(("directions",), self._directions_once)
+        self.tried(("directions", "scale"), self._directions_once)
         wrong = [r for r in self.results if r.rule == "directions" and not r.ok and r.message.startswith(AGAINST)]
         if wrong:
             raise ConformanceError("a joint moves against its torque: the kit stops before holding the arm on its "
                                    "states (check its encoder's and its motor's directions)")
 
-    def _directions_once(self) -> list[tuple[str, bool, str]]:
+    def _directions_once(self) -> list[tuple]:
         p = self.p
         D, lag = DIRECTION_SAMPLES, DIRECTION_LAG
         hold = self.hold()
         bumps: list[float] = []
+        windows: list[tuple[int, int]] = []   # each joint's doublets: (start, the last sample of the bump)
+        states: dict[int, dict[int, tuple[float, float]]] = {}   # sample -> joint -> (q, dq) as read
         for i in range(len(p.joints)):
             start = p.k + 2
             end = start + len(DIRECTION_LEVELS) * D
@@ -638,6 +799,7 @@ class Kit:
             q: dict[int, float] = {}
 
             def policy(j: int, k: int, qj: float, dq: float, i=i, start=start, end=end, a=a, q=q) -> float:
+                states.setdefault(k, {})[j] = (qj, dq)
                 if j != i:
                     return hold(j, k, qj, dq)
                 q[k] = qj
@@ -648,25 +810,34 @@ class Kit:
             p.policy = policy
             p.spin_until(lambda: p.k >= end + lag + 1, 5.0 + 20 * (end + lag - p.k) * p.T, "the direction doublets")
             self.check_active(end + lag)
-            at = [_position_at(q, start + lag + m * D) for m in range(len(DIRECTION_LEVELS) + 1)]
-            first = at[2] - 0.5 * (at[0] + at[4])
-            second = at[6] - 0.5 * (at[4] + at[8])
-            bumps.append(first - second)
+            bumps.append(doublet_bump(lambda k, q=q: _position_at(q, k), start + lag))
+            windows.append((start, end + lag))
         p.policy = self.hold()
-        effort = f"{100 * self.options.direction_effort:g} % of each limit"
-        against = [f"{j} ({b * 1e3:+.3g} mrad)" for j, b in zip(p.joints, bumps) if b <= -DIRECTION_MIN_BUMP]
-        still = [f"{j} ({b * 1e3:+.3g} mrad)" for j, b in zip(p.joints, bumps)
-                 if not abs(b) >= DIRECTION_MIN_BUMP]   # NaN: a state not received
-        said = ", ".join(f"{j} {b * 1e3:+.3g} mrad" for j, b in zip(p.joints, bumps))
-        if against:
-            return [("directions", False, f"{AGAINST}: {', '.join(against)} under doublets of {effort}: "
-                                          "its encoder or its motor is wired the other way round")]
-        if still:
-            return [("directions", False, f"not judged: {', '.join(still)} moved less than "
-                                          f"{DIRECTION_MIN_BUMP * 1e3:g} mrad under doublets of {effort} (friction, "
-                                          "a brake, a state not received): raise --direction-effort")]
-        return [("directions", True, f"every joint moves the way its torque pushes it ({said} under doublets of "
-                                     f"{effort})")]
+        predicted, why = self._predicted_bumps(windows, states)
+        return directions_verdict(p.joints, bumps, predicted, why, self.options.direction_effort)
+
+    def _predicted_bumps(self, windows: Sequence[tuple[int, int]], states: dict[int, dict[int, tuple[float, float]]]
+                         ) -> tuple[list[float] | None, str]:
+        """Each joint's bump as the bridge's model of the arm gives it, replaying what the bridge
+        applied (its echoed torques, every joint's) from the state its doublets started in: the
+        arm's own motion under the hold (a swing, a sag under gravity, the other joints'
+        coupling) is in it. (None, why) where the bridge has no model or a state or an echo
+        was not received."""
+        p = self.p
+        plant, why = p.model()
+        if plant is None:
+            return None, why
+        predicted: list[float] = []
+        for i, (start, last) in enumerate(windows):
+            k0 = next((k for k in range(start, start - 4, -1) if len(states.get(k, {})) == len(p.joints)), None)
+            torques = [p.echo.get(k) or [p.sent.get((j, k), math.nan) for j in range(len(p.joints))]
+                       for k in range(k0 if k0 is not None else start, last)]
+            if k0 is None or not all(math.isfinite(t) for row in torques for t in row):
+                return None, "a state or an echoed torque of the doublets was not received"
+            q0 = [states[k0][j][0] for j in range(len(p.joints))]
+            dq0 = [states[k0][j][1] if math.isfinite(states[k0][j][1]) else 0.0 for j in range(len(p.joints))]
+            predicted.append(replayed_bump(plant, q0, dq0, torques, i, k0, start + DIRECTION_LAG))
+        return predicted, ""
 
     def names(self) -> None:
         p = self.p
@@ -1272,8 +1443,9 @@ class Kit:
 
     def stamps(self) -> None:
         p = self.p
-        if not hasattr(p, "t_ns"):   # not configured: the bridge's parameters never came
-            self.record("stamps", False, "nothing to check: the bridge's parameters were not read")
+        if not hasattr(p, "t_ns") or len(p.state_stamps) != len(p.joints):   # not configured: the
+            # bridge's parameters never came, or they stopped the probe before it subscribed
+            self.record("stamps", False, "nothing to check: the probe did not subscribe to the bridge's states")
             return
         problems: list[str] = []
         missing: list[int] = []     # best effort: lost on the way or while the probe was busy
@@ -1316,7 +1488,7 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
         raise ValueError(f"--max-effort {options.max_effort}: each must be a finite torque > 0 (N m)")
     probe = Probe(options)
     kit = Kit(probe, options)
-    phases = [("start", kit.start, ()), ("directions", kit.directions, ("directions",)),
+    phases = [("start", kit.start, ()), ("directions", kit.directions, ("directions", "scale")),
               ("names", kit.names, ("joint_names",)),
               ("steps", kit.steps, ("effort_echo", "latency")), ("clamp", kit.clamp, ("clamp",)),
               ("refusals", kit.refusals, ("non_finite", "stale", "future")), ("estop", kit.estop, ("estop",)),
