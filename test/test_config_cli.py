@@ -295,7 +295,7 @@ def test_the_scale_rules_model_is_the_bridges_and_predicts_what_a_scaled_reading
         arm.step(tau)
         q[k + 1] = float(arm.q[1])
     measured = doublet_bump(lambda k: q[k], start + DIRECTION_LAG)
-    predicted = replayed_bump(plant, [0.0, 0.0], [0.0, 0.0], torques, 1, 0, start + DIRECTION_LAG)
+    predicted = replayed_bump(plant, [0.0, 0.0], [0.0, 0.0], torques, 0, start + DIRECTION_LAG, 1)
     assert abs(measured) > 2e-3 and measured == pytest.approx(predicted, rel=1e-9)
     half = doublet_bump(lambda k: 0.5 * q[k], start + DIRECTION_LAG)
     assert half / predicted == pytest.approx(0.5, rel=1e-9)
@@ -315,6 +315,9 @@ VERDICTS = [
     ((6.6e-3, 3.0e-3), (6.6e-3, 0.1e-3), ("PASS directions", "FAIL scale: not judged: the model predicts elbow "
                                                             "+0.1 mrad only")),
     ((6.6e-3, 3.1e-3), (6.6e-3, 6.1e-3), ("PASS directions", "FAIL scale: elbow reads 0.51 x")),
+    # a model that could not replay a joint's doublets (no whole state read): not the bump's sign alone
+    ((19.5e-3, -28.3e-3), (19.5e-3, math.nan), ("FAIL directions: not judged: elbow: no whole state",
+                                                "FAIL scale: not judged: elbow")),
 ]
 
 

@@ -190,7 +190,8 @@ def test_a_joint_wired_the_wrong_way_fails_directions_and_the_kit_stops(procs, t
     later = [r for r in RULES[RULES.index("directions") + 1:] if r not in ("stamps", "safety_state")]
     assert all(lines[r].split(": ", 1)[1].startswith("not reached: a joint moves against its torque")
                for r in later), output   # latency's line is INFO (reported only), the others FAIL
-    assert "safety: active -> disarmed: disarm request" in procs.output(bridge), procs.output(bridge)[-2000:]
+    # disarmed at the kit's end, from whatever state a stall of the host left it in
+    assert re.search(r"safety: \w+ -> disarmed: disarm request", procs.output(bridge)), procs.output(bridge)[-2000:]
     print("\n" + lines["directions"])
 
 

@@ -475,7 +475,7 @@ def doublet_bump(position: Callable[[int], float], first: int) -> float:
 
 
 def replayed_bump(plant: Any, q0: Sequence[float], dq0: Sequence[float], torques: Sequence[Sequence[float]],
-                  joint: int, k0: int, first: int) -> float:
+                  k0: int, first: int, joint: int) -> float:
     """doublet_bump of `joint` on a model of the arm (sim_plant ArmPlant) that starts at
     sample k0 in (q0, dq0) and holds each row of `torques` (every joint's) over a sample."""
     plant.reset(q0, dq0)
@@ -489,12 +489,17 @@ def replayed_bump(plant: Any, q0: Sequence[float], dq0: Sequence[float], torques
 def directions_verdict(joints: Sequence[str], bumps: Sequence[float], predicted: Sequence[float] | None,
                        why: str, effort: float) -> list[tuple]:
     """The directions and scale rules' lines from each joint's bump as read (`bumps`) and as
-    the bridge's model predicts it (`predicted`; None, `why`: no prediction). With a model a
+    the bridge's model predicts it (`predicted`; None, `why`: the bridge has no model; NaN:
+    the model could not replay that joint's doublets, so nothing is judged). With a model a
     joint moves the wrong way when its bump has the other sign than the model's, which has the
     arm's own motion under the hold in it (a light joint still swinging from the last one's
     doublets may bump against its torque, and does so in the model too); without one, when
     its bump is negative."""
     share = f"{100 * effort:g} % of each limit"
+    if predicted is not None and not all(math.isfinite(m) for m in predicted):   # the model cannot say
+        lost = ", ".join(j for j, m in zip(joints, predicted) if not math.isfinite(m))
+        reason = f"{lost}: no whole state of the arm was received as its doublets began, on every try"
+        return [("directions", False, f"not judged: {reason}"), ("scale", False, f"not judged: {reason}")]
     said = ", ".join(f"{j} {b * 1e3:+.3g} mrad" for j, b in zip(joints, bumps))
     still = [f"{j} ({b * 1e3:+.3g} mrad)" for j, b in zip(joints, bumps)
              if not abs(b) >= DIRECTION_MIN_BUMP]   # NaN: a state not received
@@ -776,9 +781,12 @@ class Kit:
         """directions: each joint in turn, the others held, under two torque doublets of
         opposite sign. A doublet (+, -, -, +) from rest bumps the joint out and back the way
         it pushes: the bump of the first less that of the second (-, +, +, -) cancels a drift
-        and a constant acceleration (gravity, the hold). Its sign is the joint's direction as
-        its states report it. A joint read the wrong way fails and the kit stops: each later
-        rule holds the arm with a PD on its states, which would push it on."""
+        and a constant acceleration (gravity, the hold). Its sign, against the sign of the bump
+        the bridge's model gives under the torques applied (where it has one), is the joint's
+        direction as its states report it; their ratio is the scale rule's. A joint's doublets
+        of which a state was lost go again (REFUSAL_ATTEMPTS tries). A joint read the wrong
+        way fails and the kit stops: each later rule holds the arm with a PD on its states,
+        which would push it on."""
         self.tried(("directions", "scale"), self._directions_once)
         wrong = [r for r in self.results if r.rule == "directions" and not r.ok and r.message.startswith(AGAINST)]
         if wrong:
@@ -787,57 +795,75 @@ class Kit:
 
     def _directions_once(self) -> list[tuple]:
         p = self.p
-        D, lag = DIRECTION_SAMPLES, DIRECTION_LAG
         hold = self.hold()
-        bumps: list[float] = []
-        windows: list[tuple[int, int]] = []   # each joint's doublets: (start, the last sample of the bump)
-        states: dict[int, dict[int, tuple[float, float]]] = {}   # sample -> joint -> (q, dq) as read
-        for i in range(len(p.joints)):
-            start = p.k + 2
-            end = start + len(DIRECTION_LEVELS) * D
-            a = self.options.direction_effort * p.limits[i]
-            q: dict[int, float] = {}
-
-            def policy(j: int, k: int, qj: float, dq: float, i=i, start=start, end=end, a=a, q=q) -> float:
-                states.setdefault(k, {})[j] = (qj, dq)
-                if j != i:
-                    return hold(j, k, qj, dq)
-                q[k] = qj
-                if start <= k < end:
-                    return a * DIRECTION_LEVELS[(k - start) // D]
-                return hold(j, k, qj, dq)
-
-            p.policy = policy
-            p.spin_until(lambda: p.k >= end + lag + 1, 5.0 + 20 * (end + lag - p.k) * p.T, "the direction doublets")
-            self.check_active(end + lag)
-            bumps.append(doublet_bump(lambda k, q=q: _position_at(q, k), start + lag))
-            windows.append((start, end + lag))
-        p.policy = self.hold()
-        predicted, why = self._predicted_bumps(windows, states)
-        return directions_verdict(p.joints, bumps, predicted, why, self.options.direction_effort)
-
-    def _predicted_bumps(self, windows: Sequence[tuple[int, int]], states: dict[int, dict[int, tuple[float, float]]]
-                         ) -> tuple[list[float] | None, str]:
-        """Each joint's bump as the bridge's model of the arm gives it, replaying what the bridge
-        applied (its echoed torques, every joint's) from the state its doublets started in: the
-        arm's own motion under the hold (a swing, a sag under gravity, the other joints'
-        coupling) is in it. (None, why) where the bridge has no model or a state or an echo
-        was not received."""
-        p = self.p
         plant, why = p.model()
-        if plant is None:
-            return None, why
-        predicted: list[float] = []
-        for i, (start, last) in enumerate(windows):
-            k0 = next((k for k in range(start, start - 4, -1) if len(states.get(k, {})) == len(p.joints)), None)
-            torques = [p.echo.get(k) or [p.sent.get((j, k), math.nan) for j in range(len(p.joints))]
-                       for k in range(k0 if k0 is not None else start, last)]
-            if k0 is None or not all(math.isfinite(t) for row in torques for t in row):
-                return None, "a state or an echoed torque of the doublets was not received"
-            q0 = [states[k0][j][0] for j in range(len(p.joints))]
-            dq0 = [states[k0][j][1] if math.isfinite(states[k0][j][1]) else 0.0 for j in range(len(p.joints))]
-            predicted.append(replayed_bump(plant, q0, dq0, torques, i, k0, start + DIRECTION_LAG))
-        return predicted, ""
+        states: dict[int, dict[int, tuple[float, float]]] = {}   # sample -> joint -> (q, dq) as read
+        bumps: list[float] = []
+        replays: list[tuple | None] = []
+        again: list[str] = []
+        for i in range(len(p.joints)):
+            for _ in range(REFUSAL_ATTEMPTS):   # a best-effort state lost: the joint's doublets again
+                start, bump = self._doublets(i, hold, states)
+                replay = self._replay_inputs(start, states) if plant is not None else None
+                if math.isfinite(bump) and (plant is None or replay is not None):
+                    break
+                again.append(p.joints[i])
+            bumps.append(bump)
+            replays.append(replay)
+        p.policy = self.hold()
+        predicted = None if plant is None else [math.nan if r is None else replayed_bump(plant, *r, i)
+                                                for i, r in enumerate(replays)]
+        note = f" (doublets again, a state not received: {', '.join(again)})" if again else ""
+        return [(rule, ok, message + note, *judged) for rule, ok, message, *judged in
+                directions_verdict(p.joints, bumps, predicted, why, self.options.direction_effort)]
+
+    def _doublets(self, i: int, hold: Callable[[int, int, float, float], float],
+                  states: dict[int, dict[int, tuple[float, float]]]) -> tuple[int, float]:
+        """Joint i's two doublets, the others held, every state read into `states`: (the
+        sample they start at, the bump as read; NaN where a state was not received)."""
+        p = self.p
+        D, lag = DIRECTION_SAMPLES, DIRECTION_LAG
+        start = p.k + 2
+        end = start + len(DIRECTION_LEVELS) * D
+        a = self.options.direction_effort * p.limits[i]
+        q: dict[int, float] = {}
+
+        def policy(j: int, k: int, qj: float, dq: float) -> float:
+            states.setdefault(k, {})[j] = (qj, dq)
+            if j != i:
+                return hold(j, k, qj, dq)
+            q[k] = qj
+            if start <= k < end:
+                return a * DIRECTION_LEVELS[(k - start) // D]
+            return hold(j, k, qj, dq)
+
+        p.policy = policy
+        p.spin_until(lambda: p.k >= end + lag + 1, 5.0 + 20 * (end + lag - p.k) * p.T, "the direction doublets")
+        self.check_active(end + lag)
+        return start, doublet_bump(lambda k: _position_at(q, k), start + lag)
+
+    def _replay_inputs(self, start: int, states: dict[int, dict[int, tuple[float, float]]]) -> tuple | None:
+        """What the bridge's model replays for doublets that began at `start`: (the state of
+        every joint at the last sample before it read whole, its velocities, the torques the
+        bridge applied from then to the bump's end, the sample they begin at, the bump's
+        first sample); None where no whole state was read. A torque the probe did not see
+        echoed is the command it sent, or else the one before (a bridge holds its torque)."""
+        p = self.p
+        n = len(p.joints)
+        k0 = next((k for k in range(start, start - 4, -1) if len(states.get(k, {})) == n), None)
+        if k0 is None:
+            return None
+        last = start + len(DIRECTION_LEVELS) * DIRECTION_SAMPLES + DIRECTION_LAG
+        torques: list[list[float]] = []
+        held = [p.sent.get((j, k0 - 1), 0.0) for j in range(n)]
+        for k in range(k0, last):
+            echo = p.echo.get(k)
+            row = list(echo) if echo and len(echo) == n else [p.sent.get((j, k), held[j]) for j in range(n)]
+            torques.append(row)
+            held = row
+        q0 = [states[k0][j][0] for j in range(n)]
+        dq0 = [v if math.isfinite(v) else 0.0 for v in (states[k0][j][1] for j in range(n))]
+        return q0, dq0, torques, k0, start + DIRECTION_LAG
 
     def names(self) -> None:
         p = self.p
