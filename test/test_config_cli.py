@@ -327,9 +327,35 @@ def test_the_directions_rule_judges_a_joint_against_its_models_bump(bumps, predi
     model predicts under the torques it applied."""
     from neural_block_control.app.conform import Result, directions_verdict
 
-    out = [Result(*r) for r in directions_verdict(["shoulder", "elbow"], bumps, predicted, "no model", 0.2)]
+    out = [Result(*r) for r in directions_verdict(["shoulder", "elbow"], bumps, predicted, "no model", [30.0, 3.0])]
     assert out[0].line().startswith(lines[0]), out[0].line()
     if lines[1] is None:
         assert len(out) == 1   # the kit stops: scale is not reached
     else:
         assert out[1].line().startswith(lines[1]), out[1].line()
+
+
+def test_the_doublets_torque_is_chosen_on_the_model_for_a_bump_of_10_mrad():
+    """nbc conform's direction doublets: each joint's torque is --direction-effort of its limit
+    (20 %), or less where the bridge's model says that moves the joint further than 10 mrad
+    (a light wrist: 20 % moved the UR5's last joint 0.26 rad in the model). The paper's arm
+    keeps its 30 and 3 N m; without a model, the fraction of each limit."""
+    from neural_block_control.app.conform import (DIRECTION_TARGET_BUMP, direction_efforts, model_plant,
+                                                  simulated_bump)
+
+    paper = compose("paper", "neural")
+    plant, _ = model_plant(paper.plant, "plant_sim", paper.joints, paper.sample_time)
+    assert direction_efforts(plant, [0.0, 0.0], [150.0, 15.0], 0.2) == [30.0, 3.0]
+    assert direction_efforts(None, [0.0, 0.0], [150.0, 15.0], 0.2) == [30.0, 3.0]
+    ur5 = compose("paper", "neural", plant="ur5")
+    plant, _ = model_plant(ur5.plant, "plant_sim", ur5.joints, ur5.sample_time)
+    upright = [0.0, -math.pi / 2, 0.0, -math.pi / 2, 0.0, 0.0]
+    limits = [j.effort_limit for j in plant.robot.joints]
+    efforts = direction_efforts(plant, upright, limits, 0.2)
+    assert all(0.0 < a <= 0.2 * lim for a, lim in zip(efforts, limits))
+    assert abs(simulated_bump(plant, upright, limits, 5, 0.2 * limits[5])) > 10 * DIRECTION_TARGET_BUMP
+    assert efforts[5] < 0.3 * 0.2 * limits[5]   # the last wrist joint: less than a third of 20 %
+    for i, a in enumerate(efforts):   # at the target or over it; at most half as far where 20 % went further than twice it
+        bump, at_cap = (abs(simulated_bump(plant, upright, limits, i, x)) for x in (a, 0.2 * limits[i]))
+        assert bump >= DIRECTION_TARGET_BUMP or a == 0.2 * limits[i], (i, a, bump)
+        assert bump <= 0.5 * at_cap or at_cap <= 2 * DIRECTION_TARGET_BUMP, (i, a, bump, at_cap)

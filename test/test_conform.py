@@ -10,6 +10,7 @@ host's stalls as much as the bridge's, and a timing is a benchmark here, not an 
 the broken bridge that adds 8 ms is still judged and must fail it."""
 from __future__ import annotations
 
+import math
 import os
 import re
 import signal
@@ -18,6 +19,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Sequence
 
 import pytest
 
@@ -212,13 +214,16 @@ def test_an_encoder_that_reads_half_the_motion_fails_scale_naming_the_joint(proc
     print("\n" + lines["scale"])
 
 
-def start_robot(procs, tmp_path, robot: str) -> dict[str, str]:
+def start_robot(procs, tmp_path, robot: str, posture: Sequence[float] = ()) -> dict[str, str]:
     """plant_sim on a robot of config/robots/ given its file alone (its URDF and overlay, from
-    its home posture), as a user starts a bridge for an arm: its joints and its limits are its
-    URDF's, not parameters of their own."""
+    its home posture or `posture`), as a user starts a bridge for an arm: its joints and its
+    limits are its URDF's, not parameters of their own."""
     env = ros_env()
-    procs.start(node_argv("plant_sim", "plant_sim", files=[CONFIG / "robots" / f"{robot}.yaml", bridge_file(tmp_path)]),
-                env, "bridge")
+    files = [CONFIG / "robots" / f"{robot}.yaml", bridge_file(tmp_path)]
+    if posture:
+        files.append(tmp_path / "posture.yaml")
+        files[-1].write_text(f"plant_sim:\n  ros__parameters:\n    initial_positions: {list(map(float, posture))}\n")
+    procs.start(node_argv("plant_sim", "plant_sim", files=files), env, "bridge")
     return env
 
 
@@ -232,10 +237,30 @@ def test_a_light_arm_still_swinging_moves_as_its_model_predicts(procs, tmp_path)
     env = start_robot(procs, tmp_path, "double_pendulum")
     code, lines, output = conform(env, "--rules", "directions,scale")
     assert code == 0, output
-    match = re.search(r"joint2 (-[\d.]+) mrad under doublets of 20 % of each limit, as its model predicts: "
+    match = re.search(r"joint2 (-[\d.]+) mrad under doublets of [\d., ]+ N m, as its model predicts: "
                       r"\+[\d.]+, (-[\d.]+)\)", lines["directions"])
     assert match and float(match.group(1)) < -2.0 and float(match.group(2)) < -2.0, output
     assert lines["scale"].startswith("PASS scale: each joint reads its motion at its model's scale (joint1 "), output
+    print("\n" + lines["directions"] + "\n" + lines["scale"])
+
+
+def test_a_six_joint_arm_is_probed_with_the_torques_its_model_chose(procs, tmp_path):
+    """The UR5 upright (gravity needs nothing of the hold): the kit chooses each joint's
+    doublet torque on the bridge's model, at most 20 % of its limit, less where that would
+    move the joint further than twice 10 mrad. Its last wrist joint gets about a quarter of
+    20 % (1.44 of 5.6 N m), where 20 % moves it 0.18 rad in the model. Every joint moves as its
+    model predicts, at its model's scale."""
+    env = start_robot(procs, tmp_path, "ur5", [0.0, -math.pi / 2, 0.0, -math.pi / 2, 0.0, 0.0])
+    code, lines, output = conform(env, "--rules", "directions,scale")
+    assert code == 0, output
+    said = re.search(r"under doublets of ([\d., ]+) N m, as its model predicts: ([-+\d., ]+)\)", lines["directions"])
+    assert said, output
+    efforts = [float(x) for x in said.group(1).split(", ")]
+    limits = [150.0, 150.0, 150.0, 28.0, 28.0, 28.0]
+    assert len(efforts) == 6 and all(0.0 < a <= 0.2 * lim + 1e-9 for a, lim in zip(efforts, limits)), output
+    assert efforts[5] < 0.3 * 0.2 * limits[5], output
+    bumps = [float(x) for x in re.findall(r"_joint ([-+][\d.]+) mrad", lines["directions"])]
+    assert len(bumps) == 6 and all(2.0 <= b <= 60.0 for b in bumps), output
     print("\n" + lines["directions"] + "\n" + lines["scale"])
 
 

@@ -9,7 +9,9 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
     disarmed_at_start  the bridge starts disarmed: commands refused, zero torque echoed; it
                        arms on ~/arm once every joint has commanded
     directions         each joint in turn, the others held: two torque doublets of opposite
-                       sign (DIRECTION_FRACTION of its limit) must move it the way they push
+                       sign (DIRECTION_FRACTION of its limit, or less where the bridge's
+                       model says that moves it further than twice DIRECTION_TARGET_BUMP)
+                       must move it the way they push
                        it, as its states say; where the bridge has a model of the arm, the way
                        the model moves it when the torques the bridge applied are replayed on
                        it (a joint still swinging from the last one's doublets bumps as its
@@ -110,6 +112,11 @@ DIRECTION_MIN_BUMP = 2e-3
 DIRECTION_LEVELS = (1, -1, -1, 1, -1, 1, 1, -1)
 #: how the directions rule's message of a joint wired the wrong way begins (the kit stops on it)
 AGAINST = "moves against its torque"
+#: the bump the directions doublets aim at where the bridge has a model of the arm (rad), and
+#: in encoder counts at least: the model chooses each joint's torque for it, up to
+#: --direction-effort of its limit (a fixed share moved the Panda's wrist 0.25 rad)
+DIRECTION_TARGET_BUMP = 0.01
+DIRECTION_TARGET_COUNTS = 8
 #: the most of each joint's limit the kit's hold (a PD about where the arm was armed) applies
 HOLD_SHARE = 0.1
 #: the scale rule: a joint's bump as its states report it, over the bump its model predicts,
@@ -475,19 +482,21 @@ def doublet_bump(position: Callable[[int], float], first: int) -> float:
 
 
 def replayed_bump(plant: Any, q0: Sequence[float], dq0: Sequence[float], torques: Sequence[Sequence[float]],
-                  k0: int, first: int, joint: int) -> float:
+                  k0: int, first: int, joint: int, between: Callable[[], None] = lambda: None) -> float:
     """doublet_bump of `joint` on a model of the arm (sim_plant ArmPlant) that starts at
-    sample k0 in (q0, dq0) and holds each row of `torques` (every joint's) over a sample."""
+    sample k0 in (q0, dq0) and holds each row of `torques` (every joint's) over a sample.
+    `between` runs after each step (the probe answers the bridge meanwhile)."""
     plant.reset(q0, dq0)
     q = {k0: float(q0[joint])}
     for k, tau in enumerate(torques, start=k0):
         plant.step(tau)
         q[k + 1] = float(plant.q[joint])
+        between()
     return doublet_bump(lambda k: q.get(k, math.nan), first)
 
 
 def directions_verdict(joints: Sequence[str], bumps: Sequence[float], predicted: Sequence[float] | None,
-                       why: str, effort: float) -> list[tuple]:
+                       why: str, efforts: Sequence[float]) -> list[tuple]:
     """The directions and scale rules' lines from each joint's bump as read (`bumps`) and as
     the bridge's model predicts it (`predicted`; None, `why`: the bridge has no model; NaN:
     the model could not replay that joint's doublets, so nothing is judged). With a model a
@@ -495,7 +504,7 @@ def directions_verdict(joints: Sequence[str], bumps: Sequence[float], predicted:
     arm's own motion under the hold in it (a light joint still swinging from the last one's
     doublets may bump against its torque, and does so in the model too); without one, when
     its bump is negative."""
-    share = f"{100 * effort:g} % of each limit"
+    share = ", ".join(f"{a:.3g}" for a in efforts) + " N m"
     if predicted is not None and not all(math.isfinite(m) for m in predicted):   # the model cannot say
         lost = ", ".join(j for j, m in zip(joints, predicted) if not math.isfinite(m))
         reason = f"{lost}: no whole state of the arm was received as its doublets began, on every try"
@@ -526,6 +535,54 @@ def directions_verdict(joints: Sequence[str], bumps: Sequence[float], predicted:
         return [passed, ("scale", False, f"not judged: the model predicts {', '.join(small)} only (its friction): "
                                          "raise --direction-effort")]
     return [passed, ("scale", *scale_verdict(joints, [b / m for b, m in zip(bumps, predicted)]))]
+
+
+def simulated_bump(plant: Any, q0: Sequence[float], limits: Sequence[float], joint: int, a: float,
+                   between: Callable[[], None] = lambda: None) -> float:
+    """The directions measure of `joint` under doublets of `a` N m on a model of the arm (sim_plant
+    ArmPlant) at rest at q0, the other joints under the kit's hold (Hold): what the probe would
+    read on that arm. `between` runs after each step."""
+    hold = Hold(limits)
+    plant.reset(q0, [0.0] * len(q0))
+    D, start = DIRECTION_SAMPLES, 2
+    end = start + len(DIRECTION_LEVELS) * D
+    at: dict[int, float] = {}
+    for k in range(end + DIRECTION_LAG + 1):
+        q, dq = plant.q.tolist(), plant.dq.tolist()
+        at[k] = q[joint]
+        tau = [hold(j, k, q[j], dq[j]) for j in range(len(q0))]
+        tau[joint] = a * DIRECTION_LEVELS[(k - start) // D] if start <= k < end else hold(joint, k, q[joint], dq[joint])
+        plant.step(tau)
+        between()
+    return doublet_bump(lambda k: at[k], start + DIRECTION_LAG)
+
+
+def direction_efforts(plant: Any, q: Sequence[float], limits: Sequence[float], fraction: float,
+                      between: Callable[[], None] = lambda: None) -> list[float]:
+    """Each joint's doublet torque (N m): `fraction` of its limit, or less where the model of
+    the arm says that moves it further than DIRECTION_TARGET_BUMP (or DIRECTION_TARGET_COUNTS
+    of its encoder, where that is more): the torque above its Coulomb friction halved while
+    the model's bump stays at the target or over it, so that it lies between the target and
+    twice it. Without a model (plant None) or a posture, that fraction."""
+    caps = [fraction * lim for lim in limits]
+    if plant is None or not all(math.isfinite(x) for x in q):
+        return caps
+    out = []
+    for i, (joint, cap) in enumerate(zip(plant.robot.joints, caps)):
+        count = 2.0 * math.pi / joint.encoder_counts if joint.encoder_counts > 0 else 0.0
+        target = max(DIRECTION_TARGET_BUMP, DIRECTION_TARGET_COUNTS * count)
+        friction = min(joint.coulomb_friction, cap)
+        a, bump = cap, abs(simulated_bump(plant, q, limits, i, cap, between))
+        for _ in range(8):   # the torque above friction halved while the model's bump stays over the target
+            if not bump > 2.0 * target:
+                break
+            lower = friction + 0.5 * (a - friction)
+            smaller = abs(simulated_bump(plant, q, limits, i, lower, between))
+            if not smaller >= target:
+                break
+            a, bump = lower, smaller
+        out.append(a)
+    return out
 
 
 def scale_verdict(joints: Sequence[str], ratios: Sequence[float]) -> tuple[bool, str]:
@@ -576,6 +633,25 @@ def _position_at(q: dict[int, float], k: int, reach: int = 3) -> float:
     if before is None or after is None:
         return math.nan
     return q[before] + (q[after] - q[before]) * (k - before) / (after - before)
+
+
+class Hold:
+    """The kit's hold of each joint it is not probing: a PD about where the joint was when
+    the hold first saw it, at most HOLD_SHARE of its limit (a probe policy)."""
+
+    def __init__(self, limits: Sequence[float]) -> None:
+        self.limits = list(limits)
+        self.q0: dict[int, float] = {}   # joint -> the position held
+
+    def __call__(self, i: int, k: int, q: float, dq: float) -> float:
+        q0 = self.q0.setdefault(i, q)
+        lim = self.limits[i]
+        value = -0.3 * lim * (q - q0) - 0.03 * lim * (dq if math.isfinite(dq) else 0.0)
+        return max(-HOLD_SHARE * lim, min(HOLD_SHARE * lim, value))
+
+    def posture(self) -> list[float]:
+        """The positions held (NaN for a joint not seen yet)."""
+        return [self.q0.get(i, math.nan) for i in range(len(self.limits))]
 
 
 class Kit:
@@ -649,17 +725,9 @@ class Kit:
         for rule in rules:
             self.record(rule, False, f"not judged: interrupted on every try ({'; '.join(notes)})")
 
-    def hold(self) -> Callable[[int, int, float, float], float]:
+    def hold(self) -> "Hold":
         """A gentle PD about where each joint is now (a few % of the limit per 0.1 rad)."""
-        p = self.p
-        q0: dict[int, float] = {}
-
-        def policy(i: int, k: int, q: float, dq: float) -> float:
-            q0.setdefault(i, q)
-            lim = p.limits[i]
-            value = -0.3 * lim * (q - q0[i]) - 0.03 * lim * (dq if math.isfinite(dq) else 0.0)
-            return max(-HOLD_SHARE * lim, min(HOLD_SHARE * lim, value))
-        return policy
+        return Hold(self.p.limits)
 
     def arm(self) -> bool:
         p = self.p
@@ -725,7 +793,7 @@ class Kit:
         plant, _ = p.model()
         if plant is None or plant.model is None or not all(math.isfinite(x) for x in q):
             return ""
-        gravity = plant.model.rnea(q, [0.0] * len(q), [0.0] * len(q))
+        gravity = plant.model.gravity(q)
         weak = [f"{j} {g:+.3g} of its {lim:g} N m" for j, g, lim in zip(p.joints, gravity.tolist(), p.limits)
                 if abs(g) > HOLD_SHARE * lim]
         if not weak:
@@ -797,35 +865,41 @@ class Kit:
         p = self.p
         hold = self.hold()
         plant, why = p.model()
+        p.policy = hold
+        p.spin_samples(2)   # the hold's posture, where the model chooses each joint's torque
+        caps = [self.options.direction_effort * lim for lim in p.limits]
+        answer = lambda: p.executor.spin_once(0.0)   # the model's steps between the bridge's states  # noqa: E731
+        efforts = direction_efforts(plant, hold.posture(), p.limits, self.options.direction_effort, answer)
         states: dict[int, dict[int, tuple[float, float]]] = {}   # sample -> joint -> (q, dq) as read
         bumps: list[float] = []
         replays: list[tuple | None] = []
         again: list[str] = []
         for i in range(len(p.joints)):
             for _ in range(REFUSAL_ATTEMPTS):   # a best-effort state lost: the joint's doublets again
-                start, bump = self._doublets(i, hold, states)
+                start, bump = self._doublets(i, efforts[i], hold, states)
                 replay = self._replay_inputs(start, states) if plant is not None else None
                 if math.isfinite(bump) and (plant is None or replay is not None):
-                    break
+                    if abs(bump) >= DIRECTION_MIN_BUMP or efforts[i] >= caps[i]:
+                        break
+                    efforts[i] = caps[i]   # friction the model lacks held it: at the most allowed
                 again.append(p.joints[i])
             bumps.append(bump)
             replays.append(replay)
         p.policy = self.hold()
-        predicted = None if plant is None else [math.nan if r is None else replayed_bump(plant, *r, i)
+        predicted = None if plant is None else [math.nan if r is None else replayed_bump(plant, *r, i, answer)
                                                 for i, r in enumerate(replays)]
-        note = f" (doublets again, a state not received: {', '.join(again)})" if again else ""
+        note = f" (doublets again, a state not received or no motion: {', '.join(again)})" if again else ""
         return [(rule, ok, message + note, *judged) for rule, ok, message, *judged in
-                directions_verdict(p.joints, bumps, predicted, why, self.options.direction_effort)]
+                directions_verdict(p.joints, bumps, predicted, why, efforts)]
 
-    def _doublets(self, i: int, hold: Callable[[int, int, float, float], float],
+    def _doublets(self, i: int, a: float, hold: Hold,
                   states: dict[int, dict[int, tuple[float, float]]]) -> tuple[int, float]:
-        """Joint i's two doublets, the others held, every state read into `states`: (the
-        sample they start at, the bump as read; NaN where a state was not received)."""
+        """Joint i's two doublets of `a` N m, the others held, every state read into `states`:
+        (the sample they start at, the bump as read; NaN where a state was not received)."""
         p = self.p
         D, lag = DIRECTION_SAMPLES, DIRECTION_LAG
         start = p.k + 2
         end = start + len(DIRECTION_LEVELS) * D
-        a = self.options.direction_effort * p.limits[i]
         q: dict[int, float] = {}
 
         def policy(j: int, k: int, qj: float, dq: float) -> float:
