@@ -355,7 +355,6 @@ def test_the_doublets_torque_is_chosen_on_the_model_for_a_bump_of_10_mrad():
     assert all(0.0 < a <= 0.2 * lim for a, lim in zip(efforts, limits))
     assert abs(simulated_bump(plant, upright, limits, 5, 0.2 * limits[5])) > 10 * DIRECTION_TARGET_BUMP
     assert efforts[5] < 0.3 * 0.2 * limits[5]   # the last wrist joint: less than a third of 20 %
-    for i, a in enumerate(efforts):   # at the target or over it; at most half as far where 20 % went further than twice it
-        bump, at_cap = (abs(simulated_bump(plant, upright, limits, i, x)) for x in (a, 0.2 * limits[i]))
-        assert bump >= DIRECTION_TARGET_BUMP or a == 0.2 * limits[i], (i, a, bump)
-        assert bump <= 0.5 * at_cap or at_cap <= 2 * DIRECTION_TARGET_BUMP, (i, a, bump, at_cap)
+    for i, a in enumerate(efforts):   # between the target and twice it, where 20 % moved it further
+        bump = abs(simulated_bump(plant, upright, limits, i, a))
+        assert DIRECTION_TARGET_BUMP <= bump <= 2 * DIRECTION_TARGET_BUMP or a == 0.2 * limits[i], (i, a, bump)

@@ -260,7 +260,7 @@ def test_a_six_joint_arm_is_probed_with_the_torques_its_model_chose(procs, tmp_p
     assert len(efforts) == 6 and all(0.0 < a <= 0.2 * lim + 1e-9 for a, lim in zip(efforts, limits)), output
     assert efforts[5] < 0.3 * 0.2 * limits[5], output
     bumps = [float(x) for x in re.findall(r"_joint ([-+][\d.]+) mrad", lines["directions"])]
-    assert len(bumps) == 6 and all(2.0 <= b <= 60.0 for b in bumps), output
+    assert len(bumps) == 6 and all(2.0 <= b <= 40.0 for b in bumps), output   # about 10-20 mrad in the model
     print("\n" + lines["directions"] + "\n" + lines["scale"])
 
 

@@ -562,8 +562,9 @@ def direction_efforts(plant: Any, q: Sequence[float], limits: Sequence[float], f
     """Each joint's doublet torque (N m): `fraction` of its limit, or less where the model of
     the arm says that moves it further than DIRECTION_TARGET_BUMP (or DIRECTION_TARGET_COUNTS
     of its encoder, where that is more): the torque above its Coulomb friction halved while
-    the model's bump stays at the target or over it, so that it lies between the target and
-    twice it. Without a model (plant None) or a posture, that fraction."""
+    the model's bump stays at the target or over it, then the interval to the first torque
+    that fell short halved, until the bump lies between the target and twice it (or four
+    halvings have gone). Without a model (plant None) or a posture, that fraction."""
     caps = [fraction * lim for lim in limits]
     if plant is None or not all(math.isfinite(x) for x in q):
         return caps
@@ -573,14 +574,25 @@ def direction_efforts(plant: Any, q: Sequence[float], limits: Sequence[float], f
         target = max(DIRECTION_TARGET_BUMP, DIRECTION_TARGET_COUNTS * count)
         friction = min(joint.coulomb_friction, cap)
         a, bump = cap, abs(simulated_bump(plant, q, limits, i, cap, between))
+        below = None   # a torque whose bump fell short of the target
         for _ in range(8):   # the torque above friction halved while the model's bump stays over the target
             if not bump > 2.0 * target:
                 break
             lower = friction + 0.5 * (a - friction)
             smaller = abs(simulated_bump(plant, q, limits, i, lower, between))
             if not smaller >= target:
+                below = lower
                 break
             a, bump = lower, smaller
+        for _ in range(4 if below is not None else 0):   # then halves of the interval, where friction bends it
+            if not bump > 2.0 * target:
+                break
+            middle = 0.5 * (below + a)
+            at = abs(simulated_bump(plant, q, limits, i, middle, between))
+            if at >= target:
+                a, bump = middle, at
+            else:
+                below = middle
         out.append(a)
     return out
 
