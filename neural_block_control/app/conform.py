@@ -400,6 +400,13 @@ class Probe:
                 raise ConformanceError(f"timed out after {timeout} s waiting for {what}")
             self.executor.spin_once(0.01)
 
+    def between(self) -> None:
+        """Between two steps of the probe's own computation (the model's): answer what the
+        bridge sent, and give the core to a thread of the same SCHED_FIFO priority (the
+        bridge, on this core) that waits for it."""
+        self.executor.spin_once(0.0)
+        os.sched_yield()
+
     def spin_for(self, seconds: float) -> None:
         """Go on answering and recording for `seconds`."""
         deadline = time.monotonic() + seconds
@@ -673,6 +680,7 @@ class Kit:
         self.p = probe
         self.options = options
         self.results: list[Result] = []
+        self.efforts: list[float] = []   # the directions doublets' torques, chosen at the start
 
     def record(self, rule: str, ok: bool, message: str, judged: bool = True) -> None:
         """A rule's line; judged=False: it could only be reported here (INFO), as --report-only."""
@@ -787,9 +795,12 @@ class Kit:
         self.record("disarmed_at_start", ok,
                     f"{len(rows)} samples {'disarmed' if states == {DISARMED} else 'in states ' + str(sorted(states))}, "
                     f"{refused:.0f} commands refused, max |echoed torque| {max(map(abs, echoed), default=0.0):g} N m")
-        weak = self.too_heavy_to_hold([seen.get(i, math.nan) for i in range(len(p.joints))])
+        posture = [seen.get(i, math.nan) for i in range(len(p.joints))]
+        weak = self.too_heavy_to_hold(posture)
         if weak:
             raise ConformanceError(weak)
+        if {"directions", "scale"} & set(self.options.rules):   # chosen while nothing waits on the probe
+            self.efforts = direction_efforts(p.model()[0], posture, p.limits, self.options.direction_effort, p.between)
         if "arm_timeout" in self.options.rules:
             self.arm_wait()
         p.policy = self.hold()
@@ -878,10 +889,8 @@ class Kit:
         hold = self.hold()
         plant, why = p.model()
         p.policy = hold
-        p.spin_samples(2)   # the hold's posture, where the model chooses each joint's torque
         caps = [self.options.direction_effort * lim for lim in p.limits]
-        answer = lambda: p.executor.spin_once(0.0)   # the model's steps between the bridge's states  # noqa: E731
-        efforts = direction_efforts(plant, hold.posture(), p.limits, self.options.direction_effort, answer)
+        efforts = list(self.efforts) if self.efforts else [self.options.direction_effort * lim for lim in p.limits]
         states: dict[int, dict[int, tuple[float, float]]] = {}   # sample -> joint -> (q, dq) as read
         bumps: list[float] = []
         replays: list[tuple | None] = []
@@ -898,7 +907,7 @@ class Kit:
             bumps.append(bump)
             replays.append(replay)
         p.policy = self.hold()
-        predicted = None if plant is None else [math.nan if r is None else replayed_bump(plant, *r, i, answer)
+        predicted = None if plant is None else [math.nan if r is None else replayed_bump(plant, *r, i, p.between)
                                                 for i, r in enumerate(replays)]
         note = f" (doublets again, a state not received or no motion: {', '.join(again)})" if again else ""
         return [(rule, ok, message + note, *judged) for rule, ok, message, *judged in
