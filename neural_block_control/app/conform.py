@@ -1496,8 +1496,20 @@ class Kit:
             hold = self.hold()
             p.policy = lambda i, k, q, dq: None if i == 0 else hold(i, k, q, dq)
             p.other_commands.pop(0, None)
-            self.child_go.publish(Bool(data=True))
-            p.spin_until(lambda: p.other_commands.get(0, -1) > p.k - 3, 5.0, f"commands of the {joint} controller process")
+            sent = [-math.inf]
+
+            def commanding() -> bool:
+                # `go` again every 0.25 s: the probe may match the process's subscription before
+                # the process matches the probe's publisher, and a volatile message is then lost
+                if time.monotonic() - sent[0] > 0.25:
+                    self.child_go.publish(Bool(data=True))
+                    sent[0] = time.monotonic()
+                return p.other_commands.get(0, -1) > p.k - 3
+
+            try:
+                p.spin_until(commanding, 5.0, f"commands of the {joint} controller process")
+            except ConformanceError as why:   # a loaded host's process start: another process, another try
+                raise Interrupted(str(why)) from None
             if not self.arm():
                 raise Interrupted("not active within 2 s of ~/arm with the controller process commanding")
             p.spin_samples(20)
