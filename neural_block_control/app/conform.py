@@ -890,7 +890,7 @@ class Kit:
         plant, why = p.model()
         p.policy = hold
         caps = [self.options.direction_effort * lim for lim in p.limits]
-        efforts = list(self.efforts) if self.efforts else [self.options.direction_effort * lim for lim in p.limits]
+        efforts = list(self.efforts or caps)
         states: dict[int, dict[int, tuple[float, float]]] = {}   # sample -> joint -> (q, dq) as read
         bumps: list[float] = []
         replays: list[tuple | None] = []
@@ -1676,7 +1676,7 @@ def child_controller(joint: str, limit: float, priority: int, go_topic: str = CH
     node = rclpy.create_node(f"conform_{joint}_controller", start_parameter_services=False)
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     pub = node.create_publisher(JointState, f"/{joint}/effort_command", reliable)
-    q0: list[float] = []
+    hold = Hold([limit])   # the kit's own hold, about where the joint is when told to go
     go = [False]
 
     def on_go(msg: Bool) -> None:
@@ -1688,9 +1688,7 @@ def child_controller(joint: str, limit: float, priority: int, go_topic: str = CH
         ns, _, q, dq, _ = wire.decode_joint_state(data)
         if not q or not go[0]:
             return
-        q0[:] = q0 or [q[0]]
-        v = dq[0] if dq and math.isfinite(dq[0]) else 0.0
-        tau = max(-0.1 * limit, min(0.1 * limit, -0.3 * limit * (q[0] - q0[0]) - 0.03 * limit * v))
+        tau = hold(0, 0, q[0], dq[0] if dq else math.nan)
         pub.publish(wire.encode_joint_state(ns, (joint,), (), (), (tau,)))
 
     node.create_subscription(JointState, f"/{joint}/state", on_state,
