@@ -11,8 +11,12 @@
   period (SCHED_FIFO, a watchdog, a drive's deadline) or a wall-clock bound. These run one at a
   time after the others: beside another test they would measure its load, and a SCHED_FIFO
   loop would take the other test's core.
-- `slow`: no ROS, but whole experiments, reports with figures, the command line or other
-  processes started and waited for (a fresh interpreter, the supervisor's children).
+- `slow`: no ROS, but whole experiments (also a short one, where the test judges what the
+  in-process runner did: the parts it joins are the unit layer's; a run that is only data
+  for the part under test, a module fixture's, is not), reports with
+  figures, the command line, other processes started and waited for (a fresh interpreter,
+  the supervisor's children), or a wall clock waited for (a drive served over loopback until
+  its watchdog trips).
 
 `make test` runs everything. Every test writes under its `tmp_path`, never into the tree.
 """
@@ -35,7 +39,8 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ros: starts ROS nodes or uses rclpy (the ROS layer)")
     config.addinivalue_line("markers", "timing: a ROS test judged on the host keeping a realtime period or a "
                                        "wall-clock bound: run one at a time, beside no other test")
-    config.addinivalue_line("markers", "slow: a whole experiment, report, CLI run or other process, without ROS")
+    config.addinivalue_line("markers", "slow: a whole experiment (also through the in-process runner), report, CLI "
+                                     "run, other process or wall-clock wait, without ROS")
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:

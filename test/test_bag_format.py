@@ -134,6 +134,7 @@ def test_repair_of_a_complete_file_only_rewrites_metadata(tmp_path):
     assert w_size > 0
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_metrics_from_the_bag_equal_the_in_process_run(paper_run, paper_bag):
     _, _, live, _ = paper_run
     run = loader.load(paper_bag)
@@ -145,6 +146,7 @@ def test_metrics_from_the_bag_equal_the_in_process_run(paper_run, paper_bag):
             assert got["joints"][joint][key] == pytest.approx(value, abs=1e-12, rel=1e-12), (joint, key)
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_a_bag_without_run_description_gives_the_same_metrics(paper_run, paper_bag, tmp_path):
     """As `ros2 bag record` would leave it: no custom_data; T, joints, controller inferred."""
     _, log, live, refs = paper_run

@@ -69,6 +69,7 @@ def test_pid_back_calculation_unwinds_the_integrator(antiwindup_time, recovers):
     assert (not out.saturated) is recovers
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_computed_torque_on_the_exact_model_tracks_to_micro_radians():
     from neural_block_control.app.simulate import run_in_process
 

@@ -151,6 +151,7 @@ def _exp(controller: str, *sets: str, scenario: str | None = None, duration: flo
                    overrides=[f"plant_sim.duration={duration}", *sets])
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_zero_delay_is_the_paper_law_bit_for_bit():
     """actuation_delay = 0 and expected_delay = 0 (the defaults, given explicitly) are today's
     loop and law: identical trajectories, torques and signals."""
@@ -163,6 +164,7 @@ def test_zero_delay_is_the_paper_law_bit_for_bit():
             assert np.array_equal(values, zero.signals[joint][name], equal_nan=True), name
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_in_process_a_delay_of_one_sample_applies_each_command_one_sample_later():
     """The loop with actuation_delay = T against a loop written out here: the PID's command
     k is held over sample k + 1 (zero before the first), bit for bit."""
@@ -209,6 +211,7 @@ def test_in_process_a_torque_step_acts_exactly_the_delay_later():
     assert applied[4] == [0.0, 0.0] and applied[6] == pytest.approx([30.0, 3.0], rel=1e-15)
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 @pytest.mark.parametrize("window", [40, 0])
 def test_in_process_the_safety_layer_latches_the_paper_laws_chatter_under_a_delay(window):
     """The in-process loop's plant side is the bridges' (loop/bridge.BridgeCore): the paper's

@@ -85,6 +85,7 @@ def test_a_strike_integrated_ahead_and_undone_counts_once(robot):
     assert plain[1] == late[1] and len(late[1]) == 1
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_an_in_process_run_that_strikes_a_stop_reports_it():
     """The paper's elbow reference reaches 37 pi / 36 rad: with the elbow's range cut to 3 rad the
     guards refuse the reference beyond it, the soft limit cuts the torque pushing out, and

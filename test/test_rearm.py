@@ -141,6 +141,7 @@ def test_arming_the_running_loop_in_process_is_gentle(kind, disarm):
         assert np.all(wound_up >= 0.99 * limits), wound_up
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_in_process_a_latch_suspends_the_controllers_from_the_next_sample():
     """The in-process loop follows the layer it runs over (app/simulate.py): the paper's law
     under a delay chatters, the layer latches, and from the sample after the latch every
@@ -213,6 +214,7 @@ def test_the_clock_scales_the_derivatives_of_the_reference():
     assert clock.evaluate(ref, 700, T) == ref.evaluate(700 * T)
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_in_process_the_trajectory_stands_from_a_latch_on():
     exp = compose("paper", "neural", overrides=["plant_sim.duration=1.0", f"plant_sim.actuation_delay={T}"])
     log, metrics = run_in_process(exp)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from neural_block_control.core.references import (
@@ -68,6 +69,19 @@ def test_velocity_and_acceleration_match_finite_differences(ref):
         assert v == pytest.approx((ref.position(t + h) - ref.position(t - h)) / (2 * h), abs=1e-5)
         numeric_a = (ref.position(t + h) - 2 * p + ref.position(t - h)) / h ** 2
         assert a == pytest.approx(numeric_a, abs=2e-3 * max(1.0, abs(a)))
+
+
+@pytest.mark.parametrize("ref", [SHOULDER, ELBOW, PaperReference(0.3, -0.2, -0.5, 2.0, offset=-1.1),
+                                 SinusoidReference(0.1, 0.4, 3.0, 0.2)])
+def test_a_whole_runs_samples_at_once_are_the_sample_by_sample_values(ref):
+    """evaluate_many (the feasibility check's, numpy for the paper's family) gives evaluate's
+    values at every time, to rounding."""
+    import numpy as np
+    times = np.arange(4800) * T
+    many = ref.evaluate_many(times)
+    one = np.array([ref.evaluate(float(t)) for t in times])
+    assert many.shape == (4800, 3)
+    np.testing.assert_allclose(many, one, rtol=1e-12, atol=1e-12)
 
 
 def test_smooth_step_holds_its_ends():

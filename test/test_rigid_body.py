@@ -37,6 +37,7 @@ def _relative_error(found, model: ArmModel, postures: np.ndarray) -> float:
                for q in postures)
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_the_urdf_inertias_are_not_read(itl_run) -> None:
     """The same samples with the arm's model and with one whose every inertia is scrambled
     (its kinematics unchanged): the same estimate, to the bit."""
@@ -67,6 +68,7 @@ def test_the_identified_arm_is_the_itl_arm(itl_run) -> None:
     assert np.all(found.fit_rms < 0.01 * found.torque_rms)
 
 
+@pytest.mark.slow   # the in-process runner end to end: an experiment composed, run and measured
 def test_the_identified_arm_with_quantized_encoders_and_no_tachometer() -> None:
     """The `quantized` scenario (the encoders' counts, no velocity measured): the central
     differences of the positions serve, and M stays within 2 %, the Coulomb friction within 5 %

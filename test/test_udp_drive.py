@@ -335,6 +335,7 @@ def _backend(address, **kw):
     return backend, wait_for
 
 
+@pytest.mark.slow   # waits on the wall clock for the served drive's watchdog (0.5 s)
 def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
     d, address, _ = served
     backend, wait_for = _backend(address)
@@ -363,6 +364,7 @@ def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
         backend.close()
 
 
+@pytest.mark.slow   # waits on the wall clock for the served drive's watchdog (0.5 s)
 def test_a_faulted_backend_falls_silent_so_the_drive_brakes_by_itself(served):
     """After on_fault() (the bridge lost the drive's states, or the drive latched) nothing is
     sent, not even the keep-alive: the drive's watchdog latches FAULT and it brakes from its

@@ -29,6 +29,11 @@ class Reference(ABC):
     def position(self, t: float) -> float:
         return self.evaluate(t)[0]
 
+    def evaluate_many(self, times: np.ndarray) -> np.ndarray:
+        """evaluate() at each of `times`, as an array (len(times), 3): a whole run's samples at
+        once, for the checks made before a run (feasibility). Equal to evaluate() to rounding."""
+        return np.array([self.evaluate(float(t)) for t in np.asarray(times, dtype=float)]).reshape(-1, 3)
+
     def preview(self, k: int, sample_time: float, n: int = 3) -> list[float]:
         """Positions at samples k, k+1, ..., k+n-1, i.e. at times (k+i) T: what the block
         controller needs (n = 3). Times are formed from the sample index, so any window that
@@ -178,6 +183,16 @@ class PaperReference(Reference):
         h, h1, h2 = self.b + self.c * s, self.c * w * c, -self.c * w * w * s
         x = g * h
         return (x + self.offset if self.offset else x), g1 * h + g * h1, g2 * h + 2.0 * g1 * h1 + g * h2
+
+    def evaluate_many(self, times: np.ndarray) -> np.ndarray:
+        """evaluate() over an array of times, the same products in numpy."""
+        t = np.asarray(times, dtype=float)
+        d, w = self.d, self.omega
+        e = np.exp(d * t ** 3)
+        g, g1, g2 = 1.0 - e, -3.0 * d * t * t * e, -(6.0 * d * t + 9.0 * d * d * t ** 4) * e
+        s, c = np.sin(w * t), np.cos(w * t)
+        h, h1, h2 = self.b + self.c * s, self.c * w * c, -self.c * w * w * s
+        return np.stack([g * h + self.offset, g1 * h + g * h1, g2 * h + 2.0 * g1 * h1 + g * h2], axis=1)
 
 
 @dataclass(frozen=True)

@@ -104,7 +104,7 @@ def _room(robot: Robot, i: int) -> tuple[float, float]:
 
 def trajectory(refs: Sequence[Reference], times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Positions, velocities, accelerations of every reference at `times`: arrays (t, n)."""
-    values = np.array([[r.evaluate(float(t)) for r in refs] for t in times])  # (t, n, 3)
+    values = np.stack([r.evaluate_many(times) for r in refs], axis=1)  # (t, n, 3)
     return values[:, :, 0], values[:, :, 1], values[:, :, 2]
 
 
