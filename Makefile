@@ -46,8 +46,9 @@ test: setup
 
 # The unit layer only: no rclpy, no processes, seconds (over all cores). The fuzz module's tests
 # are all slow: it is not collected, and hypothesis's plugin not loaded (0.25 s a process).
+# worksteal: a worker that runs out takes tests queued for the other (the heavy ones are uneven).
 test-fast: setup
-	bash tools/run_tests.sh -n auto -m "not ros and not slow" -p no:hypothesispytest --ignore=test/test_codec_fuzz.py
+	bash tools/run_tests.sh -n auto --dist worksteal -m "not ros and not slow" -p no:hypothesispytest --ignore=test/test_codec_fuzz.py
 
 bench: setup
 	$(PY) tools/bench.py

@@ -3,7 +3,8 @@
 #
 #   tools/run_tests.sh            everything, in three phases:
 #                                 1. the tests without ROS (the unit layer and the slow in-process
-#                                    runs), spread over the machine's cores (pytest-xdist);
+#                                    runs), spread over the machine's cores (pytest-xdist; a
+#                                    worker that runs out steals the other's queued tests);
 #                                 2. the ROS tests not marked `timing`, ROS_TEST_WORKERS (2) at a
 #                                    time, a module to a worker (its module fixtures run once):
 #                                    lockstep runs, bags, the command line, each in a domain of
@@ -35,7 +36,7 @@ if [ "$#" -gt 0 ]; then
   exit $?
 fi
 
-pytest_run -n auto -m "not ros"
+pytest_run -n auto --dist worksteal -m "not ros"
 first=$?
 pytest_run -n "${ROS_TEST_WORKERS:-2}" --dist loadfile -m "ros and not timing"
 second=$?
