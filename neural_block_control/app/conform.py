@@ -488,6 +488,14 @@ def doublet_bump(position: Callable[[int], float], first: int) -> float:
     return (at[2] - 0.5 * (at[0] + at[4])) - (at[6] - 0.5 * (at[4] + at[8]))
 
 
+def doublet_torque(a: float, k: int, start: int) -> float | None:
+    """The probed joint's torque at sample k under doublets of `a` N m that begin at sample
+    `start` (DIRECTION_LEVELS, DIRECTION_SAMPLES a level); None before or after them (the
+    joint is held then)."""
+    level = (k - start) // DIRECTION_SAMPLES
+    return a * DIRECTION_LEVELS[level] if 0 <= level < len(DIRECTION_LEVELS) else None
+
+
 def replayed_bump(plant: Any, q0: Sequence[float], dq0: Sequence[float], torques: Sequence[Sequence[float]],
                   k0: int, first: int, joint: int, between: Callable[[], None] = lambda: None) -> float:
     """doublet_bump of `joint` on a model of the arm (sim_plant ArmPlant) that starts at
@@ -551,14 +559,16 @@ def simulated_bump(plant: Any, q0: Sequence[float], limits: Sequence[float], joi
     read on that arm. `between` runs after each step."""
     hold = Hold(limits)
     plant.reset(q0, [0.0] * len(q0))
-    D, start = DIRECTION_SAMPLES, 2
-    end = start + len(DIRECTION_LEVELS) * D
+    start = 2
+    end = start + len(DIRECTION_LEVELS) * DIRECTION_SAMPLES
     at: dict[int, float] = {}
     for k in range(end + DIRECTION_LAG + 1):
         q, dq = plant.q.tolist(), plant.dq.tolist()
         at[k] = q[joint]
         tau = [hold(j, k, q[j], dq[j]) for j in range(len(q0))]
-        tau[joint] = a * DIRECTION_LEVELS[(k - start) // D] if start <= k < end else hold(joint, k, q[joint], dq[joint])
+        doublet = doublet_torque(a, k, start)
+        if doublet is not None:
+            tau[joint] = doublet
         plant.step(tau)
         between()
     return doublet_bump(lambda k: at[k], start + DIRECTION_LAG)
@@ -928,9 +938,8 @@ class Kit:
             if j != i:
                 return hold(j, k, qj, dq)
             q[k] = qj
-            if start <= k < end:
-                return a * DIRECTION_LEVELS[(k - start) // D]
-            return hold(j, k, qj, dq)
+            doublet = doublet_torque(a, k, start)
+            return hold(j, k, qj, dq) if doublet is None else doublet
 
         p.policy = policy
         p.spin_until(lambda: p.k >= end + lag + 1, 5.0 + 20 * (end + lag - p.k) * p.T, "the direction doublets")
