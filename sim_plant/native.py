@@ -3,8 +3,8 @@ Pinocchio's own C++ ABA, CRBA and sparse Cholesky, one call a sample instead of 
 numpy and Pinocchio calls a sub-step (docs/robots.md, section 1, "The compiled sub-step").
 
 It is optional. `make setup` builds it (tools/build_native.py) into the environment, under a
-name that carries a digest of its source, Pinocchio's version and the compiler flags, so a
-library built from other code is never loaded. Where it is absent, or NBC_NATIVE=0, or it
+name that carries a digest of its source, Pinocchio's version and the compiler flags
+(sim_plant/native_build.py), so a library built from other code is never loaded. Where it is absent, or NBC_NATIVE=0, or it
 disagrees with the Python path on its first sample (`NativeTanh.create`), the plant integrates
 in numpy with the same scheme and `unavailable()` says why.
 """
@@ -12,49 +12,17 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 import importlib.metadata
 import os
-import sys
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-SOURCE = Path(__file__).resolve().with_name("native") / "substep.cpp"
-DIR_VARIABLE = "NBC_NATIVE_DIR"   # where the library is built and looked for (default: the environment's lib/)
-SWITCH_VARIABLE = "NBC_NATIVE"    # "0": always the Python path
-# the compile definitions Pinocchio's CMake package exports (pinocchioTargets.cmake)
-DEFINES = ("BOOST_MPL_LIMIT_LIST_SIZE=30", "BOOST_MPL_LIMIT_VECTOR_SIZE=30",
-           "BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "BOOST_FUSION_INVOKE_MAX_ARITY=12")
+from sim_plant.native_build import SWITCH_VARIABLE, library_path
+
 CHECK_TOLERANCE = 1e-12           # relative disagreement with the Python path that refuses the library
 
 _BUFFER_Q, _BUFFER_V, _BUFFER_TAU, _BUFFER_M = range(4)
-
-
-def cmeel_prefix() -> Path:
-    """The folder Pinocchio's wheel (and cmeel-eigen's) install headers and libraries into."""
-    return Path(pin.__file__).resolve().parents[4]
-
-
-def compile_command(output: Path) -> list[str]:
-    """The g++ command that builds the library from SOURCE (header-only use of Pinocchio: nothing
-    of libpinocchio's binary interface is relied on, only its serialization format)."""
-    prefix = cmeel_prefix()
-    return ["g++", "-O2", "-DNDEBUG", "-std=c++17", "-fPIC", "-shared", "-w",
-            f"-I{prefix / 'include' / 'eigen3'}", f"-I{prefix / 'include'}",
-            *(f"-D{d}" for d in DEFINES), str(SOURCE), "-o", str(output),
-            f"-L{prefix / 'lib'}", "-lboost_serialization", f"-Wl,-rpath,{prefix / 'lib'}"]
-
-
-def library_path() -> Path:
-    """Where this source, on this Pinocchio, is built: <dir>/substep-<digest>.so."""
-    digest = hashlib.sha256()
-    digest.update(SOURCE.read_bytes())
-    digest.update(importlib.metadata.version("pin").encode())
-    digest.update(" ".join(compile_command(Path("out"))).encode())
-    folder = Path(os.environ.get(DIR_VARIABLE) or Path(sys.prefix) / "lib" / "nbc_native")
-    return folder / f"substep-{digest.hexdigest()[:16]}.so"
 
 
 @functools.cache

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from neural_block_control.params import files as cfg
-from sim_plant import native
+from sim_plant import native, native_build
 from sim_plant.generic import Integrator
 from sim_plant.model import ArmModel
 from sim_plant.plant import ArmPlant
@@ -92,16 +92,28 @@ def test_a_library_that_disagrees_with_the_python_path_is_refused(ur5) -> None:
 def test_the_librarys_name_follows_its_source(tmp_path: Path, monkeypatch) -> None:
     """A library built from other code (an older checkout, another Pinocchio) is never loaded:
     its file name carries the source's digest."""
-    monkeypatch.setenv(native.DIR_VARIABLE, str(tmp_path))
-    built = native.library_path()
+    monkeypatch.setenv(native_build.DIR_VARIABLE, str(tmp_path))
+    built = native_build.library_path()
     changed = tmp_path / "substep.cpp"
-    changed.write_text(native.SOURCE.read_text() + "\n// changed\n")
-    monkeypatch.setattr(native, "SOURCE", changed)
-    assert native.library_path() != built and native.library_path().parent == tmp_path
+    changed.write_text(native_build.SOURCE.read_text() + "\n// changed\n")
+    monkeypatch.setattr(native_build, "SOURCE", changed)
+    assert native_build.library_path() != built and native_build.library_path().parent == tmp_path
+
+
+def test_the_librarys_name_does_not_follow_where_the_checkout_lies(tmp_path: Path, monkeypatch) -> None:
+    """The same source in another checkout (a clone, a worktree) on the same environment
+    finds the library built from it. Before, the digest had the source's absolute path in it:
+    each checkout built its own, and each build removed the other's as stale."""
+    built = native_build.library_path()
+    elsewhere = tmp_path / "another_checkout" / "substep.cpp"
+    elsewhere.parent.mkdir()
+    elsewhere.write_bytes(native_build.SOURCE.read_bytes())
+    monkeypatch.setattr(native_build, "SOURCE", elsewhere)
+    assert native_build.library_path() == built
 
 
 def test_a_missing_library_says_how_to_build_it(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setenv(native.DIR_VARIABLE, str(tmp_path))
+    monkeypatch.setenv(native_build.DIR_VARIABLE, str(tmp_path))
     native._library.cache_clear()
     try:
         assert "not built" in native.unavailable() and "make setup" in native.unavailable()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_plant import native  # noqa: E402
+from sim_plant import native_build as native  # noqa: E402  (no numpy, no Pinocchio: a fast check)
 
 
 def main(argv: list[str] | None = None) -> int:
