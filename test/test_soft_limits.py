@@ -405,3 +405,23 @@ def test_a_bridge_to_hardware_given_the_robots_table_caps_its_gains_on_the_table
     assert light.capped[0].startswith("elbow: damping 10 lowered to ")
     with pytest.raises(ValueError, match="elbow.effort_limit"):
         factory.validate_hardware_bridge({"shoulder.effort_limit": 150.0}, "plant_sim", "udp_bridge")
+
+
+def test_a_bridge_given_part_of_the_tables_model_is_refused_naming_what_is_missing(repo_root):
+    """Part of the 2-DOF table's model (a mass, an inertia) without the rest was ignored: the
+    bridge ran with no model, its damping checked against no inertia, its conformance kit's
+    directions judged by sign alone. Now it does not start, and says what is missing."""
+    raw = cfg.for_node(cfg.read_parameter_file(repo_root / "config" / "robots" / "itl_2dof.yaml"), "plant_sim")
+    given = {k: v for k, v in raw.items() if k in factory.hardware_bridge_keys(raw)}
+    assert factory.partial_table(given) == "" and factory.hardware_robot(given, "plant_sim") is not None
+    without = {k: v for k, v in given.items() if k != "elbow.com"}
+    with pytest.raises(ValueError, match=r"plant_sim: shoulder.mass, .* given, elbow.com not: the bridge's model"):
+        factory.validate_hardware_bridge(without, "plant_sim", "udp_bridge")
+    limits = {"shoulder.effort_limit": 150.0, "elbow.effort_limit": 15.0}
+    assert factory.partial_table({**limits, "shoulder.coulomb_friction": 1.0}) == ""   # no model asked for
+    with pytest.raises(ValueError, match=r"elbow.inertia given, .*shoulder.mass.*not"):
+        factory.validate_hardware_bridge({**limits, "elbow.inertia": 0.1}, "plant_sim", "ros2_control_bridge")
+    three = {"joints": ["a", "b", "c"], "a.effort_limit": 1.0, "b.effort_limit": 1.0, "c.effort_limit": 1.0,
+             "b.mass": 2.0}
+    with pytest.raises(ValueError, match=r"b.mass: the parameter table models a 2-joint arm"):
+        factory.validate_hardware_bridge(three, "plant_sim", "udp_bridge")

@@ -480,6 +480,28 @@ def is_whole_table(values: Mapping[str, Any]) -> bool:
     return len(joints) == 2 and all(f"{j}.{p.name}" in values for j in joints for p in ROBOT_TABLE)
 
 
+#: the 2-DOF table's keys that make it a model of the arm (the rest: friction, limits, counts)
+TABLE_MODEL_KEYS = ("mass", "length", "com", "inertia")
+
+
+def partial_table(values: Mapping[str, Any]) -> str:
+    """What is wrong where a bridge's parameters give part of the 2-DOF table's model of the
+    arm (a link's mass, length, centre of mass or inertia) but not the whole table, which
+    hardware_robot would then ignore (no model: the safety layer's gains and the
+    conformance kit's directions and scale rules go without one); "" where they give all
+    of it or none of its model."""
+    joints = _bridge_joints(values)
+    given = [k for k in values if any(k == f"{j}.{m}" for j in joints for m in TABLE_MODEL_KEYS)]
+    if not given or is_whole_table(values):
+        return ""
+    if len(joints) != 2:
+        return (f"{', '.join(given)}: the parameter table models a 2-joint arm, these joints are {joints} "
+                "(give the arm's URDF: urdf_path or robot_description)")
+    missing = [f"{j}.{p.name}" for j in joints for p in ROBOT_TABLE if f"{j}.{p.name}" not in values]
+    return (f"{', '.join(given)} given, {', '.join(missing)} not: the bridge's model of the arm is the whole "
+            "2-DOF table (config/robots/itl_2dof.yaml) or none, and a part of it would be ignored")
+
+
 def hardware_bridge_keys(values: Mapping[str, Any]) -> dict[str, Param]:
     """The per-joint keys a bridge to hardware takes besides its schema: with a URDF
     (urdf_path or robot_description), the overlay's for each of its joints (schema.JOINT_OVERLAY),
@@ -528,6 +550,8 @@ def validate_hardware_bridge(values: Mapping[str, Any], node: str, kind: str) ->
         result.update({f"{j.name}.effort_limit": j.effort_limit for j in loaded.joints})
     elif is_whole_table(result):
         arm(_table(result), node)   # the table's own rules, before anything starts (its model: hardware_robot)
+    elif wrong := partial_table(result):
+        raise ValueError(f"{node}: {wrong}")
     check_rules(kind, result, node)  # once the joints are the robot's
     for key in effort_limit_keys(result["joints"]):
         value = result.get(key)
