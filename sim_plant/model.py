@@ -71,6 +71,11 @@ class ArmModel:
         """Generalised gravity g(q)."""
         return pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, dtype=float)).copy()
 
+    def gravity_derivative(self, q: Sequence[float]) -> np.ndarray:
+        """dg/dq (n x n, row i: joint i's gravity torque): how the posture changes what gravity
+        asks of each joint."""
+        return pin.computeGeneralizedGravityDerivatives(self.model, self.data, np.asarray(q, dtype=float)).copy()
+
     def rnea(self, q: Sequence[float], dq: Sequence[float], ddq: Sequence[float]) -> np.ndarray:
         """Inverse dynamics: tau = M ddq + C dq + g (no friction)."""
         return pin.rnea(

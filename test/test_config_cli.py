@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from neural_block_control.params import files as cfg
@@ -333,6 +334,33 @@ def test_the_directions_rule_judges_a_joint_against_its_models_bump(bumps, predi
         assert len(out) == 1   # the kit stops: scale is not reached
     else:
         assert out[1].line().startswith(lines[1]), out[1].line()
+
+
+@pytest.mark.parametrize("robot", ["ur5", "panda"])
+def test_where_gravity_outweighs_the_kits_hold_a_lighter_posture_is_found_on_the_model(robot):
+    """At their home postures gravity needs 10.6 % of the UR5's shoulder and elbow limits and
+    25 % of the Panda's joint 4, more than the kit's hold gives (10 %). The kit names a posture
+    where the model says gravity needs at most 5 %, every joint a hold's sag (0.33 rad) inside
+    its range. The Panda's descent from home alone stalls at 14 % on joint 4's range; from
+    the seeded postures about home it reaches 5 %."""
+    from neural_block_control.app.conform import HOLD_SHARE, HOLD_STIFFNESS, SUGGESTED_SHARE, lighter_posture
+    from sim_plant.model import ArmModel
+    from sim_plant.robot import load_robot
+
+    arm = load_robot(cfg.for_node(cfg.read_parameter_file(ROOT / "config" / "robots" / f"{robot}.yaml"), "plant_sim"))
+    model = ArmModel(arm.build_model(), gravity=arm.gravity, joints=arm.joint_names)
+    limits = np.array([j.effort_limit for j in arm.joints])
+    home = list(arm.home_positions)
+    assert np.max(np.abs(model.gravity(home)) / limits) > HOLD_SHARE
+    lower, upper = [j.position_lower for j in arm.joints], [j.position_upper for j in arm.joints]
+    posture, worst = lighter_posture(model, limits, home, lower, upper)
+    assert worst <= SUGGESTED_SHARE and worst == pytest.approx(np.max(np.abs(model.gravity(posture)) / limits))
+    sag = HOLD_SHARE / HOLD_STIFFNESS
+    assert all(a + sag - 1e-9 <= x <= b - sag + 1e-9 for x, a, b in zip(posture, lower, upper))
+    assert lighter_posture(model, limits, home, lower, upper) == (posture, worst)   # seeded
+    if robot == "ur5":   # the shoulder and the elbow move; the rest by less than 0.05 rad
+        moved = [i for i, (x, h) in enumerate(zip(posture, home)) if abs(x - h) >= 0.05]
+        assert moved == [1, 2] and np.linalg.norm(np.subtract(posture, home)) < 1.0, posture
 
 
 def test_the_doublets_torque_is_chosen_on_the_model_for_a_bump_of_10_mrad():

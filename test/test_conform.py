@@ -268,13 +268,18 @@ def test_an_arm_gravity_would_pull_from_the_kits_hold_is_not_armed(procs, tmp_pa
     """The Panda at its home posture: its model says gravity needs 22 of joint 4's 87 N m, more
     than the kit's hold gives (10 % of each limit). The kit says so, naming the joints, and
     does not arm the bridge. (Before, it armed it, and joint 4 fell onto its lower stop under
-    the hold: the directions rule then found it not moving.)"""
+    the hold: the directions rule then found it not moving.) It names a posture where the model
+    says gravity needs at most 5 % of each limit."""
     env = start_robot(procs, tmp_path, "panda")
     code, lines, output = conform(env, "--rules", "directions,scale,effort_echo")
     assert code == 1 and set(lines) == {"directions", "scale", "effort_echo"}, output
     for line in lines.values():
         assert ": not reached: not armed: the kit holds each joint with at most 10 % of its limit" in line, output
-        assert "panda_joint4 +22 of its 87 N m" in line and "panda_joint1" not in line, output
+        weak, _, lighter = line.partition("; in the model it needs at most ")
+        assert "panda_joint4 +22 of its 87 N m" in weak and "panda_joint1" not in weak, output
+        share, _, posture = lighter.partition(" % of each limit at ")
+        assert float(share) <= 5.0 and re.match(r"(panda_joint\d [-+]\d\.\d\d(, )?)+ rad", posture), output
+    print("\n" + lines["directions"])
     log = procs.output(procs.procs[-1][0])
     assert "safety: disarmed -> armed" not in log, log[-2000:]
 

@@ -93,6 +93,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
+import numpy as np
+
 from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR, state_name
 
@@ -119,6 +121,13 @@ DIRECTION_TARGET_BUMP = 0.01
 DIRECTION_TARGET_COUNTS = 8
 #: the most of each joint's limit the kit's hold (a PD about where the arm was armed) applies
 HOLD_SHARE = 0.1
+#: the hold's stiffness and damping, as shares of the joint's limit per rad and per rad/s: a
+#: constant load of s times the limit sags the joint s / HOLD_STIFFNESS rad
+HOLD_STIFFNESS, HOLD_DAMPING = 0.3, 0.03
+#: where gravity outweighs the hold, the kit names a posture in the bridge's model where gravity
+#: needs at most this share of each limit (a sag of 0.17 rad at most), each joint kept a full
+#: hold's sag (HOLD_SHARE / HOLD_STIFFNESS) from the ends of its range
+SUGGESTED_SHARE = 0.5 * HOLD_SHARE
 #: the scale rule: a joint's bump as its states report it, over the bump its model predicts,
 #: must lie within 1 / SCALE_TOLERANCE .. SCALE_TOLERANCE (an encoder off by 2 is outside; a
 #: model's inertia or friction 40 % off is inside)
@@ -664,6 +673,53 @@ def _position_at(q: dict[int, float], k: int, reach: int = 3) -> float:
     return q[before] + (q[after] - q[before]) * (k - before) / (after - before)
 
 
+def lighter_posture(model: Any, limits: Sequence[float], q: Sequence[float], lower: Sequence[float],
+                    upper: Sequence[float], starts: int = 16, steps: int = 200) -> tuple[list[float], float]:
+    """A posture near q where gravity (the arm's model: sim_plant ArmModel) needs a smaller share
+    of each joint's limit, for the user to start the kit from: (the posture, the largest share
+    gravity needs there). A descent of the sum of the squared shares from q, each joint kept a
+    hold's sag inside its range; where it stops above SUGGESTED_SHARE (on a range's end), also
+    from `starts` postures about q (seeded: the same answer each time), and the nearest to q of
+    those that reach it, or else the lowest."""
+    lim = np.asarray(limits, dtype=float)
+    sag = HOLD_SHARE / HOLD_STIFFNESS
+    here = np.asarray(q, dtype=float)
+    lo = np.array([a + sag if math.isfinite(a) else x - math.pi for a, x in zip(lower, here)])
+    hi = np.array([b - sag if math.isfinite(b) else x + math.pi for b, x in zip(upper, here)])
+    hi = np.maximum(hi, lo)   # a range narrower than two sags: its middle
+
+    def shares(x: np.ndarray) -> np.ndarray:
+        return model.gravity(x) / lim
+
+    def descend(x: np.ndarray) -> np.ndarray:
+        for _ in range(steps):
+            s = shares(x)
+            if np.max(np.abs(s)) <= SUGGESTED_SHARE:
+                break
+            gradient = 2.0 * (model.gravity_derivative(x) / lim[:, None]).T @ s
+            length, before = 0.2 / (float(np.linalg.norm(gradient)) + 1e-12), float(s @ s)
+            while length > 1e-6:   # the longest of 0.2 rad, 0.1, ... that lowers the sum
+                trial = np.clip(x - length * gradient, lo, hi)
+                after = shares(trial)
+                if float(after @ after) < before:
+                    break
+                length *= 0.5
+            if length <= 1e-6 or before - float(after @ after) < 1e-7:   # at a minimum, or crawling
+                break
+            x = trial
+        return x
+
+    found = [descend(np.clip(here, lo, hi))]
+    if float(np.max(np.abs(shares(found[0])))) > SUGGESTED_SHARE:   # stuck (a range's end): start about q
+        rng = np.random.default_rng(0)
+        found += [descend(np.clip(here + rng.uniform(-0.5, 0.5, here.size), lo, hi)) for _ in range(starts)]
+    worst = [float(np.max(np.abs(shares(x)))) for x in found]
+    light = [i for i, w in enumerate(worst) if w <= SUGGESTED_SHARE]
+    best = (min(light, key=lambda i: float(np.linalg.norm(found[i] - here))) if light
+            else min(range(len(found)), key=worst.__getitem__))
+    return found[best].tolist(), worst[best]
+
+
 class Hold:
     """The kit's hold of each joint it is not probing: a PD about where the joint was when
     the hold first saw it, at most HOLD_SHARE of its limit (a probe policy)."""
@@ -675,7 +731,7 @@ class Hold:
     def __call__(self, i: int, k: int, q: float, dq: float) -> float:
         q0 = self.q0.setdefault(i, q)
         lim = self.limits[i]
-        value = -0.3 * lim * (q - q0) - 0.03 * lim * (dq if math.isfinite(dq) else 0.0)
+        value = -HOLD_STIFFNESS * lim * (q - q0) - HOLD_DAMPING * lim * (dq if math.isfinite(dq) else 0.0)
         return max(-HOLD_SHARE * lim, min(HOLD_SHARE * lim, value))
 
     def posture(self) -> list[float]:
@@ -831,9 +887,16 @@ class Kit:
                 if abs(g) > HOLD_SHARE * lim]
         if not weak:
             return ""
+        joints = plant.robot.joints
+        lighter, worst = lighter_posture(plant.model, p.limits, q, [j.position_lower for j in joints],
+                                         [j.position_upper for j in joints])
+        moved = [f"{j} {x:+.2f}" for j, x, x0 in zip(p.joints, lighter, q) if abs(x - x0) >= 0.005]
+        others = ", the other joints where they are" if len(moved) < len(p.joints) else ""
+        where = (f"; in the model it needs at most {100 * worst:.2g} % of each limit at {', '.join(moved)} rad{others}"
+                 if moved and worst < HOLD_SHARE else "")
         return (f"not armed: the kit holds each joint with at most {100 * HOLD_SHARE:g} % of its limit, and where the "
                 f"arm is gravity needs more ({', '.join(weak)}, the bridge's model): armed, it would fall onto its "
-                "stop. Start from a posture where gravity needs less (an arm upright, hanging, or supported)")
+                f"stop. Start from a posture where gravity needs less (an arm upright, hanging, or supported{where})")
 
     def arm_wait(self) -> None:
         """arm_timeout: armed while the last joint's 'controller' sends nothing and the others
