@@ -691,10 +691,13 @@ def lighter_posture(model: Any, limits: Sequence[float], q: Sequence[float], low
     def shares(x: np.ndarray) -> np.ndarray:
         return model.gravity(x) / lim
 
+    def largest(x: np.ndarray) -> float:
+        return float(np.max(np.abs(shares(x))))
+
     def descend(x: np.ndarray) -> np.ndarray:
         for _ in range(steps):
             s = shares(x)
-            if np.max(np.abs(s)) <= SUGGESTED_SHARE:
+            if float(np.max(np.abs(s))) <= SUGGESTED_SHARE:
                 break
             gradient = 2.0 * (model.gravity_derivative(x) / lim[:, None]).T @ s
             length, before = 0.2 / (float(np.linalg.norm(gradient)) + 1e-12), float(s @ s)
@@ -710,10 +713,11 @@ def lighter_posture(model: Any, limits: Sequence[float], q: Sequence[float], low
         return x
 
     found = [descend(np.clip(here, lo, hi))]
-    if float(np.max(np.abs(shares(found[0])))) > SUGGESTED_SHARE:   # stuck (a range's end): start about q
+    worst = [largest(found[0])]
+    if worst[0] > SUGGESTED_SHARE:   # stuck (a range's end): start about q as well
         rng = np.random.default_rng(0)
         found += [descend(np.clip(here + rng.uniform(-0.5, 0.5, here.size), lo, hi)) for _ in range(starts)]
-    worst = [float(np.max(np.abs(shares(x)))) for x in found]
+        worst += [largest(x) for x in found[1:]]
     light = [i for i, w in enumerate(worst) if w <= SUGGESTED_SHARE]
     best = (min(light, key=lambda i: float(np.linalg.norm(found[i] - here))) if light
             else min(range(len(found)), key=worst.__getitem__))

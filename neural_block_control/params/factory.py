@@ -491,7 +491,8 @@ def partial_table(values: Mapping[str, Any]) -> str:
     conformance kit's directions and scale rules go without one); "" where they give all
     of it or none of its model."""
     joints = _bridge_joints(values)
-    given = [k for k in values if any(k == f"{j}.{m}" for j in joints for m in TABLE_MODEL_KEYS)]
+    model_keys = {f"{j}.{m}" for j in joints for m in TABLE_MODEL_KEYS}
+    given = [k for k in values if k in model_keys]
     if not given or is_whole_table(values):
         return ""
     if len(joints) != 2:
