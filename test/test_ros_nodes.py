@@ -29,20 +29,23 @@ def test_a_joint_controller_subscribes_only_to_its_own_joint(procs):
     try:
         probe.wait_for_nodes(["shoulder_controller", "elbow_controller"])
         deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:  # the node's endpoints arrive after the node
+        # the node's endpoints arrive after the node, one by one (a loaded host: seconds apart)
+        expected = {j: {f"/{j}/state", f"/{j}/reference", "/clock", "/plant_sim/safety_state"}
+                    for j in ("shoulder", "elbow")}
+        published = {j: {f"/{j}/effort_command", f"/{j}/controller_signals"} for j in ("shoulder", "elbow")}
+        while time.monotonic() < deadline:
             subs = {j: probe.subscriptions(f"{j}_controller") for j in ("shoulder", "elbow")}
-            if all({f"/{j}/state", f"/{j}/reference"} <= s for j, s in subs.items()):
+            pubs = {j: probe.publications(f"{j}_controller") for j in ("shoulder", "elbow")}
+            if all(expected[j] <= subs[j] and published[j] <= pubs[j] for j in subs):
                 break
             time.sleep(0.05)
         for joint, other in (("shoulder", "elbow"), ("elbow", "shoulder")):
-            node = f"{joint}_controller"
             # beside its own joint's topics only the bridge's safety state (no other joint's data)
             assert subs[joint] <= {f"/{joint}/state", f"/{joint}/reference", "/clock", "/parameter_events",
                                    "/plant_sim/safety_state"}
-            assert {f"/{joint}/state", f"/{joint}/reference", "/clock", "/plant_sim/safety_state"} <= subs[joint]
-            publications = probe.publications(node)
-            assert {f"/{joint}/effort_command", f"/{joint}/controller_signals"} <= publications
-            assert not any(other in topic for topic in subs[joint] | publications)
+            assert expected[joint] <= subs[joint]
+            assert published[joint] <= pubs[joint]
+            assert not any(other in topic for topic in subs[joint] | pubs[joint])
     finally:
         probe.close()
 
