@@ -106,6 +106,52 @@ def test_a_throttled_subscription_gets_every_message_in_batches(executor_env, tm
     assert idle_s >= 0.5, idle_s
 
 
+def test_a_node_woken_only_by_a_timer_answers_a_call_in_its_next_wait(executor_env):
+    """A bridge waiting for its controllers wakes on its 50 ms start timer only, never idle:
+    the services are still waited on within FULL_WAIT_MAX_S, whatever the count of wake-ups.
+    (Counting alone, every 20th wake-up, such a node answered each call a second late; here
+    the count is set out of reach, so only the time bound can serve the call.)"""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_srvs.srv import Trigger
+
+    from neural_block_control.nodes.executor import LeanExecutor
+
+    _, context = executor_env
+    node = rclpy.create_node("timer_woken", context=context, start_parameter_services=False)
+    ticks = [0]
+    node.create_timer(0.05, lambda: ticks.__setitem__(0, ticks[0] + 1))
+    node.create_service(Trigger, "/timer_woken/call", lambda _req, res: (setattr(res, "success", True), res)[1])
+    executor = LeanExecutor(context=context, poll_period=1_000_000)
+    executor.add_node(node)
+    client_node = rclpy.create_node("timer_woken_client", context=context, start_parameter_services=False)
+    client = client_node.create_client(Trigger, "/timer_woken/call")
+    clients = SingleThreadedExecutor(context=context)
+    clients.add_node(client_node)
+    try:
+        deadline = time.monotonic() + 30
+        while not client.service_is_ready() and time.monotonic() < deadline:
+            executor.spin_once(1.0)
+            clients.spin_once(0.0)
+        assert client.service_is_ready()
+        for _ in range(5):          # woken by the timer: not idle from here on
+            executor.spin_once(1.0)
+        future = client.call_async(Trigger.Request())
+        time.sleep(0.3)             # the request is in the service's history before the next wait
+        spins = 0
+        while not future.done() and spins < 40:
+            executor.spin_once(1.0)
+            spins += 1
+            clients.spin_once(0.05)
+        assert future.done() and future.result().success, f"not answered in {spins} wake-ups ({ticks[0]} ticks)"
+        assert spins <= 2, spins
+    finally:
+        clients.shutdown(timeout_sec=0.5)
+        executor.shutdown(timeout_sec=0.5)
+        client_node.destroy_node()
+        node.destroy_node()
+
+
 def test_a_loop_node_says_a_repeated_warning_once_a_period(executor_env):
     """LoopNode.log_due: the first of a kind goes out, the same kind again within the period
     does not, another kind does, and the kind goes out again once its period is over."""

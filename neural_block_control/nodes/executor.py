@@ -21,10 +21,12 @@ timers, services, guard conditions, QoS event handlers; no clients, no coroutine
   timeout), and then drained. Their messages wait in each subscription's DDS history
   meanwhile, so its depth must cover one period (with keep-last 1 the newest wins, which is
   what a clock reader wants);
-- services (parameter services) and QoS event handlers (incompatible QoS / type warnings)
-  are waited on every `poll_period`-th wake-up and whenever a wait timed out, not on every
-  wake-up: a request or event stays pending until taken, so `ros2 param` and the warnings are
-  at most a few samples late on a busy node and immediate on an idle one.
+- services (parameter services, a bridge's ~/arm) and QoS event handlers (incompatible QoS /
+  type warnings) are waited on every `poll_period`-th wake-up, whenever a wait timed out, and
+  in the first wait at least FULL_WAIT_MAX_S after the last that did, not on every wake-up: a
+  request or event stays pending until taken, so a call is at most a few samples late on a
+  busy node and immediate on an idle one. (By count alone, a node woken only by a 50 ms timer,
+  a bridge waiting for its controllers, answered each call a second late: 20 wake-ups.)
 
 It uses rclpy's internal WaitSet binding the way rclpy.wait_for_message does; it is written
 for, and tested with, rclpy 7.1 (Jazzy). Everything runs in the thread calling spin().
@@ -51,6 +53,9 @@ def _run_coroutine(result: Any) -> None:
             pass
 
 
+#: s after a wait on the services and QoS events within which the next such wait comes, however
+#: few the wake-ups (a loop node's every poll_period-th wake-up comes sooner)
+FULL_WAIT_MAX_S = 0.02
 #: messages taken from a throttled subscription per wake-up (its whole history, in practice)
 THROTTLED_TAKE_LIMIT = 10_000
 
@@ -81,6 +86,7 @@ class LeanExecutor(Executor):
         self._waitables: list[Any] = []
         self._spins = 0
         self._idle = True
+        self._full_due = 0.0                       # monotonic time a full wait is due by (FULL_WAIT_MAX_S)
         self._stop_requested = False
         self._ok = self._context.handle.ok
 
@@ -144,12 +150,16 @@ class LeanExecutor(Executor):
         if self._stale:
             self._rebuild()
         self._spins += 1
-        full = self._idle or timeout_sec is None or self._spins % self.poll_period == 0
+        now = time.monotonic()
+        full = (self._idle or timeout_sec is None or self._spins % self.poll_period == 0
+                or now >= self._full_due)
+        if full:
+            self._full_due = now + FULL_WAIT_MAX_S
         wait_ns = -1 if timeout_sec is None else int(timeout_sec * 1e9)
         # the throttled subscriptions join the first wait after they are due (no wake-up of
         # its own for that: on a loop node the next sample comes first, an idle node waits
         # at most timeout_sec)
-        due = bool(self._throttled) and time.monotonic() >= self._due
+        due = bool(self._throttled) and now >= self._due
         ws = self._full if full else self._hot
         try:
             ws.clear_entities()
