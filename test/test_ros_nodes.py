@@ -214,3 +214,45 @@ def test_a_launched_plant_takes_its_own_duration_over_a_wildcard_one_as_compose_
     while " steps (" not in procs.output(proc) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     assert "8000 steps (20.0 s)" in procs.output(proc), procs.output(proc)
+
+
+_ANNOUNCER = """
+import time, rclpy
+rclpy.init()
+node = rclpy.create_node("announcer", start_parameter_services=False)
+time.sleep(8.0)
+"""
+
+
+def test_a_participant_of_the_loop_announces_itself_as_its_profile_says(procs):
+    """With config/fastdds/loop_profile.xml, as every process of `nbc run` has it, a participant
+    announces itself (SPDP DATA(p)) every 0.1 s for its first 3 s, then every 0.5 s: counted
+    at the port of the 32nd participant of the domain on localhost, where its announcements go
+    (rmw_fastrtps's localhost range: 32 participants). Fast DDS's own timing (5 in the first
+    0.5 s, then every 3 s) gives 7, one of them after 3.3 s: the processes of a run found each
+    other at the next 3 s announcement."""
+    import socket
+
+    from neural_block_control.app.isolation import DOMAIN_GAIN, PORT_BASE
+
+    env = ros_env()
+    port = PORT_BASE + DOMAIN_GAIN * int(env["ROS_DOMAIN_ID"]) + 10 + 2 * 31   # metatraffic unicast, id 31
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", port))
+        sock.settimeout(0.2)
+        procs.start([sys.executable, "-c", _ANNOUNCER], env, "announcer")
+        announcements: list[float] = []
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and (not announcements or time.monotonic() < announcements[0] + 5.5):
+            try:
+                data = sock.recv(65536)
+            except socket.timeout:
+                continue
+            if data.startswith(b"RTPS") and b"\x00\x01\x00\xc2" in data:   # from the SPDP writer
+                announcements.append(time.monotonic())
+    assert announcements, "no announcement reached the port"
+    span = [t for t in announcements if t <= announcements[0] + 5.5]
+    late = [t for t in span if t > announcements[0] + 3.3]   # after the first 3 s: every 0.5 s
+    print(f"\n{len(span)} announcements in 5.5 s, {len(late)} after the first 3.3 s")
+    assert len(span) >= 20, len(span)
+    assert len(late) >= 3, len(late)
