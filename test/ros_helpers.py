@@ -27,9 +27,11 @@ _claims: list[DomainClaim] = []
 
 @contextlib.contextmanager
 def in_this_process(env: dict[str, str]) -> Iterator[None]:
-    """Run rclpy in the test process with env's discovery, transport and domain (what a
-    Fast DDS participant reads from the environment), restored afterwards."""
-    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS", "ROS_DOMAIN_ID")
+    """Run rclpy in the test process with env's discovery, transport, domain and Fast DDS
+    profile (what a participant reads from the environment; the profile is read once, by the
+    process's first participant), restored afterwards."""
+    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS", "ROS_DOMAIN_ID",
+            "FASTRTPS_DEFAULT_PROFILES_FILE")
     saved = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: env[k] for k in keys})
     try:
@@ -129,6 +131,7 @@ class Probe:
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
         os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = env["FASTDDS_BUILTIN_TRANSPORTS"]
+        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTRTPS_DEFAULT_PROFILES_FILE"]
         self.context = Context()
         rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]),
                    signal_handler_options=SignalHandlerOptions.NO)
