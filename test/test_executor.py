@@ -121,7 +121,12 @@ def test_a_node_woken_only_by_a_timer_answers_a_call_in_its_next_wait(executor_e
     node = rclpy.create_node("timer_woken", context=context, start_parameter_services=False)
     ticks = [0]
     node.create_timer(0.05, lambda: ticks.__setitem__(0, ticks[0] + 1))
-    node.create_service(Trigger, "/timer_woken/call", lambda _req, res: (setattr(res, "success", True), res)[1])
+
+    def answer(_request, response):
+        response.success = True
+        return response
+
+    node.create_service(Trigger, "/timer_woken/call", answer)
     executor = LeanExecutor(context=context, poll_period=1_000_000)
     executor.add_node(node)
     client_node = rclpy.create_node("timer_woken_client", context=context, start_parameter_services=False)
