@@ -9,6 +9,7 @@ import os
 import random
 import shutil
 
+import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
@@ -215,6 +216,32 @@ def test_offline_identification_reproduces_the_online_one(paper_bag, paper_run, 
     assert doc2["effort_source"] == "command"
     assert doc2["max_abs_difference_to_online_identification_error_rad"] > 0
     assert math.isfinite(doc2["rms_identification_error_rad"])
+
+
+@pytest.mark.slow   # the module's in-process run, as a bag
+def test_every_joints_samples_come_from_one_pass_over_the_bag(paper_bag, monkeypatch):
+    """read_joints (the tuning's and the estimator's input) reads the bag once for all the
+    joints, and gives each joint what read_samples gives it alone. (It read the bag once per
+    joint: on a 6-joint arm's bag most of `nbc tune --from-bag`'s time.)"""
+    from neural_block_control.bag import identify
+
+    alone = {j: identify.read_samples(paper_bag, j)[0] for j in ("shoulder", "elbow")}
+    passes = []
+    iter_messages = identify.reader.iter_messages
+
+    def counted(*args, **kwargs):
+        passes.append(kwargs.get("topics"))
+        return iter_messages(*args, **kwargs)
+
+    monkeypatch.setattr(identify.reader, "iter_messages", counted)
+    T, k, q, v, u = identify.read_joints(paper_bag, ["shoulder", "elbow"])
+    assert len(passes) == 1, passes
+    assert T == 0.0025 and k.size == 800
+    for i, joint in enumerate(("shoulder", "elbow")):
+        s = alone[joint]
+        assert np.array_equal(k, s.k)
+        assert np.array_equal(q[:, i], s.position) and np.array_equal(u[:, i], s.applied)
+        assert np.array_equal(v[:, i], s.velocity, equal_nan=True)
 
 
 def test_reference_points_come_from_the_window_a_controller_pairs_with():

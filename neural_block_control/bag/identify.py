@@ -71,10 +71,13 @@ class Samples:
 def read_joints(bag: Path | str, joints: Sequence[str], sample_time: float | None = None
                 ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every joint's samples of a run at the sample indices all of them have: T, k (sorted),
-    then position, velocity (NaN: not measured) and the applied torque, (N, n) each."""
+    then position, velocity (NaN: not measured) and the applied torque, (N, n) each. The bag
+    is read once for all of them (a pass per joint was most of the time on a 6-joint arm)."""
+    available = reader.channels(bag)
+    rows = _read_rows(bag, [t for joint in joints for t in _joint_topics(bag, joint, available)])
     samples = []
     for joint in joints:
-        s, sample_time = read_samples(bag, joint, sample_time)
+        s, sample_time = _samples(bag, joint, rows, sample_time, "auto")
         samples.append(s)
     assert sample_time is not None
     common = set(samples[0].k.tolist())
@@ -93,20 +96,40 @@ def read_joints(bag: Path | str, joints: Sequence[str], sample_time: float | Non
 
 def read_samples(bag: Path | str, joint: str, sample_time: float | None = None,
                  effort_source: str = "auto") -> tuple[Samples, float]:
+    """One joint's samples (Samples) and the sample time (the bag's, or inferred from the
+    stamps when neither it nor `sample_time` is given)."""
     if effort_source not in EFFORT_SOURCES:
         raise ValueError(f"effort source {effort_source!r}: one of {', '.join(EFFORT_SOURCES)}")
-    state_t, command_t, signals_t = (joint_topic(joint, w) for w in ("state", "effort_command", "controller_signals"))
-    available = reader.channels(bag)
+    return _samples(bag, joint, _read_rows(bag, _joint_topics(bag, joint)), sample_time, effort_source)
+
+
+def _joint_topics(bag: Path | str, joint: str, available: Iterable[str] | None = None) -> list[str]:
+    """The joint's state, command and controller-signal topics the bag has (`available`: its
+    topics, read from it when not given; the state's is required)."""
+    state_t = joint_topic(joint, "state")
+    available = set(reader.channels(bag) if available is None else available)
     if state_t not in available:
         raise ValueError(f"bag {bag}: no {state_t} (topics: {', '.join(sorted(available))})")
-    topics = [t for t in (state_t, command_t, signals_t) if t in available]
+    return [t for t in (joint_topic(joint, w) for w in ("state", "effort_command", "controller_signals"))
+            if t in available]
+
+
+def _read_rows(bag: Path | str, topics: Sequence[str]) -> dict[str, list[Any]]:
+    """The decoded JointState messages of `topics`, by topic, in one pass over the bag."""
     rows: dict[str, list[Any]] = {t: [] for t in topics}
     decoders = {t: codec.JointStateDecoder() for t in topics}
-    for msg in reader.iter_messages(bag, topics=topics, log_time_order=False):
+    for msg in reader.iter_messages(bag, topics=list(topics), log_time_order=False):
         try:
             rows[msg.topic].append(decoders[msg.topic](msg.data))
         except codec.CodecError:
             continue  # a malformed message is no sample; the gap is stepped across
+    return rows
+
+
+def _samples(bag: Path | str, joint: str, rows: Mapping[str, list[Any]], sample_time: float | None,
+             effort_source: str) -> tuple[Samples, float]:
+    """The joint's Samples from the decoded messages (_read_rows) of its topics."""
+    state_t, command_t, signals_t = (joint_topic(joint, w) for w in ("state", "effort_command", "controller_signals"))
     states = rows[state_t]
     if sample_time is None:
         custom = reader.custom_data(bag)
