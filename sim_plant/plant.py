@@ -149,6 +149,15 @@ def _box_qp(
     return best
 
 
+def _within(mean: np.ndarray, torques: Sequence[Sequence[float]]) -> np.ndarray:
+    """The time-weighted mean torque of a sample, kept between the least and the greatest of
+    the torques it averages, per joint. Summed in floating point, a sample at the limit split
+    in two came out above it (15.000000000000002 of 15 N m), and a reader that checks the
+    torque against the limit saw one that no motor applied."""
+    stacked = np.asarray(torques, dtype=float)
+    return np.clip(np.asarray(mean, dtype=float), stacked.min(axis=0), stacked.max(axis=0))
+
+
 def _substeps(a: float, b: float, h: float) -> list[tuple[int, float]]:
     """The interval [a, b) of a sample on its grid of n sub-steps of length h, as runs of
     (count, length): a partial sub-step up to the first grid point, whole ones, a partial one
@@ -442,7 +451,7 @@ class ArmPlant:
             self._qn, self._vn = q, v
             self.steps += 1
             self._end_stops()
-            return mean / T
+            return _within(mean / T, clipped)
         torques = [self._clip(tau) for _, tau in segments]
         mass = self._mass(self._q1, self._q2)  # frozen at the sample's start, as in step()
         mean1 = mean2 = 0.0
@@ -453,7 +462,7 @@ class ArmPlant:
                 self._advance(t1, t2, n, length, mass)
         self.steps += 1
         self._end_stops()
-        return np.array([mean1 / T, mean2 / T])
+        return _within(np.array([mean1 / T, mean2 / T]), torques)
 
     def hold(self, segments: Sequence[tuple[float, Sequence[float]]]) -> np.ndarray:
         """One sample on the holding brakes: the joints stay where they are, at rest, whatever
@@ -465,13 +474,14 @@ class ArmPlant:
         starts = [float(t) for t, _ in segments]
         ends = starts[1:] + [T]
         clip = self._clip_n if not self._fast else (lambda tau: np.array(self._clip(tau)))
-        mean = sum((clip(tau) * (b - a) for (_, tau), a, b in zip(segments, starts, ends)), np.zeros(self.n))
+        clipped = [clip(tau) for _, tau in segments]
+        mean = sum((c * (b - a) for c, a, b in zip(clipped, starts, ends)), np.zeros(self.n))
         if self._fast:
             self._v1 = self._v2 = 0.0
         else:
             self._vn = np.zeros(self.n)
         self.steps += 1
-        return mean / T
+        return _within(mean / T, clipped)
 
     # ---------------------------------------------------------------- end stops
     def _end_stops(self) -> None:

@@ -463,6 +463,19 @@ def test_a_torque_step_acts_from_its_switch_time(arm: ArmParams, switch: float) 
     np.testing.assert_allclose(mean, hold + dtau * (T - switch) / T, rtol=1e-12)
 
 
+def test_a_sample_at_the_limit_split_in_two_reports_the_limit(arm: ArmParams) -> None:
+    """The torque at its limit over both parts of a sample split at 2 us: the mean reported is
+    the limit, not 15.000000000000002 (summed in floating point it was; a reader that checks
+    the reported torque against the limit saw one that no motor applied). Also on the brakes."""
+    at_limit = [(0.0, (1e3, -1e3)), (2e-6, (1e3, -1e3))]
+    assert (15.0 * 2e-6 + 15.0 * (T - 2e-6)) / T > 15.0   # what the sum gives
+    np.testing.assert_array_equal(ArmPlant(arm, sample_time=T).step_piecewise(at_limit), [150.0, -15.0])
+    np.testing.assert_array_equal(ArmPlant(arm, sample_time=T).hold(at_limit), [150.0, -15.0])
+    # between two torques the mean is the time-weighted one
+    mean = ArmPlant(arm, sample_time=T).step_piecewise([(0.0, (10.0, 1.0)), (1e-3, (20.0, 2.0))])
+    np.testing.assert_allclose(mean, [16.0, 1.6], rtol=1e-12)
+
+
 def test_piecewise_rejects_bad_segments(arm: ArmParams) -> None:
     plant = ArmPlant(arm, sample_time=T)
     for segments in ([], [(0.1e-3, (0.0, 0.0))], [(0.0, (0.0, 0.0)), (T, (1.0, 1.0))],
