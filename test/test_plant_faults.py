@@ -323,7 +323,16 @@ def test_an_emergency_stop_engaged_before_the_bridge_starts_blocks_arming(procs,
 
 #: the drive's clock (s since it started) at which its fault begins: the UDP bridge was
 #: active 0.5-4.6 s after the drive started (DDS discovery)
-DRIVE_FAULT_S = 8.0
+DRIVE_FAULT_S = 5.0
+
+
+def _up(procs, proc, timeout: float = 40.0) -> None:
+    """Until `proc` has written its first line (its participant is up) or exited. A bridge
+    that joined this process's participant found it at once or 2-3 s later (docs/benchmarks.md,
+    "Waiting for the graph"); the scripted loop that joins the bridge finds it at once."""
+    deadline = time.monotonic() + timeout
+    while not procs.output(proc) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
 
 
 def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],
@@ -348,15 +357,16 @@ def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],
                           wait_for_subscribers=["/plant_sim/step_timing"],
                           **{"qos.reliability": "reliable", "qos.depth": 10, **parameters})
     files = [*PAPER_FILES, override]
-    loop = ScriptedLoop(env, lambda joint, k: 5.0 if joint == "shoulder" else 0.5)
-    rec = loop.recorder
     port = free_udp_port()
     command = drive_argv(port, files, *fault)
+    started = time.monotonic()   # before the drive's clock starts
+    drive = procs.start(command, env, f"drive_emulator{attempt}")
+    bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env,
+                         f"udp_bridge{attempt}")
+    _up(procs, bridge)
+    loop = ScriptedLoop(env, lambda joint, k: 5.0 if joint == "shoulder" else 0.5)
+    rec = loop.recorder
     try:
-        started = time.monotonic()   # before the drive's clock starts
-        drive = procs.start(command, env, f"drive_emulator{attempt}")
-        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env,
-                             f"udp_bridge{attempt}")
         loop.spin_until(lambda: rec.newest >= 200, timeout=40)   # past the start's first messages
         assert loop.call("/plant_sim/arm")[0]
         loop.spin_until(lambda: rec.state() == ACTIVE, timeout=5)
@@ -372,7 +382,7 @@ def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],
 
 
 def test_a_drive_whose_encoder_fails_ends_in_damping_not_in_torque(procs, tmp_path):
-    """The drive reports the elbow's position and velocity as NaN from 8 s on; the scripted
+    """The drive reports the elbow's position and velocity as NaN from 5 s on; the scripted
     controllers answer every state, the NaN ones too (no guard of a controller's helps here).
     The bridge latches damping at the first such state and names the elbow; the elbow's torque
     is zero from then on (before, the layer passed the sample, and its damper would have
@@ -406,7 +416,7 @@ def test_a_drive_whose_encoder_fails_ends_in_damping_not_in_torque(procs, tmp_pa
 
 
 def test_a_drive_whose_encoder_glitches_ends_in_damping_not_in_a_torque_against_it(procs, tmp_path):
-    """The drive reports the elbow's position 1 rad off for 5 ms at 8 s (a bit error), its
+    """The drive reports the elbow's position 1 rad off for 5 ms at 5 s (a bit error), its
     velocity as measured. Between the drive's stamped states that is 400 rad/s, no motion of
     the arm (its velocity_max 8): the UDP bridge latches damping at the first such state and
     names the elbow; the elbow's torque is zero there, and the glitch is counted `implausible`.
@@ -417,7 +427,7 @@ def test_a_drive_whose_encoder_glitches_ends_in_damping_not_in_a_torque_against_
     if exits and "active -> damping: watchdog: " in exits[0]:   # a stall of the host first; once more
         rec, log, drive_log = _udp_fault_run(procs, tmp_path, 2, fault)
         exits = safety_exits(log)
-    assert "encoder glitch of elbow at 8.0 s (1.0 rad)" in drive_log, drive_log[-1000:]
+    assert f"encoder glitch of elbow at {DRIVE_FAULT_S} s (1.0 rad)" in drive_log, drive_log[-1000:]
     assert exits and "active -> damping: measurement: no finite, plausible position and velocity" in exits[0], \
         exits or log[-2000:]
     assert "from elbow (q = " in exits[0], exits
@@ -429,7 +439,7 @@ def test_a_drive_whose_encoder_glitches_ends_in_damping_not_in_a_torque_against_
 
 
 def test_a_bridge_that_loses_the_drives_states_falls_silent_so_the_drive_brakes(procs, tmp_path):
-    """The drive's states stop reaching the bridge for 0.3 s from 8 s on, the commands still
+    """The drive's states stop reaching the bridge for 0.3 s from 5 s on, the commands still
     getting through. The bridge faults (no state for drive.state_timeout), disarms and sends
     the drive nothing more, so the drive's own watchdog latches FAULT and it brakes from its
     own encoders; its states, when they come back, say FAULT. (Before, the bridge's zero-torque
@@ -467,12 +477,13 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
     assert "auto_arm: true" in (ROOT / "config" / "experiments" / "paper.yaml").read_text()
     port = free_udp_port()
     drive = drive_argv(port, files)
+    procs.start(drive, env, "drive_emulator")
+    bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}",
+                                   files=[limits_only, *PAPER_FILES[1:], override]), env, "udp_bridge")
+    _up(procs, bridge)
     loop = ScriptedLoop(env, lambda joint, k: 1.0)
     rec = loop.recorder
     try:
-        procs.start(drive, env, "drive_emulator")
-        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}",
-                                       files=[limits_only, *PAPER_FILES[1:], override]), env, "udp_bridge")
         loop.spin_until(lambda: rec.newest >= 400, timeout=40)   # 1 s of samples, every one answered
         assert {r["safety_state"] for r in rec.rows.values()} == {DISARMED}
         assert all(e == [0.0, 0.0] for e in rec.efforts.values())
@@ -505,11 +516,12 @@ def test_a_drive_whose_encoder_reads_the_arm_outside_its_range_is_not_armed(proc
     files = [*PAPER_FILES, override]
     port = free_udp_port()
     drive = drive_argv(port, files, "--encoder-offset", "elbow", "4.0")
+    emulator = procs.start(drive, env, "drive_emulator")
+    bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env, "udp_bridge")
+    _up(procs, bridge)
     loop = ScriptedLoop(env, lambda joint, k: 1.0)
     rec = loop.recorder
     try:
-        emulator = procs.start(drive, env, "drive_emulator")
-        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env, "udp_bridge")
         loop.spin_until(lambda: rec.newest >= 200, timeout=40)
         answer = loop.call("/plant_sim/arm")
         armed_at = rec.newest
@@ -541,12 +553,13 @@ def _wrong_way_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", str
                           **{"qos.reliability": "reliable", "qos.depth": 10})
     files = [*PAPER_FILES, override]
     port = free_udp_port()
+    drive = procs.start(drive_argv(port, files, "--encoder-inverted", "elbow"), env, f"drive_emulator{attempt}")
+    bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env,
+                         f"udp_bridge{attempt}")
+    _up(procs, bridge)
     loop = ScriptedLoop(env, lambda joint, k: 15.0 if joint == "elbow" else 0.0)
     rec = loop.recorder
     try:
-        drive = procs.start(drive_argv(port, files, "--encoder-inverted", "elbow"), env, f"drive_emulator{attempt}")
-        bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env,
-                             f"udp_bridge{attempt}")
         loop.spin_until(lambda: rec.newest >= 200, timeout=40)
         assert loop.call("/plant_sim/arm")[0]
         loop.spin_until(lambda: rec.state() not in (ACTIVE, DISARMED, STATE_CODES["armed"]), timeout=5)
