@@ -60,6 +60,20 @@ def _active_from(plant_log: str) -> int:
     return int(found.group(1)) if found else 10**9
 
 
+#: the share of joint-samples whose command came late or not at all above which a realtime run
+#: measured the host, not the bridge (in CI once: 932 of 1600 behind the ros2_control stand-in,
+#: against 3-6 here; the light double pendulum then swung to 19.5 rad/s and the bridge rightly
+#: latched damping): tried once more
+LATE_SHARE = 0.1
+
+
+def _late_share(plant_log: str, joints: int) -> float:
+    """late_or_missing over the run's joint-samples (the plant's counts line)."""
+    steps = re.search(r"plant_sim: steps (\d+),", plant_log)
+    late = re.search(r"late_or_missing (\d+)", plant_log)
+    return int(late.group(1)) / (int(steps.group(1)) * joints) if steps and late else 0.0
+
+
 @pytest.mark.timing
 @pytest.mark.parametrize("bridge", ["udp", "ros2_control"])
 def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge):
@@ -73,7 +87,7 @@ def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge)
                      "--duration", "2", "--no-bag", "--out", str(out), "--quiet", env=ros_env())
         assert result.returncode == 0, result.stdout + result.stderr
         log = (out / "logs" / "plant_sim.log").read_text()
-        if not host_stall(safety_exits(log)) and _active_from(log) <= LATE_START:
+        if not host_stall(safety_exits(log)) and _active_from(log) <= LATE_START and _late_share(log, 2) <= LATE_SHARE:
             break
     assert _active_from(log) <= LATE_START, log[-2000:]
     assert "safety: joint1: damping 10 lowered to 0.322 N m s/rad" in log, log[-2000:]
