@@ -149,13 +149,13 @@ def _box_qp(
     return best
 
 
-def _within(mean: np.ndarray, torques: Sequence[Sequence[float]]) -> np.ndarray:
+def _within(mean: Sequence[float], torques: Sequence[Sequence[float]]) -> np.ndarray:
     """The time-weighted mean torque of a sample, kept between the least and the greatest of
     the torques it averages, per joint. Summed in floating point, a sample at the limit split
     in two came out above it (15.000000000000002 of 15 N m), and a reader that checks the
-    torque against the limit saw one that no motor applied."""
-    stacked = np.asarray(torques, dtype=float)
-    return np.clip(np.asarray(mean, dtype=float), stacked.min(axis=0), stacked.max(axis=0))
+    torque against the limit saw one that no motor applied. (In floats: a sample with a command
+    arriving within it, every realtime sample, pays 5 us for it, against 16 us in numpy.)"""
+    return np.array([min(max(m, min(parts)), max(parts)) for m, parts in zip(mean, zip(*torques))])
 
 
 def _substeps(a: float, b: float, h: float) -> list[tuple[int, float]]:
@@ -462,7 +462,7 @@ class ArmPlant:
                 self._advance(t1, t2, n, length, mass)
         self.steps += 1
         self._end_stops()
-        return _within(np.array([mean1 / T, mean2 / T]), torques)
+        return _within((mean1 / T, mean2 / T), torques)
 
     def hold(self, segments: Sequence[tuple[float, Sequence[float]]]) -> np.ndarray:
         """One sample on the holding brakes: the joints stay where they are, at rest, whatever
