@@ -108,6 +108,16 @@ class Processes:
     def output(self, proc: subprocess.Popen) -> str:
         return next(log for p, log in self.procs if p is proc).read_text(errors="replace")
 
+    def wait_for_output(self, proc: subprocess.Popen, text: str = "", timeout: float = 30.0) -> str:
+        """Until `proc`'s output holds `text` ("": any line), it exits, or `timeout` s pass;
+        its output then (the caller asserts on it)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            out = self.output(proc)
+            if (out and text in out) or proc.poll() is not None or time.monotonic() >= deadline:
+                return out
+            time.sleep(0.02)
+
     def stop_all(self) -> None:
         for proc, _ in self.procs:
             if proc.poll() is None:

@@ -326,13 +326,11 @@ def test_an_emergency_stop_engaged_before_the_bridge_starts_blocks_arming(procs,
 DRIVE_FAULT_S = 5.0
 
 
-def _up(procs, proc, timeout: float = 40.0) -> None:
+def _up(procs, proc) -> None:
     """Until `proc` has written its first line (its participant is up) or exited. A bridge
     that joined this process's participant found it at once or 2-3 s later (docs/benchmarks.md,
     "Waiting for the graph"); the scripted loop that joins the bridge finds it at once."""
-    deadline = time.monotonic() + timeout
-    while not procs.output(proc) and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)
+    procs.wait_for_output(proc, timeout=40.0)
 
 
 def _udp_fault_run(procs, tmp_path: Path, attempt: int, fault: list[str],

@@ -210,10 +210,8 @@ def test_a_launched_plant_takes_its_own_duration_over_a_wildcard_one_as_compose_
                                              launch_arguments(exp, "lockstep"), params_dir=tmp_path)
                  if s.name == "plant_sim")
     proc = procs.start([*plant.argv, "--params-file", str(parameters)], ros_env(), "plant_sim")
-    deadline = time.monotonic() + 30.0
-    while " steps (" not in procs.output(proc) and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert "8000 steps (20.0 s)" in procs.output(proc), procs.output(proc)
+    out = procs.wait_for_output(proc, " steps (")
+    assert "8000 steps (20.0 s)" in out, out
 
 
 _ANNOUNCER = """

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 
 import numpy as np
 import pytest
@@ -115,10 +114,7 @@ def test_a_ros2_control_bridge_on_an_arm_with_brakes_says_it_has_none_to_apply(p
     files = [*PAPER_FILES, override]
     procs.start(node_argv("ros2_control_standin", "controller_manager", files=files), env, "controller_manager")
     bridge = procs.start(node_argv("ros2_control_bridge", "plant_sim", files=files), env, "bridge")
-    deadline = time.monotonic() + 30.0
-    while "holding_brake: " not in procs.output(bridge) and bridge.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.1)   # the warning follows the start's line
-    log = procs.output(bridge)
+    log = procs.wait_for_output(bridge, "holding_brake: ")   # the warning follows the start's line
     assert "through ros2_control: states from" in log and "starts disarmed" in log, log[-2000:]
     assert "holding_brake: ros2_control has no brake interface here; while disarmed or stopped this bridge " \
            "commands zero torque" in log, log[-2000:]
