@@ -103,15 +103,19 @@ def read_samples(bag: Path | str, joint: str, sample_time: float | None = None,
     return _samples(bag, joint, _read_rows(bag, _joint_topics(bag, joint)), sample_time, effort_source)
 
 
+def _topic_names(joint: str) -> tuple[str, str, str]:
+    """The joint's state, command and controller-signal topics."""
+    return joint_topic(joint, "state"), joint_topic(joint, "effort_command"), joint_topic(joint, "controller_signals")
+
+
 def _joint_topics(bag: Path | str, joint: str, available: Iterable[str] | None = None) -> list[str]:
-    """The joint's state, command and controller-signal topics the bag has (`available`: its
-    topics, read from it when not given; the state's is required)."""
-    state_t = joint_topic(joint, "state")
+    """Those of the joint's topics (_topic_names) the bag has (`available`: its topics, read
+    from it when not given; the state's is required)."""
+    names = _topic_names(joint)
     available = set(reader.channels(bag) if available is None else available)
-    if state_t not in available:
-        raise ValueError(f"bag {bag}: no {state_t} (topics: {', '.join(sorted(available))})")
-    return [t for t in (joint_topic(joint, w) for w in ("state", "effort_command", "controller_signals"))
-            if t in available]
+    if names[0] not in available:
+        raise ValueError(f"bag {bag}: no {names[0]} (topics: {', '.join(sorted(available))})")
+    return [t for t in names if t in available]
 
 
 def _read_rows(bag: Path | str, topics: Sequence[str]) -> dict[str, list[Any]]:
@@ -129,7 +133,7 @@ def _read_rows(bag: Path | str, topics: Sequence[str]) -> dict[str, list[Any]]:
 def _samples(bag: Path | str, joint: str, rows: Mapping[str, list[Any]], sample_time: float | None,
              effort_source: str) -> tuple[Samples, float]:
     """The joint's Samples from the decoded messages (_read_rows) of its topics."""
-    state_t, command_t, signals_t = (joint_topic(joint, w) for w in ("state", "effort_command", "controller_signals"))
+    state_t, command_t, signals_t = _topic_names(joint)
     states = rows[state_t]
     if sample_time is None:
         custom = reader.custom_data(bag)
