@@ -201,6 +201,13 @@ def iter_lines(text: str) -> Iterator[str]:
     yield from text.splitlines()
 
 
+def counts_in_log(text: str) -> dict[str, int]:
+    """The plant's end-of-run counts line: 'plant_sim: steps 1200, ..., refused_future 1; safety ...'."""
+    line = next(line for line in text.splitlines() if "plant_sim: steps " in line)
+    body = line.split("plant_sim: ", 1)[1].split(";")[0]
+    return {key: int(value) for key, value in (item.rsplit(" ", 1) for item in body.split(", "))}
+
+
 def safety_exits(plant_log: str) -> list[str]:
     """The lines of a bridge's log where its safety layer left `active` (the reason follows
     the arrow: "safety: active -> damping: watchdog: ...")."""

@@ -19,8 +19,8 @@ from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES
 from neural_block_control.params.schema import PLANT_SIM
 
-from ros_helpers import (PAPER_FILES, ROOT, drive_argv, host_stall, in_this_process, node_argv, ros_env,
-                         safety_exits)
+from ros_helpers import (PAPER_FILES, ROOT, counts_in_log, drive_argv, host_stall, in_this_process, node_argv,
+                         ros_env, safety_exits)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timing]
 
@@ -187,13 +187,6 @@ def get_parameter(context, loop_executor, node: str, name: str):
     response = call_service(context, loop_executor, GetParameters, f"/{node}/get_parameters",
                             GetParameters.Request(names=[name]))
     return parameter_value_to_python(response.values[0])
-
-
-def counts_in_log(text: str) -> dict[str, int]:
-    """The plant's end-of-run counts line: 'plant_sim: steps 1200, ..., refused_future 1; safety ...'."""
-    line = next(line for line in text.splitlines() if "plant_sim: steps " in line)
-    body = line.split("plant_sim: ", 1)[1].split(";")[0]
-    return {key: int(value) for key, value in (item.rsplit(" ", 1) for item in body.split(", "))}
 
 
 def test_the_probes_faults_end_safe_over_dds(procs, tmp_path):

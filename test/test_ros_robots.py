@@ -13,7 +13,7 @@ import pytest
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
 
-from ros_helpers import PAPER_FILES, host_stall, nbc, node_argv, read_csv, ros_env, safety_exits
+from ros_helpers import PAPER_FILES, counts_in_log, host_stall, nbc, node_argv, read_csv, ros_env, safety_exits
 
 pytestmark = pytest.mark.ros
 
@@ -67,10 +67,11 @@ LATE_SHARE = 0.1
 
 
 def _late_share(plant_log: str, joints: int) -> float:
-    """late_or_missing over the run's joint-samples (the plant's counts line)."""
-    steps = re.search(r"plant_sim: steps (\d+),", plant_log)
-    late = re.search(r"late_or_missing (\d+)", plant_log)
-    return int(late.group(1)) / (int(steps.group(1)) * joints) if steps and late else 0.0
+    """late_or_missing over the run's joint-samples (the plant's counts line; 0 without one)."""
+    if "plant_sim: steps " not in plant_log:
+        return 0.0
+    counts = counts_in_log(plant_log)
+    return counts["late_or_missing"] / (counts["steps"] * joints)
 
 
 @pytest.mark.timing
