@@ -355,13 +355,16 @@ def test_a_restarted_controller_ramps_from_the_applied_torque(rig):
 def test_a_latched_controller_hands_the_arm_to_the_plants_damping(tmp_path):
     """The whole chain over DDS, realtime: a divergence guard set to flag short saturations
     (0.05 s) latches the elbow's controller on the 2 kg payload run; its silence trips the
-    plant's watchdog, which latches damping (docs/hardware_bridge.md)."""
+    plant's watchdog, which latches damping (docs/hardware_bridge.md). The plant's chatter rule
+    is off: the elbow's saturations can latch it too, and once it came first (20 of the last
+    40 samples at the limit, before the third reset), which is not the chain under test."""
     from ros_helpers import host_stall, nbc, safety_exits
 
     for attempt in (1, 2):
         out = tmp_path / f"run{attempt}"
         result = nbc("run", "--mode", "realtime", "--scenario", "payload_2kg", "--duration", "2.0", "--no-bag",
-                     "--set", "elbow_controller.divergence.saturation_time=0.05", "--quiet", "--out", str(out),
+                     "--set", "elbow_controller.divergence.saturation_time=0.05",
+                     "--set", "plant_sim.safety.chatter_window=0", "--quiet", "--out", str(out),
                      env=ros_env(), timeout=120)
         assert result.returncode == 0, result.stdout + result.stderr
         elbow = (out / "logs" / "elbow_controller.log").read_text()
