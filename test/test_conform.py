@@ -24,7 +24,7 @@ from typing import Sequence
 import pytest
 
 from neural_block_control.app.bridges import free_udp_port
-from neural_block_control.app.conform import RULES
+from neural_block_control.app.conform import ARM_CLOCK_FACTOR, REFUSAL_SAMPLES, RULES
 
 from ros_helpers import CONFIG, PAPER_FILES, Processes, drive_argv, nbc, node_argv, ros_env
 
@@ -424,3 +424,13 @@ def test_a_broken_bridge_fails_with_the_broken_rule_named(procs, tmp_path, broke
     assert code == 1, output
     assert lines[failing].startswith(f"FAIL {failing}:"), output
     assert f"failed: {failing}" in output or f", {failing}" in output.split("failed")[-1], output
+    # a bridge that does not act is failed on the arm's clock: once ARM_CLOCK_FACTOR times the
+    # samples it had to act in have gone out (before, 4 s or 0.5 s on the wall clock: 1600 samples)
+    within = {"arm_timeout": ARM_CLOCK_FACTOR * (40 + 1), "watchdog_silence": ARM_CLOCK_FACTOR * (10 + 1),
+              "watchdog_lag": ARM_CLOCK_FACTOR * (10 + 1), "stale": ARM_CLOCK_FACTOR * REFUSAL_SAMPLES,
+              "future": ARM_CLOCK_FACTOR * REFUSAL_SAMPLES}.get(failing)
+    if failing == "arm_timeout":
+        armed = int(re.search(r"still armed (\d+) samples after ~/arm", lines[failing]).group(1))
+        assert within <= armed < 2 * within, lines[failing]   # samples since the arming, published or not
+    elif within is not None:
+        assert f"within {within} published samples" in lines[failing], lines[failing]

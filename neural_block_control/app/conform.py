@@ -68,7 +68,11 @@ the commands the rule's judgement rests on came in time. If the bridge leaves ac
 (its watchdog latched because the host paused the probe, a drive link timed out), or those
 commands came late (the clamp pulse, the last command before a watchdog rule's silence), the
 kit names why (the bridge's own line from /rosout), re-arms it and tries the phase again, up
-to PHASE_ATTEMPTS times; a bridge that leaves active on every try fails.
+to PHASE_ATTEMPTS times; a bridge that leaves active on every try fails. A bridge that does
+not act (disarm, latch damping, count a refusal) is failed on the arm's clock: once
+ARM_CLOCK_FACTOR times the published samples it had have gone out without it (410 for
+arm_timeout, 110 for the watchdog rules, 40 for a refusal), which no stall of the host
+advances.
 `--report-only latency` measures and prints a rule without judging it (INFO), for a host
 whose own stalls, not the bridge, set the latency's tail.
 
@@ -154,6 +158,11 @@ PULSE_SAMPLES = 12
 CHATTER_HALF_PERIOD = 6
 #: tries of a phase whose precondition (the bridge active) a stall or a fault broke
 PHASE_ATTEMPTS = 4
+#: a bridge that should act within N of its samples (disarm, latch damping, count a refusal)
+#: has failed once ARM_CLOCK_FACTOR x N of them have gone out without it (Probe.spin_until)
+ARM_CLOCK_FACTOR = 10
+#: the samples within which a bridge counts a refused command (the next sample's row shows it)
+REFUSAL_SAMPLES = 4
 
 
 class Interrupted(Exception):
@@ -188,6 +197,10 @@ class Options:
 
 class ConformanceError(RuntimeError):
     """The probe cannot go on (the bridge stopped, a service does not answer)."""
+
+
+class NotWithin(ConformanceError):
+    """The bridge did not act within the samples given it on the arm's clock (Probe.spin_until)."""
 
 
 class Refused(ConformanceError):
@@ -402,12 +415,37 @@ class Probe:
             self.echo[ns // self.t_ns - 1] = list(effort)
 
     # ---------------------------------------------------------------------------- helpers
-    def spin_until(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+    def spin_until(self, condition: Callable[[], bool], timeout: float, what: str,
+                   samples: int | None = None, since: int | None = None) -> None:
+        """Answer and record until condition() holds: at most `timeout` s, and with `samples`,
+        until that many samples after sample `since` (the newest state's, by default) have
+        gone out by the bridge's step_timing rows (NotWithin, a ConformanceError, says so).
+        That second bound is the arm's clock, which no stall of this host or of the bridge
+        advances: a bridge that should have acted within some samples of its own and has not
+        after ARM_CLOCK_FACTOR times as many has failed, however fast the wall clock went
+        meanwhile. The wall clock only bounds a bridge that publishes nothing."""
         deadline = time.monotonic() + timeout
+        after = self.k if since is None else since
+        counted, gone = after, 0   # rows looked at up to here; the published samples among them
         while not condition():
+            if samples is not None:
+                top = max(self.rows, default=after)
+                gone += sum(self.published(k) for k in range(counted + 1, top + 1))
+                counted = max(counted, top)
+                if gone >= samples:
+                    raise NotWithin(f"not within {samples} published samples waiting for {what}")
             if time.monotonic() > deadline:
                 raise ConformanceError(f"timed out after {timeout} s waiting for {what}")
             self.executor.spin_once(0.01)
+
+    def published(self, k: int) -> bool:
+        """Whether sample k's state went out: its step_timing row's wall_time_s differs from
+        the previous sample's (the samples one tick integrated share one; unknown: counted as
+        if it did)."""
+        row, previous = self.rows.get(k), self.rows.get(k - 1)
+        if row is None or previous is None:
+            return True
+        return row.get("wall_time_s") != previous.get("wall_time_s")
 
     def between(self) -> None:
         """Between two steps of the probe's own computation (the model's): answer what the
@@ -917,6 +955,8 @@ class Kit:
             return
         k0 = p.k
         wait = max(2.0, 40 * p.arm_periods * p.T)
+        # its first rows may be from before the arming: the samples from k0 on, plus the bound's
+        within = ARM_CLOCK_FACTOR * (p.arm_periods + 1)
 
         def first(state: float, after: int) -> int | None:
             return min((k for k, row in p.rows.items() if k > after and row.get("safety_state") == state), default=None)
@@ -925,7 +965,7 @@ class Kit:
             armed_at = first(ARMED, k0)
             return armed_at is not None and first(DISARMED, armed_at) is not None
         try:
-            p.spin_until(disarmed, wait, "the armed bridge to disarm")
+            p.spin_until(disarmed, wait, "the armed bridge to disarm", samples=within, since=k0)
         except ConformanceError:
             state = state_name(p.newest_row().get("safety_state", math.nan))
             self.record("arm_timeout", False, f"still {state} {p.k - k0} samples after ~/arm with {p.joints[silent]} "
@@ -935,7 +975,7 @@ class Kit:
         armed_at = first(ARMED, k0)
         left = first(DISARMED, armed_at)
         armed = list(range(armed_at, left))
-        published = sum(1 for k in armed if self._published(k))
+        published = sum(1 for k in armed if self.p.published(k))
         echoed = [e for k in range(armed_at, left + 1) for e in p.echo.get(k, [])]
         within = bool(armed) and published <= p.arm_periods + 1 and all(e == 0.0 for e in echoed)
         near = [e for at, e in p.events if "-> disarmed" in e]
@@ -1219,11 +1259,14 @@ class Kit:
                 sent_at = p.k
                 p.intrude(0, k, value)
                 try:
-                    p.spin_until(lambda: p.refused() > before, 0.5, "the refusal")
+                    p.spin_until(lambda: p.refused() > before, 0.5, "the refusal",
+                                 samples=ARM_CLOCK_FACTOR * REFUSAL_SAMPLES, since=sent_at)
                     text = f"{value!r} stamped {k - sent_at:+d} samples refused"
                     break
-                except ConformanceError:
-                    text = (f"FAILED: {value!r} stamped {k - sent_at:+d} samples was not refused within 0.5 s "
+                except ConformanceError as error:
+                    after = f"{ARM_CLOCK_FACTOR * REFUSAL_SAMPLES} published samples" \
+                        if isinstance(error, NotWithin) else "0.5 s"
+                    text = (f"FAILED: {value!r} stamped {k - sent_at:+d} samples was not refused within {after} "
                             f"({REFUSAL_ATTEMPTS} tries)")
             outcome.setdefault(rule, []).append(text)
         end = p.spin_samples(4)
@@ -1420,6 +1463,7 @@ class Kit:
         p = self.p
         last = min(newest.values())
         wait = max(2.0, 40 * WATCHDOG_HARD_FACTOR * p.periods * p.T)
+        within = ARM_CLOCK_FACTOR * (p.periods + 1)
         seen = [last]   # rows up to here looked at (the probe keeps answering other joints meanwhile)
 
         def damping() -> bool:
@@ -1428,8 +1472,8 @@ class Kit:
             seen[0] = top if not found else seen[0]
             return found
         try:
-            p.spin_until(damping, wait, "damping")
-        except ConformanceError:
+            p.spin_until(damping, wait, "damping", samples=within, since=last)
+        except ConformanceError as error:
             # left active for another state (a backend fault: the drive's own watchdog, when
             # the bridge itself stalled): not this rule's case; a bridge that always does so
             # fails every try
@@ -1437,7 +1481,8 @@ class Kit:
             why = self.left_active(last + 1, top)
             if why:
                 raise Interrupted(why + self.stall_note(last, top)) from None
-            return [(rule, False, f"{how}: no damping within {wait:.1f} s (watchdog_periods {p.periods})"
+            after = f"{within} published samples" if isinstance(error, NotWithin) else f"{wait:.1f} s"
+            return [(rule, False, f"{how}: no damping within {after} (watchdog_periods {p.periods})"
                      + self.stall_note(last, top))]
         late = {p.joints[i]: k for i, k in newest.items() if k in p.rows and not p.fresh(p.joints[i], k)}
         why = self.left_active(self.active_since, max(newest.values()))
@@ -1446,7 +1491,7 @@ class Kit:
             raise Interrupted(why or f"the newest command of {late} arrived late (the watchdog counts from "
                               f"its arrival, which the probe does not see)")
         latched = min(k for k, row in p.rows.items() if k > last and row.get("safety_state") == DAMPING)
-        answerable = sum(1 for k in range(last + 1, latched) if self._published(k))
+        answerable = sum(1 for k in range(last + 1, latched) if self.p.published(k))
         hard = WATCHDOG_HARD_FACTOR * p.periods
         within = answerable <= p.periods + 1
         stalls = f", {latched - last - 1 - answerable} of them never published (bridge stalls)" \
@@ -1462,7 +1507,7 @@ class Kit:
         seen = 0
         while seen < count:
             k += 1
-            seen += self._published(k)
+            seen += self.p.published(k)
         return k
 
     def stall_note(self, start: int, end: int) -> str:
@@ -1475,13 +1520,6 @@ class Kit:
         if gap < 10 * self.p.T:
             return ""
         return f"; the bridge stalled {1e3 * gap:.0f} ms before sample {k}"
-
-    def _published(self, k: int) -> bool:
-        """Whether sample k's state went out (unknown: counted as if it did)."""
-        row, previous = self.p.rows.get(k), self.p.rows.get(k - 1)
-        if row is None or previous is None:
-            return True
-        return row.get("wall_time_s") != previous.get("wall_time_s")
 
     def wait_stopped(self) -> None:
         p = self.p
