@@ -18,7 +18,7 @@ from neural_block_control.core.controllers import PIDController, PIDGains
 from neural_block_control.core.delay import CommandHistory, DelaySplit, preview_at
 from neural_block_control.core.ekf import EKFSettings
 from neural_block_control.core.identifier import IdentifierSettings, RHONNIdentifier
-from neural_block_control.core.pid_loop import closed_loop_matrix, held_torque
+from neural_block_control.core.pid_loop import closed_loop_matrices, closed_loop_matrix, held_torque
 from neural_block_control.params import tuning
 from neural_block_control.params import factory
 from neural_block_control.params.experiment import compose, controller_node
@@ -267,6 +267,35 @@ def test_the_pid_loop_model_is_the_pid_and_the_delayed_plant():
         previous = u
         x = A_cl @ x
         assert x[:2] == pytest.approx(state, rel=1e-9, abs=1e-15)
+
+
+def test_the_postures_closed_loops_are_solved_in_batches_each_its_own():
+    """The gain-margin check builds and solves the closed loops RADII_BATCH postures at a
+    time: each posture's loop is its own (its arm's rows from its own inertia), and the radii
+    come in the postures' order across the batches, the first unstable one where it is."""
+    rng = np.random.default_rng(3)
+    masses = []
+    for _ in range(tuning.RADII_BATCH + 5):
+        a = 0.2 * rng.normal(size=(2, 2))
+        masses.append(np.diag([0.8, 0.12]) + a @ a.T)
+    masses[tuning.RADII_BATCH + 2] = masses[tuning.RADII_BATCH + 2] / 40.0   # a light arm: unstable
+    gains = ([40.0, 6.0], [300.0, 40.0], [2.0, 0.3], [T / 5] * 2)
+    stacked = closed_loop_matrices(masses, *gains, T, 1e-3, [0.1, 0.05])
+    for M, loop in zip(masses, stacked):
+        np.testing.assert_array_equal(loop, closed_loop_matrix(M, *gains, T, 1e-3, [0.1, 0.05]))
+    inertia = np.array([0.8, 0.12])
+    radii = list(tuning._radii(masses, inertia, 40.0, T, 1.0, 1e-3))
+    alone = [max(abs(np.linalg.eigvals(closed_loop_matrix(M, *_pid_gains(inertia, 40.0), T, 1e-3))))
+             for M in masses]
+    assert radii == pytest.approx(alone, rel=1e-12, abs=0)
+    assert [k for k, r in enumerate(radii) if r >= 1.0] == [tuning.RADII_BATCH + 2]
+    assert not tuning.stable(masses, inertia, 40.0, T, 1.0, 1e-3)
+    assert tuning.stable(masses[:tuning.RADII_BATCH + 2], inertia, 40.0, T, 1.0, 1e-3)
+
+
+def _pid_gains(inertia: np.ndarray, wn: float) -> tuple:
+    """kp, ki, kd and the derivative filter of params/tuning's (s + wn)^3 rule."""
+    return 3.0 * inertia * wn**2, inertia * wn**3, 3.0 * inertia * wn, np.full(inertia.size, tuning.FILTER_SHARE * T)
 
 
 # ------------------------------------------------------------------------- end to end

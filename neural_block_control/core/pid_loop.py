@@ -79,15 +79,24 @@ def closed_loop_matrix(mass: np.ndarray, kp: Sequence[float], ki: Sequence[float
                        viscous: Sequence[float] | None = None) -> np.ndarray:
     """X(k+1) = A X(k) of the loop at one posture (reference 0), n joints. State X = [q, dq
     (the arm), I(k), D(k-1), e(k-1) (the PIDs), u(k-1) .. u(k-m-1) (commands on their way)]."""
-    M = np.asarray(mass, dtype=float)
-    n = M.shape[0]
+    return closed_loop_matrices([mass], kp, ki, kd, derivative_filter, sample_time, delay, viscous)[0]
+
+
+def closed_loop_matrices(masses: Sequence[np.ndarray], kp: Sequence[float], ki: Sequence[float],
+                         kd: Sequence[float], derivative_filter: Sequence[float], sample_time: float,
+                         delay: float = 0.0, viscous: Sequence[float] | None = None) -> np.ndarray:
+    """closed_loop_matrix at each of the postures `masses`, stacked (P, size, size): only the
+    arm's rows depend on the posture, the PIDs' and the command buffer's are the gains'."""
+    Ms = [np.asarray(M, dtype=float) for M in masses]
+    n = Ms[0].shape[0]
     T = float(sample_time)
     m = int(math.floor(delay / T + 1e-9))
     alpha = delay / T - m
     if alpha < 1e-9:
         alpha = 0.0
     fv = np.zeros(n) if viscous is None else np.asarray(viscous, dtype=float)
-    phi, gamma_old, gamma_new = _arm_over_a_sample(M, fv, T, alpha)
+    maps = [_arm_over_a_sample(M, fv, T, alpha) for M in Ms]
+    phi, gamma_old, gamma_new = (np.stack([x[i] for x in maps]) for i in range(3))
     nb = m + 1                      # buffered commands u(k-1) .. u(k-m-1)
     size = 5 * n + nb * n
     iq, ii, idd, ie, ib = 0, 2 * n, 3 * n, 4 * n, 5 * n
@@ -101,11 +110,11 @@ def closed_loop_matrix(mass: np.ndarray, kp: Sequence[float], ki: Sequence[float
     buffer = [eye[ib + j * n: ib + (j + 1) * n] for j in range(nb)]       # u(k-1-j)
     # over sample k: u(k-m-1) until alpha T, then u(k-m) (u(k) itself when m = 0)
     new = U if m == 0 else buffer[m - 1]
-    out = np.zeros((size, size))
-    out[iq:iq + 2 * n] = phi @ eye[iq:iq + 2 * n] + gamma_new @ new + gamma_old @ buffer[m]
-    out[ii:ii + n] = eye[ii:ii + n] + T * E
-    out[idd:idd + n] = D
-    out[ie:ie + n] = E
+    out = np.zeros((len(Ms), size, size))
+    out[:, iq:iq + 2 * n] = phi @ eye[iq:iq + 2 * n] + gamma_new @ new + gamma_old @ buffer[m]
+    out[:, ii:ii + n] = eye[ii:ii + n] + T * E
+    out[:, idd:idd + n] = D
+    out[:, ie:ie + n] = E
     for j, row in enumerate([U] + buffer[:-1]):
-        out[ib + j * n: ib + (j + 1) * n] = row
+        out[:, ib + j * n: ib + (j + 1) * n] = row
     return out

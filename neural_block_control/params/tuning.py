@@ -16,7 +16,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from neural_block_control.core.pid_loop import closed_loop_matrix
+from neural_block_control.core.pid_loop import closed_loop_matrices
 from neural_block_control.core.references import Reference
 from sim_plant.model import ArmModel
 from sim_plant.robot import Robot
@@ -135,15 +135,23 @@ def pid(est: JointEstimate, wn: float) -> dict[str, Any]:
                     "antiwindup_time": math.sqrt(3.0) / wn}}
 
 
+#: postures whose closed loops are built and solved at once by _radii: a batch solves each in
+#: about half the time alone, and a check that stops at the first unstable posture solves at
+#: most this many more than it needs
+RADII_BATCH = 16
+
+
 def _radii(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float, T: float,
            scale: float, delay: float) -> Iterator[float]:
-    """The sampled closed loop's largest |eigenvalue| at each posture, one by one (see pid_loop)."""
+    """The sampled closed loop's largest |eigenvalue| at each posture, in order, RADII_BATCH
+    postures at a time (see pid_loop)."""
     n = inertia.size
     wn = np.broadcast_to(np.asarray(wn, dtype=float), (n,))
     kp, ki, kd = scale * 3.0 * inertia * wn**2, scale * inertia * wn**3, scale * 3.0 * inertia * wn
     filters = np.full(n, FILTER_SHARE * T)
-    for M in masses:
-        yield float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(M, kp, ki, kd, filters, T, delay)))))
+    for first in range(0, len(masses), RADII_BATCH):
+        loops = closed_loop_matrices(masses[first:first + RADII_BATCH], kp, ki, kd, filters, T, delay)
+        yield from np.max(np.abs(np.linalg.eigvals(loops)), axis=1).tolist()
 
 
 def pid_loop(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray | float, T: float,
