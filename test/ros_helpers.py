@@ -21,8 +21,9 @@ CONFIG = ROOT / "config"
 PAPER_FILES = [CONFIG / "robots" / "itl_2dof.yaml", CONFIG / "controllers" / "neural.yaml",
                CONFIG / "experiments" / "paper.yaml"]
 _seed = [os.getpid() * 31]
-#: the domains this test process holds (ros_env), released after each test (conftest)
-_claims: list[DomainClaim] = []
+#: the domains this test process holds (ros_env), and since when: released after each test
+#: (conftest)
+_claims: list[tuple[DomainClaim, float]] = []
 
 
 @contextlib.contextmanager
@@ -54,7 +55,7 @@ def ros_env(hold: bool = True) -> dict[str, str]:
     _seed[0] += 17
     claim = claim_domain(None, seed=_seed[0])
     if hold:
-        _claims.append(claim)
+        _claims.append((claim, time.time()))
     else:
         claim.release()
     env = dict(os.environ)
@@ -66,9 +67,24 @@ def ros_env(hold: bool = True) -> dict[str, str]:
 
 
 def release_domains() -> None:
-    """Free every domain ros_env claimed (after a test, its processes stopped)."""
+    """Free every domain ros_env claimed (after a test, its processes stopped), once what they
+    left in shared memory is removed (remove_left_behind)."""
+    remove_left_behind()
     while _claims:
-        _claims.pop().release()
+        _claims.pop()[0].release()
+
+
+def remove_left_behind() -> None:
+    """Remove the Fast DDS shared-memory files the processes of this test's domains left in
+    /dev/shm, as `nbc run`'s supervisor does for a run: each domain's ports and the segments
+    made since it was claimed, where no live process holds the lock. A process killed with
+    SIGKILL leaves its own, and a port of a dead process is made again by the others' sends
+    to it until discovery drops it (rmw_fastrtps's localhost range adds a shared-memory
+    transport whatever FASTDDS_BUILTIN_TRANSPORTS says)."""
+    from neural_block_control.app.supervisor import START_MARGIN_S, clean, made_since
+
+    for claim, since in _claims:
+        clean(made_since(since - START_MARGIN_S), claim.domain)
 
 
 def node_argv(executable: str, name: str, *params: str, files: Sequence[Path] = PAPER_FILES) -> list[str]:

@@ -97,9 +97,17 @@ def assert_all_pass(code: int, lines: dict[str, str], output: str, rules=RULES) 
 
 
 def test_plant_sim_conforms(procs, tmp_path):
+    from neural_block_control.app.supervisor import made_since, orphaned
+
     env, _ = start(procs, tmp_path, "plant_sim")
+    since = time.time()
     code, lines, output = conform(env, "--report-only", "latency")
     assert_all_pass(code, lines, output)
+    # the controller process watchdog_kill killed (SIGKILL) left no shared-memory segment
+    # behind: none made since the kit started is without its live owner (a port file is
+    # made again by the bridge sending to the dead process until discovery drops it: those the
+    # test's own clean-up removes, ros_helpers.release_domains)
+    assert orphaned(made_since(since - 1.0), None) == [], output
     # armed with the elbow silent: disarmed after safety.arm_periods (40) published samples
     assert "published samples armed (safety.arm_periods 40)" in lines["arm_timeout"], lines["arm_timeout"]
     assert "max |echoed torque| 0 N m; safety: armed -> disarmed: armed for 40 samples" in lines["arm_timeout"]

@@ -222,6 +222,34 @@ time.sleep(8.0)
 """
 
 
+def test_what_a_killed_node_leaves_in_shared_memory_is_removed_after_the_test(procs):
+    """A node killed with SIGKILL leaves its domain's Fast DDS shared-memory files in /dev/shm;
+    the test's clean-up (ros_helpers.remove_left_behind, after every test) removes them, and
+    only files no live process holds: a live node's stay."""
+    import ros_helpers
+    from neural_block_control.app.isolation import SHM_DIR, domain_ports, shm_ports
+    from neural_block_control.app.supervisor import orphaned
+
+    env = ros_env()
+    domain = int(env["ROS_DOMAIN_ID"])
+    killed = procs.start(node_argv("joint_controller", "shoulder_controller"), env, "killed")
+    live = procs.start(node_argv("joint_controller", "elbow_controller"), env, "live")
+    for proc in (killed, live):
+        assert "controller of joint" in procs.wait_for_output(proc, "controller of joint"), procs.output(proc)
+    ports = lambda: sorted(p for p in shm_ports() if p in domain_ports(domain))   # noqa: E731
+    time.sleep(1.0)   # both have found each other (and opened each other's ports)
+    held = ports()
+    killed.send_signal(signal.SIGKILL)
+    killed.wait(5)
+    time.sleep(1.0)
+    assert orphaned(set(), domain), f"the killed node left nothing: {held}, now {ports()}"
+    ros_helpers.remove_left_behind()
+    assert orphaned(set(), domain) == []
+    left = ports()
+    assert left and set(left) < set(held), (held, left)   # the live node's ports stay
+    assert all((SHM_DIR / f"fastrtps_port{p}_el").exists() for p in left)
+
+
 def test_a_participant_of_the_loop_announces_itself_as_its_profile_says(procs):
     """With config/fastdds/loop_profile.xml, as every process of `nbc run` has it, a participant
     announces itself (SPDP DATA(p)) every 0.1 s for its first 3 s, then every 0.5 s: counted

@@ -1584,6 +1584,8 @@ class Kit:
         env["ROS_DOMAIN_ID"] = str(p.context.get_domain_id())
         # a topic of its own: a killed one's subscription lingers in discovery for a while
         self.children = getattr(self, "children", 0) + 1
+        if self.children == 1:
+            self.children_since = time.time()
         topic = f"{CHILD_TOPIC}_{self.children}"
         self.child = subprocess.Popen(
             [sys.executable, "-m", "neural_block_control.app.conform", "--child", p.joints[0],
@@ -1596,6 +1598,20 @@ class Kit:
             self.tried(("watchdog_kill",), self._kill_once)
         finally:
             self.end_child()
+            self.remove_children_segments()
+
+    def remove_children_segments(self) -> None:
+        """A process killed with SIGKILL leaves its Fast DDS shared-memory files in /dev/shm
+        (its participant's segment, its ports); remove those of the controller processes this
+        rule killed, as `nbc run`'s supervisor does for a run: the segments made since the
+        first of them started and the domain's ports, where no live process holds the lock.
+        (A port of the dead process is made again by the bridge's sends to it until discovery
+        drops it; the next clean-up of the domain removes that.)"""
+        from neural_block_control.app.supervisor import START_MARGIN_S, clean, made_since
+
+        since = getattr(self, "children_since", None)
+        if since is not None:
+            clean(made_since(since - START_MARGIN_S), self.p.context.get_domain_id())
 
     def _kill_once(self) -> list[tuple[str, bool, str]]:
         from std_msgs.msg import Bool

@@ -129,17 +129,22 @@ def made_since(since: float, shm_dir: Path = SHM_DIR) -> set[str]:
     return out
 
 
-def clean(bases: set[str], domain: int | None, shm_dir: Path = SHM_DIR) -> list[str]:
-    """Remove the files of each base name (and of the domain's shared-memory ports) whose
-    lock no live process holds; returns the names removed."""
+def orphaned(bases: set[str], domain: int | None, shm_dir: Path = SHM_DIR) -> list[str]:
+    """Of each base name, and of the domain's shared-memory ports, those whose lock no live
+    process holds (what a process killed with SIGKILL leaves behind)."""
     candidates = set(bases)
     if domain is not None:
         ports = domain_ports(domain)
         candidates.update(path.name for port, path in shm_ports(shm_dir).items() if port in ports)
+    return [base for base in sorted(candidates)
+            if not (lock_is_held(shm_dir / f"{base}_el") or lock_is_held(shm_dir / f"{base}_sl"))]
+
+
+def clean(bases: set[str], domain: int | None, shm_dir: Path = SHM_DIR) -> list[str]:
+    """Remove the files of each base name (and of the domain's shared-memory ports) whose
+    lock no live process holds; returns the names removed."""
     removed = []
-    for base in sorted(candidates):
-        if lock_is_held(shm_dir / f"{base}_el") or lock_is_held(shm_dir / f"{base}_sl"):
-            continue  # a live process owns it
+    for base in orphaned(bases, domain, shm_dir):
         for name in companions(base):
             try:
                 (shm_dir / name).unlink()
