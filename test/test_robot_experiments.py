@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from neural_block_control.app import feasibility
 from neural_block_control.app.cli import main as nbc_main
@@ -115,6 +116,24 @@ def test_a_three_joint_arm_runs_the_paper_like_experiment_in_process(three_joint
         assert m["max_abs_tracking_error_rad"] < 0.02
     moved = np.ptp(log.reference, axis=0)
     assert np.all(moved > 0.2)  # every joint really moves
+
+
+@pytest.mark.parametrize("controller, key, value", [("neural", "k1", 0.3), ("neural", "ekf1.r", 2e-6),
+                                                     ("neural", "expected_delay", 0.0017), ("pid", "pid.kp", 5.0)])
+def test_a_parameter_set_on_a_derived_controller_goes_on_top_of_its_derived_gains(controller, key, value) -> None:
+    """An arm whose controllers no file gives gets gains derived from its model; `--set` of
+    one of its controllers' parameters changes that value and keeps the rest derived, as for
+    the references (before, the section --set made counted as given, nothing was derived, and
+    compose stopped: "parameter joint is empty"; so did `nbc run --expected-delay`)."""
+    derived = compose("paper", controller, plant="double_pendulum")
+    exp = compose("paper", controller, plant="double_pendulum", overrides=[f"joint1_controller.{key}={value!r}"])
+    assert exp.controllers["joint1"][key] == value != derived.controllers["joint1"][key]
+    assert exp.controllers["joint1"]["joint"] == "joint1"
+    for name, given in derived.controllers["joint1"].items():
+        if name != key:
+            assert exp.controllers["joint1"][name] == given, name
+    assert exp.controllers["joint2"] == derived.controllers["joint2"]
+    assert exp.params["joint1_controller"][key] == value   # what the nodes of nbc run get
 
 
 def test_the_generated_launch_file_starts_a_node_per_joint(tmp_path: Path) -> None:

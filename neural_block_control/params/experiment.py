@@ -290,7 +290,10 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
             notes.append(f"computed_torque_controller sized to {n} joints (kp, kd of its first joint; "
                          "tau_max the effort limits)")
         return notes
-    lacking = [j for j in joints if controller_node(j) not in params]
+    # a controller no file gives (what --set gives of it, a gain, goes on top of the derived
+    # gains, as for the references)
+    lacking = [j for j in joints
+               if set(params.get(controller_node(j), {})) <= set(given.get(controller_node(j), {}))]
     if not lacking:
         return notes
     kinds = {str(values.get("controller_type", "neural")) for node, values in cfg.read_parameter_file(controller_file).items()
@@ -306,7 +309,7 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
         if joint not in lacking:
             continue
         derived = tuning.neural(est)[0] if kind == "neural" else tuning.pid(est, float(wn[i]))
-        params[controller_node(joint)] = cfg.flatten(derived)
+        params[controller_node(joint)] = {**cfg.flatten(derived), **params.get(controller_node(joint), {})}
     notes.append(f"{kind} gains derived from the model for {', '.join(lacking)} (the rules of nbc tune; "
                  f"`nbc tune --plant ... --out DIR` writes and checks them)")
     return notes
