@@ -318,6 +318,66 @@ def test_one_sample_of_delay_the_delay_aware_law_does_not_chatter(scenario):
         assert j["rms_tracking_error_rad"] < pid_rms
 
 
+def _derived(*sets: str, controller: str = "neural", duration: float = 4.0):
+    return compose("paper", controller, plant="double_pendulum", overrides=[f"plant_sim.duration={duration}", *sets])
+
+
+def test_gains_derived_for_a_delay_are_the_delay_aware_laws():
+    """tuning.neural with an expected delay: w2' near the largest true input gain (1.1x, not
+    the paper rule's 2x), k1 0.7 and k2 0.5 as in neural_delay.yaml, the delay itself, block 2
+    learning a third as fast; block 1 as without delay. Without one, the paper's rule."""
+    est = tuning.JointEstimate("j", 0.0025, (0.4 * 0.0025, 0.45 * 0.0025, 0.5 * 0.0025), 2.4, 150.0)
+    plain, _ = tuning.neural(est)
+    aware, comments = tuning.neural(est, 0.0017)
+    assert plain["w2_prime"] == pytest.approx(0.5 * 0.0025 / tuning.LOOP_GAIN)
+    assert (plain["k1"], plain["k2"]) == (tuning.K1, 0.0) and "expected_delay" not in plain
+    assert aware["w2_prime"] == pytest.approx(1.1 * 0.5 * 0.0025)
+    assert (aware["k1"], aware["k2"], aware["expected_delay"]) == (0.7, 0.5, 0.0017)
+    assert aware["ekf2"]["q"] == pytest.approx(plain["ekf2"]["q"] / 3.0)
+    assert {k: v for k, v in aware["ekf2"].items() if k != "q"} == {k: v for k, v in plain["ekf2"].items() if k != "q"}
+    assert aware["ekf1"] == plain["ekf1"]
+    assert any("expected_delay = 1.7 ms" in line for line in comments)
+    for bad in (-1e-3, math.nan, math.inf):
+        with pytest.raises(ValueError, match="expected_delay"):
+            tuning.neural(est, bad)
+
+
+@pytest.mark.parametrize("sets, controller, delay", [
+    ((), "neural", 0.0),
+    ((), "neural_delay", 0.0025),   # the file's delay, on an arm its sections are not for
+    (("joint1_controller.expected_delay=0.0017", "joint2_controller.expected_delay=0.0017"), "neural", 0.0017),
+    (("/**.expected_delay=0.002",), "neural", 0.002),
+])
+def test_an_arm_without_gains_gets_them_derived_for_the_delay_its_controllers_expect(sets, controller, delay):
+    """compose derives a generated arm's gains for the expected delay --set gives its
+    controllers (what `nbc run --expected-delay` passes) or, without one, its controller
+    file's: `--controller neural_delay --plant double_pendulum` is the delay-aware law at 2.5
+    ms (before, the paper's gains with expected_delay 0: the file's delay was dropped with its
+    sections), and `--expected-delay` no longer puts the paper's gains behind a predictor."""
+    exp = _derived(*sets, controller=controller)
+    for joint, values in exp.controllers.items():
+        assert values["expected_delay"] == delay
+        assert (values["k1"], values["k2"]) == ((0.7, 0.5) if delay else (tuning.K1, 0.0)), joint
+    assert ("for the delay-aware law" in exp.notes[-1]) == (delay > 0), exp.notes[-1]
+
+
+@pytest.mark.slow   # the in-process runner end to end: two runs composed, run and measured
+def test_on_a_light_arm_the_gains_derived_for_its_delay_keep_it_tracking():
+    """The double pendulum (about 500 and 1500 /(kg m^2) of input gain, its joints' inertia
+    coupled at 0.9) with 2.5 ms of actuation delay, the whole 20 s: the paper's rule with
+    expected_delay 0 chatters into its error (more than 20 mrad RMS); derived for the 2.5 ms
+    it expects, the delay-aware law tracks within 10 mrad and the safety layer never latches
+    (docs/robots.md, "Gains for a delay"; with block 2 learning as fast as without delay it
+    ran away after 7 s)."""
+    delay = "plant_sim.actuation_delay=0.0025"
+    _, paper = run_in_process(_derived(delay, "plant_sim.safety.chatter_window=0", duration=20.0))
+    _, aware = run_in_process(_derived(delay, "/**.expected_delay=0.0025", duration=20.0))
+    assert max(j["rms_tracking_error_rad"] for j in paper["joints"].values()) > 20e-3
+    assert max(j["rms_tracking_error_rad"] for j in aware["joints"].values()) < 10e-3
+    assert "safety" not in aware, aware.get("safety")
+    assert max(j["saturated_fraction"] for j in aware["joints"].values()) == 0.0
+
+
 # ------------------------------------------------------------------------- configuration
 def test_the_delays_are_validated_and_nbc_run_sets_the_expected_one():
     from neural_block_control.app.runner import ARRIVAL_P50_S, expected_delay_overrides
@@ -375,6 +435,26 @@ def test_nbc_run_warns_when_the_expected_delay_outruns_the_watchdogs_lag():
     exp = compose_run(RunOptions(controller="neural_delay", mode="realtime", duration=1.0,
                                  overrides=["elbow_controller.expected_delay=0.006"]))
     assert [n for n in exp.notes if n.startswith("warning: elbow_controller: expected_delay")]
+
+
+def test_nbc_run_warns_when_an_expected_delay_meets_gains_made_for_none():
+    """--expected-delay on gains made for no delay (k2 0: neural.yaml, `nbc tune` without
+    --expected-delay) is warned about, naming the controllers and the way to gains for it;
+    neural_delay.yaml's, and a generated arm's (derived for the delay it is given), are not."""
+    from neural_block_control.app.runner import RunOptions, compose_run, undelayed_gains_warning
+
+    assert undelayed_gains_warning(_exp("neural")) is None   # no delay expected
+    says = undelayed_gains_warning(_exp("neural", "elbow_controller.expected_delay=0.0017"))
+    assert says is not None and says.startswith("elbow_controller: expected_delay set on gains made for no delay")
+    assert "nbc tune --plant ARM --expected-delay SECONDS" in says
+    assert undelayed_gains_warning(_exp("neural_delay")) is None
+    assert undelayed_gains_warning(_derived("/**.expected_delay=0.0017")) is None
+    exp = compose_run(RunOptions(controller="neural", mode="realtime", duration=1.0, expected_delay="auto"))
+    assert [n for n in exp.notes if n.startswith("warning: shoulder_controller, elbow_controller: expected_delay set")]
+    exp = compose_run(RunOptions(controller="neural", plant="double_pendulum", mode="realtime", duration=1.0,
+                                 expected_delay="auto"))
+    assert not [n for n in exp.notes if "gains made for no delay" in n], exp.notes
+    assert {v["k2"] for v in exp.controllers.values()} == {tuning.DELAY_K2}
 
 
 def test_a_controller_asks_for_the_reference_points_its_law_needs():

@@ -119,12 +119,13 @@ def test_a_three_joint_arm_runs_the_paper_like_experiment_in_process(three_joint
 
 
 @pytest.mark.parametrize("controller, key, value", [("neural", "k1", 0.3), ("neural", "ekf1.r", 2e-6),
-                                                     ("neural", "expected_delay", 0.0017), ("pid", "pid.kp", 5.0)])
+                                                     ("pid", "pid.kp", 5.0)])
 def test_a_parameter_set_on_a_derived_controller_goes_on_top_of_its_derived_gains(controller, key, value) -> None:
     """An arm whose controllers no file gives gets gains derived from its model; `--set` of
     one of its controllers' parameters changes that value and keeps the rest derived, as for
     the references (before, the section --set made counted as given, nothing was derived, and
-    compose stopped: "parameter joint is empty"; so did `nbc run --expected-delay`)."""
+    compose stopped: "parameter joint is empty"; so did `nbc run --expected-delay`, whose
+    value the derivation now takes: test_delay.py)."""
     derived = compose("paper", controller, plant="double_pendulum")
     exp = compose("paper", controller, plant="double_pendulum", overrides=[f"joint1_controller.{key}={value!r}"])
     assert exp.controllers["joint1"][key] == value != derived.controllers["joint1"][key]
@@ -202,6 +203,54 @@ def test_tune_a_second_two_joint_arm(tmp_path: Path) -> None:
         assert row["neural_over_pid"] <= 0.5, joint
         ident = document["check"]["metrics"]["neural"]["joints"][joint]["rms_identification_error_rad"]
         assert ident < 1e-3  # bounded
+
+
+@pytest.mark.slow
+def test_tune_for_a_delay_writes_the_delay_aware_law_and_checks_it_under_that_delay(tmp_path: Path) -> None:
+    """`nbc tune --expected-delay 0.0025`: the neural file is the delay-aware law for 2.5 ms
+    (k2 0.5, expected_delay 0.0025), the PID's bandwidth is lowered for the delayed loop, and
+    the check runs the arm with that actuation delay: the double pendulum tracks within 10 mrad,
+    the safety layer never ends a run, and the neural controller beats the PID."""
+    plain = tune(TuneOptions(plant="double_pendulum", out=tmp_path / "plain", duration=10.0, check=False))
+    document = tune(TuneOptions(plant="double_pendulum", out=tmp_path / "delay", duration=10.0,
+                                expected_delay=0.0025))
+    assert document["derived"]["expected_delay_s"] == 0.0025
+    written = yaml.safe_load((tmp_path / "delay" / "neural.yaml").read_text())
+    for joint in ("joint1", "joint2"):
+        section = written[f"{joint}_controller"]["ros__parameters"]
+        assert (section["k2"], section["expected_delay"]) == (0.5, 0.0025)
+        assert document["derived"]["joints"][joint]["pid_wn"] < plain["derived"]["joints"][joint]["pid_wn"]
+        row = document["check"]["joints"][joint]
+        assert row["no_chattering"] and not row["safety_ended"], row
+        assert row["neural"]["rms_tracking_error_rad"] < 10e-3 and row["neural_over_pid"] < 0.5, row
+    assert "acts 2.5 ms after each sample instant" in (tmp_path / "delay" / "neural.yaml").read_text()
+    assert document["check"]["metrics"]["neural"]["steps"] == 4000
+    with pytest.raises(ValueError, match="--expected-delay"):
+        tune(TuneOptions(plant="double_pendulum", out=tmp_path / "bad", expected_delay=-1e-3))
+    # the delay-free gains told the delay instead: the check's run ends in the safety layer's
+    # latch, and the verdict says so (before, "ok": nothing saturated)
+    from neural_block_control.app.tune import check, verdict_table
+
+    told = tmp_path / "plain" / "told.yaml"
+    told.write_text((tmp_path / "plain" / "neural.yaml").read_text().replace(
+        "    k2: 0.0\n", "    k2: 0.0\n    expected_delay: 0.0025\n"))
+    result = check(TuneOptions(plant="double_pendulum", duration=10.0, expected_delay=0.0025), [told])
+    assert all(row["safety_ended"] for row in result["joints"].values()), result["joints"]
+    assert "SAFETY ENDED told: " in verdict_table(result)
+
+
+def test_a_run_the_safety_layer_ended_fails_the_tune_check() -> None:
+    """tune's verdict: a run whose safety layer left active (a joint run away, here) is named
+    in the verdict, whatever its saturation; before, such a run passed as "ok"."""
+    from neural_block_control.app.tune import verdict_table
+
+    joints = {"joint1": {"neural": {"rms_tracking_error_rad": 0.33, "saturated_fraction": 0.0},
+                         "pid": {"rms_tracking_error_rad": 0.12, "saturated_fraction": 0.0},
+                         "feasible": True, "no_chattering": True, "neural_over_pid": 2.6,
+                         "safety_ended": {"neural": "measurement: no finite, plausible position"}}}
+    table = verdict_table({"joints": joints})
+    assert "SAFETY ENDED neural: measurement: no finite, plausible position" in table
+    assert " ok" not in table
 
 
 @pytest.mark.slow

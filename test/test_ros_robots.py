@@ -9,6 +9,7 @@ import re
 
 import numpy as np
 import pytest
+import yaml
 
 from neural_block_control.app.simulate import run_in_process
 from neural_block_control.params.experiment import compose
@@ -78,13 +79,18 @@ def _late_share(plant_log: str, joints: int) -> float:
 @pytest.mark.parametrize("bridge", ["udp", "ros2_control"])
 def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge):
     """The double pendulum (example-robot-data's URDF, config/robots/double_pendulum.yaml)
-    in realtime behind the bridge and its drive or stand-in: the bridge takes the URDF's
-    joints and limits (before, it asked for shoulder.effort_limit and exited), its inertias
-    reach the safety layer (the damping's cap is logged), and the arm tracks to the end."""
+    in realtime behind the bridge and its drive or stand-in, with the controllers told the
+    delay as a user is (`--expected-delay auto`): the bridge takes the URDF's joints and limits
+    (before, it asked for shoulder.effort_limit and exited), its inertias reach the safety
+    layer (the damping's cap is logged), the gains are derived for the delay, and the arm
+    tracks to the end. (Before, the delay-free gains ran here with no margin: once a loop of
+    2.5 ms delay behind ros2_control chattered into 0.17 rad of error; --expected-delay auto
+    stopped compose, "parameter joint is empty".)"""
     for attempt in (1, 2):
         out = tmp_path / f"run{attempt}"
         result = nbc("run", "--plant", "double_pendulum", "--bridge", bridge, "--mode", "realtime",
-                     "--duration", "2", "--no-bag", "--out", str(out), "--quiet", env=ros_env())
+                     "--expected-delay", "auto", "--duration", "2", "--no-bag", "--out", str(out), "--quiet",
+                     env=ros_env())
         assert result.returncode == 0, result.stdout + result.stderr
         log = (out / "logs" / "plant_sim.log").read_text()
         if not host_stall(safety_exits(log)) and _active_from(log) <= LATE_START and _late_share(log, 2) <= LATE_SHARE:
@@ -94,6 +100,10 @@ def test_an_arm_from_its_urdf_runs_behind_a_bridge_to_hardware(tmp_path, bridge)
     assert "safety: joint2: damping 10 lowered to 0.0958 N m s/rad" in log
     assert "no inertias known" not in log   # its URDF's: the gains are checked
     assert "auto_arm ignored" not in log   # nbc run's drive is simulated (simulated_drive): armed at the start
+    used = yaml.safe_load((out / "parameters.yaml").read_text())
+    for joint in ("joint1", "joint2"):   # derived for the delay (tuning.neural): the delay-aware law's k2
+        section = used[f"{joint}_controller"]["ros__parameters"]
+        assert section["k2"] == 0.5 and section["expected_delay"] > 0.6e-3, section
     metrics = json.loads((out / "metrics.json").read_text())
     assert sorted(metrics["joints"]) == ["joint1", "joint2"]
     assert "safety" not in metrics, metrics.get("safety")   # active to the end

@@ -124,7 +124,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     options = TuneOptions(plant=args.plant, out=args.out, experiment=args.experiment, duration=args.duration,
                           scenarios=args.scenarios, overrides=args.overrides, from_bag=args.from_bag,
-                          kinematics=args.kinematics, check=not args.no_check)
+                          kinematics=args.kinematics, check=not args.no_check,
+                          expected_delay=args.expected_delay)
     tune(options, None if args.quiet else (lambda label: Progress(f"check {label}")))
     return 0
 
@@ -248,6 +249,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "kinematics; its inertial parameters and friction are identified from the bag "
                           "(the URDF's are not used) and the gains are for its experiment's references "
                           "(docs/robots.md section 5)")
+    tun.add_argument("--expected-delay", type=float, default=0.0, metavar="SECONDS",
+                     help="gains for an arm whose torque acts this long after each sample instant (what "
+                          "`nbc conform`'s latency rule measures, p50; about 1.7 ms behind ros2_control): the "
+                          "neural controller's delay-aware law and the PID's bandwidth for the delayed loop, "
+                          "checked in simulation with that actuation delay (docs/robots.md, \"Gains for a delay\")")
     tun.add_argument("--no-check", action="store_true", help="skip the check in simulation")
     tun.add_argument("--quiet", action="store_true", help="no progress bar")
     tun.set_defaults(func=cmd_tune)

@@ -205,6 +205,23 @@ def expected_delay_overrides(exp: Experiment, value: str, mode: str, bridge_dela
             if values["controller_type"] == "neural"]
 
 
+def undelayed_gains_warning(exp: Experiment) -> str | None:
+    """The neural controllers given an expected_delay whose gains are the delay-free law's
+    (k2 = 0, the dead-beat manifold (25): neural.yaml, or `nbc tune` without --expected-delay):
+    the predictor then applies the committed torque with a w2' made to over-estimate the input
+    gain, and the loop holds only within about 0.5 ms of the expected delay on the ITL arm; on
+    other arms it ran away at the delay it expected (docs/robots.md, "Gains for a delay").
+    None when there is none such."""
+    lacking = [controller_node(j) for j, v in exp.controllers.items()
+               if v["controller_type"] == "neural" and v["expected_delay"] > 0.0 and v["k2"] == 0.0]
+    if not lacking:
+        return None
+    return (f"{', '.join(lacking)}: expected_delay set on gains made for no delay (k2 0): the delay-aware "
+            "law holds them only near the delay they expect; use gains for the delay (`nbc tune --plant ARM "
+            "--expected-delay SECONDS`, or config/controllers/neural_delay.yaml on the ITL arm; docs/robots.md, "
+            "\"Gains for a delay\")")
+
+
 def watchdog_lag_warning(exp: Experiment, mode: str, bridge_delay: float = 0.0) -> str | None:
     """In realtime: the neural controllers whose expected_delay, less the arm's and the
     bridge's declared delays (what acts after a command has reached the bridge), puts their
@@ -270,6 +287,9 @@ def compose_run(options: RunOptions) -> Experiment:
     lagging = watchdog_lag_warning(exp, options.mode, bridges.declared_delay(options.bridge))
     if lagging:
         exp.notes.append(f"warning: {lagging}")
+    undelayed = undelayed_gains_warning(exp)
+    if undelayed:
+        exp.notes.append(f"warning: {undelayed}")
     # the plant starts once the monitor is matched with every publisher it records
     exp.params.setdefault(PLANT_NODE, {})["wait_for_subscribers"] = [READY_TOPIC]
     exp.plant["wait_for_subscribers"] = [READY_TOPIC]

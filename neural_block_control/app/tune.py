@@ -25,6 +25,7 @@ from neural_block_control.params import factory, tuning
 from neural_block_control.params.experiment import Experiment, compose, controller_node
 
 SATURATION_LIMIT = 0.01   # the check: at most 1 % of samples saturated where feasible
+MAX_EXPECTED_DELAY_S = 0.05  # --expected-delay: 50 ms, far beyond any loop these gains hold
 MAX_MARGIN_SCALE = 16.0
 
 
@@ -39,6 +40,7 @@ class TuneOptions:
     from_bag: Path | None = None
     kinematics: str | None = None     # with from_bag: the arm whose URDF gives the kinematics
     check: bool = True
+    expected_delay: float = 0.0       # s from the sample instant to the torque acting: gains for it
 
 
 @dataclass
@@ -52,6 +54,7 @@ class Tuned:
     masses: list[np.ndarray]
     wn: np.ndarray
     margin: float                    # the smallest gain scale that destabilizes the coupled loop
+    expected_delay: float = 0.0      # the delay both controllers' gains are for (s)
     neural: dict[str, dict[str, Any]] = field(default_factory=dict)
     neural_comments: dict[str, list[str]] = field(default_factory=dict)
     pid: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -59,6 +62,7 @@ class Tuned:
     def summary(self) -> dict[str, Any]:
         T = self.sample_time
         return {"robot": self.robot, "source": self.source, "sample_time_s": T,
+                "expected_delay_s": self.expected_delay,
                 "gain_margin_db": 20.0 * math.log10(self.margin),
                 "joints": {e.joint: {"input_gain_over_T": [x / T for x in e.input_gain], "inertia": e.inertia,
                                      "viscous_friction": e.viscous_friction, "coulomb_friction": e.coulomb_friction,
@@ -68,39 +72,45 @@ class Tuned:
                            for e, w in zip(self.estimates, self.wn)}}
 
 
-def gain_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray, T: float) -> float:
-    """The gain scale at which the coupled sampled PID loop first goes unstable (bisection
-    above 1; MAX_MARGIN_SCALE if it does not up to there)."""
-    if tuning.stable(masses, inertia, wn, T, MAX_MARGIN_SCALE):
+def gain_margin(masses: Sequence[np.ndarray], inertia: np.ndarray, wn: np.ndarray, T: float,
+                delay: float = 0.0) -> float:
+    """The gain scale at which the coupled sampled PID loop (each command acting `delay`
+    after its sample instant) first goes unstable (bisection above 1; MAX_MARGIN_SCALE if it
+    does not up to there)."""
+    if tuning.stable(masses, inertia, wn, T, MAX_MARGIN_SCALE, delay):
         return MAX_MARGIN_SCALE
-    return tuning.bracket(lambda scale: tuning.stable(masses, inertia, wn, T, scale), 1.0, MAX_MARGIN_SCALE,
-                          ratio=1.002)[1]
+    return tuning.bracket(lambda scale: tuning.stable(masses, inertia, wn, T, scale, delay), 1.0,
+                          MAX_MARGIN_SCALE, ratio=1.002)[1]
 
 
 def derive(robot_name: str, estimates: list[tuning.JointEstimate], masses: list[np.ndarray],
-           source: str) -> Tuned:
-    """Both controllers' gains from per-joint estimates and the mass matrices (for the margin)."""
+           source: str, expected_delay: float = 0.0) -> Tuned:
+    """Both controllers' gains from per-joint estimates and the mass matrices (for the margin),
+    for an arm whose torque acts `expected_delay` after each sample instant: the neural
+    controller's delay-aware law (tuning.neural), the PID's bandwidth and margin in the
+    delayed loop (docs/delay.md, "A PID that is fair under delay")."""
     T = estimates[0].sample_time
     inertia = np.array([e.inertia for e in estimates])
-    wn = tuning.largest_wn(masses, inertia, T)
+    wn = tuning.largest_wn(masses, inertia, T, delay=expected_delay)
     tuned = Tuned(robot=robot_name, source=source, sample_time=T, estimates=estimates, masses=masses,
-                  wn=wn, margin=gain_margin(masses, inertia, wn, T))
+                  wn=wn, margin=gain_margin(masses, inertia, wn, T, expected_delay), expected_delay=expected_delay)
     if tuned.margin < tuning.GAIN_MARGIN:
         raise ValueError(f"the PID's coupled loop keeps only {20 * math.log10(tuned.margin):.1f} dB of gain margin")
     for est, w in zip(estimates, wn):
-        tuned.neural[est.joint], tuned.neural_comments[est.joint] = tuning.neural(est)
+        tuned.neural[est.joint], tuned.neural_comments[est.joint] = tuning.neural(est, expected_delay)
         tuned.pid[est.joint] = tuning.pid(est, float(w))
     return tuned
 
 
-def from_model(exp: Experiment) -> Tuned:
+def from_model(exp: Experiment, expected_delay: float = 0.0) -> Tuned:
     robot = factory.robot(exp.plant)
     refs = [factory.reference(exp.references[j]) for j in exp.joints]
     estimates, masses = tuning.from_model(robot, refs, exp.sample_time, float(exp.plant["duration"]) or 20.0)
-    return derive(robot.name, estimates, masses, "model")
+    return derive(robot.name, estimates, masses, "model", expected_delay)
 
 
-def from_bag(bag: Path | str, robot_name: str = "the recorded arm", kinematics: Experiment | None = None) -> Tuned:
+def from_bag(bag: Path | str, robot_name: str = "the recorded arm", kinematics: Experiment | None = None,
+             expected_delay: float = 0.0) -> Tuned:
     """The gains of an arm without a model, from a recorded excitation run, by the same rules.
     Without `kinematics` (bag/estimate.py): the estimated T M^-1 of every window stands in for
     the model's M at the workspace's postures, so the PID's margin is that of the coupled loop
@@ -111,13 +121,13 @@ def from_bag(bag: Path | str, robot_name: str = "the recorded arm", kinematics: 
 
     joints, limits = bag_joints(bag)
     if kinematics is not None:
-        return _from_bag_kinematics(bag, joints, limits, robot_name, kinematics)
+        return _from_bag_kinematics(bag, joints, limits, robot_name, kinematics, expected_delay)
     found = estimate(bag, joints)
-    return from_estimate(found, [limits[j] for j in joints], robot_name, f"bag {Path(bag).name}")
+    return from_estimate(found, [limits[j] for j in joints], robot_name, f"bag {Path(bag).name}", expected_delay)
 
 
 def _from_bag_kinematics(bag: Path | str, joints: list[str], limits: dict[str, float], robot_name: str,
-                         exp: Experiment) -> Tuned:
+                         exp: Experiment, expected_delay: float = 0.0) -> Tuned:
     from neural_block_control.bag.rigid_body import identify
     from sim_plant.model import ArmModel
 
@@ -128,11 +138,11 @@ def _from_bag_kinematics(bag: Path | str, joints: list[str], limits: dict[str, f
     # the experiment's: a 400 Hz recording gives 1 kHz gains too
     found = identify(bag, ArmModel.from_robot(robot).model, joints)
     return from_identified(found, [limits[j] for j in joints], robot_name, exp,
-                           f"bag {Path(bag).name} with {robot.name}'s kinematics")
+                           f"bag {Path(bag).name} with {robot.name}'s kinematics", expected_delay)
 
 
 def from_identified(found: Any, effort_limits: Sequence[float], robot_name: str, exp: Experiment,
-                    source: str) -> Tuned:
+                    source: str, expected_delay: float = 0.0) -> Tuned:
     """The gains from an arm's identified inertial parameters (bag/rigid_body.RigidBodyEstimate),
     by the rules from_model follows, with M the identified one at the postures of `exp`'s
     references; the friction found and the fit go into the comments."""
@@ -146,16 +156,17 @@ def from_identified(found: Any, effort_limits: Sequence[float], robot_name: str,
     for est, rms, total in zip(estimates, found.fit_rms, found.torque_rms):
         est.notes.append(f"{found.rows} samples, {found.rank} base parameters identified; the fit leaves "
                          f"{rms:.3g} N m RMS of {total:.3g} N m")
-    tuned = derive(robot_name, estimates, masses, source)
+    tuned = derive(robot_name, estimates, masses, source, expected_delay)
     _note_friction(tuned)
     return tuned
 
 
-def from_estimate(found: Any, effort_limits: Sequence[float], robot_name: str, source: str) -> Tuned:
+def from_estimate(found: Any, effort_limits: Sequence[float], robot_name: str, source: str,
+                  expected_delay: float = 0.0) -> Tuned:
     """The gains from an estimate of the recorded samples (bag/estimate.BagEstimate), by the
     rules from_model follows; the friction found goes into the comments."""
     tuned = derive(robot_name, found.estimates(effort_limits), found.masses(),
-                   f"{source} ({found.windows} windows)")
+                   f"{source} ({found.windows} windows)", expected_delay)
     _note_friction(tuned)
     return tuned
 
@@ -182,6 +193,9 @@ def write_files(tuned: Tuned, out: Path) -> tuple[Path, Path]:
     T = tuned.sample_time
     header = [f"# Written by `nbc tune` for {tuned.robot} from the {tuned.source}; T = {T} s.",
               "# docs/robots.md, \"Tuning\", gives the rules; each joint's lines say what they gave."]
+    if tuned.expected_delay > 0.0:
+        header.append(f"# For an arm whose torque acts {1e3 * tuned.expected_delay:.3g} ms after each sample instant "
+                      "(--expected-delay; docs/robots.md, \"Gains for a delay\").")
     neural = "\n".join([
         *header,
         "# Neural block controller, eq. (18) with the EKF (4)-(6) and block control (19)-(25), one node",
@@ -203,6 +217,8 @@ def write_files(tuned: Tuned, out: Path) -> tuple[Path, Path]:
         "# that keeps every gain doubled stable (6 dB gain margin) in the COUPLED sampled loop (the arm's",
         "# M(q) at the workspace's postures, zero-order hold, the PIDs' filtered derivative): first each",
         "# joint alone, then the common share the coupling allows, then each joint raised in turn.",
+        *([f"# Each command acting {1e3 * tuned.expected_delay:.3g} ms after its sample instant in that loop."]
+          if tuned.expected_delay > 0.0 else []),
         f"# Checked: the coupled loop goes unstable at {tuned.margin:.3g}x the gains ({margin_db:.1f} dB).",
         "",
     ]) + "\n" + "".join(pid_sections)
@@ -218,7 +234,8 @@ def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str],
     from neural_block_control.app.feasibility import needs
     from neural_block_control.app.simulate import run_in_process
 
-    overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else [])]
+    overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else []),
+                 *([f"plant_sim.actuation_delay={options.expected_delay!r}"] if options.expected_delay else [])]
     results: dict[str, Any] = {}
     feasible: dict[str, bool] = {}
     for path in files:
@@ -233,6 +250,9 @@ def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str],
     verdicts: dict[str, Any] = {}
     # chatter the safety layer latched on counts too (its damping ends the saturation)
     latched = any(m.get("safety", {}).get("counts", {}).get("chatter", 0) for m in results.values())
+    # and a run the safety layer ended for any reason (a joint run away, a divergence) is no pass
+    ended = {name: m["safety"].get("reason", m["safety"].get("state", "?"))
+             for name, m in results.items() if m.get("safety")}
     for joint in results[files[0].stem]["joints"]:
         row = {name: {"rms_tracking_error_rad": m["joints"][joint]["rms_tracking_error_rad"],
                       "saturated_fraction": m["joints"][joint]["saturated_fraction"]}
@@ -241,6 +261,7 @@ def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str],
         row["no_chattering"] = (all(v["saturated_fraction"] <= SATURATION_LIMIT
                                     for k, v in row.items() if isinstance(v, dict)) and not latched) \
             or not row["feasible"]
+        row["safety_ended"] = ended
         if "neural" in row and "pid" in row:
             row["neural_over_pid"] = (row["neural"]["rms_tracking_error_rad"]
                                       / max(row["pid"]["rms_tracking_error_rad"], 1e-300))
@@ -252,19 +273,23 @@ def tune(options: TuneOptions, progress: Callable[[str], Any] | None = None) -> 
     """Derive, write, check; returns tune.json's document."""
     start = time.perf_counter()
     overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else [])]
+    delay = options.expected_delay
+    if not (math.isfinite(delay) and 0.0 <= delay <= MAX_EXPECTED_DELAY_S):
+        raise ValueError(f"nbc tune: --expected-delay {delay!r}: must be 0 .. {1e3 * MAX_EXPECTED_DELAY_S:.0f} ms "
+                         "(seconds, from the sample instant to the torque acting)")
     if options.kinematics is not None and options.from_bag is None:
         raise ValueError("nbc tune: --kinematics goes with --from-bag (the bag the parameters are identified from)")
     if options.from_bag is not None:
         kinematics = None if options.kinematics is None else compose(
             options.experiment, "neural", plant=options.kinematics, overrides=overrides)
         tuned = from_bag(options.from_bag, robot_name=options.plant or options.kinematics or "the recorded arm",
-                         kinematics=kinematics)
+                         kinematics=kinematics, expected_delay=delay)
     else:
         if options.plant is None:
             raise ValueError("nbc tune: give --plant (a robot of config/robots or a .yaml path) or --from-bag BAG")
         exp = compose(options.experiment, "neural", plant=options.plant, scenarios=options.scenarios,
                       overrides=overrides)
-        tuned = from_model(exp)
+        tuned = from_model(exp, delay)
     files = write_files(tuned, options.out)
     document: dict[str, Any] = {"derived": tuned.summary(), "files": [str(f) for f in files],
                                 "derive_wall_time_s": time.perf_counter() - start}
@@ -299,6 +324,8 @@ def verdict_table(result: dict[str, Any]) -> str:
     for joint, row in joints.items():
         n, p = row.get("neural", {}), row.get("pid", {})
         verdict = "ok" if row["no_chattering"] else "CHATTERS (saturated > 1 %)"
+        if row.get("safety_ended"):
+            verdict = "SAFETY ENDED " + "; ".join(f"{name}: {why}" for name, why in row["safety_ended"].items())
         if not row["feasible"]:
             verdict += " (reference infeasible)"
         rows.append(f"{joint:<{width}} {1e3 * n.get('rms_tracking_error_rad', math.nan):>9.4f}mr "

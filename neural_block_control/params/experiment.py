@@ -290,15 +290,20 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
             notes.append(f"computed_torque_controller sized to {n} joints (kp, kd of its first joint; "
                          "tau_max the effort limits)")
         return notes
-    # a controller no file gives (what --set gives of it, a gain, goes on top of the derived
-    # gains, as for the references)
+    # a controller no file gives (what --set gives of it, an expected_delay, a gain, goes on
+    # top of the derived gains, as for the references)
     lacking = [j for j in joints
                if set(params.get(controller_node(j), {})) <= set(given.get(controller_node(j), {}))]
     if not lacking:
         return notes
-    kinds = {str(values.get("controller_type", "neural")) for node, values in cfg.read_parameter_file(controller_file).items()
-             if node.endswith("_controller")}
+    sections = {node: values for node, values in cfg.read_parameter_file(controller_file).items()
+                if node.endswith("_controller")}
+    kinds = {str(values.get("controller_type", "neural")) for values in sections.values()}
     kind = "pid" if kinds == {"pid"} else "neural"
+    # the delay the neural gains are derived for: the one --set gives the joint's controller
+    # (nbc run --expected-delay), else the controller file's (neural_delay.yaml: one sample)
+    file_delay = max((float(v.get("expected_delay", 0.0)) for v in sections.values()), default=0.0)
+    delays = {j: float(cfg.for_node(given, controller_node(j)).get("expected_delay", file_delay)) for j in lacking}
     refs = [factory.reference(node_values(reference_node(j), "reference_generator")) for j in joints]
     estimates, masses = tuning.from_model(robot, refs, T, duration)
     if kind == "pid":
@@ -308,9 +313,12 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
     for i, (joint, est) in enumerate(zip(joints, estimates)):
         if joint not in lacking:
             continue
-        derived = tuning.neural(est)[0] if kind == "neural" else tuning.pid(est, float(wn[i]))
+        derived = tuning.neural(est, delays[joint])[0] if kind == "neural" else tuning.pid(est, float(wn[i]))
         params[controller_node(joint)] = {**cfg.flatten(derived), **params.get(controller_node(joint), {})}
-    notes.append(f"{kind} gains derived from the model for {', '.join(lacking)} (the rules of nbc tune; "
-                 f"`nbc tune --plant ... --out DIR` writes and checks them)")
+    delayed = sorted({d for d in delays.values() if d > 0.0}) if kind == "neural" else []
+    for_delay = (f", for the delay-aware law at expected_delay {', '.join(f'{1e3 * d:.3g}' for d in delayed)} ms"
+                 if delayed else "")
+    notes.append(f"{kind} gains derived from the model for {', '.join(lacking)}{for_delay} (the rules of nbc "
+                 f"tune; `nbc tune --plant ... --out DIR` writes and checks them)")
     return notes
 

@@ -30,6 +30,13 @@ Q1_BETA2 = 1.0e-8       # q beta^2 of block 1 (the shipped shoulder's 0.01)
 R1 = 1.0e-6             # block-1 innovation covariance (rad^2)
 R2 = 1.0e-2             # block-2 innovation covariance ((rad/s)^2)
 Q2_GAIN_PRODUCT = 1.5e-3 * 0.452 / 3.0  # q2 beta^2 times b/T: a third of the shipped ITL product
+# the delay-aware law [D4]-[D8] (docs/delay.md, "Gains for the delay"; derived arms: docs/robots.md,
+# "Gains for a delay")
+DELAY_W2_MARGIN = 1.1   # w2' / the workspace's largest input gain: the predictor's gain, near the true one
+DELAY_K1 = 0.7          # block-1 pole (20) under delay: neural_delay.yaml's
+DELAY_K2 = 0.5          # block-2 pole (23) instead of the dead-beat (25): neural_delay.yaml's
+DELAY_Q2_SHARE = 1.0 / 3.0  # block-2 learning (ekf2.q) a third of the delay-free rule's: on a light,
+                            # coupled arm faster learning diverged within 20 s (docs/robots.md)
 GAIN_MARGIN = 2.0       # every PID gain doubled: 6 dB
 FILTER_SHARE = 0.2      # derivative filter T/5
 POSTURES = 60           # workspace samples for the gains and the margin
@@ -87,13 +94,24 @@ def from_masses(joints: Sequence[str], effort_limits: Sequence[float], masses: S
 
 
 # ------------------------------------------------------------------------------ neural
-def neural(est: JointEstimate) -> tuple[dict[str, Any], list[str]]:
+def neural(est: JointEstimate, expected_delay: float = 0.0) -> tuple[dict[str, Any], list[str]]:
     """joint_controller parameters of the neural block controller, and the comment lines
-    that say where each comes from. The velocity source is the experiment's (`/**`)."""
+    that say where each comes from. The velocity source is the experiment's (`/**`).
+
+    expected_delay > 0 (s): gains for the delay-aware law instead, which acts on a torque that
+    arrives that long after the sample instant: w2' near the true input gain (the predictor
+    applies the committed torque with it), k1 0.7 and k2 0.5 as in neural_delay.yaml, block 2
+    learning a third as fast as without delay. The paper's gains with expected_delay set are not this:
+    their w2' (twice the true gain) puts the predictor off by the difference, and the loop
+    diverges at a delay they would survive with expected_delay 0 (docs/robots.md, "Gains for a
+    delay")."""
+    if not (math.isfinite(expected_delay) and expected_delay >= 0.0):
+        raise ValueError(f"expected_delay {expected_delay!r}: must be a finite number of seconds >= 0")
     T = est.sample_time
     b_min, b_med, b_max = est.input_gain
-    w2 = b_max / LOOP_GAIN
-    q2 = Q2_GAIN_PRODUCT / (b_med / T) / BETA**2
+    delayed = expected_delay > 0.0
+    w2 = b_max * DELAY_W2_MARGIN if delayed else b_max / LOOP_GAIN
+    q2 = Q2_GAIN_PRODUCT / (b_med / T) / BETA**2 * (DELAY_Q2_SHARE if delayed else 1.0)
     params = {
         "joint": est.joint, "controller_type": "neural", "tau_max": est.effort_limit,
         "activation": "tanh", "beta": BETA,
@@ -102,23 +120,34 @@ def neural(est: JointEstimate) -> tuple[dict[str, Any], list[str]]:
         "w1_initial": [1.0 / BETA], "w2_initial": [0.0, 1.0 / BETA],
         "ekf1": {"p0": P0_BETA2 / BETA**2, "q": Q1_BETA2 / BETA**2, "r": R1, "eta": 1.0},
         "ekf2": {"p0": P0_BETA2_BLOCK2 / BETA**2, "q": q2, "r": R2, "eta": 1.0},
-        "k1": K1, "k2": 0.0,
+        "k1": DELAY_K1 if delayed else K1, "k2": DELAY_K2 if delayed else 0.0,
     }
+    if delayed:
+        params["expected_delay"] = float(expected_delay)
+    w2_line = (f"w2_prime = {w2 / T:.4g} T = {DELAY_W2_MARGIN} x the largest input gain: the delay-aware "
+               f"law's predictor applies the committed torque with it, so near the true gain, not below it"
+               if delayed else
+               f"w2_prime = {w2 / T:.4g} T = the largest input gain / {LOOP_GAIN}: the loop gain g = true / w2' "
+               f"stays in {LOOP_GAIN * b_min / b_max:.2f} .. {LOOP_GAIN}, clear of the chattering mode near z = -1")
+    k_line = (f"k1 = {DELAY_K1}, k2 = {DELAY_K2} (neural_delay.yaml's: the velocity block converges in a few "
+              f"samples instead of dead-beat), expected_delay = {1e3 * expected_delay:.3g} ms; tau_max = the "
+              "effort limit"
+              if delayed else f"k1 = {K1}, k2 = 0 (the paper's dead-beat sliding manifold (25)); tau_max = the effort limit")
     comments = [
         f"input gain T (M^-1)_ii over the workspace ({est.source}): {b_min / T:.4g} .. {b_max / T:.4g} T "
         f"(median {b_med / T:.4g} T)",
         f"w1_prime = T: block 1 is the kinematics q(k+1) = q + T dq",
-        f"w2_prime = {w2 / T:.4g} T = the largest input gain / {LOOP_GAIN}: the loop gain g = true / w2' "
-        f"stays in {LOOP_GAIN * b_min / b_max:.2f} .. {LOOP_GAIN}, clear of the chattering mode near z = -1",
+        w2_line,
         f"beta = {BETA}, tanh: S is near-linear, so only q beta^2 and p0 beta^2 matter (hence the large q, p0)",
         f"block 1: p0 beta^2 = {P0_BETA2}, q beta^2 = {Q1_BETA2:g}, r = {R1:g} (the shipped ITL values)",
         f"block 2: p0 beta^2 = {P0_BETA2_BLOCK2:g} (the initial weights are the kinematic model: a large p0 "
         "made the first samples' updates large, a 10-40 mrad start on an arm whose home is far from 0)",
-        f"block 2: q = {q2:.4g}, so that q beta^2 x (b / T) = {Q2_GAIN_PRODUCT:.3g}: a third of the product "
-        "the shipped ITL gains have (1500 at 0.452 T, 50 at 10.6 T); the learning rate times the loop "
-        "gain is what chatters, so a joint with a larger input gain learns more slowly; r = "
-        f"{R2:g}",
-        f"k1 = {K1}, k2 = 0 (the paper's dead-beat sliding manifold (25)); tau_max = the effort limit",
+        f"block 2: q = {q2:.4g}, so that q beta^2 x (b / T) = {q2 * BETA**2 * b_med / T:.3g}: a third of the product "
+        "the shipped ITL gains have (1500 at 0.452 T, 50 at 10.6 T)"
+        + (", and a third of that under the delay" if delayed else "")
+        + "; the learning rate times the loop gain is what chatters, so a joint with a larger input gain "
+        f"learns more slowly; r = {R2:g}",
+        k_line,
         "initial weights 1/beta: the identifier starts as the kinematic model",
     ]
     return params, comments
