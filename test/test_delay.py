@@ -437,6 +437,29 @@ def test_nbc_run_warns_when_the_expected_delay_outruns_the_watchdogs_lag():
     assert [n for n in exp.notes if n.startswith("warning: elbow_controller: expected_delay")]
 
 
+def test_compare_retunes_a_derived_pid_for_a_delay_by_the_rule_that_derived_it():
+    """`nbc compare --plant double_pendulum --controllers pid@delay`: the arm's PIDs are derived
+    from its model (exp.derived), so each delay retunes them by that rule, each joint's wn the
+    largest that keeps the margin with the delay in the loop (what `nbc tune --expected-delay`
+    writes); at no delay they are the derived PIDs themselves. Before, the ITL arm's rule (one wn,
+    J at q2 = pi/2) gave another PID, 47.3 / 32.6 mrad at no delay against the derived 43.9 / 47.3."""
+    from neural_block_control.app.compare import plan_at_delay
+    from neural_block_control.app.tune import from_model
+
+    derived = _derived(controller="pid")
+    assert derived.derived == ["joint1", "joint2"] and compose("paper", "pid").derived == []
+    at_zero = plan_at_delay("paper", "pid@delay", "nominal", 0.0, plant="double_pendulum",
+                            overrides=["plant_sim.duration=4.0"])
+    assert at_zero.controllers == derived.controllers
+    delayed = plan_at_delay("paper", "pid@delay", "nominal", 0.0025, plant="double_pendulum",
+                            overrides=["plant_sim.duration=4.0"])
+    tuned = from_model(derived, 0.0025)
+    for joint in ("joint1", "joint2"):
+        for key in ("kp", "ki", "kd"):
+            assert delayed.controllers[joint][f"pid.{key}"] == pytest.approx(tuned.pid[joint]["pid"][key], rel=1e-12)
+        assert delayed.controllers[joint]["pid.kp"] < derived.controllers[joint]["pid.kp"]
+
+
 def test_nbc_run_warns_when_an_expected_delay_meets_gains_made_for_none():
     """--expected-delay on gains made for no delay (k2 0: neural.yaml, `nbc tune` without
     --expected-delay) is warned about, naming the controllers and the way to gains for it;

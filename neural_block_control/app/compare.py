@@ -108,7 +108,11 @@ def plan_at_delay(experiment: str, controller: str, scenario: str, delay: float,
         if exp.centralized:
             raise ValueError(f"--controllers {controller}: {PER_DELAY} adapts per-joint controllers only")
         kinds = {values["controller_type"] for values in exp.controllers.values()}
-        if kinds == {"pid"}:
+        if kinds == {"pid"} and exp.derived:   # derived from the model: by that rule (nbc tune's)
+            from neural_block_control.app.tune_pid import retune_derived
+
+            extra += retune_derived(exp, delay)
+        elif kinds == {"pid"}:
             from neural_block_control.app.tune_pid import overrides as pid_overrides, retune
 
             extra += pid_overrides(retune(exp, delay))

@@ -80,6 +80,9 @@ class Experiment:
     effort_limits: dict[str, float] = field(default_factory=dict)
     #: what compose generated for the robot (references, gains), for the command line to say
     notes: list[str] = field(default_factory=list)
+    #: the joints whose controller gains compose derived from the model (no file gave them):
+    #: adapted to a delay by the same rules (app/compare.py)
+    derived: list[str] = field(default_factory=list)
 
     @property
     def centralized(self) -> bool:
@@ -124,13 +127,15 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     plant_values = node_values(PLANT_NODE, "plant_sim")
     joints = list(plant_values["joints"])
     arm = factory.robot(plant_values)
+    derived: list[str] = []
     notes += _generate(params, arm, plant_values, controller_file, centralized,
-                       lambda node, kind: node_values(node, kind), bool(runner["excitation"]), override_layer)
+                       lambda node, kind: node_values(node, kind), bool(runner["excitation"]), override_layer,
+                       derived)
     if runner["excitation"] and not centralized:
         _share_excitation(params, joints, override_layer)
     exp = Experiment(name=runner["name"], controller=controller_file.stem, files=files, params=params,
                      joints=joints, runner=runner, plant=plant_values, references={},
-                     effort_limits={j.name: j.effort_limit for j in arm.joints}, notes=notes)
+                     effort_limits={j.name: j.effort_limit for j in arm.joints}, notes=notes, derived=derived)
     known.update(controller_node(j) for j in joints)
     for joint in joints:
         node = reference_node(joint)
@@ -247,7 +252,7 @@ def _fit_to_robot(params: cfg.Params, robot_name: str, experiment_layer: cfg.Par
 
 def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controller_file: Path,
               centralized: bool, node_values: Any, excitation: bool = False,
-              override_layer: cfg.Params | None = None) -> list[str]:
+              override_layer: cfg.Params | None = None, derived: list[str] | None = None) -> list[str]:
     """Per-joint sections the files do not give, derived for this robot (docs/robots.md):
     paper-like references scaled to each joint, then gains from the model along them
     (params/tuning.py: what `nbc tune` writes, without its check in simulation), and the
@@ -296,6 +301,8 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
                if set(params.get(controller_node(j), {})) <= set(given.get(controller_node(j), {}))]
     if not lacking:
         return notes
+    if derived is not None:
+        derived.extend(lacking)
     sections = {node: values for node, values in cfg.read_parameter_file(controller_file).items()
                 if node.endswith("_controller")}
     kinds = {str(values.get("controller_type", "neural")) for values in sections.values()}
