@@ -460,6 +460,29 @@ def test_compare_retunes_a_derived_pid_for_a_delay_by_the_rule_that_derived_it()
         assert delayed.controllers[joint]["pid.kp"] < derived.controllers[joint]["pid.kp"]
 
 
+def test_a_delay_files_gains_on_another_arm_are_derived_for_its_delay():
+    """config/controllers/pid_delay.yaml and neural_delay.yaml say what they are made for
+    (nbc.tuned_for_delay 2.5 ms): on an arm they have no sections for, the PIDs are derived for
+    that delay (each wn the largest that keeps the margin with it, as `nbc tune
+    --expected-delay` derives them), not for none (before: pid_delay on the double pendulum was
+    the delay-free PID); and tools/tune_pid.py writes the file as it is, that section with it."""
+    from neural_block_control.app.tune import from_model
+    from neural_block_control.app.tune_pid import controller_file, retune
+
+    plain, delayed = _derived(controller="pid"), _derived(controller="pid_delay")
+    assert delayed.runner["tuned_for_delay"] == 0.0025 and plain.runner["tuned_for_delay"] == 0.0
+    tuned = from_model(plain, 0.0025)
+    for joint in ("joint1", "joint2"):
+        assert delayed.controllers[joint]["pid.kp"] == pytest.approx(tuned.pid[joint]["pid"]["kp"], rel=1e-12)
+        assert delayed.controllers[joint]["pid.kp"] < plain.controllers[joint]["pid.kp"]
+    assert "for a delay of 2.5 ms" in delayed.notes[-1]
+    itl = compose("paper", "pid_delay")
+    from pathlib import Path
+
+    shipped = (Path(__file__).resolve().parents[1] / "config" / "controllers" / "pid_delay.yaml").read_text()
+    assert controller_file(itl, retune(itl, 0.0025)) == shipped
+
+
 def test_nbc_run_warns_when_an_expected_delay_meets_gains_made_for_none():
     """--expected-delay on gains made for no delay (k2 0: neural.yaml, `nbc tune` without
     --expected-delay) is warned about, naming the controllers and the way to gains for it;

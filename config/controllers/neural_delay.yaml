@@ -50,3 +50,9 @@ elbow_controller:
     k2: 0.5
     expected_delay: 0.0025
     velocity_observer_gain: 0.5
+
+# what the gains are made for: an arm whose joints this file has no sections for gets gains
+# derived for the same delay (docs/robots.md, "Gains for a delay")
+nbc:
+  ros__parameters:
+    tuned_for_delay: 0.0025

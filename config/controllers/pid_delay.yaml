@@ -18,3 +18,9 @@ elbow_controller:
     controller_type: pid
     tau_max: 15
     pid: {kp: 282.625, ki: 2863.94, kd: 9.29688, derivative_filter: 0.0005, antiwindup_time: 0.05698}
+
+# what the gains are made for: an arm whose joints this file has no sections for gets gains
+# derived for the same delay (docs/robots.md, "Gains for a delay")
+nbc:
+  ros__parameters:
+    tuned_for_delay: 0.0025

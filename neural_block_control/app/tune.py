@@ -222,6 +222,10 @@ def write_files(tuned: Tuned, out: Path) -> tuple[Path, Path]:
         f"# Checked: the coupled loop goes unstable at {tuned.margin:.3g}x the gains ({margin_db:.1f} dB).",
         "",
     ]) + "\n" + "".join(pid_sections)
+    if tuned.expected_delay > 0.0:
+        from neural_block_control.app.tune_pid import delay_section
+
+        neural, pid = neural + delay_section(tuned.expected_delay), pid + delay_section(tuned.expected_delay)
     neural_path, pid_path = out / "neural.yaml", out / "pid.yaml"
     neural_path.write_text(neural)
     pid_path.write_text(pid)

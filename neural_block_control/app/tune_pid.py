@@ -92,7 +92,15 @@ def controller_file(exp: Experiment, pid: RetunedPID, digits: int = 6) -> str:
                   f"    pid: {{kp: {g['kp']:.{digits}g}, ki: {g['ki']:.{digits}g}, kd: {g['kd']:.{digits}g}, "
                   f"derivative_filter: {g['derivative_filter']:g}, "
                   f"antiwindup_time: {g['antiwindup_time']:.{digits - 2}g}}}"]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + (delay_section(d) if d > 0.0 else "")
+
+
+def delay_section(delay: float) -> str:
+    """The `nbc` section of a controller file whose gains are made for `delay`: an arm whose
+    joints the file has no sections for gets gains derived for it (params/experiment.py)."""
+    return ("\n# what the gains are made for: an arm whose joints this file has no sections for gets gains\n"
+            "# derived for the same delay (docs/robots.md, \"Gains for a delay\")\n"
+            f"nbc:\n  ros__parameters:\n    tuned_for_delay: {delay!r}\n")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -130,7 +130,7 @@ def compose(experiment: str, controller: str, *, plant: str | None = None,
     derived: list[str] = []
     notes += _generate(params, arm, plant_values, controller_file, centralized,
                        lambda node, kind: node_values(node, kind), bool(runner["excitation"]), override_layer,
-                       derived)
+                       derived, float(runner["tuned_for_delay"]))
     if runner["excitation"] and not centralized:
         _share_excitation(params, joints, override_layer)
     exp = Experiment(name=runner["name"], controller=controller_file.stem, files=files, params=params,
@@ -252,7 +252,8 @@ def _fit_to_robot(params: cfg.Params, robot_name: str, experiment_layer: cfg.Par
 
 def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controller_file: Path,
               centralized: bool, node_values: Any, excitation: bool = False,
-              override_layer: cfg.Params | None = None, derived: list[str] | None = None) -> list[str]:
+              override_layer: cfg.Params | None = None, derived: list[str] | None = None,
+              tuned_for_delay: float = 0.0) -> list[str]:
     """Per-joint sections the files do not give, derived for this robot (docs/robots.md):
     paper-like references scaled to each joint, then gains from the model along them
     (params/tuning.py: what `nbc tune` writes, without its check in simulation), and the
@@ -307,16 +308,17 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
                 if node.endswith("_controller")}
     kinds = {str(values.get("controller_type", "neural")) for values in sections.values()}
     kind = "pid" if kinds == {"pid"} else "neural"
-    # the delay the neural gains are derived for: the one --set gives the joint's controller
-    # (nbc run --expected-delay), else the controller file's (neural_delay.yaml: one sample)
-    file_delay = max((float(v.get("expected_delay", 0.0)) for v in sections.values()), default=0.0)
+    # the delay the gains are derived for: the one --set gives the joint's controller (nbc run
+    # --expected-delay), else the controller file's (nbc.tuned_for_delay: neural_delay.yaml's
+    # and pid_delay.yaml's one sample; or its sections' expected_delay)
+    file_delay = max([tuned_for_delay, *(float(v.get("expected_delay", 0.0)) for v in sections.values())])
     delays = {j: float(cfg.for_node(given, controller_node(j)).get("expected_delay", file_delay)) for j in lacking}
     refs = [factory.reference(node_values(reference_node(j), "reference_generator")) for j in joints]
     estimates, masses = tuning.from_model(robot, refs, T, duration)
     if kind == "pid":
         import numpy as np
 
-        wn = tuning.largest_wn(masses, np.array([e.inertia for e in estimates]), T)
+        wn = tuning.largest_wn(masses, np.array([e.inertia for e in estimates]), T, delay=file_delay)
     for i, (joint, est) in enumerate(zip(joints, estimates)):
         if joint not in lacking:
             continue
@@ -324,7 +326,8 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
         params[controller_node(joint)] = {**cfg.flatten(derived), **params.get(controller_node(joint), {})}
     delayed = sorted({d for d in delays.values() if d > 0.0}) if kind == "neural" else []
     for_delay = (f", for the delay-aware law at expected_delay {', '.join(f'{1e3 * d:.3g}' for d in delayed)} ms"
-                 if delayed else "")
+                 if delayed else f", for a delay of {1e3 * file_delay:.3g} ms" if kind == "pid" and file_delay > 0.0
+                 else "")
     notes.append(f"{kind} gains derived from the model for {', '.join(lacking)}{for_delay} (the rules of nbc "
                  f"tune; `nbc tune --plant ... --out DIR` writes and checks them)")
     return notes

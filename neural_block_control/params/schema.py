@@ -345,6 +345,7 @@ RUNNER: tuple[Param, ...] = (
     Param("compare_controllers", ["neural", "pid", "computed_torque"], "str[]", "what `nbc compare` runs by default: files of config/controllers"),
     Param("compare_scenarios", ["nominal"], "str[]", "the scenarios `nbc compare` runs by default: files of config/scenarios"),
     Param("excitation", False, bool, "a chirp on top of every joint's paper reference: an excitation run to record a bag for nbc tune --from-bag (config/scenarios/excitation.yaml; docs/robots.md)"),
+    Param("tuned_for_delay", 0.0, float, "set by a controller file: the actuation delay (s) its gains are made for; an arm whose joints it has no sections for gets gains derived for that delay (docs/robots.md, \"Gains for a delay\")", 0.0, 0.05),
 )
 
 RECORDER: tuple[Param, ...] = (
