@@ -503,6 +503,45 @@ def test_nbc_run_warns_when_an_expected_delay_meets_gains_made_for_none():
     assert {v["k2"] for v in exp.controllers.values()} == {tuning.DELAY_K2}
 
 
+def test_nbc_run_warns_when_the_expected_delay_is_far_from_the_loops():
+    """An expected_delay more than 1 ms off the delay the loop is estimated to have (the arm's
+    actuation_delay, in realtime plus the arrival over DDS and the bridge's declared delay) is
+    warned about: neural_delay.yaml (2.5 ms) on an arm without delay chatters at its limits.
+    Within 1 ms (the README's realtime run of neural_delay on one sample of delay: 3.1 ms
+    estimated) it is not. So is the paper's law (expected_delay 0) on a loop estimated above
+    1.5 ms (behind ros2_control: 1.7 ms)."""
+    from neural_block_control.app.bridges import BridgeOptions, declared_delay
+    from neural_block_control.app.runner import ARRIVAL_P50_S, delay_mismatch_warning, estimated_delay
+
+    exp = _exp("neural_delay")
+    says = delay_mismatch_warning(exp, "lockstep")
+    assert says is not None and says.startswith("shoulder_controller, elbow_controller: expected_delay 2.5 ms")
+    assert "lockstep loop is estimated at 0 ms" in says
+    assert delay_mismatch_warning(exp, "realtime") is not None   # 0.6 ms: 1.9 ms short
+    one_sample = _exp("neural_delay", "plant_sim.actuation_delay=0.0025")
+    assert delay_mismatch_warning(one_sample, "lockstep") is None
+    assert estimated_delay(one_sample, "realtime") == pytest.approx(0.0025 + ARRIVAL_P50_S)
+    assert delay_mismatch_warning(one_sample, "realtime") is None
+    r2c = declared_delay(BridgeOptions("ros2_control"))
+    assert delay_mismatch_warning(exp, "realtime", r2c) is None       # 0.6 + 1.1 ms: within 1 ms of 2.5
+    told = _exp("neural", "elbow_controller.expected_delay=0.004")
+    assert "elbow_controller: expected_delay 4 ms" in delay_mismatch_warning(told, "realtime", r2c)
+    # the paper's law (expected_delay 0): over DDS (0.6 ms) and the UDP drive, not behind ros2_control
+    assert delay_mismatch_warning(_exp("neural"), "realtime") is None
+    assert delay_mismatch_warning(_exp("neural"), "realtime", declared_delay(BridgeOptions("udp"))) is None
+    free = delay_mismatch_warning(_exp("neural"), "realtime", r2c)
+    assert free.startswith("shoulder_controller, elbow_controller: the paper's law (expected_delay 0) on a "
+                           "realtime loop estimated at 1.7 ms"), free
+    # nbc run says it before anything starts
+    from neural_block_control.app.runner import RunOptions, compose_run
+
+    exp = compose_run(RunOptions(controller="neural_delay", mode="lockstep", duration=1.0))
+    assert [n for n in exp.notes if n.startswith("warning: shoulder_controller, elbow_controller: expected_delay 2.5")]
+    exp = compose_run(RunOptions(controller="neural_delay", mode="lockstep", duration=1.0,
+                                 scenarios=["delay_one_sample"]))
+    assert not [n for n in exp.notes if "is estimated at" in n], exp.notes
+
+
 def test_a_controller_asks_for_the_reference_points_its_law_needs():
     exp = _exp("neural_delay")
     c = factory.joint_controller(exp.controllers["elbow"], controller_node("elbow"))

@@ -189,13 +189,31 @@ class RunOptions:
 ARRIVAL_P50_S = 0.6e-3
 
 
+#: how far (s) the delay a loop is estimated to have may fall short of, or exceed, what its
+#: delay-aware controllers expect before nbc run warns: gains for d held an actual d - 1 ms ..
+#: d + 1 ms on the five arms measured, and none held one 1.5 ms shorter (docs/robots.md,
+#: "Gains for a delay"; docs/delay.md, "Choosing expected_delay")
+DELAY_MISMATCH_S = 1.0e-3
+#: the delay (s) above which nbc run warns about the delay-free law (expected_delay 0): it held
+#: 1.5 ms on the ITL arm, 1.7 ms on the double pendulum and the UR5, 1 ms on the Panda, and
+#: chattered or stopped at 2.5 ms on all (docs/delay.md, "The problem"; docs/robots.md)
+DELAY_FREE_LAW_S = 1.5e-3
+
+
+def estimated_delay(exp: Experiment, mode: str, bridge_delay: float = 0.0) -> float:
+    """The delay from a sample instant to its torque acting that this run's loop is estimated
+    to have: the arm's declared actuation_delay plus, in realtime, the typical p50 from the
+    instant to the command's arrival and the bridge's declared delay (what `auto` gives)."""
+    return float(exp.plant["actuation_delay"]) + (ARRIVAL_P50_S + bridge_delay if mode == "realtime" else 0.0)
+
+
 def expected_delay_overrides(exp: Experiment, value: str, mode: str, bridge_delay: float = 0.0) -> list[str]:
     """`--expected-delay`: seconds, or auto = the arm's declared actuation_delay plus, in
     realtime, the typical p50 from the sample instant to the command's arrival and the
     bridge's declared delay (app/bridges.py; docs/delay.md, "Choosing expected_delay"); for the
     neural controllers (a PID is retuned for a delay instead)."""
     if value == "auto":
-        delay = float(exp.plant["actuation_delay"]) + (ARRIVAL_P50_S + bridge_delay if mode == "realtime" else 0.0)
+        delay = estimated_delay(exp, mode, bridge_delay)
     else:
         try:
             delay = float(value)
@@ -220,6 +238,33 @@ def undelayed_gains_warning(exp: Experiment) -> str | None:
             "law holds them only near the delay they expect; use gains for the delay (`nbc tune --plant ARM "
             "--expected-delay SECONDS`, or config/controllers/neural_delay.yaml on the ITL arm; docs/robots.md, "
             "\"Gains for a delay\")")
+
+
+def delay_mismatch_warning(exp: Experiment, mode: str, bridge_delay: float = 0.0) -> str | None:
+    """The neural controllers whose expected_delay is more than DELAY_MISMATCH_S off the delay
+    this loop is estimated to have (estimated_delay): the delay-aware law chatters at the
+    effort limit on a loop much shorter than it expects (until the bridge's chatter guard
+    latches damping) and on one much longer; and those expecting none (the paper's law) on a
+    loop estimated above DELAY_FREE_LAW_S. A warning: a bridge this package does not know, or
+    a real drive, may have another delay than it declares; `nbc conform` measures it."""
+    actual = estimated_delay(exp, mode, bridge_delay)
+    neural = {controller_node(j): v["expected_delay"] for j, v in exp.controllers.items()
+              if v["controller_type"] == "neural"}
+    said = []
+    free = [node for node, d in neural.items() if d == 0.0]
+    if actual > DELAY_FREE_LAW_S and free:
+        said.append(f"{', '.join(free)}: the paper's law (expected_delay 0) on a {mode} loop estimated at "
+                    f"{1e3 * actual:.3g} ms; it holds about {1e3 * DELAY_FREE_LAW_S:.3g} ms: give `--expected-delay "
+                    "auto` and gains for the delay")
+    off = {node: d for node, d in neural.items() if d > 0.0 and abs(d - actual) > DELAY_MISMATCH_S}
+    if off:
+        expects = sorted(set(off.values()))
+        said.append(f"{', '.join(off)}: expected_delay {', '.join(f'{1e3 * d:.3g}' for d in expects)} ms, but "
+                    f"this {mode} loop is estimated at {1e3 * actual:.3g} ms (plant_sim.actuation_delay"
+                    f"{', the arrival over DDS and the bridge' if mode == 'realtime' else ''}): the delay-aware "
+                    "law holds about 1 ms either way; give `--expected-delay auto`, or the p50 `nbc conform` "
+                    "measures")
+    return "; ".join(said) + ' (docs/robots.md, "Gains for a delay")' if said else None
 
 
 def watchdog_lag_warning(exp: Experiment, mode: str, bridge_delay: float = 0.0) -> str | None:
@@ -290,6 +335,9 @@ def compose_run(options: RunOptions) -> Experiment:
     undelayed = undelayed_gains_warning(exp)
     if undelayed:
         exp.notes.append(f"warning: {undelayed}")
+    mismatch = delay_mismatch_warning(exp, options.mode, bridges.declared_delay(options.bridge))
+    if mismatch:
+        exp.notes.append(f"warning: {mismatch}")
     # the plant starts once the monitor is matched with every publisher it records
     exp.params.setdefault(PLANT_NODE, {})["wait_for_subscribers"] = [READY_TOPIC]
     exp.plant["wait_for_subscribers"] = [READY_TOPIC]
