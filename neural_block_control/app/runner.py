@@ -262,8 +262,9 @@ def delay_mismatch_warning(exp: Experiment, mode: str, bridge_delay: float = 0.0
         said.append(f"{', '.join(off)}: expected_delay {', '.join(f'{1e3 * d:.3g}' for d in expects)} ms, but "
                     f"this {mode} loop is estimated at {1e3 * actual:.3g} ms (plant_sim.actuation_delay"
                     f"{', the arrival over DDS and the bridge' if mode == 'realtime' else ''}): the delay-aware "
-                    "law holds about 1 ms either way; give `--expected-delay auto`, or the p50 `nbc conform` "
-                    "measures")
+                    "law holds about 1 ms either way; give gains made for the loop's delay (`nbc tune "
+                    "--expected-delay`; neural.yaml where there is none), or check the delay (`nbc conform` "
+                    "measures it)")
     return "; ".join(said) + ' (docs/robots.md, "Gains for a delay")' if said else None
 
 
