@@ -437,6 +437,7 @@ def test_nbc_run_warns_when_the_expected_delay_outruns_the_watchdogs_lag():
     assert [n for n in exp.notes if n.startswith("warning: elbow_controller: expected_delay")]
 
 
+@pytest.mark.slow   # three experiments composed for the sweep, and nbc tune's derivation with its margin
 def test_compare_retunes_a_derived_pid_for_a_delay_by_the_rule_that_derived_it():
     """`nbc compare --plant double_pendulum --controllers pid@delay`: the arm's PIDs are derived
     from its model (exp.derived), so each delay retunes them by that rule, each joint's wn the
