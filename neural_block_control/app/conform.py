@@ -1130,7 +1130,8 @@ class Kit:
         # expects (docs/delay.md, "Choosing expected_delay"): the line says so for a bridge of one's own
         self.record("latency", p99 <= limit, f"state to applied torque p50 {1e3 * p50:.3f} ms, p99 {1e3 * p99:.3f} ms "
                     f"over {len(delays)} steps (limit {1e3 * limit:.3f} ms){bridge}; for the delay-aware law "
-                    f"on this bridge: nbc run --expected-delay {p50:.6f}")
+                    f"on this bridge, gains made for it (nbc tune --plant ARM --expected-delay {p50:.6f}) and "
+                    f"nbc run --expected-delay {p50:.6f}")
 
     def _step_round(self) -> tuple[int, int, list[float], list[float], int]:
         """One round of STEPS steps: (first sample, end, echo errors / limit of the judged
