@@ -101,10 +101,10 @@ def neural(est: JointEstimate, expected_delay: float = 0.0) -> tuple[dict[str, A
     expected_delay > 0 (s): gains for the delay-aware law instead, which acts on a torque that
     arrives that long after the sample instant: w2' near the true input gain (the predictor
     applies the committed torque with it), k1 0.7 and k2 0.5 as in neural_delay.yaml, block 2
-    learning a third as fast as without delay. The paper's gains with expected_delay set are not this:
-    their w2' (twice the true gain) puts the predictor off by the difference, and the loop
-    diverges at a delay they would survive with expected_delay 0 (docs/robots.md, "Gains for a
-    delay")."""
+    learning a third as fast as without delay. The paper's gains with expected_delay set are
+    not this: their w2' (twice the true gain) puts the predictor off by the difference, and the
+    loop diverges at a delay they would survive with expected_delay 0 (docs/robots.md, "Gains
+    for a delay")."""
     if not (math.isfinite(expected_delay) and expected_delay >= 0.0):
         raise ValueError(f"expected_delay {expected_delay!r}: must be a finite number of seconds >= 0")
     T = est.sample_time
@@ -132,7 +132,8 @@ def neural(est: JointEstimate, expected_delay: float = 0.0) -> tuple[dict[str, A
     k_line = (f"k1 = {DELAY_K1}, k2 = {DELAY_K2} (neural_delay.yaml's: the velocity block converges in a few "
               f"samples instead of dead-beat), expected_delay = {1e3 * expected_delay:.3g} ms; tau_max = the "
               "effort limit"
-              if delayed else f"k1 = {K1}, k2 = 0 (the paper's dead-beat sliding manifold (25)); tau_max = the effort limit")
+              if delayed else
+              f"k1 = {K1}, k2 = 0 (the paper's dead-beat sliding manifold (25)); tau_max = the effort limit")
     comments = [
         f"input gain T (M^-1)_ii over the workspace ({est.source}): {b_min / T:.4g} .. {b_max / T:.4g} T "
         f"(median {b_med / T:.4g} T)",
