@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -524,10 +525,16 @@ def test_live_and_bag_metrics_agree_with_dropped_and_repeated_samples(tmp_path):
 
 def test_a_disk_that_fills_during_the_run_is_one_line(mount_tmpfs):
     """OUT passes the start's check (a 256 KiB probe) but fills while the run writes: one
-    line, exit status 1, no traceback."""
+    line, exit status 1, no traceback. (A node whose rclpy teardown hung after the run, ended
+    by loop/teardown.py's bound, adds its own one-line warning, as on any run: once in a CI
+    run an elbow controller's did; docs/benchmarks.md, "Arming a running loop, and a bounded
+    node teardown". Its traceback is in its log, which the full disk may have cut.)"""
     point = mount_tmpfs("size=700k")
     result = nbc("run", "--controller", "pid", "--duration", "5", "--out", str(point / "out"), "--quiet",
                  env=ros_env())
     assert result.returncode == 1, result.stdout + result.stderr
-    assert result.stderr.strip().splitlines() == [
-        f"nbc run: error: cannot write the run's output: {point / 'out'}: no space left on the device"]
+    lines = result.stderr.strip().splitlines()
+    hung = re.compile(r"nbc run: warning: the middleware's teardown hung in [a-z0-9_, ]+ after the run; ended by "
+                      r"its teardown limit \(loop/teardown\.py\), the traceback in logs/")
+    assert [line for line in lines if not hung.fullmatch(line)] == [
+        f"nbc run: error: cannot write the run's output: {point / 'out'}: no space left on the device"], lines
