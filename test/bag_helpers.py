@@ -1,10 +1,8 @@
-"""Helpers of the bag tests: isolated ROS processes (own domain, localhost discovery, UDP
-transport so a killed process leaves nothing in /dev/shm), each stopped by its own pid."""
+"""Helpers of the bag tests: isolated ROS processes (a claimed domain of their own, localhost
+discovery: ros_helpers.ros_env), each stopped by its own pid."""
 from __future__ import annotations
 
 import json
-import os
-import random
 import signal
 import subprocess
 import sys
@@ -16,21 +14,17 @@ ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 PUBLISHER = ROOT / "test" / "bag_publisher.py"
 
-_used_domains: set[int] = set()
-
-
 def ros_env(**extra: str) -> dict[str, str]:
-    """An environment of its own for one test: a random ROS domain in 120..229 (other
-    suites on this machine tend to use low ones), localhost only, UDPv4 only."""
-    domain = random.Random(os.getpid() * 7919 + time.time_ns()).randrange(120, 230)
-    while domain in _used_domains:
-        domain = 120 + (domain - 119) % 110
-    _used_domains.add(domain)
-    env = dict(os.environ)
-    env.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-                "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "PYTHONUNBUFFERED": "1",
-                "RCUTILS_LOGGING_BUFFERED_STREAM": "0"})
-    env.pop("ROS_LOCALHOST_ONLY", None)
+    """ros_helpers.ros_env (a domain of its own, claimed and locked for the test, localhost
+    only, UDPv4, the loop's Fast DDS profile; what its processes leave in /dev/shm removed when
+    the test ends), with the processes' logging unbuffered. (The bag tests drew a random domain
+    of 120..229 of their own, unlocked; a recorder killed with SIGKILL left its shared-memory
+    ports there, which no clean-up took: rmw_fastrtps's localhost range adds shared memory
+    whatever FASTDDS_BUILTIN_TRANSPORTS says.)"""
+    from ros_helpers import ros_env as claimed
+
+    env = claimed()
+    env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
     env.update(extra)
     return env
 
