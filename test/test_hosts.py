@@ -40,7 +40,9 @@ def test_lockstep_across_hosts_equals_the_single_host_run(tmp_path):
 @pytest.mark.skipif(not OK, reason=f"--hosts needs network namespaces: {WHY}")
 def test_a_failing_run_across_hosts_leaves_no_namespace(tmp_path):
     before = namespaces()
-    result = nbc("run", "--experiment", "paper", "--mode", "lockstep", "--duration", "0.5", "--no-bag", "--quiet",
+    # 20 s of lockstep cannot end within a 2 s limit: the run fails on it (a 0.5 s run once did
+    # end within 2 s on a fast host, since the processes find each other within 0.4 s)
+    result = nbc("run", "--experiment", "paper", "--mode", "lockstep", "--duration", "20", "--no-bag", "--quiet",
                  "--hosts", "--timeout", "2", "--out", str(tmp_path / "x"), env=ros_env(), timeout=120)
-    assert result.returncode != 0   # 2 s is too short for the run: it fails
+    assert result.returncode != 0, result.stdout + result.stderr
     assert namespaces() == before
