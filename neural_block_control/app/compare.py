@@ -15,7 +15,7 @@ from typing import Any, Sequence
 from neural_block_control.app.output import write_json
 from neural_block_control.app.progress import Progress
 from neural_block_control.app.simulate import run_in_process
-from neural_block_control.params.experiment import Experiment, compose, controller_node
+from neural_block_control.params.experiment import RUNNER_NODE, Experiment, compose, controller_node
 
 #: the suffix of a controller adapted to each swept delay
 PER_DELAY = "@delay"
@@ -108,10 +108,9 @@ def plan_at_delay(experiment: str, controller: str, scenario: str, delay: float,
         if exp.centralized:
             raise ValueError(f"--controllers {controller}: {PER_DELAY} adapts per-joint controllers only")
         kinds = {values["controller_type"] for values in exp.controllers.values()}
-        if kinds == {"pid"} and exp.derived:   # derived from the model: by that rule (nbc tune's)
-            from neural_block_control.app.tune_pid import retune_derived
-
-            extra += retune_derived(exp, delay)
+        if kinds == {"pid"} and exp.derived:
+            # gains compose derived from the model: it derives them for the delay (nbc tune's rule)
+            extra.append(f"{RUNNER_NODE}.tuned_for_delay={delay!r}")
         elif kinds == {"pid"}:
             from neural_block_control.app.tune_pid import overrides as pid_overrides, retune
 

@@ -50,21 +50,6 @@ def retune(exp: Experiment, delay: float) -> RetunedPID:
     return RetunedPID(delay, wn, [float(J) for J in inertias], (float(q2.min()), float(q2.max())), params)
 
 
-def retune_derived(exp: Experiment, delay: float) -> list[str]:
-    """`--set` entries that give the PIDs compose derived for `exp`'s arm (exp.derived: no file
-    gave them) the gains the same rule gives under `delay`: `nbc tune`'s per-joint rule
-    (params/tuning.py), each joint's wn the largest that keeps the 6 dB margin of the coupled
-    loop with the delay in it; not the ITL rule of `retune`, which would compare another PID."""
-    T = exp.sample_time
-    robot = factory.robot(exp.plant)
-    refs = [factory.reference(exp.references[j]) for j in exp.joints]
-    estimates, masses = tuning.from_model(robot, refs, T, float(exp.plant["duration"]) or 20.0)
-    wn = tuning.largest_wn(masses, np.array([e.inertia for e in estimates]), T, delay=delay)
-    return [f"{controller_node(est.joint)}.pid.{key}={value!r}"
-            for est, w in zip(estimates, wn) if est.joint in exp.derived
-            for key, value in tuning.pid(est, float(w))["pid"].items()]
-
-
 def overrides(pid: RetunedPID) -> list[str]:
     """`--set` entries that give the PID controllers these gains."""
     return [f"{controller_node(joint)}.pid.{key}={value!r}"
