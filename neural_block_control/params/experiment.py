@@ -322,8 +322,8 @@ def _generate(params: cfg.Params, robot: Any, plant: Mapping[str, Any], controll
     for i, (joint, est) in enumerate(zip(joints, estimates)):
         if joint not in lacking:
             continue
-        derived = tuning.neural(est, delays[joint])[0] if kind == "neural" else tuning.pid(est, float(wn[i]))
-        params[controller_node(joint)] = {**cfg.flatten(derived), **params.get(controller_node(joint), {})}
+        gains = tuning.neural(est, delays[joint])[0] if kind == "neural" else tuning.pid(est, float(wn[i]))
+        params[controller_node(joint)] = {**cfg.flatten(gains), **params.get(controller_node(joint), {})}
     delayed = sorted({d for d in delays.values() if d > 0.0}) if kind == "neural" else []
     for_delay = (f", for the delay-aware law at expected_delay {', '.join(f'{1e3 * d:.3g}' for d in delayed)} ms"
                  if delayed else f", for a delay of {1e3 * file_delay:.3g} ms" if kind == "pid" and file_delay > 0.0
