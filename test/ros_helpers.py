@@ -81,10 +81,10 @@ def remove_left_behind() -> None:
     SIGKILL leaves its own, and a port of a dead process is made again by the others' sends
     to it until discovery drops it (rmw_fastrtps's localhost range adds a shared-memory
     transport whatever FASTDDS_BUILTIN_TRANSPORTS says)."""
-    from neural_block_control.app.supervisor import START_MARGIN_S, clean, made_since
+    from neural_block_control.app.supervisor import clean_since
 
     for claim, since in _claims:
-        clean(made_since(since - START_MARGIN_S), claim.domain)
+        clean_since(since, claim.domain)
 
 
 def node_argv(executable: str, name: str, *params: str, files: Sequence[Path] = PAPER_FILES) -> list[str]:

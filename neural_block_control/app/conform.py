@@ -1608,11 +1608,11 @@ class Kit:
         first of them started and the domain's ports, where no live process holds the lock.
         (A port of the dead process is made again by the bridge's sends to it until discovery
         drops it; the next clean-up of the domain removes that.)"""
-        from neural_block_control.app.supervisor import START_MARGIN_S, clean, made_since
+        from neural_block_control.app.supervisor import clean_since
 
         since = getattr(self, "children_since", None)
         if since is not None:
-            clean(made_since(since - START_MARGIN_S), self.p.context.get_domain_id())
+            clean_since(since, self.p.context.get_domain_id())
 
     def _kill_once(self) -> list[tuple[str, bool, str]]:
         from std_msgs.msg import Bool

@@ -140,6 +140,13 @@ def orphaned(bases: set[str], domain: int | None, shm_dir: Path = SHM_DIR) -> li
             if not (lock_is_held(shm_dir / f"{base}_el") or lock_is_held(shm_dir / f"{base}_sl"))]
 
 
+def clean_since(since: float, domain: int | None, shm_dir: Path = SHM_DIR) -> list[str]:
+    """clean() of what processes started at `since` (time.time()) or later may have left: the
+    segments made since (less START_MARGIN_S) and the domain's ports (the conformance kit's
+    killed child, a test's processes)."""
+    return clean(made_since(since - START_MARGIN_S, shm_dir), domain, shm_dir)
+
+
 def clean(bases: set[str], domain: int | None, shm_dir: Path = SHM_DIR) -> list[str]:
     """Remove the files of each base name (and of the domain's shared-memory ports) whose
     lock no live process holds; returns the names removed."""
