@@ -301,6 +301,7 @@ def compose_run(options: RunOptions) -> Experiment:
     if options.mode not in MODES:
         raise ValueError(f"--mode {options.mode!r}: must be one of {', '.join(MODES)}")
     bridges.check(options.bridge, options.mode)
+    bridge_delay = bridges.declared_delay(options.bridge)
     if options.timeout is not None and not 0.0 < options.timeout <= MAX_TIMEOUT_S:
         raise ValueError(f"--timeout {options.timeout!r}: must be > 0 and at most {MAX_TIMEOUT_S:.0f} s (24 h)")
     if options.domain_id is not None:
@@ -315,8 +316,7 @@ def compose_run(options: RunOptions) -> Experiment:
     exp = compose(options.experiment, options.controller, plant=options.plant,
                   scenarios=options.scenarios, overrides=[*extra, *options.overrides])
     if options.expected_delay is not None:
-        delays = expected_delay_overrides(exp, options.expected_delay, options.mode,
-                                          bridges.declared_delay(options.bridge))
+        delays = expected_delay_overrides(exp, options.expected_delay, options.mode, bridge_delay)
         exp = compose(options.experiment, options.controller, plant=options.plant,
                       scenarios=options.scenarios, overrides=[*extra, *options.overrides, *delays])
     modes = {PLANT_NODE: exp.plant["mode"], **{controller_node(j): v["mode"] for j, v in exp.controllers.items()}}
@@ -330,15 +330,9 @@ def compose_run(options: RunOptions) -> Experiment:
     if options.rt_priority is not None:  # the generators stay below the loop (params/schema.py)
         for joint in exp.joints:
             exp.params.setdefault(reference_node(joint), {})["thread_priority"] = generator_priority(options.rt_priority)
-    lagging = watchdog_lag_warning(exp, options.mode, bridges.declared_delay(options.bridge))
-    if lagging:
-        exp.notes.append(f"warning: {lagging}")
-    undelayed = undelayed_gains_warning(exp)
-    if undelayed:
-        exp.notes.append(f"warning: {undelayed}")
-    mismatch = delay_mismatch_warning(exp, options.mode, bridges.declared_delay(options.bridge))
-    if mismatch:
-        exp.notes.append(f"warning: {mismatch}")
+    exp.notes += [f"warning: {said}" for said in (watchdog_lag_warning(exp, options.mode, bridge_delay),
+                                                   undelayed_gains_warning(exp),
+                                                   delay_mismatch_warning(exp, options.mode, bridge_delay)) if said]
     # the plant starts once the monitor is matched with every publisher it records
     exp.params.setdefault(PLANT_NODE, {})["wait_for_subscribers"] = [READY_TOPIC]
     exp.plant["wait_for_subscribers"] = [READY_TOPIC]
