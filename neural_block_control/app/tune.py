@@ -232,13 +232,18 @@ def write_files(tuned: Tuned, out: Path) -> tuple[Path, Path]:
     return neural_path, pid_path
 
 
+def _overrides(options: TuneOptions) -> list[str]:
+    """The --set entries of the options, and the duration's."""
+    return [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else [])]
+
+
 def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str], Any] | None = None
           ) -> dict[str, Any]:
     """Run the experiment in process with each written file; the figures and the verdicts."""
     from neural_block_control.app.feasibility import needs
     from neural_block_control.app.simulate import run_in_process
 
-    overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else []),
+    overrides = [*_overrides(options),
                  *([f"plant_sim.actuation_delay={options.expected_delay!r}"] if options.expected_delay else [])]
     results: dict[str, Any] = {}
     feasible: dict[str, bool] = {}
@@ -276,7 +281,7 @@ def check(options: TuneOptions, files: Sequence[Path], progress: Callable[[str],
 def tune(options: TuneOptions, progress: Callable[[str], Any] | None = None) -> dict[str, Any]:
     """Derive, write, check; returns tune.json's document."""
     start = time.perf_counter()
-    overrides = [*options.overrides, *([f"plant_sim.duration={options.duration!r}"] if options.duration else [])]
+    overrides = _overrides(options)
     delay = options.expected_delay
     if not (math.isfinite(delay) and 0.0 <= delay <= MAX_EXPECTED_DELAY_S):
         raise ValueError(f"nbc tune: --expected-delay {delay!r}: must be 0 .. {1e3 * MAX_EXPECTED_DELAY_S:.0f} ms "
