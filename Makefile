@@ -38,9 +38,10 @@ simulate: setup
 compare: setup
 	$(PY) -m neural_block_control compare --experiment paper --out results/compare
 
-# Everything: the unit layer and the slow in-process runs over all cores, then the ROS layer
-# (real nodes over DDS): two tests at a time, then those judged on their timing one at a time
-# (tools/run_tests.sh).
+# Everything: the ROS layer (real nodes over DDS) two tests at a time, then those judged on
+# their timing one at a time, with the tests without ROS beside them in the idle scheduling
+# class, on the cores the realtime loops leave (tools/run_tests.sh; NBC_TEST_SERIAL=1: one
+# phase after the other).
 test: setup
 	bash tools/run_tests.sh
 

@@ -17,6 +17,10 @@
   figures, the command line, other processes started and waited for (a fresh interpreter,
   the supervisor's children), or a wall clock waited for (a drive served over loopback until
   its watchdog trips).
+- `wallclock` (without `ros`): judged on, or sequenced by, the wall clock within a second or
+  two (a watchdog, a teardown's deadline, a process's exit in time). The other tests without
+  ROS run in the idle scheduling class beside the `timing` phase, on the cores its realtime
+  loops leave; these run with the ROS phase instead, where a core is theirs in turn.
 
 `make test` runs everything. Every test writes under its `tmp_path`, never into the tree.
 """
@@ -39,6 +43,8 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ros: starts ROS nodes or uses rclpy (the ROS layer)")
     config.addinivalue_line("markers", "timing: a ROS test judged on the host keeping a realtime period or a "
                                        "wall-clock bound: run one at a time, beside no other test")
+    config.addinivalue_line("markers", "wallclock: without ROS, but judged on or sequenced by the wall clock: "
+                                          "not run in the idle class beside the timing phase")
     config.addinivalue_line("markers", "slow: a whole experiment (also through the in-process runner), report, CLI "
                                      "run, other process or wall-clock wait, without ROS")
 

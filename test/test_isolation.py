@@ -199,6 +199,7 @@ def test_only_dead_owners_files_of_the_run_are_removed(tmp_path):
         handle.close()
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow   # starts processes and waits for them
 def test_the_supervisor_kills_the_children_when_the_runner_is_gone(tmp_path):
     """The pipe closes (the runner died): a child that ignores its parent-death SIGTERM is
@@ -220,6 +221,7 @@ def test_the_supervisor_kills_the_children_when_the_runner_is_gone(tmp_path):
             child.wait()
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow   # starts processes and waits for them
 def test_the_supervisor_sees_a_segment_made_after_its_maker_settled(tmp_path, monkeypatch):
     """A segment mapped later than SETTLED_AFTER_S (a participant that started late on a
@@ -261,6 +263,7 @@ def test_the_supervisor_sees_a_segment_made_after_its_maker_settled(tmp_path, mo
     assert segment.name in result["removed"] and not segment.exists()
 
 
+@pytest.mark.wallclock
 def test_the_supervisor_also_removes_what_was_made_during_the_run_and_nothing_older(tmp_path, monkeypatch):
     """The fallback: a dead segment made while the run ran, which no read of a child's maps
     saw, is removed (and reported as unseen); one made before the run, one whose lock a
@@ -290,6 +293,7 @@ def test_the_supervisor_also_removes_what_was_made_during_the_run_and_nothing_ol
     assert (tmp_path / "fastrtps_port7777").exists()
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow   # starts processes and waits for them
 def test_a_child_dies_with_its_parent_even_on_sigkill():
     """The exec wrapper's parent-death signal: SIGKILL of the parent ends the child at once."""

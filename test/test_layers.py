@@ -267,3 +267,29 @@ def test_every_ros_test_of_a_realtime_loop_is_marked_timing() -> None:
             if any("realtime" in line for line in lines[first - 1:node.end_lineno]):
                 unmarked.append(f"{path.name}::{node.name}")
     assert not unmarked, unmarked
+
+
+#: what waits on, or measures, the wall clock in a test (a process's CPU clock is no wall clock)
+WALL_CLOCK_CALLS = ("time.sleep(", "time.monotonic(")
+
+
+def test_every_test_without_ros_on_the_wall_clock_is_marked_wallclock() -> None:
+    """A test without ROS whose code waits on or measures the wall clock (its own, or that of a
+    fixture or helper of its module it names) is marked `wallclock`: the others run in the idle
+    scheduling class beside the timing phase (tools/run_tests.sh), where a process can wait a
+    second or more for a core and a watchdog or deadline would trip on that, not on the code."""
+    unmarked = []
+    for path in sorted(Path(__file__).parent.glob("test_*.py")):
+        text = path.read_text()
+        if "mark.ros" in text or not any(call in text for call in WALL_CLOCK_CALLS):
+            continue
+        module = tree(path)
+        helpers = {node.name: ast.unparse(node) for node in module.body if isinstance(node, ast.FunctionDef)}
+        for node in module.body:
+            if not (isinstance(node, ast.FunctionDef) and node.name.startswith("test_")):
+                continue
+            named = {n.id for n in ast.walk(node) if isinstance(n, ast.Name)} | {a.arg for a in node.args.args}
+            code = ast.unparse(node) + "".join(helpers[name] for name in named if name in helpers)
+            if any(call in code for call in WALL_CLOCK_CALLS) and "wallclock" not in _marks(node.decorator_list):
+                unmarked.append(f"{path.name}::{node.name}")
+    assert not unmarked, unmarked

@@ -22,6 +22,7 @@ def _run(body: str, timeout: float = 20.0) -> tuple[subprocess.CompletedProcess,
     return done, time.monotonic() - t0
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow
 def test_a_teardown_hanging_with_the_gil_held_ends_the_process_with_its_traceback():
     done, wall = _run("""
@@ -39,6 +40,7 @@ def test_a_teardown_hanging_with_the_gil_held_ends_the_process_with_its_tracebac
     assert "Timeout (0:00:00" in done.stderr and "in destroy_node" in done.stderr, done.stderr
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow
 def test_a_teardown_in_time_disarms_both_deadlines():
     done, _ = _run("""
@@ -54,6 +56,7 @@ def test_a_teardown_in_time_disarms_both_deadlines():
     assert done.stdout == "exited normally\n" and "Timeout" not in done.stderr, (done.stdout, done.stderr)
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow
 def test_a_teardown_that_raises_disarms_both_deadlines():
     done, _ = _run("""

@@ -335,6 +335,7 @@ def _backend(address, **kw):
     return backend, wait_for
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow   # waits on the wall clock for the served drive's watchdog (0.5 s)
 def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
     d, address, _ = served
@@ -364,6 +365,7 @@ def test_the_backend_reads_states_and_the_mean_torque_over_loopback(served):
         backend.close()
 
 
+@pytest.mark.wallclock
 @pytest.mark.slow   # waits on the wall clock for the served drive's watchdog (0.5 s)
 def test_a_faulted_backend_falls_silent_so_the_drive_brakes_by_itself(served):
     """After on_fault() (the bridge lost the drive's states, or the drive latched) nothing is
@@ -392,6 +394,7 @@ def test_a_faulted_backend_falls_silent_so_the_drive_brakes_by_itself(served):
         backend.close()
 
 
+@pytest.mark.wallclock
 def test_an_impulse_counter_that_jumps_gives_the_last_servo_cycles_torque():
     """States from a socket of the test's own (a drive as the backend sees it): a mean torque
     from the impulses beyond a joint's effort limit (the counter jumped by 1 N m s over one
@@ -443,6 +446,7 @@ def test_a_silent_drive_is_a_fault_of_the_backend():
         sink.close()
 
 
+@pytest.mark.wallclock
 def test_a_backend_for_an_arm_with_brakes_disables_the_drive_while_the_bridge_is_braked(served):
     """drive.holding_brake: the bridge's brake demand (disarmed, armed and waiting, stopped)
     takes ENABLE off every command, keep-alives too, so the drive disables and its brakes
@@ -478,6 +482,7 @@ def test_a_backend_for_an_arm_with_brakes_disables_the_drive_while_the_bridge_is
         plain.close()
 
 
+@pytest.mark.wallclock
 def test_a_bridge_over_a_drive_with_brakes_ends_its_damping_on_them(served):
     """The layer learns of the brakes from its backend (loop/bridge.py): over a drive with
     holding brakes, damping ends in stopped after safety.brake_after, so the drive disables and
