@@ -17,7 +17,6 @@ from typing import Sequence
 
 from neural_block_control.app.output import metrics_table, write_json
 from neural_block_control.app.progress import Progress
-from neural_block_control.app.simulate import run_in_process, write_figures, write_trajectory_csv
 from neural_block_control.params import files as cfg
 from neural_block_control.app.bridges import BRIDGES
 from neural_block_control.params.experiment import available, comparison, compose
@@ -44,7 +43,9 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 def cmd_simulate(args: argparse.Namespace) -> int:
     exp = compose(args.experiment, args.controller, plant=args.plant,
                   scenarios=args.scenarios, overrides=_overrides(args))
+    # the in-process runner and the figures (numpy's plant, matplotlib) for this command only
     from neural_block_control.app.feasibility import announce
+    from neural_block_control.app.simulate import run_in_process, write_figures, write_trajectory_csv
 
     announce(exp)
     args.out.mkdir(parents=True, exist_ok=True)
