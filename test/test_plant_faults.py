@@ -585,10 +585,10 @@ def test_a_drive_whose_encoder_counts_the_wrong_way_is_stopped_before_the_joint_
     # zero torque from the stop on: the drive's mean over the sample the zero reached it in is a part
     assert all(rec.efforts[k] == [0.0, 0.0] for k in rec.efforts if k > stopped), \
         [(k, e) for k, e in sorted(rec.efforts.items()) if k > stopped and e != [0.0, 0.0]][:5]
-    # The elbow gains about 0.3 rad/s a sample at the limit: 2.4-2.8 rad/s at the stop after the
-    # rule's 8 samples, 3.0-3.1 after 10. A state the drive had not yet renewed (the same speed
-    # twice) can start the rule's count again, as the host decides: once 3.54 rad/s. 5 rad/s is
-    # 16 samples' push, a third of the runaway's 15 rad/s.
+    # The elbow gains about 0.3 rad/s a sample at the limit. The rule counts from the first
+    # sample faster than 0.1 rad/s, which came at 0.28-0.78 rad/s (the drive's servo time the
+    # sample spanned, the torque's first arrival): 2.4-2.8 rad/s at the stop after 8 samples,
+    # 3.0-3.1 after 10-11, once 3.54. 5 rad/s is 16 samples' push, a third of the runaway's 15.
     peak = max(abs(v[1]) for v in rec.velocities.values())
     print(f"\nwrong way: stopped {(stopped - active) * T * 1e3:.1f} ms after going active, elbow at most "
           f"{peak:.2f} rad/s; {exits[0].split('safety: ', 1)[1][:160]}")
