@@ -378,6 +378,22 @@ def test_on_a_light_arm_the_gains_derived_for_its_delay_keep_it_tracking():
     assert max(j["saturated_fraction"] for j in aware["joints"].values()) == 0.0
 
 
+@pytest.mark.slow   # the in-process runner on the six-joint arm
+def test_gains_for_a_delay_the_loop_does_not_have_are_stopped_within_a_tenth_of_a_second():
+    """The UR5 with the delay-aware gains derived for 1.7 ms on a loop without delay: the
+    predictor applies torques the arm already has, and the wrists' torques swing 0.4-1.8
+    effort limits a sample, saturated on few samples. The chatter guard took that to damping
+    only 10.3 s in, when a wrist saturated on half of its window; its variation rule (16
+    limits over the 40 samples) does within 0.1 s (tools/torque_variation.py; docs/robots.md,
+    "Gains for a delay")."""
+    exp = compose("paper", "neural", plant="ur5", overrides=["/**.expected_delay=0.0017", "plant_sim.duration=1.0"])
+    assert exp.plant["actuation_delay"] == 0.0
+    _, metrics = run_in_process(exp)
+    safety = metrics["safety"]
+    assert safety["left_active_at_s"] < 0.1, safety
+    assert "active -> damping: chatter: " in safety["events"][0] and "with its torque varying by" in safety["events"][0]
+
+
 # ------------------------------------------------------------------------- configuration
 def test_the_delays_are_validated_and_nbc_run_sets_the_expected_one():
     from neural_block_control.app.runner import ARRIVAL_P50_S, expected_delay_overrides

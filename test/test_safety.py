@@ -317,12 +317,59 @@ CHATTER = [  # torques (rows: samples), the sample damping latches at (None: sta
 
 @pytest.mark.parametrize("torques, latched", CHATTER)
 def test_chatter_at_the_torque_limits_latches_damping(torques, latched):
-    """Saturated on half of the last 80 samples, reversing twice."""
-    s = active(chatter_window=80, chatter_share=0.5, chatter_reversals=2)
+    """Saturated on half of the last 80 samples, reversing twice (the variation rule off: the
+    95 % square wave would trip it)."""
+    s = active(chatter_window=80, chatter_share=0.5, chatter_reversals=2, chatter_variation=0.0)
     at = drive(s, torques)
     assert at == latched
     if latched is not None:
         assert s.state == DAMPING and s.count("chatter") == 1 and s.reason.startswith("chatter: ")
+
+
+def sine(samples: int, period: int, level: float, joint: int = 0):
+    """joint at level x its limit in a sine of `period` samples, the other at 0."""
+    return [[level * LIMITS[i] * math.sin(2 * math.pi * k / period) if i == joint else 0.0 for i in range(2)]
+            for k in range(samples)]
+
+
+SWINGS = [  # torques (rows: samples), the sample damping latches at (None: stays active)
+    # +-0.25 of the limit every other sample, never saturated: 0.5 a step, 16 limits after 32
+    # steps (the first, from 0, is 0.25: the 33rd step reaches 16.25)
+    ([[(0.25 if k % 2 else -0.25) * LIMITS[0], 0.0] for k in range(200)], 33),
+    ([[0.0, (0.25 if k % 2 else -0.25) * LIMITS[1]] for k in range(200)], 33),   # the elbow's own limit
+    ([[(0.19 if k % 2 else -0.19) * LIMITS[0], 0.0] for k in range(200)], None),   # 0.38 a step: 15.2
+    (sine(400, 40, 1.0), None),      # the whole range and back in 0.1 s: 4 limits a window
+    (sine(400, 8, 1.0), 33),         # ... in 8 samples (50 Hz): 4 limits every 8 samples, 16 after 32
+]
+
+
+@pytest.mark.parametrize("torques, latched", SWINGS)
+def test_a_torque_swinging_back_and_forth_within_its_limits_latches_damping(torques, latched):
+    """The variation rule: a joint whose torque in force varies by 16 effort limits over the
+    last 40 samples (the sum of |tau(k) - tau(k-1)|) chatters, saturated or not; a torque that
+    goes through its whole range and back in a window varies by 4. Before, only the saturated
+    samples counted: gains made for 1.7 ms on the UR5 at no delay swung 0.4-1.8 limits a sample
+    for 10 s (tools/torque_variation.py)."""
+    s = active(chatter_window=40)
+    at = drive(s, torques)
+    assert at == latched
+    if latched is not None:
+        assert s.state == DAMPING and s.count("chatter") == 1
+        assert "with its torque varying by" in s.reason and "(safety.chatter_variation 16)" in s.reason, s.reason
+    # none is saturated on half of the window: without the variation rule each stays active
+    assert drive(active(chatter_window=40, chatter_variation=0.0), torques) is None
+
+
+def test_the_variation_counts_from_each_arming():
+    s = active(chatter_window=40)
+    swing = [[(0.25 if k % 2 else -0.25) * LIMITS[0], 0.0] for k in range(32)]
+    assert drive(s, swing) is None   # 15.75 limits so far: one step short
+    s.disarm()
+    assert s.arm()[0]
+    s.apply(0, 32, 0.0)
+    s.apply(1, 32, 0.0)
+    assert s.state == ACTIVE
+    assert drive(s, swing, start=34) is None   # counted from the arming again
 
 
 def test_chatter_is_off_with_a_window_of_zero_and_counts_from_each_arming():
@@ -814,6 +861,9 @@ BAD_CONFIGS = [
     dict(chatter_share=0.0),
     dict(chatter_share=1.5),
     dict(chatter_reversals=0),
+    dict(chatter_variation=2.0),    # a torque going one way within its limits varies by that
+    dict(chatter_variation=-1.0),
+    dict(chatter_variation=math.nan),
     dict(watchdog_max_lag=-1),
     dict(watchdog_max_lag=5),       # beyond watchdog_periods 4: such commands are too_old
     dict(arm_periods=0),
@@ -843,6 +893,10 @@ PLANT_PARAMETERS = [  # overrides of the paper experiment, the error's words (No
     (["plant_sim.safety.damping_effort_fraction=0.0"], "damping_effort_fraction"),
     (["plant_sim.actuation_delay=-0.001"], "actuation_delay"),
     (["plant_sim.auto_arm=1"], "auto_arm"),
+    (["plant_sim.safety.chatter_variation=0"], None),                 # off
+    (["plant_sim.safety.chatter_variation=2.5"], None),
+    (["plant_sim.safety.chatter_variation=2"], r"must be 0 \(off\) or more than 2,"),
+    (["plant_sim.safety.chatter_variation=-1"], "chatter_variation"),
 ]
 
 

@@ -35,9 +35,10 @@ others through the dynamics, so the whole arm goes to the safe state):
               is stopped after `brake_after` s of damping too, still or not: damping holds
               no gravity, and a loaded arm sinks through it (the UR5 at home: its shoulder
               2.9 rad in the 4.8 s damping took to find it still). Latched also from active
-              when a joint chatters at its torque limit: saturated on chatter_share of the
-              last chatter_window samples, its sign reversing chatter_reversals times
-              (ChatterWatch).
+              when a joint chatters: at its torque limit, saturated on chatter_share of the
+              last chatter_window samples, its sign reversing chatter_reversals times; or
+              anywhere in its range, its torque varying by chatter_variation effort limits
+              over those samples (ChatterWatch).
     stopped   latched: zero torque (an arm with holding brakes on them: BRAKED). Re-armed
               only on request.
 
@@ -135,6 +136,9 @@ IMPLAUSIBLE_FACTOR = 4.0
 #: slow it (the controllers', the safety controller's, the damping's) speeds it up. The arm is
 #: stopped (zero torque) at once, not damped (SafetyLayer._wrong_way).
 WRONG_WAY_SAMPLES = 8
+#: the most a torque that goes one way within its limits (-limit .. +limit) varies by, in
+#: effort limits: ChatterWatch's variation rule must ask for more
+MONOTONE_VARIATION = 2.0
 WRONG_WAY_SPEED = 0.1   # rad/s
 #: what to check when a joint was driven the wrong way
 WRONG_WAY_REMEDY = ("a positive torque must move the joint positive: check its encoder's and its motor's "
@@ -274,6 +278,7 @@ class SafetyConfig:
     chatter_window: int = 40                       # samples, 0: off (ChatterWatch)
     chatter_share: float = 0.5                     # of them saturated ...
     chatter_reversals: int = 2                     # ... with this many sign reversals: damping
+    chatter_variation: float = 16.0                # effort limits the torque varies by over the window, 0: off
     #: M(q)^-1 over the arm's range (ArmModel.mobility_over; empty: unknown), caps Kd
     mobility: Sequence[Any] = field(default=(), repr=False, compare=False)
     #: each joint's inertia 1 / (M^-1)_ii at a posture (ArmModel.joint_inertia; None: unknown):
@@ -310,6 +315,10 @@ class SafetyConfig:
         if self.chatter_window < 0 or not 0.0 < self.chatter_share <= 1.0 or self.chatter_reversals < 1:
             raise ValueError("chatter_window must be >= 0 (0: off), chatter_share in (0, 1] and "
                              "chatter_reversals >= 1")
+        if not (math.isfinite(self.chatter_variation)
+                and (self.chatter_variation == 0.0 or self.chatter_variation > MONOTONE_VARIATION)):
+            raise ValueError(f"chatter_variation = {self.chatter_variation!r}: must be 0 (off) or more than "
+                             f"{MONOTONE_VARIATION:g} (a torque going one way within its limits varies by that much)")
         table = {name: _per_joint(name, getattr(self, name), n)
                  for name in ("damping", "damping_limit", "position_min", "position_max", "velocity_max",
                               "soft_lower_limit", "soft_upper_limit", "k_position", "k_velocity")}
@@ -429,16 +438,27 @@ class SafetyConfig:
 
 
 class ChatterWatch:
-    """A joint in a limit cycle between its torque limits: saturated (|tau| at SATURATED_SHARE
-    of the limit or more) on at least `share` of the last `window` samples, the sign of its
-    saturated torque reversing `reversals` times among them. A delay of two samples or more
-    for a while makes the paper's law do so, full torque one way then the other (docs/delay.md,
-    "Limits"); a torque saturated one way (a reference the arm cannot follow) does not count."""
+    """A joint whose torque oscillates, by two rules over the last `window` samples.
 
-    def __init__(self, window: int, share: float, reversals: int, limits: Sequence[float]) -> None:
+    - At its limits: saturated (|tau| at SATURATED_SHARE of the limit or more) on at least
+      `share` of them, the sign of its saturated torque reversing `reversals` times among them.
+      A delay of two samples or more for a while makes the paper's law do so, full torque one
+      way then the other (docs/delay.md, "Limits"); a torque saturated one way (a reference the
+      arm cannot follow) does not count.
+    - Anywhere in its range: its total variation, the sum of |tau(k) - tau(k-1)|, at least
+      `variation` effort limits. A torque that goes one way within its limits varies by at
+      most MONOTONE_VARIATION, so more is a swing back and forth; gains made for a longer
+      delay than the loop's swung 0.4-1.8 limits each sample on the UR5, below saturation on
+      most samples, for 10 s before the first rule caught them. Healthy runs vary by at most
+      5.7 limits over 40 samples (the excitation scenario; tools/torque_variation.py)."""
+
+    def __init__(self, window: int, share: float, reversals: int, limits: Sequence[float],
+                 variation: float = 0.0) -> None:
         self.window, self.reversals = window, reversals
         self.need = max(1, math.ceil(share * window))
+        self.limits = tuple(limits)
         self.at = [SATURATED_SHARE * x for x in limits]   # |tau| from which a joint is saturated
+        self.swing_at = [variation * x for x in limits] if variation > 0.0 else None   # N m over the window
         self.reset()
 
     def reset(self) -> None:
@@ -446,6 +466,28 @@ class ChatterWatch:
         self.saturated: list[deque[tuple[int, bool]]] = [deque() for _ in range(n)]   # (k, reversed)
         self._reversed = [0] * n
         self._sign = [0] * n
+        self._steps: list[deque[float]] = [deque() for _ in range(n)]   # |tau(k) - tau(k-1)|, newest last
+        self._variation = [0.0] * n
+        self._last: list[float | None] = [None] * n
+
+    def swing(self, joint: int, tau: float) -> str:
+        """The torque in force over the next sample; '' or why the joint swings (the second
+        rule: off where no variation was given)."""
+        if self.swing_at is None:
+            return ""
+        last, self._last[joint] = self._last[joint], tau
+        if last is None:
+            return ""
+        steps = self._steps[joint]
+        steps.append(abs(tau - last))
+        total = self._variation[joint] + steps[-1]
+        if len(steps) > self.window:
+            total -= steps.popleft()
+        self._variation[joint] = total
+        if total >= self.swing_at[joint]:
+            return (f"with its torque varying by {total / self.limits[joint]:.3g} times its effort limit over the "
+                    f"last {len(steps)} samples (safety.chatter_variation {self.swing_at[joint] / self.limits[joint]:g})")
+        return ""
 
     def observe(self, joint: int, k: int, tau: float) -> str:
         """The torque in force over sample k; '' or why the joint chatters."""
@@ -485,7 +527,8 @@ class SafetyLayer:
         self._limit = config.effort_limit
         self._rate_step = config.torque_rate_limit * config.sample_time
         self._chatter = (ChatterWatch(config.chatter_window, config.chatter_share, config.chatter_reversals,
-                                      config.effort_limit) if config.chatter_window else None)
+                                      config.effort_limit, config.chatter_variation)
+                         if config.chatter_window else None)
         self.state = DISARMED
         self.reason = "start"
         self.estop_engaged = False
@@ -817,9 +860,11 @@ class SafetyLayer:
             elif self._chatter is not None:
                 chatter = self._chatter
                 for i, tau in enumerate(self.output):   # the torque in force over sample k - 1
-                    if not chatter.saturated[i] and -chatter.at[i] < tau < chatter.at[i]:
-                        continue   # nothing to age out, nothing to add: the common case
-                    why = chatter.observe(i, k - 1, tau)
+                    why = chatter.swing(i, tau)
+                    if not why:
+                        if not chatter.saturated[i] and -chatter.at[i] < tau < chatter.at[i]:
+                            continue   # nothing to age out, nothing to add: the common case
+                        why = chatter.observe(i, k - 1, tau)
                     if why:
                         self.tally("chatter")
                         self._transition(DAMPING, f"chatter: {self.config.joints[i]} {why}")

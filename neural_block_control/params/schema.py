@@ -16,6 +16,7 @@ from neural_block_control.core.activation import ACTIVATIONS
 from neural_block_control.core.references import REFERENCE_TYPES
 from neural_block_control.core.velocity import VELOCITY_SOURCES
 from neural_block_control.loop.gate import MODES
+from neural_block_control.loop.safety import MONOTONE_VARIATION
 from neural_block_control.loop.topics import SAFETY_STATE
 
 INF = math.inf
@@ -140,6 +141,7 @@ BRIDGE = [
     Param("safety.chatter_window", 40, int, "chatter at the torque limits latches damping: a joint saturated on safety.chatter_share of the last this many samples, its sign reversing safety.chatter_reversals times (0: off; docs/hardware_bridge.md, \"Safety layer\")", 0, 100000),
     Param("safety.chatter_share", 0.5, float, "share of safety.chatter_window a joint must be saturated (|tau| >= 98 % of its effort limit) for chatter", 0.0, 1.0, open_low=True),
     Param("safety.chatter_reversals", 2, int, "sign reversals of the saturated torque within safety.chatter_window for chatter", 1, 100000),
+    Param("safety.chatter_variation", 16.0, float, "chatter anywhere in the torque range latches damping too: a joint whose torque varies by this many times its effort limit over the last safety.chatter_window samples (the sum of |tau(k) - tau(k-1)|; a torque going one way varies by at most 2; healthy runs at most 5.7 over 40 samples; 0: off; docs/hardware_bridge.md, \"Safety layer\")", 0.0, 1000.0),
 ]
 
 
@@ -499,6 +501,17 @@ def _watchdog_lag(p: Mapping[str, Any]) -> str | None:
     if p["watchdog_max_lag"] > p["watchdog_periods"]:
         return (f"parameter watchdog_max_lag = {p['watchdog_max_lag']}: must not exceed watchdog_periods "
                 f"({p['watchdog_periods']}); commands older than that are refused as too_old")
+    return None
+
+
+@rule("plant_sim", "udp_bridge", "ros2_control_bridge")
+def _chatter_variation_beyond_one_way(p: Mapping[str, Any]) -> str | None:
+    """A torque that goes one way within its limits varies by 2 of them: a variation rule at or
+    below that would take any full-range motion for chatter (loop/safety.py, ChatterWatch)."""
+    value = p["safety.chatter_variation"]
+    if 0.0 < value <= MONOTONE_VARIATION:
+        return (f"parameter safety.chatter_variation = {value!r}: must be 0 (off) or more than "
+                f"{MONOTONE_VARIATION:g}, the effort limits a torque going one way within its limits varies by")
     return None
 
 
