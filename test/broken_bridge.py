@@ -17,7 +17,7 @@ from neural_block_control.nodes.common import main_for  # noqa: E402
 from neural_block_control.nodes.plant_node import PlantNode  # noqa: E402
 
 BROKEN = ("disarmed_at_start", "arm_timeout", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
-          "future", "estop", "estop_torque", "chatter", "watchdog", "watchdog_lag", "safety_state", "stamps")
+          "future", "estop", "estop_torque", "chatter", "swing", "watchdog", "watchdog_lag", "safety_state", "stamps")
 
 
 class Republish:
@@ -73,6 +73,8 @@ class BrokenBridge(PlantNode):
             core.emergency_stop = lambda engaged, now: core.safety.emergency_stop(engaged) and None
         elif rule == "chatter":
             safety._chatter = None   # the guard off, whatever safety.chatter_window says
+        elif rule == "swing":   # the chatter guard at the torque limits only, as before its variation rule
+            safety._chatter.swing_at = None
         elif rule == "watchdog":
             safety.config = dataclasses.replace(safety.config, watchdog_periods=10**6)
         elif rule == "watchdog_lag":   # any accepted command feeds the watchdog, however late

@@ -414,6 +414,7 @@ BROKEN = [
     ("estop", "estop", "estop"),
     ("estop_torque", "estop", "estop"),   # every try of the E-stop rule sees the torque kept
     ("chatter", "chatter", "chatter"),
+    ("swing", "swing", "swing"),
     ("watchdog", "watchdog_silence", "watchdog_silence"),
     ("watchdog_lag", "watchdog_lag", "watchdog_lag"),
     ("stamps", "stamps,effort_echo", "stamps"),

@@ -45,6 +45,9 @@ line per rule, PASS or FAIL, exiting 1 on a failure. The rules, in the order the
                        in force, to stopped and zero torque) and blocks arming
     chatter            the first joint commanded at + and - its limit in turn, every 6 samples:
                        damping latches within safety.chatter_window samples (40 by default)
+    swing              the first joint commanded at + and - a share of its limit in turn, every
+                       sample, never saturated: its torque varies by safety.chatter_variation
+                       (16) effort limits within 3/4 of the window, and damping latches within it
     watchdog_silence   commands stop: damping latches within watchdog_periods (+ 1) samples
                        whose state went out (a bridge's own stalls are not counted)
     watchdog_lag       the first joint's commands all come watchdog_max_lag + 1 samples after
@@ -103,7 +106,7 @@ from neural_block_control.loop import codec as wire
 from neural_block_control.loop.safety import STATE_CODES, STATES, WATCHDOG_HARD_FACTOR, state_name
 
 RULES = ("disarmed_at_start", "arm_timeout", "directions", "scale", "joint_names", "effort_echo", "latency", "clamp", "non_finite", "stale",
-         "future", "estop", "chatter", "watchdog_silence", "watchdog_lag", "watchdog_kill", "safety_state", "stamps")
+         "future", "estop", "chatter", "swing", "watchdog_silence", "watchdog_lag", "watchdog_kill", "safety_state", "stamps")
 DISARMED, ARMED, ACTIVE, DAMPING, STOPPED = (STATE_CODES[s] for s in ("disarmed", "armed", "active", "damping", "stopped"))
 #: torques the probe commands, as fractions of each joint's limit
 STEP_FRACTION = 0.03
@@ -156,6 +159,9 @@ LASTING_SAMPLES = 20
 PULSE_SAMPLES = 12
 #: samples the chatter rule's torque keeps one sign
 CHATTER_HALF_PERIOD = 6
+#: the swing rule's torque (a share of the limit) stays below this: below the saturation the
+#: chatter rule needs (loop/safety.py, SATURATED_SHARE 0.98), with a margin
+SWING_MAX_SHARE = 0.9
 #: tries of a phase whose precondition (the bridge active) a stall or a fault broke
 PHASE_ATTEMPTS = 4
 #: a bridge that should act within N of its samples (disarm, latch damping, count a refusal)
@@ -302,7 +308,8 @@ class Probe:
 
     def configure(self) -> None:
         p = self.parameters(["joints", "sample_time", "watchdog_periods", "watchdog_max_lag",
-                             "emergency_stop_topic", "safety.chatter_window", "safety.arm_periods",
+                             "emergency_stop_topic", "safety.chatter_window", "safety.chatter_variation",
+                             "safety.arm_periods",
                              "safety.estop_damping", "safety.damping_effort_fraction", "simulated_drive"])
         self.joints = list(self.options.joints or p.get("joints") or [])
         if not self.joints:
@@ -313,6 +320,7 @@ class Probe:
         self.max_lag = int(p.get("watchdog_max_lag", 1))   # a bridge without it: the default
         self.estop_topic = p.get("emergency_stop_topic", "/emergency_stop")
         self.chatter_window = int(p.get("safety.chatter_window", 40))   # a bridge without it: the default
+        self.chatter_variation = float(p.get("safety.chatter_variation", 16.0))   # likewise
         self.arm_periods = int(p.get("safety.arm_periods", 40))         # likewise
         self.estop_damping = bool(p.get("safety.estop_damping", False))  # the E-stop's stop category 1
         self.damping_fraction = float(p.get("safety.damping_effort_fraction", 0.3))
@@ -1393,6 +1401,14 @@ class Kit:
 
     def chatter(self) -> None:
         self.tried(("chatter",), self._chatter_once)
+        self._recovered()
+
+    def swing(self) -> None:
+        self.tried(("swing",), self._swing_once)
+        self._recovered()
+
+    def _recovered(self) -> None:
+        """Armed again after a rule that latched damping."""
         if self.p.newest_row().get("safety_state") != ACTIVE:
             self.wait_stopped()
             self.recover()
@@ -1400,20 +1416,57 @@ class Kit:
     def _chatter_once(self) -> list[tuple[str, bool, str]]:
         """The first joint at + and - its limit in turn (CHATTER_HALF_PERIOD samples each), the
         others held: damping must latch within safety.chatter_window samples, after the second
-        reversal. Interrupted when the bridge left active before, or otherwise than to
-        damping, or the probe did not answer every sample in time before the latch (then the
-        watchdog may have latched it)."""
-        p = self.p
-        window, joint = p.chatter_window, p.joints[0]
+        reversal."""
+        window = self.p.chatter_window
         if window <= 0:
             return [("chatter", False, f"the bridge's chatter guard is off (safety.chatter_window {window})")]
+        gone, how = self._oscillate("chatter", 1.0, CHATTER_HALF_PERIOD,
+                                    f"at + and - its limit in turn, every {CHATTER_HALF_PERIOD} samples")
+        if gone is None:
+            return [("chatter", False, f"{how}: no damping within {window + 4} samples "
+                                       f"(safety.chatter_window {window})")]
+        # not before two reversals (a bridge that latches on any saturated torque fails the
+        # clamp rule, whose pulse must leave it active), not after the window
+        ok = 2 * CHATTER_HALF_PERIOD <= gone <= window
+        return [("chatter", ok, f"{how}: damping latched {gone} samples after it began (between "
+                 f"{2 * CHATTER_HALF_PERIOD} and safety.chatter_window {window})")]
+
+    def _swing_once(self) -> list[tuple[str, bool, str]]:
+        """The first joint at + and - a share of its limit in turn every sample, never
+        saturated, the others held: its torque varies by 2 x that share a sample, reaching
+        safety.chatter_variation limits within 3/4 of the window; damping must latch within the
+        window (loop/safety.py, ChatterWatch's variation rule)."""
+        window, variation = self.p.chatter_window, self.p.chatter_variation
+        if window <= 0 or variation <= 0.0:
+            return [("swing", False, f"the bridge's variation rule is off (safety.chatter_window {window}, "
+                                     f"safety.chatter_variation {variation:g})")]
+        share = variation / (2.0 * math.floor(0.75 * window))
+        if share > SWING_MAX_SHARE:
+            return [("swing", False, f"safety.chatter_variation {variation:g} over safety.chatter_window {window} "
+                                     f"samples: no torque below saturation reaches it (a share of {share:.2f} "
+                                     f"of the limit each sample)")]
+        gone, how = self._oscillate("swing", share, 1, f"at + and - {share:.2f} of its limit in turn, every sample")
+        if gone is None:
+            return [("swing", False, f"{how}: no damping within {window + 4} samples (safety.chatter_variation "
+                                     f"{variation:g} over safety.chatter_window {window})")]
+        return [("swing", gone <= window, f"{how}: damping latched {gone} samples after it began (within "
+                                          f"safety.chatter_window {window})")]
+
+    def _oscillate(self, rule: str, share: float, half_period: int, what: str) -> tuple[int | None, str]:
+        """The first joint at + and - `share` of its limit in turn, `half_period` samples each,
+        the others held, for safety.chatter_window + 4 samples: the samples after its start
+        that the bridge left active in (None: it stayed), and how it was driven. Interrupted
+        when the bridge left active before, or otherwise than to damping, or the probe did not
+        answer every sample in time before the latch (then the watchdog may have latched it)."""
+        p = self.p
+        window, joint = p.chatter_window, p.joints[0]
         hold = self.hold()
         start = p.k + 2
         end = start + window + 4
 
         def policy(i: int, k: int, q: float, dq: float) -> float:
             if i == 0 and k >= start:
-                return p.limits[0] * (1.0 if ((k - start) // CHATTER_HALF_PERIOD) % 2 == 0 else -1.0)
+                return share * p.limits[0] * (1.0 if ((k - start) // half_period) % 2 == 0 else -1.0)
             return hold(i, k, q, dq)
 
         def left() -> bool:   # the rows of the rule's samples only (a few dozen)
@@ -1422,7 +1475,7 @@ class Kit:
         p.policy = policy
         try:
             p.spin_until(lambda: p.k >= end or (p.k > start and left()), 5.0 + 20 * (end - p.k) * p.T,
-                         "the chatter rule's torques")
+                         f"the {rule} rule's torques")
         finally:
             p.policy = hold
         p.settle_rows(min(p.k, end) - 1)
@@ -1442,16 +1495,9 @@ class Kit:
                               f"to {1e3 * lag:.1f} ms behind)")
         if gone is not None and p.rows[gone]["safety_state"] != DAMPING:
             raise Interrupted(self.left_active(gone, gone))
-        how = f"{joint} at + and - its limit in turn, every {CHATTER_HALF_PERIOD} samples"
-        if gone is None:
-            return [("chatter", False, f"{how}: no damping within {end - start} samples "
-                                       f"(safety.chatter_window {window})")]
-        self.wait_stopped()
-        # not before two reversals (a bridge that latches on any saturated torque fails the
-        # clamp rule, whose pulse must leave it active), not after the window
-        ok = 2 * CHATTER_HALF_PERIOD <= gone - start <= window
-        return [("chatter", ok, f"{how}: damping latched {gone - start} samples after it began (between "
-                 f"{2 * CHATTER_HALF_PERIOD} and safety.chatter_window {window})")]
+        if gone is not None:
+            self.wait_stopped()
+        return (None if gone is None else gone - start), f"{joint} {what}"
 
     def _damping_after(self, newest: dict[int, int], rule: str, how: str) -> list[tuple[str, bool, str]]:
         """Damping must latch within watchdog_periods + 1 answerable samples after the first
@@ -1756,7 +1802,7 @@ def check(options: Options, log: Callable[[str], None] = lambda _t: None) -> lis
               ("names", kit.names, ("joint_names",)),
               ("steps", kit.steps, ("effort_echo", "latency")), ("clamp", kit.clamp, ("clamp",)),
               ("refusals", kit.refusals, ("non_finite", "stale", "future")), ("estop", kit.estop, ("estop",)),
-              ("chatter", kit.chatter, ("chatter",)),
+              ("chatter", kit.chatter, ("chatter",)), ("swing", kit.swing, ("swing",)),
               ("silence", kit.silence, ("watchdog_silence", "watchdog_lag", "watchdog_kill")),
               ("lag", kit.lag, ("watchdog_lag",)),
               ("kill", kit.kill, ("watchdog_kill",))]
