@@ -125,6 +125,9 @@ UNGUARDED = {
 }
 #: a torque at this share of the effort limit or more counts as saturated (ChatterWatch)
 SATURATED_SHARE = 0.98
+#: the most a torque that goes one way within its limits (-limit .. +limit) varies by, in
+#: effort limits: ChatterWatch's variation rule must ask for more
+MONOTONE_VARIATION = 2.0
 #: a measured velocity beyond this many times the joint's velocity_max is no motion of the
 #: arm but a drive or an encoder gone wrong (an overflowed counter, a bit error): the joint is
 #: unmeasured for that sample. (The safety controller would answer it with up to k_velocity
@@ -136,9 +139,6 @@ IMPLAUSIBLE_FACTOR = 4.0
 #: slow it (the controllers', the safety controller's, the damping's) speeds it up. The arm is
 #: stopped (zero torque) at once, not damped (SafetyLayer._wrong_way).
 WRONG_WAY_SAMPLES = 8
-#: the most a torque that goes one way within its limits (-limit .. +limit) varies by, in
-#: effort limits: ChatterWatch's variation rule must ask for more
-MONOTONE_VARIATION = 2.0
 WRONG_WAY_SPEED = 0.1   # rad/s
 #: what to check when a joint was driven the wrong way
 WRONG_WAY_REMEDY = ("a positive torque must move the joint positive: check its encoder's and its motor's "
@@ -471,8 +471,8 @@ class ChatterWatch:
         self._last: list[float | None] = [None] * n
 
     def swing(self, joint: int, tau: float) -> str:
-        """The torque in force over the next sample; '' or why the joint swings (the second
-        rule: off where no variation was given)."""
+        """The torque in force over the sample just ended; '' or why the joint swings (the
+        second rule: off where no variation was given)."""
         if self.swing_at is None:
             return ""
         last, self._last[joint] = self._last[joint], tau
