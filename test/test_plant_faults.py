@@ -531,8 +531,10 @@ def test_a_drive_whose_encoder_reads_the_arm_outside_its_range_is_not_armed(proc
     print(f"\narm refused: {answer[1]}")
 
 
-def _wrong_way_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", str, str]:
-    """The UDP bridge over a drive whose elbow encoder is inverted, armed, the elbow's
+def _wrong_way_run(procs, tmp_path: Path, attempt: int, state_every: int = 1) -> tuple["Recorder", str, str]:
+    """The UDP bridge over a drive whose elbow encoder is inverted, sending its state every
+    `state_every` servo cycles of 4000 Hz (1, the drive's default; 20: 200 Hz, every other
+    2.5 ms sample), armed, the elbow's
     'controller' at its effort limit: what was recorded, the bridge's log, the drive's."""
     from neural_block_control.app.bridges import free_udp_port
 
@@ -544,7 +546,8 @@ def _wrong_way_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", str
                           **{"qos.reliability": "reliable", "qos.depth": 10})
     files = [*PAPER_FILES, override]
     port = free_udp_port()
-    drive = procs.start(drive_argv(port, files, "--encoder-inverted", "elbow"), env, f"drive_emulator{attempt}")
+    drive = procs.start(drive_argv(port, files, "--encoder-inverted", "elbow", "--state-every", str(state_every)),
+                        env, f"drive_emulator{attempt}")
     bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env,
                          f"udp_bridge{attempt}")
     _up(procs, bridge)
@@ -562,17 +565,24 @@ def _wrong_way_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", str
     return rec, procs.output(bridge), procs.output(drive)
 
 
-def test_a_drive_whose_encoder_counts_the_wrong_way_is_stopped_before_the_joint_runs_away(procs, tmp_path):
+@pytest.mark.parametrize("state_every, stop_within, peak_below, effort_lag",
+                         [(1, 0.15, 5.0, 0), (20, 0.25, 8.0, 2)], ids=["state_each_sample", "state_every_other_sample"])
+def test_a_drive_whose_encoder_counts_the_wrong_way_is_stopped_before_the_joint_runs_away(procs, tmp_path, state_every,
+                                                                                         stop_within, peak_below,
+                                                                                         effort_lag):
     """The UDP bridge over a drive whose elbow encoder is wired the other way round; the
     elbow's 'controller' pushes at its effort limit, +15 N m, as a controller does whose joint
     runs from its reference. As the bridge sees it the elbow moves negative, braked at the limit
     and faster at each sample: the bridge stops the arm (zero torque) within 0.15 s of going
     active, names the elbow and says what to check. (Before, it stayed active: in process the
-    elbow so ran to 15 rad/s and into its end stop in 0.54 s.)"""
-    rec, log, drive_log = _wrong_way_run(procs, tmp_path, 1)
+    elbow so ran to 15 rad/s and into its end stop in 0.54 s.) A drive that sends its state at
+    half the loop's rate is stopped too, within twice the samples: every other sample repeats a
+    state, which neither counts nor ends the rule's row (before, each repeat ended it, and the
+    elbow ran away)."""
+    rec, log, drive_log = _wrong_way_run(procs, tmp_path, 1, state_every)
     exits = safety_exits(log)
     if exits and "active -> damping: watchdog: " in exits[0]:   # a stall of the host first; once more
-        rec, log, drive_log = _wrong_way_run(procs, tmp_path, 2)
+        rec, log, drive_log = _wrong_way_run(procs, tmp_path, 2, state_every)
         exits = safety_exits(log)
     assert "encoder of elbow inverted" in drive_log, drive_log[-1000:]
     assert exits and "active -> stopped: wrong way: braked at the effort limit for 8 samples" in exits[0], \
@@ -580,19 +590,22 @@ def test_a_drive_whose_encoder_counts_the_wrong_way_is_stopped_before_the_joint_
     assert ": elbow (to " in exits[0] and "check its encoder's and its motor's directions" in exits[0], exits
     active = min(k for k, r in rec.rows.items() if r["safety_state"] == ACTIVE)
     stopped = min(k for k, r in rec.rows.items() if r["safety_state"] == STOPPED)
-    assert (stopped - active) * T < 0.15, (active, stopped)
+    assert (stopped - active) * T < stop_within, (active, stopped)
     assert {r["safety_state"] for k, r in rec.rows.items() if k >= stopped} == {STOPPED}   # latched
     # zero torque from the stop on: the drive's mean over the sample the zero reached it in is a part
-    assert all(rec.efforts[k] == [0.0, 0.0] for k in rec.efforts if k > stopped), \
+    # (a drive's state every other sample: a state not renewed repeats the torque it last measured)
+    assert all(rec.efforts[k] == [0.0, 0.0] for k in rec.efforts if k > stopped + effort_lag), \
         [(k, e) for k, e in sorted(rec.efforts.items()) if k > stopped and e != [0.0, 0.0]][:5]
     # The elbow gains about 0.3 rad/s a sample at the limit. The rule counts from the first
     # sample faster than 0.1 rad/s, which came at 0.28-0.78 rad/s (the drive's servo time the
     # sample spanned, the torque's first arrival): 2.4-2.8 rad/s at the stop after 8 samples,
     # 3.0-3.1 after 10-11, once 3.54. 5 rad/s is 16 samples' push, a third of the runaway's 15.
+    # Its state every other sample, the count takes about twice the samples: 5.5-5.8 rad/s at the stop, 17-18
+    # samples in; 8 is 26 samples' push. (Before a repeat held the count, the elbow ran to 32 rad/s.)
     peak = max(abs(v[1]) for v in rec.velocities.values())
     print(f"\nwrong way: stopped {(stopped - active) * T * 1e3:.1f} ms after going active, elbow at most "
           f"{peak:.2f} rad/s; {exits[0].split('safety: ', 1)[1][:160]}")
-    assert peak < 5.0, (peak, stopped - active)
+    assert peak < peak_below, (peak, stopped - active)
 
 
 def test_an_arm_on_holding_brakes_is_held_by_its_drive_while_the_udp_bridge_is_disarmed(procs, tmp_path):

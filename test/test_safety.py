@@ -665,6 +665,9 @@ WRONG_WAY = [  # the torque held over each sample (elbow), the velocity then mea
     ([15.0] * 15, [-0.2 * (k + 1) for k in range(7)] + [-1.4] + [-0.2 * (k + 8) for k in range(7)], None),  # not in a row
     ([15.0] * 10, [-0.01 * (k + 1) for k in range(10)], None),   # below 0.1 rad/s: at rest, no direction
     ([15.0] * 10, [-0.2 * (k + 1) for k in range(4)] + [math.nan] + [-0.2 * (k + 6) for k in range(5)], None),
+    # a drive that renews its state every other sample: a repeat holds the count, a slower state ends it
+    ([15.0] * 18, [-0.2 * (k // 2 + 1) for k in range(18)], 15),
+    ([15.0] * 18, [-0.2 * (k // 2 + 1) for k in range(7)] + [-0.6] + [-0.2 * (k // 2 + 5) for k in range(10)], None),
 ]
 
 
@@ -686,8 +689,8 @@ def test_a_joint_braked_at_its_limit_that_speeds_up_is_driven_the_wrong_way_and_
         return
     assert (k, s.state, s.count("wrong_way")) == (stopped, STOPPED, 1)
     assert dict(writes) == {1: 0.0} and s.output == [0.0, 0.0]
-    assert s.reason.startswith("wrong way: braked at the effort limit for 8 samples and faster at each, at sample 8: "
-                               f"elbow (to 1.6 rad/s against {torques[0]:+.3g} N m); zero torque: a positive torque "
+    assert s.reason.startswith("wrong way: braked at the effort limit for 8 samples and faster at each, at sample "
+                               f"{stopped}: elbow (to 1.6 rad/s against {torques[0]:+.3g} N m); zero torque: a positive torque "
                                "must move the joint positive"), s.reason
     assert s.arm()[0] and s.state == ARMED   # re-armed on request, as any stop
 

@@ -134,7 +134,8 @@ MONOTONE_VARIATION = 2.0
 #: times it, its whole effort limit, for as long as it lasts.)
 IMPLAUSIBLE_FACTOR = 4.0
 #: an active joint whose torque has braked it at its effort limit (SATURATED_SHARE) for this
-#: many samples in a row while it sped up each sample, faster than WRONG_WAY_SPEED, is driven
+#: many samples in a row while it sped up each sample, faster than WRONG_WAY_SPEED (a state not
+#: renewed, the same velocity again, neither counts nor breaks the row), is driven
 #: the wrong way: its encoder or its motor counts the other way round, so every torque meant to
 #: slow it (the controllers', the safety controller's, the damping's) speeds it up. The arm is
 #: stopped (zero torque) at once, not damped (SafetyLayer._wrong_way).
@@ -890,12 +891,21 @@ class SafetyLayer:
 
     def _count_wrong_way(self, velocity: Sequence[float]) -> None:
         """Each joint's samples in a row whose torque (the one in force over the sample that
-        just ended) braked it at its effort limit while it sped up (a NaN velocity: not)."""
+        just ended) braked it at its effort limit while it sped up (a NaN velocity: not).
+
+        A velocity equal to the one before is a state the drive did not renew (a drive slower
+        than the loop, a catch-up): it neither adds to the count nor ends it, so that a drive
+        renewing every other sample cannot hide a joint driven the wrong way."""
         at, before, wrong = self._saturated_at, self._dq, self._wrong
         for i, v in enumerate(velocity):
             tau = self.output[i]
             braking = (tau >= at[i] and v < -WRONG_WAY_SPEED) or (tau <= -at[i] and v > WRONG_WAY_SPEED)
-            wrong[i] = wrong[i] + 1 if braking and abs(v) > abs(before[i]) else 0
+            if not braking:
+                wrong[i] = 0
+            elif abs(v) > abs(before[i]):
+                wrong[i] += 1
+            elif v != before[i]:
+                wrong[i] = 0
 
     def _wrong_way(self, k: int) -> Writes:
         """A joint braked at its effort limit for WRONG_WAY_SAMPLES samples while it sped up:
