@@ -414,6 +414,8 @@ def test_the_delays_are_validated_and_nbc_run_sets_the_expected_one():
     assert declared_delay(BridgeOptions("sim")) == 0.0
     assert declared_delay(BridgeOptions("ros2_control", update_rate=500.0)) == pytest.approx(2.1e-3)
     assert declared_delay(BridgeOptions("udp", drive_delay=1e-3)) == pytest.approx(1.2e-3)
+    # a drive sending its state every 10 servo cycles of 4 kHz: each state 1.125 ms older on average
+    assert declared_delay(BridgeOptions("udp", state_every=10)) == pytest.approx(0.2e-3 + 1.125e-3)
     r2c = declared_delay(BridgeOptions("ros2_control"))
     assert expected_delay_overrides(exp, "auto", "realtime", r2c)[0] == \
         f"shoulder_controller.expected_delay={0.002 + ARRIVAL_P50_S + r2c!r}"
@@ -638,3 +640,20 @@ def test_the_safety_layer_latches_the_chatter_of_a_transient_delay(width, lag, l
     else:
         assert layer.state == DAMPING and layer.reason.startswith("chatter: "), layer.reason
         assert latched[0] <= at <= latched[1], (at, layer.reason)
+
+
+def test_a_drive_with_a_state_rate_of_its_own_is_a_udp_option_passed_to_the_drive():
+    """`nbc run --drive-state-every N` reaches the drive emulator's argv; it needs the UDP
+    bridge and N >= 1."""
+    from neural_block_control.app.bridges import BridgeOptions, check, with_bridge
+    from neural_block_control.app.launch_file import ProcessSpec
+
+    plant = ProcessSpec(name="plant_sim", argv=["plant_sim", "--ros-args", "--params-file", "arm.yaml"])
+    drive, bridge = with_bridge([plant], BridgeOptions("udp", state_every=20))
+    assert drive.name == "drive_emulator" and drive.argv[drive.argv.index("--state-every") + 1] == "20"
+    assert drive.argv[drive.argv.index("--params-file") + 1] == "arm.yaml" and bridge.executable == "udp_bridge"
+    check(BridgeOptions("udp", state_every=20), "realtime")
+    with pytest.raises(ValueError, match="--drive-state-every need --bridge udp"):
+        check(BridgeOptions("sim", state_every=20), "realtime")
+    with pytest.raises(ValueError, match="--drive-state-every 0: must be >= 1"):
+        check(BridgeOptions("udp", state_every=0), "realtime")

@@ -492,12 +492,24 @@ def test_a_bridge_to_a_real_arm_ignores_auto_arm_and_waits_for_its_operator(proc
     assert "safety: no inertias known, the damping [10.0, 10.0] N m s/rad is not checked" in log, log[-2000:]
 
 
-def test_a_drive_whose_encoder_reads_the_arm_outside_its_range_is_not_armed(procs, tmp_path):
+NOT_ARMED = [  # the drive's fault options, what the refusal says, the drive's own line of it
+    (["--encoder-offset", "elbow", "4.0"], ["elbow at 4", "outside its range [-2, 3.6] (safety.position_min/max)"],
+     "encoder offset of elbow (4.0 rad)"),
+    (["--state-every", "20"], ["measurement: the backend renewed its state on only ",
+                               "of the last 40 published samples (safety.unrenewed_share 0.25): its state rate is "
+                               "below the loop's (400 Hz): not armed"], "a state every 20 servo cycles (200 Hz)"),
+]
+
+
+@pytest.mark.parametrize("options, refusal, drive_says", NOT_ARMED, ids=["encoder_offset", "state_at_half_rate"])
+def test_a_drive_that_cannot_be_trusted_is_not_armed(procs, tmp_path, options, refusal, drive_says):
     """The UDP bridge over a drive whose elbow encoder reads 4 rad more than the arm is (a
-    mis-homed encoder: 4 rad, beyond the elbow's 3.6). ~/arm is refused, naming the elbow,
-    its position and its range; the bridge stays disarmed, zero torque, while its
-    'controllers' answer every state. (Before, it armed, and the elbow's controller would
-    have driven it 4 rad toward its reference.)"""
+    mis-homed encoder: 4 rad, beyond the elbow's 3.6), or over a drive that sends its state at
+    200 Hz, half the loop's rate. ~/arm is refused, naming the elbow, its position and its
+    range, or what the backend renewed; the bridge stays disarmed, zero torque, while its
+    'controllers' answer every state. (Before, it armed: the elbow's controller would have
+    driven it 4 rad toward its reference; behind the slow drive every controller chattered at
+    the effort limits until the chatter guard latched, 0.17-0.25 s in.)"""
     from neural_block_control.app.bridges import free_udp_port
 
     env = ros_env()
@@ -506,7 +518,7 @@ def test_a_drive_whose_encoder_reads_the_arm_outside_its_range_is_not_armed(proc
                           **{"qos.reliability": "reliable", "qos.depth": 10})
     files = [*PAPER_FILES, override]
     port = free_udp_port()
-    drive = drive_argv(port, files, "--encoder-offset", "elbow", "4.0")
+    drive = drive_argv(port, files, *options)
     emulator = procs.start(drive, env, "drive_emulator")
     bridge = procs.start(node_argv("udp_bridge", "plant_sim", f"drive.port:={port}", files=files), env, "udp_bridge")
     _up(procs, bridge)
@@ -522,19 +534,18 @@ def test_a_drive_whose_encoder_reads_the_arm_outside_its_range_is_not_armed(proc
     procs.stop_all()
     log = procs.output(bridge)
     assert answer[0] is False, answer
-    assert "elbow at 4" in answer[1] and "outside its range [-2, 3.6] (safety.position_min/max)" in answer[1], answer
-    assert "shoulder" not in answer[1], answer
+    assert all(part in answer[1] for part in refusal) and "shoulder" not in answer[1], answer
     assert {r["safety_state"] for r in rec.rows.values()} == {DISARMED}
     assert all(e == [0.0, 0.0] for e in rec.efforts.values())
-    assert "arm request: elbow at 4" in log, log[-2000:]
-    assert "encoder offset of elbow (4.0 rad)" in procs.output(emulator)
+    assert f"arm request: {refusal[0]}" in log, log[-2000:]
+    assert drive_says in procs.output(emulator)
     print(f"\narm refused: {answer[1]}")
 
 
 def _wrong_way_run(procs, tmp_path: Path, attempt: int, state_every: int = 1) -> tuple["Recorder", str, str]:
     """The UDP bridge over a drive whose elbow encoder is inverted, sending its state every
-    `state_every` servo cycles of 4000 Hz (1, the drive's default; 20: 200 Hz, every other
-    2.5 ms sample), armed, the elbow's
+    `state_every` servo cycles of 4000 Hz (1, the drive's default; 12: 333 Hz, a state repeated
+    at every sixth 2.5 ms sample), armed, the elbow's
     'controller' at its effort limit: what was recorded, the bridge's log, the drive's."""
     from neural_block_control.app.bridges import free_udp_port
 
@@ -566,7 +577,7 @@ def _wrong_way_run(procs, tmp_path: Path, attempt: int, state_every: int = 1) ->
 
 
 @pytest.mark.parametrize("state_every, stop_within, peak_below, effort_lag",
-                         [(1, 0.15, 5.0, 0), (20, 0.25, 8.0, 2)], ids=["state_each_sample", "state_every_other_sample"])
+                         [(1, 0.15, 5.0, 0), (12, 0.15, 6.0, 1)], ids=["state_each_sample", "state_at_333_hz"])
 def test_a_drive_whose_encoder_counts_the_wrong_way_is_stopped_before_the_joint_runs_away(procs, tmp_path, state_every,
                                                                                          stop_within, peak_below,
                                                                                          effort_lag):
@@ -576,9 +587,9 @@ def test_a_drive_whose_encoder_counts_the_wrong_way_is_stopped_before_the_joint_
     and faster at each sample: the bridge stops the arm (zero torque) within 0.15 s of going
     active, names the elbow and says what to check. (Before, it stayed active: in process the
     elbow so ran to 15 rad/s and into its end stop in 0.54 s.) A drive that sends its state at
-    half the loop's rate is stopped too, within twice the samples: every other sample repeats a
-    state, which neither counts nor ends the rule's row (before, each repeat ended it, and the
-    elbow ran away)."""
+    333 Hz, below the loop's 400 (a repeated state at every sixth sample: too few for the
+    layer's unrenewed_share), is stopped as soon: a repeated state neither counts nor ends the
+    rule's row (before, each repeat ended it, and the elbow ran away)."""
     rec, log, drive_log = _wrong_way_run(procs, tmp_path, 1, state_every)
     exits = safety_exits(log)
     if exits and "active -> damping: watchdog: " in exits[0]:   # a stall of the host first; once more
@@ -600,8 +611,8 @@ def test_a_drive_whose_encoder_counts_the_wrong_way_is_stopped_before_the_joint_
     # sample faster than 0.1 rad/s, which came at 0.28-0.78 rad/s (the drive's servo time the
     # sample spanned, the torque's first arrival): 2.4-2.8 rad/s at the stop after 8 samples,
     # 3.0-3.1 after 10-11, once 3.54. 5 rad/s is 16 samples' push, a third of the runaway's 15.
-    # Its state every other sample, the count takes about twice the samples: 5.5-5.8 rad/s at the stop, 17-18
-    # samples in; 8 is 26 samples' push. (Before a repeat held the count, the elbow ran to 32 rad/s.)
+    # Its state at 333 Hz: 3.3-3.6 rad/s at the stop, 10-12 samples in; 6 is 20 samples' push. (At 200 Hz,
+    # with the layer's unrenewed_share off: 5.5-5.8. Before a repeat held the count, the elbow ran to 32 rad/s.)
     peak = max(abs(v[1]) for v in rec.velocities.values())
     print(f"\nwrong way: stopped {(stopped - active) * T * 1e3:.1f} ms after going active, elbow at most "
           f"{peak:.2f} rad/s; {exits[0].split('safety: ', 1)[1][:160]}")

@@ -695,6 +695,85 @@ def test_a_joint_braked_at_its_limit_that_speeds_up_is_driven_the_wrong_way_and_
     assert s.arm()[0] and s.state == ARMED   # re-armed on request, as any stop
 
 
+def _times(renewed_every: int, samples: int) -> list[float]:
+    """A backend's clock at samples 1..samples, its state renewed every `renewed_every` samples."""
+    return [T * ((k - 1) // renewed_every) for k in range(1, samples + 1)]
+
+
+UNRENEWED = [  # the backend's time at samples 1.., whether each sample before went out, the sample latched at
+    (_times(1, 80), None, None),                            # a new state each sample
+    (_times(2, 80), None, 22),                              # every other sample: the 11th repeat, 10 of 40 allowed
+    (_times(4, 80), None, 15),                              # a quarter of the loop's rate
+    ([T * k for k in range(20)] + [T * 20] * 10 + [T * (k + 21) for k in range(50)], None, None),   # one stall, 9 repeats
+    ([T * k for k in range(20)] + [T * 20] * 12 + [T * (k + 21) for k in range(50)], None, 32),    # 11 repeats
+    # a catch-up of the bridge's own: its samples read at once, none published, are not judged
+    ([T * k for k in range(20)] + [T * 20] * 15 + [T * (k + 21) for k in range(50)],
+     [True] * 20 + [False] * 15 + [True] * 50, None),
+    ([math.nan] * 80, None, None),                          # the simulated arm: the sample instant, not judged
+]
+
+
+@pytest.mark.parametrize("times, published, latched", UNRENEWED)
+def test_a_backend_slower_than_the_loop_latches_damping(times, published, latched):
+    """A backend that did not renew its measurement (the same time on its clock) on more than
+    a quarter of the last 40 published samples is slower than the loop, whose controllers
+    answer one new state per sample: behind a drive at half the loop's rate they chattered at
+    the effort limits until the chatter guard latched. Damping, naming why."""
+    s = active()
+    for k, t in enumerate(times, 1):
+        s.apply(0, k - 1, 0.0)
+        s.apply(1, k - 1, 0.0)   # the controllers answer each sample
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], published=True if published is None else published[k - 1], time=t)
+        if s.state != ACTIVE:
+            break
+    if latched is None:
+        assert s.state == ACTIVE, s.reason
+        return
+    assert (k, s.state) == (latched, DAMPING)
+    assert s.reason.startswith("measurement: the backend renewed its state on only "), s.reason
+    assert "published samples (safety.unrenewed_share 0.25): its state rate is below the loop's (400 Hz), at sample " \
+        f"{latched}; every controller here answers one new state per sample" in s.reason, s.reason
+    assert s.count("unrenewed") == 11
+
+
+def test_a_backend_slower_than_the_loop_is_not_armed_until_it_renews_each_sample():
+    """Arming is refused while the last 40 published samples show the backend slower than the
+    loop (a disarmed bridge reads its backend every sample); once it renews each sample again,
+    the repeats age out of the window and it arms. Off (unrenewed_share 0), nothing is judged."""
+    s = layer()
+    for k, t in enumerate(_times(2, 41), 1):   # sample 1 has none before it to be judged against
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], time=t)
+    ok, why = s.arm()
+    assert not ok and s.state == DISARMED
+    assert why.startswith("measurement: the backend renewed its state on only 20 of the last 40 published samples "
+                          "(safety.unrenewed_share 0.25): its state rate is below the loop's (400 Hz): not armed. "
+                          "Every controller here answers one new state per sample: give the drive a state rate"), why
+    start = T * 20
+    for k in range(42, 60):   # renewed each sample: every other one takes a repeat out of the window
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], time=start + T * (k - 41))
+    assert not s.arm()[0]     # 11 repeats left of 40
+    s.on_sample(60, [0.0, 0.0], [0.0, 0.0], time=start + T * 19)
+    assert s.arm()[0] and s.state == ARMED
+    off = layer(unrenewed_share=0.0)
+    for k, t in enumerate(_times(2, 41), 1):
+        off.on_sample(k, [0.0, 0.0], [0.0, 0.0], time=t)
+    assert off.arm()[0] and off.count("unrenewed") == 0
+
+
+def test_an_armed_wait_behind_a_backend_gone_slow_names_it_when_it_disarms():
+    """Armed, one joint silent, and the backend slowing to half the loop's rate meanwhile: the
+    armed wait's end names both."""
+    s = layer(arm_periods=40)
+    s.on_sample(0, [0.0, 0.0], [0.0, 0.0], time=0.0)
+    assert s.arm()[0]
+    for k, t in enumerate(_times(2, 40), 1):
+        s.apply(0, k - 1, 0.0)   # the elbow never answers
+        s.on_sample(k, [0.0, 0.0], [0.0, 0.0], time=T + t)
+    assert s.state == DISARMED, s.reason
+    assert "no valid command from elbow" in s.reason and "and measurement: the backend renewed its state on only " \
+        in s.reason, s.reason
+
+
 def _paper_loop_with(inverted: str | None, samples: int = 800):
     """The paper's experiment through the bridges' plant side (BridgeCore over the simulated
     arm, its safety layer) with the neural controllers, joint `inverted` measured the wrong way
@@ -870,6 +949,9 @@ BAD_CONFIGS = [
     dict(watchdog_max_lag=-1),
     dict(watchdog_max_lag=5),       # beyond watchdog_periods 4: such commands are too_old
     dict(arm_periods=0),
+    dict(unrenewed_share=1.0),      # every state repeated still armed: no rule at all
+    dict(unrenewed_share=-0.1),
+    dict(unrenewed_share=math.nan),
 ]
 
 
@@ -900,6 +982,9 @@ PLANT_PARAMETERS = [  # overrides of the paper experiment, the error's words (No
     (["plant_sim.safety.chatter_variation=2.5"], None),
     (["plant_sim.safety.chatter_variation=2"], r"must be 0 \(off\) or more than 2,"),
     (["plant_sim.safety.chatter_variation=-1"], "chatter_variation"),
+    (["plant_sim.safety.unrenewed_share=0"], None),                   # off
+    (["plant_sim.safety.unrenewed_share=1"], "unrenewed_share"),
+    (["plant_sim.safety.unrenewed_share=-0.5"], "unrenewed_share"),
 ]
 
 

@@ -2,7 +2,8 @@
 
     sim           plant_sim (the default): the simulated arm in the bridge node itself
     udp           udp_bridge + drive_emulator: the arm behind a UDP socket, with a servo cycle,
-                  watchdog and (--drive-loss, --drive-delay) a lossy link of its own
+                  watchdog, (--drive-loss, --drive-delay) a lossy link of its own and
+                  (--drive-state-every) a state rate of its own
     ros2_control  ros2_control_bridge + ros2_control_standin: the adapter to ros2_control's
                   topics, and a stand-in for controller_manager with the arm behind it
 
@@ -35,6 +36,7 @@ class BridgeOptions:
     drive_loss: float = 0.0       # udp: packet loss each way
     drive_delay: float = 0.0      # udp: one-way delay (s)
     servo_rate: float = 4000.0    # udp: the drive's servo cycles per second
+    state_every: int = 1          # udp: the drive sends its state every this many servo cycles
     update_rate: float = 1000.0   # ros2_control: the controller_manager stand-in's update rate (Hz)
     seed: int = 0
 
@@ -46,7 +48,10 @@ def declared_delay(options: BridgeOptions) -> float:
     state to applied p50): plant_sim 0.55 ms, udp_bridge 0.75 ms (+0.2), ros2_control_bridge
     1.65 ms (+1.1)."""
     if options.kind == "udp":
-        return options.drive_delay + 0.5 / options.servo_rate + UDP_LINK_S
+        # a state sent every N servo cycles is on average (N - 1) / 2 cycles older when read
+        # than one sent every cycle (what UDP_LINK_S was measured with)
+        age = 0.5 * (options.state_every - 1) / options.servo_rate
+        return options.drive_delay + 0.5 / options.servo_rate + UDP_LINK_S + age
     if options.kind == "ros2_control":
         return 1.0 / options.update_rate + ROS2_CONTROL_REPORT_S
     return 0.0
@@ -58,10 +63,12 @@ def check(options: BridgeOptions, mode: str) -> None:
         raise ValueError(f"--bridge {options.kind!r}: must be one of {', '.join(BRIDGES)}")
     if options.kind != "sim" and mode != "realtime":
         raise ValueError(f"--bridge {options.kind}: a drive runs on its own clock; use --mode realtime")
-    if options.kind != "udp" and (options.drive_loss or options.drive_delay):
-        raise ValueError("--drive-loss and --drive-delay need --bridge udp")
+    if options.kind != "udp" and (options.drive_loss or options.drive_delay or options.state_every != 1):
+        raise ValueError("--drive-loss, --drive-delay and --drive-state-every need --bridge udp")
     if not 0.0 <= options.drive_loss < 1.0 or options.drive_delay < 0.0:
         raise ValueError("--drive-loss must be in [0, 1) and --drive-delay >= 0")
+    if options.state_every < 1:
+        raise ValueError(f"--drive-state-every {options.state_every}: must be >= 1")
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -93,7 +100,7 @@ def with_bridge(specs: Sequence[ProcessSpec], options: BridgeOptions, drive_host
             drive_argv = [str(find_executable(PACKAGE, "drive_emulator")), *files, "--host", drive_host,
                           "--port", str(port), "--servo-rate", repr(options.servo_rate),
                           "--loss", repr(options.drive_loss), "--delay", repr(options.drive_delay),
-                          "--seed", str(options.seed)]
+                          "--seed", str(options.seed), "--state-every", str(options.state_every)]
             out.append(ProcessSpec(name="drive_emulator", argv=drive_argv, package=PACKAGE,
                                    executable="drive_emulator", param_files=list(spec.param_files)))
             # `-p NODE:NAME:=VALUE`: a `-p` without a node is a `/**` entry, which loses to the

@@ -92,7 +92,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                          timeout=args.timeout, launch_file=args.launch_file, record=not args.no_bag,
                          launch_arguments=dict(_launch_arg(a) for a in args.launch_args),
                          rt_priority=args.rt_priority, expected_delay=args.expected_delay,
-                         bridge=BridgeOptions(args.bridge, args.drive_loss, args.drive_delay),
+                         bridge=BridgeOptions(args.bridge, args.drive_loss, args.drive_delay,
+                                              state_every=args.drive_state_every),
                          hosts=args.hosts, allow_domain_0=args.allow_domain_0,
                          keep_env=args.keep_env, allow_network=args.allow_network,
                          live_monitor=args.live_monitor)
@@ -221,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="--bridge udp: probability of losing each packet, both ways")
     ros.add_argument("--drive-delay", type=float, default=0.0, metavar="S",
                      help="--bridge udp: one-way delay of each packet (s)")
+    ros.add_argument("--drive-state-every", type=int, default=1, metavar="N",
+                     help="--bridge udp: the drive sends its state every N servo cycles of 4 kHz (default 1; "
+                          "10: at the loop's 400 Hz, 20: at half of it; docs/hardware_bridge.md, "
+                          "\"The drive's state rate\")")
     ros.add_argument("--live-monitor", action="store_true",
                      help="recording: take the run's topics live too and write OUT/metrics_live.json "
                           "(a check of the record; costs CPU on every sample)")

@@ -171,6 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sock.bind((args.host, args.port))
     print(f"drive_emulator: {len(limits)} joints, servo {args.servo_rate:g} Hz, watchdog {args.watchdog} s, "
           f"loss {args.loss}, delay {args.delay} s, jitter {args.jitter} s, on {args.host}:{args.port}"
+          + (f", a state every {args.state_every} servo cycles ({args.servo_rate / args.state_every:g} Hz)"
+             if args.state_every != 1 else "")
           + (f", encoder fault of {args.encoder_fault[0]} at {args.encoder_fault[1]} s" if args.encoder_fault else "")
           + (f", encoder glitch of {args.encoder_glitch[0]} at {args.encoder_glitch[1]} s ({args.encoder_glitch[2]} rad)"
              if args.encoder_glitch else "")

@@ -27,6 +27,10 @@ others through the dynamics, so the whole arm goes to the safe state):
               A joint braked at its effort limit that speeds up all the same, WRONG_WAY_SAMPLES
               samples in a row, is driven the wrong way (its encoder or motor wired the
               other way round): stopped at once, since damping would drive it on too.
+              A backend that did not renew its state (the same time on its clock) on more
+              than unrenewed_share of the last RENEWAL_WINDOW published samples is slower than
+              the loop: damping (and arming is refused), since every controller here answers
+              one new state per sample.
     damping   latched: tau = -Kd dq per joint, |tau| <= damping_limit; commands refused.
               Kd is capped so that the sampled damper overshoots no joint and reverses no
               mode of the coupled arm anywhere in its range (SafetyConfig.mobility).
@@ -141,6 +145,14 @@ IMPLAUSIBLE_FACTOR = 4.0
 #: stopped (zero torque) at once, not damped (SafetyLayer._wrong_way).
 WRONG_WAY_SAMPLES = 8
 WRONG_WAY_SPEED = 0.1   # rad/s
+#: the published samples over which SafetyConfig.unrenewed_share is judged: a backend that did
+#: not renew its measurement (its time unchanged) on more than that share of them is slower
+#: than the loop, whose every controller answers one new state per sample
+RENEWAL_WINDOW = 40
+#: what to do about a backend slower than the loop (SafetyLayer._slow)
+SLOW_REMEDY = ("every controller here answers one new state per sample: give the drive a state rate "
+               "of several times the loop's (or one synchronized with it), or run the loop at the "
+               "drive's rate with gains made for it (docs/hardware_bridge.md, \"The drive's state rate\")")
 #: what to check when a joint was driven the wrong way
 WRONG_WAY_REMEDY = ("a positive torque must move the joint positive: check its encoder's and its motor's "
                     "directions (or a load heavier than its effort limit holds), then arm")
@@ -280,6 +292,7 @@ class SafetyConfig:
     chatter_share: float = 0.5                     # of them saturated ...
     chatter_reversals: int = 2                     # ... with this many sign reversals: damping
     chatter_variation: float = 16.0                # effort limits the torque varies by over the window, 0: off
+    unrenewed_share: float = 0.25                  # of RENEWAL_WINDOW published samples not renewed, 0: off
     #: M(q)^-1 over the arm's range (ArmModel.mobility_over; empty: unknown), caps Kd
     mobility: Sequence[Any] = field(default=(), repr=False, compare=False)
     #: each joint's inertia 1 / (M^-1)_ii at a posture (ArmModel.joint_inertia; None: unknown):
@@ -320,6 +333,8 @@ class SafetyConfig:
                 and (self.chatter_variation == 0.0 or self.chatter_variation > MONOTONE_VARIATION)):
             raise ValueError(f"chatter_variation = {self.chatter_variation!r}: must be 0 (off) or more than "
                              f"{MONOTONE_VARIATION:g} (a torque going one way within its limits varies by that much)")
+        if not 0.0 <= self.unrenewed_share < 1.0:
+            raise ValueError(f"unrenewed_share = {self.unrenewed_share!r}: must be in [0, 1) (0: off)")
         table = {name: _per_joint(name, getattr(self, name), n)
                  for name in ("damping", "damping_limit", "position_min", "position_max", "velocity_max",
                               "soft_lower_limit", "soft_upper_limit", "k_position", "k_velocity")}
@@ -545,6 +560,14 @@ class SafetyLayer:
         #: each joint's last plausible position, its time on the backend's clock (NaN: not stamped)
         #: and sample: what the next is differenced and judged against
         self._seen_q, self._seen_t, self._seen_k = [math.nan] * n, [math.nan] * n, [0] * n
+        #: the newest sample's time on the backend's clock, and whether each of the last
+        #: RENEWAL_WINDOW published samples renewed it (True: not renewed), with their count
+        self._time = math.nan
+        self._renewals: deque[bool] = deque(maxlen=RENEWAL_WINDOW)
+        self._unrenewed = 0
+        #: more than this many of them not renewed: slower than the loop (None: off)
+        self._unrenewed_max = (math.floor(config.unrenewed_share * RENEWAL_WINDOW)
+                               if config.unrenewed_share > 0.0 else None)
         self._still = 0                      # damping: samples in a row with the arm still
         self._damped_from = 0                # damping: the sample it latched at
         # an arm with holding brakes: the samples of damping after which it is stopped on them
@@ -621,6 +644,9 @@ class SafetyLayer:
             return False, f"damping ({self.reason}): wait until the arm is still (stopped), or disarm"
         if self.state in (ARMED, ACTIVE):
             return True, f"already {self.state}"
+        slow = self._slow()
+        if slow:
+            return False, f"{slow}: not armed. {SLOW_REMEDY[0].upper()}{SLOW_REMEDY[1:]}"
         outside = self._outside()
         if outside:
             return False, (f"{'; '.join(outside)}: not armed (its controller would drive it from there, and a "
@@ -642,6 +668,31 @@ class SafetyLayer:
         return [f"{name} at {q:.6g} rad, outside its range [{lo:g}, {hi:g}] (safety.position_min/max)"
                 for name, q, lo, hi in zip(self.config.joints, self._q, self._qmin, self._qmax)
                 if q < lo or q > hi]
+
+    def _count_renewal(self, time: float, published: bool) -> None:
+        """Whether the backend renewed its measurement for this sample (a time on its clock
+        other than the last sample's), judged on published samples only: the samples a bridge
+        catches up after a stall of its own are read at once, and none of them goes out."""
+        before, self._time = self._time, time
+        if self._unrenewed_max is None or not published or not (math.isfinite(time) and math.isfinite(before)):
+            return
+        window = self._renewals
+        if len(window) == window.maxlen and window[0]:
+            self._unrenewed -= 1
+        repeated = time == before
+        window.append(repeated)
+        if repeated:
+            self._unrenewed += 1
+            self.tally("unrenewed")
+
+    def _slow(self) -> str:
+        """Why the backend is slower than the loop ('' if it is not)."""
+        if self._unrenewed_max is None or self._unrenewed <= self._unrenewed_max:
+            return ""
+        return (f"measurement: the backend renewed its state on only {len(self._renewals) - self._unrenewed} of the "
+                f"last {len(self._renewals)} published samples (safety.unrenewed_share "
+                f"{self.config.unrenewed_share:g}): its state rate is below the loop's "
+                f"({1.0 / self.config.sample_time:g} Hz)")
 
     def disarm(self, why: str = "disarm request") -> Writes:
         """Disarm at once: zero torque, commands refused until armed again."""
@@ -822,6 +873,7 @@ class SafetyLayer:
             else:
                 seen_q[i], seen_t[i], seen_k[i] = q[i], float(time), k
             velocity.append(v)
+        self._count_renewal(float(time), published)
         if self.state == ACTIVE:
             self._count_wrong_way(velocity)
         self._q, self._dq = q, velocity
@@ -836,6 +888,10 @@ class SafetyLayer:
                 self._transition(DAMPING, f"measurement: {what} at sample {k} from {who}")
         if self.state == ACTIVE and max(self._wrong) >= WRONG_WAY_SAMPLES:
             return self._wrong_way(k)
+        if self.state == ACTIVE:
+            slow = self._slow()
+            if slow:
+                self._transition(DAMPING, f"{slow}, at sample {k}; {SLOW_REMEDY}")
         if self.state == ACTIVE:
             periods = self.config.watchdog_periods
             if published:
@@ -932,6 +988,9 @@ class SafetyLayer:
                         "not up)")
         if unseen:
             what.append(f"no finite measurement of {', '.join(unseen)}")
+        slow = self._slow()
+        if slow:
+            what.append(slow)
         outside = self._outside()
         if outside:
             what.append("; ".join(outside))

@@ -394,7 +394,8 @@ def safety_config(p: Mapping[str, Any], joints: Sequence[str], effort_limits: Se
         k_velocity=limits("safety.k_velocity", "k_velocity", 0.0),
         torque_rate_limit=p["safety.torque_rate_limit"], chatter_window=p["safety.chatter_window"],
         chatter_share=p["safety.chatter_share"], chatter_reversals=p["safety.chatter_reversals"],
-        chatter_variation=p["safety.chatter_variation"], mobility=mobility,
+        chatter_variation=p["safety.chatter_variation"], unrenewed_share=p["safety.unrenewed_share"],
+        mobility=mobility,
         inertia_at=inertia_at, tightened=tuple(tightened))
 
 

@@ -141,6 +141,7 @@ BRIDGE = [
     Param("safety.chatter_window", 40, int, "chatter at the torque limits latches damping: a joint saturated on safety.chatter_share of the last this many samples, its sign reversing safety.chatter_reversals times (0: off; docs/hardware_bridge.md, \"Safety layer\")", 0, 100000),
     Param("safety.chatter_share", 0.5, float, "share of safety.chatter_window a joint must be saturated (|tau| >= 98 % of its effort limit) for chatter", 0.0, 1.0, open_low=True),
     Param("safety.chatter_reversals", 2, int, "sign reversals of the saturated torque within safety.chatter_window for chatter", 1, 100000),
+    Param("safety.unrenewed_share", 0.25, float, "a backend that did not renew its state (the same time on its clock) on more than this share of the last 40 published samples is slower than the loop, whose controllers answer one new state per sample: damping, and arming is refused (0: off; docs/hardware_bridge.md, \"The drive's state rate\")", 0.0, 1.0, open_high=True),
     Param("safety.chatter_variation", 16.0, float, "chatter anywhere in the torque range latches damping too: a joint whose torque varies by this many times its effort limit over the last safety.chatter_window samples (the sum of |tau(k) - tau(k-1)|; a torque going one way varies by at most 2; healthy runs at most 5.7 over 40 samples; 0: off; docs/hardware_bridge.md, \"Safety layer\")", 0.0, 1000.0),
 ]
 
