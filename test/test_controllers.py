@@ -56,6 +56,42 @@ def test_pid_by_hand_and_antiwindup():
     assert second.effort == pytest.approx(100 * 0.04 + 50 * T * 0.05 + 2 * (-0.01 / T))
 
 
+def test_pid_derivative_from_the_measured_velocity_by_hand():
+    """pid.derivative velocity: the reference's velocity over the sample less the measured one,
+    through the filter; a state a servo cycle old moves position and velocity together, so
+    unlike the error's difference it kicks by kp times the lag only."""
+    gains = PIDGains(kp=100.0, ki=0.0, kd=2.0, derivative_filter=0.0, antiwindup_time=0.1, tau_max=1e3,
+                     derivative="velocity")
+    pid = PIDController("j", gains, T)
+    assert pid.uses_measured_velocity
+    first = pid.step(0.0, 0.3, [0.0, 1e-3, 2e-3])
+    assert first.effort == pytest.approx(2.0 * (1e-3 / T - 0.3))   # a rate at the first sample too
+    # the same joint, its state 0.25 ms late (position 1.1 mrad behind at 4.4 rad/s): the error's
+    # difference makes it a kick of kd x 0.44 rad/s; the measured velocity makes it none
+    late = {}
+    for derivative in ("error", "velocity"):
+        c = PIDController("j", PIDGains(kp=0.0, ki=0.0, kd=21.0, derivative_filter=0.0, antiwindup_time=0.1,
+                                        tau_max=1e3, derivative=derivative), T)
+        c.step(0.0, 4.4, [0.0, 4.4 * T, 8.8 * T])
+        late[derivative] = c.step(4.4 * T - 1.1e-3, 4.4, [4.4 * T, 8.8 * T, 13.2 * T]).effort
+    assert late["error"] == pytest.approx(21.0 * 1.1e-3 / T) and late["velocity"] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="derivative: 'position' is not one of error, velocity"):
+        PIDGains(kp=1.0, ki=0.0, kd=0.0, derivative_filter=0.0, antiwindup_time=0.1, tau_max=1.0,
+                 derivative="position")
+
+
+def test_a_pid_differencing_its_velocity_refuses_a_state_without_one():
+    """A state without a finite velocity is refused when the derivative needs it (zero
+    effort, counted); with the error's difference, the velocity is not read."""
+    for derivative, refused in (("velocity", True), ("error", False)):
+        gains = PIDGains(kp=100.0, ki=0.0, kd=2.0, derivative_filter=0.0, antiwindup_time=0.1, tau_max=10.0,
+                         derivative=derivative)
+        pid = PIDController("j", gains, T)
+        pid.step(0.0, 0.0, [0.0, 0.0, 0.0])
+        cmd = pid.step(0.01, math.nan, [0.05, 0.05, 0.05])
+        assert cmd.refused == refused, (derivative, cmd)
+
+
 @pytest.mark.parametrize("antiwindup_time,recovers", [(0.05, True), (1e9, False)])
 def test_pid_back_calculation_unwinds_the_integrator(antiwindup_time, recovers):
     gains = PIDGains(kp=20.0, ki=50.0, kd=0.0, derivative_filter=0.0,

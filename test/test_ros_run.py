@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from neural_block_control.app import isolation, supervisor
 from neural_block_control.app.simulate import run_in_process
@@ -538,3 +539,31 @@ def test_a_disk_that_fills_during_the_run_is_one_line(mount_tmpfs):
                       r"its teardown limit \(loop/teardown\.py\), the traceback in logs/")
     assert [line for line in lines if not hung.fullmatch(line)] == [
         f"nbc run: error: cannot write the run's output: {point / 'out'}: no space left on the device"], lines
+
+
+@pytest.mark.timing
+@pytest.mark.parametrize("bridge", ["udp", "ros2_control"])
+def test_a_pid_with_the_measured_velocity_in_its_derivative_runs_behind_a_drive(tmp_path, bridge):
+    """The paper's PID behind the UDP drive and behind the ros2_control stand-in, in realtime,
+    its derivative from the measured velocity (pid.derivative: velocity): the safety layer
+    active to the end, tracking within 1 mrad. With the shipped derivative, the position error's
+    difference, a state a servo cycle older than its neighbours makes it kick, and the chatter
+    guard latched damping 0.64-0.89 s in behind the drive, 0.30 s in behind the stand-in
+    (docs/tuning.md, "The PID's derivative")."""
+    for attempt in (1, 2):
+        out = tmp_path / f"run{attempt}"
+        result = nbc("run", "--controller", "pid", "--bridge", bridge, "--mode", "realtime", "--duration", "3",
+                     "--set", "shoulder_controller.pid.derivative=velocity",
+                     "--set", "elbow_controller.pid.derivative=velocity", "--no-bag", "--out", str(out), "--quiet",
+                     env=ros_env())
+        assert result.returncode == 0, result.stdout + result.stderr
+        exits = safety_exits((out / "logs" / "plant_sim.log").read_text())
+        if not host_stall(exits):
+            break
+    assert exits == [], exits
+    used = yaml.safe_load((out / "parameters.yaml").read_text())
+    assert used["elbow_controller"]["ros__parameters"]["pid.derivative"] == "velocity"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert "safety" not in metrics, metrics.get("safety")
+    for joint in ("shoulder", "elbow"):
+        assert metrics["joints"][joint]["rms_tracking_error_rad"] < 1e-3, metrics["joints"][joint]

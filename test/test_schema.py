@@ -80,6 +80,9 @@ def test_the_robot_table_is_checked_per_joint_by_the_schema(paper):
     ("plant_sim", "plant_sim", {"safety.damping": [1.0, 2.0, 3.0]}, "one value for every joint, or 2"),
     ("joint_controller", "elbow_controller", {"controller_type": "pid", "expected_delay": 0.002},
      "expected_delay = 0.002 is for the neural law"),
+    ("joint_controller", "elbow_controller",
+     {"controller_type": "pid", "pid.derivative": "velocity", "velocity_source": "difference"},
+     "pid.derivative = velocity needs velocity_source measured, not 'difference'"),
 ])
 def test_cross_field_rules(paper, kind, node, change, says):
     base = {"plant_sim": paper.plant, "reference_generator": paper.references["elbow"],

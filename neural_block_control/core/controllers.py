@@ -33,7 +33,7 @@ from neural_block_control.core.guards import (
     ReferenceBlend,
 )
 from neural_block_control.core.identifier import IdentifierSettings, RHONNIdentifier
-from neural_block_control.core.velocity import VelocityEstimator, observed_velocity, trapezoid_velocity
+from neural_block_control.core.velocity import PID_DERIVATIVES, VelocityEstimator, observed_velocity, trapezoid_velocity
 
 
 @dataclass(slots=True)
@@ -556,7 +556,14 @@ class NeuralBlockController(JointController):
 class PIDGains:
     """Parallel PID on the position error; derivative through a first-order filter of time
     constant `derivative_filter` (s); anti-windup by back-calculation with time constant
-    `antiwindup_time` (s), so the integrator unwinds while the output is saturated."""
+    `antiwindup_time` (s), so the integrator unwinds while the output is saturated.
+
+    `derivative`: what the derivative term differentiates. "error": the backward difference
+    of the position error, (e(k) - e(k-1)) / T, as for an arm with encoders only. "velocity":
+    the reference's velocity less the measured one, (q_d(k+1) - q_d(k)) / T - dq, as
+    control_toolbox's Pid takes an error_dot: a drive's state is up to a servo cycle old when
+    read, varying from sample to sample, and the difference turns that into kicks of kd times
+    the joint's speed over the sample (docs/tuning.md, "The PID's derivative")."""
 
     kp: float
     ki: float
@@ -564,8 +571,11 @@ class PIDGains:
     derivative_filter: float
     antiwindup_time: float
     tau_max: float
+    derivative: str = "error"
 
     def __post_init__(self) -> None:
+        if self.derivative not in PID_DERIVATIVES:
+            raise ValueError(f"derivative: {self.derivative!r} is not one of {', '.join(PID_DERIVATIVES)}")
         for name in ("kp", "ki", "kd", "derivative_filter"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -591,6 +601,10 @@ class PIDController(JointController):
         self._alpha = sample_time / (gains.derivative_filter + sample_time)
         self.reset(0.0, 0.0)
 
+    @property
+    def uses_measured_velocity(self) -> bool:
+        return self.gains.derivative == "velocity"
+
     def _reset(self, q0: float, dq0: float) -> None:
         self._integral = 0.0
         self._derivative = 0.0
@@ -603,7 +617,11 @@ class PIDController(JointController):
         error = preview[0] - q
         previous = error if self._previous_error is None else self._previous_error
         self._previous_error = error
-        self._derivative += self._alpha * ((error - previous) / T - self._derivative)
+        if g.derivative == "velocity":   # the reference's velocity over the sample, less the measured one
+            rate = (preview[1] - preview[0]) / self.T - dq_measured
+        else:
+            rate = (error - previous) / T
+        self._derivative += self._alpha * (rate - self._derivative)
         u_unsat = g.kp * error + g.ki * self._integral + g.kd * self._derivative
         u = min(max(u_unsat, -g.tau_max), g.tau_max)
         # back-calculation: the integrator tracks what the actuator can deliver

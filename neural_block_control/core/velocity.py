@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 
 VELOCITY_SOURCES = ("measured", "difference")
+#: what the PID's derivative term differentiates (core/controllers.py PIDGains.derivative)
+PID_DERIVATIVES = ("error", "velocity")
 
 
 class VelocityEstimator:

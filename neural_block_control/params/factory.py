@@ -73,7 +73,8 @@ def joint_controller(p: Mapping[str, Any], node: str = "joint_controller", *,
     if p["controller_type"] == "pid":  # expected_delay > 0 was refused by the schema's rules
         gains = PIDGains(kp=p["pid.kp"], ki=p["pid.ki"], kd=p["pid.kd"],
                          derivative_filter=p["pid.derivative_filter"],
-                         antiwindup_time=p["pid.antiwindup_time"], tau_max=p["tau_max"])
+                         antiwindup_time=p["pid.antiwindup_time"], tau_max=p["tau_max"],
+                         derivative=p["pid.derivative"])
         controller = PIDController(p["joint"], gains, p["sample_time"])
     else:
         ident, block_gains = _settings(p, node)

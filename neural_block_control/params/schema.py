@@ -14,7 +14,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 from neural_block_control.core.activation import ACTIVATIONS
 from neural_block_control.core.references import REFERENCE_TYPES
-from neural_block_control.core.velocity import VELOCITY_SOURCES
+from neural_block_control.core.velocity import PID_DERIVATIVES, VELOCITY_SOURCES
 from neural_block_control.loop.gate import MODES
 from neural_block_control.loop.safety import MONOTONE_VARIATION
 from neural_block_control.loop.topics import SAFETY_STATE
@@ -179,6 +179,7 @@ JOINT_CONTROLLER: tuple[Param, ...] = (
     Param("pid.ki", 0.0, float, "PID integral gain (N m/(rad s))", 0.0),
     Param("pid.kd", 0.0, float, "PID derivative gain (N m s/rad)", 0.0),
     Param("pid.derivative_filter", 0.002, float, "PID derivative filter time constant (s)", 0.0),
+    Param("pid.derivative", "error", str, "what the PID's derivative term differentiates: the position error's backward difference (error), or the reference's velocity less the measured one (velocity: needs velocity_source measured; behind a drive whose state is up to a servo cycle old, the difference kicks; docs/tuning.md, \"The PID's derivative\")", choices=PID_DERIVATIVES),
     Param("pid.antiwindup_time", 0.05, float, "PID back-calculation anti-windup time constant (s)", 0.0, open_low=True),
     Param("state_topic", "", str, "JointState input; empty: /<joint>/state"),
     Param("reference_topic", "", str, "JointTrajectory preview input; empty: /<joint>/reference"),
@@ -563,6 +564,14 @@ def _expected_delay_is_the_neural_laws(p: Mapping[str, Any]) -> str | None:
     if p["controller_type"] != "neural" and p["expected_delay"] > 0.0:
         return (f"parameter expected_delay = {p['expected_delay']!r} is for the neural law; a PID is "
                 "retuned for a delay instead (tools/tune_pid.py --delay, config/controllers/pid_delay.yaml)")
+    return None
+
+
+@rule("joint_controller")
+def _pid_velocity_derivative_is_measured(p: Mapping[str, Any]) -> str | None:
+    if p["controller_type"] == "pid" and p["pid.derivative"] == "velocity" and p["velocity_source"] != "measured":
+        return (f"parameter pid.derivative = velocity needs velocity_source measured, not "
+                f"{p['velocity_source']!r}: without a measured velocity the error's difference is the derivative")
     return None
 
 
