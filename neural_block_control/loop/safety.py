@@ -453,6 +453,28 @@ class SafetyConfig:
         return {kind: joints for kind, joints in found.items() if joints}
 
 
+class WindowSum:
+    """The sum of the last `size` values added: a sliding window kept as the values come, for
+    the rules that judge a window of samples (ChatterWatch's variation, a backend's renewals)."""
+
+    __slots__ = ("values", "total")
+
+    def __init__(self, size: int) -> None:
+        self.values: deque[float] = deque(maxlen=size)
+        self.total = 0.0
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def add(self, value: float) -> float:
+        """Add the newest value (the oldest leaves a full window); the window's sum."""
+        values = self.values
+        oldest = values[0] if len(values) == values.maxlen else 0.0
+        values.append(value)
+        self.total = self.total + value - oldest
+        return self.total
+
+
 class ChatterWatch:
     """A joint whose torque oscillates, by two rules over the last `window` samples.
 
@@ -482,8 +504,7 @@ class ChatterWatch:
         self.saturated: list[deque[tuple[int, bool]]] = [deque() for _ in range(n)]   # (k, reversed)
         self._reversed = [0] * n
         self._sign = [0] * n
-        self._steps: list[deque[float]] = [deque() for _ in range(n)]   # |tau(k) - tau(k-1)|, newest last
-        self._variation = [0.0] * n
+        self._steps = [WindowSum(self.window) for _ in range(n)]   # |tau(k) - tau(k-1)| over the window
         self._last: list[float | None] = [None] * n
 
     def swing(self, joint: int, tau: float) -> str:
@@ -495,11 +516,7 @@ class ChatterWatch:
         if last is None:
             return ""
         steps = self._steps[joint]
-        steps.append(abs(tau - last))
-        total = self._variation[joint] + steps[-1]
-        if len(steps) > self.window:
-            total -= steps.popleft()
-        self._variation[joint] = total
+        total = steps.add(abs(tau - last))
         if total >= self.swing_at[joint]:
             return (f"with its torque varying by {total / self.limits[joint]:.3g} times its effort limit over the "
                     f"last {len(steps)} samples (safety.chatter_variation {self.swing_at[joint] / self.limits[joint]:g})")
@@ -560,11 +577,10 @@ class SafetyLayer:
         #: each joint's last plausible position, its time on the backend's clock (NaN: not stamped)
         #: and sample: what the next is differenced and judged against
         self._seen_q, self._seen_t, self._seen_k = [math.nan] * n, [math.nan] * n, [0] * n
-        #: the newest sample's time on the backend's clock, and whether each of the last
-        #: RENEWAL_WINDOW published samples renewed it (True: not renewed), with their count
+        #: the newest sample's time on the backend's clock, and the last RENEWAL_WINDOW
+        #: published samples that did not renew it (1) or did (0)
         self._time = math.nan
-        self._renewals: deque[bool] = deque(maxlen=RENEWAL_WINDOW)
-        self._unrenewed = 0
+        self._renewals = WindowSum(RENEWAL_WINDOW)
         #: more than this many of them not renewed: slower than the loop (None: off)
         self._unrenewed_max = (math.floor(config.unrenewed_share * RENEWAL_WINDOW)
                                if config.unrenewed_share > 0.0 else None)
@@ -676,20 +692,17 @@ class SafetyLayer:
         before, self._time = self._time, time
         if self._unrenewed_max is None or not published or not (math.isfinite(time) and math.isfinite(before)):
             return
-        window = self._renewals
-        if len(window) == window.maxlen and window[0]:
-            self._unrenewed -= 1
         repeated = time == before
-        window.append(repeated)
+        self._renewals.add(1.0 if repeated else 0.0)
         if repeated:
-            self._unrenewed += 1
             self.tally("unrenewed")
 
     def _slow(self) -> str:
         """Why the backend is slower than the loop ('' if it is not)."""
-        if self._unrenewed_max is None or self._unrenewed <= self._unrenewed_max:
+        unrenewed = self._renewals.total
+        if self._unrenewed_max is None or unrenewed <= self._unrenewed_max:
             return ""
-        return (f"measurement: the backend renewed its state on only {len(self._renewals) - self._unrenewed} of the "
+        return (f"measurement: the backend renewed its state on only {len(self._renewals) - unrenewed:.0f} of the "
                 f"last {len(self._renewals)} published samples (safety.unrenewed_share "
                 f"{self.config.unrenewed_share:g}): its state rate is below the loop's "
                 f"({1.0 / self.config.sample_time:g} Hz)")
