@@ -615,11 +615,11 @@ class PIDController(JointController):
         g = self.gains
         T = self.T * (skipped + 1)  # the time since the previous step
         error = preview[0] - q
-        previous = error if self._previous_error is None else self._previous_error
-        self._previous_error = error
         if g.derivative == "velocity":   # the reference's velocity over the sample, less the measured one
             rate = (preview[1] - preview[0]) / self.T - dq_measured
         else:
+            previous = error if self._previous_error is None else self._previous_error
+            self._previous_error = error
             rate = (error - previous) / T
         self._derivative += self._alpha * (rate - self._derivative)
         u_unsat = g.kp * error + g.ki * self._integral + g.kd * self._derivative
