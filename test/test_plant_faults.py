@@ -712,10 +712,10 @@ def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | l
 KILL_STALL_S = 0.5
 
 
-def _stall_after(rec, killed_at: int) -> float:
-    """The longest the plant's samples after the kill lagged the wall clock (s)."""
-    wall = np.array([[k, r["wall_time_s"]] for k, r in sorted(rec.rows.items()) if k >= killed_at])
-    return float((wall[:, 1] - (wall[:, 0] + 1) * T).max()) if len(wall) else 0.0
+def _lag_after(rec, killed_at: int) -> np.ndarray:
+    """How far each of the plant's samples from the kill on lagged the wall clock (s)."""
+    wall = np.array([[k, r["wall_time_s"]] for k, r in sorted(rec.rows.items()) if k >= killed_at]).reshape(-1, 2)
+    return wall[:, 1] - (wall[:, 0] + 1) * T
 
 
 def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp_path):
@@ -727,11 +727,11 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
         # nothing stops a controller before the kill: a watchdog latch then is a stall of the
         # host longer than the watchdog's span, not the rule; once more
         outcome = _kill_run(procs, tmp_path, 2)
-    elif not isinstance(outcome, list) and _stall_after(*outcome) > KILL_STALL_S:
+    elif not isinstance(outcome, list) and (stall := float(_lag_after(*outcome).max(initial=0.0))) > KILL_STALL_S:
         # the plant's own process stalled about a second just after the kill, once in about ten
         # fresh-clone suites (Fast DDS after a SIGKILL of a participant: docs/benchmarks.md, "A
         # drive slower than the loop"); the watchdog's case is a loop that keeps its period
-        print(f"\nthe plant stalled {_stall_after(*outcome):.2f} s after the kill: once more")
+        print(f"\nthe plant stalled {stall:.2f} s after the kill: once more")
         outcome = _kill_run(procs, tmp_path, 2)
     assert not isinstance(outcome, list), f"the loop left active before the kill: {outcome}"
     rec, killed_at = outcome
@@ -752,8 +752,7 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
     assert all(efforts[k] == [0.0, 0.0] for k in range(stopped, max(efforts) + 1) if k in efforts)
     window = [efforts[k] for k in range(last_fresh, last_fresh + 40) if k in efforts]   # 100 ms
     peak = np.max(np.abs(np.array(window)), axis=0)
-    wall = np.array([[k, r["wall_time_s"]] for k, r in sorted(rows.items()) if k >= killed_at])
-    lag = wall[:, 1] - (wall[:, 0] + 1) * T
+    lag = _lag_after(rec, killed_at)
     print(f"\nkill -9 at sample {killed_at}: last fresh elbow command {last_fresh}, damping from {damping} "
           f"({(damping - last_fresh) * T * 1e3:.1f} ms), stopped at {stopped} "
           f"({(stopped - damping) * T:.2f} s later); peak |tau| over the 100 ms after the last command: "
