@@ -15,12 +15,12 @@ PYTHON = sys.executable
 PUBLISHER = ROOT / "test" / "bag_publisher.py"
 
 def ros_env(**extra: str) -> dict[str, str]:
-    """ros_helpers.ros_env (a domain of its own, claimed and locked for the test, localhost
-    only, UDPv4, the loop's Fast DDS profile; what its processes leave in /dev/shm removed when
+    """ros_helpers.ros_env (a domain of its own, claimed and locked for the test, the loop's
+    Fast DDS profile: UDPv4 on 127.0.0.1; what its processes leave in /dev/shm removed when
     the test ends), with the processes' logging unbuffered. (The bag tests drew a random domain
     of 120..229 of their own, unlocked; a recorder killed with SIGKILL left its shared-memory
-    ports there, which no clean-up took: rmw_fastrtps's localhost range adds shared memory
-    whatever FASTDDS_BUILTIN_TRANSPORTS says.)"""
+    ports there, which no clean-up took, when rmw_fastrtps's localhost range added shared
+    memory.)"""
     from ros_helpers import ros_env as claimed
 
     env = claimed()

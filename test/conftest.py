@@ -4,7 +4,7 @@
   test-fast` runs it: `pytest -m "not ros and not slow"`, without collecting
   test_codec_fuzz.py (all slow) or loading hypothesis's plugin.
 - `ros`: starts nodes as processes over real DDS or uses rclpy in the test process. Each test
-  runs in its own ROS_DOMAIN_ID with localhost-only, UDPv4-only discovery (ros_helpers.ros_env,
+  runs in its own ROS_DOMAIN_ID with `nbc run`'s transport, UDPv4 on 127.0.0.1 (ros_helpers.ros_env,
   which holds the domain's lock until the test ends, so tests run side by side never share one)
   and stops what it started by pid. `make test` runs two of them at a time, a module to a worker.
 - `timing` (with `ros`): the verdict depends on the host keeping up: a realtime loop at its

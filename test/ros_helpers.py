@@ -1,6 +1,6 @@
 """Helpers of the tests that start ROS nodes: an isolated environment per test (a free
-ROS_DOMAIN_ID, localhost-only discovery, UDPv4-only transport so that a killed process
-leaves no Fast DDS shared-memory files in /dev/shm), processes started in their own process
+ROS_DOMAIN_ID, `nbc run`'s Fast DDS profile: UDPv4 on 127.0.0.1 without shared memory, so
+that a killed process leaves no Fast DDS files in /dev/shm), processes started in their own process
 group and always stopped by their own pid, and a probe node for graph introspection."""
 from __future__ import annotations
 
@@ -46,8 +46,9 @@ def in_this_process(env: dict[str, str]) -> Iterator[None]:
 
 
 def ros_env(hold: bool = True) -> dict[str, str]:
-    """A fresh environment: its own free domain (1..101), localhost only, UDPv4 only, and the
-    Fast DDS profile `nbc run` gives its processes (app/isolation.py). The domain is locked as
+    """A fresh environment: its own free domain (1..101) and what `nbc run` gives its
+    processes (app/isolation.py): the Fast DDS profile's UDPv4 on 127.0.0.1 only, applied as
+    it is (the SYSTEM_DEFAULT discovery range). The domain is locked as
     `nbc run` locks its own (isolation.claim_domain) until the test ends: a test running beside
     this one, or a run it starts, takes another, even before this one's processes bind ports.
     hold=False: free but not locked, for a test that gives it to `nbc run --domain-id` (which
@@ -59,10 +60,22 @@ def ros_env(hold: bool = True) -> dict[str, str]:
     else:
         claim.release()
     env = dict(os.environ)
-    env.update({"ROS_DOMAIN_ID": str(claim.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+    env.update({"ROS_DOMAIN_ID": str(claim.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
                 "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "PYTHONUNBUFFERED": "1",
                 "RCUTILS_COLORIZED_OUTPUT": "0", "FASTRTPS_DEFAULT_PROFILES_FILE": str(loop_profile())})
     env.pop("ROS_LOCALHOST_ONLY", None)
+    return env
+
+
+def shm_env() -> dict[str, str]:
+    """ros_env() as a user's own `ros2 run` in a LOCALHOST shell has it: rmw_fastrtps's
+    localhost range, which adds Fast DDS's shared-memory transport (the package's profile
+    without its own transport), for the tests of what shared memory leaves behind."""
+    from neural_block_control.app.isolation import network_profile
+
+    env = ros_env()
+    env.update({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "FASTRTPS_DEFAULT_PROFILES_FILE": str(network_profile())})
+    env.pop("FASTDDS_BUILTIN_TRANSPORTS")
     return env
 
 
@@ -79,8 +92,8 @@ def remove_left_behind() -> None:
     /dev/shm, as `nbc run`'s supervisor does for a run: each domain's ports and the segments
     made since it was claimed, where no live process holds the lock. A process killed with
     SIGKILL leaves its own, and a port of a dead process is made again by the others' sends
-    to it until discovery drops it (rmw_fastrtps's localhost range adds a shared-memory
-    transport whatever FASTDDS_BUILTIN_TRANSPORTS says)."""
+    to it until discovery drops it (the tests of shm_env(), and a test process's own
+    participant where another of its tests set the environment otherwise)."""
     from neural_block_control.app.supervisor import clean_since
 
     for claim, since in _claims:

@@ -33,12 +33,17 @@ def test_every_variable_that_routes_dds_off_the_machine_is_removed():
     env, removed = isolation.isolated_env(7, {**ROUTING, "PATH": "/bin", "HOME": "/root"})
     assert removed == sorted(ROUTING)
     assert not set(ROUTING) - {"ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE"} & set(env)
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "7"
+    # the package's own profile instead of the one given (a heartbeat every 0.1 s, UDPv4 on
+    # 127.0.0.1 without shared memory), applied as it is: rmw_fastrtps's LOCALHOST range
+    # would add shared memory to it
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT" and env["ROS_DOMAIN_ID"] == "7"
     assert env["SKIP_DEFAULT_XML_FILE"] == "1"  # no DEFAULT_FASTRTPS_PROFILES.xml from OUT
-    # the package's own profile instead of the one given (a heartbeat every 0.1 s)
     profile = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"])
     assert profile == isolation.loop_profile() and profile.is_file()
-    assert "<heartbeatPeriod>" in profile.read_text() and "<nanosec>100000000</nanosec>" in profile.read_text()
+    text = profile.read_text()
+    assert "<heartbeatPeriod>" in text and "<nanosec>100000000</nanosec>" in text
+    assert "<useBuiltinTransports>false</useBuiltinTransports>" in text and "<type>UDPv4</type>" in text
+    assert "SHM" not in text.split("-->", 1)[1]
     assert env["PATH"] == "/bin" and env["HOME"] == "/root"
 
 
@@ -48,10 +53,20 @@ def test_a_variable_is_kept_when_asked_for_and_the_network_when_allowed():
     assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in env   # one's own profile kept: not ours beside it
     env, _ = isolation.isolated_env(7, {"PATH": "/bin"}, keep=["FASTRTPS_DEFAULT_PROFILES_FILE"])
     assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(isolation.loop_profile())   # nothing to keep: ours
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    env, _ = isolation.isolated_env(7, dict(ROUTING), keep=["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"   # one's own profile: rmw's localhost range
     env, removed = isolation.isolated_env(7, dict(ROUTING), allow_network=True)
     for name in isolation.DISCOVERY_VARIABLES:
         assert env[name] == ROUTING[name] and name not in removed
     assert "RMW_IMPLEMENTATION" in removed and "RMW_IMPLEMENTATION" not in env
+    # the discovery range the environment's: the profile without the localhost transport
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(isolation.network_profile())
+    env, _ = isolation.isolated_env(7, dict(ROUTING), keep=["ROS_AUTOMATIC_DISCOVERY_RANGE"])
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(isolation.network_profile())
+    network = isolation.network_profile().read_text()
+    assert "<heartbeatPeriod>" in network and "Transport" not in network.split("-->", 1)[1]
 
 
 def test_a_clean_environment_reports_nothing_removed():

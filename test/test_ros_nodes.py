@@ -225,12 +225,13 @@ time.sleep(8.0)
 def test_what_a_killed_node_leaves_in_shared_memory_is_removed_after_the_test(procs):
     """A node killed with SIGKILL leaves its domain's Fast DDS shared-memory files in /dev/shm;
     the test's clean-up (ros_helpers.remove_left_behind, after every test) removes them, and
-    only files no live process holds: a live node's stay."""
+    only files no live process holds: a live node's stay. (Shared memory in use: rmw's
+    localhost range, as a user's own shell may have it; `nbc run`'s profile has none.)"""
     import ros_helpers
     from neural_block_control.app.isolation import SHM_DIR, domain_ports, shm_ports
     from neural_block_control.app.supervisor import orphaned
 
-    env = ros_env()
+    env = ros_helpers.shm_env()
     domain = int(env["ROS_DOMAIN_ID"])
     killed = procs.start(node_argv("joint_controller", "shoulder_controller"), env, "killed")
     live = procs.start(node_argv("joint_controller", "elbow_controller"), env, "live")

@@ -23,7 +23,7 @@ from neural_block_control.app.simulate import run_in_process
 from neural_block_control.loop.teardown import EXIT_TEARDOWN_HUNG
 from neural_block_control.params.experiment import compose
 
-from ros_helpers import (ROOT, Probe, host_stall, in_this_process, middleware_teardown_hang, nbc, read_csv,
+from ros_helpers import (ROOT, Probe, host_stall, in_this_process, middleware_teardown_hang, nbc, read_csv, shm_env,
                          ros_env, safety_exits)
 from test_isolation import mount_tmpfs  # noqa: F401  (a fixture)
 
@@ -369,11 +369,10 @@ def _children(pid: int) -> list[int]:
 def test_kill_9_of_the_runner_leaves_no_node_and_no_shared_memory(tmp_path):
     """SIGKILL of `nbc run`: every node ends within 1 s (parent-death signal), the supervisor
     kills what is left and removes the run's Fast DDS shared-memory files (shared memory in
-    use: no UDPv4-only transport here)."""
-    env = ros_env()
-    env.pop("FASTDDS_BUILTIN_TRANSPORTS")
+    use: the environment's LOCALHOST range kept, so not the package's own transport)."""
+    env = shm_env()
     proc = _start_nbc("run", "--controller", "neural", "--duration", "120", "--out", str(tmp_path), "--quiet",
-                      env=env)
+                      "--keep-env", "ROS_AUTOMATIC_DISCOVERY_RANGE", env=env)
     try:
         _wait_for_start(tmp_path, proc)
         children = _children(proc.pid)

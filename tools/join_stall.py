@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from neural_block_control.app.isolation import claim_domain
+from neural_block_control.app.isolation import claim_domain, isolated_env
 from neural_block_control.bag.loader import load
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,8 +83,7 @@ def one_run(kind: str, out: Path, seed: int) -> str:
                            env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                            start_new_session=True)
     time.sleep(JOIN_AFTER)
-    joiner_env = {**env, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-                  "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    joiner_env, _ = isolated_env(domain)   # the run's own transport
     joined = subprocess.run([PYTHON, "-c", JOINERS[kind]], env=joiner_env, capture_output=True, text=True,
                             timeout=60)
     _, err = run.communicate(timeout=120)

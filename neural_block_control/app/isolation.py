@@ -11,8 +11,12 @@ folder, and children that die with the runner.
 - Environment: every variable that can route DDS off the machine (a discovery server,
   static peers, XML profiles) or move the run to another middleware is removed, unless
   kept by name (keep) or, for the discovery ones, allow_network. Every process gets the
-  package's own Fast DDS profile instead (config/fastdds/loop_profile.xml: a heartbeat every
-  0.1 s), unless one's own profile variable is kept.
+  package's own Fast DDS profile instead (config/fastdds/loop_profile.xml: UDPv4 on
+  127.0.0.1 without shared memory, a heartbeat every 0.1 s) with the discovery range
+  SYSTEM_DEFAULT, so that rmw_fastrtps applies the profile's transport as it is. Where the
+  discovery range is the environment's (kept by name, or allow_network), the profile is
+  network_profile.xml (the same without the transport); where one's own profile variable is
+  kept, that profile with the LOCALHOST range.
 - Output folder: created and proven writable before anything starts; each failure is one
   line (OutputError).
 - Children: started through a tiny exec wrapper that sets the parent-death signal
@@ -49,19 +53,28 @@ MIDDLEWARE_VARIABLES = (*PROFILE_VARIABLES, "FASTDDS_ENVIRONMENT_FILE", "SKIP_DE
                         "RCL_ASSERT_RMW_ID_MATCHES")
 #: other middlewares' configuration (Cyclone DDS, Zenoh, Connext, GurumDDS, OpenDDS)
 MIDDLEWARE_PREFIXES = ("CYCLONEDDS_", "ZENOH_", "RMW_ZENOH_", "NDDS_", "CONNEXTDDS_", "GURUMDDS_", "OPENDDS_")
-#: what every process of a run gets: localhost-only discovery, no XML profile from the
-#: working directory (OUT), unbuffered output, no colours in the logs
-RUN_VARIABLES = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "SKIP_DEFAULT_XML_FILE": "1",
-                 "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"}
-#: the package's profile, in config/
+#: what every process of a run gets: no XML profile from the working directory (OUT),
+#: unbuffered output, no colours in the logs (the discovery range and the profile: module text)
+RUN_VARIABLES = {"SKIP_DEFAULT_XML_FILE": "1", "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"}
+RANGE_VARIABLE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+#: the package's profiles, in config/
 LOOP_PROFILE = Path("fastdds") / "loop_profile.xml"
+NETWORK_PROFILE = Path("fastdds") / "network_profile.xml"
 
 
 def loop_profile() -> Path:
-    """The package's Fast DDS profile (config/fastdds/loop_profile.xml: why, in the file)."""
+    """The package's Fast DDS profile of a run on this host (config/fastdds/loop_profile.xml:
+    why, in the file)."""
     from neural_block_control.params.files import config_dir
 
     return config_dir() / LOOP_PROFILE
+
+
+def network_profile() -> Path:
+    """loop_profile() without its localhost transport, for a run across hosts."""
+    from neural_block_control.params.files import config_dir
+
+    return config_dir() / NETWORK_PROFILE
 
 
 class OutputError(ValueError):
@@ -217,15 +230,21 @@ def isolated_env(domain: int, base: Mapping[str, str] | None = None, *, keep: It
     """The environment of every process of a run, and the names it removed (module text)."""
     keep = list(keep)
     source = dict(os.environ if base is None else base)
-    ours = {k: v for k, v in RUN_VARIABLES.items()
-            if k not in keep and not (allow_network and k == "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    profile = loop_profile()
-    if profile.is_file() and not any(k in keep and k in source for k in PROFILE_VARIABLES):  # one's own wins
+    ours = {k: v for k, v in RUN_VARIABLES.items() if k not in keep}
+    own_range = allow_network or RANGE_VARIABLE in keep
+    profile = network_profile() if own_range else loop_profile()
+    if any(k in keep and k in source for k in PROFILE_VARIABLES) or not profile.is_file():   # one's own wins
+        profile = None
+    if profile is not None:
         ours[PROFILE_VARIABLES[0]] = str(profile)
+    if not own_range:
+        ours[RANGE_VARIABLE] = "SYSTEM_DEFAULT" if profile is not None else "LOCALHOST"
     env = {k: v for k, v in source.items() if not scrubbed(k, keep, allow_network)}
     env.update(ours)
     env["ROS_DOMAIN_ID"] = str(domain)
-    removed = sorted(k for k in source if scrubbed(k, keep, allow_network) and source[k] != ours.get(k))
+    # a LOCALHOST range is replaced by the profile's own localhost transport, not removed
+    removed = sorted(k for k in source if scrubbed(k, keep, allow_network) and source[k] != ours.get(k)
+                     and not (k == RANGE_VARIABLE and source[k] == "LOCALHOST"))
     return env, removed
 
 
