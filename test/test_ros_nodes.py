@@ -214,6 +214,25 @@ def test_a_launched_plant_takes_its_own_duration_over_a_wildcard_one_as_compose_
     assert "8000 steps (20.0 s)" in out, out
 
 
+@pytest.mark.timing
+def test_a_realtime_bridge_says_when_its_participant_has_shared_memory(procs):
+    """plant_sim in realtime: with rmw's LOCALHOST range (which adds shared memory) it warns
+    at its start, naming the cause and the fix; with `nbc run`'s profile (UDPv4 on
+    127.0.0.1) it does not."""
+    import ros_helpers
+
+    said = {}
+    for label, env in (("shm", ros_helpers.shm_env()), ("profile", ros_env())):
+        proc = procs.start(node_argv("plant_sim", "plant_sim", "mode:=realtime"), env, f"plant_{label}")
+        said[label] = procs.wait_for_output(proc, " steps (")
+        assert " steps (" in said[label], said[label]
+        proc.send_signal(signal.SIGINT)
+        proc.wait(10)
+    assert "participant has shared memory: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in said["shm"], said["shm"]
+    assert "loop_profile.xml and ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT" in said["shm"]
+    assert "shared memory" not in said["profile"], said["profile"]
+
+
 _ANNOUNCER = """
 import time, rclpy
 rclpy.init()

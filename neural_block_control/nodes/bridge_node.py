@@ -62,6 +62,7 @@ from neural_block_control.loop.safety import (
     EmergencyStopFeed,
     SafetyConfig,
 )
+from neural_block_control.nodes import transport
 from neural_block_control.nodes.common import (
     CLOCK_QOS,
     JOINT_STATES_QOS,
@@ -119,6 +120,10 @@ class BridgeNode(LoopNode):
                 f"shakes the joint where it exceeds 2 (J: the joint's least inertia, kg m^2; at T = "
                 f"{safety.sample_time:g} s keep Kd <= {DAMPING_SHARE / safety.sample_time:g} J); give the bridge "
                 "the arm's URDF, or the whole parameter table of a 2-DOF arm")
+        if self.mode == "realtime" and (why := transport.shared_memory()):
+            self.get_logger().warn(f"DDS: this bridge's participant has shared memory: {why}; a participant "
+                                   "killed beside it can stall its loop for up to a second, the safety layer "
+                                   f"idle meanwhile: {transport.ADVICE}")
         self.joints: list[str] = list(backend.joints)
         self.sample_time: float = backend.sample_time
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None

@@ -1,0 +1,79 @@
+"""Whether this process's DDS participant has Fast DDS's shared-memory transport, read from
+its environment and profile as rmw_fastrtps and Fast DDS 2.14 read them (ROS-free).
+
+A bridge says so when it starts: with shared memory a participant killed beside the bridge
+(a controller that crashes) leaves its ports behind, and the bridge's loop, whose thread
+publishes the states, waited on one for up to a second, its safety layer idle meanwhile
+(docs/hardware_bridge.md, "A participant killed beside a running loop").
+"""
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Mapping
+
+#: FASTDDS_BUILTIN_TRANSPORTS values whose transports include shared memory (DEFAULT when unset)
+SHARED_MEMORY_BUILTINS = frozenset({"DEFAULT", "DEFAULTv6", "SHM", "LARGE_DATA", "LARGE_DATAv6"})
+#: the profile variable Fast DDS 2.14 reads, and the file it loads from the working directory without it
+PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+DEFAULT_PROFILE_FILE = "DEFAULT_FASTRTPS_PROFILES.xml"
+ADVICE = ("run it with config/fastdds/loop_profile.xml and ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT on one "
+          "host, or FASTDDS_BUILTIN_TRANSPORTS=UDPv4 across hosts (docs/hardware_bridge.md, \"A participant "
+          "killed beside a running loop\")")
+
+
+def _local(tag: str) -> str:
+    return tag.rsplit("}", 1)[-1]
+
+
+def profile_transports(path: Path) -> tuple[bool, list[str]] | None:
+    """(whether the default participant profile keeps the built-in transports, the types of
+    its user transports), or None for a file that cannot be read as a profile."""
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError):
+        return None
+    types = {}
+    for descriptor in root.iter():
+        if _local(descriptor.tag) == "transport_descriptor":
+            fields = {_local(child.tag): (child.text or "").strip() for child in descriptor}
+            types[fields.get("transport_id", "")] = fields.get("type", "")
+    participant = next((e for e in root.iter() if _local(e.tag) == "participant"
+                        and e.get("is_default_profile", "").lower() == "true"), None)
+    if participant is None:
+        return True, []
+    builtin, user = True, []
+    for element in participant.iter():
+        name = _local(element.tag)
+        if name == "useBuiltinTransports":
+            builtin = (element.text or "").strip().lower() != "false"
+        elif name == "userTransports":
+            user += [types.get((child.text or "").strip(), "") for child in element if _local(child.tag) == "transport_id"]
+    return builtin, user
+
+
+def shared_memory(env: Mapping[str, str] | None = None, cwd: Path | None = None) -> str:
+    """Why a participant started with `env` (this process's environment by default) has
+    Fast DDS's shared-memory transport; "" when it has none, or a profile cannot be read."""
+    env = os.environ if env is None else env
+    if env.get("ROS_LOCALHOST_ONLY") == "1":
+        return "ROS_LOCALHOST_ONLY=1 (rmw_fastrtps adds shared memory to localhost-only discovery)"
+    if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST":
+        return "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (rmw_fastrtps adds shared memory to it)"
+    profile = env.get(PROFILE_VARIABLE)
+    if not profile and env.get("SKIP_DEFAULT_XML_FILE") != "1":
+        candidate = (Path.cwd() if cwd is None else cwd) / DEFAULT_PROFILE_FILE
+        profile = str(candidate) if candidate.is_file() else None
+    builtin = True
+    if profile:
+        transports = profile_transports(Path(profile))
+        if transports is None:
+            return ""
+        builtin, user = transports
+        if "SHM" in user:
+            return f"the profile {profile} has a shared-memory transport"
+    kinds = env.get("FASTDDS_BUILTIN_TRANSPORTS", "") or "DEFAULT"
+    if builtin and kinds.split("?", 1)[0] in SHARED_MEMORY_BUILTINS:
+        return f"Fast DDS's built-in transports ({kinds}) include shared memory"
+    return ""
