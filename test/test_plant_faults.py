@@ -708,10 +708,6 @@ def _kill_run(procs, tmp_path: Path, attempt: int) -> tuple["Recorder", int] | l
     return rec, killed_at
 
 
-#: a stall of the plant's own after the kill beyond which the run is tried once more (s)
-KILL_STALL_S = 0.5
-
-
 def _lag_after(rec, killed_at: int) -> np.ndarray:
     """How far each of the plant's samples from the kill on lagged the wall clock (s)."""
     wall = np.array([[k, r["wall_time_s"]] for k, r in sorted(rec.rows.items()) if k >= killed_at]).reshape(-1, 2)
@@ -726,12 +722,6 @@ def test_a_killed_controller_ends_in_latched_damping_then_zero_torque(procs, tmp
     if isinstance(outcome, list) and host_stall(outcome):
         # nothing stops a controller before the kill: a watchdog latch then is a stall of the
         # host longer than the watchdog's span, not the rule; once more
-        outcome = _kill_run(procs, tmp_path, 2)
-    elif not isinstance(outcome, list) and (stall := float(_lag_after(*outcome).max(initial=0.0))) > KILL_STALL_S:
-        # the plant's own process stalled about a second just after the kill, once in about ten
-        # fresh-clone suites (Fast DDS after a SIGKILL of a participant: docs/benchmarks.md, "A
-        # drive slower than the loop"); the watchdog's case is a loop that keeps its period
-        print(f"\nthe plant stalled {stall:.2f} s after the kill: once more")
         outcome = _kill_run(procs, tmp_path, 2)
     assert not isinstance(outcome, list), f"the loop left active before the kill: {outcome}"
     rec, killed_at = outcome
