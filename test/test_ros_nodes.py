@@ -214,6 +214,23 @@ def test_a_launched_plant_takes_its_own_duration_over_a_wildcard_one_as_compose_
     assert "8000 steps (20.0 s)" in out, out
 
 
+def test_a_node_with_the_runs_transport_maps_no_shared_memory(procs):
+    """With `nbc run`'s profile (ros_env) a node's participant maps no Fast DDS shared-memory
+    file, where under rmw's LOCALHOST range (shm_env) it does: the transport the profile
+    gives is the one the middleware uses (docs/hardware_bridge.md, "A participant killed
+    beside a running loop")."""
+    import ros_helpers
+    from neural_block_control.app.supervisor import mapped_segments
+
+    mapped = {}
+    for label, env in (("profile", ros_env()), ("shm", ros_helpers.shm_env())):
+        proc = procs.start(node_argv("joint_controller", "shoulder_controller"), env, f"controller_{label}")
+        out = procs.wait_for_output(proc, "controller of joint")
+        assert "controller of joint" in out, out
+        mapped[label] = mapped_segments(proc.pid)
+    assert mapped["profile"] == set() and mapped["shm"], mapped
+
+
 @pytest.mark.timing
 def test_a_realtime_bridge_says_when_its_participant_has_shared_memory(procs):
     """plant_sim in realtime: with rmw's LOCALHOST range (which adds shared memory) it warns
