@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.update(env)
 
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
     run = subprocess.Popen([PYTHON, "-m", "neural_block_control", "run", "--mode", "realtime",
@@ -93,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
 
     node.create_subscription(JointState, "/plant_sim/step_timing", on_timing, 1000)
     events: list[tuple[float, str]] = []
+    victim = None
     try:
         deadline = time.monotonic() + 60.0
         while not samples and time.monotonic() < deadline:
@@ -121,11 +123,18 @@ def main(argv: list[str] | None = None) -> int:
             end = time.monotonic() + 1.5
             while time.monotonic() < end:
                 rclpy.spin_once(node, timeout_sec=0.01)
+            if (n + 1) % 10 == 0:
+                print(f"{n + 1} of {args.kills} killed", file=sys.stderr, flush=True)
         run.send_signal(signal.SIGINT)
         end = time.monotonic() + 30.0
         while run.poll() is None and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        print("interrupted: the figures so far", file=sys.stderr)
     finally:
+        if victim is not None and victim.poll() is None:
+            victim.kill()
+            victim.wait()
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGTERM)
             run.wait(timeout=30)
