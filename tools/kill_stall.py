@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from neural_block_control.app.isolation import claim_domain, isolated_env, network_profile
+from neural_block_control.app.isolation import claim_domain, isolated_env, network_profile, with_parent_death_signal
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
-    run = subprocess.Popen([PYTHON, "-m", "neural_block_control", "run", "--mode", "realtime",
+    run = subprocess.Popen([*with_parent_death_signal([PYTHON]), "-m", "neural_block_control", "run", "--mode", "realtime",
                             "--duration", str(args.duration), "--domain-id", str(domain), "--quiet", "--no-bag", *keep,
                             "--out", f"/tmp/kill_stall_{os.getpid()}"],
                            env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -105,8 +105,9 @@ def main(argv: list[str] | None = None) -> int:
         for n in range(args.kills):
             if run.poll() is not None:
                 break
-            victim = subprocess.Popen([PYTHON, "-c", VICTIM], env=env, stdout=subprocess.PIPE, text=True,
-                                      start_new_session=True)
+            # the parent-death signal: a victim never outlives this process, even killed with SIGKILL
+            victim = subprocess.Popen(with_parent_death_signal([PYTHON, "-c", VICTIM]), env=env,
+                                      stdout=subprocess.PIPE, text=True, start_new_session=True)
             events.append((time.perf_counter(), f"join {n}"))
             ready = False
             end = time.monotonic() + 20.0
