@@ -901,10 +901,8 @@ class SafetyLayer:
                 self._transition(DAMPING, f"measurement: {what} at sample {k} from {who}")
         if self.state == ACTIVE and max(self._wrong) >= WRONG_WAY_SAMPLES:
             return self._wrong_way(k)
-        if self.state == ACTIVE:
-            slow = self._slow()
-            if slow:
-                self._transition(DAMPING, f"{slow}, at sample {k}; {SLOW_REMEDY}")
+        if self.state == ACTIVE and (slow := self._slow()):
+            self._transition(DAMPING, f"{slow}, at sample {k}; {SLOW_REMEDY}")
         if self.state == ACTIVE:
             periods = self.config.watchdog_periods
             if published:
