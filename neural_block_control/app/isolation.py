@@ -36,6 +36,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Iterable, Mapping
 
+from neural_block_control.nodes.transport import PROFILE_VARIABLE, RANGE_VARIABLE
+
 #: ROS 2 domain IDs usable with Fast DDS on Linux (module text)
 VALID_DOMAINS = (*range(0, 102), *range(215, 233))
 PORT_BASE, DOMAIN_GAIN, PORTS_PER_DOMAIN = 7400, 250, 250
@@ -45,9 +47,9 @@ LOCK_DIR = Path(tempfile.gettempdir()) / "neural_block_control-domains"
 #: removed from the run's environment (module text); the discovery ones are kept with
 #: allow_network, any of them by name with keep
 DISCOVERY_VARIABLES = ("ROS_DISCOVERY_SERVER", "ROS_SUPER_CLIENT", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY",
-                       "ROS_AUTOMATIC_DISCOVERY_RANGE")
+                       RANGE_VARIABLE)
 #: the XML profile variables (Fast DDS 2.14 reads the FASTRTPS_ one)
-PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+PROFILE_VARIABLES = (PROFILE_VARIABLE, "FASTDDS_DEFAULT_PROFILES_FILE")
 MIDDLEWARE_VARIABLES = (*PROFILE_VARIABLES, "FASTDDS_ENVIRONMENT_FILE", "SKIP_DEFAULT_XML_FILE",
                         "RMW_FASTRTPS_USE_QOS_FROM_XML", "FASTDDS_STATISTICS", "RMW_IMPLEMENTATION",
                         "RCL_ASSERT_RMW_ID_MATCHES")
@@ -56,7 +58,6 @@ MIDDLEWARE_PREFIXES = ("CYCLONEDDS_", "ZENOH_", "RMW_ZENOH_", "NDDS_", "CONNEXTD
 #: what every process of a run gets: no XML profile from the working directory (OUT),
 #: unbuffered output, no colours in the logs (the discovery range and the profile: module text)
 RUN_VARIABLES = {"SKIP_DEFAULT_XML_FILE": "1", "PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"}
-RANGE_VARIABLE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 #: the package's profiles, in config/
 LOOP_PROFILE = Path("fastdds") / "loop_profile.xml"
 NETWORK_PROFILE = Path("fastdds") / "network_profile.xml"

@@ -17,6 +17,8 @@ from typing import Mapping
 SHARED_MEMORY_BUILTINS = frozenset({"DEFAULT", "DEFAULTv6", "SHM", "LARGE_DATA", "LARGE_DATAv6"})
 #: the profile variable Fast DDS 2.14 reads, and the file it loads from the working directory without it
 PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+#: rmw's discovery range (LOCALHOST adds shared memory to the participant's transports)
+RANGE_VARIABLE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DEFAULT_PROFILE_FILE = "DEFAULT_FASTRTPS_PROFILES.xml"
 ADVICE = ("run it with config/fastdds/loop_profile.xml and ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT on one "
           "host, or FASTDDS_BUILTIN_TRANSPORTS=UDPv4 across hosts (docs/hardware_bridge.md, \"A participant "
@@ -59,7 +61,7 @@ def shared_memory(env: Mapping[str, str] | None = None, cwd: Path | None = None)
     env = os.environ if env is None else env
     if env.get("ROS_LOCALHOST_ONLY") == "1":
         return "ROS_LOCALHOST_ONLY=1 (rmw_fastrtps adds shared memory to localhost-only discovery)"
-    if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST":
+    if env.get(RANGE_VARIABLE) == "LOCALHOST":
         return "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (rmw_fastrtps adds shared memory to it)"
     profile = env.get(PROFILE_VARIABLE)
     if not profile and env.get("SKIP_DEFAULT_XML_FILE") != "1":
