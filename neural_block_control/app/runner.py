@@ -156,6 +156,20 @@ def stop_all(processes: Sequence[Process], *, interrupt_timeout: float = 3.0,
                 pass
 
 
+def run_over(codes: Sequence[int | None], plant: int) -> tuple[bool, int | None]:
+    """Whether the run's loop is over, and the index of the child that ended it wrongly (None:
+    none did), from one reading of every child's exit status (None: still running; `plant`:
+    the plant's index). The plant ends a whole run with 0, or with EXIT_TEARDOWN_HUNG when it
+    ended its run and then the middleware hung (whether the run is whole: its record); any
+    other child that ended while the plant runs died early. One reading, since a status read
+    twice can change in between: a plant read as running, then as ended, would be a child that
+    died early."""
+    if codes[plant] is not None:
+        return True, None if codes[plant] in (0, EXIT_TEARDOWN_HUNG) else plant
+    dead = next((i for i, code in enumerate(codes) if code is not None), None)
+    return dead is not None, dead
+
+
 # ------------------------------------------------------------------------------ the run
 @dataclass
 class RunOptions:
@@ -505,15 +519,12 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
             if interrupted["signal"]:
                 failure = f"interrupted by signal {interrupted['signal']}"
                 break
-            code = plant.popen.poll()
-            if code is not None:  # EXIT_TEARDOWN_HUNG: it ended its run, then the middleware hung
-                if code not in (0, EXIT_TEARDOWN_HUNG):  # (whether the run is whole: the record, below)
-                    failure = f"{plant.name} exited with status {code}:\n{plant.tail()}"
-                break
-            dead = [p for p in processes if p.popen.poll() is not None]
-            if dead:
-                p = dead[0]
-                failure = f"{p.name} exited early with status {p.popen.returncode}:\n{p.tail()}"
+            over, failed = run_over([p.popen.poll() for p in processes], processes.index(plant))
+            if failed is not None:
+                p = processes[failed]
+                early = "" if p is plant else " early"
+                failure = f"{p.name} exited{early} with status {p.popen.returncode}:\n{p.tail()}"
+            if over:
                 break
             if time.monotonic() - t0 > limit:
                 failure = f"the run did not finish within the wall-clock limit of {limit:.0f} s"
