@@ -73,4 +73,19 @@ def test_every_environment_nbc_run_gives_has_no_shared_memory(tmp_path):
     env, _ = isolation.isolated_env(5, {"PATH": "/bin", "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
     assert shared_memory(env, cwd=tmp_path) == ""
     across, _ = isolation.isolated_env(5, {"PATH": "/bin"}, allow_network=True)
+    assert shared_memory(across, cwd=tmp_path) == ""                      # nbc run --allow-network
     assert shared_memory(Hosts.environment(across), cwd=tmp_path) == ""   # nbc run --hosts
+
+
+def test_one_s_own_built_in_transports_are_kept_and_a_localhost_range_still_has_shared_memory(tmp_path):
+    """--allow-network keeps the shell's FASTDDS_BUILTIN_TRANSPORTS when it has one (the bridge
+    then says so), and the shell's LOCALHOST range gets shared memory from rmw_fastrtps whatever
+    the built-in transports are (measured: a participant under LOCALHOST with UDPv4 maps its
+    segments)."""
+    own, _ = isolation.isolated_env(5, {"PATH": "/bin", "FASTDDS_BUILTIN_TRANSPORTS": "SHM"}, allow_network=True)
+    assert own["FASTDDS_BUILTIN_TRANSPORTS"] == "SHM"
+    assert "built-in transports (SHM)" in shared_memory(own, cwd=tmp_path)
+    local, _ = isolation.isolated_env(5, {"PATH": "/bin", "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"},
+                                      allow_network=True)
+    assert local["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"
+    assert "LOCALHOST" in shared_memory(local, cwd=tmp_path)

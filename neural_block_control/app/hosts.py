@@ -23,7 +23,8 @@ import shutil
 import subprocess
 from typing import Sequence
 
-from neural_block_control.app.isolation import PROFILE_VARIABLES, RANGE_VARIABLE, loop_profile, network_profile
+from neural_block_control.app.isolation import (BUILTIN_VARIABLE, PROFILE_VARIABLES, RANGE_VARIABLE, loop_profile,
+                                                 network_profile)
 from neural_block_control.app.launch_file import ProcessSpec
 
 CLONE_NEWNET = 0x40000000
@@ -124,7 +125,7 @@ class Hosts:
         """DDS across the link: UDPv4 only, multicast discovery on the run's subnet (the
         package's profile without its localhost transport)."""
         env = dict(env)
-        env.update({RANGE_VARIABLE: "SUBNET", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"})
+        env.update({RANGE_VARIABLE: "SUBNET", BUILTIN_VARIABLE: "UDPv4"})
         if env.get(PROFILE_VARIABLES[0]) == str(loop_profile()):
             env[PROFILE_VARIABLES[0]] = str(network_profile())
         env.pop("ROS_STATIC_PEERS", None)

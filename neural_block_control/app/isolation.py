@@ -15,8 +15,10 @@ folder, and children that die with the runner.
   127.0.0.1 without shared memory, a heartbeat every 0.1 s) with the discovery range
   SYSTEM_DEFAULT, so that rmw_fastrtps applies the profile's transport as it is. Where the
   discovery range is the environment's (kept by name, or allow_network), the profile is
-  network_profile.xml (the same without the transport); where one's own profile variable is
-  kept, that profile with the LOCALHOST range.
+  network_profile.xml (the same without the transport) with Fast DDS's built-in UDPv4 alone
+  (FASTDDS_BUILTIN_TRANSPORTS, unless the environment sets it; under a LOCALHOST range
+  rmw_fastrtps adds shared memory anyway); where one's own profile variable is kept, that
+  profile with the LOCALHOST range.
 - Output folder: created and proven writable before anything starts; each failure is one
   line (OutputError).
 - Children: started through a tiny exec wrapper that sets the parent-death signal
@@ -36,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Iterable, Mapping
 
-from neural_block_control.nodes.transport import PROFILE_VARIABLE, RANGE_VARIABLE
+from neural_block_control.nodes.transport import BUILTIN_VARIABLE, PROFILE_VARIABLE, RANGE_VARIABLE
 
 #: ROS 2 domain IDs usable with Fast DDS on Linux (module text)
 VALID_DOMAINS = (*range(0, 102), *range(215, 233))
@@ -238,6 +240,8 @@ def isolated_env(domain: int, base: Mapping[str, str] | None = None, *, keep: It
         profile = None
     if profile is not None:
         ours[PROFILE_VARIABLES[0]] = str(profile)
+        if own_range and BUILTIN_VARIABLE not in source:   # network_profile.xml keeps Fast DDS's built-in
+            ours[BUILTIN_VARIABLE] = "UDPv4"                # transports: without shared memory
     if not own_range:
         ours[RANGE_VARIABLE] = "SYSTEM_DEFAULT" if profile is not None else "LOCALHOST"
     env = {k: v for k, v in source.items() if not scrubbed(k, keep, allow_network)}

@@ -469,7 +469,7 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
     hosts = _hosts(options, specs, env) if options.hosts else None   # app/hosts.py
     if hosts is not None:
         env = hosts.environment(env)
-        os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS",
+        os.environ.update({k: env[k] for k in (isolation.RANGE_VARIABLE, isolation.BUILTIN_VARIABLE,
                                                isolation.PROFILE_VARIABLES[0]) if k in env})
     (out / "processes.json").write_text(json.dumps(
         {"domain_id": domain, "environment_removed": removed,

@@ -19,6 +19,8 @@ SHARED_MEMORY_BUILTINS = frozenset({"DEFAULT", "DEFAULTv6", "SHM", "LARGE_DATA",
 PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: rmw's discovery range (LOCALHOST adds shared memory to the participant's transports)
 RANGE_VARIABLE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+#: the built-in transports Fast DDS gives a participant whose profile keeps them
+BUILTIN_VARIABLE = "FASTDDS_BUILTIN_TRANSPORTS"
 DEFAULT_PROFILE_FILE = "DEFAULT_FASTRTPS_PROFILES.xml"
 ADVICE = ("run it with config/fastdds/loop_profile.xml and ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT on one "
           "host, or FASTDDS_BUILTIN_TRANSPORTS=UDPv4 across hosts (docs/hardware_bridge.md, \"A participant "
@@ -75,7 +77,7 @@ def shared_memory(env: Mapping[str, str] | None = None, cwd: Path | None = None)
         builtin, user = transports
         if "SHM" in user:
             return f"the profile {profile} has a shared-memory transport"
-    kinds = env.get("FASTDDS_BUILTIN_TRANSPORTS", "") or "DEFAULT"
+    kinds = env.get(BUILTIN_VARIABLE, "") or "DEFAULT"
     if builtin and kinds.split("?", 1)[0] in SHARED_MEMORY_BUILTINS:
         return f"Fast DDS's built-in transports ({kinds}) include shared memory"
     return ""
