@@ -232,14 +232,21 @@ def test_a_node_with_the_runs_transport_maps_no_shared_memory(procs):
 
 
 @pytest.mark.timing
-def test_a_realtime_bridge_says_when_its_participant_has_shared_memory(procs):
+def test_a_realtime_bridge_says_when_its_participant_has_shared_memory(procs, tmp_path):
     """plant_sim in realtime: with rmw's LOCALHOST range (which adds shared memory) it warns
     at its start, naming the cause and the fix; with `nbc run`'s profile (UDPv4 on
-    127.0.0.1) it does not."""
+    127.0.0.1) it does not. With that profile asking for socket buffers twice the host's caps
+    it says what the host cuts."""
     import ros_helpers
+    from neural_block_control.app.isolation import loop_profile
+    from neural_block_control.nodes.transport import host_buffer_limits
 
+    cap = host_buffer_limits()["receiveBufferSize"]
+    big = tmp_path / "big_buffers.xml"
+    big.write_text(loop_profile().read_text().replace("<receiveBufferSize>4194304<", f"<receiveBufferSize>{2 * cap}<"))
     said = {}
-    for label, env in (("shm", ros_helpers.shm_env()), ("profile", ros_env())):
+    for label, env in (("shm", ros_helpers.shm_env()), ("profile", ros_env()),
+                       ("big", {**ros_env(), "FASTRTPS_DEFAULT_PROFILES_FILE": str(big)})):
         proc = procs.start(node_argv("plant_sim", "plant_sim", "mode:=realtime"), env, f"plant_{label}")
         said[label] = procs.wait_for_output(proc, " steps (")
         assert " steps (" in said[label], said[label]
@@ -248,6 +255,9 @@ def test_a_realtime_bridge_says_when_its_participant_has_shared_memory(procs):
     assert "participant has shared memory: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in said["shm"], said["shm"]
     assert "loop_profile.xml and ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT" in said["shm"]
     assert "shared memory" not in said["profile"], said["profile"]
+    assert "cuts the socket buffers" not in said["profile"] + said["shm"]
+    assert f"cuts the socket buffers of the bridge's profile: receiveBufferSize {2 * cap} > net.core.rmem_max {cap}" \
+        in said["big"], said["big"]
 
 
 _ANNOUNCER = """

@@ -9,7 +9,7 @@ import pytest
 
 from neural_block_control.app import isolation
 from neural_block_control.app.hosts import Hosts
-from neural_block_control.nodes.transport import profile_transports, shared_memory
+from neural_block_control.nodes.transport import capped_buffers, host_buffer_limits, profile_transports, shared_memory
 
 SHM_PROFILE = """<?xml version="1.0"?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -89,3 +89,22 @@ def test_one_s_own_built_in_transports_are_kept_and_a_localhost_range_still_has_
                                       allow_network=True)
     assert local["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"
     assert "LOCALHOST" in shared_memory(local, cwd=tmp_path)
+
+
+def test_socket_buffers_the_host_cuts_are_named_with_the_sysctl_that_raises_them(tmp_path):
+    """Linux cuts a socket buffer larger than net.core.rmem_max / wmem_max without a word (a
+    participant asking 4 MiB under 208 KiB caps got 208 KiB and started): the bridge says what
+    is cut, by field, and the sysctl that gives the profile its size."""
+    env = {"FASTRTPS_DEFAULT_PROFILES_FILE": LOOP}
+    said = capped_buffers(env, limits={"receiveBufferSize": 212992, "sendBufferSize": 212992})
+    assert said.startswith("receiveBufferSize 4194304 > net.core.rmem_max 212992; "
+                           "sendBufferSize 4194304 > net.core.wmem_max 212992 (bytes)"), said
+    assert said.endswith("sysctl -w net.core.rmem_max=4194304 net.core.wmem_max=4194304"), said
+    only = capped_buffers(env, limits={"receiveBufferSize": 212992, "sendBufferSize": 4194304})
+    assert "rmem_max" in only and "wmem_max" not in only
+    assert capped_buffers(env, limits={"receiveBufferSize": 4194304, "sendBufferSize": 4194304}) == ""
+    assert capped_buffers(env, limits={}) == ""   # caps that cannot be read: nothing judged
+    network = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(Path(LOOP).with_name("network_profile.xml"))}
+    assert capped_buffers(network, limits={"receiveBufferSize": 1, "sendBufferSize": 1}) == ""   # no sizes asked
+    assert set(host_buffer_limits()) == {"receiveBufferSize", "sendBufferSize"}
+    assert all(v > 0 for v in host_buffer_limits().values())

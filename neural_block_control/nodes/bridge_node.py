@@ -122,8 +122,11 @@ class BridgeNode(LoopNode):
                 "the arm's URDF, or the whole parameter table of a 2-DOF arm")
         if self.mode == "realtime" and (why := transport.shared_memory()):
             self.get_logger().warn(f"DDS: this bridge's participant has shared memory: {why}; a participant "
-                                   "killed beside it can stall its loop for up to a second, the safety layer "
+                                   "killed beside it can stall its loop for up to two seconds, the safety layer "
                                    f"idle meanwhile: {transport.ADVICE}")
+        if self.mode == "realtime" and (cut := transport.capped_buffers()):
+            self.get_logger().warn(f"DDS: this host cuts the socket buffers of the bridge's profile: {cut} "
+                                   "(docs/hardware_bridge.md, \"A participant killed beside a running loop\")")
         self.joints: list[str] = list(backend.joints)
         self.sample_time: float = backend.sample_time
         self.steps: int | None = int(round(p["duration"] / self.sample_time)) or None
