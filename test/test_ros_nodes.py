@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -214,21 +216,43 @@ def test_a_launched_plant_takes_its_own_duration_over_a_wildcard_one_as_compose_
     assert "8000 steps (20.0 s)" in out, out
 
 
+def udp_bound_addresses(pid: int) -> set[str]:
+    """The local IPv4 addresses of the UDP sockets process `pid` holds (/proc/net/udp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    bound = set()
+    for line in Path(f"/proc/{pid}/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[9] in inodes:
+            address = fields[1].split(":")[0]
+            bound.add(".".join(str(int(address[i:i + 2], 16)) for i in (6, 4, 2, 0)))
+    return bound
+
+
 def test_a_node_with_the_runs_transport_maps_no_shared_memory(procs):
     """With `nbc run`'s profile (ros_env) a node's participant maps no Fast DDS shared-memory
     file, where under rmw's LOCALHOST range (shm_env) it does: the transport the profile
     gives is the one the middleware uses (docs/hardware_bridge.md, "A participant killed
-    beside a running loop")."""
+    beside a running loop"). Its UDP sockets are bound to 127.0.0.1 alone: without the
+    profile's interface whitelist Fast DDS bound them to 0.0.0.0 and to each interface."""
     import ros_helpers
     from neural_block_control.app.supervisor import mapped_segments
 
-    mapped = {}
+    mapped, bound = {}, {}
     for label, env in (("profile", ros_env()), ("shm", ros_helpers.shm_env())):
         proc = procs.start(node_argv("joint_controller", "shoulder_controller"), env, f"controller_{label}")
         out = procs.wait_for_output(proc, "controller of joint")
         assert "controller of joint" in out, out
         mapped[label] = mapped_segments(proc.pid)
+        bound[label] = udp_bound_addresses(proc.pid)
     assert mapped["profile"] == set() and mapped["shm"], mapped
+    assert bound["profile"] == {"127.0.0.1"}, bound
 
 
 @pytest.mark.timing

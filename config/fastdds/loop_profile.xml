@@ -20,6 +20,9 @@
   host overflowed 208 KiB of datagrams at the 4,400 messages a second a run publishes, and
   the recorder lost a sample on four topics of a reliable run (a reliable writer's history
   of 10 samples had moved on by its next heartbeat); shared memory's port held 512 messages.
+  The interface whitelist binds every socket to 127.0.0.1: without it Fast DDS bound the input
+  sockets to 0.0.0.0 and an output socket to each interface, so that datagrams from any host
+  reached the loop's ports although it announced only 127.0.0.1.
 
   A participant announces itself every 0.1 s for its first 3 s (Fast DDS: 5 times in 0.5 s),
   then every 0.5 s (Fast DDS: 3 s). A participant that starts learns of the others from their
@@ -47,6 +50,9 @@
         <sendBufferSize>4194304</sendBufferSize>
         <receiveBufferSize>4194304</receiveBufferSize>
         <maxInitialPeersRange>32</maxInitialPeersRange>
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
       </transport_descriptor>
     </transport_descriptors>
     <participant profile_name="neural_block_control_participant" is_default_profile="true">
