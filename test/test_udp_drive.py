@@ -212,6 +212,27 @@ def test_an_encoder_glitch_reports_its_joint_off_for_a_while_then_as_before():
         drive(encoder_glitch=(0, 0.0, math.inf))
 
 
+def test_a_velocity_glitch_reports_its_joints_velocity_off_for_a_while_then_as_before():
+    """The joint's velocity reads the offset more from the glitch's time for GLITCH_S, its
+    position as measured; the arm, and every state before and after, as the healthy drive's."""
+    from neural_block_control.loop.drive_emulator import GLITCH_S
+
+    healthy, glitching = drive(), drive(velocity_glitch=(1, 10 * P, 100.0))
+    for d in (healthy, glitching):
+        d.receive(command(1, (2.0, -1.0)))
+    off = []
+    for cycle in range(1, 10 + round(GLITCH_S / P) + 10):
+        good, bad = proto.decode_state(healthy.cycle()), proto.decode_state(glitching.cycle())
+        assert bad.q == good.q and bad.dq[0] == good.dq[0] and bad.tau == good.tau
+        if bad.dq[1] != good.dq[1]:
+            assert bad.dq[1] == pytest.approx(good.dq[1] + 100.0)
+            off.append(cycle)
+    assert off == list(range(10, 10 + round(GLITCH_S / P)))
+    assert glitching.plant.measured() == healthy.plant.measured()
+    with pytest.raises(ValueError, match="velocity_glitch"):
+        drive(velocity_glitch=(2, 0.0, 1.0))
+
+
 def test_an_encoder_offset_reports_its_joint_off_all_along():
     """A mis-homed encoder: the joint reads the offset more in every state, its velocity and
     the arm itself as the healthy drive's."""
@@ -289,6 +310,9 @@ def test_the_emulators_encoder_fault_option_names_the_joint():
                        (["elbow", "1", "far"], "number of radians"), (["elbow", "1", "inf"], "finite")):
         with pytest.raises(ValueError, match=error):
             encoder_glitch(bad, ("shoulder", "elbow"))
+    assert encoder_glitch(["elbow", "2", "100"], ("shoulder", "elbow"), "--velocity-glitch", "rad/s") == (1, 2.0, 100.0)
+    with pytest.raises(ValueError, match="--velocity-glitch offset 'fast': must be a number of rad/s"):
+        encoder_glitch(["elbow", "2", "fast"], ("shoulder", "elbow"), "--velocity-glitch", "rad/s")
 
 
 def test_the_link_loses_and_delays_as_configured():

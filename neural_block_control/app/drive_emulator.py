@@ -56,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="at this time on the drive's clock, report the joint's position RAD off for 5 ms, "
                              "its velocity as measured (a bit error; the host's safety layer must take it for no "
                              "motion of the arm)")
+    parser.add_argument("--velocity-glitch", nargs=3, metavar=("JOINT", "SECONDS", "RAD_PER_S"), default=None,
+                        help="at this time on the drive's clock, report the joint's velocity RAD_PER_S off for "
+                             "5 ms, its position as measured (a spike of the drive's velocity estimate; the host's "
+                             "safety layer must take it for no motion of the arm)")
     parser.add_argument("--encoder-offset", nargs=2, metavar=("JOINT", "RAD"), default=None,
                         help="report the joint's position RAD off all along, its velocity as measured (a "
                              "mis-homed encoder; read outside its range, the host's safety layer must not arm)")
@@ -94,12 +98,14 @@ def _joint_index(option: str, joint: str, joints: Sequence[str]) -> int:
     return list(joints).index(joint)
 
 
-def encoder_glitch(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[int, float, float] | None:
-    """--encoder-glitch JOINT SECONDS RAD as (the joint's index, the time, the offset)."""
+def encoder_glitch(value: Sequence[str] | None, joints: Sequence[str], option: str = "--encoder-glitch",
+                   unit: str = "radians") -> tuple[int, float, float] | None:
+    """--encoder-glitch JOINT SECONDS RAD (or --velocity-glitch JOINT SECONDS RAD_PER_S) as (the
+    joint's index, the time, the offset)."""
     if value is None:
         return None
-    index, at = encoder_fault(value[:2], joints, "--encoder-glitch")   # type: ignore[misc]
-    return index, at, _radians("--encoder-glitch", value[2])
+    index, at = encoder_fault(value[:2], joints, option)   # type: ignore[misc]
+    return index, at, _radians(option, value[2], unit)
 
 
 def encoder_offset(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[int, float] | None:
@@ -123,11 +129,11 @@ def encoder_scale(value: Sequence[str] | None, joints: Sequence[str]) -> tuple[i
     return index, factor
 
 
-def _radians(option: str, text: str) -> float:
+def _radians(option: str, text: str, unit: str = "radians") -> float:
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"{option} offset {text!r}: must be a number of radians") from None
+        raise ValueError(f"{option} offset {text!r}: must be a number of {unit}") from None
     if not math.isfinite(value):
         raise ValueError(f"{option} offset {text!r}: must be finite")
     return value
@@ -144,6 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         drive = DriveEmulator(plant, limits, watchdog_s=args.watchdog, brake=args.brake,
                               encoder_fault=encoder_fault(args.encoder_fault, plant.joints),
                               encoder_glitch=encoder_glitch(args.encoder_glitch, plant.joints),
+                              velocity_glitch=encoder_glitch(args.velocity_glitch, plant.joints, "--velocity-glitch",
+                                                             "rad/s"),
                               encoder_offset=encoder_offset(args.encoder_offset, plant.joints),
                               encoder_inverted=(None if args.encoder_inverted is None else
                                                 _joint_index("--encoder-inverted", args.encoder_inverted,
@@ -176,6 +184,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           + (f", encoder fault of {args.encoder_fault[0]} at {args.encoder_fault[1]} s" if args.encoder_fault else "")
           + (f", encoder glitch of {args.encoder_glitch[0]} at {args.encoder_glitch[1]} s ({args.encoder_glitch[2]} rad)"
              if args.encoder_glitch else "")
+          + (f", velocity glitch of {args.velocity_glitch[0]} at {args.velocity_glitch[1]} s "
+             f"({args.velocity_glitch[2]} rad/s)" if args.velocity_glitch else "")
           + (f", encoder offset of {args.encoder_offset[0]} ({args.encoder_offset[1]} rad)" if args.encoder_offset else "")
           + (f", encoder of {args.encoder_inverted} inverted" if args.encoder_inverted else "")
           + (f", encoder of {args.encoder_scale[0]} scaled by {args.encoder_scale[1]}" if args.encoder_scale else "")

@@ -22,7 +22,10 @@ failed does; the arm itself, and the drive's own braking, go on as before. A sta
 span, the commands still getting through: the host cannot see the arm, the drive can. An
 encoder glitch (`encoder_glitch`: a joint, a time and an offset) makes that joint's position
 read the offset more for GLITCH_S from then on, its velocity as measured: a bit error, which
-the host's safety layer must take for no motion of the arm. An encoder offset
+the host's safety layer must take for no motion of the arm. A velocity glitch
+(`velocity_glitch`: a joint, a time and an offset in rad/s) makes that joint's velocity read
+the offset more for GLITCH_S, its position as measured: a spike of the drive's velocity
+estimate, which the host's safety layer must take for no motion of the arm either. An encoder offset
 (`encoder_offset`: a joint and an offset) makes that joint's position read the offset more
 all along: a mis-homed encoder, which reads the arm where it is not. An inverted encoder
 (`encoder_inverted`: a joint index) reports that joint's position and velocity negated: an
@@ -110,6 +113,7 @@ class DriveEmulator:
     def __init__(self, plant: Plant, effort_limits: Sequence[float], *, watchdog_s: float = 0.05,
                  brake: Sequence[float] = (10.0,), encoder_fault: tuple[int, float] | None = None,
                  encoder_glitch: tuple[int, float, float] | None = None,
+                 velocity_glitch: tuple[int, float, float] | None = None,
                  encoder_offset: tuple[int, float] | None = None, encoder_inverted: int | None = None,
                  encoder_scale: tuple[int, float] | None = None,
                  holding_brake: bool = False, brake_engage_time: float = 0.05) -> None:
@@ -120,11 +124,12 @@ class DriveEmulator:
         if encoder_fault is not None and not (0 <= encoder_fault[0] < self.n and encoder_fault[1] >= 0.0):
             raise ValueError(f"encoder_fault = {encoder_fault!r}: must be (a joint index below {self.n}, a time >= 0)")
         self.encoder_fault = encoder_fault
-        if encoder_glitch is not None and not (0 <= encoder_glitch[0] < self.n and encoder_glitch[1] >= 0.0
-                                               and math.isfinite(encoder_glitch[2])):
-            raise ValueError(f"encoder_glitch = {encoder_glitch!r}: must be (a joint index below {self.n}, "
-                             "a time >= 0, a finite offset)")
+        for name, glitch in (("encoder_glitch", encoder_glitch), ("velocity_glitch", velocity_glitch)):
+            if glitch is not None and not (0 <= glitch[0] < self.n and glitch[1] >= 0.0 and math.isfinite(glitch[2])):
+                raise ValueError(f"{name} = {glitch!r}: must be (a joint index below {self.n}, a time >= 0, "
+                                 "a finite offset)")
         self.encoder_glitch = encoder_glitch
+        self.velocity_glitch = velocity_glitch
         if encoder_offset is not None and not (0 <= encoder_offset[0] < self.n and math.isfinite(encoder_offset[1])):
             raise ValueError(f"encoder_offset = {encoder_offset!r}: must be (a joint index below {self.n}, "
                              "a finite offset)")
@@ -240,14 +245,15 @@ class DriveEmulator:
 
     def _encoders(self, q: Sequence[float], dq: Sequence[float]) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """What the encoders report of the arm's (q, dq) now, with their faults (module text),
-        in this order: failed (NaN from then on), a glitch, scaled, an offset, inverted."""
+        in this order: failed (NaN from then on), a glitch (of the position or the velocity),
+        scaled, an offset, inverted."""
         q, dq = list(q), list(dq)
-        fault, glitch, offset, inverted = (self.encoder_fault, self.encoder_glitch, self.encoder_offset,
-                                           self.encoder_inverted)
+        fault, offset, inverted = self.encoder_fault, self.encoder_offset, self.encoder_inverted
         if fault is not None and self.time >= fault[1]:
             q[fault[0]] = dq[fault[0]] = math.nan
-        if glitch is not None and glitch[1] <= self.time < glitch[1] + GLITCH_S:
-            q[glitch[0]] += glitch[2]
+        for glitch, reading in ((self.encoder_glitch, q), (self.velocity_glitch, dq)):
+            if glitch is not None and glitch[1] <= self.time < glitch[1] + GLITCH_S:
+                reading[glitch[0]] += glitch[2]
         if self.encoder_scale is not None:
             i, factor = self.encoder_scale
             q[i], dq[i] = factor * q[i], factor * dq[i]
