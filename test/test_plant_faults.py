@@ -406,51 +406,36 @@ def test_a_drive_whose_encoder_fails_ends_in_damping_not_in_torque(procs, tmp_pa
     print(f"\nencoder fault: first NaN state at sample {unseen}, {exits[0].split('safety: ', 1)[1]}")
 
 
-def test_a_drive_whose_encoder_glitches_ends_in_damping_not_in_a_torque_against_it(procs, tmp_path):
+@pytest.mark.parametrize(("fault", "said", "implausible"), [
+    (["--encoder-glitch", "elbow", repr(DRIVE_FAULT_S), "1.0"], "encoder glitch of elbow at {} s (1.0 rad)",
+     r"implausible position of elbow at sample \d+: it moved 1(\.0\d*)? rad in"),
+    (["--velocity-glitch", "elbow", repr(DRIVE_FAULT_S), "100.0"], "velocity glitch of elbow at {} s (100.0 rad/s)",
+     r"implausible velocity of elbow at sample \d+: dq = 10\d\.\d+ rad/s, beyond 4 x its velocity_max 8"),
+], ids=["position", "velocity"])
+def test_a_drive_whose_reading_glitches_ends_in_damping_not_in_a_torque_against_it(procs, tmp_path, fault, said,
+                                                                                    implausible):
     """The drive reports the elbow's position 1 rad off for 5 ms at 5 s (a bit error), its
-    velocity as measured. Between the drive's stamped states that is 400 rad/s, no motion of
-    the arm (its velocity_max 8): the UDP bridge latches damping at the first such state and
-    names the elbow; the elbow's torque is zero there, and the glitch is counted `implausible`.
-    (Before, the layer took the reading for where the elbow was.)"""
-    fault = ["--encoder-glitch", "elbow", repr(DRIVE_FAULT_S), "1.0"]
+    velocity as measured; or its velocity 100 rad/s off (a spike of its velocity estimate), its
+    position as measured. Between the drive's stamped states the first is 400 rad/s; both are
+    beyond 4 x the elbow's velocity_max of 8, no motion of the arm: the UDP bridge latches
+    damping at the first such state and names the elbow; the elbow's torque is zero there, the
+    glitch is counted `implausible`, and the loop never goes active again. (Before, the layer
+    took the position's reading for where the elbow was; the velocity's bound had been tested
+    in process only.)"""
     rec, log, drive_log = _udp_fault_run(procs, tmp_path, 1, fault)
     exits = safety_exits(log)
     if exits and "active -> damping: watchdog: " in exits[0]:   # a stall of the host first; once more
         rec, log, drive_log = _udp_fault_run(procs, tmp_path, 2, fault)
         exits = safety_exits(log)
-    assert f"encoder glitch of elbow at {DRIVE_FAULT_S} s (1.0 rad)" in drive_log, drive_log[-1000:]
+    assert said.format(DRIVE_FAULT_S) in drive_log, drive_log[-1000:]
     assert exits and "active -> damping: measurement: no finite, plausible position and velocity" in exits[0], \
         exits or log[-2000:]
     assert "from elbow (q = " in exits[0], exits
-    assert re.search(r"implausible position of elbow at sample \d+: it moved 1(\.0\d*)? rad in", log), log[-2000:]
+    assert re.search(implausible, log), log[-2000:]
     damping = min(k for k, r in rec.rows.items() if r["safety_state"] == DAMPING)
     # latched: damped (the elbow seen again after the glitch), then stopped once still; never active
     assert {r["safety_state"] for k, r in rec.rows.items() if k >= damping} <= {DAMPING, STOPPED}
-    print(f"\nencoder glitch: {exits[0].split('safety: ', 1)[1]}")
-
-
-def test_a_drive_whose_velocity_reading_spikes_ends_in_damping_not_in_a_torque_against_it(procs, tmp_path):
-    """The drive reports the elbow's velocity 100 rad/s off for 5 ms at 5 s (a spike of its
-    velocity estimate), its position as measured: beyond 4 x the elbow's velocity_max of 8,
-    no motion of the arm. The UDP bridge latches damping at the first such state and names
-    the elbow and its velocity; the glitch is counted `implausible`, and the loop never goes
-    active again. (The guard was tested in process and for a position glitch over the wire;
-    this is its velocity rule behind a real bridge.)"""
-    fault = ["--velocity-glitch", "elbow", repr(DRIVE_FAULT_S), "100.0"]
-    rec, log, drive_log = _udp_fault_run(procs, tmp_path, 1, fault)
-    exits = safety_exits(log)
-    if exits and "active -> damping: watchdog: " in exits[0]:   # a stall of the host first; once more
-        rec, log, drive_log = _udp_fault_run(procs, tmp_path, 2, fault)
-        exits = safety_exits(log)
-    assert f"velocity glitch of elbow at {DRIVE_FAULT_S} s (100.0 rad/s)" in drive_log, drive_log[-1000:]
-    assert exits and "active -> damping: measurement: no finite, plausible position and velocity" in exits[0], \
-        exits or log[-2000:]
-    assert "from elbow (q = " in exits[0], exits
-    assert re.search(r"implausible velocity of elbow at sample \d+: dq = 10\d\.\d+ rad/s, beyond 4 x its "
-                     r"velocity_max 8", log), log[-2000:]
-    damping = min(k for k, r in rec.rows.items() if r["safety_state"] == DAMPING)
-    assert {r["safety_state"] for k, r in rec.rows.items() if k >= damping} <= {DAMPING, STOPPED}
-    print(f"\nvelocity glitch: {exits[0].split('safety: ', 1)[1]}")
+    print(f"\n{fault[0][2:]}: {exits[0].split('safety: ', 1)[1]}")
 
 
 def test_a_bridge_that_loses_the_drives_states_falls_silent_so_the_drive_brakes(procs, tmp_path):

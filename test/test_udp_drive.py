@@ -191,46 +191,31 @@ def test_an_encoder_fault_reports_nan_for_its_joint_from_its_time_on():
         drive(encoder_fault=(2, 0.0))
 
 
-def test_an_encoder_glitch_reports_its_joint_off_for_a_while_then_as_before():
-    """The joint's position reads the offset more from the glitch's time for GLITCH_S (5 ms),
-    its velocity as measured; the arm, and every state before and after, as the healthy drive's."""
+@pytest.mark.parametrize(("fault", "offset", "reading"), [("encoder_glitch", 1.0, "q"),
+                                                      ("velocity_glitch", 100.0, "dq")])
+def test_a_glitch_reports_its_joint_off_for_a_while_then_as_before(fault, offset, reading):
+    """The joint's position (encoder_glitch) or velocity (velocity_glitch) reads the offset
+    more from the glitch's time for GLITCH_S (5 ms), the other as measured; the arm, and every
+    state before and after, as the healthy drive's."""
     from neural_block_control.loop.drive_emulator import GLITCH_S
 
-    healthy, glitching = drive(), drive(encoder_glitch=(1, 10 * P, 1.0))
+    other = "dq" if reading == "q" else "q"
+    healthy, glitching = drive(), drive(**{fault: (1, 10 * P, offset)})
     for d in (healthy, glitching):
         d.receive(command(1, (2.0, -1.0)))
     off = []
     for cycle in range(1, 10 + round(GLITCH_S / P) + 10):
         good, bad = proto.decode_state(healthy.cycle()), proto.decode_state(glitching.cycle())
-        assert bad.q[0] == good.q[0] and bad.dq == good.dq and bad.tau == good.tau
-        if bad.q[1] != good.q[1]:
-            assert bad.q[1] == pytest.approx(good.q[1] + 1.0)
+        read, expected = getattr(bad, reading), getattr(good, reading)
+        assert read[0] == expected[0] and getattr(bad, other) == getattr(good, other) and bad.tau == good.tau
+        if read[1] != expected[1]:
+            assert read[1] == pytest.approx(expected[1] + offset)
             off.append(cycle)
     assert off == list(range(10, 10 + round(GLITCH_S / P)))
     assert glitching.plant.measured() == healthy.plant.measured()
-    with pytest.raises(ValueError, match="encoder_glitch"):
-        drive(encoder_glitch=(0, 0.0, math.inf))
-
-
-def test_a_velocity_glitch_reports_its_joints_velocity_off_for_a_while_then_as_before():
-    """The joint's velocity reads the offset more from the glitch's time for GLITCH_S, its
-    position as measured; the arm, and every state before and after, as the healthy drive's."""
-    from neural_block_control.loop.drive_emulator import GLITCH_S
-
-    healthy, glitching = drive(), drive(velocity_glitch=(1, 10 * P, 100.0))
-    for d in (healthy, glitching):
-        d.receive(command(1, (2.0, -1.0)))
-    off = []
-    for cycle in range(1, 10 + round(GLITCH_S / P) + 10):
-        good, bad = proto.decode_state(healthy.cycle()), proto.decode_state(glitching.cycle())
-        assert bad.q == good.q and bad.dq[0] == good.dq[0] and bad.tau == good.tau
-        if bad.dq[1] != good.dq[1]:
-            assert bad.dq[1] == pytest.approx(good.dq[1] + 100.0)
-            off.append(cycle)
-    assert off == list(range(10, 10 + round(GLITCH_S / P)))
-    assert glitching.plant.measured() == healthy.plant.measured()
-    with pytest.raises(ValueError, match="velocity_glitch"):
-        drive(velocity_glitch=(2, 0.0, 1.0))
+    for bad_glitch in ((0, 0.0, math.inf), (2, 0.0, 1.0), (0, -1.0, 1.0)):
+        with pytest.raises(ValueError, match=fault):
+            drive(**{fault: bad_glitch})
 
 
 def test_an_encoder_offset_reports_its_joint_off_all_along():
