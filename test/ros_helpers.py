@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from neural_block_control.app.launch_file import find_executable
-from neural_block_control.app.isolation import DomainClaim, claim_domain, loop_profile
+from neural_block_control.app.isolation import DomainClaim, claim_domain, isolated_env
+from neural_block_control.nodes.transport import BUILTIN_VARIABLE, PROFILE_VARIABLE, RANGE_VARIABLE
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -26,29 +27,35 @@ _seed = [os.getpid() * 31]
 _claims: list[tuple[DomainClaim, float]] = []
 
 
+#: what a participant reads from the environment (the profile once, by the process's first)
+PARTICIPANT_VARIABLES = (RANGE_VARIABLE, BUILTIN_VARIABLE, "ROS_DOMAIN_ID", PROFILE_VARIABLE, "SKIP_DEFAULT_XML_FILE")
+
+
+def take_participant_env(env: dict[str, str]) -> None:
+    """This process's PARTICIPANT_VARIABLES as env has them (one env lacks: removed)."""
+    for k in PARTICIPANT_VARIABLES:
+        if k in env:
+            os.environ[k] = env[k]
+        else:
+            os.environ.pop(k, None)
+
+
 @contextlib.contextmanager
 def in_this_process(env: dict[str, str]) -> Iterator[None]:
     """Run rclpy in the test process with env's discovery, transport, domain and Fast DDS
-    profile (what a participant reads from the environment; the profile is read once, by the
-    process's first participant), restored afterwards."""
-    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS", "ROS_DOMAIN_ID",
-            "FASTRTPS_DEFAULT_PROFILES_FILE")
-    saved = {k: os.environ.get(k) for k in keys}
-    os.environ.update({k: env[k] for k in keys})
+    profile, restored afterwards."""
+    saved = {k: os.environ[k] for k in PARTICIPANT_VARIABLES if k in os.environ}
+    take_participant_env(env)
     try:
         yield
     finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        take_participant_env(saved)
 
 
 def ros_env(hold: bool = True) -> dict[str, str]:
     """A fresh environment: its own free domain (1..101) and what `nbc run` gives its
-    processes (app/isolation.py): the Fast DDS profile's UDPv4 on 127.0.0.1 only, applied as
-    it is (the SYSTEM_DEFAULT discovery range). The domain is locked as
+    processes, from the same function (isolation.isolated_env): the Fast DDS profile's UDPv4
+    on 127.0.0.1 only, applied as it is (the SYSTEM_DEFAULT discovery range). The domain is locked as
     `nbc run` locks its own (isolation.claim_domain) until the test ends: a test running beside
     this one, or a run it starts, takes another, even before this one's processes bind ports.
     hold=False: free but not locked, for a test that gives it to `nbc run --domain-id` (which
@@ -59,11 +66,7 @@ def ros_env(hold: bool = True) -> dict[str, str]:
         _claims.append((claim, time.time()))
     else:
         claim.release()
-    env = dict(os.environ)
-    env.update({"ROS_DOMAIN_ID": str(claim.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
-                "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "PYTHONUNBUFFERED": "1",
-                "RCUTILS_COLORIZED_OUTPUT": "0", "FASTRTPS_DEFAULT_PROFILES_FILE": str(loop_profile())})
-    env.pop("ROS_LOCALHOST_ONLY", None)
+    env, _ = isolated_env(claim.domain)
     return env
 
 
@@ -74,8 +77,8 @@ def shm_env() -> dict[str, str]:
     from neural_block_control.app.isolation import network_profile
 
     env = ros_env()
-    env.update({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "FASTRTPS_DEFAULT_PROFILES_FILE": str(network_profile())})
-    env.pop("FASTDDS_BUILTIN_TRANSPORTS")
+    env.update({RANGE_VARIABLE: "LOCALHOST", PROFILE_VARIABLE: str(network_profile())})
+    env.pop(BUILTIN_VARIABLE, None)   # one the shell set: Fast DDS's own built-in transports
     return env
 
 
@@ -168,9 +171,7 @@ class Probe:
         from rclpy.context import Context
         from rclpy.signals import SignalHandlerOptions
 
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-        os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = env["FASTDDS_BUILTIN_TRANSPORTS"]
-        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTRTPS_DEFAULT_PROFILES_FILE"]
+        take_participant_env(env)   # (kept: later participants of this process share them)
         self.context = Context()
         rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]),
                    signal_handler_options=SignalHandlerOptions.NO)
