@@ -462,15 +462,13 @@ def _run(options: RunOptions, exp: Experiment, out: Path, domain: int, specs: li
     if removed:
         print(f"nbc run: removed from the run's environment (they could route DDS off this machine or "
               f"change the middleware; --keep-env NAME keeps one): {', '.join(removed)}", file=sys.stderr)
+    hosts = _hosts(options, specs, env) if options.hosts else None   # app/hosts.py
+    if hosts is not None:
+        env = hosts.environment(env)
     # this process hosts the monitor: the same environment as the nodes
     for name in removed:
         os.environ.pop(name, None)
     os.environ.update({k: v for k, v in env.items() if os.environ.get(k) != v})
-    hosts = _hosts(options, specs, env) if options.hosts else None   # app/hosts.py
-    if hosts is not None:
-        env = hosts.environment(env)
-        os.environ.update({k: env[k] for k in (isolation.RANGE_VARIABLE, isolation.BUILTIN_VARIABLE,
-                                               isolation.PROFILE_VARIABLES[0]) if k in env})
     (out / "processes.json").write_text(json.dumps(
         {"domain_id": domain, "environment_removed": removed,
          "processes": [{"name": s.name, "prefix": s.prefix, "argv": s.argv} for s in specs]}, indent=2) + "\n")
